@@ -1,0 +1,70 @@
+//! Cameras map a pixel to a ray origin and a spatial coordinate direction.
+//!
+//! Conventions are Blender's, so a Blender camera maps one to one: the camera
+//! looks along its local −Z with local +Y up; `rotation` is camera-to-world.
+//! Lens shift is in units of the larger image dimension. Pixel (col, row)
+//! has row 0 at the top.
+
+use glam::{DMat3, DVec3};
+
+use crate::sky::equirect_to_direction;
+
+#[derive(Clone, Debug)]
+pub enum Projection {
+    /// Pinhole with the half-extent of the image plane at unit distance.
+    Pinhole { half_width: f64, half_height: f64, shift_x: f64, shift_y: f64 },
+    /// Full-sphere equirectangular panorama (the sky's mapping, in camera axes).
+    Equirectangular,
+}
+
+#[derive(Clone, Debug)]
+pub struct Camera {
+    pub position: DVec3,
+    pub rotation: DMat3,
+    pub width: usize,
+    pub height: usize,
+    pub projection: Projection,
+}
+
+impl Camera {
+    /// Pinhole camera from a vertical field of view (pixels square).
+    pub fn pinhole_vfov(position: DVec3, rotation: DMat3, vfov_rad: f64, width: usize, height: usize, shift: (f64, f64)) -> Camera {
+        let half_height = (0.5 * vfov_rad).tan();
+        let half_width = half_height * width as f64 / height as f64;
+        Camera {
+            position,
+            rotation,
+            width,
+            height,
+            projection: Projection::Pinhole { half_width, half_height, shift_x: shift.0, shift_y: shift.1 },
+        }
+    }
+
+    /// Camera-to-world rotation looking from `position` at `target`, `up` roughly up.
+    pub fn look_at_rotation(position: DVec3, target: DVec3, up: DVec3) -> Option<DMat3> {
+        let back = (position - target).try_normalize()?;
+        let right = up.cross(back).try_normalize()?;
+        let true_up = back.cross(right);
+        Some(DMat3::from_cols(right, true_up, back))
+    }
+
+    /// World direction through the image point (fx, fy), fractions of the
+    /// image width and height from the top-left corner (pixel centres at +0.5).
+    pub fn direction(&self, fx: f64, fy: f64) -> DVec3 {
+        let local = match self.projection {
+            Projection::Pinhole { half_width, half_height, shift_x, shift_y } => {
+                let span = 2.0 * half_width.max(half_height);
+                let x = (2.0 * fx - 1.0) * half_width + shift_x * span;
+                let y = (1.0 - 2.0 * fy) * half_height + shift_y * span;
+                DVec3::new(x, y, -1.0).normalize()
+            }
+            Projection::Equirectangular => equirect_to_direction(fx, fy),
+        };
+        (self.rotation * local).normalize()
+    }
+
+    /// The direction through the centre of pixel (col, row).
+    pub fn pixel_direction(&self, col: usize, row: usize) -> DVec3 {
+        self.direction((col as f64 + 0.5) / self.width as f64, (row as f64 + 0.5) / self.height as f64)
+    }
+}

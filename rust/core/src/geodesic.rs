@@ -1,0 +1,124 @@
+//! Null geodesics: initial data from a pixel direction, the ray ODE in
+//! path-length form, and the invariants used by tests and the stress suite.
+
+use glam::DVec3;
+
+use crate::integrator::{Rhs, Y};
+use crate::spacetime::{Metric4, Spacetime};
+
+/// The past-directed root v^t < 0 of g_{μν} v^μ v^ν = 0 with v^i = `dir`.
+///
+/// Outside ergoregions exactly one root is negative. Inside one both roots can
+/// share a sign; we take the past-directed root of smaller magnitude, and
+/// report None where no past-directed null vector has this spatial direction.
+pub fn past_directed_vt(g: &Metric4, dir: DVec3) -> Option<f64> {
+    let d = [dir.x, dir.y, dir.z];
+    let a = g[0][0];
+    let mut b = 0.0;
+    let mut c = 0.0;
+    for i in 0..3 {
+        b += 2.0 * g[0][i + 1] * d[i];
+        for j in 0..3 {
+            c += g[i + 1][j + 1] * d[i] * d[j];
+        }
+    }
+    let disc = b * b - 4.0 * a * c;
+    if !(disc >= 0.0) {
+        return None;
+    }
+    let sq = disc.sqrt();
+    // Numerically stable pair of roots.
+    let q = -0.5 * (b + b.signum() * sq);
+    let roots = if a.abs() < 1e-300 { [-c / b, f64::NAN] } else { [q / a, if q != 0.0 { c / q } else { f64::NAN }] };
+    let mut best: Option<f64> = None;
+    for r in roots {
+        if r < 0.0 && r.is_finite() && best.is_none_or(|b: f64| r.abs() < b.abs()) {
+            best = Some(r);
+        }
+    }
+    best
+}
+
+/// Lower an index: p_μ = g_{μν} v^ν.
+pub fn lower(g: &Metric4, v: [f64; 4]) -> [f64; 4] {
+    let mut p = [0.0; 4];
+    for mu in 0..4 {
+        for nu in 0..4 {
+            p[mu] += g[mu][nu] * v[nu];
+        }
+    }
+    p
+}
+
+/// A ray ready to integrate: the constant p_t and the phase-space state.
+#[derive(Clone, Copy, Debug)]
+pub struct RayStart {
+    pub p_t: f64,
+    pub y: Y,
+}
+
+/// Initial data of the past-directed null ray leaving `origin` along the
+/// spatial coordinate direction `dir` (normalised here).
+pub fn ray_start(st: &Spacetime, origin: DVec3, dir: DVec3) -> Option<RayStart> {
+    let dir = dir.normalize();
+    let g = st.metric(origin);
+    let vt = past_directed_vt(&g, dir)?;
+    let p = lower(&g, [vt, dir.x, dir.y, dir.z]);
+    Some(RayStart { p_t: p[0], y: [origin.x, origin.y, origin.z, p[1], p[2], p[3]] })
+}
+
+/// The ray ODE in Euclidean path length τ: dx/dτ = v/|v|, dp/dτ = (dp/dλ)/|v|.
+/// Path length makes the step size a geometric quantity (in M) everywhere.
+pub struct PathLengthRhs<'a> {
+    pub spacetime: &'a Spacetime,
+    pub p_t: f64,
+}
+
+impl Rhs for PathLengthRhs<'_> {
+    #[inline]
+    fn eval(&self, y: &Y) -> (Y, f64) {
+        let x = DVec3::new(y[0], y[1], y[2]);
+        let d = self.spacetime.phase_derivative(x, [self.p_t, y[3], y[4], y[5]]);
+        let speed = (d.v[1] * d.v[1] + d.v[2] * d.v[2] + d.v[3] * d.v[3]).sqrt();
+        let inv = 1.0 / speed;
+        let dy = [d.v[1] * inv, d.v[2] * inv, d.v[3] * inv, d.dp.x * inv, d.dp.y * inv, d.dp.z * inv];
+        (dy, d.lapse * d.v[0].abs())
+    }
+}
+
+/// The Hamiltonian H = ½ g^{μν} p_μ p_ν (zero on a null ray), relative to
+/// the Euclidean size of the spatial momentum so drifts compare across rays.
+pub fn null_constraint(st: &Spacetime, p_t: f64, y: &Y) -> f64 {
+    let x = DVec3::new(y[0], y[1], y[2]);
+    let p = [p_t, y[3], y[4], y[5]];
+    let v = st.phase_derivative(x, p).v;
+    let h: f64 = (0..4).map(|i| v[i] * p[i]).sum::<f64>() * 0.5;
+    h / (y[3] * y[3] + y[4] * y[4] + y[5] * y[5])
+}
+
+/// Angular momentum about the axis `axis` through `center`: L = ((x − c) × p)·axis,
+/// conserved for a single hole spinning about `axis`.
+pub fn angular_momentum(y: &Y, center: DVec3, axis: DVec3) -> f64 {
+    let x = DVec3::new(y[0], y[1], y[2]) - center;
+    let p = DVec3::new(y[3], y[4], y[5]);
+    x.cross(p).dot(axis)
+}
+
+/// The p_t that the null condition H = 0 implies at (x, p_i): the root of
+/// g^{tt} p_t² + 2 g^{ti} p_i p_t + g^{ij} p_i p_j = 0 nearest `p_t_ref`.
+/// Comparing it with the integrated p_t measures the energy drift of a ray.
+pub fn energy_from_null_condition(st: &Spacetime, p_t_ref: f64, y: &Y) -> f64 {
+    let x = DVec3::new(y[0], y[1], y[2]);
+    let spatial = st.phase_derivative(x, [0.0, y[3], y[4], y[5]]).v; // g^{μi} p_i
+    let a = st.phase_derivative(x, [1.0, 0.0, 0.0, 0.0]).v[0]; // g^{tt}
+    let b = 2.0 * spatial[0];
+    let c = spatial[1] * y[3] + spatial[2] * y[4] + spatial[3] * y[5];
+    let sq = (b * b - 4.0 * a * c).max(0.0).sqrt();
+    let r1 = (-b + sq) / (2.0 * a);
+    let r2 = (-b - sq) / (2.0 * a);
+    if (r1 - p_t_ref).abs() < (r2 - p_t_ref).abs() {
+        r1
+    } else {
+        r2
+    }
+}

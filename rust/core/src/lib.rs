@@ -1,0 +1,27 @@
+//! GravLensX core: null geodesics through superposed Kerr–Schild spacetimes
+//! of several spinning black holes, rendered with thin disks and a sky sphere.
+//!
+//! One module per concern:
+//! - [`spacetime`]: the metric, its analytic derivatives, the Hamiltonian force;
+//! - [`geodesic`]: initial data from a pixel direction, the ray ODE, invariants;
+//! - [`integrator`]: Euler (the paper's baseline), RK4, Dormand–Prince 5(4);
+//! - [`trace`]: one ray from camera to sky, capture or failure, with events;
+//! - [`camera`], [`sky`], [`disk`], [`texture`]: what rays start from and hit;
+//! - [`scene`]: the JSON scene contract and its validation;
+//! - [`render`]: images and passes; [`image_io`]: writing them.
+
+pub mod camera;
+pub mod disk;
+pub mod geodesic;
+pub mod image_io;
+pub mod integrator;
+pub mod render;
+pub mod scene;
+pub mod sky;
+pub mod spacetime;
+pub mod texture;
+pub mod trace;
+
+pub use render::{render, Pass, RenderOptions, RenderStats};
+pub use scene::{parse_camera, parse_scene, InputError, Scene};
+pub use trace::{Method, RayEnd, RayStatus, TraceSettings, Tracer};

@@ -1,0 +1,285 @@
+//! The renderer: one ray per sample through a camera, disks composited front
+//! to back, the sky behind, every requested pass written to a float image.
+//! Rows are rendered in parallel; every pixel is independent of thread count
+//! and scheduling, so images are bit-identical across runs.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+
+use glam::DVec3;
+use rayon::prelude::*;
+
+use crate::camera::Camera;
+use crate::disk::{keplerian_redshift, Compositor};
+use crate::scene::Scene;
+use crate::trace::{RayStatus, TraceSettings, Tracer};
+
+/// The image passes a render can produce.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Pass {
+    /// RGBA, linear: disk emission plus transmitted sky; A = 1.
+    Combined,
+    /// Lensed sky radiance at the exit (black where captured), RGB.
+    Sky,
+    /// Disk emission composited over all crossings, RGB.
+    Disk,
+    /// Share of the background hidden by disks or the shadow, 1 channel:
+    /// combined = disk + (1 − alpha)·sky.
+    Alpha,
+    /// Unit exit direction (zero where captured or failed), 3 channels.
+    Direction,
+    /// Integrator steps per ray, 1 channel.
+    Steps,
+    /// Derivative evaluations per ray, 1 channel.
+    Evaluations,
+    /// Ray status 0 sky, 1 captured, 2 failed, 1 channel (of the first sample).
+    Status,
+}
+
+impl Pass {
+    pub const ALL: [Pass; 8] =
+        [Pass::Combined, Pass::Sky, Pass::Disk, Pass::Alpha, Pass::Direction, Pass::Steps, Pass::Evaluations, Pass::Status];
+    pub fn name(self) -> &'static str {
+        match self {
+            Pass::Combined => "combined",
+            Pass::Sky => "sky",
+            Pass::Disk => "disk",
+            Pass::Alpha => "alpha",
+            Pass::Direction => "direction",
+            Pass::Steps => "steps",
+            Pass::Evaluations => "evaluations",
+            Pass::Status => "status",
+        }
+    }
+    pub fn parse(s: &str) -> Option<Pass> {
+        Pass::ALL.into_iter().find(|p| p.name() == s)
+    }
+    pub fn channels(self) -> usize {
+        match self {
+            Pass::Combined => 4,
+            Pass::Sky | Pass::Disk | Pass::Direction => 3,
+            _ => 1,
+        }
+    }
+}
+
+/// A float image, row-major (height, width, channels), row 0 at the top.
+#[derive(Clone, Debug)]
+pub struct Image {
+    pub width: usize,
+    pub height: usize,
+    pub channels: usize,
+    pub data: Vec<f32>,
+}
+
+#[derive(Clone, Debug)]
+pub struct RenderOptions {
+    pub trace: TraceSettings,
+    pub passes: Vec<Pass>,
+    /// Samples per pixel along each axis (n² rays per pixel on a regular grid).
+    pub samples: u32,
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct RenderStats {
+    pub rays: u64,
+    pub escaped: u64,
+    pub captured: u64,
+    pub failed: u64,
+    pub steps: u64,
+    pub evaluations: u64,
+    pub max_steps: u64,
+    pub seconds: f64,
+}
+
+/// Shared with the caller while a render runs: rows done, and a cancel flag.
+#[derive(Default)]
+pub struct Progress {
+    pub rows_done: AtomicUsize,
+    pub cancel: AtomicBool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Cancelled;
+
+/// What one sample contributes.
+#[derive(Clone, Copy, Default)]
+struct Sample {
+    rgb: [f32; 3],
+    sky: [f32; 3],
+    disk: [f32; 3],
+    alpha: f32,
+    direction: [f32; 3],
+    steps: f32,
+    evals: f32,
+    status: f32,
+}
+
+pub fn render(scene: &Scene, camera: &Camera, opts: &RenderOptions, progress: &Progress) -> Result<(Vec<(Pass, Image)>, RenderStats), Cancelled> {
+    let t0 = std::time::Instant::now();
+    let wants = |p: Pass| opts.passes.contains(&p);
+    let need_disk = wants(Pass::Combined) || wants(Pass::Disk) || wants(Pass::Alpha);
+    let need_sky = wants(Pass::Combined) || wants(Pass::Sky);
+    let planes: Vec<_> = if need_disk { scene.disks.iter().map(|d| d.plane.clone()).collect() } else { Vec::new() };
+    let tracer = Tracer {
+        spacetime: &scene.spacetime,
+        sky_center: scene.sky.center,
+        sky_radius: scene.sky.radius,
+        disks: &planes,
+        settings: opts.trace,
+    };
+    let g_cam = scene.spacetime.metric(camera.position);
+    // The receiving observer is at rest at the camera (normal observer's u^t if inside an ergoregion).
+    let observer_ut = if g_cam[0][0] < 0.0 { 1.0 / (-g_cam[0][0]).sqrt() } else { 1.0 };
+    let any_relativistic = scene.disks.iter().any(|d| d.look.relativistic);
+
+    let shade = |dir: DVec3| -> Sample {
+        let mut comp = Compositor::default();
+        let mut on_crossing = |c: &crate::trace::DiskCrossing| {
+            let d = &scene.disks[c.disk];
+            let redshift = if d.look.relativistic && any_relativistic {
+                let g = scene.spacetime.metric(c.position);
+                keplerian_redshift(&scene.spacetime.holes[d.hole], &g, c.position, c.momentum, observer_ut)
+            } else {
+                1.0
+            };
+            let e = d.look.emission(&d.plane, c.position, redshift);
+            if e.iter().all(|v| v.is_finite()) {
+                comp.add_crossing(e);
+            }
+        };
+        let end = tracer.trace(camera.position, dir, &mut on_crossing);
+        let escaped = end.status == RayStatus::Sky;
+        let sky = if escaped && need_sky { scene.sky.radiance(end.position) } else { [0.0; 3] };
+        let t = comp.transmittance;
+        let mut s = Sample {
+            sky,
+            disk: comp.emitted,
+            alpha: if escaped { 1.0 - t } else { 1.0 },
+            steps: end.steps as f32,
+            evals: end.evaluations as f32,
+            status: end.status as u8 as f32,
+            ..Default::default()
+        };
+        for i in 0..3 {
+            s.rgb[i] = comp.emitted[i] + t * sky[i];
+        }
+        if escaped {
+            s.direction = [end.direction.x as f32, end.direction.y as f32, end.direction.z as f32];
+        }
+        s
+    };
+
+    let (w, h) = (camera.width, camera.height);
+    let n = opts.samples.max(1) as usize;
+    let inv = 1.0 / (n * n) as f32;
+    let stats = StatsAcc::default();
+    let rows: Vec<Option<Vec<Sample>>> = (0..h)
+        .into_par_iter()
+        .map(|row| {
+            if progress.cancel.load(Ordering::Relaxed) {
+                return None;
+            }
+            let mut out = Vec::with_capacity(w);
+            for col in 0..w {
+                let mut acc = Sample::default();
+                let mut dir_sum = [0.0f32; 3];
+                for sy in 0..n {
+                    for sx in 0..n {
+                        let fx = (col as f64 + (sx as f64 + 0.5) / n as f64) / w as f64;
+                        let fy = (row as f64 + (sy as f64 + 0.5) / n as f64) / h as f64;
+                        let s = shade(camera.direction(fx, fy));
+                        stats.add(&s);
+                        if sx == 0 && sy == 0 {
+                            acc.status = s.status;
+                        }
+                        for i in 0..3 {
+                            acc.rgb[i] += s.rgb[i] * inv;
+                            acc.sky[i] += s.sky[i] * inv;
+                            acc.disk[i] += s.disk[i] * inv;
+                            dir_sum[i] += s.direction[i];
+                        }
+                        acc.alpha += s.alpha * inv;
+                        acc.steps += s.steps * inv;
+                        acc.evals += s.evals * inv;
+                    }
+                }
+                let norm = (dir_sum[0] * dir_sum[0] + dir_sum[1] * dir_sum[1] + dir_sum[2] * dir_sum[2]).sqrt();
+                if norm > 0.0 {
+                    acc.direction = [dir_sum[0] / norm, dir_sum[1] / norm, dir_sum[2] / norm];
+                }
+                out.push(acc);
+            }
+            progress.rows_done.fetch_add(1, Ordering::Relaxed);
+            Some(out)
+        })
+        .collect();
+    if progress.cancel.load(Ordering::Relaxed) || rows.iter().any(|r| r.is_none()) {
+        return Err(Cancelled);
+    }
+    let samples: Vec<Sample> = rows.into_iter().flatten().flatten().collect();
+    let mut images = Vec::new();
+    for &pass in &opts.passes {
+        let c = pass.channels();
+        let mut data = Vec::with_capacity(w * h * c);
+        for s in &samples {
+            match pass {
+                Pass::Combined => data.extend_from_slice(&[s.rgb[0], s.rgb[1], s.rgb[2], 1.0]),
+                Pass::Sky => data.extend_from_slice(&s.sky),
+                Pass::Disk => data.extend_from_slice(&s.disk),
+                Pass::Alpha => data.push(s.alpha),
+                Pass::Direction => data.extend_from_slice(&s.direction),
+                Pass::Steps => data.push(s.steps),
+                Pass::Evaluations => data.push(s.evals),
+                Pass::Status => data.push(s.status),
+            }
+        }
+        // Never hand NaN to a compositor.
+        for v in &mut data {
+            if !v.is_finite() {
+                *v = 0.0;
+            }
+        }
+        images.push((pass, Image { width: w, height: h, channels: c, data }));
+    }
+    let mut st = stats.finish();
+    st.seconds = t0.elapsed().as_secs_f64();
+    Ok((images, st))
+}
+
+#[derive(Default)]
+struct StatsAcc {
+    rays: AtomicU64,
+    escaped: AtomicU64,
+    captured: AtomicU64,
+    failed: AtomicU64,
+    steps: AtomicU64,
+    evaluations: AtomicU64,
+    max_steps: AtomicU64,
+}
+
+impl StatsAcc {
+    fn add(&self, s: &Sample) {
+        self.rays.fetch_add(1, Ordering::Relaxed);
+        let slot = match s.status as u8 {
+            0 => &self.escaped,
+            1 => &self.captured,
+            _ => &self.failed,
+        };
+        slot.fetch_add(1, Ordering::Relaxed);
+        self.steps.fetch_add(s.steps as u64, Ordering::Relaxed);
+        self.evaluations.fetch_add(s.evals as u64, Ordering::Relaxed);
+        self.max_steps.fetch_max(s.steps as u64, Ordering::Relaxed);
+    }
+    fn finish(&self) -> RenderStats {
+        RenderStats {
+            rays: self.rays.load(Ordering::Relaxed),
+            escaped: self.escaped.load(Ordering::Relaxed),
+            captured: self.captured.load(Ordering::Relaxed),
+            failed: self.failed.load(Ordering::Relaxed),
+            steps: self.steps.load(Ordering::Relaxed),
+            evaluations: self.evaluations.load(Ordering::Relaxed),
+            max_steps: self.max_steps.load(Ordering::Relaxed),
+            seconds: 0.0,
+        }
+    }
+}

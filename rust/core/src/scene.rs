@@ -1,0 +1,454 @@
+//! The scene file (JSON), the contract between Python, the CLI, the add-on and
+//! the tests: parsing, validation with errors that name the offending field,
+//! and the runtime scene the renderer uses.
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use glam::{DMat3, DVec3};
+use serde::{Deserialize, Deserializer};
+
+use crate::camera::{Camera, Projection};
+use crate::disk::{DiskLook, DiskPlane};
+use crate::sky::Sky;
+use crate::spacetime::{frame_with_z, KerrHole, Spacetime};
+use crate::texture::Texture;
+
+/// Largest image side and pixel count a render accepts.
+pub const MAX_SIDE: usize = 16384;
+pub const MAX_PIXELS: usize = 8192 * 8192;
+
+/// An input error: which field, and what is wrong with it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InputError {
+    pub field: String,
+    pub message: String,
+}
+
+impl InputError {
+    pub fn new(field: impl Into<String>, message: impl Into<String>) -> Self {
+        InputError { field: field.into(), message: message.into() }
+    }
+}
+
+impl fmt::Display for InputError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.field.is_empty() {
+            write!(f, "{}", self.message)
+        } else {
+            write!(f, "{}: {}", self.field, self.message)
+        }
+    }
+}
+
+impl std::error::Error for InputError {}
+
+type Result<T> = std::result::Result<T, InputError>;
+
+/// A JSON number, or one of the strings "NaN", "Infinity", "-Infinity" that
+/// the Python layer writes for non-finite floats (plain JSON cannot hold
+/// them); validation then rejects those with the field's name.
+#[derive(Clone, Copy, Debug)]
+pub struct Real(pub f64);
+
+impl<'de> Deserialize<'de> for Real {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Repr {
+            Num(f64),
+            Text(String),
+        }
+        match Repr::deserialize(d)? {
+            Repr::Num(v) => Ok(Real(v)),
+            Repr::Text(s) => match s.as_str() {
+                "NaN" | "nan" => Ok(Real(f64::NAN)),
+                "Infinity" | "inf" => Ok(Real(f64::INFINITY)),
+                "-Infinity" | "-inf" => Ok(Real(f64::NEG_INFINITY)),
+                _ => Err(serde::de::Error::custom(format!("expected a number, got the string {s:?}"))),
+            },
+        }
+    }
+}
+
+#[derive(Deserialize, Debug, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct SceneSpec {
+    #[serde(default)]
+    pub name: Option<String>,
+    #[serde(default)]
+    pub description: Option<String>,
+    pub black_holes: Vec<HoleSpec>,
+    #[serde(default)]
+    pub sky: Option<SkySpec>,
+    #[serde(default)]
+    pub camera: Option<CameraSpec>,
+}
+
+#[derive(Deserialize, Debug, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct HoleSpec {
+    #[serde(default)]
+    pub name: Option<String>,
+    pub position: [Real; 3],
+    pub mass: Real,
+    #[serde(default)]
+    pub spin: Option<[Real; 3]>,
+    #[serde(default)]
+    pub capture_radius: Option<Real>,
+    #[serde(default)]
+    pub disk: Option<DiskSpec>,
+}
+
+#[derive(Deserialize, Debug, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct DiskSpec {
+    #[serde(default)]
+    pub inner_radius: Option<Real>,
+    pub outer_radius: Real,
+    #[serde(default)]
+    pub texture: Option<String>,
+    #[serde(default)]
+    pub brightness: Option<Real>,
+    #[serde(default)]
+    pub relativistic: Option<bool>,
+}
+
+#[derive(Deserialize, Debug, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct SkySpec {
+    #[serde(default)]
+    pub radius: Option<Real>,
+    #[serde(default)]
+    pub center: Option<[Real; 3]>,
+    #[serde(default)]
+    pub texture: Option<String>,
+    #[serde(default)]
+    pub brightness: Option<Real>,
+}
+
+#[derive(Deserialize, Debug, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct CameraSpec {
+    /// "pinhole" (default) or "equirectangular".
+    #[serde(default, rename = "type")]
+    pub kind: Option<String>,
+    pub position: [Real; 3],
+    #[serde(default)]
+    pub look_at: Option<[Real; 3]>,
+    /// Camera-to-world rotation, rows of a 3×3 matrix (Blender's matrix_world.to_3x3()).
+    #[serde(default)]
+    pub rotation: Option<[[Real; 3]; 3]>,
+    #[serde(default)]
+    pub up: Option<[Real; 3]>,
+    #[serde(default)]
+    pub vfov_deg: Option<Real>,
+    #[serde(default)]
+    pub hfov_deg: Option<Real>,
+    pub width: i64,
+    pub height: i64,
+    /// Lens shift (x, y) in units of the larger image dimension.
+    #[serde(default)]
+    pub shift: Option<[Real; 2]>,
+}
+
+/// The runtime scene.
+pub struct Scene {
+    pub spacetime: Spacetime,
+    pub sky: Sky,
+    pub disks: Vec<SceneDisk>,
+    pub camera: Option<Camera>,
+}
+
+pub struct SceneDisk {
+    pub hole: usize,
+    pub plane: DiskPlane,
+    pub look: DiskLook,
+}
+
+/// Parse JSON text; relative texture paths resolve against `base_dir`.
+pub fn parse_scene(json: &str, base_dir: Option<&Path>) -> Result<Scene> {
+    let spec: SceneSpec = from_json(json, "")?;
+    build_scene(&spec, base_dir)
+}
+
+/// Parse a camera given on its own (JSON text of a `camera` object).
+pub fn parse_camera(json: &str) -> Result<Camera> {
+    let spec: CameraSpec = from_json(json, "camera")?;
+    build_camera(&spec, "camera")
+}
+
+fn from_json<T: for<'de> Deserialize<'de>>(json: &str, root: &str) -> Result<T> {
+    let de = &mut serde_json::Deserializer::from_str(json);
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let path = e.path().to_string();
+        let path = if path == "." { String::new() } else { path };
+        let field = match (root.is_empty(), path.is_empty()) {
+            (true, _) => path,
+            (false, true) => root.to_string(),
+            (false, false) => format!("{root}.{path}"),
+        };
+        InputError::new(field, e.inner().to_string())
+    })
+}
+
+fn finite(field: &str, v: Real) -> Result<f64> {
+    if v.0.is_finite() {
+        Ok(v.0)
+    } else {
+        Err(InputError::new(field, format!("must be a finite number, got {}", v.0)))
+    }
+}
+
+fn vec3(field: &str, v: &[Real; 3]) -> Result<DVec3> {
+    Ok(DVec3::new(finite(field, v[0])?, finite(field, v[1])?, finite(field, v[2])?))
+}
+
+fn resolve(base: Option<&Path>, p: &str) -> PathBuf {
+    let path = Path::new(p);
+    match base {
+        Some(b) if path.is_relative() => b.join(path),
+        _ => path.to_path_buf(),
+    }
+}
+
+fn load_texture(field: &str, base: Option<&Path>, p: &str) -> Result<Texture> {
+    Texture::load(&resolve(base, p)).map_err(|m| InputError::new(field, m))
+}
+
+pub fn build_scene(spec: &SceneSpec, base: Option<&Path>) -> Result<Scene> {
+    let mut holes = Vec::with_capacity(spec.black_holes.len());
+    let mut disks = Vec::new();
+    for (i, h) in spec.black_holes.iter().enumerate() {
+        let f = |name: &str| format!("black_holes[{i}].{name}");
+        let position = vec3(&f("position"), &h.position)?;
+        let mass = finite(&f("mass"), h.mass)?;
+        if mass <= 0.0 {
+            return Err(InputError::new(f("mass"), format!("must be positive, got {mass}")));
+        }
+        let spin = match &h.spin {
+            Some(s) => vec3(&f("spin"), s)?,
+            None => DVec3::ZERO,
+        };
+        let a = spin.length();
+        if a > mass * (1.0 + 1e-12) {
+            return Err(InputError::new(
+                f("spin"),
+                format!("|spin| = {a} exceeds the mass {mass} (a Kerr hole needs |a| ≤ m)"),
+            ));
+        }
+        let spin = if a > mass { spin * (mass / a) } else { spin };
+        let capture = match h.capture_radius {
+            Some(c) => {
+                let c = finite(&f("capture_radius"), c)?;
+                if c < 0.0 {
+                    return Err(InputError::new(f("capture_radius"), format!("must be ≥ 0, got {c}")));
+                }
+                c
+            }
+            None => 0.0,
+        };
+        let hole = KerrHole::new(position, mass, spin, capture);
+        if let Some(d) = &h.disk {
+            let outer = finite(&f("disk.outer_radius"), d.outer_radius)?;
+            let inner = match d.inner_radius {
+                Some(v) => finite(&f("disk.inner_radius"), v)?,
+                None => hole.isco_prograde(),
+            };
+            if inner < 0.0 {
+                return Err(InputError::new(f("disk.inner_radius"), format!("must be ≥ 0, got {inner}")));
+            }
+            if !(outer > inner) {
+                return Err(InputError::new(
+                    f("disk.outer_radius"),
+                    format!("must exceed the inner radius {inner}, got {outer}"),
+                ));
+            }
+            let brightness = match d.brightness {
+                Some(b) => finite(&f("disk.brightness"), b)?,
+                None => 1.0,
+            };
+            if brightness < 0.0 {
+                return Err(InputError::new(f("disk.brightness"), format!("must be ≥ 0, got {brightness}")));
+            }
+            let texture = match &d.texture {
+                Some(p) => Some(load_texture(&f("disk.texture"), base, p)?),
+                None => None,
+            };
+            let frame = if a > 0.0 { hole.frame } else { frame_with_z(DVec3::Z) };
+            disks.push(SceneDisk {
+                hole: i,
+                plane: DiskPlane { center: position, frame, inner, outer },
+                look: DiskLook {
+                    texture,
+                    brightness: brightness as f32,
+                    relativistic: d.relativistic.unwrap_or(false),
+                    mass,
+                    a: hole.a,
+                },
+            });
+        }
+        holes.push(hole);
+    }
+    for i in 0..holes.len() {
+        for j in 0..i {
+            let (hi, hj) = (&holes[i], &holes[j]);
+            let d = (hi.position - hj.position).length();
+            let reach = extent(hi) + extent(hj);
+            if d <= reach {
+                return Err(InputError::new(
+                    format!("black_holes[{i}].position"),
+                    format!("overlaps black_holes[{j}]: centres {d:.4} apart, their horizons or capture spheres need more than {reach:.4}"),
+                ));
+            }
+        }
+    }
+
+    let sky_spec = spec.sky.clone().unwrap_or(SkySpec { radius: None, center: None, texture: None, brightness: None });
+    let radius = match sky_spec.radius {
+        Some(r) => finite("sky.radius", r)?,
+        None => 100.0,
+    };
+    let center = match &sky_spec.center {
+        Some(c) => vec3("sky.center", c)?,
+        None => DVec3::ZERO,
+    };
+    if radius <= 0.0 {
+        return Err(InputError::new("sky.radius", format!("must be positive, got {radius}")));
+    }
+    for (i, h) in holes.iter().enumerate() {
+        let reach = (h.position - center).length() + extent(h);
+        if reach >= radius {
+            return Err(InputError::new(
+                "sky.radius",
+                format!("{radius} does not enclose black_holes[{i}] (needs more than {reach:.4})"),
+            ));
+        }
+    }
+    let brightness = match sky_spec.brightness {
+        Some(b) => finite("sky.brightness", b)?,
+        None => 1.0,
+    };
+    if brightness < 0.0 {
+        return Err(InputError::new("sky.brightness", format!("must be ≥ 0, got {brightness}")));
+    }
+    let texture = match &sky_spec.texture {
+        Some(p) => Some(load_texture("sky.texture", base, p)?),
+        None => None,
+    };
+    let sky = Sky { center, radius, texture, brightness: brightness as f32 };
+    let camera = match &spec.camera {
+        Some(c) => Some(build_camera(c, "camera")?),
+        None => None,
+    };
+    let scene = Scene { spacetime: Spacetime::new(holes), sky, disks, camera };
+    if let Some(c) = &scene.camera {
+        scene.check_camera(c, "camera")?;
+    }
+    Ok(scene)
+}
+
+/// The radius around a hole that nothing else may enter: its capture sphere
+/// or the Euclidean extent of its horizon, whichever is larger.
+fn extent(h: &KerrHole) -> f64 {
+    h.capture_radius.max(h.horizon_extent())
+}
+
+pub fn build_camera(c: &CameraSpec, root: &str) -> Result<Camera> {
+    let f = |name: &str| format!("{root}.{name}");
+    let position = vec3(&f("position"), &c.position)?;
+    for (name, v) in [("width", c.width), ("height", c.height)] {
+        if v < 1 || v as usize > MAX_SIDE {
+            return Err(InputError::new(f(name), format!("must be between 1 and {MAX_SIDE} pixels, got {v}")));
+        }
+    }
+    let (width, height) = (c.width as usize, c.height as usize);
+    if width * height > MAX_PIXELS {
+        return Err(InputError::new(
+            f("width"),
+            format!("{width}×{height} exceeds the limit of {MAX_PIXELS} pixels"),
+        ));
+    }
+    let rotation = match (&c.rotation, &c.look_at) {
+        (Some(_), Some(_)) => {
+            return Err(InputError::new(f("rotation"), "give either rotation or look_at, not both"));
+        }
+        (Some(r), None) => {
+            let rows = [vec3(&f("rotation"), &r[0])?, vec3(&f("rotation"), &r[1])?, vec3(&f("rotation"), &r[2])?];
+            let m = DMat3::from_cols(rows[0], rows[1], rows[2]).transpose();
+            let ortho = (m.transpose() * m - DMat3::IDENTITY).to_cols_array().iter().map(|v| v.abs()).fold(0.0, f64::max);
+            if ortho > 1e-6 || m.determinant() < 0.0 {
+                return Err(InputError::new(f("rotation"), "must be a proper rotation matrix (orthonormal, determinant +1)"));
+            }
+            m
+        }
+        (None, target) => {
+            let target = match target {
+                Some(t) => vec3(&f("look_at"), t)?,
+                None => DVec3::ZERO,
+            };
+            let up = match &c.up {
+                Some(u) => vec3(&f("up"), u)?,
+                None => DVec3::Z,
+            };
+            if (target - position).length() == 0.0 {
+                return Err(InputError::new(f("look_at"), "coincides with the camera position"));
+            }
+            Camera::look_at_rotation(position, target, up)
+                .ok_or_else(|| InputError::new(f("up"), "is zero or parallel to the viewing direction"))?
+        }
+    };
+    let kind = c.kind.as_deref().unwrap_or("pinhole");
+    match kind {
+        "pinhole" | "perspective" => {
+            let shift = match &c.shift {
+                Some(s) => (finite(&f("shift"), s[0])?, finite(&f("shift"), s[1])?),
+                None => (0.0, 0.0),
+            };
+            let vfov = match (c.vfov_deg, c.hfov_deg) {
+                (Some(_), Some(_)) => return Err(InputError::new(f("hfov_deg"), "give vfov_deg or hfov_deg, not both")),
+                (Some(v), None) => fov_check(&f("vfov_deg"), finite(&f("vfov_deg"), v)?)?,
+                (None, Some(h)) => {
+                    let h = fov_check(&f("hfov_deg"), finite(&f("hfov_deg"), h)?)?;
+                    2.0 * ((0.5 * h).tan() * height as f64 / width as f64).atan()
+                }
+                (None, None) => 60f64.to_radians(),
+            };
+            Ok(Camera::pinhole_vfov(position, rotation, vfov, width, height, shift))
+        }
+        "equirectangular" | "panorama" => Ok(Camera { position, rotation, width, height, projection: Projection::Equirectangular }),
+        other => Err(InputError::new(f("type"), format!("must be \"pinhole\" or \"equirectangular\", got {other:?}"))),
+    }
+}
+
+fn fov_check(field: &str, deg: f64) -> Result<f64> {
+    if deg > 0.0 && deg < 179.0 {
+        Ok(deg.to_radians())
+    } else {
+        Err(InputError::new(field, format!("must be between 0 and 179 degrees, got {deg}")))
+    }
+}
+
+impl Scene {
+    /// A camera must sit inside the sky and outside every hole's capture sphere and horizon.
+    pub fn check_camera(&self, c: &Camera, root: &str) -> Result<()> {
+        let field = format!("{root}.position");
+        if (c.position - self.sky.center).length() >= self.sky.radius {
+            return Err(InputError::new(field, format!("is outside the sky sphere (radius {})", self.sky.radius)));
+        }
+        for (i, h) in self.spacetime.holes.iter().enumerate() {
+            let d = (c.position - h.position).length();
+            if d <= h.capture_radius {
+                return Err(InputError::new(
+                    field,
+                    format!("is inside the capture sphere of black_holes[{i}] (distance {d:.4} ≤ {})", h.capture_radius),
+                ));
+            }
+            let r = crate::spacetime::kerr_term_local(h.mass, h.a, h.to_local(c.position)).r;
+            if r <= h.horizon_radius() {
+                return Err(InputError::new(field, format!("is inside the horizon of black_holes[{i}]")));
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,70 @@
+//! The sky sphere: an equirectangular texture looked up at the ray's exit
+//! point (as the paper), or a procedural celestial grid when none is given.
+//!
+//! Mapping (Blender's, so a World HDRI lines up): for the unit vector d from
+//! the sky centre to the exit point, u = ½ − atan2(d_y, d_x)/2π and
+//! v = acos(d_z)/π (v = 0 at the top row, +z up).
+
+use glam::DVec3;
+use std::f64::consts::{PI, TAU};
+
+use crate::texture::{Texture, Wrap};
+
+pub struct Sky {
+    pub center: DVec3,
+    pub radius: f64,
+    pub texture: Option<Texture>,
+    pub brightness: f32,
+}
+
+/// (u, v) of a unit direction in the equirectangular convention above.
+#[inline]
+pub fn direction_to_equirect(d: DVec3) -> (f64, f64) {
+    let u = 0.5 - d.y.atan2(d.x) / TAU;
+    let v = d.z.clamp(-1.0, 1.0).acos() / PI;
+    (u.rem_euclid(1.0), v)
+}
+
+/// The inverse: the unit direction seen at (u, v).
+#[inline]
+pub fn equirect_to_direction(u: f64, v: f64) -> DVec3 {
+    let phi = (0.5 - u) * TAU;
+    let theta = v * PI;
+    DVec3::new(theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos())
+}
+
+impl Sky {
+    /// Radiance (linear RGB) for a ray that left through `exit`.
+    pub fn radiance(&self, exit: DVec3) -> [f32; 3] {
+        let d = (exit - self.center).normalize_or(DVec3::Z);
+        let (u, v) = direction_to_equirect(d);
+        let c = match &self.texture {
+            Some(t) => t.sample(u, v, Wrap::Repeat),
+            None => procedural_sky(u, v),
+        };
+        [c[0] * self.brightness, c[1] * self.brightness, c[2] * self.brightness]
+    }
+}
+
+/// A celestial grid: a soft checkerboard of 24 × 12 cells in two hues that
+/// change with longitude, with thin meridian/parallel lines every 30°, so
+/// lensing distortions are easy to read and images compare meaningfully.
+pub fn procedural_sky(u: f64, v: f64) -> [f32; 3] {
+    let cu = u * 24.0;
+    let cv = v * 12.0;
+    // Smooth checker: sign of sin·sin, softened so edges span a small band.
+    let s = (cu * PI).sin() * (cv * PI).sin();
+    let check = 0.5 + 0.5 * (s * 6.0).tanh();
+    let hue = u * TAU;
+    let warm = [0.55 + 0.25 * hue.cos(), 0.35 + 0.15 * (hue + 2.0).cos(), 0.25 + 0.2 * (hue + 4.0).cos()];
+    let cool = [0.08, 0.12 + 0.05 * (v * PI).sin(), 0.22 + 0.1 * (v * PI).sin()];
+    let line_u = ((u * 12.0).fract() - 0.5).abs();
+    let line_v = ((v * 6.0).fract() - 0.5).abs();
+    let line = (-((0.5 - line_u.max(line_v)) / 0.012).powi(2)).exp();
+    let mut c = [0.0f32; 3];
+    for i in 0..3 {
+        let base = cool[i] + (warm[i] - cool[i]) * check;
+        c[i] = (base + (0.9 - base) * line) as f32;
+    }
+    c
+}

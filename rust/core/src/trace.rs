@@ -1,0 +1,410 @@
+//! Tracing one ray: drive a stepper, locate events inside each step on its
+//! interpolant, and end the ray with a status.
+//!
+//! Events: disk crossings (reported to the caller, every one of them, so
+//! higher-order images are composited), entry into a capture sphere, exit
+//! through the sky sphere. A ray also ends as captured when the photon's
+//! energy measured by the normal observer has grown by `energy_limit` since
+//! the camera: it is piling up against a horizon or trapped on an orbit with
+//! growing momentum, and whatever it carries arrives redshifted to nothing.
+
+use glam::DVec3;
+
+use crate::disk::DiskPlane;
+use crate::geodesic::{self, PathLengthRhs};
+use crate::integrator::dopri5::Dopri5;
+use crate::integrator::euler::euler_step;
+use crate::integrator::rk4::Rk4;
+use crate::integrator::{finite, Rhs, Step};
+use crate::spacetime::Spacetime;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Method {
+    /// The paper's baseline: fixed-step explicit Euler on (x, unit velocity).
+    Euler,
+    /// Classical RK4, fixed step, on the Hamiltonian system.
+    Rk4,
+    /// Dormand–Prince 5(4) with error control and dense output.
+    Adaptive,
+}
+
+impl Method {
+    pub fn parse(s: &str) -> Option<Method> {
+        match s.to_ascii_lowercase().as_str() {
+            "euler" => Some(Method::Euler),
+            "rk4" => Some(Method::Rk4),
+            "adaptive" | "dopri5" => Some(Method::Adaptive),
+            _ => None,
+        }
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Euler => "euler",
+            Method::Rk4 => "rk4",
+            Method::Adaptive => "adaptive",
+        }
+    }
+}
+
+/// How to integrate. `step` is used by euler and rk4, `tolerance` by adaptive.
+#[derive(Clone, Copy, Debug)]
+pub struct TraceSettings {
+    pub method: Method,
+    pub step: f64,
+    pub tolerance: f64,
+    pub max_steps: u32,
+    /// Growth of the normal-observer photon energy at which a ray counts as captured.
+    pub energy_limit: f64,
+}
+
+pub const DEFAULT_TOLERANCE: f64 = 1e-6;
+
+impl TraceSettings {
+    pub fn new(method: Method) -> Self {
+        let (step, max_steps) = match method {
+            Method::Euler => (0.01, 80_000), // the paper's dτ and step budget
+            Method::Rk4 => (0.1, 200_000),
+            Method::Adaptive => (0.0, 50_000),
+        };
+        TraceSettings { method, step, tolerance: DEFAULT_TOLERANCE, max_steps, energy_limit: 1e4 }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+pub enum RayStatus {
+    Sky = 0,
+    Captured = 1,
+    Failed = 2,
+}
+
+/// How a ray ended.
+#[derive(Clone, Copy, Debug)]
+pub struct RayEnd {
+    pub status: RayStatus,
+    /// Exit point on the sky sphere (status 0), else where the ray stopped.
+    pub position: DVec3,
+    /// Unit spatial direction of travel at the exit (status 0), else zero.
+    pub direction: DVec3,
+    pub steps: u32,
+    pub evaluations: u32,
+}
+
+/// A crossing of a disk's plane inside its annulus.
+#[derive(Clone, Copy, Debug)]
+pub struct DiskCrossing {
+    pub disk: usize,
+    pub position: DVec3,
+    /// Covariant photon momentum p_μ there (for the redshift).
+    pub momentum: [f64; 4],
+}
+
+/// Everything a ray can run into.
+pub struct Tracer<'a> {
+    pub spacetime: &'a Spacetime,
+    pub sky_center: DVec3,
+    pub sky_radius: f64,
+    pub disks: &'a [DiskPlane],
+    pub settings: TraceSettings,
+}
+
+/// What the step's state slots 3..6 hold.
+#[derive(Clone, Copy)]
+enum Slots {
+    /// Spatial covariant momentum (p_t given).
+    Momentum(f64),
+    /// Unit spatial velocity (the Euler baseline).
+    Direction,
+}
+
+impl Tracer<'_> {
+    /// Trace the past-directed null ray leaving `origin` along `dir`.
+    /// `on_crossing` sees every disk crossing in order along the ray.
+    pub fn trace(&self, origin: DVec3, dir: DVec3, on_crossing: &mut dyn FnMut(&DiskCrossing)) -> RayEnd {
+        self.trace_observed(origin, dir, on_crossing, &mut |_, _| {})
+    }
+
+    /// As `trace`, also showing every accepted step to `on_step` with the ray's
+    /// p_t (NaN for Euler, whose state holds directions): invariants, plots.
+    pub fn trace_observed(
+        &self,
+        origin: DVec3,
+        dir: DVec3,
+        on_crossing: &mut dyn FnMut(&DiskCrossing),
+        on_step: &mut dyn FnMut(f64, &Step),
+    ) -> RayEnd {
+        let failed = |steps, evals| RayEnd {
+            status: RayStatus::Failed,
+            position: origin,
+            direction: DVec3::ZERO,
+            steps,
+            evaluations: evals,
+        };
+        if !(dir.length_squared() > 0.0) || !origin.is_finite() || !dir.is_finite() {
+            return failed(0, 0);
+        }
+        match self.settings.method {
+            Method::Euler => self.trace_euler(origin, dir.normalize(), on_crossing, on_step),
+            Method::Rk4 | Method::Adaptive => {
+                let Some(start) = geodesic::ray_start(self.spacetime, origin, dir) else {
+                    return failed(0, 0);
+                };
+                self.trace_hamiltonian(start, on_crossing, on_step)
+            }
+        }
+    }
+
+    fn trace_hamiltonian(
+        &self,
+        start: geodesic::RayStart,
+        on_crossing: &mut dyn FnMut(&DiskCrossing),
+        on_step: &mut dyn FnMut(f64, &Step),
+    ) -> RayEnd {
+        let rhs = PathLengthRhs { spacetime: self.spacetime, p_t: start.p_t };
+        let slots = Slots::Momentum(start.p_t);
+        let (_, e0) = rhs.eval(&start.y);
+        let mut evals = 1u32;
+        let mut y = start.y;
+        let x0 = DVec3::new(y[0], y[1], y[2]);
+        let (d0, _) = self.spacetime.nearest_hole(x0);
+        let mut rk4 = Rk4::new(self.settings.step);
+        let mut dopri = Dopri5::new(self.settings.tolerance, (0.01 * d0).clamp(1e-3, 1.0));
+        let mut steps = 0u32;
+        let end_at = |status, y: &[f64; 6], steps, evals| RayEnd {
+            status,
+            position: DVec3::new(y[0], y[1], y[2]),
+            direction: DVec3::ZERO,
+            steps,
+            evaluations: evals,
+        };
+        while steps < self.settings.max_steps {
+            let x = DVec3::new(y[0], y[1], y[2]);
+            // Never step more than half the distance to the nearest hole: events
+            // (capture spheres, disks) cannot be jumped over, and far rays still
+            // take steps that grow with their distance.
+            let h_max = 0.5 * self.spacetime.nearest_hole(x).0;
+            let step = match self.settings.method {
+                Method::Rk4 => {
+                    let (s, n) = rk4.step(&rhs, &y, h_max);
+                    evals += n;
+                    s
+                }
+                _ => match dopri.step(&rhs, &y, h_max) {
+                    Ok((s, n)) => {
+                        evals += n;
+                        s
+                    }
+                    Err((_, n)) => return end_at(RayStatus::Failed, &y, steps, evals + n),
+                },
+            };
+            steps += 1;
+            on_step(start.p_t, &step);
+            if !finite(&step.y1) || !step.energy1.is_finite() {
+                return end_at(RayStatus::Failed, &y, steps, evals);
+            }
+            if let Some((status, theta)) = self.events(&step, slots, on_crossing) {
+                let ye = step.at(theta);
+                let mut end = end_at(status, &ye, steps, evals);
+                if status == RayStatus::Sky {
+                    let (dy, _) = rhs.eval(&ye);
+                    end.direction = DVec3::new(dy[0], dy[1], dy[2]).normalize();
+                    end.evaluations += 1;
+                }
+                return end;
+            }
+            if step.energy1 > self.settings.energy_limit * e0 {
+                return end_at(RayStatus::Captured, &step.y1, steps, evals);
+            }
+            y = step.y1;
+        }
+        end_at(RayStatus::Failed, &y, steps, evals)
+    }
+
+    /// The paper's Euler loop with its own capture rules: the capture sphere,
+    /// and its cut-off for trapped rays (path length within 2.4 of a hole
+    /// beyond 2.4·2π); the sky is hit at the end of the step that leaves it.
+    fn trace_euler(
+        &self,
+        origin: DVec3,
+        dir: DVec3,
+        on_crossing: &mut dyn FnMut(&DiskCrossing),
+        on_step: &mut dyn FnMut(f64, &Step),
+    ) -> RayEnd {
+        let st = self.spacetime;
+        let dtau = self.settings.step;
+        let mut x = origin;
+        let mut d = dir;
+        let mut near_path = vec![0.0f64; st.holes.len()];
+        let mut steps = 0u32;
+        let end = |status, x, direction, steps| RayEnd { status, position: x, direction, steps, evaluations: steps };
+        while steps < self.settings.max_steps {
+            let Some(step) = euler_step(st, x, d, dtau) else {
+                return end(RayStatus::Failed, x, DVec3::ZERO, steps);
+            };
+            steps += 1;
+            on_step(f64::NAN, &step);
+            if !finite(&step.y1) {
+                return end(RayStatus::Failed, x, DVec3::ZERO, steps);
+            }
+            self.report_crossings(&step, Slots::Direction, 1.0, on_crossing);
+            x = DVec3::new(step.y1[0], step.y1[1], step.y1[2]);
+            d = DVec3::new(step.y1[3], step.y1[4], step.y1[5]);
+            if (x - self.sky_center).length() >= self.sky_radius {
+                return end(RayStatus::Sky, x, d, steps);
+            }
+            for (k, h) in st.holes.iter().enumerate() {
+                let dist = (x - h.position).length();
+                if dist < h.capture_radius {
+                    return end(RayStatus::Captured, x, DVec3::ZERO, steps);
+                }
+                if dist < 2.4 {
+                    near_path[k] += dtau;
+                    if near_path[k] > 2.4 * std::f64::consts::TAU {
+                        return end(RayStatus::Captured, x, DVec3::ZERO, steps);
+                    }
+                }
+            }
+        }
+        end(RayStatus::Failed, x, DVec3::ZERO, steps)
+    }
+
+    /// Locate capture and sky exit inside `step`, report the disk crossings
+    /// before them, and say how and where (θ) the ray ends, if it does.
+    fn events(&self, step: &Step, slots: Slots, on_crossing: &mut dyn FnMut(&DiskCrossing)) -> Option<(RayStatus, f64)> {
+        let x1 = DVec3::new(step.y1[0], step.y1[1], step.y1[2]);
+        let mut stop: Option<(RayStatus, f64)> = None;
+        for h in &self.spacetime.holes {
+            if h.capture_radius > 0.0 && (x1 - h.position).length() < h.capture_radius {
+                let c = h.position;
+                let r = h.capture_radius;
+                let theta = find_root(|t| (step.position_at(t) - c).length() - r);
+                if stop.is_none_or(|(_, s)| theta < s) {
+                    stop = Some((RayStatus::Captured, theta));
+                }
+            }
+        }
+        if (x1 - self.sky_center).length() >= self.sky_radius {
+            let (c, r) = (self.sky_center, self.sky_radius);
+            let theta = find_root(|t| (step.position_at(t) - c).length() - r);
+            if stop.is_none_or(|(_, s)| theta < s) {
+                stop = Some((RayStatus::Sky, theta));
+            }
+        }
+        let theta_stop = stop.map_or(1.0, |(_, t)| t);
+        self.report_crossings(step, slots, theta_stop, on_crossing);
+        stop
+    }
+
+    /// Every crossing of a disk annulus in `step` before `theta_stop`, in order.
+    fn report_crossings(&self, step: &Step, slots: Slots, theta_stop: f64, on_crossing: &mut dyn FnMut(&DiskCrossing)) {
+        if self.disks.is_empty() {
+            return;
+        }
+        let x0 = DVec3::new(step.y0[0], step.y0[1], step.y0[2]);
+        let x1 = DVec3::new(step.y1[0], step.y1[1], step.y1[2]);
+        let mut found: [(f64, usize); 8] = [(0.0, 0); 8];
+        let mut n = 0;
+        for (k, disk) in self.disks.iter().enumerate() {
+            let (h0, h1) = (disk.height(x0), disk.height(x1));
+            if (h0 < 0.0) == (h1 < 0.0) || n == found.len() {
+                continue;
+            }
+            let theta = if matches!(step.interp, crate::integrator::Interp::Linear) {
+                h0 / (h0 - h1)
+            } else {
+                find_root(|t| disk.height(step.position_at(t)))
+            };
+            if theta <= theta_stop {
+                let xc = step.position_at(theta);
+                if disk.in_annulus(xc) {
+                    found[n] = (theta, k);
+                    n += 1;
+                }
+            }
+        }
+        found[..n].sort_by(|a, b| a.0.total_cmp(&b.0));
+        for &(theta, k) in &found[..n] {
+            let y = step.at(theta);
+            let position = DVec3::new(y[0], y[1], y[2]);
+            let momentum = match slots {
+                Slots::Momentum(p_t) => [p_t, y[3], y[4], y[5]],
+                Slots::Direction => {
+                    let g = self.spacetime.metric(position);
+                    let dir = DVec3::new(y[3], y[4], y[5]);
+                    match geodesic::past_directed_vt(&g, dir) {
+                        Some(vt) => geodesic::lower(&g, [vt, dir.x, dir.y, dir.z]),
+                        None => [f64::NAN; 4],
+                    }
+                }
+            };
+            on_crossing(&DiskCrossing { disk: k, position, momentum });
+        }
+    }
+}
+
+/// Root of g on [0, 1] given g(0) and g(1) of opposite signs (Illinois method,
+/// bracketing, so it always converges). Located to ~1e-13 of the step.
+pub fn find_root(g: impl Fn(f64) -> f64) -> f64 {
+    let (mut a, mut b) = (0.0f64, 1.0f64);
+    let (mut fa, mut fb) = (g(a), g(b));
+    if fa == 0.0 {
+        return a;
+    }
+    if fb == 0.0 || (fa < 0.0) == (fb < 0.0) {
+        return b;
+    }
+    let mut side = 0;
+    let mut prev = f64::NAN;
+    for _ in 0..80 {
+        let c = (a * fb - b * fa) / (fb - fa);
+        let c = if c.is_finite() && c > a && c < b { c } else { 0.5 * (a + b) };
+        let fc = g(c);
+        if fc == 0.0 || (b - a) < 1e-13 || (c - prev).abs() < 1e-15 {
+            return c;
+        }
+        prev = c;
+        if (fc < 0.0) == (fb < 0.0) {
+            b = c;
+            fb = fc;
+            if side == -1 {
+                fa *= 0.5;
+            }
+            side = -1;
+        } else {
+            a = c;
+            fa = fc;
+            if side == 1 {
+                fb *= 0.5;
+            }
+            side = 1;
+        }
+    }
+    0.5 * (a + b)
+}
+
+/// Trace many rays in parallel (no disks shaded); `progress` counts rays done
+/// in chunks and `cancel` stops early (None then).
+pub fn trace_batch(
+    tracer: &Tracer,
+    rays: &[(DVec3, DVec3)],
+    done: &std::sync::atomic::AtomicUsize,
+    cancel: &std::sync::atomic::AtomicBool,
+) -> Option<Vec<RayEnd>> {
+    use rayon::prelude::*;
+    use std::sync::atomic::Ordering;
+    let chunks: Vec<Option<Vec<RayEnd>>> = rays
+        .par_chunks(256)
+        .map(|chunk| {
+            if cancel.load(Ordering::Relaxed) {
+                return None;
+            }
+            let out: Vec<RayEnd> = chunk.iter().map(|&(o, d)| tracer.trace(o, d, &mut |_| {})).collect();
+            done.fetch_add(chunk.len(), Ordering::Relaxed);
+            Some(out)
+        })
+        .collect();
+    if cancel.load(Ordering::Relaxed) {
+        return None;
+    }
+    chunks.into_iter().collect::<Option<Vec<_>>>().map(|v| v.into_iter().flatten().collect())
+}
