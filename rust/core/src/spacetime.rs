@@ -237,11 +237,27 @@ impl Spacetime {
         PhaseDerivative { v, dp, lapse }
     }
 
-    /// Covariant acceleration of the paper's Euler baseline: a^μ = −Γ^μ_{αβ} v^α v^β,
-    /// from g a = −w with w_ν = ∂_α g_{νβ} v^α v^β − ½ ∂_ν g_{αβ} v^α v^β.
+    /// Coordinate acceleration a^μ = −Γ^μ_{αβ} v^α v^β (the paper's form of the
+    /// geodesic equation), from g a = −w with
+    /// w_ν = ∂_α g_{νβ} v^α v^β − ½ ∂_ν g_{αβ} v^α v^β.
     pub fn christoffel_acceleration(&self, x: DVec3, v: [f64; 4]) -> [f64; 4] {
         let terms = self.terms(x);
         let ts = terms.as_slice();
+        self.christoffel_from_terms(ts, &metric_from_terms(ts), v)
+    }
+
+    /// One evaluation of the paper's Euler step at x for the unit spatial
+    /// direction `dir`: the past-directed v^t from the null condition and the
+    /// acceleration, sharing a single evaluation of the hole terms.
+    pub fn euler_kinematics(&self, x: DVec3, dir: DVec3) -> Option<(f64, [f64; 4])> {
+        let terms = self.terms(x);
+        let ts = terms.as_slice();
+        let g = metric_from_terms(ts);
+        let vt = crate::geodesic::past_directed_vt(&g, dir)?;
+        Some((vt, self.christoffel_from_terms(ts, &g, [vt, dir.x, dir.y, dir.z])))
+    }
+
+    fn christoffel_from_terms(&self, ts: &[HoleTerm], g: &Metric4, v: [f64; 4]) -> [f64; 4] {
         let vs = DVec3::new(v[1], v[2], v[3]);
         let mut w = [0.0; 4];
         for t in ts {
@@ -257,14 +273,13 @@ impl Spacetime {
             w[2] += wi.y;
             w[3] += wi.z;
         }
-        let g = metric_from_terms(ts);
         let sol = if ts.len() == 1 && !self.force_general_inverse {
             let t = &ts[0];
             let lw = -w[0] + t.l.dot(DVec3::new(w[1], w[2], w[3]));
             let c = t.f * lw;
             [-w[0] + c, w[1] - c * t.l.x, w[2] - c * t.l.y, w[3] - c * t.l.z]
         } else {
-            Lu4::new(&g).solve(w)
+            Lu4::new(g).solve(w)
         };
         [-sol[0], -sol[1], -sol[2], -sol[3]]
     }

@@ -1,1 +1,297 @@
+//! `gravlensx._core`: the Python face of the core. Deliberately thin: it
+//! converts arguments, releases the GIL while Rust works, reports progress
+//! from the calling thread, and turns every input problem into a ValueError
+//! that names the field. Nothing here panics across the boundary.
 
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::time::Duration;
+
+use glam::DVec3;
+use numpy::ndarray::{Array1, Array2, Array3};
+use numpy::{IntoPyArray, PyReadonlyArray2};
+use pyo3::create_exception;
+use pyo3::exceptions::{PyException, PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use gravlensx_core::render::{Pass, Progress, RenderOptions};
+use gravlensx_core::scene::{parse_camera, parse_scene, InputError, Scene};
+use gravlensx_core::trace::{trace_batch, Method, TraceSettings, Tracer};
+
+create_exception!(_core, Cancelled, PyException, "The operation was cancelled; nothing was returned.");
+
+fn value_error(e: InputError) -> PyErr {
+    PyValueError::new_err(e.to_string())
+}
+
+fn load_scene(scene_json: &str, base_dir: Option<String>) -> PyResult<Scene> {
+    parse_scene(scene_json, base_dir.map(PathBuf::from).as_deref()).map_err(value_error)
+}
+
+/// Integrator settings from keyword arguments, each checked by name.
+fn settings(method: &str, tolerance: Option<f64>, step: Option<f64>, max_steps: Option<i64>) -> PyResult<TraceSettings> {
+    let m = Method::parse(method)
+        .ok_or_else(|| PyValueError::new_err(format!("method: must be 'adaptive', 'rk4' or 'euler', got {method:?}")))?;
+    let mut s = TraceSettings::new(m);
+    if let Some(t) = tolerance {
+        if !(t.is_finite() && (1e-14..=1e-1).contains(&t)) {
+            return Err(PyValueError::new_err(format!("tolerance: must be between 1e-14 and 0.1, got {t}")));
+        }
+        s.tolerance = t;
+    }
+    if let Some(h) = step {
+        if !(h.is_finite() && h > 0.0 && h <= 100.0) {
+            return Err(PyValueError::new_err(format!("step: must be positive and at most 100, got {h}")));
+        }
+        s.step = h;
+    }
+    if let Some(n) = max_steps {
+        if !(1..=100_000_000).contains(&n) {
+            return Err(PyValueError::new_err(format!("max_steps: must be between 1 and 1e8, got {n}")));
+        }
+        s.max_steps = n as u32;
+    }
+    Ok(s)
+}
+
+/// Run `work` on a helper thread with the GIL released; on this thread call
+/// `progress(done, total)` about ten times a second. A callback returning
+/// False, raising, or a Ctrl-C cancels the work.
+fn run_with_progress<T: Send>(
+    py: Python<'_>,
+    progress: Option<Py<PyAny>>,
+    total: usize,
+    done: &AtomicUsize,
+    cancel: &AtomicBool,
+    work: impl FnOnce() -> T + Send,
+) -> PyResult<T> {
+    let mut callback_error: Option<PyErr> = None;
+    let result = py.detach(|| {
+        std::thread::scope(|scope| {
+            let handle = scope.spawn(work);
+            let mut last = usize::MAX;
+            while !handle.is_finished() {
+                std::thread::sleep(Duration::from_millis(50));
+                let n = done.load(Ordering::Relaxed);
+                Python::attach(|py| {
+                    if let Err(e) = py.check_signals() {
+                        cancel.store(true, Ordering::Relaxed);
+                        callback_error.get_or_insert(e);
+                    }
+                    if let (Some(cb), true) = (&progress, n != last && callback_error.is_none()) {
+                        match cb.call1(py, (n, total)) {
+                            Ok(r) => {
+                                if r.bind(py).is(&*pyo3::types::PyBool::new(py, false)) {
+                                    cancel.store(true, Ordering::Relaxed);
+                                }
+                            }
+                            Err(e) => {
+                                cancel.store(true, Ordering::Relaxed);
+                                callback_error = Some(e);
+                            }
+                        }
+                    }
+                });
+                last = n;
+            }
+            handle.join()
+        })
+    });
+    if let Some(e) = callback_error {
+        return Err(e);
+    }
+    let value = result.map_err(|_| PyRuntimeError::new_err("internal error: the render thread panicked"))?;
+    if let Some(cb) = &progress {
+        cb.call1(py, (total, total))?;
+    }
+    Ok(value)
+}
+
+/// Render a scene. Returns (passes, stats): passes maps a name to a float32
+/// array (H, W, C), row 0 at the top; stats is a dict of counts and seconds.
+#[pyfunction]
+#[pyo3(signature = (scene_json, base_dir=None, camera_json=None, method="adaptive", tolerance=None, step=None, max_steps=None, passes=None, samples=1, progress=None))]
+#[allow(clippy::too_many_arguments)]
+fn render<'py>(
+    py: Python<'py>,
+    scene_json: &str,
+    base_dir: Option<String>,
+    camera_json: Option<&str>,
+    method: &str,
+    tolerance: Option<f64>,
+    step: Option<f64>,
+    max_steps: Option<i64>,
+    passes: Option<Vec<String>>,
+    samples: i64,
+    progress: Option<Py<PyAny>>,
+) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>)> {
+    let scene = load_scene(scene_json, base_dir)?;
+    let camera = match camera_json {
+        Some(c) => {
+            let cam = parse_camera(c).map_err(value_error)?;
+            scene.check_camera(&cam, "camera").map_err(value_error)?;
+            cam
+        }
+        None => scene
+            .camera
+            .clone()
+            .ok_or_else(|| PyValueError::new_err("camera: the scene has no camera and none was given"))?,
+    };
+    let passes = match passes {
+        None => Pass::ALL.to_vec(),
+        Some(names) => names
+            .iter()
+            .map(|n| {
+                Pass::parse(n).ok_or_else(|| {
+                    let all: Vec<_> = Pass::ALL.iter().map(|p| p.name()).collect();
+                    PyValueError::new_err(format!("passes: unknown pass {n:?} (known: {})", all.join(", ")))
+                })
+            })
+            .collect::<PyResult<Vec<_>>>()?,
+    };
+    if !(1..=16).contains(&samples) {
+        return Err(PyValueError::new_err(format!("samples: must be between 1 and 16 per axis, got {samples}")));
+    }
+    let opts = RenderOptions { trace: settings(method, tolerance, step, max_steps)?, passes, samples: samples as u32 };
+    let prog = Progress::default();
+    let total = camera.height;
+    let out = run_with_progress(py, progress, total, &prog.rows_done, &prog.cancel, || {
+        gravlensx_core::render(&scene, &camera, &opts, &prog)
+    })?;
+    let (images, stats) = out.map_err(|_| Cancelled::new_err("render cancelled"))?;
+    let dict = PyDict::new(py);
+    for (pass, img) in images {
+        let arr = Array3::from_shape_vec((img.height, img.width, img.channels), img.data)
+            .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        dict.set_item(pass.name(), arr.into_pyarray(py))?;
+    }
+    let st = PyDict::new(py);
+    st.set_item("rays", stats.rays)?;
+    st.set_item("escaped", stats.escaped)?;
+    st.set_item("captured", stats.captured)?;
+    st.set_item("failed", stats.failed)?;
+    st.set_item("steps", stats.steps)?;
+    st.set_item("evaluations", stats.evaluations)?;
+    st.set_item("max_steps", stats.max_steps)?;
+    st.set_item("seconds", stats.seconds)?;
+    st.set_item("method", opts.trace.method.name())?;
+    Ok((dict, st))
+}
+
+fn rows3(name: &str, a: &PyReadonlyArray2<'_, f64>) -> PyResult<Vec<DVec3>> {
+    let v = a.as_array();
+    if v.ncols() != 3 {
+        return Err(PyValueError::new_err(format!("{name}: must have shape (N, 3), got {:?}", v.shape())));
+    }
+    v.rows()
+        .into_iter()
+        .enumerate()
+        .map(|(i, r)| {
+            let p = DVec3::new(r[0], r[1], r[2]);
+            if p.is_finite() {
+                Ok(p)
+            } else {
+                Err(PyValueError::new_err(format!("{name}[{i}]: must be finite, got {p}")))
+            }
+        })
+        .collect()
+}
+
+/// Trace rays from `origins` along `directions` (both (N, 3) float64).
+/// Returns a dict: status (N,) uint8, position (N, 3), direction (N, 3),
+/// steps (N,) uint32, evaluations (N,) uint32.
+#[pyfunction]
+#[pyo3(signature = (scene_json, origins, directions, base_dir=None, method="adaptive", tolerance=None, step=None, max_steps=None, progress=None))]
+#[allow(clippy::too_many_arguments)]
+fn trace_rays<'py>(
+    py: Python<'py>,
+    scene_json: &str,
+    origins: PyReadonlyArray2<'py, f64>,
+    directions: PyReadonlyArray2<'py, f64>,
+    base_dir: Option<String>,
+    method: &str,
+    tolerance: Option<f64>,
+    step: Option<f64>,
+    max_steps: Option<i64>,
+    progress: Option<Py<PyAny>>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let scene = load_scene(scene_json, base_dir)?;
+    let o = rows3("origins", &origins)?;
+    let d = rows3("directions", &directions)?;
+    if o.len() != d.len() {
+        return Err(PyValueError::new_err(format!(
+            "directions: {} rows, but origins has {}",
+            d.len(),
+            o.len()
+        )));
+    }
+    if let Some(i) = d.iter().position(|v| v.length_squared() == 0.0) {
+        return Err(PyValueError::new_err(format!("directions[{i}]: must be non-zero")));
+    }
+    let s = settings(method, tolerance, step, max_steps)?;
+    let rays: Vec<(DVec3, DVec3)> = o.into_iter().zip(d).collect();
+    let tracer = Tracer {
+        spacetime: &scene.spacetime,
+        sky_center: scene.sky.center,
+        sky_radius: scene.sky.radius,
+        disks: &[],
+        settings: s,
+    };
+    let (done, cancel) = (AtomicUsize::new(0), AtomicBool::new(false));
+    let ends = run_with_progress(py, progress, rays.len(), &done, &cancel, || trace_batch(&tracer, &rays, &done, &cancel))?
+        .ok_or_else(|| Cancelled::new_err("tracing cancelled"))?;
+    let n = ends.len();
+    let status = Array1::from_iter(ends.iter().map(|e| e.status as u8));
+    let steps = Array1::from_iter(ends.iter().map(|e| e.steps));
+    let evals = Array1::from_iter(ends.iter().map(|e| e.evaluations));
+    let pos = Array2::from_shape_fn((n, 3), |(i, k)| ends[i].position[k]);
+    let dir = Array2::from_shape_fn((n, 3), |(i, k)| ends[i].direction[k]);
+    let out = PyDict::new(py);
+    out.set_item("status", status.into_pyarray(py))?;
+    out.set_item("position", pos.into_pyarray(py))?;
+    out.set_item("direction", dir.into_pyarray(py))?;
+    out.set_item("steps", steps.into_pyarray(py))?;
+    out.set_item("evaluations", evals.into_pyarray(py))?;
+    Ok(out)
+}
+
+/// Validate a scene; returns a summary dict (holes, disks, camera) or raises ValueError.
+#[pyfunction]
+#[pyo3(signature = (scene_json, base_dir=None))]
+fn validate_scene<'py>(py: Python<'py>, scene_json: &str, base_dir: Option<String>) -> PyResult<Bound<'py, PyDict>> {
+    let scene = load_scene(scene_json, base_dir)?;
+    let out = PyDict::new(py);
+    let holes: Vec<(f64, f64, f64, f64)> = scene
+        .spacetime
+        .holes
+        .iter()
+        .map(|h| (h.mass, h.a, h.horizon_radius(), h.isco_prograde()))
+        .collect();
+    out.set_item("holes", holes)?;
+    out.set_item("disks", scene.disks.len())?;
+    out.set_item("has_camera", scene.camera.is_some())?;
+    out.set_item("sky_radius", scene.sky.radius)?;
+    Ok(out)
+}
+
+/// Write an (H, W, C) float32 image as EXR (linear) or PNG/JPEG/TIFF (sRGB 8-bit).
+#[pyfunction]
+fn save_image(path: PathBuf, image: numpy::PyReadonlyArray3<'_, f32>) -> PyResult<()> {
+    let a = image.as_array();
+    let (h, w, c) = (a.shape()[0], a.shape()[1], a.shape()[2]);
+    let data: Vec<f32> = a.iter().copied().collect();
+    gravlensx_core::image_io::save(&path, w, h, c, &data).map_err(PyValueError::new_err)
+}
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(render, m)?)?;
+    m.add_function(wrap_pyfunction!(trace_rays, m)?)?;
+    m.add_function(wrap_pyfunction!(validate_scene, m)?)?;
+    m.add_function(wrap_pyfunction!(save_image, m)?)?;
+    m.add("Cancelled", m.py().get_type::<Cancelled>())?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add("DEFAULT_TOLERANCE", gravlensx_core::trace::DEFAULT_TOLERANCE)?;
+    Ok(())
+}

@@ -1,0 +1,196 @@
+"""GravLensX: gravitational lensing around several spinning black holes.
+
+A thin, typed layer over the Rust core (``gravlensx._core``). Scenes and
+cameras are dicts, JSON text or paths to JSON files (see the README for the
+scene format). Images come back as float32 numpy arrays (H, W, C), linear
+colour, row 0 at the top.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import warnings
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping, Sequence, Union
+
+import numpy as np
+
+from . import _core
+from ._core import Cancelled
+
+__all__ = [
+    "Cancelled",
+    "RenderResult",
+    "DEFAULT_TOLERANCE",
+    "PASSES",
+    "load_scene",
+    "render",
+    "save_image",
+    "trace_rays",
+    "validate_scene",
+]
+
+__version__: str = _core.__version__
+DEFAULT_TOLERANCE: float = _core.DEFAULT_TOLERANCE
+PASSES: tuple[str, ...] = ("combined", "sky", "disk", "alpha", "direction", "steps", "evaluations", "status")
+
+SceneLike = Union[Mapping[str, Any], str, os.PathLike]
+Progress = Callable[[int, int], Any]
+
+
+class RenderResult(dict):
+    """The passes of a render by name, plus ``stats`` (ray counts, seconds)."""
+
+    stats: dict[str, Any]
+
+
+def _finite_safe(value: Any) -> Any:
+    """JSON cannot hold NaN or infinities: write them as strings the core
+    recognises, so it can reject them naming the field."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return "NaN" if math.isnan(value) else ("Infinity" if value > 0 else "-Infinity")
+    if isinstance(value, Mapping):
+        return {k: _finite_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_safe(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _finite_safe(value.tolist())
+    if isinstance(value, np.generic):
+        return _finite_safe(value.item())
+    return value
+
+
+def _to_json(obj: SceneLike, what: str) -> tuple[str, str | None]:
+    """(JSON text, directory that relative texture paths resolve against)."""
+    if isinstance(obj, Mapping):
+        return json.dumps(_finite_safe(obj)), os.getcwd()
+    if isinstance(obj, (str, os.PathLike)):
+        text = os.fspath(obj)
+        if text.lstrip().startswith("{"):
+            return text, os.getcwd()
+        path = Path(text)
+        try:
+            return path.read_text(encoding="utf-8"), str(path.resolve().parent)
+        except OSError as e:
+            raise ValueError(f"{what}: cannot read {text!r}: {e.strerror or e}") from None
+    raise TypeError(f"{what}: expected a dict, JSON text or a path, got {type(obj).__name__}")
+
+
+def load_scene(path: str | os.PathLike) -> dict[str, Any]:
+    """Read a scene file into a dict, with texture paths made absolute."""
+    text, base = _to_json(path, "scene")
+    try:
+        scene = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"scene: not valid JSON ({e})") from None
+    if not isinstance(scene, dict):
+        raise ValueError("scene: the top level must be an object")
+    for hole in scene.get("black_holes", []) or []:
+        disk = hole.get("disk") if isinstance(hole, dict) else None
+        if isinstance(disk, dict) and isinstance(disk.get("texture"), str):
+            disk["texture"] = str(Path(base or ".", disk["texture"]))
+    sky = scene.get("sky")
+    if isinstance(sky, dict) and isinstance(sky.get("texture"), str):
+        sky["texture"] = str(Path(base or ".", sky["texture"]))
+    return scene
+
+
+def validate_scene(scene: SceneLike) -> dict[str, Any]:
+    """Check a scene; returns a summary, raises ValueError naming the bad field."""
+    text, base = _to_json(scene, "scene")
+    return _core.validate_scene(text, base)
+
+
+def render(
+    scene: SceneLike,
+    camera: SceneLike | None = None,
+    *,
+    method: str = "adaptive",
+    tolerance: float | None = None,
+    step: float | None = None,
+    max_steps: int | None = None,
+    passes: Iterable[str] | None = None,
+    samples: int = 1,
+    progress: Progress | None = None,
+) -> RenderResult:
+    """Render ``scene`` through ``camera`` (default: the scene's own camera).
+
+    method: "adaptive" (Dormand–Prince 5(4), default), "rk4" or "euler" (the
+    paper's baseline); tolerance for adaptive, step for rk4/euler.
+    passes: any of PASSES (default all); only what they need is computed.
+    samples: rays per pixel along each axis (samples² per pixel).
+    progress(done_rows, total_rows) is called from this thread about ten
+    times a second; returning False cancels (raises Cancelled), as does Ctrl-C.
+    The GIL is released while rendering.
+    """
+    text, base = _to_json(scene, "scene")
+    cam = None if camera is None else _to_json(camera, "camera")[0]
+    images, stats = _core.render(
+        text,
+        base,
+        cam,
+        method=method,
+        tolerance=tolerance,
+        step=step,
+        max_steps=max_steps,
+        passes=None if passes is None else list(passes),
+        samples=samples,
+        progress=progress,
+    )
+    result = RenderResult(images)
+    result.stats = stats
+    if stats["failed"]:
+        warnings.warn(
+            f"{stats['failed']} of {stats['rays']} rays failed (step budget or non-finite values); "
+            "they are black in 'combined' and marked 2 in the 'status' pass",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+    return result
+
+
+def trace_rays(
+    scene: SceneLike,
+    origins: Sequence[Sequence[float]] | np.ndarray,
+    directions: Sequence[Sequence[float]] | np.ndarray,
+    *,
+    method: str = "adaptive",
+    tolerance: float | None = None,
+    step: float | None = None,
+    max_steps: int | None = None,
+    progress: Progress | None = None,
+) -> dict[str, np.ndarray]:
+    """Trace past-directed null rays from ``origins`` along the spatial
+    coordinate ``directions`` (both (N, 3)). Returns status (N,) (0 sky,
+    1 captured, 2 failed), position (N, 3) exit point, direction (N, 3) unit
+    exit direction, steps (N,) and evaluations (N,)."""
+    text, base = _to_json(scene, "scene")
+    o = _as_rows("origins", origins)
+    d = _as_rows("directions", directions)
+    return _core.trace_rays(
+        text, o, d, base_dir=base, method=method, tolerance=tolerance, step=step, max_steps=max_steps, progress=progress
+    )
+
+
+def _as_rows(name: str, a: Any) -> np.ndarray:
+    try:
+        arr = np.ascontiguousarray(a, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{name}: must be an (N, 3) array of numbers ({e})") from None
+    if arr.ndim == 1 and arr.shape[0] == 3:
+        arr = arr[None, :]
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise ValueError(f"{name}: must have shape (N, 3), got {arr.shape}")
+    return arr
+
+
+def save_image(path: str | os.PathLike, image: np.ndarray) -> None:
+    """Write an (H, W, C) float image: .exr keeps linear floats, .png/.jpg are sRGB 8-bit."""
+    arr = np.asarray(image, dtype=np.float32)
+    if arr.ndim == 2:
+        arr = arr[:, :, None]
+    if arr.ndim != 3 or arr.shape[2] not in (1, 3, 4):
+        raise ValueError(f"image: must have shape (H, W, 1|3|4), got {arr.shape}")
+    _core.save_image(os.fspath(path), np.ascontiguousarray(arr))

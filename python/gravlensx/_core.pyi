@@ -1,0 +1,37 @@
+"""Type stubs for the Rust extension module gravlensx._core."""
+
+from typing import Any, Callable, Optional
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+DEFAULT_TOLERANCE: float
+
+class Cancelled(Exception): ...
+
+def render(
+    scene_json: str,
+    base_dir: Optional[str] = None,
+    camera_json: Optional[str] = None,
+    method: str = "adaptive",
+    tolerance: Optional[float] = None,
+    step: Optional[float] = None,
+    max_steps: Optional[int] = None,
+    passes: Optional[list[str]] = None,
+    samples: int = 1,
+    progress: Optional[Callable[[int, int], Any]] = None,
+) -> tuple[dict[str, npt.NDArray[np.float32]], dict[str, Any]]: ...
+def trace_rays(
+    scene_json: str,
+    origins: npt.NDArray[np.float64],
+    directions: npt.NDArray[np.float64],
+    base_dir: Optional[str] = None,
+    method: str = "adaptive",
+    tolerance: Optional[float] = None,
+    step: Optional[float] = None,
+    max_steps: Optional[int] = None,
+    progress: Optional[Callable[[int, int], Any]] = None,
+) -> dict[str, np.ndarray]: ...
+def validate_scene(scene_json: str, base_dir: Optional[str] = None) -> dict[str, Any]: ...
+def save_image(path: str, image: npt.NDArray[np.float32]) -> None: ...

@@ -1,0 +1,113 @@
+"""Command line: ``gravlensx render SCENE -o OUT`` and ``gravlensx bench``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from . import PASSES, Cancelled, load_scene, render, save_image
+
+
+class ProgressBar:
+    """A one-line text progress bar on stderr with rate and ETA."""
+
+    def __init__(self, label: str, stream=sys.stderr) -> None:
+        self.label = label
+        self.stream = stream
+        self.start = time.perf_counter()
+        self.last_draw = -1.0
+        self.finished = False
+        # On a terminal redraw in place; in a log write a line every few seconds.
+        self.interactive = bool(getattr(stream, "isatty", lambda: False)())
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.finished:
+            return
+        frac = done / total if total else 1.0
+        elapsed = time.perf_counter() - self.start
+        if not self.interactive and done < total and elapsed - self.last_draw < 5.0:
+            return
+        self.last_draw = elapsed
+        eta = elapsed * (1 - frac) / frac if frac > 0 else float("nan")
+        bar = "#" * int(frac * 30)
+        line = f"{self.label} [{bar:<30}] {100 * frac:5.1f}%  {elapsed:6.1f}s  ETA {eta:6.1f}s"
+        self.stream.write(f"\r{line}" if self.interactive else f"{line}\n")
+        if done >= total:
+            self.finished = True
+            if self.interactive:
+                self.stream.write("\n")
+        self.stream.flush()
+
+
+def _render_command(args: argparse.Namespace) -> int:
+    scene = load_scene(args.scene)
+    camera = scene.get("camera")
+    if camera is None:
+        print("error: camera: the scene has no camera", file=sys.stderr)
+        return 2
+    if args.width:
+        camera["width"] = args.width
+    if args.height:
+        camera["height"] = args.height
+    passes = ["combined"] + ([p for p in PASSES if p != "combined"] if args.all_passes else [])
+    result = render(
+        scene,
+        method=args.method,
+        tolerance=args.tolerance,
+        step=args.step,
+        samples=args.samples,
+        passes=passes,
+        progress=None if args.quiet else ProgressBar(f"{Path(args.scene).stem} {camera['width']}x{camera['height']}"),
+    )
+    out = Path(args.output)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_image(out, result["combined"])
+    for name in passes[1:]:
+        save_image(out.with_name(f"{out.stem}_{name}.exr"), result[name])
+    s = result.stats
+    print(
+        f"{out}: {s['rays']} rays in {s['seconds']:.2f} s ({s['rays'] / max(s['seconds'], 1e-9):,.0f} rays/s), "
+        f"{s['escaped']} sky, {s['captured']} captured, {s['failed']} failed, "
+        f"{s['evaluations'] / max(s['rays'], 1):.0f} evaluations/ray ({s['method']})"
+    )
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="gravlensx", description="Lensed renders of spinning black holes.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("render", help="render a scene file to an image (.png, .exr, .jpg, .tif)")
+    r.add_argument("scene", help="scene JSON file")
+    r.add_argument("-o", "--output", required=True, help="output image; .exr keeps linear floats")
+    r.add_argument("--width", type=int, help="override the camera's width in pixels")
+    r.add_argument("--height", type=int, help="override the camera's height in pixels")
+    r.add_argument("--method", default="adaptive", choices=["adaptive", "rk4", "euler"])
+    r.add_argument("--tolerance", type=float, help="adaptive: per-step position tolerance in M")
+    r.add_argument("--step", type=float, help="rk4/euler: fixed step in M")
+    r.add_argument("--samples", type=int, default=1, help="rays per pixel along each axis")
+    r.add_argument("--all-passes", action="store_true", help="also write every pass as OUT_<pass>.exr")
+    r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=_render_command)
+
+    from . import bench
+
+    b = sub.add_parser("bench", help="time against error for every method on the two-hole paper scene")
+    bench.add_arguments(b)
+    b.set_defaults(func=bench.run)
+
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except (Cancelled, KeyboardInterrupt):
+        print("\ncancelled", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
