@@ -1,0 +1,236 @@
+"""The Python API: shapes and conventions, analytic shadow sizes, compositing,
+textures, progress, cancellation and GIL release."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import gravlensx
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+def schwarzschild_scene(distance: float = 30.0, width: int = 64, height: int = 64, vfov: float = 30.0, **hole):
+    return {
+        "black_holes": [{"position": [0, 0, 0], "mass": 1.0, **hole}],
+        "sky": {"radius": 200},
+        "camera": {"position": [0, -distance, 0], "look_at": [0, 0, 0], "vfov_deg": vfov, "width": width, "height": height},
+    }
+
+
+def critical_coordinate_angle(distance: float, mass: float = 1.0) -> float:
+    """Angle between the coordinate direction to the hole and the edge of the
+    Schwarzschild shadow, for a camera at r = distance in Kerr–Schild
+    coordinates: the direction whose ray has impact parameter L/E = 3√3 M.
+    Worked out here from the metric by hand, independently of the core."""
+    f = 2 * mass / distance
+
+    def impact(theta: float) -> float:
+        s, c = math.sin(theta), math.cos(theta)
+        # Camera at (0, −D, 0), direction (s, c, 0), l = (1, 0, −1, 0).
+        a, b, cc = -1 + f, -2 * f * c, s * s + (1 + f) * c * c
+        roots = [(-b + sg * math.sqrt(b * b - 4 * a * cc)) / (2 * a) for sg in (1, -1)]
+        vt = min(r for r in roots if r < 0)
+        p_t = (-1 + f) * vt - f * c
+        return distance * s / abs(p_t)
+
+    lo, hi = 1e-6, math.pi / 2
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if impact(mid) < 3 * math.sqrt(3) * mass else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def test_render_returns_every_pass_with_its_shape_and_dtype():
+    out = gravlensx.render(schwarzschild_scene(width=40, height=30))
+    channels = {"combined": 4, "sky": 3, "disk": 3, "alpha": 1, "direction": 3, "steps": 1, "evaluations": 1, "status": 1}
+    assert set(out) == set(channels)
+    for name, c in channels.items():
+        assert out[name].shape == (30, 40, c), name
+        assert out[name].dtype == np.float32, name
+        assert np.isfinite(out[name]).all(), name
+    assert out.stats["rays"] == 1200 and out.stats["failed"] == 0
+
+
+def test_shadow_edge_matches_the_analytic_critical_angle():
+    distance = 30.0
+    theta_c = critical_coordinate_angle(distance)
+    scene = schwarzschild_scene(distance)
+    lo, hi = 0.0, 0.5
+    for _ in range(40):  # bisect the captured/escaped boundary with trace_rays
+        mid = 0.5 * (lo + hi)
+        d = [math.sin(mid), math.cos(mid), 0.0]
+        st = gravlensx.trace_rays(scene, [[0, -distance, 0]], [d], tolerance=1e-10)["status"][0]
+        lo, hi = (mid, hi) if st == 1 else (lo, mid)
+    assert abs(0.5 * (lo + hi) - theta_c) < 1e-7, (0.5 * (lo + hi), theta_c)
+
+
+def test_rendered_shadow_radius_is_within_a_pixel_and_centred():
+    distance, n, vfov = 30.0, 129, 30.0
+    out = gravlensx.render(schwarzschild_scene(distance, n, n, vfov), passes=["status"])
+    captured = out["status"][..., 0] == 1
+    rows, cols = np.nonzero(captured)
+    radius_px = math.sqrt(captured.sum() / math.pi)
+    theta_c = critical_coordinate_angle(distance)
+    focal_px = (n / 2) / math.tan(math.radians(vfov / 2))
+    expected_px = focal_px * math.tan(theta_c)
+    assert abs(radius_px - expected_px) < 1.0, (radius_px, expected_px)
+    assert abs(rows.mean() - (n - 1) / 2) < 0.5 and abs(cols.mean() - (n - 1) / 2) < 0.5
+
+
+def test_row_zero_is_the_top_of_the_image():
+    # A hole above the line of sight shows its shadow in the upper half.
+    scene = schwarzschild_scene(width=48, height=48, vfov=40)
+    scene["black_holes"][0]["position"] = [0, 0, 6.0]
+    status = gravlensx.render(scene, passes=["status"])["status"][..., 0]
+    rows = np.nonzero(status == 1)[0]
+    assert rows.size > 0 and rows.max() < 24
+
+
+def test_combined_is_disk_plus_transmitted_sky():
+    scene = gravlensx.load_scene(EXAMPLES / "two_black_holes.json")
+    scene["camera"].update(width=64, height=36)
+    out = gravlensx.render(scene)
+    recombined = out["disk"] + (1 - out["alpha"]) * out["sky"]
+    assert np.abs(recombined - out["combined"][..., :3]).max() < 1e-5
+    assert (out["combined"][..., 3] == 1).all()
+    assert out["alpha"].max() > 0.5  # disks and shadows are there
+
+
+def test_single_crossing_of_a_uniform_disk_gives_the_paper_compositing(tmp_path):
+    colour = np.array([0.2, 0.1, 0.05], dtype=np.float32)
+    tex = np.broadcast_to(colour, (8, 8, 3)).copy()
+    gravlensx.save_image(tmp_path / "disk.exr", tex)
+    scene = {
+        "black_holes": [{"position": [0, 0, 0], "mass": 1.0, "disk": {"inner_radius": 10, "outer_radius": 14, "texture": str(tmp_path / "disk.exr")}}],
+        "sky": {"radius": 200},
+        # Face-on from far above: the outer annulus is crossed once on its way out.
+        "camera": {"position": [0, 0, 150], "look_at": [0, 0, 0], "up": [0, 1, 0], "vfov_deg": 12, "width": 65, "height": 65},
+    }
+    out = gravlensx.render(scene)
+    sigma = float(np.linalg.norm(colour))
+    once = np.abs(out["alpha"][..., 0] - (1 - math.exp(-sigma))) < 1e-4
+    assert once.sum() > 100
+    np.testing.assert_allclose(out["disk"][once], np.broadcast_to(colour * sigma, (once.sum(), 3)), atol=1e-5)
+
+
+def test_flat_space_panorama_reproduces_the_sky_texture(tmp_path):
+    rng = np.random.default_rng(3)
+    tex = rng.random((32, 64, 3), dtype=np.float32)
+    gravlensx.save_image(tmp_path / "sky.exr", tex)
+    scene = {
+        "black_holes": [],
+        "sky": {"radius": 50, "texture": str(tmp_path / "sky.exr")},
+        "camera": {"type": "equirectangular", "position": [0, 0, 0], "rotation": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "width": 64, "height": 32},
+    }
+    out = gravlensx.render(scene, passes=["sky"])
+    np.testing.assert_allclose(out["sky"], tex, atol=2e-5)
+
+
+def test_trace_rays_reports_exit_points_on_the_sky_and_unit_directions():
+    scene = schwarzschild_scene()
+    origins = np.tile([0.0, -30.0, 0.0], (4, 1))
+    dirs = np.array([[0, 1, 0], [0, -1, 0], [1, 0, 0.2], [0.05, 1, 0]], dtype=float)
+    r = gravlensx.trace_rays(scene, origins, dirs)
+    assert r["status"].tolist() == [1, 0, 0, 1]
+    escaped = r["status"] == 0
+    np.testing.assert_allclose(np.linalg.norm(r["position"][escaped], axis=1), 200.0, rtol=1e-10)
+    np.testing.assert_allclose(np.linalg.norm(r["direction"][escaped], axis=1), 1.0, rtol=1e-12)
+    # A radial ray is not deflected: it leaves straight along −y.
+    np.testing.assert_allclose(r["direction"][1], [0, -1, 0], atol=1e-12)
+    assert r["steps"].dtype == np.uint32 and (r["steps"] > 0).all()
+
+
+def test_all_methods_agree_on_a_weak_field_ray():
+    scene = schwarzschild_scene()
+    d = [[0.6, 0.8, 0.0]]
+    exits = [gravlensx.trace_rays(scene, [[0, -30, 0]], d, method=m)["direction"][0] for m in ("adaptive", "rk4", "euler")]
+    assert np.abs(exits[0] - exits[1]).max() < 1e-6
+    assert np.abs(exits[0] - exits[2]).max() < 1e-3
+
+
+def test_three_hole_paper_scene_renders_without_failed_rays():
+    scene = gravlensx.load_scene(EXAMPLES / "three_black_holes.json")
+    scene["camera"].update(width=80, height=45)
+    out = gravlensx.render(scene, passes=["combined", "status"])
+    assert out.stats["failed"] == 0
+    assert (out["status"] != 2).all()
+
+
+def test_progress_reports_and_false_cancels():
+    scene = gravlensx.load_scene(EXAMPLES / "two_black_holes.json")
+    scene["camera"].update(width=200, height=120)
+    seen = []
+    gravlensx.render(scene, passes=["combined"], progress=lambda d, t: seen.append((d, t)))
+    assert seen and seen[-1] == (120, 120)
+    assert all(d <= t for d, t in seen)
+    with pytest.raises(gravlensx.Cancelled):
+        gravlensx.render(scene, method="euler", passes=["combined"], progress=lambda d, t: False)
+
+
+def test_an_exception_in_the_progress_callback_cancels_and_propagates():
+    scene = gravlensx.load_scene(EXAMPLES / "two_black_holes.json")
+    scene["camera"].update(width=120, height=60)
+
+    def boom(done, total):
+        raise RuntimeError("stop here")
+
+    with pytest.raises(RuntimeError, match="stop here"):
+        gravlensx.render(scene, method="euler", passes=["combined"], progress=boom)
+
+
+def test_render_releases_the_gil():
+    scene = gravlensx.load_scene(EXAMPLES / "two_black_holes.json")
+    scene["camera"].update(width=160, height=90)
+    ticks = 0
+    stop = False
+
+    def count():
+        nonlocal ticks
+        while not stop:
+            ticks += 1
+            time.sleep(0.001)
+
+    t = threading.Thread(target=count)
+    t.start()
+    start = time.perf_counter()
+    gravlensx.render(scene, method="rk4", step=0.2, passes=["combined"])
+    elapsed = time.perf_counter() - start
+    stop = True
+    t.join()
+    # With the GIL held the counter could not run at all during the render.
+    assert elapsed > 0.2 and ticks > 0.3 * elapsed / 0.0011
+
+
+def test_renders_are_deterministic():
+    scene = gravlensx.load_scene(EXAMPLES / "two_black_holes.json")
+    scene["camera"].update(width=48, height=27)
+    a = gravlensx.render(scene, passes=["combined", "direction"])
+    b = gravlensx.render(scene, passes=["combined", "direction"])
+    for k in a:
+        assert np.array_equal(a[k], b[k]), k
+
+
+def test_scene_as_path_json_text_and_dict_agree():
+    path = EXAMPLES / "single_kerr.json"
+    cam = {"position": [0, 35, 3], "look_at": [0, 0, 0], "vfov_deg": 40, "width": 24, "height": 16}
+    a = gravlensx.render(path, cam, passes=["combined"])["combined"]
+    b = gravlensx.render(path.read_text(), cam, passes=["combined"])["combined"]
+    c = gravlensx.render(gravlensx.load_scene(path), cam, passes=["combined"])["combined"]
+    assert np.array_equal(a, b) and np.array_equal(a, c)
+
+
+def test_supersampling_averages_subpixel_rays():
+    scene = schwarzschild_scene(width=16, height=16)
+    one = gravlensx.render(scene, passes=["status", "alpha"], samples=1)
+    four = gravlensx.render(scene, passes=["status", "alpha"], samples=2)
+    assert four.stats["rays"] == 4 * one.stats["rays"]
+    # Edge pixels of the shadow become fractional.
+    a = four["alpha"][..., 0]
+    assert ((a > 0.2) & (a < 0.8)).any()
