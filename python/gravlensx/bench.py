@@ -35,6 +35,63 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--height", type=int, default=180)
     p.add_argument("--out", default="benchmarks", help="folder for the table (Markdown + JSON)")
     p.add_argument("--quick", action="store_true", help="fewer settings (smoke test)")
+    p.add_argument("--plot", action="store_true", help="also draw time against error (PNG, Pareto front marked)")
+    p.add_argument("--replot", action="store_true", help="only redraw the plot from the folder's JSON")
+
+
+def pareto_front(points: list[tuple[float, float]]) -> list[int]:
+    """Indices of the points (time, quality) that no other point beats on both:
+    nothing is at least as fast and at least as good, and better in one. Sorted by time."""
+    front = []
+    for i, (t, q) in enumerate(points):
+        dominated = any((t2 <= t and q2 >= q) and (t2 < t or q2 > q) for j, (t2, q2) in enumerate(points) if j != i)
+        if not dominated:
+            front.append(i)
+    return sorted(front, key=lambda i: points[i][0])
+
+
+def plot(meta: dict[str, Any], path: Path) -> None:
+    """Render time against PSNR and against mean exit-angle error for every
+    setting, Pareto fronts drawn, the default highlighted."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = meta["rows"]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
+    colours = {"euler": "tab:red", "rk4": "tab:blue", "adaptive": "tab:green", "neural": "tab:purple"}
+    # Errors at or below the reference's own accuracy are plotted at that floor.
+    floor = max(meta.get("reference_self_error_rad", 0.0), 1e-13)
+    panels = [
+        ("psnr_db", "PSNR of combined vs reference (dB, higher is better)", False, lambda v: v),
+        ("mean_exit_angle_error", "mean exit-angle error (rad, lower is better)", True, lambda v: max(v, floor)),
+    ]
+    for ax, (key, label, log, clamp) in zip(axes, panels):
+        pts = [(r["seconds"], clamp(r[key]) if not log else -clamp(r[key])) for r in rows]
+        front = pareto_front(pts)
+        for r in rows:
+            y = clamp(r[key])
+            ax.scatter(r["seconds"], y, color=colours.get(r["method"], "gray"), s=36, zorder=3)
+            ax.annotate(r["setting"].replace(" (paper)", "").replace(" (default)", ""), (r["seconds"], y),
+                        textcoords="offset points", xytext=(5, 4), fontsize=7)
+        ax.plot([rows[i]["seconds"] for i in front], [clamp(rows[i][key]) for i in front], "k--", lw=1, label="Pareto front", zorder=2)
+        d = next(r for r in rows if "(default)" in r["setting"])
+        ax.scatter(d["seconds"], clamp(d[key]), marker="*", s=320, facecolor="gold", edgecolor="k", zorder=4, label="default")
+        ax.set_xscale("log")
+        if log:
+            ax.set_yscale("log")
+        ax.set_xlabel(f"render time (s), {meta['width']}×{meta['height']}, {meta['machine'].split(',')[1].strip()}")
+        ax.set_ylabel(label)
+        ax.grid(True, which="both", alpha=0.3)
+        for m, c in colours.items():
+            if any(r["method"] == m for r in rows):
+                ax.scatter([], [], color=c, label=m)
+        ax.legend(fontsize=8, loc="best")
+    fig.suptitle(f"Run time against error, {meta['scene']} (disk + sky), every method in one process")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def psnr(a: np.ndarray, b: np.ndarray) -> float:
@@ -81,9 +138,14 @@ def settings(quick: bool) -> list[tuple[str, dict[str, Any]]]:
 
 
 def run(args: argparse.Namespace) -> int:
+    name = Path(args.scene).stem
+    if args.replot:
+        meta = json.loads((Path(args.out) / f"{name}.json").read_text())
+        plot(meta, Path(args.out) / f"{name}.png")
+        print(f"wrote {Path(args.out) / (name + '.png')}")
+        return 0
     scene = load_scene(args.scene)
     scene["camera"]["width"], scene["camera"]["height"] = args.width, args.height
-    name = Path(args.scene).stem
     print(f"# {name}, {args.width}x{args.height}, 1 ray per pixel; {machine()}")
     ref = render(scene, method="adaptive", tolerance=REFERENCE_TOLERANCE, passes=PASSES)
     check = render(scene, method="adaptive", tolerance=REFERENCE_TOLERANCE * 10, passes=PASSES)
@@ -140,6 +202,9 @@ def run(args: argparse.Namespace) -> int:
                   f"{r['mean_exit_angle_error']:.2e} | {r['max_exit_angle_error']:.2e} | {r['status_mismatch']:.4f} | "
                   f"{r['psnr_db']:.2f} | {r['speedup_vs_euler_0.01']:.1f} |")
     md += ["", verdict, ""]
+    if args.plot:
+        plot(meta, out_dir / f"{name}.png")
+        md += [f"![time against error](./{name}.png)", ""]
     (out_dir / f"{name}.md").write_text("\n".join(md))
-    print(f"wrote {out_dir / (name + '.md')} and .json")
+    print(f"wrote {out_dir / (name + '.md')} and .json" + (" and .png" if args.plot else ""))
     return 0

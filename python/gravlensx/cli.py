@@ -98,6 +98,12 @@ def main(argv: list[str] | None = None) -> int:
     bench.add_arguments(b)
     b.set_defaults(func=bench.run)
 
+    from . import stress
+
+    st = sub.add_parser("stress", help="the numerical stress suite: failures, NaNs, steps and invariant drifts per case")
+    stress.add_arguments(st)
+    st.set_defaults(func=stress.run)
+
     args = parser.parse_args(argv)
     try:
         return args.func(args)

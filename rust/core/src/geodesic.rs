@@ -59,12 +59,49 @@ pub struct RayStart {
 
 /// Initial data of the past-directed null ray leaving `origin` along the
 /// spatial coordinate direction `dir` (normalised here).
+///
+/// Inside an ergoregion (g_tt ≥ 0) no observer can be at rest in these
+/// coordinates, and a coordinate direction may admit no past-directed null
+/// vector, or two. There the pixel direction is taken in the frame of the
+/// normal observer n (which exists everywhere outside the horizon): the ray is
+/// k = −(n + e) with e = −dir/|dir|_γ, so every pixel has exactly one ray.
 pub fn ray_start(st: &Spacetime, origin: DVec3, dir: DVec3) -> Option<RayStart> {
     let dir = dir.normalize();
     let g = st.metric(origin);
-    let vt = past_directed_vt(&g, dir)?;
-    let p = lower(&g, [vt, dir.x, dir.y, dir.z]);
-    Some(RayStart { p_t: p[0], y: [origin.x, origin.y, origin.z, p[1], p[2], p[3]] })
+    let v = if g[0][0] < 0.0 {
+        let vt = past_directed_vt(&g, dir)?;
+        [vt, dir.x, dir.y, dir.z]
+    } else {
+        normal_observer_ray(&g, dir)?
+    };
+    let p = lower(&g, v);
+    let y = [origin.x, origin.y, origin.z, p[1], p[2], p[3]];
+    if !(p[0].is_finite() && y.iter().all(|c| c.is_finite())) {
+        return None;
+    }
+    Some(RayStart { p_t: p[0], y })
+}
+
+/// The past-directed null vector seen along `dir` by the normal observer:
+/// k = −(n + e), n^μ = (1, −β^i)/α, e = −dir/|dir|_γ with γ_ij = g_ij.
+fn normal_observer_ray(g: &Metric4, dir: DVec3) -> Option<[f64; 4]> {
+    let inv_t = crate::spacetime::Lu4::new(g).solve([1.0, 0.0, 0.0, 0.0]); // g^{μt}
+    let gtt_inv = inv_t[0];
+    if !(gtt_inv < 0.0) {
+        return None; // inside a horizon: t is not a time function here
+    }
+    let alpha = 1.0 / (-gtt_inv).sqrt();
+    let beta = DVec3::new(inv_t[1], inv_t[2], inv_t[3]) * (-1.0 / gtt_inv);
+    let d = [dir.x, dir.y, dir.z];
+    let mut norm2 = 0.0;
+    for i in 0..3 {
+        for j in 0..3 {
+            norm2 += g[i + 1][j + 1] * d[i] * d[j];
+        }
+    }
+    let e = dir * (-1.0 / norm2.sqrt());
+    let spatial = beta / alpha - e;
+    Some([-1.0 / alpha, spatial.x, spatial.y, spatial.z])
 }
 
 /// The ray ODE in Euclidean path length τ: dx/dτ = v/|v|, dp/dτ = (dp/dλ)/|v|.

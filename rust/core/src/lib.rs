@@ -8,7 +8,8 @@
 //! - [`trace`]: one ray from camera to sky, capture or failure, with events;
 //! - [`camera`], [`sky`], [`disk`], [`texture`]: what rays start from and hit;
 //! - [`scene`]: the JSON scene contract and its validation;
-//! - [`render`]: images and passes; [`image_io`]: writing them.
+//! - [`render`]: images and passes; [`image_io`]: writing them;
+//! - [`stress`]: the numerical stress suite.
 
 pub mod camera;
 pub mod disk;
@@ -18,6 +19,7 @@ pub mod integrator;
 pub mod render;
 pub mod scene;
 pub mod sky;
+pub mod stress;
 pub mod spacetime;
 pub mod texture;
 pub mod trace;

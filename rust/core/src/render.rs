@@ -114,7 +114,15 @@ struct Sample {
     status: f32,
 }
 
-pub fn render(scene: &Scene, camera: &Camera, opts: &RenderOptions, progress: &Progress) -> Result<(Vec<(Pass, Image)>, RenderStats), Cancelled> {
+/// Render band by band, handing each finished band to `sink` (row offset,
+/// band) in order from the top, so a caller can stream huge images.
+pub fn render_bands(
+    scene: &Scene,
+    camera: &Camera,
+    opts: &RenderOptions,
+    progress: &Progress,
+    sink: &mut dyn FnMut(usize, &Band),
+) -> Result<RenderStats, Cancelled> {
     let t0 = std::time::Instant::now();
     let wants = |p: Pass| opts.passes.contains(&p);
     let need_disk = wants(Pass::Combined) || wants(Pass::Disk) || wants(Pass::Alpha);
@@ -173,77 +181,114 @@ pub fn render(scene: &Scene, camera: &Camera, opts: &RenderOptions, progress: &P
     let n = opts.samples.max(1) as usize;
     let inv = 1.0 / (n * n) as f32;
     let stats = StatsAcc::default();
-    let rows: Vec<Option<Vec<Sample>>> = (0..h)
-        .into_par_iter()
-        .map(|row| {
-            if progress.cancel.load(Ordering::Relaxed) {
-                return None;
-            }
-            let mut out = Vec::with_capacity(w);
-            for col in 0..w {
-                let mut acc = Sample::default();
-                let mut dir_sum = [0.0f32; 3];
-                for sy in 0..n {
-                    for sx in 0..n {
-                        let fx = (col as f64 + (sx as f64 + 0.5) / n as f64) / w as f64;
-                        let fy = (row as f64 + (sy as f64 + 0.5) / n as f64) / h as f64;
-                        let s = shade(camera.direction(fx, fy));
-                        stats.add(&s);
-                        if sx == 0 && sy == 0 {
-                            acc.status = s.status;
-                        }
-                        for i in 0..3 {
-                            acc.rgb[i] += s.rgb[i] * inv;
-                            acc.sky[i] += s.sky[i] * inv;
-                            acc.disk[i] += s.disk[i] * inv;
-                            dir_sum[i] += s.direction[i];
-                        }
-                        acc.alpha += s.alpha * inv;
-                        acc.steps += s.steps * inv;
-                        acc.evals += s.evals * inv;
-                    }
+    let pixel = |row: usize, col: usize| -> Sample {
+        let mut acc = Sample::default();
+        let mut dir_sum = [0.0f32; 3];
+        for sy in 0..n {
+            for sx in 0..n {
+                let fx = (col as f64 + (sx as f64 + 0.5) / n as f64) / w as f64;
+                let fy = (row as f64 + (sy as f64 + 0.5) / n as f64) / h as f64;
+                let s = shade(camera.direction(fx, fy));
+                stats.add(&s);
+                if sx == 0 && sy == 0 {
+                    acc.status = s.status;
                 }
-                let norm = (dir_sum[0] * dir_sum[0] + dir_sum[1] * dir_sum[1] + dir_sum[2] * dir_sum[2]).sqrt();
-                if norm > 0.0 {
-                    acc.direction = [dir_sum[0] / norm, dir_sum[1] / norm, dir_sum[2] / norm];
+                for i in 0..3 {
+                    acc.rgb[i] += s.rgb[i] * inv;
+                    acc.sky[i] += s.sky[i] * inv;
+                    acc.disk[i] += s.disk[i] * inv;
+                    dir_sum[i] += s.direction[i];
                 }
-                out.push(acc);
-            }
-            progress.rows_done.fetch_add(1, Ordering::Relaxed);
-            Some(out)
-        })
-        .collect();
-    if progress.cancel.load(Ordering::Relaxed) || rows.iter().any(|r| r.is_none()) {
-        return Err(Cancelled);
-    }
-    let samples: Vec<Sample> = rows.into_iter().flatten().flatten().collect();
-    let mut images = Vec::new();
-    for &pass in &opts.passes {
-        let c = pass.channels();
-        let mut data = Vec::with_capacity(w * h * c);
-        for s in &samples {
-            match pass {
-                Pass::Combined => data.extend_from_slice(&[s.rgb[0], s.rgb[1], s.rgb[2], 1.0]),
-                Pass::Sky => data.extend_from_slice(&s.sky),
-                Pass::Disk => data.extend_from_slice(&s.disk),
-                Pass::Alpha => data.push(s.alpha),
-                Pass::Direction => data.extend_from_slice(&s.direction),
-                Pass::Steps => data.push(s.steps),
-                Pass::Evaluations => data.push(s.evals),
-                Pass::Status => data.push(s.status),
+                acc.alpha += s.alpha * inv;
+                acc.steps += s.steps * inv;
+                acc.evals += s.evals * inv;
             }
         }
-        // Never hand NaN to a compositor.
-        for v in &mut data {
-            if !v.is_finite() {
-                *v = 0.0;
-            }
+        let norm = (dir_sum[0] * dir_sum[0] + dir_sum[1] * dir_sum[1] + dir_sum[2] * dir_sum[2]).sqrt();
+        if norm > 0.0 {
+            acc.direction = [dir_sum[0] / norm, dir_sum[1] / norm, dir_sum[2] / norm];
         }
-        images.push((pass, Image { width: w, height: h, channels: c, data }));
+        acc
+    };
+    // Bands of about 256k pixels bound the memory held for samples.
+    let band_rows = (BAND_PIXELS / w).clamp(1, h);
+    let mut row0 = 0;
+    while row0 < h {
+        let rows = band_rows.min(h - row0);
+        let band: Vec<Option<Vec<Sample>>> = (row0..row0 + rows)
+            .into_par_iter()
+            .map(|row| {
+                if progress.cancel.load(Ordering::Relaxed) {
+                    return None;
+                }
+                let out: Vec<Sample> = (0..w).map(|col| pixel(row, col)).collect();
+                progress.rows_done.fetch_add(1, Ordering::Relaxed);
+                Some(out)
+            })
+            .collect();
+        if progress.cancel.load(Ordering::Relaxed) || band.iter().any(|r| r.is_none()) {
+            return Err(Cancelled);
+        }
+        let samples: Vec<Sample> = band.into_iter().flatten().flatten().collect();
+        let passes = opts.passes.iter().map(|&p| (p, pass_image(p, &samples, w, rows))).collect();
+        sink(row0, &Band { row0, rows, passes, sample_bytes: samples.len() * std::mem::size_of::<Sample>() });
+        row0 += rows;
     }
     let mut st = stats.finish();
     st.seconds = t0.elapsed().as_secs_f64();
-    Ok((images, st))
+    Ok(st)
+}
+
+/// Pixels per band when streaming a render.
+pub const BAND_PIXELS: usize = 1 << 18;
+
+/// A horizontal band of a render: rows `row0 .. row0 + rows` of every pass.
+pub struct Band {
+    pub row0: usize,
+    pub rows: usize,
+    pub passes: Vec<(Pass, Image)>,
+    /// Bytes held for this band's samples while it was shaded.
+    pub sample_bytes: usize,
+}
+
+/// Render into full images, one per requested pass.
+pub fn render(scene: &Scene, camera: &Camera, opts: &RenderOptions, progress: &Progress) -> Result<(Vec<(Pass, Image)>, RenderStats), Cancelled> {
+    let (w, h) = (camera.width, camera.height);
+    let mut images: Vec<(Pass, Image)> = opts
+        .passes
+        .iter()
+        .map(|&p| (p, Image { width: w, height: h, channels: p.channels(), data: Vec::with_capacity(w * h * p.channels()) }))
+        .collect();
+    let stats = render_bands(scene, camera, opts, progress, &mut |_, band| {
+        for (img, (_, part)) in images.iter_mut().zip(&band.passes) {
+            img.1.data.extend_from_slice(&part.data);
+        }
+    })?;
+    Ok((images, stats))
+}
+
+fn pass_image(pass: Pass, samples: &[Sample], w: usize, rows: usize) -> Image {
+    let c = pass.channels();
+    let mut data = Vec::with_capacity(samples.len() * c);
+    for s in samples {
+        match pass {
+            Pass::Combined => data.extend_from_slice(&[s.rgb[0], s.rgb[1], s.rgb[2], 1.0]),
+            Pass::Sky => data.extend_from_slice(&s.sky),
+            Pass::Disk => data.extend_from_slice(&s.disk),
+            Pass::Alpha => data.push(s.alpha),
+            Pass::Direction => data.extend_from_slice(&s.direction),
+            Pass::Steps => data.push(s.steps),
+            Pass::Evaluations => data.push(s.evals),
+            Pass::Status => data.push(s.status),
+        }
+    }
+    // Never hand NaN to a compositor.
+    for v in &mut data {
+        if !v.is_finite() {
+            *v = 0.0;
+        }
+    }
+    Image { width: w, height: rows, channels: c, data }
 }
 
 #[derive(Default)]

@@ -53,21 +53,31 @@ pub struct Real(pub f64);
 
 impl<'de> Deserialize<'de> for Real {
     fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
-        #[derive(Deserialize)]
-        #[serde(untagged)]
-        enum Repr {
-            Num(f64),
-            Text(String),
+        struct RealVisitor;
+        impl serde::de::Visitor<'_> for RealVisitor {
+            type Value = Real;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("a number")
+            }
+            fn visit_f64<E>(self, v: f64) -> std::result::Result<Real, E> {
+                Ok(Real(v))
+            }
+            fn visit_i64<E>(self, v: i64) -> std::result::Result<Real, E> {
+                Ok(Real(v as f64))
+            }
+            fn visit_u64<E>(self, v: u64) -> std::result::Result<Real, E> {
+                Ok(Real(v as f64))
+            }
+            fn visit_str<E: serde::de::Error>(self, s: &str) -> std::result::Result<Real, E> {
+                match s {
+                    "NaN" | "nan" => Ok(Real(f64::NAN)),
+                    "Infinity" | "inf" => Ok(Real(f64::INFINITY)),
+                    "-Infinity" | "-inf" => Ok(Real(f64::NEG_INFINITY)),
+                    _ => Err(E::custom(format!("expected a number, got the string {s:?}"))),
+                }
+            }
         }
-        match Repr::deserialize(d)? {
-            Repr::Num(v) => Ok(Real(v)),
-            Repr::Text(s) => match s.as_str() {
-                "NaN" | "nan" => Ok(Real(f64::NAN)),
-                "Infinity" | "inf" => Ok(Real(f64::INFINITY)),
-                "-Infinity" | "-inf" => Ok(Real(f64::NEG_INFINITY)),
-                _ => Err(serde::de::Error::custom(format!("expected a number, got the string {s:?}"))),
-            },
-        }
+        d.deserialize_any(RealVisitor)
     }
 }
 

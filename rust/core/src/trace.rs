@@ -12,7 +12,7 @@ use glam::DVec3;
 
 use crate::disk::DiskPlane;
 use crate::geodesic::{self, PathLengthRhs};
-use crate::integrator::dopri5::Dopri5;
+use crate::integrator::dopri5::{Dopri5, StepFailure};
 use crate::integrator::euler::euler_step;
 use crate::integrator::rk4::Rk4;
 use crate::integrator::{finite, Rhs, Step};
@@ -78,10 +78,25 @@ pub enum RayStatus {
     Failed = 2,
 }
 
+/// Why a ray failed (status 2).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Failure {
+    /// No past-directed null vector along the pixel direction at the camera.
+    NoNullDirection,
+    /// A state or derivative became NaN or infinite.
+    NonFinite,
+    /// The adaptive step size collapsed below round-off.
+    StepUnderflow,
+    /// The step budget (`max_steps`) ran out.
+    StepBudget,
+}
+
 /// How a ray ended.
 #[derive(Clone, Copy, Debug)]
 pub struct RayEnd {
     pub status: RayStatus,
+    /// Set exactly when `status` is `Failed`.
+    pub failure: Option<Failure>,
     /// Exit point on the sky sphere (status 0), else where the ray stopped.
     pub position: DVec3,
     /// Unit spatial direction of travel at the exit (status 0), else zero.
@@ -135,6 +150,7 @@ impl Tracer<'_> {
     ) -> RayEnd {
         let failed = |steps, evals| RayEnd {
             status: RayStatus::Failed,
+            failure: Some(Failure::NoNullDirection),
             position: origin,
             direction: DVec3::ZERO,
             steps,
@@ -170,8 +186,9 @@ impl Tracer<'_> {
         let mut rk4 = Rk4::new(self.settings.step);
         let mut dopri = Dopri5::new(self.settings.tolerance, (0.01 * d0).clamp(1e-3, 1.0));
         let mut steps = 0u32;
-        let end_at = |status, y: &[f64; 6], steps, evals| RayEnd {
+        let end_at = |status, failure, y: &[f64; 6], steps, evals| RayEnd {
             status,
+            failure,
             position: DVec3::new(y[0], y[1], y[2]),
             direction: DVec3::ZERO,
             steps,
@@ -194,17 +211,23 @@ impl Tracer<'_> {
                         evals += n;
                         s
                     }
-                    Err((_, n)) => return end_at(RayStatus::Failed, &y, steps, evals + n),
+                    Err((why, n)) => {
+                        let f = match why {
+                            StepFailure::NonFinite => Failure::NonFinite,
+                            StepFailure::StepTooSmall => Failure::StepUnderflow,
+                        };
+                        return end_at(RayStatus::Failed, Some(f), &y, steps, evals + n);
+                    }
                 },
             };
             steps += 1;
             on_step(start.p_t, &step);
             if !finite(&step.y1) || !step.energy1.is_finite() {
-                return end_at(RayStatus::Failed, &y, steps, evals);
+                return end_at(RayStatus::Failed, Some(Failure::NonFinite), &y, steps, evals);
             }
             if let Some((status, theta)) = self.events(&step, slots, on_crossing) {
                 let ye = step.at(theta);
-                let mut end = end_at(status, &ye, steps, evals);
+                let mut end = end_at(status, None, &ye, steps, evals);
                 if status == RayStatus::Sky {
                     let (dy, _) = rhs.eval(&ye);
                     end.direction = DVec3::new(dy[0], dy[1], dy[2]).normalize();
@@ -213,11 +236,11 @@ impl Tracer<'_> {
                 return end;
             }
             if step.energy1 > self.settings.energy_limit * e0 {
-                return end_at(RayStatus::Captured, &step.y1, steps, evals);
+                return end_at(RayStatus::Captured, None, &step.y1, steps, evals);
             }
             y = step.y1;
         }
-        end_at(RayStatus::Failed, &y, steps, evals)
+        end_at(RayStatus::Failed, Some(Failure::StepBudget), &y, steps, evals)
     }
 
     /// The paper's Euler loop with its own capture rules: the capture sphere,
@@ -236,36 +259,37 @@ impl Tracer<'_> {
         let mut d = dir;
         let mut near_path = vec![0.0f64; st.holes.len()];
         let mut steps = 0u32;
-        let end = |status, x, direction, steps| RayEnd { status, position: x, direction, steps, evaluations: steps };
+        let end = |status, failure, x, direction, steps| RayEnd { status, failure, position: x, direction, steps, evaluations: steps };
         while steps < self.settings.max_steps {
             let Some(step) = euler_step(st, x, d, dtau) else {
-                return end(RayStatus::Failed, x, DVec3::ZERO, steps);
+                let why = if steps == 0 { Failure::NoNullDirection } else { Failure::NonFinite };
+                return end(RayStatus::Failed, Some(why), x, DVec3::ZERO, steps);
             };
             steps += 1;
             on_step(f64::NAN, &step);
             if !finite(&step.y1) {
-                return end(RayStatus::Failed, x, DVec3::ZERO, steps);
+                return end(RayStatus::Failed, Some(Failure::NonFinite), x, DVec3::ZERO, steps);
             }
             self.report_crossings(&step, Slots::Direction, 1.0, on_crossing);
             x = DVec3::new(step.y1[0], step.y1[1], step.y1[2]);
             d = DVec3::new(step.y1[3], step.y1[4], step.y1[5]);
             if (x - self.sky_center).length() >= self.sky_radius {
-                return end(RayStatus::Sky, x, d, steps);
+                return end(RayStatus::Sky, None, x, d, steps);
             }
             for (k, h) in st.holes.iter().enumerate() {
                 let dist = (x - h.position).length();
                 if dist < h.capture_radius {
-                    return end(RayStatus::Captured, x, DVec3::ZERO, steps);
+                    return end(RayStatus::Captured, None, x, DVec3::ZERO, steps);
                 }
                 if dist < 2.4 {
                     near_path[k] += dtau;
                     if near_path[k] > 2.4 * std::f64::consts::TAU {
-                        return end(RayStatus::Captured, x, DVec3::ZERO, steps);
+                        return end(RayStatus::Captured, None, x, DVec3::ZERO, steps);
                     }
                 }
             }
         }
-        end(RayStatus::Failed, x, DVec3::ZERO, steps)
+        end(RayStatus::Failed, Some(Failure::StepBudget), x, DVec3::ZERO, steps)
     }
 
     /// Locate capture and sky exit inside `step`, report the disk crossings

@@ -133,3 +133,24 @@ fn pinhole_camera_follows_blender_conventions() {
     let half_w = (30f64.to_radians()).tan() * 160.0 / 90.0;
     assert!((d.x / -d.z - half_w).abs() < 1e-12);
 }
+
+#[test]
+fn stress_fast_subset_has_no_failures_nan_or_drift() {
+    let reports = gravlensx_core::stress::run(true, None, |_| {});
+    assert!(reports.len() >= 18);
+    for r in &reports {
+        assert!(r.rays > 0, "{}", r.name);
+        assert_eq!(r.non_finite, 0, "{}: non-finite values", r.name);
+        assert_eq!(r.failed, 0, "{}: failed rays", r.name);
+        assert_eq!(r.wrong, 0, "{}: rays contradict the analytic expectation", r.name);
+        assert!(r.max_steps < 10_000, "{}: {} steps", r.name, r.max_steps);
+        assert!(r.null_drift < 1e-4, "{}: null drift {:e}", r.name, r.null_drift);
+        for d in [r.energy_drift, r.lz_drift].into_iter().flatten() {
+            assert!(d < 1e-4, "{}: invariant drift {d:e}", r.name);
+        }
+        assert_ne!(r.identical, Some(false), "{}: renders differ across thread counts", r.name);
+    }
+    // Chaotic rays are reported, not hidden: the grazing case has them.
+    let graze = reports.iter().find(|r| r.name.contains("graze")).unwrap();
+    assert!(graze.chaotic > 0 && graze.escaped == 8 && graze.captured == 8);
+}

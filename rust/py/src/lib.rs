@@ -284,12 +284,57 @@ fn save_image(path: PathBuf, image: numpy::PyReadonlyArray3<'_, f32>) -> PyResul
     gravlensx_core::image_io::save(&path, w, h, c, &data).map_err(PyValueError::new_err)
 }
 
+/// Run the stress suite (`fast` = the subset the tests use; `only` filters
+/// case names). Calls `on_case(report)` as each case finishes; returns all reports.
+#[pyfunction]
+#[pyo3(signature = (fast=true, only=None, on_case=None))]
+fn stress<'py>(py: Python<'py>, fast: bool, only: Option<String>, on_case: Option<Py<PyAny>>) -> PyResult<Vec<Bound<'py, PyDict>>> {
+    let to_dict = |py: Python<'py>, r: &gravlensx_core::stress::StressReport| -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        d.set_item("name", &r.name)?;
+        d.set_item("rays", r.rays)?;
+        d.set_item("escaped", r.escaped)?;
+        d.set_item("captured", r.captured)?;
+        d.set_item("failed", r.failed)?;
+        d.set_item("non_finite", r.non_finite)?;
+        d.set_item("wrong", r.wrong)?;
+        d.set_item("chaotic", r.chaotic)?;
+        d.set_item("max_steps", r.max_steps)?;
+        d.set_item("seconds", r.seconds)?;
+        d.set_item("null_drift", r.null_drift)?;
+        d.set_item("energy_drift", r.energy_drift)?;
+        d.set_item("lz_drift", r.lz_drift)?;
+        d.set_item("identical", r.identical)?;
+        d.set_item("peak_band_bytes", r.peak_band_bytes)?;
+        d.set_item("note", &r.note)?;
+        Ok(d)
+    };
+    let names: Vec<&'static str> = gravlensx_core::stress::cases().iter().filter(|c| !fast || c.fast).map(|c| c.name).collect();
+    let mut out = Vec::new();
+    for name in names {
+        if only.as_deref().is_some_and(|f| !name.contains(f)) {
+            continue;
+        }
+        let reports = py.detach(|| gravlensx_core::stress::run(fast, Some(name), |_| {}));
+        for r in reports.iter().filter(|r| r.name == name) {
+            let d = to_dict(py, r)?;
+            if let Some(cb) = &on_case {
+                cb.call1(py, (d.clone(),))?;
+            }
+            py.check_signals()?;
+            out.push(d);
+        }
+    }
+    Ok(out)
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(render, m)?)?;
     m.add_function(wrap_pyfunction!(trace_rays, m)?)?;
     m.add_function(wrap_pyfunction!(validate_scene, m)?)?;
     m.add_function(wrap_pyfunction!(save_image, m)?)?;
+    m.add_function(wrap_pyfunction!(stress, m)?)?;
     m.add("Cancelled", m.py().get_type::<Cancelled>())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("DEFAULT_TOLERANCE", gravlensx_core::trace::DEFAULT_TOLERANCE)?;
