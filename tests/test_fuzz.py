@@ -8,6 +8,7 @@ import copy
 import math
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -94,6 +95,7 @@ def test_trace_rays_with_arbitrary_arrays(origins, directions):
     assert np.isfinite(r["position"]).all() and np.isfinite(r["direction"]).all()
 
 
+@pytest.mark.filterwarnings("ignore:.*rays failed:RuntimeWarning")
 @fuzz
 @given(st.dictionaries(st.sampled_from(["method", "tolerance", "step", "max_steps", "samples"]),
                        st.one_of(numbers, st.sampled_from(["adaptive", "rk4", "euler", "x"])), max_size=3))

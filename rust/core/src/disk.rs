@@ -47,9 +47,11 @@ pub struct DiskLook {
     pub a: f64,
 }
 
-/// A crossing's emission colour c; the paper composites c·σ with σ = ‖c‖.
 impl DiskLook {
-    pub fn emission(&self, plane: &DiskPlane, x: DVec3, redshift: f64) -> [f32; 3] {
+    /// A crossing's rest-frame colour c (the paper composites c·σ with σ = ‖c‖)
+    /// and the factor that scales its emission only: g⁴ in relativistic mode,
+    /// so beaming changes brightness, not the disk's opacity.
+    pub fn emission(&self, plane: &DiskPlane, x: DVec3, redshift: f64) -> ([f32; 3], f32) {
         let (pu, pv) = plane.plane_coords(x);
         let mut c = match &self.texture {
             // Planar lookup: the texture spans the square [−outer, outer]².
@@ -60,26 +62,29 @@ impl DiskLook {
             }
             None => procedural_disk(pu, pv, plane.inner, redshift),
         };
-        let boost = if self.relativistic { (redshift as f32).powi(4) } else { 1.0 };
         for ch in &mut c {
-            *ch *= self.brightness * if self.texture.is_some() { boost } else { 1.0 };
+            *ch *= self.brightness;
         }
-        c
+        let boost = if self.relativistic { (redshift as f32).powi(4) } else { 1.0 };
+        (c, boost)
     }
 }
 
-/// Shakura–Sunyaev-like profile T ∝ r^{-3/4} (1 − √(r_in/r))^{1/4}, shown
-/// as blackbody colour with intensity ∝ (gT)⁴, plus faint spiral streaks so
-/// the disk's rotation and its lensed images read clearly.
+/// Shakura–Sunyaev-like profile T ∝ r^{-3/4} (1 − √(r_in/r))^{1/4}, shown as
+/// blackbody colour of the observed temperature g·T, with intensity
+/// (T/T_peak)² (the square keeps the outer disk visible under the paper's
+/// c·σ compositing, which is quadratic in c), and faint spiral streaks so the
+/// disk's rotation and its lensed images read clearly. The g⁴ beaming is
+/// applied by the compositor to emission only.
 pub fn procedural_disk(u: f64, v: f64, inner: f64, redshift: f64) -> [f32; 3] {
     let r = (u * u + v * v).sqrt().max(1e-9);
     let r_in = inner.max(1e-3);
     let x = (r / r_in).max(1.0);
     // Peak of this profile is at x = 49/36; normalise so it is 1 there.
     let profile = |x: f64| x.powf(-0.75) * (1.0 - x.powf(-0.5)).max(0.0).powf(0.25);
-    let t_rel = profile(x) / profile(49.0 / 36.0) * redshift;
-    let t_kelvin = 9000.0 * t_rel;
-    let intensity = t_rel.powi(4).min(50.0);
+    let t_rel = profile(x) / profile(49.0 / 36.0);
+    let t_kelvin = 6500.0 * t_rel * redshift;
+    let intensity = t_rel * t_rel;
     let phi = v.atan2(u);
     let streak = 0.8 + 0.2 * (3.0 * phi + 4.0 * r.ln()).sin().powi(2);
     let rgb = blackbody_rgb(t_kelvin);
@@ -135,7 +140,8 @@ pub fn keplerian_redshift(hole: &KerrHole, g: &Metric4, x: DVec3, p: [f64; 4], o
 }
 
 /// Front-to-back emission–absorption (PAPER.md): each crossing adds c·σ·T and
-/// multiplies T by exp(−σ), σ = ‖c‖; the sky then adds sky·T.
+/// multiplies T by exp(−σ), σ = ‖c‖; the sky then adds sky·T. A relativistic
+/// disk scales the emitted c·σ by g⁴ (`boost`), not σ.
 #[derive(Clone, Copy, Debug)]
 pub struct Compositor {
     pub emitted: [f32; 3],
@@ -150,10 +156,10 @@ impl Default for Compositor {
 
 impl Compositor {
     #[inline]
-    pub fn add_crossing(&mut self, c: [f32; 3]) {
+    pub fn add_crossing(&mut self, c: [f32; 3], boost: f32) {
         let sigma = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
         for i in 0..3 {
-            self.emitted[i] += c[i] * sigma * self.transmittance;
+            self.emitted[i] += c[i] * sigma * boost * self.transmittance;
         }
         self.transmittance *= (-sigma).exp();
     }

@@ -150,9 +150,9 @@ pub fn render_bands(
             } else {
                 1.0
             };
-            let e = d.look.emission(&d.plane, c.position, redshift);
-            if e.iter().all(|v| v.is_finite()) {
-                comp.add_crossing(e);
+            let (colour, boost) = d.look.emission(&d.plane, c.position, redshift);
+            if colour.iter().all(|v| v.is_finite()) && boost.is_finite() {
+                comp.add_crossing(colour, boost);
             }
         };
         let end = tracer.trace(camera.position, dir, &mut on_crossing);

@@ -46,9 +46,10 @@ impl Sky {
     }
 }
 
-/// A celestial grid: a soft checkerboard of 24 × 12 cells in two hues that
-/// change with longitude, with thin meridian/parallel lines every 30°, so
-/// lensing distortions are easy to read and images compare meaningfully.
+/// A night-sky celestial grid: a soft checkerboard of 24 × 12 cells in two
+/// dim hues that change with longitude, with thin meridian/parallel lines every
+/// 30°, so lensing distortions are easy to read, images compare meaningfully,
+/// and disks stand out against it.
 pub fn procedural_sky(u: f64, v: f64) -> [f32; 3] {
     let cu = u * 24.0;
     let cv = v * 12.0;
@@ -56,15 +57,15 @@ pub fn procedural_sky(u: f64, v: f64) -> [f32; 3] {
     let s = (cu * PI).sin() * (cv * PI).sin();
     let check = 0.5 + 0.5 * (s * 6.0).tanh();
     let hue = u * TAU;
-    let warm = [0.55 + 0.25 * hue.cos(), 0.35 + 0.15 * (hue + 2.0).cos(), 0.25 + 0.2 * (hue + 4.0).cos()];
-    let cool = [0.08, 0.12 + 0.05 * (v * PI).sin(), 0.22 + 0.1 * (v * PI).sin()];
+    let warm = [0.20 + 0.10 * hue.cos(), 0.12 + 0.06 * (hue + 2.0).cos(), 0.10 + 0.08 * (hue + 4.0).cos()];
+    let cool = [0.02, 0.03 + 0.02 * (v * PI).sin(), 0.07 + 0.04 * (v * PI).sin()];
     let line_u = ((u * 12.0).fract() - 0.5).abs();
     let line_v = ((v * 6.0).fract() - 0.5).abs();
     let line = (-((0.5 - line_u.max(line_v)) / 0.012).powi(2)).exp();
     let mut c = [0.0f32; 3];
     for i in 0..3 {
         let base = cool[i] + (warm[i] - cool[i]) * check;
-        c[i] = (base + (0.9 - base) * line) as f32;
+        c[i] = (base + (0.45 - base) * line) as f32;
     }
     c
 }

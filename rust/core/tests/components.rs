@@ -90,14 +90,19 @@ fn compositing_follows_the_paper() {
     let mut c = Compositor::default();
     let e = [0.2f32, 0.1, 0.05];
     let sigma = (0.2f32 * 0.2 + 0.01 + 0.0025).sqrt();
-    c.add_crossing(e);
-    c.add_crossing(e);
+    c.add_crossing(e, 1.0);
+    c.add_crossing(e, 1.0);
     let t1 = (-sigma).exp();
     for i in 0..3 {
         let want = e[i] * sigma * (1.0 + t1);
         assert!((c.emitted[i] - want).abs() < 1e-7);
     }
     assert!((c.transmittance - (-2.0 * sigma).exp()).abs() < 1e-7);
+    // Beaming scales emission, not opacity.
+    let mut b = Compositor::default();
+    b.add_crossing(e, 3.0);
+    assert!((b.emitted[0] - 3.0 * e[0] * sigma).abs() < 1e-7);
+    assert!((b.transmittance - (-sigma).exp()).abs() < 1e-7);
 }
 
 #[test]
