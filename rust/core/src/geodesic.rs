@@ -104,6 +104,27 @@ fn normal_observer_ray(g: &Metric4, dir: DVec3) -> Option<[f64; 4]> {
     Some([-1.0 / alpha, spatial.x, spatial.y, spatial.z])
 }
 
+/// A ray from (−distance, y, 0) along +x whose impact parameter about the
+/// origin, b = |L_z|/|p_t| from its exact initial data, equals `b` (y found by
+/// the secant method). For tests and the stress suite around a hole at the origin.
+pub fn ray_with_impact_parameter(st: &Spacetime, b: f64, distance: f64) -> (DVec3, DVec3) {
+    let impact = |y: f64| {
+        ray_start(st, DVec3::new(-distance, y, 0.0), DVec3::X)
+            .map_or(f64::NAN, |s| angular_momentum(&s.y, DVec3::ZERO, DVec3::Z).abs() / s.p_t.abs())
+    };
+    let (mut y0, mut y1) = (b, b * 1.001);
+    let (mut f0, mut f1) = (impact(y0) - b, impact(y1) - b);
+    for _ in 0..60 {
+        if f1 == f0 || f1.abs() < 1e-15 * b || !f1.is_finite() {
+            break;
+        }
+        let y2 = y1 - f1 * (y1 - y0) / (f1 - f0);
+        (y0, f0, y1) = (y1, f1, y2);
+        f1 = impact(y1) - b;
+    }
+    (DVec3::new(-distance, y1, 0.0), DVec3::X)
+}
+
 /// The ray ODE in Euclidean path length τ: dx/dτ = v/|v|, dp/dτ = (dp/dλ)/|v|.
 /// Path length makes the step size a geometric quantity (in M) everywhere.
 pub struct PathLengthRhs<'a> {

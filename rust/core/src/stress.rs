@@ -119,30 +119,6 @@ fn paper_disks(st: &Spacetime) -> Vec<DiskPlane> {
         .collect()
 }
 
-/// Rays from far out on the −x side whose impact parameter is b (exactly, as L/E).
-fn rays_with_impact(st: &Spacetime, bs: &[f64], distance: f64) -> Vec<(DVec3, DVec3)> {
-    bs.iter()
-        .map(|&b| {
-            let impact = |y: f64| {
-                let o = DVec3::new(-distance, y, 0.0);
-                let s = geodesic::ray_start(st, o, DVec3::X).expect("far ray");
-                angular_momentum(&s.y, DVec3::ZERO, DVec3::Z).abs() / s.p_t.abs()
-            };
-            let (mut y0, mut y1) = (b, b * 1.001);
-            let (mut f0, mut f1) = (impact(y0) - b, impact(y1) - b);
-            for _ in 0..60 {
-                if f1 == f0 || f1.abs() < 1e-15 * b {
-                    break;
-                }
-                let y2 = y1 - f1 * (y1 - y0) / (f1 - f0);
-                (y0, f0, y1) = (y1, f1, y2);
-                f1 = impact(y1) - b;
-            }
-            (DVec3::new(-distance, y1, 0.0), DVec3::X)
-        })
-        .collect()
-}
-
 pub fn cases() -> Vec<StressCase> {
     use CaseKind::*;
     let c = |name, fast, f: fn() -> RayCase| StressCase { name, fast, kind: Rays(f) };
@@ -177,7 +153,7 @@ pub fn cases() -> Vec<StressCase> {
                 bs.push(bc - eps);
                 expected.push(RayStatus::Captured);
             }
-            let rays = rays_with_impact(&st, &bs, 500.0);
+            let rays = bs.iter().map(|&b| geodesic::ray_with_impact_parameter(&st, b, 500.0)).collect();
             RayCase {
                 spacetime: st,
                 sky_radius: 1000.0,

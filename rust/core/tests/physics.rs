@@ -1,7 +1,7 @@
 //! Physics checks against analytic or independent results. Every test asserts a number.
 
 use glam::{DMat3, DVec3};
-use gravlensx_core::geodesic::{self, angular_momentum, energy_from_null_condition, null_constraint};
+use gravlensx_core::geodesic::{self, angular_momentum, energy_from_null_condition, null_constraint, ray_with_impact_parameter};
 use gravlensx_core::integrator::Step;
 use gravlensx_core::spacetime::{kerr_term_local, KerrHole, Spacetime};
 use gravlensx_core::trace::{Method, RayEnd, RayStatus, TraceSettings, Tracer};
@@ -152,31 +152,6 @@ fn tilted_spin_gives_rotated_results() {
 }
 
 // ---------------------------------------------------------------- Schwarzschild
-
-/// Start far out on the −x side with direction +x, offset so that b = L/E is exact.
-fn ray_with_impact_parameter(st: &Spacetime, b: f64, distance: f64) -> (DVec3, DVec3) {
-    let impact = |y: f64| {
-        let o = DVec3::new(-distance, y, 0.0);
-        let s = geodesic::ray_start(st, o, DVec3::X).unwrap();
-        angular_momentum(&s.y, DVec3::ZERO, DVec3::Z).abs() / s.p_t.abs()
-    };
-    let (mut y0, mut y1) = (b, b * 1.01);
-    let (mut f0, mut f1) = (impact(y0) - b, impact(y1) - b);
-    for _ in 0..50 {
-        if f1 == f0 {
-            break;
-        }
-        let y2 = y1 - f1 * (y1 - y0) / (f1 - f0);
-        y0 = y1;
-        f0 = f1;
-        y1 = y2;
-        f1 = impact(y1) - b;
-        if f1.abs() < 1e-15 * b {
-            break;
-        }
-    }
-    (DVec3::new(-distance, y1, 0.0), DVec3::X)
-}
 
 #[test]
 fn schwarzschild_critical_impact_parameter_separates_capture_and_escape() {
