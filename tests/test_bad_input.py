@@ -63,6 +63,7 @@ CASES = [
     ("black_holes.0.disk.texture", "/nonexistent/disk.png", "black_holes[0].disk.texture", "cannot open"),
     ("sky.texture", "/nonexistent/sky.exr", "sky.texture", "cannot open"),
     ("black_holes.0.capture_radius", -2, "black_holes[0].capture_radius", "≥ 0"),
+    ("sky.radius", 1e20, "sky.radius", "largest supported magnitude"),
     ("sky.radius", 11.0, "sky.radius", "does not enclose"),
     ("black_holes.0.mass", "heavy", "black_holes[0].mass", "number"),
     ("black_holes.0.massive", 3, "black_holes[0]", "unknown field"),

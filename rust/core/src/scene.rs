@@ -17,6 +17,9 @@ use crate::texture::Texture;
 /// Largest image side and pixel count a render accepts.
 pub const MAX_SIDE: usize = 16384;
 pub const MAX_PIXELS: usize = 8192 * 8192;
+/// Largest coordinate or radius a scene may use, in M: beyond it double
+/// precision cannot resolve a hole's neighbourhood.
+pub const MAX_EXTENT: f64 = 1e15;
 
 /// An input error: which field, and what is wrong with it.
 #[derive(Debug, Clone, PartialEq)]
@@ -203,10 +206,12 @@ fn from_json<T: for<'de> Deserialize<'de>>(json: &str, root: &str) -> Result<T> 
 }
 
 fn finite(field: &str, v: Real) -> Result<f64> {
-    if v.0.is_finite() {
-        Ok(v.0)
-    } else {
+    if !v.0.is_finite() {
         Err(InputError::new(field, format!("must be a finite number, got {}", v.0)))
+    } else if v.0.abs() > MAX_EXTENT {
+        Err(InputError::new(field, format!("{} exceeds the largest supported magnitude {MAX_EXTENT:e}", v.0)))
+    } else {
+        Ok(v.0)
     }
 }
 

@@ -264,6 +264,15 @@ pub fn cases() -> Vec<StressCase> {
             tolerance: None,
             note: "paper holes, far sky",
         }),
+        c("sky radius 1e15 M", true, || RayCase {
+            spacetime: paper_two(),
+            sky_radius: 1e15,
+            disks: vec![],
+            rays: camera_rays(DVec3::new(0.0, 60.0, 5.0), DVec3::ZERO, 60.0, 16),
+            expected: None,
+            tolerance: None,
+            note: "the largest sky accepted; steps keep growing past coordinate round-off (found by fuzzing)",
+        }),
         StressCase { name: "two-hole render, thread counts and runs", fast: true, kind: Render { width: 96, height: 54, check_threads: true } },
         StressCase { name: "4K two-hole render, bounded memory", fast: false, kind: Render { width: 3840, height: 2160, check_threads: false } },
     ]

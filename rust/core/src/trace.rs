@@ -199,14 +199,18 @@ impl Tracer<'_> {
             // Never step more than half the distance to the nearest hole: events
             // (capture spheres, disks) cannot be jumped over, and far rays still
             // take steps that grow with their distance.
-            let h_max = 0.5 * self.spacetime.nearest_hole(x).0;
+            let d_nearest = self.spacetime.nearest_hole(x).0;
+            let h_max = 0.5 * d_nearest;
+            // Round-off of coordinates this far out, measured from the nearest
+            // hole so the error norm is invariant under rigid motions.
+            let x_floor = if d_nearest.is_finite() { 1e-14 * d_nearest } else { 1e-14 * x.length() };
             let step = match self.settings.method {
                 Method::Rk4 => {
                     let (s, n) = rk4.step(&rhs, &y, h_max);
                     evals += n;
                     s
                 }
-                _ => match dopri.step(&rhs, &y, h_max) {
+                _ => match dopri.step(&rhs, &y, h_max, x_floor) {
                     Ok((s, n)) => {
                         evals += n;
                         s

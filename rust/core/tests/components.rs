@@ -29,7 +29,7 @@ fn dopri5_meets_its_tolerance_and_dense_output_is_accurate() {
         let mut t = 0.0;
         let mut worst_dense: f64 = 0.0;
         while t < 10.0 {
-            let (step, _) = stepper.step(&Oscillator, &y, 10.0 - t + 1e-12).unwrap();
+            let (step, _) = stepper.step(&Oscillator, &y, 10.0 - t + 1e-12, 0.0).unwrap();
             for theta in [0.25, 0.5, 0.75] {
                 let yi = step.at(theta);
                 let ye = exact(t + theta * step.h);

@@ -38,8 +38,9 @@ const D6: f64 = -1453857185.0 / 822651844.0;
 const D7: f64 = 69997945.0 / 29380423.0;
 
 /// Adaptive Dormand–Prince stepper. Error is measured per component against
-/// `tol` for positions (absolute, in M) and `tol·|p|` for momenta (relative),
-/// so the tolerance means "position error per step in units of M".
+/// `tol` for positions (absolute, in M, plus the caller's round-off
+/// floor) and `tol·|p|` for momenta (relative), so the tolerance means
+/// "position error per step in units of M".
 pub struct Dopri5 {
     pub tol: f64,
     /// Step size proposed for the next step.
@@ -63,8 +64,11 @@ impl Dopri5 {
         Dopri5 { tol, h: h0, f0: None, err_prev: 1e-4, rejected: 0 }
     }
 
-    /// Take one accepted step no longer than `h_max`; returns it and the evaluations spent.
-    pub fn step(&mut self, rhs: &impl Rhs, y0: &Y, h_max: f64) -> Result<(Step, u32), (StepFailure, u32)> {
+    /// Take one accepted step no longer than `h_max`; returns it and the
+    /// evaluations spent. `x_floor` is added to the position tolerance: the
+    /// caller's estimate of coordinate round-off, so rays far out (skies of
+    /// 1e15 M) keep growing their steps.
+    pub fn step(&mut self, rhs: &impl Rhs, y0: &Y, h_max: f64, x_floor: f64) -> Result<(Step, u32), (StepFailure, u32)> {
         let mut evals = 0u32;
         let k1 = match self.f0 {
             Some((k, _)) => k,
@@ -110,10 +114,11 @@ impl Dopri5 {
             // Error estimate y1 − ŷ1, weighted.
             let pnorm1 = (y1[3] * y1[3] + y1[4] * y1[4] + y1[5] * y1[5]).sqrt();
             let pscale = self.tol * pnorm0.max(pnorm1);
+            let xscale = self.tol + x_floor;
             let mut err2 = 0.0;
             for i in 0..6 {
                 let e = h * (E1 * k1[i] + E3 * k3[i] + E4 * k4[i] + E5 * k5[i] + E6 * k6[i] + E7 * k7[i]);
-                let sc = if i < 3 { self.tol } else { pscale };
+                let sc = if i < 3 { xscale } else { pscale };
                 err2 += (e / sc) * (e / sc);
             }
             let err = (err2 / 6.0).sqrt();
