@@ -1,10 +1,17 @@
 #!/usr/bin/env bash
-# Set up everything from the package registries and run every test:
-# the Rust core's physics tests, then the Python package's tests.
+# Set up everything from the package registries and run every test: the Rust
+# core's physics tests, the Python package's tests, and the Blender extension's
+# tests on the bpy module (headless Blender), with the extension zip built here.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 python3 -m venv .venv
 .venv/bin/pip install --upgrade --quiet pip
-.venv/bin/pip install --quiet ".[test]"
+# One release build of the wheel serves the Python tests and the extension.
+rm -rf build/wheel
+.venv/bin/pip wheel --quiet --no-deps -w build/wheel .
+wheel=$(ls build/wheel/gravlensx-*.whl)
+.venv/bin/pip install --quiet --force-reinstall --no-deps "$wheel"
+.venv/bin/pip install --quiet "$wheel[test]" "bpy==5.0.1"
+zip=$(.venv/bin/python scripts/build_extension.py --wheel "$wheel" | tail -n 1)
 cargo test --release -p gravlensx-core
-.venv/bin/python -m pytest -q tests
+GRAVLENSX_REQUIRE_BLENDER=1 GRAVLENSX_EXTENSION_ZIP="$zip" .venv/bin/python -m pytest -q tests

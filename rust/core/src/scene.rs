@@ -11,7 +11,7 @@ use serde::{Deserialize, Deserializer};
 use crate::camera::{Camera, Projection};
 use crate::disk::{DiskLook, DiskPlane};
 use crate::sky::Sky;
-use crate::spacetime::{frame_with_z, KerrHole, Spacetime};
+use crate::spacetime::{KerrHole, Spacetime};
 use crate::texture::Texture;
 
 /// Largest image side and pixel count a render accepts.
@@ -125,6 +125,10 @@ pub struct DiskSpec {
     pub brightness: Option<Real>,
     #[serde(default)]
     pub relativistic: Option<bool>,
+    /// The disk's axis for a hole without spin (a spinning hole's disk lies
+    /// in its equatorial plane, so there it must be parallel to the spin).
+    #[serde(default)]
+    pub normal: Option<[Real; 3]>,
 }
 
 #[derive(Deserialize, Debug, Clone)]
@@ -163,6 +167,9 @@ pub struct CameraSpec {
     /// Lens shift (x, y) in units of the larger image dimension.
     #[serde(default)]
     pub shift: Option<[Real; 2]>,
+    /// Pixel width over pixel height (Blender's pixel_aspect_x / _y).
+    #[serde(default)]
+    pub pixel_aspect: Option<Real>,
 }
 
 /// The runtime scene.
@@ -253,6 +260,19 @@ pub fn build_scene(spec: &SceneSpec, base: Option<&Path>) -> Result<Scene> {
             ));
         }
         let spin = if a > mass { spin * (mass / a) } else { spin };
+        let a = spin.length();
+        let mut axis = if a > 0.0 { spin / a } else { DVec3::Z };
+        if let Some(n) = h.disk.as_ref().and_then(|d| d.normal.as_ref()) {
+            let field = f("disk.normal");
+            let n = vec3(&field, n)?;
+            let n = n.try_normalize().ok_or_else(|| InputError::new(field.clone(), "must be a non-zero vector"))?;
+            if a > 0.0 && n.dot(axis) < 1.0 - 1e-9 && n.dot(axis) > -1.0 + 1e-9 {
+                return Err(InputError::new(field, "must be parallel to the spin: a spinning hole's disk lies in its equatorial plane"));
+            }
+            if a == 0.0 {
+                axis = n;
+            }
+        }
         let capture = match h.capture_radius {
             Some(c) => {
                 let c = finite(&f("capture_radius"), c)?;
@@ -263,7 +283,7 @@ pub fn build_scene(spec: &SceneSpec, base: Option<&Path>) -> Result<Scene> {
             }
             None => 0.0,
         };
-        let hole = KerrHole::new(position, mass, spin, capture);
+        let hole = KerrHole::oriented(position, mass, a, axis, capture);
         if let Some(d) = &h.disk {
             let outer = finite(&f("disk.outer_radius"), d.outer_radius)?;
             let inner = match d.inner_radius {
@@ -290,7 +310,7 @@ pub fn build_scene(spec: &SceneSpec, base: Option<&Path>) -> Result<Scene> {
                 Some(p) => Some(load_texture(&f("disk.texture"), base, p)?),
                 None => None,
             };
-            let frame = if a > 0.0 { hole.frame } else { frame_with_z(DVec3::Z) };
+            let frame = hole.frame;
             disks.push(SceneDisk {
                 hole: i,
                 plane: DiskPlane { center: position, frame, inner, outer },
@@ -416,6 +436,16 @@ pub fn build_camera(c: &CameraSpec, root: &str) -> Result<Camera> {
     let kind = c.kind.as_deref().unwrap_or("pinhole");
     match kind {
         "pinhole" | "perspective" => {
+            let aspect = match c.pixel_aspect {
+                Some(p) => {
+                    let p = finite(&f("pixel_aspect"), p)?;
+                    if !(p > 1e-3 && p < 1e3) {
+                        return Err(InputError::new(f("pixel_aspect"), format!("must be between 0.001 and 1000, got {p}")));
+                    }
+                    p
+                }
+                None => 1.0,
+            };
             let shift = match &c.shift {
                 Some(s) => (finite(&f("shift"), s[0])?, finite(&f("shift"), s[1])?),
                 None => (0.0, 0.0),
@@ -425,11 +455,15 @@ pub fn build_camera(c: &CameraSpec, root: &str) -> Result<Camera> {
                 (Some(v), None) => fov_check(&f("vfov_deg"), finite(&f("vfov_deg"), v)?)?,
                 (None, Some(h)) => {
                     let h = fov_check(&f("hfov_deg"), finite(&f("hfov_deg"), h)?)?;
-                    2.0 * ((0.5 * h).tan() * height as f64 / width as f64).atan()
+                    2.0 * ((0.5 * h).tan() * height as f64 / (width as f64 * aspect)).atan()
                 }
                 (None, None) => 60f64.to_radians(),
             };
-            Ok(Camera::pinhole_vfov(position, rotation, vfov, width, height, shift))
+            let mut cam = Camera::pinhole_vfov(position, rotation, vfov, width, height, shift);
+            if let Projection::Pinhole { half_width, .. } = &mut cam.projection {
+                *half_width *= aspect;
+            }
+            Ok(cam)
         }
         "equirectangular" | "panorama" => Ok(Camera { position, rotation, width, height, projection: Projection::Equirectangular }),
         other => Err(InputError::new(f("type"), format!("must be \"pinhole\" or \"equirectangular\", got {other:?}"))),

@@ -35,6 +35,12 @@ impl KerrHole {
     pub fn new(position: DVec3, mass: f64, spin: DVec3, capture_radius: f64) -> Self {
         let a = spin.length();
         let axis = if a > 0.0 { spin / a } else { DVec3::Z };
+        Self::oriented(position, mass, a, axis, capture_radius)
+    }
+
+    /// A hole with spin parameter `a` ≥ 0 about the unit `axis` (which also
+    /// orients a non-spinning hole's equatorial plane, where its disk lies).
+    pub fn oriented(position: DVec3, mass: f64, a: f64, axis: DVec3, capture_radius: f64) -> Self {
         let frame = frame_with_z(axis);
         let axis_aligned = frame == DMat3::IDENTITY;
         KerrHole { position, mass, a, frame, capture_radius, axis_aligned }

@@ -1,0 +1,175 @@
+"""bpy → the core's scene dict: black holes from objects, the camera exactly as
+Blender projects it, the sky from the settings or the World. Pure reading of
+bpy data: call it on the main thread, then trace anywhere."""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from typing import Any
+
+import bpy
+from mathutils import Vector
+
+# Images this add-on writes: never read back as a sky (no feedback loops).
+OWN_IMAGE_PREFIX = "GravLensX "
+
+
+class ExportError(ValueError):
+    """A scene that cannot be traced, with a message for the UI."""
+
+
+def image_path(image: bpy.types.Image, what: str) -> str:
+    """A file the core can read for `image`: its own file, or a saved copy of a
+    packed or generated image."""
+    if image.source == "FILE" and not image.packed_file:
+        path = bpy.path.abspath(image.filepath, library=image.library)
+        if os.path.isfile(path):
+            return path
+        raise ExportError(f"{what}: image file '{path}' not found")
+    copy = image.copy()
+    try:
+        path = os.path.join(tempfile.gettempdir(), f"gravlensx_{bpy.path.clean_name(image.name)}.exr")
+        copy.filepath_raw = path
+        copy.file_format = "OPEN_EXR"
+        copy.save()
+    finally:
+        bpy.data.images.remove(copy)
+    return path
+
+
+def world_environment_image(scene: bpy.types.Scene) -> bpy.types.Image | None:
+    world = scene.world
+    if world is None or world.node_tree is None:
+        return None
+    for node in world.node_tree.nodes:
+        if node.type == "TEX_ENVIRONMENT" and node.image and not node.image.name.startswith(OWN_IMAGE_PREFIX):
+            return node.image
+    return None
+
+
+def evaluated(obj, depsgraph):
+    """The object as evaluated for this frame (animation applied)."""
+    return obj.evaluated_get(depsgraph) if depsgraph is not None else obj
+
+
+def black_holes(scene: bpy.types.Scene, depsgraph=None) -> list[dict[str, Any]]:
+    units = scene.gravlensx.units_per_mass
+    holes = []
+    for original in scene.objects:
+        if not original.gravlensx.is_black_hole or original.hide_render:
+            continue
+        obj = evaluated(original, depsgraph)
+        p = obj.gravlensx
+        mw = obj.matrix_world
+        axis = (mw.to_3x3().normalized() @ Vector((0.0, 0.0, 1.0))).normalized()
+        hole: dict[str, Any] = {
+            "name": original.name,
+            "position": list(mw.translation / units),
+            "mass": p.mass,
+            "spin": list(axis * (p.spin * p.mass)),
+        }
+        if p.capture_radius > 0:
+            hole["capture_radius"] = p.capture_radius
+        if p.disk_enabled:
+            disk: dict[str, Any] = {"outer_radius": p.disk_outer_radius, "brightness": p.disk_brightness,
+                                    "relativistic": p.disk_relativistic, "normal": list(axis)}
+            if p.disk_inner_radius > 0:
+                disk["inner_radius"] = p.disk_inner_radius
+            if p.disk_texture is not None:
+                disk["texture"] = image_path(p.disk_texture, f"{obj.name}: disk texture")
+            hole["disk"] = disk
+        holes.append(hole)
+    return holes
+
+
+def resolution(scene: bpy.types.Scene) -> tuple[int, int]:
+    r = scene.render
+    return (max(1, round(r.resolution_x * r.resolution_percentage / 100)),
+            max(1, round(r.resolution_y * r.resolution_percentage / 100)))
+
+
+def camera(scene: bpy.types.Scene, depsgraph=None) -> dict[str, Any]:
+    """The scene camera as the core's camera: same projection as Blender's
+    (focal length, sensor size and fit, shift, resolution and percentage,
+    pixel aspect), looking along local −Z with +Y up."""
+    if scene.camera is None or scene.camera.type != "CAMERA":
+        raise ExportError("camera: the scene has no camera")
+    cam_obj = evaluated(scene.camera, depsgraph)
+    data = cam_obj.data
+    width, height = resolution(scene)
+    mw = cam_obj.matrix_world
+    rot = mw.to_3x3().normalized()
+    spec: dict[str, Any] = {
+        "position": list(mw.translation / scene.gravlensx.units_per_mass),
+        "rotation": [list(row) for row in rot],
+        "width": width,
+        "height": height,
+    }
+    if data.type == "PANO":
+        if getattr(data, "panorama_type", "") != "EQUIRECTANGULAR":
+            raise ExportError("camera: of the panoramic cameras only Equirectangular is supported")
+        # Blender's panoramic cameras look along local −Z too; ours maps the
+        # image centre to local +X, so turn local +X onto −Z (and +Z onto +Y).
+        to_blender = [[0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [-1.0, 0.0, 0.0]]
+        spec["rotation"] = [list(r) for r in (rot @ _matrix(to_blender))]
+        spec["type"] = "equirectangular"
+        return spec
+    if data.type != "PERSP":
+        raise ExportError(f"camera: {data.type.lower()} cameras are not supported (use perspective or equirectangular)")
+    aspect = scene.render.pixel_aspect_x / scene.render.pixel_aspect_y
+    shown_w, shown_h = width * aspect, height
+    fit = data.sensor_fit
+    if fit == "AUTO":
+        fit, sensor = ("HORIZONTAL" if shown_w >= shown_h else "VERTICAL"), data.sensor_width
+    else:
+        sensor = data.sensor_width if fit == "HORIZONTAL" else data.sensor_height
+    fov = math.degrees(2 * math.atan(0.5 * sensor / data.lens))
+    spec["hfov_deg" if fit == "HORIZONTAL" else "vfov_deg"] = fov
+    # Blender's shift is in units of the fitted side; ours of the larger side.
+    fitted = shown_w if fit == "HORIZONTAL" else shown_h
+    k = fitted / max(shown_w, shown_h)
+    spec["shift"] = [data.shift_x * k, data.shift_y * k]
+    spec["pixel_aspect"] = aspect
+    return spec
+
+
+def _matrix(rows):
+    from mathutils import Matrix
+
+    return Matrix(rows)
+
+
+def sky(scene: bpy.types.Scene, camera_position: list[float]) -> dict[str, Any]:
+    """The sky sphere, centred on the camera so that it behaves like Blender's
+    infinitely distant World background."""
+    s = scene.gravlensx
+    spec: dict[str, Any] = {"radius": s.sky_radius, "center": camera_position}
+    image = s.sky_image or world_environment_image(scene)
+    if image is not None:
+        spec["texture"] = image_path(image, "sky image")
+    return spec
+
+
+def scene_to_dict(scene: bpy.types.Scene, depsgraph=None, environment: bool = False) -> dict[str, Any]:
+    """The whole core scene for the frame `depsgraph` was evaluated at (the
+    current frame as the scene's objects have it when None)."""
+    cam = camera(scene, depsgraph)
+    if environment:
+        # A world-aligned panorama from the camera position, for the World background.
+        height = max(128, cam["height"])
+        cam = {"type": "equirectangular", "position": cam["position"],
+               "rotation": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "width": 2 * height, "height": height}
+    return {"black_holes": black_holes(scene, depsgraph), "sky": sky(scene, cam["position"]), "camera": cam}
+
+
+def render_settings(scene: bpy.types.Scene) -> dict[str, Any]:
+    s = scene.gravlensx
+    if s.method == "NEURAL":
+        raise ExportError("method: neural fields are not available yet; use Auto or Adaptive")
+    method = {"AUTO": "adaptive", "ADAPTIVE": "adaptive", "RK4": "rk4", "EULER": "euler"}[s.method]
+    settings: dict[str, Any] = {"method": method}
+    if method == "adaptive":
+        settings["tolerance"] = s.tolerance
+    return settings

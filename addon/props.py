@@ -1,0 +1,63 @@
+"""Settings stored on objects (a black hole) and on scenes (the renderer).
+All animatable; limits keep values physical (|spin| ≤ 1, mass > 0)."""
+
+import bpy
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, PointerProperty
+
+
+class GRAVLENSX_PG_object(bpy.types.PropertyGroup):
+    is_black_hole: BoolProperty(name="Black Hole", description="This object is a black hole", default=False)
+    mass: FloatProperty(name="Mass", description="Mass in units of M (see the scene's Units per M)",
+                        default=1.0, min=1e-6, soft_max=10.0)
+    spin: FloatProperty(name="Spin a/M", description="Spin about the object's local +Z, in units of the mass",
+                        default=0.0, min=-1.0, max=1.0)
+    capture_radius: FloatProperty(name="Capture Radius", description="Rays closer than this (in M) end as captured; 0 = automatic (horizon test only)",
+                                  default=0.0, min=0.0, soft_max=10.0)
+    disk_enabled: BoolProperty(name="Accretion Disk", default=False)
+    disk_inner_radius: FloatProperty(name="Inner Radius", description="In M; 0 = the prograde ISCO", default=0.0, min=0.0, soft_max=50.0)
+    disk_outer_radius: FloatProperty(name="Outer Radius", description="In M", default=15.0, min=0.01, soft_max=200.0)
+    disk_texture: PointerProperty(name="Texture", type=bpy.types.Image, description="Planar disk texture; none = procedural temperature profile")
+    disk_brightness: FloatProperty(name="Brightness", default=1.0, min=0.0, soft_max=10.0)
+    disk_relativistic: BoolProperty(name="Relativistic", description="Keplerian redshift and Doppler beaming", default=False)
+
+
+METHODS = [
+    ("AUTO", "Auto", "Neural fields when valid ones and a GPU are there, else Adaptive"),
+    ("ADAPTIVE", "Adaptive", "Dormand–Prince 5(4) with error control (accurate and fast)"),
+    ("RK4", "RK4", "Fixed-step fourth-order Runge–Kutta"),
+    ("EULER", "Euler", "The paper's fixed-step baseline (slow)"),
+    ("NEURAL", "Neural", "Trained neural geodesic fields (not available yet)"),
+]
+
+
+def _enabled_changed(self, context):
+    from . import render
+
+    render.set_enabled(self.id_data, self.enabled)
+
+
+class GRAVLENSX_PG_scene(bpy.types.PropertyGroup):
+    enabled: BoolProperty(name="Lensed Background", description="Render the lensed background under the scene",
+                          default=False, update=_enabled_changed)
+    method: EnumProperty(name="Method", items=METHODS, default="AUTO")
+    tolerance: FloatProperty(name="Tolerance", description="Adaptive: position error per step, in M", default=1e-6, min=1e-12, max=1e-2, precision=8)
+    sky_radius: FloatProperty(name="Sky Radius", description="Radius of the sky sphere around the camera, in M", default=1000.0, min=1.0, soft_max=1e6)
+    sky_image: PointerProperty(name="Sky", type=bpy.types.Image, description="Equirectangular sky; none = the World's environment texture, else a procedural grid")
+    units_per_mass: FloatProperty(name="Units per M", description="Blender units per mass unit M", default=1.0, min=1e-6, soft_max=1000.0)
+    output: EnumProperty(name="Output", items=[
+        ("IMAGE", "Image", "Composite the lensed background under the render"),
+        ("ENVIRONMENT", "Environment", "A lensed equirectangular environment from the camera, as the World background"),
+    ], default="IMAGE")
+
+
+CLASSES = (GRAVLENSX_PG_object, GRAVLENSX_PG_scene)
+
+
+def attach():
+    bpy.types.Object.gravlensx = PointerProperty(type=GRAVLENSX_PG_object)
+    bpy.types.Scene.gravlensx = PointerProperty(type=GRAVLENSX_PG_scene)
+
+
+def detach():
+    del bpy.types.Scene.gravlensx
+    del bpy.types.Object.gravlensx

@@ -1,0 +1,188 @@
+"""Render integration: before each frame is rendered (F12, animation, or
+``blender -b file.blend -a`` on a farm), trace the lensed background for that
+frame's camera and holes, write it into an image, and composite the scene's
+own render over it through the compositor (``scene.compositing_node_group``),
+keeping whatever compositing the user already has. A frame whose holes,
+camera and settings did not change reuses the previous result."""
+
+from __future__ import annotations
+
+import json
+
+import bpy
+import numpy as np
+from bpy.app.handlers import persistent
+
+from . import export
+
+IMAGE_NAME = export.OWN_IMAGE_PREFIX + "Background"
+ENV_IMAGE_NAME = export.OWN_IMAGE_PREFIX + "Environment"
+GROUP_NAME = "GravLensX Composite"
+USER_TREE_KEY = "gravlensx_user_tree"
+
+_last: dict = {"key": None, "stats": None}
+
+
+def result_image(name: str, width: int, height: int) -> bpy.types.Image:
+    """A float RGBA image of this size in linear Rec.709. The colour space is
+    set before pixels are written: changing it regenerates a generated image."""
+    img = bpy.data.images.get(name)
+    if img is not None and tuple(img.size) != (width, height):
+        bpy.data.images.remove(img)
+        img = None
+    if img is None:
+        img = bpy.data.images.new(name, width, height, alpha=True, float_buffer=True)
+        img.colorspace_settings.name = "Linear Rec.709"
+    return img
+
+
+def write_pixels(img: bpy.types.Image, rgba: np.ndarray) -> None:
+    # Our row 0 is the top; Blender's is the bottom.
+    img.pixels.foreach_set(np.ascontiguousarray(rgba[::-1], dtype=np.float32).ravel())
+    img.update()
+
+
+def ensure_compositor(scene: bpy.types.Scene) -> bpy.types.NodeTree:
+    """Our compositor tree: the scene's render (or the user's own compositor
+    tree, wrapped as a group) alpha-over the lensed background."""
+    tree = scene.compositing_node_group
+    if tree is not None and tree.name.startswith(GROUP_NAME):
+        return tree
+    user_tree = tree
+    ng = bpy.data.node_groups.new(GROUP_NAME, "CompositorNodeTree")
+    ng.interface.new_socket(name="Image", in_out="OUTPUT", socket_type="NodeSocketColor")
+    if user_tree is None or not any(i.in_out == "OUTPUT" for i in user_tree.interface.items_tree if i.item_type == "SOCKET"):
+        fg = ng.nodes.new("CompositorNodeRLayers").outputs["Image"]
+    else:
+        group = ng.nodes.new("CompositorNodeGroup")
+        group.node_tree = user_tree
+        fg = group.outputs[0]
+        ng[USER_TREE_KEY] = user_tree.name
+    bg = ng.nodes.new("CompositorNodeImage")
+    bg.name = "GravLensX Background"
+    bg.image = result_image(IMAGE_NAME, *export.resolution(scene))
+    over = ng.nodes.new("CompositorNodeAlphaOver")
+    out = ng.nodes.new("NodeGroupOutput")
+    ng.links.new(bg.outputs["Image"], over.inputs["Background"])
+    ng.links.new(fg, over.inputs["Foreground"])
+    ng.links.new(over.outputs["Image"], out.inputs["Image"])
+    for i, node in enumerate((bg, over, out)):
+        node.location = (300 * i, 0)
+    scene.compositing_node_group = ng
+    return ng
+
+
+def restore_compositor(scene: bpy.types.Scene) -> None:
+    """Put the user's compositor tree back (when the lensed background is turned off)."""
+    tree = scene.compositing_node_group
+    if tree is None or not tree.name.startswith(GROUP_NAME):
+        return
+    user = bpy.data.node_groups.get(tree.get(USER_TREE_KEY, ""))
+    scene.compositing_node_group = user
+
+
+def set_enabled(scene: bpy.types.Scene, enabled: bool) -> None:
+    """Wire (or unwire) the compositor when the lensed background is switched."""
+    if enabled and scene.gravlensx.output == "IMAGE":
+        ensure_compositor(scene)
+        scene.render.film_transparent = True
+    elif not enabled:
+        restore_compositor(scene)
+    _last.update(key=None, stats=None)
+
+
+def ensure_world_environment(scene: bpy.types.Scene, image: bpy.types.Image) -> None:
+    world = scene.world or bpy.data.worlds.new("World")
+    scene.world = world
+    world.use_nodes = True
+    nodes, links = world.node_tree.nodes, world.node_tree.links
+    env = nodes.get("GravLensX Environment") or nodes.new("ShaderNodeTexEnvironment")
+    env.name = "GravLensX Environment"
+    env.image = image
+    background = next((n for n in nodes if n.type == "BACKGROUND"), None) or nodes.new("ShaderNodeBackground")
+    links.new(env.outputs["Color"], background.inputs["Color"])
+    output = next((n for n in nodes if n.type == "OUTPUT_WORLD"), None) or nodes.new("ShaderNodeOutputWorld")
+    if not output.inputs["Surface"].is_linked:
+        links.new(background.outputs["Background"], output.inputs["Surface"])
+
+
+def trace_frame(scene: bpy.types.Scene, depsgraph=None, progress=None) -> dict | None:
+    """Trace this frame's lensed background into its image. Returns the core's
+    stats, or None when nothing changed since the last traced frame."""
+    import gravlensx
+
+    environment = scene.gravlensx.output == "ENVIRONMENT"
+    desc = export.scene_to_dict(scene, depsgraph, environment=environment)
+    settings = export.render_settings(scene)
+    key = json.dumps([desc, settings, environment], sort_keys=True)
+    name = ENV_IMAGE_NAME if environment else IMAGE_NAME
+    img = bpy.data.images.get(name)
+    if key == _last["key"] and img is not None:
+        return None
+    out = gravlensx.render(desc, passes=["combined"], progress=progress, **settings)
+    cam = desc["camera"]
+    img = result_image(name, cam["width"], cam["height"])
+    write_pixels(img, out["combined"])
+    if environment:
+        ensure_world_environment(scene, img)
+    else:
+        tree = ensure_compositor(scene)
+        tree.nodes["GravLensX Background"].image = img
+        scene.render.film_transparent = True
+    _last.update(key=key, stats=out.stats)
+    return out.stats
+
+
+# Blender calls render_pre before it evaluates an animation frame, then
+# frame_change_post with the render's evaluated depsgraph: a still is traced in
+# render_pre, every animation frame again (when it changed) in frame_change_post.
+_rendering = {"active": False}
+
+
+@persistent
+def on_render_init(scene, *_args):
+    _rendering["active"] = True
+
+
+@persistent
+def on_render_end(scene, *_args):
+    _rendering["active"] = False
+
+
+@persistent
+def on_render_pre(scene, *_args):
+    if scene.gravlensx.enabled:
+        trace_frame(scene, bpy.context.evaluated_depsgraph_get() if bpy.context.view_layer else None)
+
+
+@persistent
+def on_frame_change_post(scene, depsgraph=None):
+    if _rendering["active"] and scene.gravlensx.enabled:
+        trace_frame(scene, depsgraph)
+
+
+@persistent
+def on_load_post(*_args):
+    _last.update(key=None, stats=None)
+
+
+HANDLERS = (
+    ("render_init", on_render_init),
+    ("render_complete", on_render_end),
+    ("render_cancel", on_render_end),
+    ("render_pre", on_render_pre),
+    ("frame_change_post", on_frame_change_post),
+    ("load_post", on_load_post),
+)
+
+
+def attach():
+    for name, fn in HANDLERS:
+        getattr(bpy.app.handlers, name).append(fn)
+
+
+def detach():
+    for name, fn in HANDLERS:
+        handlers = getattr(bpy.app.handlers, name)
+        while fn in handlers:
+            handlers.remove(fn)

@@ -1,0 +1,67 @@
+"""Panels (Render and Object properties) and the Add ▸ Black Hole menu entry."""
+
+import bpy
+
+
+class GRAVLENSX_PT_render(bpy.types.Panel):
+    bl_label = "GravLensX"
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "render"
+
+    def draw_header(self, context):
+        self.layout.prop(context.scene.gravlensx, "enabled", text="")
+
+    def draw(self, context):
+        s = context.scene.gravlensx
+        col = self.layout.column()
+        col.active = s.enabled
+        col.prop(s, "output")
+        col.prop(s, "method")
+        if s.method in {"AUTO", "ADAPTIVE"}:
+            col.prop(s, "tolerance")
+        col.prop(s, "units_per_mass")
+        col.prop(s, "sky_radius")
+        col.template_ID(s, "sky_image", open="image.open")
+
+
+class GRAVLENSX_PT_object(bpy.types.Panel):
+    bl_label = "Black Hole"
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "object"
+
+    @classmethod
+    def poll(cls, context):
+        return context.object is not None and context.object.gravlensx.is_black_hole
+
+    def draw(self, context):
+        p = context.object.gravlensx
+        col = self.layout.column()
+        col.prop(p, "mass")
+        col.prop(p, "spin")
+        col.prop(p, "capture_radius")
+        col.separator()
+        col.prop(p, "disk_enabled")
+        sub = col.column()
+        sub.active = p.disk_enabled
+        sub.prop(p, "disk_inner_radius")
+        sub.prop(p, "disk_outer_radius")
+        sub.prop(p, "disk_brightness")
+        sub.prop(p, "disk_relativistic")
+        sub.template_ID(p, "disk_texture", open="image.open")
+
+
+def menu_add(self, context):
+    self.layout.operator("gravlensx.black_hole_add", text="Black Hole", icon="SHADING_SOLID")
+
+
+CLASSES = (GRAVLENSX_PT_render, GRAVLENSX_PT_object)
+
+
+def attach():
+    bpy.types.VIEW3D_MT_add.append(menu_add)
+
+
+def detach():
+    bpy.types.VIEW3D_MT_add.remove(menu_add)

@@ -1,0 +1,180 @@
+"""The Blender extension, headless: install the built zip, add holes with the
+operator, render with Cycles, and check numbers against analytic results."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import bpy
+from bpy_extras.object_utils import world_to_camera_view
+from analytic import critical_coordinate_angle
+
+
+def look_along_y(cam, position):
+    cam.location = position
+    cam.rotation_euler = (math.pi / 2, 0.0, 0.0)  # local −Z → world +Y, local +Y → world +Z
+
+
+def render_pixels(scene, path: Path) -> np.ndarray:
+    """Render a still and return (H, W, 4) linear floats, row 0 at the top."""
+    scene.render.filepath = str(path)
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    bpy.ops.render.render(write_still=True)
+    img = bpy.data.images.load(str(path), check_existing=False)
+    w, h = img.size
+    px = np.array(img.pixels[:], dtype=np.float32).reshape(h, w, 4)[::-1]
+    bpy.data.images.remove(img)
+    return px
+
+
+def shadow_stats(px: np.ndarray) -> tuple[float, float, float]:
+    """(row, col) centroid and area-equivalent radius of the black shadow."""
+    dark = px[..., :3].max(axis=-1) < 1e-6
+    rows, cols = np.nonzero(dark)
+    assert rows.size > 20, "no shadow found"
+    return rows.mean(), cols.mean(), math.sqrt(dark.sum() / math.pi)
+
+
+def projected_pixel(scene, obj_location) -> tuple[float, float]:
+    co = world_to_camera_view(scene, scene.camera, obj_location)
+    w, h = scene.render.resolution_x, scene.render.resolution_y
+    return (1 - co.y) * h - 0.5, co.x * w - 0.5
+
+
+def add_hole(location, mass=1.0, spin=0.0):
+    bpy.ops.gravlensx.black_hole_add(location=location, mass=mass, spin=spin)
+    return bpy.context.view_layer.objects.active
+
+
+def test_operator_creates_a_black_hole_sized_to_its_horizon(scene):
+    obj = add_hole((1, 2, 3), mass=2.0, spin=0.6)
+    assert obj.gravlensx.is_black_hole and obj.type == "EMPTY"
+    assert obj.gravlensx.mass == pytest.approx(2.0) and obj.gravlensx.spin == pytest.approx(0.6)
+    assert obj.empty_display_size == pytest.approx(2.0 * (1 + math.sqrt(1 - 0.36)))
+    assert tuple(obj.location) == pytest.approx((1, 2, 3))
+
+
+@pytest.mark.parametrize("kwargs,field", [({"mass": -1.0}, "mass"), ({"mass": 0.0}, "mass"), ({"spin": 1.5}, "spin"), ({"spin": -1.01}, "spin")])
+def test_bad_values_are_refused_with_a_message(scene, kwargs, field):
+    before = len(bpy.data.objects)
+    with pytest.raises(RuntimeError, match=field):
+        bpy.ops.gravlensx.black_hole_add(**kwargs)
+    assert len(bpy.data.objects) == before
+
+
+def test_shadow_has_the_analytic_radius_and_lands_on_the_projected_hole(scene, tmp_path):
+    scene.render.resolution_x = scene.render.resolution_y = 97
+    look_along_y(scene.camera, (0, -30, 0))
+    hole = add_hole((0, 0, 0))
+    scene.gravlensx.enabled = True
+    px = render_pixels(scene, tmp_path / "still.exr")
+    row, col, radius = shadow_stats(px)
+    cam = scene.camera.data
+    focal_px = (97 / 2) / (0.5 * cam.sensor_width / cam.lens)
+    expected = focal_px * math.tan(critical_coordinate_angle(30.0))
+    assert abs(radius - expected) < 1.0, (radius, expected)
+    prow, pcol = projected_pixel(scene, hole.location)
+    assert abs(row - prow) < 0.5 and abs(col - pcol) < 0.5
+
+
+def test_off_axis_shadow_follows_world_to_camera_view(scene, tmp_path):
+    scene.render.resolution_x, scene.render.resolution_y = 120, 80
+    scene.camera.data.shift_x = 0.05
+    look_along_y(scene.camera, (0, -40, 0))
+    hole = add_hole((4, 0, 2.5))
+    scene.gravlensx.enabled = True
+    row, col, _ = shadow_stats(render_pixels(scene, tmp_path / "off.exr"))
+    prow, pcol = projected_pixel(scene, hole.location)
+    assert abs(row - prow) < 1.0 and abs(col - pcol) < 1.0, ((row, col), (prow, pcol))
+
+
+def test_animated_hole_shadow_moves_frame_to_frame(scene, tmp_path):
+    look_along_y(scene.camera, (0, -40, 0))
+    hole = add_hole((-4, 0, 0))
+    hole.keyframe_insert("location", frame=1)
+    hole.location = (4, 0, 0)
+    hole.keyframe_insert("location", frame=2)
+    scene.gravlensx.enabled = True
+    scene.frame_start, scene.frame_end = 1, 2
+    scene.render.filepath = str(tmp_path / "frame_")
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    bpy.ops.render.render(animation=True)
+    cols = []
+    for frame in (1, 2):
+        img = bpy.data.images.load(str(tmp_path / f"frame_{frame:04d}.exr"))
+        w, h = img.size
+        px = np.array(img.pixels[:], dtype=np.float32).reshape(h, w, 4)[::-1]
+        cols.append(shadow_stats(px)[1])
+        scene.frame_set(frame)
+        assert abs(cols[-1] - projected_pixel(scene, hole.matrix_world.translation)[1]) < 1.0
+    assert cols[1] - cols[0] > 5
+
+
+def test_objects_in_front_of_the_hole_stay_visible(scene, tmp_path):
+    look_along_y(scene.camera, (0, -30, 0))
+    add_hole((0, 0, 0))
+    bpy.ops.mesh.primitive_cube_add(size=1.0, location=(0, -20, 0))
+    cube = bpy.context.active_object
+    mat = bpy.data.materials.new("Glow")
+    bsdf = mat.node_tree.nodes["Principled BSDF"]
+    bsdf.inputs["Emission Color"].default_value = (1.0, 0.0, 0.0, 1.0)
+    bsdf.inputs["Emission Strength"].default_value = 5.0
+    cube.data.materials.append(mat)
+    scene.gravlensx.enabled = True
+    px = render_pixels(scene, tmp_path / "cube.exr")
+    h, w = px.shape[:2]
+    centre = px[h // 2, w // 2]
+    assert centre[0] > 1.0 and centre[0] > 5 * centre[1], centre  # the red cube, not the black shadow
+    corner = px[2, 2]
+    assert corner[:3].max() > 1e-3  # the lensed sky around it
+
+
+def test_user_compositor_is_kept_inside_ours(scene, tmp_path):
+    # The user's own compositing: the render, brightened, to the group output.
+    user = bpy.data.node_groups.new("Mine", "CompositorNodeTree")
+    user.interface.new_socket(name="Image", in_out="OUTPUT", socket_type="NodeSocketColor")
+    layers = user.nodes.new("CompositorNodeRLayers")
+    out = user.nodes.new("NodeGroupOutput")
+    user.links.new(layers.outputs["Image"], out.inputs["Image"])
+    scene.compositing_node_group = user
+    look_along_y(scene.camera, (0, -30, 0))
+    add_hole((0, 0, 0))
+    scene.gravlensx.enabled = True
+    render_pixels(scene, tmp_path / "c.exr")
+    tree = scene.compositing_node_group
+    assert tree.name.startswith("GravLensX Composite")
+    assert any(n.bl_idname == "CompositorNodeGroup" and n.node_tree == user for n in tree.nodes)
+
+
+def test_unchanged_frame_reuses_the_traced_background(scene, tmp_path):
+    from bl_ext.user_default.gravlensx.render import trace_frame
+
+    look_along_y(scene.camera, (0, -30, 0))
+    add_hole((0, 0, 0))
+    scene.gravlensx.enabled = True
+    assert trace_frame(scene) is not None
+    assert trace_frame(scene) is None  # nothing changed
+    scene.camera.location.x += 0.5
+    bpy.context.view_layer.update()
+    assert trace_frame(scene) is not None
+
+
+def test_properties_survive_save_and_reload(scene, tmp_path):
+    hole = add_hole((1, 0, 0), mass=2.5, spin=-0.7)
+    hole.gravlensx.disk_enabled = True
+    hole.gravlensx.disk_outer_radius = 22.0
+    scene.gravlensx.tolerance = 1e-7
+    scene.gravlensx.units_per_mass = 0.5
+    scene.gravlensx.method = "RK4"
+    path = tmp_path / "saved.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    h = next(o for o in bpy.data.objects if o.gravlensx.is_black_hole)
+    assert h.gravlensx.mass == pytest.approx(2.5) and h.gravlensx.spin == pytest.approx(-0.7)
+    assert h.gravlensx.disk_enabled and h.gravlensx.disk_outer_radius == pytest.approx(22.0)
+    sc = bpy.context.scene.gravlensx
+    assert sc.tolerance == pytest.approx(1e-7) and sc.units_per_mass == pytest.approx(0.5) and sc.method == "RK4"
