@@ -152,13 +152,14 @@ def sky(scene: bpy.types.Scene, camera_position: list[float]) -> dict[str, Any]:
     return spec
 
 
-def scene_to_dict(scene: bpy.types.Scene, depsgraph=None, environment: bool = False) -> dict[str, Any]:
+def scene_to_dict(scene: bpy.types.Scene, depsgraph=None, environment: bool = False,
+                  environment_height: int | None = None) -> dict[str, Any]:
     """The whole core scene for the frame `depsgraph` was evaluated at (the
     current frame as the scene's objects have it when None)."""
     cam = camera(scene, depsgraph)
     if environment:
         # A world-aligned panorama from the camera position, for the World background.
-        height = max(128, cam["height"])
+        height = environment_height or max(128, cam["height"])
         cam = {"type": "equirectangular", "position": cam["position"],
                "rotation": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "width": 2 * height, "height": height}
     return {"black_holes": black_holes(scene, depsgraph), "sky": sky(scene, cam["position"]), "camera": cam}

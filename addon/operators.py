@@ -51,4 +51,66 @@ class GRAVLENSX_OT_black_hole_add(bpy.types.Operator):
         return self.execute(context)
 
 
-CLASSES = (GRAVLENSX_OT_black_hole_add,)
+class GRAVLENSX_OT_trace_background(bpy.types.Operator):
+    """Trace the lensed background of the current frame in the background, with progress (Esc cancels)"""
+
+    bl_idname = "gravlensx.trace_background"
+    bl_label = "Trace Lensed Background"
+
+    _job = None
+    _timer = None
+
+    def execute(self, context):
+        # Without an event loop (scripts, background mode) trace in place.
+        from . import render
+
+        try:
+            stats = render.trace_frame(context.scene, context.evaluated_depsgraph_get())
+        except ValueError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        self.report({"INFO"}, "unchanged" if stats is None else f"{stats['rays']} rays in {stats['seconds']:.1f} s")
+        return {"FINISHED"}
+
+    def invoke(self, context, event):
+        from . import jobs, render
+
+        try:
+            frame = render.Frame(context.scene, context.evaluated_depsgraph_get())
+        except ValueError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        self._job = jobs.TraceJob(frame).start()
+        wm = context.window_manager
+        wm.progress_begin(0, 1000)
+        self._timer = wm.event_timer_add(0.1, window=context.window)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        if event.type == "ESC":
+            self._job.cancel()
+        if event.type != "TIMER":
+            return {"RUNNING_MODAL"}
+        finished = self._job.poll()
+        done, total = self._job.progress
+        context.window_manager.progress_update(int(1000 * done / max(total, 1)))
+        if not finished:
+            return {"RUNNING_MODAL"}
+        context.window_manager.event_timer_remove(self._timer)
+        context.window_manager.progress_end()
+        job = self._job
+        if job.error is not None:
+            import gravlensx
+
+            if isinstance(job.error, gravlensx.Cancelled):
+                self.report({"INFO"}, "Cancelled: the previous background is unchanged")
+            else:
+                self.report({"ERROR"}, str(job.error))
+            return {"CANCELLED"}
+        job.frame.apply(context.scene, job.result)
+        self.report({"INFO"}, f"{job.result.stats['rays']} rays in {job.result.stats['seconds']:.1f} s")
+        return {"FINISHED"}
+
+
+CLASSES = (GRAVLENSX_OT_black_hole_add, GRAVLENSX_OT_trace_background)

@@ -2,7 +2,7 @@
 All animatable; limits keep values physical (|spin| ≤ 1, mass > 0)."""
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, FloatProperty, PointerProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty
 
 
 class GRAVLENSX_PG_object(bpy.types.PropertyGroup):
@@ -48,6 +48,8 @@ class GRAVLENSX_PG_scene(bpy.types.PropertyGroup):
         ("IMAGE", "Image", "Composite the lensed background under the render"),
         ("ENVIRONMENT", "Environment", "A lensed equirectangular environment from the camera, as the World background"),
     ], default="IMAGE")
+    environment_height: IntProperty(name="Environment Height", description="Rows of the lensed environment (its width is twice that)",
+                                    default=1024, min=16, soft_max=8192)
 
 
 CLASSES = (GRAVLENSX_PG_object, GRAVLENSX_PG_scene)

@@ -106,31 +106,54 @@ def ensure_world_environment(scene: bpy.types.Scene, image: bpy.types.Image) -> 
         links.new(background.outputs["Background"], output.inputs["Surface"])
 
 
-def trace_frame(scene: bpy.types.Scene, depsgraph=None, progress=None) -> dict | None:
-    """Trace this frame's lensed background into its image. Returns the core's
-    stats, or None when nothing changed since the last traced frame."""
-    import gravlensx
+class Frame:
+    """What one frame needs traced, read from bpy on the main thread."""
 
-    environment = scene.gravlensx.output == "ENVIRONMENT"
-    desc = export.scene_to_dict(scene, depsgraph, environment=environment)
-    settings = export.render_settings(scene)
-    key = json.dumps([desc, settings, environment], sort_keys=True)
-    name = ENV_IMAGE_NAME if environment else IMAGE_NAME
-    img = bpy.data.images.get(name)
-    if key == _last["key"] and img is not None:
+    def __init__(self, scene: bpy.types.Scene, depsgraph=None):
+        self.environment = scene.gravlensx.output == "ENVIRONMENT"
+        height = scene.gravlensx.environment_height if self.environment else None
+        self.desc = export.scene_to_dict(scene, depsgraph, environment=self.environment, environment_height=height)
+        self.settings = export.render_settings(scene)
+        self.key = json.dumps([self.desc, self.settings, self.environment], sort_keys=True)
+
+    @property
+    def image_name(self) -> str:
+        return ENV_IMAGE_NAME if self.environment else IMAGE_NAME
+
+    def unchanged(self) -> bool:
+        return self.key == _last["key"] and bpy.data.images.get(self.image_name) is not None
+
+    def compute(self, progress=None):
+        """Trace (any thread: touches no bpy data). Raises gravlensx.Cancelled."""
+        import gravlensx
+
+        return gravlensx.render(self.desc, passes=["combined"], progress=progress, **self.settings)
+
+    def apply(self, scene: bpy.types.Scene, result) -> dict:
+        """Write a finished result into Blender (main thread only)."""
+        cam = self.desc["camera"]
+        img = result_image(self.image_name, cam["width"], cam["height"])
+        write_pixels(img, result["combined"])
+        if self.environment:
+            restore_compositor(scene)
+            ensure_world_environment(scene, img)
+        else:
+            tree = ensure_compositor(scene)
+            tree.nodes["GravLensX Background"].image = img
+            scene.render.film_transparent = True
+        _last.update(key=self.key, stats=result.stats)
+        return result.stats
+
+
+def trace_frame(scene: bpy.types.Scene, depsgraph=None, progress=None) -> dict | None:
+    """Trace this frame's lensed background into its image, in this thread.
+    Returns the core's stats, or None when nothing changed since the last
+    traced frame. A cancelled trace (progress returning False) raises
+    gravlensx.Cancelled and leaves every image and setting as it was."""
+    frame = Frame(scene, depsgraph)
+    if frame.unchanged():
         return None
-    out = gravlensx.render(desc, passes=["combined"], progress=progress, **settings)
-    cam = desc["camera"]
-    img = result_image(name, cam["width"], cam["height"])
-    write_pixels(img, out["combined"])
-    if environment:
-        ensure_world_environment(scene, img)
-    else:
-        tree = ensure_compositor(scene)
-        tree.nodes["GravLensX Background"].image = img
-        scene.render.film_transparent = True
-    _last.update(key=key, stats=out.stats)
-    return out.stats
+    return frame.apply(scene, frame.compute(progress))
 
 
 # Blender calls render_pre before it evaluates an animation frame, then

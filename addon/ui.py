@@ -17,12 +17,15 @@ class GRAVLENSX_PT_render(bpy.types.Panel):
         col = self.layout.column()
         col.active = s.enabled
         col.prop(s, "output")
+        if s.output == "ENVIRONMENT":
+            col.prop(s, "environment_height")
         col.prop(s, "method")
         if s.method in {"AUTO", "ADAPTIVE"}:
             col.prop(s, "tolerance")
         col.prop(s, "units_per_mass")
         col.prop(s, "sky_radius")
         col.template_ID(s, "sky_image", open="image.open")
+        col.operator("gravlensx.trace_background", icon="RENDER_STILL")
 
 
 class GRAVLENSX_PT_object(bpy.types.Panel):

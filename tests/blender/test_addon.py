@@ -31,9 +31,9 @@ def render_pixels(scene, path: Path) -> np.ndarray:
     return px
 
 
-def shadow_stats(px: np.ndarray) -> tuple[float, float, float]:
+def shadow_stats(px: np.ndarray, threshold: float = 1e-6) -> tuple[float, float, float]:
     """(row, col) centroid and area-equivalent radius of the black shadow."""
-    dark = px[..., :3].max(axis=-1) < 1e-6
+    dark = px[..., :3].max(axis=-1) < threshold
     rows, cols = np.nonzero(dark)
     assert rows.size > 20, "no shadow found"
     return rows.mean(), cols.mean(), math.sqrt(dark.sum() / math.pi)
@@ -178,3 +178,53 @@ def test_properties_survive_save_and_reload(scene, tmp_path):
     assert h.gravlensx.disk_enabled and h.gravlensx.disk_outer_radius == pytest.approx(22.0)
     sc = bpy.context.scene.gravlensx
     assert sc.tolerance == pytest.approx(1e-7) and sc.units_per_mass == pytest.approx(0.5) and sc.method == "RK4"
+
+
+def test_environment_output_gives_the_same_background_as_the_image_output(scene, tmp_path):
+    scene.render.resolution_x, scene.render.resolution_y = 96, 64
+    scene.cycles.samples = 16
+    scene.cycles.filter_width = 0.01  # one ray per pixel centre, as the traced image
+    look_along_y(scene.camera, (0, -30, 0))
+    add_hole((2, 0, 1))
+    scene.gravlensx.enabled = True
+    image = render_pixels(scene, tmp_path / "image.exr")
+    scene.gravlensx.output = "ENVIRONMENT"
+    scene.gravlensx.environment_height = 384
+    scene.render.film_transparent = False
+    env = render_pixels(scene, tmp_path / "env.exr")
+    assert scene.world.node_tree.nodes["GravLensX Environment"].image.name == "GravLensX Environment"
+    diff = np.abs(image[..., :3] - env[..., :3])
+    # Same picture: sampling a 768×384 panorama instead of tracing each pixel
+    # blurs edges slightly, nothing more.
+    assert np.median(diff) < 0.01 and diff.mean() < 0.02, (np.median(diff), diff.mean())
+    (r1, c1, s1), (r2, c2, s2) = shadow_stats(image), shadow_stats(env, threshold=0.01)
+    assert abs(r1 - r2) < 0.5 and abs(c1 - c2) < 0.5 and abs(s1 - s2) < 1.0
+
+
+def test_cancelling_leaves_the_previous_background_and_scene_unchanged(scene):
+    import gravlensx
+    from bl_ext.user_default.gravlensx import jobs, render
+
+    look_along_y(scene.camera, (0, -30, 0))
+    add_hole((0, 0, 0))
+    scene.gravlensx.enabled = True
+    render.trace_frame(scene)
+    img = bpy.data.images[render.IMAGE_NAME]
+    before = np.array(img.pixels[:])
+    tree = scene.compositing_node_group
+    scene.camera.location.x += 1.0
+    bpy.context.view_layer.update()
+    with pytest.raises(gravlensx.Cancelled):
+        render.trace_frame(scene, progress=lambda done, total: False)
+    # The same through the background job a modal operator uses.
+    job = jobs.TraceJob(render.Frame(scene)).start()
+    job.cancel()
+    assert job.wait(timeout=60)
+    assert isinstance(job.error, gravlensx.Cancelled) and job.result is None
+    assert np.array_equal(np.array(bpy.data.images[render.IMAGE_NAME].pixels[:]), before)
+    assert scene.compositing_node_group == tree
+    # Not cancelled, the job delivers a result the main thread applies.
+    job = jobs.TraceJob(render.Frame(scene)).start()
+    assert job.wait(timeout=60) and job.error is None
+    job.frame.apply(scene, job.result)
+    assert not np.array_equal(np.array(bpy.data.images[render.IMAGE_NAME].pixels[:]), before)
