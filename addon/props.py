@@ -48,6 +48,8 @@ class GRAVLENSX_PG_scene(bpy.types.PropertyGroup):
         ("IMAGE", "Image", "Composite the lensed background under the render"),
         ("ENVIRONMENT", "Environment", "A lensed equirectangular environment from the camera, as the World background"),
     ], default="IMAGE")
+    save_passes: BoolProperty(name="Save Passes", description="Write the lensed passes (combined, sky, disk, alpha, direction) as EXR beside each rendered frame",
+                              default=False)
     environment_height: IntProperty(name="Environment Height", description="Rows of the lensed environment (its width is twice that)",
                                     default=1024, min=16, soft_max=8192)
 

@@ -16,6 +16,13 @@ from bpy.app.handlers import persistent
 from . import export
 
 IMAGE_NAME = export.OWN_IMAGE_PREFIX + "Background"
+# Passes kept as Blender images for compositors (colour space per pass).
+PASS_IMAGES = {
+    "sky": ("Sky", "Linear Rec.709"),
+    "disk": ("Disk", "Linear Rec.709"),
+    "alpha": ("Alpha", "Non-Color"),
+    "direction": ("Direction", "Non-Color"),
+}
 ENV_IMAGE_NAME = export.OWN_IMAGE_PREFIX + "Environment"
 GROUP_NAME = "GravLensX Composite"
 USER_TREE_KEY = "gravlensx_user_tree"
@@ -23,22 +30,32 @@ USER_TREE_KEY = "gravlensx_user_tree"
 _last: dict = {"key": None, "stats": None}
 
 
-def result_image(name: str, width: int, height: int) -> bpy.types.Image:
-    """A float RGBA image of this size in linear Rec.709. The colour space is
+def result_image(name: str, width: int, height: int, colorspace: str = "Linear Rec.709") -> bpy.types.Image:
+    """A float RGBA image of this size and colour space. The colour space is
     set before pixels are written: changing it regenerates a generated image."""
     img = bpy.data.images.get(name)
-    if img is not None and tuple(img.size) != (width, height):
+    if img is not None and (tuple(img.size) != (width, height) or img.colorspace_settings.name != colorspace):
         bpy.data.images.remove(img)
         img = None
     if img is None:
         img = bpy.data.images.new(name, width, height, alpha=True, float_buffer=True)
-        img.colorspace_settings.name = "Linear Rec.709"
+        img.colorspace_settings.name = colorspace
     return img
 
 
-def write_pixels(img: bpy.types.Image, rgba: np.ndarray) -> None:
+def as_rgba(pixels: np.ndarray) -> np.ndarray:
+    """(H, W, 1|3|4) → (H, W, 4), opaque where there was no alpha."""
+    h, w, c = pixels.shape
+    if c == 4:
+        return pixels
+    out = np.ones((h, w, 4), dtype=np.float32)
+    out[..., :3] = pixels if c == 3 else pixels[..., :1]
+    return out
+
+
+def write_pixels(img: bpy.types.Image, pixels: np.ndarray) -> None:
     # Our row 0 is the top; Blender's is the bottom.
-    img.pixels.foreach_set(np.ascontiguousarray(rgba[::-1], dtype=np.float32).ravel())
+    img.pixels.foreach_set(np.ascontiguousarray(as_rgba(pixels)[::-1], dtype=np.float32).ravel())
     img.update()
 
 
@@ -127,7 +144,8 @@ class Frame:
         """Trace (any thread: touches no bpy data). Raises gravlensx.Cancelled."""
         import gravlensx
 
-        return gravlensx.render(self.desc, passes=["combined"], progress=progress, **self.settings)
+        passes = ["combined"] if self.environment else ["combined", *PASS_IMAGES]
+        return gravlensx.render(self.desc, passes=passes, progress=progress, **self.settings)
 
     def apply(self, scene: bpy.types.Scene, result) -> dict:
         """Write a finished result into Blender (main thread only)."""
@@ -141,8 +159,30 @@ class Frame:
             tree = ensure_compositor(scene)
             tree.nodes["GravLensX Background"].image = img
             scene.render.film_transparent = True
+            for name, (label, colorspace) in PASS_IMAGES.items():
+                write_pixels(result_image(export.OWN_IMAGE_PREFIX + label, cam["width"], cam["height"], colorspace), result[name])
+            if scene.gravlensx.save_passes and _rendering["active"]:
+                save_passes(scene, result)
         _last.update(key=self.key, stats=result.stats)
         return result.stats
+
+
+def save_passes(scene: bpy.types.Scene, result) -> list[str]:
+    """Write every pass as EXR beside the frame's render output:
+    <output>_gravlensx_<pass>.exr (linear floats; data passes as they are)."""
+    import os
+
+    import gravlensx
+
+    base = bpy.path.abspath(scene.render.frame_path(frame=scene.frame_current))
+    stem = os.path.splitext(base)[0]
+    os.makedirs(os.path.dirname(stem) or ".", exist_ok=True)
+    written = []
+    for name in ("combined", *PASS_IMAGES):
+        path = f"{stem}_gravlensx_{name}.exr"
+        gravlensx.save_image(path, result[name])
+        written.append(path)
+    return written
 
 
 def trace_frame(scene: bpy.types.Scene, depsgraph=None, progress=None) -> dict | None:

@@ -22,6 +22,7 @@ class GRAVLENSX_PT_render(bpy.types.Panel):
         col.prop(s, "method")
         if s.method in {"AUTO", "ADAPTIVE"}:
             col.prop(s, "tolerance")
+        col.prop(s, "save_passes")
         col.prop(s, "units_per_mass")
         col.prop(s, "sky_radius")
         col.template_ID(s, "sky_image", open="image.open")

@@ -228,3 +228,32 @@ def test_cancelling_leaves_the_previous_background_and_scene_unchanged(scene):
     assert job.wait(timeout=60) and job.error is None
     job.frame.apply(scene, job.result)
     assert not np.array_equal(np.array(bpy.data.images[render.IMAGE_NAME].pixels[:]), before)
+
+
+def test_passes_are_blender_images_and_saved_beside_the_render(scene, tmp_path):
+    look_along_y(scene.camera, (0, -30, 2))
+    hole = add_hole((0, 0, 0))
+    hole.gravlensx.disk_enabled = True
+    scene.gravlensx.enabled = True
+    scene.gravlensx.save_passes = True
+    scene.render.filepath = str(tmp_path / "shot_")
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.frame_start = scene.frame_end = 3
+    bpy.ops.render.render(animation=True)
+
+    def pixels(name):
+        img = bpy.data.images["GravLensX " + name]
+        assert tuple(img.size) == (64, 48)
+        return np.array(img.pixels[:], dtype=np.float32).reshape(48, 64, 4), img.colorspace_settings.name
+
+    (bg, cs_bg), (sky, cs_sky), (disk, _), (alpha, cs_alpha), (direction, cs_dir) = (
+        pixels(n) for n in ("Background", "Sky", "Disk", "Alpha", "Direction"))
+    assert cs_bg == cs_sky == "Linear Rec.709" and cs_alpha == cs_dir == "Non-Color"
+    # The compositing identity holds in the images Blender sees.
+    recombined = disk[..., :3] + (1 - alpha[..., :1]) * sky[..., :3]
+    assert np.abs(recombined - bg[..., :3]).max() < 1e-5
+    assert alpha[..., 0].max() > 0.5 and disk[..., :3].max() > 0.01
+    norms = np.linalg.norm(direction[..., :3], axis=-1)
+    assert np.all((np.abs(norms - 1) < 1e-5) | (norms == 0))
+    for name in ("combined", "sky", "disk", "alpha", "direction"):
+        assert (tmp_path / f"shot_0003_gravlensx_{name}.exr").stat().st_size > 1000, name
