@@ -2,13 +2,14 @@
 under the scene's own render, for stills, animations and render farms.
 
 Modules, each with its own CLASSES: props (settings on objects and scenes),
-operators (add a black hole), ui (panels and menu), render (handlers,
-compositor wiring, the lensed background), export (bpy → core scene dict).
+operators (add a black hole, trace in the background), ui (panels and menu),
+render (handlers, compositor wiring, the lensed background), jobs (traces
+off the main thread), overlay (viewport drawing), export (bpy → scene dict).
 """
 
 import bpy
 
-from . import operators, props, render, ui
+from . import operators, overlay, props, render, ui
 
 MODULES = (props, operators, ui)
 
@@ -20,9 +21,11 @@ def register():
     props.attach()
     ui.attach()
     render.attach()
+    overlay.attach()
 
 
 def unregister():
+    overlay.detach()
     render.detach()
     ui.detach()
     props.detach()

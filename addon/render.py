@@ -27,7 +27,8 @@ ENV_IMAGE_NAME = export.OWN_IMAGE_PREFIX + "Environment"
 GROUP_NAME = "GravLensX Composite"
 USER_TREE_KEY = "gravlensx_user_tree"
 
-_last: dict = {"key": None, "stats": None}
+_last: dict = {"key": None, "stats": None, "error": None}
+ERROR_COLOUR = (1.0, 0.0, 1.0, 1.0)  # what a frame that could not be traced shows
 
 
 def result_image(name: str, width: int, height: int, colorspace: str = "Linear Rec.709") -> bpy.types.Image:
@@ -212,21 +213,42 @@ def on_render_end(scene, *_args):
     _rendering["active"] = False
 
 
+def last_error() -> str | None:
+    """The message of the last frame that could not be traced (for the UI)."""
+    return _last["error"]
+
+
+def trace_for_render(scene: bpy.types.Scene, depsgraph=None) -> None:
+    """trace_frame for handlers: a bad scene gives a message (console and
+    panel) and a magenta background, never a traceback or a stale image."""
+    try:
+        trace_frame(scene, depsgraph)
+        _last["error"] = None
+    except ValueError as e:
+        _last.update(error=str(e), key=None)
+        print(f"GravLensX: frame {scene.frame_current} not traced: {e}")
+        w, h = export.resolution(scene)
+        img = result_image(IMAGE_NAME, w, h)
+        write_pixels(img, np.broadcast_to(np.array(ERROR_COLOUR, np.float32), (h, w, 4)))
+        if scene.gravlensx.output == "IMAGE":
+            ensure_compositor(scene).nodes["GravLensX Background"].image = img
+
+
 @persistent
 def on_render_pre(scene, *_args):
     if scene.gravlensx.enabled:
-        trace_frame(scene, bpy.context.evaluated_depsgraph_get() if bpy.context.view_layer else None)
+        trace_for_render(scene, bpy.context.evaluated_depsgraph_get() if bpy.context.view_layer else None)
 
 
 @persistent
 def on_frame_change_post(scene, depsgraph=None):
     if _rendering["active"] and scene.gravlensx.enabled:
-        trace_frame(scene, depsgraph)
+        trace_for_render(scene, depsgraph)
 
 
 @persistent
 def on_load_post(*_args):
-    _last.update(key=None, stats=None)
+    _last.update(key=None, stats=None, error=None)
 
 
 HANDLERS = (

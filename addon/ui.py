@@ -27,6 +27,14 @@ class GRAVLENSX_PT_render(bpy.types.Panel):
         col.prop(s, "sky_radius")
         col.template_ID(s, "sky_image", open="image.open")
         col.operator("gravlensx.trace_background", icon="RENDER_STILL")
+        from . import render
+
+        if render.last_error():
+            box = self.layout.box()
+            box.alert = True
+            box.label(text="Last frame not traced:", icon="ERROR")
+            for line in render.last_error().split(": ", 1):
+                box.label(text=line)
 
 
 class GRAVLENSX_PT_object(bpy.types.Panel):

@@ -257,3 +257,56 @@ def test_passes_are_blender_images_and_saved_beside_the_render(scene, tmp_path):
     assert np.all((np.abs(norms - 1) < 1e-5) | (norms == 0))
     for name in ("combined", "sky", "disk", "alpha", "direction"):
         assert (tmp_path / f"shot_0003_gravlensx_{name}.exr").stat().st_size > 1000, name
+
+
+def test_overlay_geometry_matches_the_kerr_radii(scene):
+    from bl_ext.user_default.gravlensx import overlay
+
+    assert overlay.photon_orbit_radii(1.0, 0.0) == pytest.approx((3.0, 3.0))
+    assert overlay.photon_orbit_radii(1.0, 1.0) == pytest.approx((1.0, 4.0))
+    assert overlay.isco_prograde(1.0, 0.0) == pytest.approx(6.0)
+    assert overlay.isco_prograde(1.0, 1.0) == pytest.approx(1.0, abs=1e-6)
+    scene.gravlensx.units_per_mass = 2.0
+    hole = add_hole((5, 0, 0), mass=1.0, spin=0.6)
+    hole.rotation_euler = (0.4, 0.0, 0.0)
+    hole.gravlensx.disk_enabled = True
+    bpy.context.view_layer.update()
+    lines = overlay.hole_lines(hole, 2.0)
+    centre = hole.matrix_world.translation
+    r_plus = 1 + math.sqrt(1 - 0.36)
+    dist = {k: np.array([(v - centre).length for v in verts]) for k, verts in lines.items()}
+    assert np.allclose(dist["horizon"], 2 * math.sqrt(r_plus**2 + 0.36), atol=1e-5)
+    inner, outer = 2 * overlay.isco_prograde(1.0, 0.6), 2 * 15.0
+    assert np.all(np.isclose(dist["disk"], inner, atol=1e-5) | np.isclose(dist["disk"], outer, atol=1e-5))
+    assert np.isclose(dist["disk"], inner, atol=1e-5).any() and np.isclose(dist["disk"], outer, atol=1e-5).any()
+    pro, retro = overlay.photon_orbit_radii(1.0, 0.6)
+    for r in (pro, retro):
+        assert np.isclose(dist["photon"], 2 * math.sqrt(r * r + 0.36), atol=1e-5).any()
+    # The spin axis is the object's local +Z.
+    axis = (lines["axis"][1] - lines["axis"][0]).normalized()
+    assert (axis - hole.matrix_world.to_3x3() @ bpy_vector((0, 0, 1))).length < 1e-6
+
+
+def bpy_vector(v):
+    from mathutils import Vector
+
+    return Vector(v)
+
+
+def test_a_missing_texture_gives_a_message_and_a_marked_frame_not_a_traceback(scene, tmp_path):
+    from bl_ext.user_default.gravlensx import render
+
+    look_along_y(scene.camera, (0, -30, 0))
+    hole = add_hole((0, 0, 0))
+    hole.gravlensx.disk_enabled = True
+    missing = bpy.data.images.new("lost", 4, 4)
+    missing.source = "FILE"
+    missing.filepath = str(tmp_path / "does_not_exist.png")
+    hole.gravlensx.disk_texture = missing
+    scene.gravlensx.enabled = True
+    px = render_pixels(scene, tmp_path / "err.exr")  # must not raise
+    assert "disk texture" in render.last_error() and "not found" in render.last_error()
+    assert np.allclose(px[2, 2, :3], (1.0, 0.0, 1.0), atol=1e-3)  # magenta, not a stale background
+    hole.gravlensx.disk_texture = None
+    render_pixels(scene, tmp_path / "ok.exr")
+    assert render.last_error() is None

@@ -1,0 +1,99 @@
+"""Viewport overlay for black holes: horizon, photon orbits, disk annulus and
+spin axis, drawn with the gpu module. Nothing here runs in background mode
+(gpu calls fail there); the geometry is plain Python and tested headless."""
+
+from __future__ import annotations
+
+import math
+
+import bpy
+from mathutils import Matrix, Vector
+
+_handle = None
+
+COLOURS = {
+    "horizon": (0.0, 0.0, 0.0, 1.0),
+    "photon": (1.0, 0.75, 0.2, 0.9),
+    "disk": (1.0, 0.45, 0.1, 0.8),
+    "axis": (0.3, 0.7, 1.0, 1.0),
+}
+
+
+def photon_orbit_radii(mass: float, chi: float) -> tuple[float, float]:
+    """Equatorial circular photon orbits (Boyer–Lindquist r, in M):
+    prograde and retrograde, r = 2m(1 + cos(⅔ arccos(∓χ)))."""
+    c = max(-1.0, min(1.0, abs(chi)))
+    return (2 * mass * (1 + math.cos(2 / 3 * math.acos(-c))), 2 * mass * (1 + math.cos(2 / 3 * math.acos(c))))
+
+
+def isco_prograde(mass: float, chi: float) -> float:
+    chi = min(1.0, abs(chi))
+    z1 = 1 + (1 - chi * chi) ** (1 / 3) * ((1 + chi) ** (1 / 3) + (1 - chi) ** (1 / 3))
+    z2 = math.sqrt(3 * chi * chi + z1 * z1)
+    return mass * (3 + z2 - math.sqrt(max(0.0, (3 - z1) * (3 + z1 + 2 * z2))))
+
+
+def circle(frame: Matrix, radius: float, segments: int = 64) -> list[Vector]:
+    """Line-list vertices of a circle of `radius` in the frame's local XY plane."""
+    pts = [frame @ Vector((radius * math.cos(2 * math.pi * i / segments), radius * math.sin(2 * math.pi * i / segments), 0.0))
+           for i in range(segments + 1)]
+    return [p for a, b in zip(pts, pts[1:]) for p in (a, b)]
+
+
+def hole_lines(obj, units_per_mass: float) -> dict[str, list[Vector]]:
+    """World-space line lists for one black hole. Kerr–Schild r maps to the
+    Euclidean radius √(r² + a²) in the equatorial plane."""
+    p = obj.gravlensx
+    m, chi = p.mass, p.spin
+    a = abs(chi) * m
+    frame = obj.matrix_world.normalized()
+    scale = units_per_mass
+
+    def euclid(r: float) -> float:
+        return math.sqrt(r * r + a * a) * scale
+
+    r_plus = m * (1 + math.sqrt(max(0.0, 1 - chi * chi)))
+    lines = {"horizon": [], "photon": [], "disk": [], "axis": []}
+    for rot in (Matrix.Identity(4), Matrix.Rotation(math.pi / 2, 4, "X"), Matrix.Rotation(math.pi / 2, 4, "Y")):
+        lines["horizon"] += circle(frame @ rot, euclid(r_plus))
+    for r in photon_orbit_radii(m, chi):
+        lines["photon"] += circle(frame, euclid(r))
+    if p.disk_enabled:
+        inner = p.disk_inner_radius if p.disk_inner_radius > 0 else isco_prograde(m, chi)
+        lines["disk"] += circle(frame, inner * scale) + circle(frame, p.disk_outer_radius * scale)
+    tip = 2.5 * euclid(r_plus) * (1 if chi >= 0 else -1)
+    lines["axis"] += [frame @ Vector((0, 0, 0)), frame @ Vector((0, 0, tip))]
+    return lines
+
+
+def draw():
+    import gpu
+    from gpu_extras.batch import batch_for_shader
+
+    scene = bpy.context.scene
+    shader = gpu.shader.from_builtin("UNIFORM_COLOR")
+    gpu.state.blend_set("ALPHA")
+    gpu.state.line_width_set(1.5)
+    for obj in scene.objects:
+        if not obj.gravlensx.is_black_hole or not obj.visible_get():
+            continue
+        for kind, verts in hole_lines(obj, scene.gravlensx.units_per_mass).items():
+            if verts:
+                batch = batch_for_shader(shader, "LINES", {"pos": [tuple(v) for v in verts]})
+                shader.uniform_float("color", COLOURS[kind])
+                batch.draw(shader)
+    gpu.state.blend_set("NONE")
+
+
+def attach():
+    global _handle
+    if bpy.app.background or _handle is not None:
+        return
+    _handle = bpy.types.SpaceView3D.draw_handler_add(draw, (), "WINDOW", "POST_VIEW")
+
+
+def detach():
+    global _handle
+    if _handle is not None:
+        bpy.types.SpaceView3D.draw_handler_remove(_handle, "WINDOW")
+        _handle = None
