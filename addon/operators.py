@@ -6,11 +6,6 @@ import bpy
 from bpy.props import FloatProperty, FloatVectorProperty
 
 
-def horizon_radius(mass: float, spin: float) -> float:
-    """Outer horizon r₊ = m (1 + √(1 − χ²)) in M, χ = a/m."""
-    return mass * (1.0 + math.sqrt(max(0.0, 1.0 - spin * spin)))
-
-
 class GRAVLENSX_OT_black_hole_add(bpy.types.Operator):
     """Add a black hole at the 3D cursor"""
 
@@ -31,10 +26,14 @@ class GRAVLENSX_OT_black_hole_add(bpy.types.Operator):
         if not (abs(self.spin) <= 1.0):
             self.report({"ERROR"}, f"spin: |a/M| must be at most 1, got {self.spin}")
             return {"CANCELLED"}
+        import gravlensx
+
         units = context.scene.gravlensx.units_per_mass
         obj = bpy.data.objects.new("Black Hole", None)
         obj.empty_display_type = "SPHERE"
-        obj.empty_display_size = horizon_radius(self.mass, self.spin) * units
+        # The horizon's Euclidean extent in the equatorial plane, √(r₊² + a²).
+        a = abs(self.spin) * self.mass
+        obj.empty_display_size = math.hypot(gravlensx.kerr_radii(self.mass, a)["horizon"], a) * units
         obj.location = self.location
         obj.gravlensx.is_black_hole = True
         obj.gravlensx.mass = self.mass

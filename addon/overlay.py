@@ -19,20 +19,6 @@ COLOURS = {
 }
 
 
-def photon_orbit_radii(mass: float, chi: float) -> tuple[float, float]:
-    """Equatorial circular photon orbits (Boyer–Lindquist r, in M):
-    prograde and retrograde, r = 2m(1 + cos(⅔ arccos(∓χ)))."""
-    c = max(-1.0, min(1.0, abs(chi)))
-    return (2 * mass * (1 + math.cos(2 / 3 * math.acos(-c))), 2 * mass * (1 + math.cos(2 / 3 * math.acos(c))))
-
-
-def isco_prograde(mass: float, chi: float) -> float:
-    chi = min(1.0, abs(chi))
-    z1 = 1 + (1 - chi * chi) ** (1 / 3) * ((1 + chi) ** (1 / 3) + (1 - chi) ** (1 / 3))
-    z2 = math.sqrt(3 * chi * chi + z1 * z1)
-    return mass * (3 + z2 - math.sqrt(max(0.0, (3 - z1) * (3 + z1 + 2 * z2))))
-
-
 def circle(frame: Matrix, radius: float, segments: int = 64) -> list[Vector]:
     """Line-list vertices of a circle of `radius` in the frame's local XY plane."""
     pts = [frame @ Vector((radius * math.cos(2 * math.pi * i / segments), radius * math.sin(2 * math.pi * i / segments), 0.0))
@@ -43,23 +29,26 @@ def circle(frame: Matrix, radius: float, segments: int = 64) -> list[Vector]:
 def hole_lines(obj, units_per_mass: float) -> dict[str, list[Vector]]:
     """World-space line lists for one black hole. Kerr–Schild r maps to the
     Euclidean radius √(r² + a²) in the equatorial plane."""
+    import gravlensx
+
     p = obj.gravlensx
     m, chi = p.mass, p.spin
     a = abs(chi) * m
+    radii = gravlensx.kerr_radii(m, a)
     frame = obj.matrix_world.normalized()
     scale = units_per_mass
 
     def euclid(r: float) -> float:
         return math.sqrt(r * r + a * a) * scale
 
-    r_plus = m * (1 + math.sqrt(max(0.0, 1 - chi * chi)))
+    r_plus = radii["horizon"]
     lines = {"horizon": [], "photon": [], "disk": [], "axis": []}
     for rot in (Matrix.Identity(4), Matrix.Rotation(math.pi / 2, 4, "X"), Matrix.Rotation(math.pi / 2, 4, "Y")):
         lines["horizon"] += circle(frame @ rot, euclid(r_plus))
-    for r in photon_orbit_radii(m, chi):
+    for r in (radii["photon_prograde"], radii["photon_retrograde"]):
         lines["photon"] += circle(frame, euclid(r))
     if p.disk_enabled:
-        inner = p.disk_inner_radius if p.disk_inner_radius > 0 else isco_prograde(m, chi)
+        inner = p.disk_inner_radius if p.disk_inner_radius > 0 else radii["isco_prograde"]
         lines["disk"] += circle(frame, inner * scale) + circle(frame, p.disk_outer_radius * scale)
     tip = 2.5 * euclid(r_plus) * (1 if chi >= 0 else -1)
     lines["axis"] += [frame @ Vector((0, 0, 0)), frame @ Vector((0, 0, tip))]

@@ -25,6 +25,7 @@ __all__ = [
     "RenderResult",
     "DEFAULT_TOLERANCE",
     "PASSES",
+    "kerr_radii",
     "load_scene",
     "render",
     "save_image",
@@ -76,6 +77,12 @@ def _to_json(obj: SceneLike, what: str) -> tuple[str, str | None]:
         except OSError as e:
             raise ValueError(f"{what}: cannot read {text!r}: {e.strerror or e}") from None
     raise TypeError(f"{what}: expected a dict, JSON text or a path, got {type(obj).__name__}")
+
+
+def kerr_radii(mass: float, a: float) -> dict[str, float]:
+    """Horizon, prograde ISCO and the prograde/retrograde equatorial photon
+    orbits (Boyer–Lindquist r, in M) of a Kerr hole with |a| ≤ mass."""
+    return _core.kerr_radii(float(mass), float(a))
 
 
 def load_scene(path: str | os.PathLike) -> dict[str, Any]:

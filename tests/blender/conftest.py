@@ -12,9 +12,16 @@ import subprocess
 import sys
 from pathlib import Path
 
+import tempfile
+
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
+
+# A fresh Blender user folder (preferences, extensions and their wheels) for
+# every test session, so an extension installed earlier can never shadow the
+# one under test. Must be set before bpy is imported.
+os.environ["BLENDER_USER_RESOURCES"] = tempfile.mkdtemp(prefix="gravlensx-blender-")
 
 try:
     import bpy  # noqa: F401

@@ -54,7 +54,8 @@ def test_operator_creates_a_black_hole_sized_to_its_horizon(scene):
     obj = add_hole((1, 2, 3), mass=2.0, spin=0.6)
     assert obj.gravlensx.is_black_hole and obj.type == "EMPTY"
     assert obj.gravlensx.mass == pytest.approx(2.0) and obj.gravlensx.spin == pytest.approx(0.6)
-    assert obj.empty_display_size == pytest.approx(2.0 * (1 + math.sqrt(1 - 0.36)))
+    r_plus = 2.0 * (1 + math.sqrt(1 - 0.36))
+    assert obj.empty_display_size == pytest.approx(math.hypot(r_plus, 1.2))
     assert tuple(obj.location) == pytest.approx((1, 2, 3))
 
 
@@ -260,12 +261,13 @@ def test_passes_are_blender_images_and_saved_beside_the_render(scene, tmp_path):
 
 
 def test_overlay_geometry_matches_the_kerr_radii(scene):
+    import gravlensx
     from bl_ext.user_default.gravlensx import overlay
 
-    assert overlay.photon_orbit_radii(1.0, 0.0) == pytest.approx((3.0, 3.0))
-    assert overlay.photon_orbit_radii(1.0, 1.0) == pytest.approx((1.0, 4.0))
-    assert overlay.isco_prograde(1.0, 0.0) == pytest.approx(6.0)
-    assert overlay.isco_prograde(1.0, 1.0) == pytest.approx(1.0, abs=1e-6)
+    r = gravlensx.kerr_radii(1.0, 0.0)
+    assert (r["horizon"], r["isco_prograde"], r["photon_prograde"], r["photon_retrograde"]) == pytest.approx((2, 6, 3, 3))
+    r = gravlensx.kerr_radii(1.0, 1.0)
+    assert (r["horizon"], r["isco_prograde"], r["photon_prograde"], r["photon_retrograde"]) == pytest.approx((1, 1, 1, 4), abs=1e-6)
     scene.gravlensx.units_per_mass = 2.0
     hole = add_hole((5, 0, 0), mass=1.0, spin=0.6)
     hole.rotation_euler = (0.4, 0.0, 0.0)
@@ -276,11 +278,11 @@ def test_overlay_geometry_matches_the_kerr_radii(scene):
     r_plus = 1 + math.sqrt(1 - 0.36)
     dist = {k: np.array([(v - centre).length for v in verts]) for k, verts in lines.items()}
     assert np.allclose(dist["horizon"], 2 * math.sqrt(r_plus**2 + 0.36), atol=1e-5)
-    inner, outer = 2 * overlay.isco_prograde(1.0, 0.6), 2 * 15.0
+    radii = gravlensx.kerr_radii(1.0, 0.6)
+    inner, outer = 2 * radii["isco_prograde"], 2 * 15.0
     assert np.all(np.isclose(dist["disk"], inner, atol=1e-5) | np.isclose(dist["disk"], outer, atol=1e-5))
     assert np.isclose(dist["disk"], inner, atol=1e-5).any() and np.isclose(dist["disk"], outer, atol=1e-5).any()
-    pro, retro = overlay.photon_orbit_radii(1.0, 0.6)
-    for r in (pro, retro):
+    for r in (radii["photon_prograde"], radii["photon_retrograde"]):
         assert np.isclose(dist["photon"], 2 * math.sqrt(r * r + 0.36), atol=1e-5).any()
     # The spin axis is the object's local +Z.
     axis = (lines["axis"][1] - lines["axis"][0]).normalized()

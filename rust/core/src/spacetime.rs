@@ -57,6 +57,14 @@ impl KerrHole {
         (rp * rp + self.a * self.a).sqrt()
     }
 
+    /// Equatorial circular photon orbits (prograde, retrograde) in
+    /// Boyer–Lindquist r: 2m(1 + cos(⅔ arccos(∓a/m))).
+    pub fn photon_orbits(&self) -> (f64, f64) {
+        let chi = (self.a / self.mass).clamp(0.0, 1.0);
+        let r = |c: f64| 2.0 * self.mass * (1.0 + ((2.0 / 3.0) * c.acos()).cos());
+        (r(-chi), r(chi))
+    }
+
     /// Prograde innermost stable circular orbit (Bardeen–Press–Teukolsky).
     pub fn isco_prograde(&self) -> f64 {
         let m = self.mass;

@@ -275,6 +275,26 @@ fn validate_scene<'py>(py: Python<'py>, scene_json: &str, base_dir: Option<Strin
     Ok(out)
 }
 
+/// Characteristic radii of a Kerr hole of mass m and spin parameter a (|a| ≤ m),
+/// in Boyer–Lindquist r: horizon, prograde ISCO, prograde and retrograde photon orbits.
+#[pyfunction]
+fn kerr_radii<'py>(py: Python<'py>, mass: f64, a: f64) -> PyResult<Bound<'py, PyDict>> {
+    if !(mass.is_finite() && mass > 0.0) {
+        return Err(PyValueError::new_err(format!("mass: must be positive, got {mass}")));
+    }
+    if !(a.is_finite() && a.abs() <= mass) {
+        return Err(PyValueError::new_err(format!("a: |a| must not exceed the mass {mass}, got {a}")));
+    }
+    let h = gravlensx_core::spacetime::KerrHole::new(DVec3::ZERO, mass, DVec3::new(0.0, 0.0, a.abs()), 0.0);
+    let (pro, retro) = h.photon_orbits();
+    let d = PyDict::new(py);
+    d.set_item("horizon", h.horizon_radius())?;
+    d.set_item("isco_prograde", h.isco_prograde())?;
+    d.set_item("photon_prograde", pro)?;
+    d.set_item("photon_retrograde", retro)?;
+    Ok(d)
+}
+
 /// Write an (H, W, C) float32 image as EXR (linear) or PNG/JPEG/TIFF (sRGB 8-bit).
 #[pyfunction]
 fn save_image(path: PathBuf, image: numpy::PyReadonlyArray3<'_, f32>) -> PyResult<()> {
@@ -335,6 +355,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(validate_scene, m)?)?;
     m.add_function(wrap_pyfunction!(save_image, m)?)?;
     m.add_function(wrap_pyfunction!(stress, m)?)?;
+    m.add_function(wrap_pyfunction!(kerr_radii, m)?)?;
     m.add("Cancelled", m.py().get_type::<Cancelled>())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("DEFAULT_TOLERANCE", gravlensx_core::trace::DEFAULT_TOLERANCE)?;
