@@ -112,7 +112,8 @@ def set_enabled(scene: bpy.types.Scene, enabled: bool) -> None:
 def ensure_world_environment(scene: bpy.types.Scene, image: bpy.types.Image) -> None:
     world = scene.world or bpy.data.worlds.new("World")
     scene.world = world
-    world.use_nodes = True
+    if world.node_tree is None:  # Blender < 5 only; 5.x worlds always have nodes
+        world.use_nodes = True
     nodes, links = world.node_tree.nodes, world.node_tree.links
     env = nodes.get("GravLensX Environment") or nodes.new("ShaderNodeTexEnvironment")
     env.name = "GravLensX Environment"
