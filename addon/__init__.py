@@ -4,12 +4,12 @@ under the scene's own render, for stills, animations and render farms.
 Modules, each with its own CLASSES: props (settings on objects and scenes),
 operators (add a black hole, trace in the background), ui (panels and menu),
 render (handlers, compositor wiring, the lensed background), jobs (traces
-off the main thread), overlay (viewport drawing), export (bpy → scene dict).
+off the main thread), overlay and preview (viewport drawing), export (bpy → scene dict).
 """
 
 import bpy
 
-from . import operators, overlay, props, render, ui
+from . import operators, overlay, preview, props, render, ui
 
 MODULES = (props, operators, ui)
 
@@ -25,6 +25,7 @@ def register():
 
 
 def unregister():
+    preview.detach()
     overlay.detach()
     render.detach()
     ui.detach()

@@ -112,4 +112,25 @@ class GRAVLENSX_OT_trace_background(bpy.types.Operator):
         return {"FINISHED"}
 
 
-CLASSES = (GRAVLENSX_OT_black_hole_add, GRAVLENSX_OT_trace_background)
+class GRAVLENSX_OT_preview_toggle(bpy.types.Operator):
+    """Show a live low-resolution lensed image of the 3D view, refreshed in the background when holes or the view change"""
+
+    bl_idname = "gravlensx.preview_toggle"
+    bl_label = "Lensed Preview"
+
+    def execute(self, context):
+        from . import preview
+
+        if bpy.app.background:
+            self.report({"ERROR"}, "The lensed preview needs a viewport (not available in background mode)")
+            return {"CANCELLED"}
+        if preview.running():
+            preview.stop()
+        else:
+            preview.start()
+        for area in context.screen.areas if context.screen else ():
+            area.tag_redraw()
+        return {"FINISHED"}
+
+
+CLASSES = (GRAVLENSX_OT_black_hole_add, GRAVLENSX_OT_trace_background, GRAVLENSX_OT_preview_toggle)

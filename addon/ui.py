@@ -27,6 +27,10 @@ class GRAVLENSX_PT_render(bpy.types.Panel):
         col.prop(s, "sky_radius")
         col.template_ID(s, "sky_image", open="image.open")
         col.operator("gravlensx.trace_background", icon="RENDER_STILL")
+        from . import preview
+
+        col.operator("gravlensx.preview_toggle", icon="HIDE_OFF" if preview.running() else "HIDE_ON",
+                     depress=preview.running())
         from . import render
 
         if render.last_error():

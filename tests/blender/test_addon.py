@@ -312,3 +312,40 @@ def test_a_missing_texture_gives_a_message_and_a_marked_frame_not_a_traceback(sc
     hole.gravlensx.disk_texture = None
     render_pixels(scene, tmp_path / "ok.exr")
     assert render.last_error() is None
+
+
+def test_preview_camera_from_view_matrices_sees_what_the_scene_camera_sees(scene):
+    """The viewport preview derives its camera from a view and projection
+    matrix; fed the scene camera's, it must trace exactly the render's rays."""
+    import gravlensx
+    from bl_ext.user_default.gravlensx import export, preview
+
+    scene.render.resolution_x, scene.render.resolution_y = 80, 50
+    scene.render.pixel_aspect_x = 1.25
+    scene.camera.data.shift_x, scene.camera.data.shift_y = 0.07, -0.04
+    scene.camera.data.lens = 35
+    look_along_y(scene.camera, (1, -30, 2))
+    add_hole((0, 0, 0), spin=0.5)
+    bpy.context.view_layer.update()
+    cam = scene.camera
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    projection = cam.calc_matrix_camera(depsgraph, x=80, y=50, scale_x=scene.render.pixel_aspect_x, scale_y=1.0)
+    derived = preview.camera_from_matrices(cam.matrix_world.inverted(), projection, 80, 50, 1.0)
+    reference = export.camera(scene)
+    holes = export.black_holes(scene)
+    sky = {"radius": 1000, "center": reference["position"]}
+    a = gravlensx.render({"black_holes": holes, "sky": sky, "camera": derived}, passes=["direction"])["direction"]
+    b = gravlensx.render({"black_holes": holes, "sky": sky, "camera": reference}, passes=["direction"])["direction"]
+    diff = np.abs(a - b).max(axis=-1)
+    # Blender's matrices are float32: start directions agree to ~1e-7, which
+    # only rays grazing the photon sphere amplify.
+    assert np.quantile(diff, 0.98) < 1e-5 and diff.max() < 1e-2, (np.quantile(diff, 0.98), diff.max())
+    with pytest.raises(ValueError, match="orthographic"):
+        from mathutils import Matrix
+
+        preview.camera_from_matrices(Matrix.Identity(4), Matrix.Identity(4), 10, 10, 1.0)
+
+
+def test_preview_toggle_refuses_background_mode_with_a_message(scene):
+    with pytest.raises(RuntimeError, match="background mode"):
+        bpy.ops.gravlensx.preview_toggle()

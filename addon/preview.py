@@ -1,0 +1,143 @@
+"""Live lensed preview in the 3D viewport: while it is on, a timer watches the
+view and the holes; when either changes it traces a low-resolution lensed
+image of the current view on a worker thread (jobs.TraceJob) and the viewport
+draws it. Nothing is drawn or timed in background mode (no gpu there)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import bpy
+import numpy as np
+from mathutils import Matrix
+
+from . import export, jobs
+
+PREVIEW_WIDTH = 192  # pixels across; the height follows the view's aspect
+
+_state: dict = {"on": False, "job": None, "key": None, "pixels": None, "texture": None, "handle": None, "error": None}
+
+
+def camera_from_matrices(view_matrix: Matrix, projection_matrix: Matrix, width: int, height: int, units: float) -> dict:
+    """The core camera that sees what an OpenGL-style perspective projection
+    and view matrix show: position and rotation from the inverse view matrix,
+    field of view, off-centre shift and pixel aspect from the projection."""
+    p = projection_matrix
+    if abs(p[3][3]) > 1e-9:
+        raise export.ExportError("view: orthographic views have no lensed preview; switch to perspective")
+    inv = view_matrix.inverted()
+    half_w, half_h = 1.0 / p[0][0], 1.0 / p[1][1]
+    # At depth −1 the view's centre sits at (p02·half_w, p12·half_h) on the image plane.
+    span = 2.0 * max(half_w, half_h)
+    return {
+        "position": list(inv.translation / units),
+        "rotation": [list(row) for row in inv.to_3x3().normalized()],
+        "vfov_deg": math.degrees(2.0 * math.atan(half_h)),
+        "width": width,
+        "height": height,
+        "shift": [p[0][2] * half_w / span, p[1][2] * half_h / span],
+        "pixel_aspect": (half_w / half_h) / (width / height),
+    }
+
+
+class PreviewFrame:
+    """A Frame-like job description for jobs.TraceJob (no bpy access in compute)."""
+
+    def __init__(self, desc: dict, settings: dict):
+        self.desc, self.settings = desc, settings
+        self.key = json.dumps([desc, settings], sort_keys=True)
+
+    def compute(self, progress=None):
+        import gravlensx
+
+        return gravlensx.render(self.desc, passes=["combined"], progress=progress, **self.settings)
+
+
+def view_frame(scene, region, rv3d) -> PreviewFrame:
+    width = PREVIEW_WIDTH
+    height = max(1, round(PREVIEW_WIDTH * region.height / max(region.width, 1)))
+    cam = camera_from_matrices(rv3d.view_matrix, rv3d.window_matrix, width, height, scene.gravlensx.units_per_mass)
+    desc = {"black_holes": export.black_holes(scene), "sky": export.sky(scene, cam["position"]), "camera": cam}
+    settings = export.render_settings(scene)
+    settings.setdefault("tolerance", 1e-5)  # a preview needs less accuracy
+    return PreviewFrame(desc, settings)
+
+
+def _find_view():
+    for window in bpy.context.window_manager.windows:
+        for area in window.screen.areas:
+            if area.type == "VIEW_3D":
+                region = next((r for r in area.regions if r.type == "WINDOW"), None)
+                if region is not None:
+                    return area, region, area.spaces.active.region_3d
+    return None, None, None
+
+
+def _tick():
+    """Timer: collect a finished job, start a new one when the view or scene changed."""
+    if not _state["on"]:
+        return None
+    area, region, rv3d = _find_view()
+    job = _state["job"]
+    if job is not None and job.poll():
+        _state["job"] = None
+        if job.error is None:
+            rgb = np.clip(job.result["combined"][..., :3], 0.0, 1.0) ** (1 / 2.2)  # linear → display
+            _state["pixels"] = np.concatenate([rgb, np.ones_like(rgb[..., :1])], axis=-1)[::-1].astype(np.float32)
+            _state["texture"] = None
+            _state["error"] = None
+        elif not isinstance(job.error, Exception) or type(job.error).__name__ != "Cancelled":
+            _state["error"] = str(job.error)
+        if area is not None:
+            area.tag_redraw()
+    if region is not None and _state["job"] is None:
+        try:
+            frame = view_frame(bpy.context.scene, region, rv3d)
+        except ValueError as e:
+            _state["error"] = str(e)
+            return 0.5
+        if frame.key != _state["key"]:
+            _state["key"] = frame.key
+            _state["job"] = jobs.TraceJob(frame).start()
+    return 0.2
+
+
+def _draw():
+    import gpu
+    from gpu_extras.presets import draw_texture_2d
+
+    pixels = _state["pixels"]
+    if pixels is None:
+        return
+    if _state["texture"] is None:
+        h, w = pixels.shape[:2]
+        buf = gpu.types.Buffer("FLOAT", w * h * 4, pixels.ravel())
+        _state["texture"] = gpu.types.GPUTexture((w, h), format="RGBA16F", data=buf)
+    region = bpy.context.region
+    draw_texture_2d(_state["texture"], (0, 0), region.width, region.height)
+
+
+def start() -> None:
+    if bpy.app.background or _state["on"]:
+        return
+    _state.update(on=True, key=None)
+    _state["handle"] = bpy.types.SpaceView3D.draw_handler_add(_draw, (), "WINDOW", "POST_PIXEL")
+    bpy.app.timers.register(_tick, first_interval=0.1)
+
+
+def stop() -> None:
+    _state["on"] = False
+    if _state["job"] is not None:
+        _state["job"].cancel()
+    if _state["handle"] is not None:
+        bpy.types.SpaceView3D.draw_handler_remove(_state["handle"], "WINDOW")
+    _state.update(handle=None, job=None, pixels=None, texture=None)
+
+
+def running() -> bool:
+    return _state["on"]
+
+
+def detach() -> None:
+    stop()
