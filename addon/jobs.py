@@ -9,7 +9,17 @@ import queue
 import threading
 
 
+_active: dict = {"job": None}
+
+
+class JobBusy(RuntimeError):
+    """Another trace is still running: two at once are refused, not interleaved."""
+
+
 class TraceJob:
+    """One trace on a worker thread. At most one runs at a time (`start`
+    refuses a second), so two renders can never write the same images."""
+
     def __init__(self, frame):
         self.frame = frame
         self.progress = (0, 1)
@@ -20,6 +30,10 @@ class TraceJob:
         self._thread = threading.Thread(target=self._run, name="GravLensX trace", daemon=True)
 
     def start(self) -> "TraceJob":
+        running = _active["job"]
+        if running is not None and running._thread.is_alive():
+            raise JobBusy("a lensed trace is already running; wait for it or cancel it (Esc)")
+        _active["job"] = self
         self._thread.start()
         return self
 
@@ -54,3 +68,9 @@ class TraceJob:
     def wait(self, timeout: float | None = None) -> bool:
         self._thread.join(timeout)
         return self.poll() or not self._thread.is_alive()
+
+
+def running() -> "TraceJob | None":
+    """The job still running, if any."""
+    job = _active["job"]
+    return job if job is not None and job._thread.is_alive() else None

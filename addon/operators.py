@@ -79,7 +79,11 @@ class GRAVLENSX_OT_trace_background(bpy.types.Operator):
         except ValueError as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
-        self._job = jobs.TraceJob(frame).start()
+        try:
+            self._job = jobs.TraceJob(frame).start()
+        except jobs.JobBusy as e:
+            self.report({"WARNING"}, str(e))
+            return {"CANCELLED"}
         wm = context.window_manager
         wm.progress_begin(0, 1000)
         self._timer = wm.event_timer_add(0.1, window=context.window)

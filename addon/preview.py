@@ -98,8 +98,11 @@ def _tick():
             _state["error"] = str(e)
             return 0.5
         if frame.key != _state["key"]:
-            _state["key"] = frame.key
-            _state["job"] = jobs.TraceJob(frame).start()
+            try:
+                _state["job"] = jobs.TraceJob(frame).start()
+                _state["key"] = frame.key
+            except jobs.JobBusy:
+                pass  # a render's trace is running: try again on the next tick
     return 0.2
 
 

@@ -188,13 +188,19 @@ def save_passes(scene: bpy.types.Scene, result) -> list[str]:
 
 
 def trace_frame(scene: bpy.types.Scene, depsgraph=None, progress=None) -> dict | None:
-    """Trace this frame's lensed background into its image, in this thread.
+    """Trace this frame's lensed background into its image and wait for it.
     Returns the core's stats, or None when nothing changed since the last
     traced frame. A cancelled trace (progress returning False) raises
-    gravlensx.Cancelled and leaves every image and setting as it was."""
+    gravlensx.Cancelled and leaves every image and setting as it was; while
+    another trace runs (a background job) this one waits for it first."""
+    from . import jobs
+
     frame = Frame(scene, depsgraph)
     if frame.unchanged():
         return None
+    running = jobs.running()
+    if running is not None:
+        running.wait()
     return frame.apply(scene, frame.compute(progress))
 
 

@@ -349,3 +349,20 @@ def test_preview_camera_from_view_matrices_sees_what_the_scene_camera_sees(scene
 def test_preview_toggle_refuses_background_mode_with_a_message(scene):
     with pytest.raises(RuntimeError, match="background mode"):
         bpy.ops.gravlensx.preview_toggle()
+
+
+def test_two_traces_at_once_are_refused_not_interleaved(scene):
+    from bl_ext.user_default.gravlensx import jobs, render
+
+    look_along_y(scene.camera, (0, -30, 0))
+    add_hole((0, 0, 0))
+    scene.gravlensx.enabled = True
+    scene.gravlensx.method = "EULER"  # slow enough to still be running
+    first = jobs.TraceJob(render.Frame(scene)).start()
+    with pytest.raises(jobs.JobBusy, match="already running"):
+        jobs.TraceJob(render.Frame(scene)).start()
+    first.cancel()
+    assert first.wait(timeout=60)
+    second = jobs.TraceJob(render.Frame(scene))
+    second.start().cancel()
+    assert second.wait(timeout=60)
