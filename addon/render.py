@@ -228,8 +228,19 @@ def last_error() -> str | None:
 def trace_for_render(scene: bpy.types.Scene, depsgraph=None) -> None:
     """trace_frame for handlers: a bad scene gives a message (console and
     panel) and a magenta background, never a traceback or a stale image."""
+    step = {"next": 0.25}
+
+    def report(done: int, total: int) -> None:
+        # Farm logs and the console see long traces advance.
+        if total and done / total >= step["next"] and done < total:
+            print(f"GravLensX: frame {scene.frame_current}: {100 * done // total}% traced")
+            step["next"] += 0.25
+
     try:
-        trace_frame(scene, depsgraph)
+        stats = trace_frame(scene, depsgraph, progress=report)
+        if stats is not None:
+            print(f"GravLensX: frame {scene.frame_current}: {stats['rays']} rays in {stats['seconds']:.1f} s, "
+                  f"{stats['failed']} failed")
         _last["error"] = None
     except ValueError as e:
         _last.update(error=str(e), key=None)
