@@ -11,6 +11,10 @@
 //! - [`render`]: images and passes; [`image_io`]: writing them;
 //! - [`stress`]: the numerical stress suite.
 
+// Index loops over 3- and 4-component arrays read like the formulas they
+// implement; `!(x > 0.0)` is deliberate wherever NaN must take the error path.
+#![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod camera;
 pub mod disk;
 pub mod geodesic;
