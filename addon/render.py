@@ -69,13 +69,14 @@ def ensure_compositor(scene: bpy.types.Scene) -> bpy.types.NodeTree:
     user_tree = tree
     ng = bpy.data.node_groups.new(GROUP_NAME, "CompositorNodeTree")
     ng.interface.new_socket(name="Image", in_out="OUTPUT", socket_type="NodeSocketColor")
+    if user_tree is not None:
+        ng[USER_TREE_KEY] = user_tree.name  # restored when the background is switched off
     if user_tree is None or not any(i.in_out == "OUTPUT" for i in user_tree.interface.items_tree if i.item_type == "SOCKET"):
         fg = ng.nodes.new("CompositorNodeRLayers").outputs["Image"]
     else:
         group = ng.nodes.new("CompositorNodeGroup")
         group.node_tree = user_tree
         fg = group.outputs[0]
-        ng[USER_TREE_KEY] = user_tree.name
     bg = ng.nodes.new("CompositorNodeImage")
     bg.name = "GravLensX Background"
     bg.image = result_image(IMAGE_NAME, *export.resolution(scene))
@@ -99,13 +100,22 @@ def restore_compositor(scene: bpy.types.Scene) -> None:
     scene.compositing_node_group = user
 
 
+FILM_KEY = "gravlensx_user_film_transparent"
+
+
 def set_enabled(scene: bpy.types.Scene, enabled: bool) -> None:
-    """Wire (or unwire) the compositor when the lensed background is switched."""
+    """Wire (or unwire) the compositor when the lensed background is switched;
+    the user's film transparency comes back when it is switched off."""
     if enabled and scene.gravlensx.output == "IMAGE":
+        if FILM_KEY not in scene:
+            scene[FILM_KEY] = scene.render.film_transparent
         ensure_compositor(scene)
         scene.render.film_transparent = True
     elif not enabled:
         restore_compositor(scene)
+        if FILM_KEY in scene:
+            scene.render.film_transparent = bool(scene[FILM_KEY])
+            del scene[FILM_KEY]
     _last.update(key=None, stats=None)
 
 

@@ -366,3 +366,56 @@ def test_two_traces_at_once_are_refused_not_interleaved(scene):
     second = jobs.TraceJob(render.Frame(scene))
     second.start().cancel()
     assert second.wait(timeout=60)
+
+
+def test_switching_off_restores_the_users_compositor_and_film(scene, tmp_path):
+    user = bpy.data.node_groups.new("Mine", "CompositorNodeTree")
+    scene.compositing_node_group = user
+    scene.render.film_transparent = False
+    add_hole((0, 0, 0))
+    look_along_y(scene.camera, (0, -30, 0))
+    scene.gravlensx.enabled = True
+    assert scene.render.film_transparent and scene.compositing_node_group.name.startswith("GravLensX")
+    scene.gravlensx.enabled = False
+    assert scene.compositing_node_group == user and not scene.render.film_transparent
+
+
+def test_panoramic_camera_sees_the_sky_as_cycles_does(scene, tmp_path):
+    """No holes: through an equirectangular Blender camera, the traced sky must
+    show the same directions as Cycles' own render of the World texture. The
+    texture encodes its (u, v) in red and green, so each pixel tells which sky
+    direction it saw."""
+    import gravlensx
+
+    u = (np.arange(256) + 0.5) / 256
+    v = (np.arange(128) + 0.5) / 128
+    tex = np.zeros((128, 256, 3), np.float32)
+    tex[..., 0], tex[..., 1] = u[None, :], v[:, None]
+    gravlensx.save_image(tmp_path / "sky.exr", tex)
+    world = bpy.data.worlds.new("World")
+    scene.world = world
+    env = world.node_tree.nodes.new("ShaderNodeTexEnvironment")
+    env.image = bpy.data.images.load(str(tmp_path / "sky.exr"))
+    world.node_tree.links.new(env.outputs["Color"], world.node_tree.nodes["Background"].inputs["Color"])
+    cam = scene.camera
+    cam.data.type = "PANO"
+    cam.data.panorama_type = "EQUIRECTANGULAR"
+    cam.location = (0, 0, 0)
+    cam.rotation_euler = (1.2, 0.0, 0.7)
+    scene.render.resolution_x, scene.render.resolution_y = 128, 64
+    scene.cycles.samples = 1
+    scene.cycles.filter_width = 0.01
+    cycles = render_pixels(scene, tmp_path / "cycles.exr")
+    scene.gravlensx.enabled = True
+    ours = render_pixels(scene, tmp_path / "ours.exr")
+
+    def seen(px):
+        phi, theta = (0.5 - px[..., 0]) * 2 * np.pi, px[..., 1] * np.pi
+        return np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)], -1), px[..., 0]
+
+    (da, ua), (db, ub) = seen(cycles), seen(ours)
+    away_from_seam = (ua > 0.05) & (ua < 0.95) & (ub > 0.05) & (ub < 0.95)
+    angle = np.degrees(np.arccos(np.clip((da * db).sum(-1), -1, 1)))[away_from_seam]
+    pixel = 360 / 128
+    assert away_from_seam.mean() > 0.8
+    assert np.median(angle) < 0.2 * pixel and np.quantile(angle, 0.9) < 0.5 * pixel, (np.median(angle), np.quantile(angle, 0.9))
