@@ -56,6 +56,9 @@ class GRAVLENSX_OT_trace_background(bpy.types.Operator):
     bl_idname = "gravlensx.trace_background"
     bl_label = "Trace Lensed Background"
 
+    render_after: bpy.props.BoolProperty(name="Render After", default=False,
+                                         description="Render the image (F12) once the background is traced")
+
     _job = None
     _timer = None
 
@@ -79,6 +82,10 @@ class GRAVLENSX_OT_trace_background(bpy.types.Operator):
         except ValueError as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
+        if frame.unchanged():
+            if self.render_after:
+                bpy.ops.render.render("INVOKE_DEFAULT")
+            return {"FINISHED"}
         try:
             self._job = jobs.TraceJob(frame).start()
         except jobs.JobBusy as e:
@@ -113,6 +120,9 @@ class GRAVLENSX_OT_trace_background(bpy.types.Operator):
             return {"CANCELLED"}
         job.frame.apply(context.scene, job.result)
         self.report({"INFO"}, f"{job.result.stats['rays']} rays in {job.result.stats['seconds']:.1f} s")
+        if self.render_after:
+            # The frame is unchanged now, so the render's own handler reuses it.
+            bpy.ops.render.render("INVOKE_DEFAULT")
         return {"FINISHED"}
 
 

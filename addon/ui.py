@@ -72,12 +72,20 @@ def menu_add(self, context):
     self.layout.operator("gravlensx.black_hole_add", text="Black Hole", icon="SHADING_SOLID")
 
 
+def menu_render(self, context):
+    # Traces the lensed background with a progress bar and Esc to cancel, then renders.
+    op = self.layout.operator("gravlensx.trace_background", text="Render Lensed Image", icon="RENDER_STILL")
+    op.render_after = True
+
+
 CLASSES = (GRAVLENSX_PT_render, GRAVLENSX_PT_object)
 
 
 def attach():
     bpy.types.VIEW3D_MT_add.append(menu_add)
+    bpy.types.TOPBAR_MT_render.append(menu_render)
 
 
 def detach():
+    bpy.types.TOPBAR_MT_render.remove(menu_render)
     bpy.types.VIEW3D_MT_add.remove(menu_add)
