@@ -111,6 +111,14 @@ def test_flat_space_panorama_reproduces_the_sky_texture(tmp_path):
     np.testing.assert_allclose(out["sky"], tex, atol=2e-5)
 
 
+def test_a_panorama_without_orientation_is_world_aligned():
+    scene = {"black_holes": [], "sky": {"radius": 10}, "camera": {"type": "equirectangular", "position": [0, 0, 0], "width": 8, "height": 4}}
+    d = gravlensx.render(scene, passes=["direction"])["direction"]
+    # Image centre looks along +x, the top row upward (Blender's World mapping).
+    assert np.allclose(d[1:3, 3:5].mean(axis=(0, 1)) / np.linalg.norm(d[1:3, 3:5].mean(axis=(0, 1))), [1, 0, 0], atol=0.2)
+    assert (d[0, :, 2] > 0.7).all()
+
+
 def test_trace_rays_reports_exit_points_on_the_sky_and_unit_directions():
     scene = schwarzschild_scene()
     origins = np.tile([0.0, -30.0, 0.0], (4, 1))

@@ -404,7 +404,11 @@ pub fn build_camera(c: &CameraSpec, root: &str) -> Result<Camera> {
             format!("{width}×{height} exceeds the limit of {MAX_PIXELS} pixels"),
         ));
     }
+    let kind = c.kind.as_deref().unwrap_or("pinhole");
+    let panorama = matches!(kind, "equirectangular" | "panorama");
     let rotation = match (&c.rotation, &c.look_at) {
+        // A panorama sees everything: without an orientation it is world-aligned.
+        (None, None) if panorama => DMat3::IDENTITY,
         (Some(_), Some(_)) => {
             return Err(InputError::new(f("rotation"), "give either rotation or look_at, not both"));
         }
@@ -433,7 +437,6 @@ pub fn build_camera(c: &CameraSpec, root: &str) -> Result<Camera> {
                 .ok_or_else(|| InputError::new(f("up"), "is zero or parallel to the viewing direction"))?
         }
     };
-    let kind = c.kind.as_deref().unwrap_or("pinhole");
     match kind {
         "pinhole" | "perspective" => {
             let aspect = match c.pixel_aspect {
