@@ -25,6 +25,9 @@ def test_bench_writes_table_json_and_plot(tmp_path):
         assert r["seconds"] > 0 and r["evaluations_per_ray"] > 0 and r["failed_rays"] == 0
     default = next(r for r in meta["rows"] if "(default)" in r["setting"])
     assert default["psnr_db"] > 40
+    # The default sits on the time-against-PSNR Pareto front.
+    front = pareto_front([(r["seconds"], r["psnr_db"]) for r in meta["rows"]])
+    assert meta["rows"].index(default) in front
     assert (tmp_path / "two_black_holes.png").stat().st_size > 10_000
     assert "| setting |" in (tmp_path / "two_black_holes.md").read_text()
 
