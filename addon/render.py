@@ -264,8 +264,16 @@ def trace_for_render(scene: bpy.types.Scene, depsgraph=None) -> None:
 
 @persistent
 def on_render_pre(scene, *_args):
-    if scene.gravlensx.enabled:
-        trace_for_render(scene, bpy.context.evaluated_depsgraph_get() if bpy.context.view_layer else None)
+    if not scene.gravlensx.enabled:
+        return
+    # Scripts (and farms) render synchronously on the main thread, perhaps
+    # right after moving things: evaluate there. An interactive F12 calls this
+    # from its render thread, where the objects' matrices are already current
+    # and evaluating a depsgraph is not safe.
+    import threading
+
+    on_main = threading.current_thread() is threading.main_thread()
+    trace_for_render(scene, bpy.context.evaluated_depsgraph_get() if on_main and bpy.context.view_layer else None)
 
 
 @persistent
