@@ -220,3 +220,27 @@ def test_supersampling_averages_subpixel_rays():
     # Edge pixels of the shadow become fractional.
     a = four["alpha"][..., 0]
     assert ((a > 0.2) & (a < 0.8)).any()
+
+
+def test_sample_rays_follows_each_ray_along_its_length():
+    scene = schwarzschild_scene()
+    origins = np.tile([0.0, -30.0, 0.0], (3, 1))
+    dirs = np.array([[0.6, 0.8, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0]])
+    ends = gravlensx.trace_rays(scene, origins, dirs, tolerance=1e-10)
+    taus = np.linspace(0, 400, 81)
+    s = gravlensx.sample_rays(scene, origins, dirs, taus, tolerance=1e-10)
+    assert s["position"].shape == (3, 81, 3) and s["valid"].shape == (3, 81)
+    assert s["status"].tolist() == ends["status"].tolist() == [0, 1, 0]
+    # The outward radial ray is a straight line: x(τ) = o + τ d until the sky.
+    straight = s["valid"][2]
+    np.testing.assert_allclose(s["position"][2][straight], origins[2] + taus[straight, None] * dirs[2], atol=1e-8)
+    assert not s["valid"][2][taus > s["path_length"][2]].any()
+    # Sampling at each escaped ray's own path length lands on its exit point.
+    for i in (0, 2):
+        at_end = gravlensx.sample_rays(scene, origins[i:i + 1], dirs[i:i + 1], [s["path_length"][i]], tolerance=1e-10)
+        np.testing.assert_allclose(at_end["position"][0, 0], ends["position"][i], atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(s["direction"][s["valid"]], axis=-1), 1.0, atol=1e-12)
+    with pytest.raises(ValueError, match=r"taus\[2\]: must not decrease"):
+        gravlensx.sample_rays(scene, origins, dirs, [0.0, 2.0, 1.0])
+    with pytest.raises(ValueError, match=r"taus\[0\]: must be finite"):
+        gravlensx.sample_rays(scene, origins, dirs, [-1.0])

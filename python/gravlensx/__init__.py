@@ -28,6 +28,7 @@ __all__ = [
     "kerr_radii",
     "load_scene",
     "render",
+    "sample_rays",
     "save_image",
     "trace_rays",
     "validate_scene",
@@ -179,6 +180,32 @@ def trace_rays(
     return _core.trace_rays(
         text, o, d, base_dir=base, method=method, tolerance=tolerance, step=step, max_steps=max_steps, progress=progress
     )
+
+
+def sample_rays(
+    scene: SceneLike,
+    origins: Sequence[Sequence[float]] | np.ndarray,
+    directions: Sequence[Sequence[float]] | np.ndarray,
+    taus: Sequence[float] | np.ndarray,
+    *,
+    method: str = "adaptive",
+    tolerance: float | None = None,
+    step: float | None = None,
+    max_steps: int | None = None,
+    progress: Progress | None = None,
+) -> dict[str, np.ndarray]:
+    """The states of rays at the path lengths ``taus`` (ascending, ≥ 0, in M):
+    position (N, T, 3), unit direction (N, T, 3), valid (N, T) (False past a
+    ray's end), status (N,) and path_length (N,). Read off the adaptive
+    integrator's dense output: the training data of neural fields, or ray
+    paths to plot."""
+    text, base = _to_json(scene, "scene")
+    try:
+        t = np.ascontiguousarray(taus, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"taus: must be a sequence of numbers ({e})") from None
+    return _core.sample_rays(text, _as_rows("origins", origins), _as_rows("directions", directions), t, base_dir=base,
+                             method=method, tolerance=tolerance, step=step, max_steps=max_steps, progress=progress)
 
 
 def _as_rows(name: str, a: Any) -> np.ndarray:

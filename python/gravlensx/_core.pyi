@@ -41,3 +41,15 @@ def stress(
     on_case: Optional[Callable[[dict[str, Any]], Any]] = None,
 ) -> list[dict[str, Any]]: ...
 def kerr_radii(mass: float, a: float) -> dict[str, float]: ...
+def sample_rays(
+    scene_json: str,
+    origins: npt.NDArray[np.float64],
+    directions: npt.NDArray[np.float64],
+    taus: npt.NDArray[np.float64],
+    base_dir: Optional[str] = None,
+    method: str = "adaptive",
+    tolerance: Optional[float] = None,
+    step: Optional[float] = None,
+    max_steps: Optional[int] = None,
+    progress: Optional[Callable[[int, int], Any]] = None,
+) -> dict[str, np.ndarray]: ...

@@ -103,6 +103,8 @@ pub struct RayEnd {
     pub direction: DVec3,
     pub steps: u32,
     pub evaluations: u32,
+    /// Euclidean coordinate path length τ from the camera to where the ray ended.
+    pub path_length: f64,
 }
 
 /// A crossing of a disk's plane inside its annulus.
@@ -155,6 +157,7 @@ impl Tracer<'_> {
             direction: DVec3::ZERO,
             steps,
             evaluations: evals,
+            path_length: 0.0,
         };
         if !(dir.length_squared() > 0.0) || !origin.is_finite() || !dir.is_finite() {
             return failed(0, 0);
@@ -186,13 +189,15 @@ impl Tracer<'_> {
         let mut rk4 = Rk4::new(self.settings.step);
         let mut dopri = Dopri5::new(self.settings.tolerance, (0.01 * d0).clamp(1e-3, 1.0));
         let mut steps = 0u32;
-        let end_at = |status, failure, y: &[f64; 6], steps, evals| RayEnd {
+        let mut tau = 0.0;
+        let end_at = |status, failure, y: &[f64; 6], steps, evals, path_length| RayEnd {
             status,
             failure,
             position: DVec3::new(y[0], y[1], y[2]),
             direction: DVec3::ZERO,
             steps,
             evaluations: evals,
+            path_length,
         };
         while steps < self.settings.max_steps {
             let x = DVec3::new(y[0], y[1], y[2]);
@@ -220,18 +225,18 @@ impl Tracer<'_> {
                             StepFailure::NonFinite => Failure::NonFinite,
                             StepFailure::StepTooSmall => Failure::StepUnderflow,
                         };
-                        return end_at(RayStatus::Failed, Some(f), &y, steps, evals + n);
+                        return end_at(RayStatus::Failed, Some(f), &y, steps, evals + n, tau);
                     }
                 },
             };
             steps += 1;
             on_step(start.p_t, &step);
             if !finite(&step.y1) || !step.energy1.is_finite() {
-                return end_at(RayStatus::Failed, Some(Failure::NonFinite), &y, steps, evals);
+                return end_at(RayStatus::Failed, Some(Failure::NonFinite), &y, steps, evals, tau);
             }
             if let Some((status, theta)) = self.events(&step, slots, on_crossing) {
                 let ye = step.at(theta);
-                let mut end = end_at(status, None, &ye, steps, evals);
+                let mut end = end_at(status, None, &ye, steps, evals, tau + theta * step.h);
                 if status == RayStatus::Sky {
                     let (dy, _) = rhs.eval(&ye);
                     end.direction = DVec3::new(dy[0], dy[1], dy[2]).normalize();
@@ -239,12 +244,13 @@ impl Tracer<'_> {
                 }
                 return end;
             }
+            tau += step.h;
             if step.energy1 > self.settings.energy_limit * e0 {
-                return end_at(RayStatus::Captured, None, &step.y1, steps, evals);
+                return end_at(RayStatus::Captured, None, &step.y1, steps, evals, tau);
             }
             y = step.y1;
         }
-        end_at(RayStatus::Failed, Some(Failure::StepBudget), &y, steps, evals)
+        end_at(RayStatus::Failed, Some(Failure::StepBudget), &y, steps, evals, tau)
     }
 
     /// The paper's Euler loop with its own capture rules: the capture sphere,
@@ -263,7 +269,15 @@ impl Tracer<'_> {
         let mut d = dir;
         let mut near_path = vec![0.0f64; st.holes.len()];
         let mut steps = 0u32;
-        let end = |status, failure, x, direction, steps| RayEnd { status, failure, position: x, direction, steps, evaluations: steps };
+        let end = |status, failure, x, direction, steps: u32| RayEnd {
+            status,
+            failure,
+            position: x,
+            direction,
+            steps,
+            evaluations: steps,
+            path_length: steps as f64 * dtau,
+        };
         while steps < self.settings.max_steps {
             let Some(step) = euler_step(st, x, d, dtau) else {
                 let why = if steps == 0 { Failure::NoNullDirection } else { Failure::NonFinite };
@@ -294,6 +308,41 @@ impl Tracer<'_> {
             }
         }
         end(RayStatus::Failed, Some(Failure::StepBudget), x, DVec3::ZERO, steps)
+    }
+
+    /// Trace a ray and report its state at the path lengths `taus` (ascending,
+    /// ≥ 0): position and unit direction of travel, read off each step's
+    /// interpolant (the adaptive method's dense output), None past the ray's
+    /// end. The training data of the neural fields, and ray-path plots.
+    pub fn sample_path(&self, origin: DVec3, dir: DVec3, taus: &[f64]) -> (RayEnd, Vec<Option<(DVec3, DVec3)>>) {
+        let mut out: Vec<(f64, Option<(DVec3, DVec3)>)> = taus.iter().map(|&t| (t, None)).collect();
+        let mut next = 0usize;
+        let mut tau0 = 0.0;
+        // τ = 0 is the camera itself.
+        while next < out.len() && out[next].0 <= 0.0 {
+            out[next].1 = Some((origin, dir.normalize()));
+            next += 1;
+        }
+        let mut on_step = |p_t: f64, step: &Step| {
+            let tau1 = tau0 + step.h;
+            while next < out.len() && out[next].0 <= tau1 {
+                let y = step.at(((out[next].0 - tau0) / step.h).clamp(0.0, 1.0));
+                let x = DVec3::new(y[0], y[1], y[2]);
+                let d = if p_t.is_nan() {
+                    DVec3::new(y[3], y[4], y[5]) // Euler slots hold the direction
+                } else {
+                    let (dy, _) = PathLengthRhs { spacetime: self.spacetime, p_t }.eval(&y);
+                    DVec3::new(dy[0], dy[1], dy[2])
+                };
+                out[next].1 = Some((x, d.normalize()));
+                next += 1;
+            }
+            tau0 = tau1;
+        };
+        let end = self.trace_observed(origin, dir, &mut |_| {}, &mut on_step);
+        // Samples taken inside the last step but past where the ray ended are not on it.
+        let samples = out.into_iter().map(|(t, s)| if t <= end.path_length + 1e-12 { s } else { None }).collect();
+        (end, samples)
     }
 
     /// Locate capture and sky exit inside `step`, report the disk crossings
@@ -410,23 +459,23 @@ pub fn find_root(g: impl Fn(f64) -> f64) -> f64 {
     0.5 * (a + b)
 }
 
-/// Trace many rays in parallel (no disks shaded); `progress` counts rays done
-/// in chunks and `cancel` stops early (None then).
-pub fn trace_batch(
-    tracer: &Tracer,
+/// Apply `f` to many rays in parallel, in chunks; `done` counts rays finished
+/// and `cancel` stops early (None then). Results keep the rays' order.
+pub fn map_rays<T: Send>(
     rays: &[(DVec3, DVec3)],
     done: &std::sync::atomic::AtomicUsize,
     cancel: &std::sync::atomic::AtomicBool,
-) -> Option<Vec<RayEnd>> {
+    f: impl Fn(DVec3, DVec3) -> T + Sync,
+) -> Option<Vec<T>> {
     use rayon::prelude::*;
     use std::sync::atomic::Ordering;
-    let chunks: Vec<Option<Vec<RayEnd>>> = rays
+    let chunks: Vec<Option<Vec<T>>> = rays
         .par_chunks(256)
         .map(|chunk| {
             if cancel.load(Ordering::Relaxed) {
                 return None;
             }
-            let out: Vec<RayEnd> = chunk.iter().map(|&(o, d)| tracer.trace(o, d, &mut |_| {})).collect();
+            let out: Vec<T> = chunk.iter().map(|&(o, d)| f(o, d)).collect();
             done.fetch_add(chunk.len(), Ordering::Relaxed);
             Some(out)
         })
@@ -435,4 +484,14 @@ pub fn trace_batch(
         return None;
     }
     chunks.into_iter().collect::<Option<Vec<_>>>().map(|v| v.into_iter().flatten().collect())
+}
+
+/// Trace many rays in parallel (no disks shaded).
+pub fn trace_batch(
+    tracer: &Tracer,
+    rays: &[(DVec3, DVec3)],
+    done: &std::sync::atomic::AtomicUsize,
+    cancel: &std::sync::atomic::AtomicBool,
+) -> Option<Vec<RayEnd>> {
+    map_rays(rays, done, cancel, |o, d| tracer.trace(o, d, &mut |_| {}))
 }

@@ -420,3 +420,54 @@ fn rotation_helper_is_orthonormal() {
     assert!((f.transpose() * f - DMat3::IDENTITY).abs_diff_eq(DMat3::ZERO, 1e-14));
     assert!((f.determinant() - 1.0).abs() < 1e-14);
 }
+
+// ---------------------------------------------------------------- sampling along τ
+
+#[test]
+fn flat_space_samples_are_straight_lines_parametrised_by_length() {
+    let st = Spacetime::new(vec![]);
+    let o = DVec3::new(1.0, -2.0, 0.5);
+    let d = DVec3::new(0.3, 0.9, -0.2).normalize();
+    let taus: Vec<f64> = (0..12).map(|k| 5.0 * k as f64).collect();
+    let (end, samples) = tracer(&st, 50.0, adaptive(1e-8)).sample_path(o, d, &taus);
+    assert_eq!(end.status, RayStatus::Sky);
+    for (tau, s) in taus.iter().zip(&samples) {
+        if *tau <= end.path_length {
+            let (x, dir) = s.expect("sample on the ray");
+            assert!((x - (o + d * *tau)).length() < 1e-9 * (1.0 + tau));
+            assert!((dir - d).length() < 1e-12);
+        } else {
+            assert!(s.is_none(), "τ = {tau} is past the sky at {}", end.path_length);
+        }
+    }
+    assert!(((o + d * end.path_length) - end.position).length() < 1e-9);
+}
+
+#[test]
+fn curved_samples_follow_the_ray_and_its_length() {
+    let st = schwarzschild();
+    let (o, d) = ray_with_impact_parameter(&st, 7.0, 40.0);
+    let t = tracer(&st, 60.0, adaptive(1e-10));
+    let plain = t.trace(o, d, &mut |_| {});
+    let n = 4000;
+    let taus: Vec<f64> = (0..=n).map(|k| plain.path_length * k as f64 / n as f64).collect();
+    let (end, samples) = t.sample_path(o, d, &taus);
+    assert_eq!(end.status, RayStatus::Sky);
+    assert!((end.path_length - plain.path_length).abs() < 1e-12 * plain.path_length);
+    let pts: Vec<DVec3> = samples.iter().map(|s| s.expect("on the ray").0).collect();
+    // The last sample is the exit point; chords never exceed the arc, and
+    // their sum converges to the path length (τ is Euclidean length).
+    assert!((pts[n] - plain.position).length() < 1e-7);
+    let dtau = plain.path_length / n as f64;
+    let mut chords = 0.0;
+    for w in pts.windows(2) {
+        let c = (w[1] - w[0]).length();
+        assert!(c <= dtau * (1.0 + 1e-9));
+        chords += c;
+    }
+    assert!((chords / plain.path_length - 1.0).abs() < 1e-6, "chords {chords} vs τ {}", plain.path_length);
+    // Directions are unit tangents: (x(τ+δ) − x(τ))/δ ≈ direction.
+    let (x0, d0) = samples[n / 2].unwrap();
+    let fd = (pts[n / 2 + 1] - x0) / dtau;
+    assert!((fd - d0).length() < 1e-3);
+}

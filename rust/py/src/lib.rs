@@ -17,7 +17,7 @@ use pyo3::types::PyDict;
 
 use gravlensx_core::render::{Pass, Progress, RenderOptions};
 use gravlensx_core::scene::{parse_camera, parse_scene, InputError, Scene};
-use gravlensx_core::trace::{trace_batch, Method, TraceSettings, Tracer};
+use gravlensx_core::trace::{map_rays, trace_batch, Method, TraceSettings, Tracer};
 
 create_exception!(_core, Cancelled, PyException, "The operation was cancelled; nothing was returned.");
 
@@ -198,6 +198,19 @@ fn rows3(name: &str, a: &PyReadonlyArray2<'_, f64>) -> PyResult<Vec<DVec3>> {
         .collect()
 }
 
+/// (origin, direction) pairs from two (N, 3) arrays, each row checked.
+fn ray_pairs(origins: &PyReadonlyArray2<'_, f64>, directions: &PyReadonlyArray2<'_, f64>) -> PyResult<Vec<(DVec3, DVec3)>> {
+    let o = rows3("origins", origins)?;
+    let d = rows3("directions", directions)?;
+    if o.len() != d.len() {
+        return Err(PyValueError::new_err(format!("directions: {} rows, but origins has {}", d.len(), o.len())));
+    }
+    if let Some(i) = d.iter().position(|v| v.length_squared() == 0.0) {
+        return Err(PyValueError::new_err(format!("directions[{i}]: must be non-zero")));
+    }
+    Ok(o.into_iter().zip(d).collect())
+}
+
 /// Trace rays from `origins` along `directions` (both (N, 3) float64).
 /// Returns a dict: status (N,) uint8, position (N, 3), direction (N, 3),
 /// steps (N,) uint32, evaluations (N,) uint32.
@@ -217,20 +230,8 @@ fn trace_rays<'py>(
     progress: Option<Py<PyAny>>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let scene = load_scene(scene_json, base_dir)?;
-    let o = rows3("origins", &origins)?;
-    let d = rows3("directions", &directions)?;
-    if o.len() != d.len() {
-        return Err(PyValueError::new_err(format!(
-            "directions: {} rows, but origins has {}",
-            d.len(),
-            o.len()
-        )));
-    }
-    if let Some(i) = d.iter().position(|v| v.length_squared() == 0.0) {
-        return Err(PyValueError::new_err(format!("directions[{i}]: must be non-zero")));
-    }
+    let rays = ray_pairs(&origins, &directions)?;
     let s = settings(method, tolerance, step, max_steps)?;
-    let rays: Vec<(DVec3, DVec3)> = o.into_iter().zip(d).collect();
     let tracer = Tracer {
         spacetime: &scene.spacetime,
         sky_center: scene.sky.center,
@@ -253,6 +254,66 @@ fn trace_rays<'py>(
     out.set_item("direction", dir.into_pyarray(py))?;
     out.set_item("steps", steps.into_pyarray(py))?;
     out.set_item("evaluations", evals.into_pyarray(py))?;
+    Ok(out)
+}
+
+/// Sample rays along their path length: the state at each of `taus` (T,),
+/// ascending and ≥ 0. Returns position (N, T, 3), direction (N, T, 3) unit
+/// tangents, valid (N, T) (False past a ray's end: those rows are zero),
+/// status (N,) and path_length (N,).
+#[pyfunction]
+#[pyo3(signature = (scene_json, origins, directions, taus, base_dir=None, method="adaptive", tolerance=None, step=None, max_steps=None, progress=None))]
+#[allow(clippy::too_many_arguments)]
+fn sample_rays<'py>(
+    py: Python<'py>,
+    scene_json: &str,
+    origins: PyReadonlyArray2<'py, f64>,
+    directions: PyReadonlyArray2<'py, f64>,
+    taus: numpy::PyReadonlyArray1<'py, f64>,
+    base_dir: Option<String>,
+    method: &str,
+    tolerance: Option<f64>,
+    step: Option<f64>,
+    max_steps: Option<i64>,
+    progress: Option<Py<PyAny>>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let scene = load_scene(scene_json, base_dir)?;
+    let rays = ray_pairs(&origins, &directions)?;
+    let taus: Vec<f64> = taus.as_array().iter().copied().collect();
+    if let Some(i) = taus.iter().position(|t| !(t.is_finite() && *t >= 0.0)) {
+        return Err(PyValueError::new_err(format!("taus[{i}]: must be finite and ≥ 0, got {}", taus[i])));
+    }
+    if let Some(i) = taus.windows(2).position(|w| w[1] < w[0]) {
+        return Err(PyValueError::new_err(format!("taus[{}]: must not decrease ({} after {})", i + 1, taus[i + 1], taus[i])));
+    }
+    let s = settings(method, tolerance, step, max_steps)?;
+    let tracer = Tracer { spacetime: &scene.spacetime, sky_center: scene.sky.center, sky_radius: scene.sky.radius, disks: &[], settings: s };
+    let (done, cancel) = (AtomicUsize::new(0), AtomicBool::new(false));
+    let results = run_with_progress(py, progress, rays.len(), &done, &cancel, || {
+        map_rays(&rays, &done, &cancel, |o, d| tracer.sample_path(o, d, &taus))
+    })?
+    .ok_or_else(|| Cancelled::new_err("sampling cancelled"))?;
+    let (n, t) = (results.len(), taus.len());
+    let mut pos = Array3::<f64>::zeros((n, t, 3));
+    let mut dir = Array3::<f64>::zeros((n, t, 3));
+    let mut valid = Array2::<bool>::from_elem((n, t), false);
+    for (i, (_, samples)) in results.iter().enumerate() {
+        for (k, s) in samples.iter().enumerate() {
+            if let Some((x, d)) = s {
+                for c in 0..3 {
+                    pos[[i, k, c]] = x[c];
+                    dir[[i, k, c]] = d[c];
+                }
+                valid[[i, k]] = true;
+            }
+        }
+    }
+    let out = PyDict::new(py);
+    out.set_item("position", pos.into_pyarray(py))?;
+    out.set_item("direction", dir.into_pyarray(py))?;
+    out.set_item("valid", valid.into_pyarray(py))?;
+    out.set_item("status", Array1::from_iter(results.iter().map(|(e, _)| e.status as u8)).into_pyarray(py))?;
+    out.set_item("path_length", Array1::from_iter(results.iter().map(|(e, _)| e.path_length)).into_pyarray(py))?;
     Ok(out)
 }
 
@@ -352,6 +413,7 @@ fn stress<'py>(py: Python<'py>, fast: bool, only: Option<String>, on_case: Optio
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(render, m)?)?;
     m.add_function(wrap_pyfunction!(trace_rays, m)?)?;
+    m.add_function(wrap_pyfunction!(sample_rays, m)?)?;
     m.add_function(wrap_pyfunction!(validate_scene, m)?)?;
     m.add_function(wrap_pyfunction!(save_image, m)?)?;
     m.add_function(wrap_pyfunction!(stress, m)?)?;
