@@ -482,6 +482,18 @@ fn fov_check(field: &str, deg: f64) -> Result<f64> {
 }
 
 impl Scene {
+    /// A tracer for bare rays through this scene's spacetime and sky (disks are
+    /// the renderer's business).
+    pub fn ray_tracer(&self, settings: crate::trace::TraceSettings) -> crate::trace::Tracer<'_> {
+        crate::trace::Tracer {
+            spacetime: &self.spacetime,
+            sky_center: self.sky.center,
+            sky_radius: self.sky.radius,
+            disks: &[],
+            settings,
+        }
+    }
+
     /// A camera must sit inside the sky and outside every hole's capture sphere and horizon.
     pub fn check_camera(&self, c: &Camera, root: &str) -> Result<()> {
         let field = format!("{root}.position");

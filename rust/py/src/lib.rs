@@ -17,7 +17,7 @@ use pyo3::types::PyDict;
 
 use gravlensx_core::render::{Pass, Progress, RenderOptions};
 use gravlensx_core::scene::{parse_camera, parse_scene, InputError, Scene};
-use gravlensx_core::trace::{map_rays, trace_batch, Method, TraceSettings, Tracer};
+use gravlensx_core::trace::{map_rays, trace_batch, Method, TraceSettings};
 
 create_exception!(_core, Cancelled, PyException, "The operation was cancelled; nothing was returned.");
 
@@ -232,13 +232,7 @@ fn trace_rays<'py>(
     let scene = load_scene(scene_json, base_dir)?;
     let rays = ray_pairs(&origins, &directions)?;
     let s = settings(method, tolerance, step, max_steps)?;
-    let tracer = Tracer {
-        spacetime: &scene.spacetime,
-        sky_center: scene.sky.center,
-        sky_radius: scene.sky.radius,
-        disks: &[],
-        settings: s,
-    };
+    let tracer = scene.ray_tracer(s);
     let (done, cancel) = (AtomicUsize::new(0), AtomicBool::new(false));
     let ends = run_with_progress(py, progress, rays.len(), &done, &cancel, || trace_batch(&tracer, &rays, &done, &cancel))?
         .ok_or_else(|| Cancelled::new_err("tracing cancelled"))?;
@@ -287,7 +281,7 @@ fn sample_rays<'py>(
         return Err(PyValueError::new_err(format!("taus[{}]: must not decrease ({} after {})", i + 1, taus[i + 1], taus[i])));
     }
     let s = settings(method, tolerance, step, max_steps)?;
-    let tracer = Tracer { spacetime: &scene.spacetime, sky_center: scene.sky.center, sky_radius: scene.sky.radius, disks: &[], settings: s };
+    let tracer = scene.ray_tracer(s);
     let (done, cancel) = (AtomicUsize::new(0), AtomicBool::new(false));
     let results = run_with_progress(py, progress, rays.len(), &done, &cancel, || {
         map_rays(&rays, &done, &cancel, |o, d| tracer.sample_path(o, d, &taus))
