@@ -10,7 +10,7 @@ import tempfile
 from typing import Any
 
 import bpy
-from mathutils import Vector
+from mathutils import Matrix, Vector
 
 # Images this add-on writes: never read back as a sky (no feedback loops).
 OWN_IMAGE_PREFIX = "GravLensX "
@@ -113,7 +113,7 @@ def camera(scene: bpy.types.Scene, depsgraph=None) -> dict[str, Any]:
         # Blender's panoramic cameras look along local −Z too; ours maps the
         # image centre to local +X, so turn local +X onto −Z (and +Z onto +Y).
         to_blender = [[0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [-1.0, 0.0, 0.0]]
-        spec["rotation"] = [list(r) for r in (rot @ _matrix(to_blender))]
+        spec["rotation"] = [list(r) for r in (rot @ Matrix(to_blender))]
         spec["type"] = "equirectangular"
         return spec
     if data.type != "PERSP":
@@ -133,12 +133,6 @@ def camera(scene: bpy.types.Scene, depsgraph=None) -> dict[str, Any]:
     spec["shift"] = [data.shift_x * k, data.shift_y * k]
     spec["pixel_aspect"] = aspect
     return spec
-
-
-def _matrix(rows):
-    from mathutils import Matrix
-
-    return Matrix(rows)
 
 
 def sky(scene: bpy.types.Scene, camera_position: list[float]) -> dict[str, Any]:

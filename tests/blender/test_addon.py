@@ -11,6 +11,7 @@ import pytest
 
 import bpy
 from bpy_extras.object_utils import world_to_camera_view
+from mathutils import Matrix, Vector
 from analytic import critical_coordinate_angle
 
 
@@ -286,13 +287,7 @@ def test_overlay_geometry_matches_the_kerr_radii(scene):
         assert np.isclose(dist["photon"], 2 * math.sqrt(r * r + 0.36), atol=1e-5).any()
     # The spin axis is the object's local +Z.
     axis = (lines["axis"][1] - lines["axis"][0]).normalized()
-    assert (axis - hole.matrix_world.to_3x3() @ bpy_vector((0, 0, 1))).length < 1e-6
-
-
-def bpy_vector(v):
-    from mathutils import Vector
-
-    return Vector(v)
+    assert (axis - hole.matrix_world.to_3x3() @ Vector((0, 0, 1))).length < 1e-6
 
 
 def test_a_missing_texture_gives_a_message_and_a_marked_frame_not_a_traceback(scene, tmp_path):
@@ -341,8 +336,6 @@ def test_preview_camera_from_view_matrices_sees_what_the_scene_camera_sees(scene
     # only rays grazing the photon sphere amplify.
     assert np.quantile(diff, 0.98) < 1e-5 and diff.max() < 1e-2, (np.quantile(diff, 0.98), diff.max())
     with pytest.raises(ValueError, match="orthographic"):
-        from mathutils import Matrix
-
         preview.camera_from_matrices(Matrix.Identity(4), Matrix.Identity(4), 10, 10, 1.0)
 
 

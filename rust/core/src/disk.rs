@@ -43,8 +43,6 @@ pub struct DiskLook {
     pub brightness: f32,
     /// Apply the Keplerian redshift g (I ∝ g⁴, temperature ∝ g).
     pub relativistic: bool,
-    pub mass: f64,
-    pub a: f64,
 }
 
 impl DiskLook {

@@ -4,7 +4,7 @@
 use glam::DVec3;
 
 use crate::integrator::{Rhs, Y};
-use crate::spacetime::{Metric4, Spacetime};
+use crate::spacetime::{Metric4, PhaseDerivative, Spacetime};
 
 /// The past-directed root v^t < 0 of g_{μν} v^μ v^ν = 0 with v^i = `dir`.
 ///
@@ -132,15 +132,26 @@ pub struct PathLengthRhs<'a> {
     pub p_t: f64,
 }
 
-impl Rhs for PathLengthRhs<'_> {
+impl PathLengthRhs<'_> {
     #[inline]
-    fn eval(&self, y: &Y) -> (Y, f64) {
+    fn derivative(&self, y: &Y, with_lapse: bool) -> (Y, PhaseDerivative) {
         let x = DVec3::new(y[0], y[1], y[2]);
-        let d = self.spacetime.phase_derivative(x, [self.p_t, y[3], y[4], y[5]]);
+        let d = self.spacetime.phase_derivative(x, [self.p_t, y[3], y[4], y[5]], with_lapse);
         let speed = (d.v[1] * d.v[1] + d.v[2] * d.v[2] + d.v[3] * d.v[3]).sqrt();
         let inv = 1.0 / speed;
-        let dy = [d.v[1] * inv, d.v[2] * inv, d.v[3] * inv, d.dp.x * inv, d.dp.y * inv, d.dp.z * inv];
+        ([d.v[1] * inv, d.v[2] * inv, d.v[3] * inv, d.dp.x * inv, d.dp.y * inv, d.dp.z * inv], d)
+    }
+}
+
+impl Rhs for PathLengthRhs<'_> {
+    #[inline]
+    fn eval_with_energy(&self, y: &Y) -> (Y, f64) {
+        let (dy, d) = self.derivative(y, true);
         (dy, d.lapse * d.v[0].abs())
+    }
+    #[inline]
+    fn eval(&self, y: &Y) -> Y {
+        self.derivative(y, false).0
     }
 }
 
@@ -149,7 +160,7 @@ impl Rhs for PathLengthRhs<'_> {
 pub fn null_constraint(st: &Spacetime, p_t: f64, y: &Y) -> f64 {
     let x = DVec3::new(y[0], y[1], y[2]);
     let p = [p_t, y[3], y[4], y[5]];
-    let v = st.phase_derivative(x, p).v;
+    let v = st.phase_derivative(x, p, false).v;
     let h: f64 = (0..4).map(|i| v[i] * p[i]).sum::<f64>() * 0.5;
     h / (y[3] * y[3] + y[4] * y[4] + y[5] * y[5])
 }
@@ -167,8 +178,8 @@ pub fn angular_momentum(y: &Y, center: DVec3, axis: DVec3) -> f64 {
 /// Comparing it with the integrated p_t measures the energy drift of a ray.
 pub fn energy_from_null_condition(st: &Spacetime, p_t_ref: f64, y: &Y) -> f64 {
     let x = DVec3::new(y[0], y[1], y[2]);
-    let spatial = st.phase_derivative(x, [0.0, y[3], y[4], y[5]]).v; // g^{μi} p_i
-    let a = st.phase_derivative(x, [1.0, 0.0, 0.0, 0.0]).v[0]; // g^{tt}
+    let spatial = st.phase_derivative(x, [0.0, y[3], y[4], y[5]], false).v; // g^{μi} p_i
+    let a = st.phase_derivative(x, [1.0, 0.0, 0.0, 0.0], false).v[0]; // g^{tt}
     let b = 2.0 * spatial[0];
     let c = spatial[1] * y[3] + spatial[2] * y[4] + spatial[3] * y[5];
     let sq = (b * b - 4.0 * a * c).max(0.0).sqrt();

@@ -138,13 +138,12 @@ pub fn render_bands(
     let g_cam = scene.spacetime.metric(camera.position);
     // The receiving observer is at rest at the camera (normal observer's u^t if inside an ergoregion).
     let observer_ut = if g_cam[0][0] < 0.0 { 1.0 / (-g_cam[0][0]).sqrt() } else { 1.0 };
-    let any_relativistic = scene.disks.iter().any(|d| d.look.relativistic);
 
     let shade = |dir: DVec3| -> Sample {
         let mut comp = Compositor::default();
         let mut on_crossing = |c: &crate::trace::DiskCrossing| {
             let d = &scene.disks[c.disk];
-            let redshift = if d.look.relativistic && any_relativistic {
+            let redshift = if d.look.relativistic {
                 let g = scene.spacetime.metric(c.position);
                 keplerian_redshift(&scene.spacetime.holes[d.hole], &g, c.position, c.momentum, observer_ut)
             } else {

@@ -318,8 +318,6 @@ pub fn build_scene(spec: &SceneSpec, base: Option<&Path>) -> Result<Scene> {
                     texture,
                     brightness: brightness as f32,
                     relativistic: d.relativistic.unwrap_or(false),
-                    mass,
-                    a: hole.a,
                 },
             });
         }

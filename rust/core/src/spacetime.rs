@@ -200,7 +200,8 @@ pub struct PhaseDerivative {
     pub v: [f64; 4],
     /// dp_i/dλ.
     pub dp: DVec3,
-    /// Lapse α = 1/√(−g^{tt}) of the normal observer, for the photon's energy α|v^t|.
+    /// Lapse α = 1/√(−g^{tt}) of the normal observer, for the photon's energy
+    /// α|v^t|; NaN unless asked for (it costs a second solve with several holes).
     pub lapse: f64,
 }
 
@@ -224,9 +225,9 @@ impl Spacetime {
         metric_from_terms(self.terms(x).as_slice())
     }
 
-    /// g^{μν} p_ν, dp_i/dλ and the lapse at (x, p) with p = (p_t, p_x, p_y, p_z).
+    /// g^{μν} p_ν, dp_i/dλ and (`with_lapse`) the lapse at (x, p), p = (p_t, p_x, p_y, p_z).
     #[inline]
-    pub fn phase_derivative(&self, x: DVec3, p: [f64; 4]) -> PhaseDerivative {
+    pub fn phase_derivative(&self, x: DVec3, p: [f64; 4], with_lapse: bool) -> PhaseDerivative {
         let terms = self.terms(x);
         let ts = terms.as_slice();
         let (v, gtt_inv) = if ts.len() == 1 && !self.force_general_inverse {
@@ -238,7 +239,7 @@ impl Spacetime {
         } else {
             let g = metric_from_terms(ts);
             let lu = Lu4::new(&g);
-            (lu.solve(p), lu.solve([1.0, 0.0, 0.0, 0.0])[0])
+            (lu.solve(p), if with_lapse { lu.solve([1.0, 0.0, 0.0, 0.0])[0] } else { f64::NAN })
         };
         let vs = DVec3::new(v[1], v[2], v[3]);
         let mut dp = DVec3::ZERO;
@@ -247,7 +248,7 @@ impl Spacetime {
             let s = v[0] + t.l.dot(vs);
             dp += 0.5 * s * s * t.grad_f + t.f * s * (t.jac_l.transpose() * vs);
         }
-        let lapse = if gtt_inv < 0.0 { 1.0 / (-gtt_inv).sqrt() } else { f64::NAN };
+        let lapse = if with_lapse && gtt_inv < 0.0 { 1.0 / (-gtt_inv).sqrt() } else { f64::NAN };
         PhaseDerivative { v, dp, lapse }
     }
 

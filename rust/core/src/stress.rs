@@ -378,7 +378,7 @@ fn two_hole_scene() -> Scene {
         .map(|(i, h)| SceneDisk {
             hole: i,
             plane: DiskPlane { center: h.position, frame: frame_with_z(DVec3::Z), inner: 6.0, outer: 15.0 },
-            look: DiskLook { texture: None, brightness: 1.0, relativistic: false, mass: h.mass, a: h.a },
+            look: DiskLook { texture: None, brightness: 1.0, relativistic: false },
         })
         .collect();
     Scene { spacetime: st, sky: Sky { center: DVec3::ZERO, radius: 100.0, texture: None, brightness: 1.0 }, disks, camera: None }
@@ -434,15 +434,26 @@ fn run_render(width: usize, height: usize, check_threads: bool, settings: TraceS
     }
 }
 
-/// Run the suite (or its fast subset) with the default adaptive integrator.
-pub fn run(fast_only: bool, filter: Option<&str>, mut on_report: impl FnMut(&StressReport)) -> Vec<StressReport> {
-    let settings = TraceSettings::new(Method::Adaptive);
+/// The cases to run: all or the fast subset, optionally those whose name contains `filter`.
+pub fn selected(fast_only: bool, filter: Option<&str>) -> Vec<StressCase> {
     cases()
-        .iter()
+        .into_iter()
         .filter(|c| !fast_only || c.fast)
         .filter(|c| filter.is_none_or(|f| c.name.contains(f)))
+        .collect()
+}
+
+/// The integrator the suite stresses: the default adaptive one.
+pub fn settings() -> TraceSettings {
+    TraceSettings::new(Method::Adaptive)
+}
+
+/// Run the selected cases, showing each report to `on_report` as it finishes.
+pub fn run(fast_only: bool, filter: Option<&str>, mut on_report: impl FnMut(&StressReport)) -> Vec<StressReport> {
+    selected(fast_only, filter)
+        .iter()
         .map(|c| {
-            let r = run_case(c, settings);
+            let r = run_case(c, settings());
             on_report(&r);
             r
         })

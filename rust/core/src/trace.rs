@@ -181,7 +181,7 @@ impl Tracer<'_> {
     ) -> RayEnd {
         let rhs = PathLengthRhs { spacetime: self.spacetime, p_t: start.p_t };
         let slots = Slots::Momentum(start.p_t);
-        let (_, e0) = rhs.eval(&start.y);
+        let (_, e0) = rhs.eval_with_energy(&start.y);
         let mut evals = 1u32;
         let mut y = start.y;
         let x0 = DVec3::new(y[0], y[1], y[2]);
@@ -238,7 +238,7 @@ impl Tracer<'_> {
                 let ye = step.at(theta);
                 let mut end = end_at(status, None, &ye, steps, evals, tau + theta * step.h);
                 if status == RayStatus::Sky {
-                    let (dy, _) = rhs.eval(&ye);
+                    let dy = rhs.eval(&ye);
                     end.direction = DVec3::new(dy[0], dy[1], dy[2]).normalize();
                     end.evaluations += 1;
                 }
@@ -331,7 +331,7 @@ impl Tracer<'_> {
                 let d = if p_t.is_nan() {
                     DVec3::new(y[3], y[4], y[5]) // Euler slots hold the direction
                 } else {
-                    let (dy, _) = PathLengthRhs { spacetime: self.spacetime, p_t }.eval(&y);
+                    let dy = PathLengthRhs { spacetime: self.spacetime, p_t }.eval(&y);
                     DVec3::new(dy[0], dy[1], dy[2])
                 };
                 out[next].1 = Some((x, d.normalize()));

@@ -12,7 +12,7 @@ use gravlensx_core::spacetime::{KerrHole, Spacetime};
 /// Three uncoupled oscillators x'' = −ω² x written as a 6-vector.
 struct Oscillator;
 impl Rhs for Oscillator {
-    fn eval(&self, y: &Y) -> (Y, f64) {
+    fn eval_with_energy(&self, y: &Y) -> (Y, f64) {
         ([y[3], y[4], y[5], -y[0], -4.0 * y[1], -9.0 * y[2]], 1.0)
     }
 }

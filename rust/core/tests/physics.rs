@@ -84,8 +84,8 @@ fn single_hole_superposition_equals_exact_kerr() {
         (DVec3::new(-2.0, 2.5, -0.5), [0.9, -0.6, 0.1, 0.7]),
         (DVec3::new(1.5, 0.0, 0.2), [1.3, 0.2, 0.9, -0.1]),
     ] {
-        let a = exact.phase_derivative(x, p);
-        let b = general.phase_derivative(x, p);
+        let a = exact.phase_derivative(x, p, true);
+        let b = general.phase_derivative(x, p, true);
         for i in 0..4 {
             worst = worst.max((a.v[i] - b.v[i]).abs());
         }
@@ -110,7 +110,7 @@ fn hamiltonian_force_matches_christoffel_acceleration() {
     let dir = DVec3::new(0.3, -0.9, 0.2).normalize();
     let start = geodesic::ray_start(&st, x, dir).unwrap();
     let p = [start.p_t, start.y[3], start.y[4], start.y[5]];
-    let d = st.phase_derivative(x, p);
+    let d = st.phase_derivative(x, p, false);
     let acc = st.christoffel_acceleration(x, d.v);
     // dp_i/dλ = ∂_k g_{iν} v^k v^ν + g_{iν} a^ν; check with a finite difference of g along v.
     let h = 1e-6;

@@ -384,21 +384,17 @@ fn stress<'py>(py: Python<'py>, fast: bool, only: Option<String>, on_case: Optio
         d.set_item("note", &r.note)?;
         Ok(d)
     };
-    let names: Vec<&'static str> = gravlensx_core::stress::cases().iter().filter(|c| !fast || c.fast).map(|c| c.name).collect();
+    use gravlensx_core::stress;
     let mut out = Vec::new();
-    for name in names {
-        if only.as_deref().is_some_and(|f| !name.contains(f)) {
-            continue;
+    // One case at a time with the GIL released, so Python sees each report as it lands.
+    for case in stress::selected(fast, only.as_deref()) {
+        let r = py.detach(|| stress::run_case(&case, stress::settings()));
+        let d = to_dict(py, &r)?;
+        if let Some(cb) = &on_case {
+            cb.call1(py, (d.clone(),))?;
         }
-        let reports = py.detach(|| gravlensx_core::stress::run(fast, Some(name), |_| {}));
-        for r in reports.iter().filter(|r| r.name == name) {
-            let d = to_dict(py, r)?;
-            if let Some(cb) = &on_case {
-                cb.call1(py, (d.clone(),))?;
-            }
-            py.check_signals()?;
-            out.push(d);
-        }
+        py.check_signals()?;
+        out.push(d);
     }
     Ok(out)
 }

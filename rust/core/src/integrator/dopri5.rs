@@ -49,7 +49,6 @@ pub struct Dopri5 {
     f0: Option<(Y, f64)>,
     /// Previous accepted error norm, for the PI controller.
     err_prev: f64,
-    pub rejected: u32,
 }
 
 /// Why an adaptive step failed.
@@ -61,7 +60,7 @@ pub enum StepFailure {
 
 impl Dopri5 {
     pub fn new(tol: f64, h0: f64) -> Self {
-        Dopri5 { tol, h: h0, f0: None, err_prev: 1e-4, rejected: 0 }
+        Dopri5 { tol, h: h0, f0: None, err_prev: 1e-4 }
     }
 
     /// Take one accepted step no longer than `h_max`; returns it and the
@@ -74,7 +73,7 @@ impl Dopri5 {
             Some((k, _)) => k,
             None => {
                 evals += 1;
-                rhs.eval(y0).0
+                rhs.eval(y0)
             }
         };
         let pnorm0 = (y0[3] * y0[3] + y0[4] * y0[4] + y0[5] * y0[5]).sqrt();
@@ -87,28 +86,28 @@ impl Dopri5 {
             for i in 0..6 {
                 y[i] = y0[i] + h * A21 * k1[i];
             }
-            let (k2, _) = rhs.eval(&y);
+            let k2 = rhs.eval(&y);
             for i in 0..6 {
                 y[i] = y0[i] + h * (A31 * k1[i] + A32 * k2[i]);
             }
-            let (k3, _) = rhs.eval(&y);
+            let k3 = rhs.eval(&y);
             for i in 0..6 {
                 y[i] = y0[i] + h * (A41 * k1[i] + A42 * k2[i] + A43 * k3[i]);
             }
-            let (k4, _) = rhs.eval(&y);
+            let k4 = rhs.eval(&y);
             for i in 0..6 {
                 y[i] = y0[i] + h * (A51 * k1[i] + A52 * k2[i] + A53 * k3[i] + A54 * k4[i]);
             }
-            let (k5, _) = rhs.eval(&y);
+            let k5 = rhs.eval(&y);
             for i in 0..6 {
                 y[i] = y0[i] + h * (A61 * k1[i] + A62 * k2[i] + A63 * k3[i] + A64 * k4[i] + A65 * k5[i]);
             }
-            let (k6, _) = rhs.eval(&y);
+            let k6 = rhs.eval(&y);
             let mut y1 = *y0;
             for i in 0..6 {
                 y1[i] = y0[i] + h * (A71 * k1[i] + A73 * k3[i] + A74 * k4[i] + A75 * k5[i] + A76 * k6[i]);
             }
-            let (k7, e7) = rhs.eval(&y1);
+            let (k7, e7) = rhs.eval_with_energy(&y1);
             evals += 6;
 
             // Error estimate y1 − ŷ1, weighted.
@@ -125,7 +124,6 @@ impl Dopri5 {
             if !err.is_finite() || !finite(&y1) {
                 // Shrink hard and retry; a genuinely singular state fails on step size.
                 h *= 0.1;
-                self.rejected += 1;
                 if evals > 600 {
                     return Err((StepFailure::NonFinite, evals));
                 }
@@ -149,14 +147,9 @@ impl Dopri5 {
                 let step = Step { y0: *y0, y1, h, energy1: e7, interp: Interp::Dopri { r3, r4, r5 } };
                 return Ok((step, evals));
             }
-            self.rejected += 1;
             h *= (0.9 * err.powf(-0.2)).clamp(0.1, 0.9);
         }
     }
 
-    /// The derivative at the current state (valid after an accepted step).
-    pub fn last_derivative(&self) -> Option<(Y, f64)> {
-        self.f0
-    }
 
 }

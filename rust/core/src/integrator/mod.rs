@@ -13,9 +13,14 @@ pub mod rk4;
 /// Phase-space state: position (0..3) and spatial covariant momentum (3..6).
 pub type Y = [f64; 6];
 
-/// Right-hand side: dy/dτ and the photon's normal-observer energy at y.
+/// Right-hand side of the ray ODE.
 pub trait Rhs {
-    fn eval(&self, y: &Y) -> (Y, f64);
+    /// dy/dτ and the photon's normal-observer energy at y (needed at step ends).
+    fn eval_with_energy(&self, y: &Y) -> (Y, f64);
+    /// dy/dτ alone: what the inner stages of a step need.
+    fn eval(&self, y: &Y) -> Y {
+        self.eval_with_energy(y).0
+    }
 }
 
 /// How to evaluate the state inside an accepted step, θ ∈ [0, 1].

@@ -21,18 +21,18 @@ impl Rk4 {
             Some((k, _)) => k,
             None => {
                 evals += 1;
-                rhs.eval(y0).0
+                rhs.eval(y0)
             }
         };
-        let (k2, _) = rhs.eval(&axpy(y0, 0.5 * h, &k1));
-        let (k3, _) = rhs.eval(&axpy(y0, 0.5 * h, &k2));
-        let (k4, _) = rhs.eval(&axpy(y0, h, &k3));
+        let k2 = rhs.eval(&axpy(y0, 0.5 * h, &k1));
+        let k3 = rhs.eval(&axpy(y0, 0.5 * h, &k2));
+        let k4 = rhs.eval(&axpy(y0, h, &k3));
         let mut y1 = *y0;
         for i in 0..6 {
             y1[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
         }
         // F(y1) is the next step's first stage, so the Hermite interpolant is free.
-        let (f1, e1) = rhs.eval(&y1);
+        let (f1, e1) = rhs.eval_with_energy(&y1);
         evals += 1;
         self.f0 = Some((f1, e1));
         let mut hf0 = k1;
