@@ -191,3 +191,64 @@ pub fn energy_from_null_condition(st: &Spacetime, p_t_ref: f64, y: &Y) -> f64 {
         r2
     }
 }
+
+/// The constants of motion of a photon about one Kerr hole, per unit energy:
+/// ξ = L_z/E and η = Q/E² (Carter), from its covariant momentum `p` (world
+/// components) at `x`. Kerr–Schild and Boyer–Lindquist share r and θ, and
+/// their t and φ differ by functions of r alone, so p_θ and p_φ read off in
+/// Kerr–Schild coordinates are the Boyer–Lindquist ones. Exact for a lone
+/// hole; around several holes they drift by the others' pull, which is what
+/// the neural fields' trust check measures against.
+pub fn kerr_constants(hole: &crate::spacetime::KerrHole, x: DVec3, p: [f64; 4]) -> (f64, f64) {
+    let local = hole.to_local(x);
+    let pl = hole.frame.transpose() * DVec3::new(p[1], p[2], p[3]);
+    let energy = -p[0];
+    let r = crate::spacetime::kerr_term_local(hole.mass, hole.a, local).r;
+    let cos_t = (local.z / r).clamp(-1.0, 1.0);
+    let sin2 = (1.0 - cos_t * cos_t).max(1e-300);
+    let sin_t = sin2.sqrt();
+    let l_z = local.x * pl.y - local.y * pl.x;
+    let p_theta = cos_t / sin_t * (local.x * pl.x + local.y * pl.y) - r * sin_t * pl.z;
+    let q = p_theta * p_theta + cos_t * cos_t * (l_z * l_z / sin2 - hole.a * hole.a * energy * energy);
+    (l_z / energy, q / (energy * energy))
+}
+
+/// How close a photon with constants (ξ, η) about a hole of mass m and spin a
+/// is to the critical curve (the shadow's edge, the rays that wind about the
+/// photon orbits): the minimum over r outside the horizon of the radial
+/// potential R(r)/r⁴, R = (r² + a² − aξ)² − Δ(η + (ξ − a)²). Zero on the
+/// curve, positive for captured rays, negative for rays that turn back.
+pub fn critical_curve_distance(m: f64, a: f64, xi: f64, eta: f64) -> f64 {
+    let r_plus = m + (m * m - a * a).max(0.0).sqrt();
+    let potential = |r: f64| {
+        let delta = r * r - 2.0 * m * r + a * a;
+        let k = r * r + a * a - a * xi;
+        (k * k - delta * (eta + (xi - a) * (xi - a))) / (r * r * r * r)
+    };
+    // Photon orbits lie in [m, 4m]; the potential's minimum for near-critical
+    // rays sits there. Grid, then golden-section refinement around the best.
+    let (lo, hi) = (r_plus, 6.0 * m);
+    let n = 64;
+    let h = (hi - lo) / n as f64;
+    let (mut best_r, mut best) = (lo, potential(lo));
+    for i in 1..=n {
+        let r = lo + i as f64 * h;
+        let v = potential(r);
+        if v < best {
+            best = v;
+            best_r = r;
+        }
+    }
+    let (mut a_r, mut b_r) = ((best_r - h).max(lo), (best_r + h).min(hi));
+    let g = 0.5 * (5f64.sqrt() - 1.0);
+    for _ in 0..60 {
+        let c = b_r - g * (b_r - a_r);
+        let d = a_r + g * (b_r - a_r);
+        if potential(c) < potential(d) {
+            b_r = d;
+        } else {
+            a_r = c;
+        }
+    }
+    potential(0.5 * (a_r + b_r)).min(best)
+}

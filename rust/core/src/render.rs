@@ -101,21 +101,133 @@ pub struct Progress {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Cancelled;
 
-/// What one sample contributes.
-#[derive(Clone, Copy, Default)]
-struct Sample {
-    rgb: [f32; 3],
-    sky: [f32; 3],
-    disk: [f32; 3],
-    alpha: f32,
-    direction: [f32; 3],
-    steps: f32,
-    evals: f32,
-    status: f32,
+/// What one camera ray contributes.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct RaySample {
+    pub rgb: [f32; 3],
+    pub sky: [f32; 3],
+    pub disk: [f32; 3],
+    pub alpha: f32,
+    pub direction: [f32; 3],
+    pub steps: f32,
+    pub evals: f32,
+    pub status: f32,
 }
 
-/// Render band by band, handing each finished band to `sink` (row offset,
-/// band) in order from the top, so a caller can stream huge images.
+/// Turns camera rays into samples: the classical tracer here, neural fields in
+/// their own crate. The film (pixels, supersampling, bands, passes) is shared.
+pub trait RayShader: Sync {
+    /// Shade the camera rays leaving the camera along the unit directions `dirs`.
+    fn shade_rays(&self, dirs: &[DVec3]) -> Vec<RaySample>;
+    /// Rays the shader wants per call (rows are grouped to reach it).
+    fn preferred_batch(&self) -> usize {
+        1
+    }
+}
+
+/// How a ray's events become colour: disk crossings composited front to back,
+/// then the sky behind; shared by every shader so they composite alike.
+pub struct Shading<'a> {
+    pub scene: &'a Scene,
+    /// u^t of the receiving observer at rest at the camera (the normal
+    /// observer's inside an ergoregion).
+    pub observer_ut: f64,
+    pub need_sky: bool,
+    pub need_disk: bool,
+}
+
+impl<'a> Shading<'a> {
+    pub fn new(scene: &'a Scene, camera: &Camera, passes: &[Pass]) -> Self {
+        let wants = |p: Pass| passes.contains(&p);
+        let g_cam = scene.spacetime.metric(camera.position);
+        Shading {
+            scene,
+            observer_ut: if g_cam[0][0] < 0.0 { 1.0 / (-g_cam[0][0]).sqrt() } else { 1.0 },
+            need_sky: wants(Pass::Combined) || wants(Pass::Sky),
+            need_disk: wants(Pass::Combined) || wants(Pass::Disk) || wants(Pass::Alpha),
+        }
+    }
+
+    /// Composite one disk crossing (its covariant momentum sets the redshift).
+    pub fn add_crossing(&self, comp: &mut Compositor, c: &crate::trace::DiskCrossing) {
+        let d = &self.scene.disks[c.disk];
+        let redshift = if d.look.relativistic {
+            let g = self.scene.spacetime.metric(c.position);
+            keplerian_redshift(&self.scene.spacetime.holes[d.hole], &g, c.position, c.momentum, self.observer_ut)
+        } else {
+            1.0
+        };
+        let (colour, boost) = d.look.emission(&d.plane, c.position, redshift);
+        if colour.iter().all(|v| v.is_finite()) && boost.is_finite() {
+            comp.add_crossing(colour, boost);
+        }
+    }
+
+    /// The sample of a ray that ended with `status` at `position` (the exit
+    /// point for the sky) travelling along `direction`, after its crossings.
+    pub fn finish(&self, comp: &Compositor, status: RayStatus, position: DVec3, direction: DVec3, steps: u32, evals: u32) -> RaySample {
+        let escaped = status == RayStatus::Sky;
+        let sky = if escaped && self.need_sky { self.scene.sky.radiance(position) } else { [0.0; 3] };
+        let t = comp.transmittance;
+        let mut s = RaySample {
+            sky,
+            disk: comp.emitted,
+            alpha: if escaped { 1.0 - t } else { 1.0 },
+            steps: steps as f32,
+            evals: evals as f32,
+            status: status as u8 as f32,
+            ..Default::default()
+        };
+        for i in 0..3 {
+            s.rgb[i] = comp.emitted[i] + t * sky[i];
+        }
+        if escaped {
+            s.direction = [direction.x as f32, direction.y as f32, direction.z as f32];
+        }
+        s
+    }
+}
+
+/// The classical shader: every ray integrated by the tracer.
+pub struct ClassicalShader<'a> {
+    pub shading: Shading<'a>,
+    pub origin: DVec3,
+    planes: Vec<crate::disk::DiskPlane>,
+    settings: TraceSettings,
+}
+
+impl<'a> ClassicalShader<'a> {
+    pub fn new(scene: &'a Scene, camera: &Camera, passes: &[Pass], settings: TraceSettings) -> Self {
+        let shading = Shading::new(scene, camera, passes);
+        let planes = if shading.need_disk { scene.disks.iter().map(|d| d.plane.clone()).collect() } else { Vec::new() };
+        ClassicalShader { shading, origin: camera.position, planes, settings }
+    }
+
+    /// Trace and shade one camera ray.
+    pub fn shade(&self, dir: DVec3) -> RaySample {
+        let scene = self.shading.scene;
+        let tracer = Tracer {
+            spacetime: &scene.spacetime,
+            sky_center: scene.sky.center,
+            sky_radius: scene.sky.radius,
+            disks: &self.planes,
+            settings: self.settings,
+        };
+        let mut comp = Compositor::default();
+        let end = tracer.trace(self.origin, dir, &mut |c| self.shading.add_crossing(&mut comp, c));
+        self.shading.finish(&comp, end.status, end.position, end.direction, end.steps, end.evaluations)
+    }
+}
+
+impl RayShader for ClassicalShader<'_> {
+    fn shade_rays(&self, dirs: &[DVec3]) -> Vec<RaySample> {
+        dirs.iter().map(|&d| self.shade(d)).collect()
+    }
+}
+
+/// Render band by band with the classical tracer, handing each finished band
+/// to `sink` (row offset, band) in order from the top, so a caller can stream
+/// huge images.
 pub fn render_bands(
     scene: &Scene,
     camera: &Camera,
@@ -123,114 +235,92 @@ pub fn render_bands(
     progress: &Progress,
     sink: &mut dyn FnMut(usize, &Band),
 ) -> Result<RenderStats, Cancelled> {
+    let shader = ClassicalShader::new(scene, camera, &opts.passes, opts.trace);
+    render_bands_with(&shader, camera, &opts.passes, opts.samples, progress, sink)
+}
+
+/// The film: `samples`² rays per pixel on a regular grid, shaded by `shader`
+/// in groups of rows, averaged, and written as the requested passes.
+pub fn render_bands_with(
+    shader: &dyn RayShader,
+    camera: &Camera,
+    passes: &[Pass],
+    samples: u32,
+    progress: &Progress,
+    sink: &mut dyn FnMut(usize, &Band),
+) -> Result<RenderStats, Cancelled> {
     let t0 = std::time::Instant::now();
-    let wants = |p: Pass| opts.passes.contains(&p);
-    let need_disk = wants(Pass::Combined) || wants(Pass::Disk) || wants(Pass::Alpha);
-    let need_sky = wants(Pass::Combined) || wants(Pass::Sky);
-    let planes: Vec<_> = if need_disk { scene.disks.iter().map(|d| d.plane.clone()).collect() } else { Vec::new() };
-    let tracer = Tracer {
-        spacetime: &scene.spacetime,
-        sky_center: scene.sky.center,
-        sky_radius: scene.sky.radius,
-        disks: &planes,
-        settings: opts.trace,
-    };
-    let g_cam = scene.spacetime.metric(camera.position);
-    // The receiving observer is at rest at the camera (normal observer's u^t if inside an ergoregion).
-    let observer_ut = if g_cam[0][0] < 0.0 { 1.0 / (-g_cam[0][0]).sqrt() } else { 1.0 };
-
-    let shade = |dir: DVec3| -> Sample {
-        let mut comp = Compositor::default();
-        let mut on_crossing = |c: &crate::trace::DiskCrossing| {
-            let d = &scene.disks[c.disk];
-            let redshift = if d.look.relativistic {
-                let g = scene.spacetime.metric(c.position);
-                keplerian_redshift(&scene.spacetime.holes[d.hole], &g, c.position, c.momentum, observer_ut)
-            } else {
-                1.0
-            };
-            let (colour, boost) = d.look.emission(&d.plane, c.position, redshift);
-            if colour.iter().all(|v| v.is_finite()) && boost.is_finite() {
-                comp.add_crossing(colour, boost);
-            }
-        };
-        let end = tracer.trace(camera.position, dir, &mut on_crossing);
-        let escaped = end.status == RayStatus::Sky;
-        let sky = if escaped && need_sky { scene.sky.radiance(end.position) } else { [0.0; 3] };
-        let t = comp.transmittance;
-        let mut s = Sample {
-            sky,
-            disk: comp.emitted,
-            alpha: if escaped { 1.0 - t } else { 1.0 },
-            steps: end.steps as f32,
-            evals: end.evaluations as f32,
-            status: end.status as u8 as f32,
-            ..Default::default()
-        };
-        for i in 0..3 {
-            s.rgb[i] = comp.emitted[i] + t * sky[i];
-        }
-        if escaped {
-            s.direction = [end.direction.x as f32, end.direction.y as f32, end.direction.z as f32];
-        }
-        s
-    };
-
     let (w, h) = (camera.width, camera.height);
-    let n = opts.samples.max(1) as usize;
+    let n = samples.max(1) as usize;
     let inv = 1.0 / (n * n) as f32;
     let stats = StatsAcc::default();
-    let pixel = |row: usize, col: usize| -> Sample {
-        let mut acc = Sample::default();
-        let mut dir_sum = [0.0f32; 3];
-        for sy in 0..n {
-            for sx in 0..n {
-                let fx = (col as f64 + (sx as f64 + 0.5) / n as f64) / w as f64;
-                let fy = (row as f64 + (sy as f64 + 0.5) / n as f64) / h as f64;
-                let s = shade(camera.direction(fx, fy));
-                stats.add(&s);
-                if sx == 0 && sy == 0 {
-                    acc.status = s.status;
+    // Rows `rows` of the image, shaded in one call and averaged per pixel.
+    let shade_rows = |rows: std::ops::Range<usize>| -> Vec<RaySample> {
+        let mut dirs = Vec::with_capacity(rows.len() * w * n * n);
+        for row in rows.clone() {
+            for col in 0..w {
+                for sy in 0..n {
+                    for sx in 0..n {
+                        let fx = (col as f64 + (sx as f64 + 0.5) / n as f64) / w as f64;
+                        let fy = (row as f64 + (sy as f64 + 0.5) / n as f64) / h as f64;
+                        dirs.push(camera.direction(fx, fy));
+                    }
                 }
-                for i in 0..3 {
-                    acc.rgb[i] += s.rgb[i] * inv;
-                    acc.sky[i] += s.sky[i] * inv;
-                    acc.disk[i] += s.disk[i] * inv;
-                    dir_sum[i] += s.direction[i];
-                }
-                acc.alpha += s.alpha * inv;
-                acc.steps += s.steps * inv;
-                acc.evals += s.evals * inv;
             }
         }
-        let norm = (dir_sum[0] * dir_sum[0] + dir_sum[1] * dir_sum[1] + dir_sum[2] * dir_sum[2]).sqrt();
-        if norm > 0.0 {
-            acc.direction = [dir_sum[0] / norm, dir_sum[1] / norm, dir_sum[2] / norm];
-        }
-        acc
+        let shaded = shader.shade_rays(&dirs);
+        shaded
+            .chunks(n * n)
+            .map(|px| {
+                let mut acc = RaySample { status: px[0].status, ..Default::default() };
+                let mut dir_sum = [0.0f32; 3];
+                for s in px {
+                    stats.add(s);
+                    for i in 0..3 {
+                        acc.rgb[i] += s.rgb[i] * inv;
+                        acc.sky[i] += s.sky[i] * inv;
+                        acc.disk[i] += s.disk[i] * inv;
+                        dir_sum[i] += s.direction[i];
+                    }
+                    acc.alpha += s.alpha * inv;
+                    acc.steps += s.steps * inv;
+                    acc.evals += s.evals * inv;
+                }
+                let norm = (dir_sum[0] * dir_sum[0] + dir_sum[1] * dir_sum[1] + dir_sum[2] * dir_sum[2]).sqrt();
+                if norm > 0.0 {
+                    acc.direction = [dir_sum[0] / norm, dir_sum[1] / norm, dir_sum[2] / norm];
+                }
+                acc
+            })
+            .collect()
     };
-    // Bands of about 256k pixels bound the memory held for samples.
+    // Bands of about 256k pixels bound the memory held for samples; inside a
+    // band, rows are grouped to the shader's preferred batch.
     let band_rows = (BAND_PIXELS / w).clamp(1, h);
+    let group_rows = shader.preferred_batch().div_ceil(w * n * n).clamp(1, band_rows);
     let mut row0 = 0;
     while row0 < h {
         let rows = band_rows.min(h - row0);
-        let band: Vec<Option<Vec<Sample>>> = (row0..row0 + rows)
+        let groups: Vec<std::ops::Range<usize>> =
+            (row0..row0 + rows).step_by(group_rows).map(|r| r..(r + group_rows).min(row0 + rows)).collect();
+        let band: Vec<Option<Vec<RaySample>>> = groups
             .into_par_iter()
-            .map(|row| {
+            .map(|g| {
                 if progress.cancel.load(Ordering::Relaxed) {
                     return None;
                 }
-                let out: Vec<Sample> = (0..w).map(|col| pixel(row, col)).collect();
-                progress.rows_done.fetch_add(1, Ordering::Relaxed);
+                let len = g.len();
+                let out = shade_rows(g);
+                progress.rows_done.fetch_add(len, Ordering::Relaxed);
                 Some(out)
             })
             .collect();
         if progress.cancel.load(Ordering::Relaxed) || band.iter().any(|r| r.is_none()) {
             return Err(Cancelled);
         }
-        let samples: Vec<Sample> = band.into_iter().flatten().flatten().collect();
-        let passes = opts.passes.iter().map(|&p| (p, pass_image(p, &samples, w, rows))).collect();
-        sink(row0, &Band { row0, rows, passes, sample_bytes: samples.len() * std::mem::size_of::<Sample>() });
+        let samples: Vec<RaySample> = band.into_iter().flatten().flatten().collect();
+        let images = passes.iter().map(|&p| (p, pass_image(p, &samples, w, rows))).collect();
+        sink(row0, &Band { row0, rows, passes: images, sample_bytes: samples.len() * std::mem::size_of::<RaySample>() });
         row0 += rows;
     }
     let mut st = stats.finish();
@@ -250,15 +340,26 @@ pub struct Band {
     pub sample_bytes: usize,
 }
 
-/// Render into full images, one per requested pass.
+/// Render into full images, one per requested pass, with the classical tracer.
 pub fn render(scene: &Scene, camera: &Camera, opts: &RenderOptions, progress: &Progress) -> Result<(Vec<(Pass, Image)>, RenderStats), Cancelled> {
+    let shader = ClassicalShader::new(scene, camera, &opts.passes, opts.trace);
+    render_with(&shader, camera, &opts.passes, opts.samples, progress)
+}
+
+/// Render into full images with any shader.
+pub fn render_with(
+    shader: &dyn RayShader,
+    camera: &Camera,
+    passes: &[Pass],
+    samples: u32,
+    progress: &Progress,
+) -> Result<(Vec<(Pass, Image)>, RenderStats), Cancelled> {
     let (w, h) = (camera.width, camera.height);
-    let mut images: Vec<(Pass, Image)> = opts
-        .passes
+    let mut images: Vec<(Pass, Image)> = passes
         .iter()
         .map(|&p| (p, Image { width: w, height: h, channels: p.channels(), data: Vec::with_capacity(w * h * p.channels()) }))
         .collect();
-    let stats = render_bands(scene, camera, opts, progress, &mut |_, band| {
+    let stats = render_bands_with(shader, camera, passes, samples, progress, &mut |_, band| {
         for (img, (_, part)) in images.iter_mut().zip(&band.passes) {
             img.1.data.extend_from_slice(&part.data);
         }
@@ -266,7 +367,7 @@ pub fn render(scene: &Scene, camera: &Camera, opts: &RenderOptions, progress: &P
     Ok((images, stats))
 }
 
-fn pass_image(pass: Pass, samples: &[Sample], w: usize, rows: usize) -> Image {
+fn pass_image(pass: Pass, samples: &[RaySample], w: usize, rows: usize) -> Image {
     let c = pass.channels();
     let mut data = Vec::with_capacity(samples.len() * c);
     for s in samples {
@@ -302,7 +403,7 @@ struct StatsAcc {
 }
 
 impl StatsAcc {
-    fn add(&self, s: &Sample) {
+    fn add(&self, s: &RaySample) {
         self.rays.fetch_add(1, Ordering::Relaxed);
         let slot = match s.status as u8 {
             0 => &self.escaped,

@@ -471,3 +471,67 @@ fn curved_samples_follow_the_ray_and_its_length() {
     let fd = (pts[n / 2 + 1] - x0) / dtau;
     assert!((fd - d0).length() < 1e-3);
 }
+
+// ------------------------------------------------- Kerr constants (trust checks)
+
+/// Covariant momentum (any scale) of the ray moving along `dir` at `x`.
+fn momentum_along(st: &Spacetime, x: DVec3, dir: DVec3) -> [f64; 4] {
+    let g = st.metric(x);
+    let vt = geodesic::past_directed_vt(&g, dir).unwrap();
+    geodesic::lower(&g, [vt, dir.x, dir.y, dir.z])
+}
+
+#[test]
+fn carter_constant_and_axial_momentum_are_conserved_along_a_tilted_kerr_ray() {
+    // A tilted a = 0.9 hole, off-plane ray: ξ and η vary along the path only by integration error.
+    let axis = DVec3::new(0.3, -0.2, 1.0).normalize();
+    let hole = KerrHole::oriented(DVec3::new(1.0, 2.0, -1.0), 1.0, 0.9, axis, 0.0);
+    let st = Spacetime::new(vec![hole.clone()]);
+    let o = DVec3::new(1.0, 2.0, -1.0) + DVec3::new(25.0, 3.0, 6.0);
+    let d = (hole.position - o + DVec3::new(0.0, 6.5, 2.0)).normalize();
+    let taus: Vec<f64> = (0..40).map(|i| i as f64 * 1.2).collect();
+    let (_, samples) = tracer(&st, 1e3, adaptive(1e-11)).sample_path(o, d, &taus);
+    let (xi0, eta0) = geodesic::kerr_constants(&hole, o, momentum_along(&st, o, d));
+    assert!(eta0 > 1.0 && xi0.abs() > 0.5, "a generic ray: ξ = {xi0}, η = {eta0}");
+    let mut n = 0;
+    for (x, dir) in samples.into_iter().flatten() {
+        let (xi, eta) = geodesic::kerr_constants(&hole, x, momentum_along(&st, x, dir));
+        assert!((xi - xi0).abs() < 1e-6 * xi0.abs(), "ξ drifted: {xi} vs {xi0}");
+        assert!((eta - eta0).abs() < 1e-6 * eta0, "η drifted: {eta} vs {eta0}");
+        n += 1;
+    }
+    assert!(n > 30);
+}
+
+#[test]
+fn schwarzschild_constants_give_the_impact_parameter() {
+    // a = 0: ξ² + η = b² for any orientation of the ray.
+    let st = schwarzschild();
+    let hole = &st.holes[0];
+    let (o, d) = ray_with_impact_parameter(&st, 7.3, 500.0);
+    let (xi, eta) = geodesic::kerr_constants(hole, o, momentum_along(&st, o, d));
+    let b_far = (xi * xi + eta).sqrt();
+    // Far from the hole the coordinate impact parameter is b up to O(M/r).
+    assert!((b_far - 7.3).abs() < 0.05, "b = {b_far}");
+}
+
+#[test]
+fn critical_curve_distance_vanishes_on_the_shadow_edge() {
+    // Schwarzschild: b_c = 3√3, ξ² + η = b².
+    let bc = 27f64.sqrt();
+    assert!(geodesic::critical_curve_distance(1.0, 0.0, 0.0, bc * bc).abs() < 1e-12);
+    assert!(geodesic::critical_curve_distance(1.0, 0.0, 3.0, bc * bc - 9.0).abs() < 1e-12);
+    assert!(geodesic::critical_curve_distance(1.0, 0.0, 0.0, 0.9 * bc * bc) > 0.0, "inside the shadow");
+    assert!(geodesic::critical_curve_distance(1.0, 0.0, 0.0, 1.1 * bc * bc) < 0.0, "outside it");
+    // Kerr a = 0.9: the analytic spherical photon orbits r_p give (ξ, η) on the curve.
+    let (m, a): (f64, f64) = (1.0, 0.9);
+    for r in [1.9, 2.5, 3.0, 3.5] {
+        let xi = (r * r * (3.0 * m - r) - a * a * (r + m)) / (a * (r - m));
+        let eta = r.powi(3) * (4.0 * a * a * m - r * (r - 3.0 * m).powi(2)) / (a * a * (r - m).powi(2));
+        if eta < 0.0 {
+            continue;
+        }
+        let v = geodesic::critical_curve_distance(m, a, xi, eta);
+        assert!(v.abs() < 1e-10, "r_p = {r}: distance {v}");
+    }
+}
