@@ -1,0 +1,165 @@
+//! Every knob of the method, and the three presets.
+//!
+//! `paper` follows PAPER.md (sizes, sample counts, schedule) and is meant for
+//! a GPU; `fast` trains the two-hole scene in minutes on two CPU cores;
+//! `test` trains in seconds for the test suite. The configuration is part of
+//! the spacetime hash: fields trained with other settings never match.
+
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Preset {
+    Paper,
+    Fast,
+    Test,
+}
+
+impl Preset {
+    pub fn parse(s: &str) -> Option<Preset> {
+        match s.to_ascii_lowercase().as_str() {
+            "paper" => Some(Preset::Paper),
+            "fast" => Some(Preset::Fast),
+            "test" => Some(Preset::Test),
+            _ => None,
+        }
+    }
+    pub const NAMES: [&'static str; 3] = ["paper", "fast", "test"];
+}
+
+/// How training rays are integrated.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Generator {
+    /// The core's adaptive Dormand–Prince integrator (accurate; default).
+    Adaptive,
+    /// The paper's explicit Euler, dτ = 0.01 (to reproduce the paper).
+    Euler,
+}
+
+/// One network's size and schedule.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NetConfig {
+    pub width: usize,
+    pub blocks: usize,
+    /// Training rays (each with `samples_per_ray` samples along τ).
+    pub rays: usize,
+    pub epochs: usize,
+    /// Rays per optimiser step.
+    pub batch_rays: usize,
+    /// Peak learning rate of the one-cycle schedule.
+    pub learning_rate: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FieldConfig {
+    pub preset: String,
+    /// Fourier frequencies L per scalar input (2⁰ … 2^{L−1}).
+    pub frequencies: usize,
+    pub dropout: f64,
+    pub near: NetConfig,
+    pub far: NetConfig,
+    pub samples_per_ray: usize,
+    /// Weight w of the velocity term: loss = MSE(x) + w·MSE(v).
+    pub velocity_weight: f64,
+    /// τ step of the finite-difference velocity (training and rendering).
+    pub fd_step: f64,
+    /// Near-field radius around each hole, in units of its mass scale M
+    /// (capped at 0.45 of the distance to the nearest other hole).
+    pub near_radius: f64,
+    /// Overlap margin at region boundaries (the paper's 0.1).
+    pub margin: f64,
+    /// Near-field training rays run this far beyond the near boundary.
+    pub near_run_out: f64,
+    /// Far-field training rays stop this far inside a near boundary / beyond the sky.
+    pub far_run_in: f64,
+    /// Longest near-field segment sampled when rendering, in units of the near radius.
+    pub near_tau_max: f64,
+    pub coarse_samples: usize,
+    pub fine_samples: usize,
+    pub max_segments: usize,
+    pub generator: Generator,
+    /// Tolerance of the adaptive generator.
+    pub tolerance: f64,
+    /// Share of near-field rays started on the boundary heading in (the
+    /// rendering distribution); the rest start anywhere inside.
+    pub boundary_share: f64,
+    /// Share of held-out validation rays.
+    pub validation_share: f64,
+    pub seed: u64,
+}
+
+impl FieldConfig {
+    pub fn preset(p: Preset) -> FieldConfig {
+        match p {
+            Preset::Paper => FieldConfig {
+                preset: "paper".into(),
+                frequencies: 16,
+                dropout: 0.1,
+                near: NetConfig { width: 200, blocks: 6, rays: 14_400_000, epochs: 8, batch_rays: 900, learning_rate: 1e-3 },
+                far: NetConfig { width: 128, blocks: 6, rays: 14_400_000, epochs: 25, batch_rays: 3000, learning_rate: 2e-3 },
+                samples_per_ray: 200,
+                velocity_weight: 800.0,
+                fd_step: 0.06,
+                near_radius: 20.0,
+                margin: 0.1,
+                near_run_out: 2.0,
+                far_run_in: 2.0,
+                near_tau_max: 2.25,
+                coarse_samples: 10,
+                fine_samples: 10,
+                max_segments: 14,
+                generator: Generator::Adaptive,
+                tolerance: 1e-8,
+                boundary_share: 0.0,
+                validation_share: 0.01,
+                seed: 1,
+            },
+            Preset::Fast => FieldConfig {
+                preset: "fast".into(),
+                frequencies: 6,
+                dropout: 0.0,
+                near: NetConfig { width: 96, blocks: 3, rays: 24_000, epochs: 30, batch_rays: 64, learning_rate: 2e-3 },
+                far: NetConfig { width: 96, blocks: 3, rays: 24_000, epochs: 30, batch_rays: 64, learning_rate: 2e-3 },
+                samples_per_ray: 32,
+                velocity_weight: 100.0,
+                fd_step: 0.06,
+                near_radius: 20.0,
+                margin: 0.1,
+                near_run_out: 5.0,
+                far_run_in: 2.0,
+                near_tau_max: 2.25,
+                coarse_samples: 16,
+                fine_samples: 10,
+                max_segments: 14,
+                generator: Generator::Adaptive,
+                tolerance: 1e-7,
+                boundary_share: 0.75,
+                validation_share: 0.05,
+                seed: 1,
+            },
+            Preset::Test => FieldConfig {
+                preset: "test".into(),
+                frequencies: 3,
+                dropout: 0.0,
+                near: NetConfig { width: 32, blocks: 1, rays: 1500, epochs: 8, batch_rays: 32, learning_rate: 3e-3 },
+                far: NetConfig { width: 32, blocks: 1, rays: 1500, epochs: 8, batch_rays: 32, learning_rate: 3e-3 },
+                samples_per_ray: 16,
+                velocity_weight: 100.0,
+                fd_step: 0.06,
+                near_radius: 20.0,
+                margin: 0.1,
+                near_run_out: 5.0,
+                far_run_in: 2.0,
+                near_tau_max: 2.25,
+                coarse_samples: 12,
+                fine_samples: 8,
+                max_segments: 14,
+                generator: Generator::Adaptive,
+                tolerance: 1e-6,
+                boundary_share: 0.75,
+                validation_share: 0.1,
+                seed: 1,
+            },
+        }
+    }
+}

@@ -1,0 +1,364 @@
+//! A trained set of fields for one spacetime: networks per region, the
+//! configuration, the spacetime hash that keys them, the training record,
+//! and a self-checking file format.
+//!
+//! File: magic `GRAVLENSXFIELDS1`, u64 header length, JSON header (hash,
+//! config, layout, record, tensor table), raw little-endian f32 tensors, and
+//! a SHA-256 of everything before it. Weights round-trip bit for bit; a
+//! damaged, truncated or foreign file is refused with a message saying which.
+
+use std::path::Path;
+use std::sync::atomic::AtomicUsize;
+use std::time::Instant;
+
+use gravlensx_core::scene::Scene;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use tch::{Device, Kind, Tensor};
+
+use crate::config::FieldConfig;
+use crate::data;
+use crate::layout::{Layout, Region};
+use crate::network::FieldNet;
+use crate::train::{train_region, Monitor, RegionReport};
+
+const MAGIC: &[u8; 16] = b"GRAVLENSXFIELDS1";
+pub const FORMAT_VERSION: u32 = 1;
+
+#[derive(Debug)]
+pub enum FieldsError {
+    /// Bad input, naming the field.
+    Invalid(String),
+    Io(String),
+    /// The file is damaged or not a fields file.
+    Corrupt(String),
+    /// The fields belong to another spacetime or configuration.
+    Mismatch(String),
+    Torch(String),
+}
+
+impl std::fmt::Display for FieldsError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            FieldsError::Invalid(m) | FieldsError::Io(m) | FieldsError::Torch(m) => write!(f, "{m}"),
+            FieldsError::Corrupt(m) => write!(f, "corrupt fields file: {m}; retrain the fields"),
+            FieldsError::Mismatch(m) => write!(f, "{m}; retrain the fields for this scene"),
+        }
+    }
+}
+
+impl From<tch::TchError> for FieldsError {
+    fn from(e: tch::TchError) -> Self {
+        FieldsError::Torch(format!("torch: {e}"))
+    }
+}
+
+/// Training record kept with the weights.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct Record {
+    pub regions: Vec<RegionReport>,
+    pub seconds: f64,
+    pub device: String,
+    /// False when training was cancelled (the best weights so far are kept).
+    pub complete: bool,
+}
+
+pub struct Fields {
+    pub config: FieldConfig,
+    pub layout: Layout,
+    pub hash: String,
+    pub record: Record,
+    /// One network per region, in `layout.regions()` order.
+    pub nets: Vec<(Region, FieldNet)>,
+}
+
+// Safety: after training, a Fields is only read. libtorch allows concurrent
+// reads of tensors, and the renderer serialises its network calls anyway
+// (`NeuralShader::eval` holds a lock), so sharing a &Fields across the
+// film's threads never races on a tensor.
+unsafe impl Sync for Fields {}
+
+/// What the spacetime hash covers: everything that changes the geodesics or
+/// the networks, nothing that does not (camera, disks, textures, frame).
+#[derive(Serialize)]
+struct HashedSpacetime<'a> {
+    format: u32,
+    holes: Vec<([f64; 3], f64, f64, [f64; 3], f64)>,
+    layout: &'a Layout,
+    config: &'a FieldConfig,
+}
+
+/// The key of the fields for `scene` trained with `cfg`: SHA-256 (hex) of the
+/// holes (position, mass, spin, axis, capture radius), the sky sphere, the
+/// region layout and the configuration.
+pub fn spacetime_hash(scene: &Scene, cfg: &FieldConfig) -> Result<String, FieldsError> {
+    let layout = Layout::new(scene, cfg).map_err(FieldsError::Invalid)?;
+    Ok(hash_of(scene, &layout, cfg))
+}
+
+fn hash_of(scene: &Scene, layout: &Layout, cfg: &FieldConfig) -> String {
+    let holes = scene
+        .spacetime
+        .holes
+        .iter()
+        .map(|h| (h.position.to_array(), h.mass, h.a, h.frame.z_axis.to_array(), h.capture_radius))
+        .collect();
+    let key = HashedSpacetime { format: FORMAT_VERSION, holes, layout, config: cfg };
+    let text = serde_json::to_string(&key).unwrap_or_default();
+    hex(&Sha256::digest(text.as_bytes()))
+}
+
+fn hex(b: &[u8]) -> String {
+    b.iter().map(|x| format!("{x:02x}")).collect()
+}
+
+fn region_name(r: Region) -> String {
+    match r {
+        Region::Near(k) => format!("near{k}"),
+        Region::Far => "far".into(),
+    }
+}
+
+fn region_from_name(s: &str) -> Option<Region> {
+    if s == "far" {
+        Some(Region::Far)
+    } else {
+        s.strip_prefix("near")?.parse().ok().map(Region::Near)
+    }
+}
+
+/// "auto" → CUDA when available, else CPU; "cpu"; "cuda" / "cuda:N".
+pub fn parse_device(s: &str) -> Result<Device, FieldsError> {
+    match s.to_ascii_lowercase().as_str() {
+        "auto" => Ok(Device::cuda_if_available()),
+        "cpu" => Ok(Device::Cpu),
+        d if d == "cuda" || d.starts_with("cuda:") => {
+            if !tch::Cuda::is_available() {
+                return Err(FieldsError::Invalid("device: CUDA was requested but no CUDA device is available".into()));
+            }
+            let n = d.strip_prefix("cuda:").map_or(Ok(0), |n| n.parse::<usize>());
+            n.map(Device::Cuda).map_err(|_| FieldsError::Invalid(format!("device: bad CUDA index in {s:?}")))
+        }
+        _ => Err(FieldsError::Invalid(format!("device: must be 'auto', 'cpu' or 'cuda[:N]', got {s:?}"))),
+    }
+}
+
+pub fn device_name(d: Device) -> String {
+    match d {
+        Device::Cpu => "cpu".into(),
+        Device::Cuda(i) => format!("cuda:{i}"),
+        other => format!("{other:?}").to_lowercase(),
+    }
+}
+
+impl Fields {
+    fn fresh(config: FieldConfig, layout: Layout, hash: String, device: Device) -> Fields {
+        let nets = layout
+            .regions()
+            .into_iter()
+            .map(|r| {
+                let ncfg = if matches!(r, Region::Far) { &config.far } else { &config.near };
+                let norm = layout.normalisation(r, config.far_run_in);
+                (r, FieldNet::new(ncfg, config.frequencies, config.dropout, norm, device))
+            })
+            .collect();
+        Fields { config, layout, hash, record: Record::default(), nets }
+    }
+
+    /// Train fields for `scene`: data per region from the core, then each
+    /// network in turn. Progress and cancel go through `monitor`; a cancel
+    /// keeps every network's best weights so far and marks the record incomplete.
+    pub fn train(scene: &Scene, config: FieldConfig, device: Device, monitor: &Monitor) -> Result<Fields, FieldsError> {
+        let layout = Layout::new(scene, &config).map_err(FieldsError::Invalid)?;
+        let hash = hash_of(scene, &layout, &config);
+        tch::manual_seed(config.seed as i64);
+        let mut fields = Fields::fresh(config, layout, hash, device);
+        fields.record.device = device_name(device);
+        let t0 = Instant::now();
+        let cfg = fields.config.clone();
+        // Progress weights: data generation and training, by ray count × epochs.
+        let regions: Vec<Region> = fields.nets.iter().map(|(r, _)| *r).collect();
+        let work = |r: Region| {
+            let n = if matches!(r, Region::Far) { &cfg.far } else { &cfg.near };
+            (n.rays as f64, n.rays as f64 * n.epochs as f64 * 0.05)
+        };
+        let total: f64 = regions.iter().map(|&r| work(r).0 + work(r).1).sum();
+        let mut at = 0.0;
+        for (i, &region) in regions.iter().enumerate() {
+            let ncfg = if matches!(region, Region::Far) { cfg.far.clone() } else { cfg.near.clone() };
+            let (gen_w, train_w) = work(region);
+            let mut report = RegionReport { region: region_name(region), ..Default::default() };
+            monitor.set(|s| s.phase = format!("sampling rays for {}", region_name(region)));
+            let td = Instant::now();
+            let done = AtomicUsize::new(0);
+            let n_val = ((ncfg.rays as f64 * cfg.validation_share).ceil() as usize).max(16);
+            let train = data::generate(scene, &fields.layout, &cfg, region, ncfg.rays, 2 * i as u64, &done, &monitor.cancel);
+            let val = data::generate(scene, &fields.layout, &cfg, region, n_val, 2 * i as u64 + 1, &done, &monitor.cancel);
+            report.data_seconds = td.elapsed().as_secs_f64();
+            at += gen_w;
+            let (Some(train), Some(val)) = (train, val) else {
+                fields.record.regions.push(report);
+                break;
+            };
+            monitor.set(|s| {
+                s.phase = format!("training {}", region_name(region));
+                s.fraction = at / total;
+            });
+            let net = &mut fields.nets[i].1;
+            train_region(net, &train, &val, &ncfg, &cfg, monitor, (at / total, train_w / total), &mut report)?;
+            at += train_w;
+            fields.record.regions.push(report);
+            if monitor.cancelled() {
+                break;
+            }
+        }
+        fields.record.seconds = t0.elapsed().as_secs_f64();
+        fields.record.complete = !monitor.cancelled() && fields.record.regions.iter().all(|r| r.completed);
+        monitor.set(|s| {
+            s.phase = if fields.record.complete { "done".into() } else { "cancelled".into() };
+            s.fraction = if fields.record.complete { 1.0 } else { s.fraction };
+        });
+        Ok(fields)
+    }
+
+    /// Refuse fields that were not trained for this scene's spacetime.
+    pub fn check_scene(&self, scene: &Scene) -> Result<(), FieldsError> {
+        let layout = Layout::new(scene, &self.config).map_err(FieldsError::Invalid)?;
+        let h = hash_of(scene, &layout, &self.config);
+        if h != self.hash {
+            return Err(FieldsError::Mismatch(format!(
+                "fields: trained for another spacetime (fields {}…, scene {}…): the holes, the sky or the region setup differ",
+                &self.hash[..12],
+                &h[..12]
+            )));
+        }
+        if !self.record.complete {
+            return Err(FieldsError::Mismatch("fields: training was cancelled before every region was trained".into()));
+        }
+        Ok(())
+    }
+
+    /// The header JSON (without the tensor table): hash, config, layout, record.
+    pub fn metadata_json(&self) -> String {
+        serde_json::json!({
+            "format": FORMAT_VERSION,
+            "hash": self.hash,
+            "config": self.config,
+            "layout": self.layout,
+            "record": self.record,
+        })
+        .to_string()
+    }
+
+    /// Every tensor as (region/name, shape, f32 data), names sorted.
+    fn tensors(&self) -> Vec<(String, Vec<i64>, Vec<f32>)> {
+        let mut out = Vec::new();
+        for (r, net) in &self.nets {
+            let mut vars: Vec<_> = net.vs.variables().into_iter().collect();
+            vars.sort_by(|a, b| a.0.cmp(&b.0));
+            for (name, t) in vars {
+                let t = t.detach().to_device(Device::Cpu).to_kind(Kind::Float).contiguous();
+                let data = Vec::<f32>::try_from(t.view([-1])).unwrap_or_default();
+                out.push((format!("{}/{}", region_name(*r), name), t.size(), data));
+            }
+        }
+        out
+    }
+
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let tensors = self.tensors();
+        let mut table = Vec::new();
+        let mut offset = 0usize;
+        for (name, shape, data) in &tensors {
+            table.push(serde_json::json!({"name": name, "shape": shape, "offset": offset, "len": data.len()}));
+            offset += data.len();
+        }
+        let mut header: serde_json::Value = serde_json::from_str(&self.metadata_json()).unwrap_or_default();
+        header["tensors"] = serde_json::Value::Array(table);
+        let header = header.to_string();
+        let mut bytes = Vec::with_capacity(32 + header.len() + offset * 4 + 32);
+        bytes.extend_from_slice(MAGIC);
+        bytes.extend_from_slice(&(header.len() as u64).to_le_bytes());
+        bytes.extend_from_slice(header.as_bytes());
+        for (_, _, data) in &tensors {
+            for v in data {
+                bytes.extend_from_slice(&v.to_le_bytes());
+            }
+        }
+        let digest = Sha256::digest(&bytes);
+        bytes.extend_from_slice(&digest);
+        bytes
+    }
+
+    pub fn save(&self, path: &Path) -> Result<(), FieldsError> {
+        // Write beside and rename, so a crash never leaves half a file under the name.
+        let tmp = path.with_extension("partial");
+        std::fs::write(&tmp, self.to_bytes()).map_err(|e| FieldsError::Io(format!("path: cannot write {}: {e}", tmp.display())))?;
+        std::fs::rename(&tmp, path).map_err(|e| FieldsError::Io(format!("path: cannot write {}: {e}", path.display())))
+    }
+
+    pub fn load(path: &Path, device: Device) -> Result<Fields, FieldsError> {
+        let bytes = std::fs::read(path).map_err(|e| FieldsError::Io(format!("path: cannot read {}: {e}", path.display())))?;
+        Fields::from_bytes(&bytes, device)
+    }
+
+    pub fn from_bytes(bytes: &[u8], device: Device) -> Result<Fields, FieldsError> {
+        let corrupt = |m: &str| FieldsError::Corrupt(m.to_string());
+        if bytes.len() < 16 + 8 + 32 || &bytes[..16] != MAGIC {
+            return Err(corrupt("not a GravLensX fields file (wrong magic bytes)"));
+        }
+        let (body, digest) = bytes.split_at(bytes.len() - 32);
+        if Sha256::digest(body).as_slice() != digest {
+            return Err(corrupt("checksum mismatch: the file is damaged or truncated"));
+        }
+        let hlen = u64::from_le_bytes(body[16..24].try_into().unwrap_or([0; 8])) as usize;
+        if 24 + hlen > body.len() {
+            return Err(corrupt("header length exceeds the file"));
+        }
+        let header: serde_json::Value =
+            serde_json::from_slice(&body[24..24 + hlen]).map_err(|e| corrupt(&format!("header is not JSON: {e}")))?;
+        if header["format"].as_u64() != Some(FORMAT_VERSION as u64) {
+            return Err(corrupt(&format!("format version {} is not {FORMAT_VERSION}", header["format"])));
+        }
+        let field = |k: &str| header.get(k).cloned().ok_or_else(|| corrupt(&format!("header has no {k}")));
+        let config: FieldConfig = serde_json::from_value(field("config")?).map_err(|e| corrupt(&format!("config: {e}")))?;
+        let layout: Layout = serde_json::from_value(field("layout")?).map_err(|e| corrupt(&format!("layout: {e}")))?;
+        let record: Record = serde_json::from_value(field("record")?).map_err(|e| corrupt(&format!("record: {e}")))?;
+        let hash = field("hash")?.as_str().unwrap_or_default().to_string();
+        let payload = &body[24 + hlen..];
+        let mut fields = Fields::fresh(config, layout, hash, device);
+        fields.record = record;
+        let table = field("tensors")?;
+        let table = table.as_array().ok_or_else(|| corrupt("tensor table is not a list"))?;
+        let mut loaded = 0usize;
+        for entry in table {
+            let name = entry["name"].as_str().ok_or_else(|| corrupt("tensor without a name"))?;
+            let (rname, vname) = name.split_once('/').ok_or_else(|| corrupt(&format!("bad tensor name {name}")))?;
+            let region = region_from_name(rname).ok_or_else(|| corrupt(&format!("unknown region {rname}")))?;
+            let offset = entry["offset"].as_u64().unwrap_or(u64::MAX) as usize;
+            let len = entry["len"].as_u64().unwrap_or(u64::MAX) as usize;
+            let end = offset.checked_add(len).and_then(|e| e.checked_mul(4)).filter(|&e| e <= payload.len());
+            let end = end.ok_or_else(|| corrupt(&format!("tensor {name} lies outside the file")))?;
+            let data: Vec<f32> =
+                payload[offset * 4..end].chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+            let net = fields.nets.iter().find(|(r, _)| *r == region).ok_or_else(|| corrupt(&format!("no network for {rname}")))?;
+            let vars = net.1.vs.variables();
+            let var = vars.get(vname).ok_or_else(|| corrupt(&format!("unexpected tensor {name}")))?;
+            if var.numel() != len {
+                return Err(corrupt(&format!("tensor {name} has {len} values, the network needs {}", var.numel())));
+            }
+            let src = Tensor::from_slice(&data).view(var.size().as_slice()).to_device(device);
+            tch::no_grad(|| var.shallow_clone().copy_(&src));
+            loaded += 1;
+        }
+        let expected: usize = fields.nets.iter().map(|(_, n)| n.vs.variables().len()).sum();
+        if loaded != expected {
+            return Err(corrupt(&format!("{loaded} tensors stored, the networks have {expected}")));
+        }
+        Ok(fields)
+    }
+
+    pub fn net(&self, r: Region) -> &FieldNet {
+        &self.nets.iter().find(|(q, _)| *q == r).expect("a network per region").1
+    }
+}

@@ -1,0 +1,141 @@
+//! Regions of a scene: a near-field ball around each hole and the far field
+//! (inside the sky sphere, outside the balls), and where a ray leaves them.
+
+use glam::DVec3;
+use gravlensx_core::scene::Scene;
+use serde::{Deserialize, Serialize};
+
+use crate::config::FieldConfig;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Region {
+    Near(usize),
+    Far,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NearRegion {
+    pub hole: usize,
+    pub center: [f64; 3],
+    pub radius: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Layout {
+    pub near: Vec<NearRegion>,
+    pub sky_center: [f64; 3],
+    pub sky_radius: f64,
+    pub margin: f64,
+}
+
+fn v3(a: [f64; 3]) -> DVec3 {
+    DVec3::from_array(a)
+}
+
+impl Layout {
+    /// The regions for `scene`: near balls of the configured radius, shrunk to
+    /// 0.45 of the distance to the nearest other hole (so balls never touch)
+    /// and kept inside the sky. Errors name the offending hole.
+    pub fn new(scene: &Scene, cfg: &FieldConfig) -> Result<Layout, String> {
+        let holes = &scene.spacetime.holes;
+        let sky_c = scene.sky.center;
+        let sky_r = scene.sky.radius;
+        let mut near = Vec::new();
+        for (k, h) in holes.iter().enumerate() {
+            let mut r = cfg.near_radius;
+            for (j, o) in holes.iter().enumerate() {
+                if j != k {
+                    r = r.min(0.45 * (h.position - o.position).length());
+                }
+            }
+            r = r.min(sky_r - (h.position - sky_c).length() - 4.0 * cfg.margin);
+            let inner = h.capture_radius.max(h.horizon_extent());
+            if !(r > 2.0 * inner + cfg.margin) {
+                return Err(format!(
+                    "black_holes[{k}]: no room for a near field (radius would be {r:.3} M, needs more than {:.3}): \
+                     holes too close to each other or to the sky sphere",
+                    2.0 * inner + cfg.margin
+                ));
+            }
+            near.push(NearRegion { hole: k, center: h.position.to_array(), radius: r });
+        }
+        Ok(Layout { near, sky_center: sky_c.to_array(), sky_radius: sky_r, margin: cfg.margin })
+    }
+
+    pub fn regions(&self) -> Vec<Region> {
+        let mut v: Vec<Region> = (0..self.near.len()).map(Region::Near).collect();
+        v.push(Region::Far);
+        v
+    }
+
+    pub fn center(&self, k: usize) -> DVec3 {
+        v3(self.near[k].center)
+    }
+
+    /// The region containing x (inside a near ball, else far).
+    pub fn region_of(&self, x: DVec3) -> Region {
+        for (k, n) in self.near.iter().enumerate() {
+            if (x - v3(n.center)).length() < n.radius {
+                return Region::Near(k);
+            }
+        }
+        Region::Far
+    }
+
+    /// How far x is past the boundary of `region` (positive: it has left).
+    /// Boundaries sit `margin` outside a near ball and inside it for the far
+    /// field, so consecutive segments overlap.
+    pub fn past_boundary(&self, region: Region, x: DVec3) -> f64 {
+        match region {
+            Region::Near(k) => (x - self.center(k)).length() - (self.near[k].radius + self.margin),
+            Region::Far => {
+                let mut s = (x - v3(self.sky_center)).length() - self.sky_radius;
+                for n in &self.near {
+                    s = s.max(n.radius - self.margin - (x - v3(n.center)).length());
+                }
+                s
+            }
+        }
+    }
+
+    /// Straight-line length from p along unit d to the first near ball
+    /// boundary (radius − margin) it would enter, else to the sky sphere.
+    pub fn far_jump(&self, p: DVec3, d: DVec3) -> f64 {
+        let mut best = ray_sphere_exit(p - v3(self.sky_center), d, self.sky_radius);
+        for n in &self.near {
+            if let Some(t) = ray_sphere_entry(p - v3(n.center), d, n.radius - self.margin) {
+                best = best.min(t);
+            }
+        }
+        best.max(0.0)
+    }
+
+    /// (centre, length scale, τ scale) that normalise a region's network inputs.
+    pub fn normalisation(&self, region: Region, far_run_in: f64) -> (DVec3, f64, f64) {
+        match region {
+            Region::Near(k) => (self.center(k), self.near[k].radius, 2.0 * self.near[k].radius),
+            Region::Far => (v3(self.sky_center), self.sky_radius + far_run_in, 2.0 * self.sky_radius),
+        }
+    }
+}
+
+/// Entry distance into a sphere of radius r about the origin, for a line
+/// from o along unit d (None if it misses or the sphere is behind).
+pub fn ray_sphere_entry(o: DVec3, d: DVec3, r: f64) -> Option<f64> {
+    let b = o.dot(d);
+    let c = o.length_squared() - r * r;
+    let disc = b * b - c;
+    if disc < 0.0 {
+        return None;
+    }
+    let t = -b - disc.sqrt();
+    (t >= 0.0).then_some(t)
+}
+
+/// Exit distance from a sphere of radius r about the origin (0 if outside it).
+pub fn ray_sphere_exit(o: DVec3, d: DVec3, r: f64) -> f64 {
+    let b = o.dot(d);
+    let c = o.length_squared() - r * r;
+    let disc = (b * b - c).max(0.0);
+    (-b + disc.sqrt()).max(0.0)
+}

@@ -1,0 +1,410 @@
+//! The neural ray shader: camera rays marched region by region with the
+//! fields, in batches, for the core's film (so every pass, supersampling and
+//! banding are the classical renderer's).
+//!
+//! Per segment (at most `max_segments` per ray):
+//! 1. coarse samples along τ (near: up to `near_tau_max`·radius; far: the
+//!    straight-line distance to the next near ball or the sky, plus slack);
+//! 2. the first coarse sample past the region's boundary (or inside the
+//!    capture sphere) brackets the exit; every sign change of a disk's height
+//!    before it brackets a crossing;
+//! 3. fine samples inside each bracket, then linear interpolation, locate the
+//!    exit and the crossings;
+//! 4. the state at the exit (position, finite-difference direction) starts
+//!    the next segment. Crossings are composited in order, as classically.
+//! Trust checks (see `trust`) flag rays; with fallback they are traced classically.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use glam::DVec3;
+use gravlensx_core::camera::Camera;
+use gravlensx_core::disk::{Compositor, DiskPlane};
+use gravlensx_core::geodesic;
+use gravlensx_core::render::{ClassicalShader, Pass, RaySample, RayShader, Shading};
+use gravlensx_core::scene::Scene;
+use gravlensx_core::trace::{DiskCrossing, RayStatus, TraceSettings};
+
+use crate::fields::Fields;
+use crate::layout::Region;
+use crate::trust::{self, TrustSettings};
+
+#[derive(Clone, Copy, Debug)]
+pub struct NeuralOptions {
+    /// Trace flagged rays classically.
+    pub fallback: bool,
+    pub trust: TrustSettings,
+    /// Integrator of the fallback.
+    pub classical: TraceSettings,
+    /// Camera rays per batch of network evaluations.
+    pub batch_rays: usize,
+}
+
+/// Counts over a render.
+#[derive(Default, Debug)]
+pub struct NeuralCounts {
+    pub rays: AtomicU64,
+    pub flagged: AtomicU64,
+    pub flagged_conservation: AtomicU64,
+    pub flagged_speed: AtomicU64,
+    pub flagged_critical: AtomicU64,
+    pub flagged_budget: AtomicU64,
+    pub network_samples: AtomicU64,
+}
+
+pub struct NeuralShader<'a> {
+    fields: &'a Fields,
+    scene: &'a Scene,
+    shading: Shading<'a>,
+    classical: ClassicalShader<'a>,
+    planes: Vec<DiskPlane>,
+    origin: DVec3,
+    opts: NeuralOptions,
+    pub counts: NeuralCounts,
+    /// One network call at a time: libtorch parallelises inside a call.
+    network: std::sync::Mutex<()>,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Flag {
+    Conservation,
+    Speed,
+    Critical,
+    Budget,
+}
+
+struct Ray {
+    p: DVec3,
+    d: DVec3,
+    region: Region,
+    comp: Compositor,
+    segments: u32,
+    evals: u32,
+    flag: Option<Flag>,
+    /// Constants about the current near field's hole at entry.
+    entry: Option<(f64, f64)>,
+    done: Option<(RayStatus, DVec3, DVec3)>,
+}
+
+/// What the coarse pass found on one ray.
+struct Coarse {
+    /// τ of the coarse grid, τ[0] = 0.
+    taus: Vec<f64>,
+    /// Bracket (τ_a, τ_b) of the first sample past the boundary.
+    exit: Option<(f64, f64)>,
+    captured: bool,
+    disks: Vec<(usize, f64, f64)>,
+}
+
+impl<'a> NeuralShader<'a> {
+    pub fn new(fields: &'a Fields, scene: &'a Scene, camera: &Camera, passes: &[Pass], opts: NeuralOptions) -> Self {
+        let shading = Shading::new(scene, camera, passes);
+        let planes = if shading.need_disk { scene.disks.iter().map(|d| d.plane.clone()).collect() } else { Vec::new() };
+        NeuralShader {
+            fields,
+            scene,
+            classical: ClassicalShader::new(scene, camera, passes, opts.classical),
+            shading,
+            planes,
+            origin: camera.position,
+            opts,
+            counts: NeuralCounts::default(),
+            network: std::sync::Mutex::new(()),
+        }
+    }
+
+    fn capture_radius(&self, k: usize) -> f64 {
+        let h = &self.scene.spacetime.holes[self.fields.layout.near[k].hole];
+        h.capture_radius.max(h.horizon_extent()) * 1.05
+    }
+
+    /// Where `x` has left `region` (the boundary test of the marching).
+    fn left(&self, region: Region, x: DVec3) -> f64 {
+        self.fields.layout.past_boundary(region, x)
+    }
+
+    fn enter_near(&self, ray: &mut Ray, k: usize) {
+        let hole = &self.scene.spacetime.holes[self.fields.layout.near[k].hole];
+        ray.region = Region::Near(k);
+        ray.entry = trust::photon_constants(&self.scene.spacetime, hole, ray.p, ray.d);
+        match ray.entry {
+            Some(c) if trust::near_critical(hole, c, self.opts.trust.critical_band) => ray.flag = ray.flag.or(Some(Flag::Critical)),
+            None => ray.flag = ray.flag.or(Some(Flag::Conservation)),
+            _ => {}
+        }
+    }
+
+    /// Evaluate the region's network at `taus` (k per row) for rows (p, d).
+    fn eval(&self, region: Region, rows: &[(DVec3, DVec3)], taus: &[f64], k: usize) -> Vec<DVec3> {
+        let starts: Vec<[f32; 6]> =
+            rows.iter().map(|(p, d)| [p.x as f32, p.y as f32, p.z as f32, d.x as f32, d.y as f32, d.z as f32]).collect();
+        let t: Vec<f32> = taus.iter().map(|&v| v as f32).collect();
+        let out = {
+            let _one_at_a_time = self.network.lock().unwrap_or_else(|e| e.into_inner());
+            self.fields.net(region).positions(&starts, &t, k)
+        };
+        self.counts.network_samples.fetch_add(taus.len() as u64, Ordering::Relaxed);
+        if out.len() != 3 * taus.len() {
+            return vec![DVec3::NAN; taus.len()];
+        }
+        out.chunks_exact(3).map(|c| DVec3::new(c[0] as f64, c[1] as f64, c[2] as f64)).collect()
+    }
+
+    /// One segment for the rays `ids` that are all in `region`.
+    fn segment(&self, rays: &mut [Ray], ids: &[usize], region: Region) {
+        let cfg = &self.fields.config;
+        let layout = &self.fields.layout;
+        let kc = cfg.coarse_samples.max(2);
+        let kf = cfg.fine_samples.max(2);
+        let rows: Vec<(DVec3, DVec3)> = ids.iter().map(|&i| (rays[i].p, rays[i].d)).collect();
+        let lengths: Vec<f64> = rows
+            .iter()
+            .map(|&(p, d)| match region {
+                Region::Near(k) => cfg.near_tau_max * layout.near[k].radius,
+                Region::Far => layout.far_jump(p, d) * 1.05 + 4.0 * layout.margin,
+            })
+            .collect();
+        let taus: Vec<f64> = lengths.iter().flat_map(|&l| (1..=kc).map(move |i| l * i as f64 / kc as f64)).collect();
+        let xs = self.eval(region, &rows, &taus, kc);
+        // 1–2: brackets.
+        let coarse: Vec<Coarse> = ids
+            .iter()
+            .enumerate()
+            .map(|(j, _)| {
+                let mut grid = vec![0.0];
+                grid.extend_from_slice(&taus[j * kc..(j + 1) * kc]);
+                let mut pts = vec![rows[j].0];
+                pts.extend_from_slice(&xs[j * kc..(j + 1) * kc]);
+                let mut c = Coarse { taus: grid, exit: None, captured: false, disks: Vec::new() };
+                let mut last = kc;
+                for i in 1..=kc {
+                    if !pts[i].is_finite() {
+                        last = i - 1;
+                        break;
+                    }
+                    if let Region::Near(k) = region {
+                        if (pts[i] - layout.center(k)).length() < self.capture_radius(k) {
+                            c.captured = true;
+                            last = i;
+                            break;
+                        }
+                    }
+                    if self.left(region, pts[i]) > 0.0 {
+                        c.exit = Some((c.taus[i - 1], c.taus[i]));
+                        last = i;
+                        break;
+                    }
+                }
+                for (di, plane) in self.planes.iter().enumerate() {
+                    for i in 1..=last {
+                        if (plane.height(pts[i - 1]) < 0.0) != (plane.height(pts[i]) < 0.0) {
+                            c.disks.push((di, c.taus[i - 1], c.taus[i]));
+                        }
+                    }
+                }
+                c
+            })
+            .collect();
+        // 3: fine samples in every bracket (the exit's first).
+        let mut frows = Vec::new();
+        let mut ftaus = Vec::new();
+        for (j, c) in coarse.iter().enumerate() {
+            let brackets = c.exit.into_iter().chain(c.disks.iter().map(|&(_, a, b)| (a, b)));
+            for (a, b) in brackets {
+                frows.push(rows[j]);
+                ftaus.extend((0..kf).map(|i| a + (b - a) * i as f64 / (kf - 1) as f64));
+            }
+        }
+        let fx = self.eval(region, &frows, &ftaus, kf);
+        let mut cursor = 0usize;
+        let mut next_state: Vec<(usize, f64)> = Vec::new(); // (row, τ at which to read the state)
+        let mut crossings: Vec<Vec<(f64, DiskCrossing)>> = vec![Vec::new(); ids.len()];
+        let mut exit_tau: Vec<Option<f64>> = vec![None; ids.len()];
+        for (j, c) in coarse.iter().enumerate() {
+            let ray = &mut rays[ids[j]];
+            ray.evals += kc as u32;
+            if c.exit.is_some() {
+                let (t, x) = (&ftaus[cursor * kf..(cursor + 1) * kf], &fx[cursor * kf..(cursor + 1) * kf]);
+                cursor += 1;
+                ray.evals += kf as u32;
+                let s: Vec<f64> = x.iter().map(|&p| self.left(region, p)).collect();
+                let i = (1..kf).find(|&i| s[i] > 0.0).unwrap_or(kf - 1);
+                let w = if (s[i - 1] - s[i]).abs() > 0.0 { (s[i - 1] / (s[i - 1] - s[i])).clamp(0.0, 1.0) } else { 1.0 };
+                exit_tau[j] = Some(t[i - 1] + (t[i] - t[i - 1]) * w);
+            }
+            for &(di, _, _) in &c.disks {
+                let (t, x) = (&ftaus[cursor * kf..(cursor + 1) * kf], &fx[cursor * kf..(cursor + 1) * kf]);
+                cursor += 1;
+                ray.evals += kf as u32;
+                let plane = &self.planes[di];
+                let Some(i) = (1..kf).find(|&i| (plane.height(x[i - 1]) < 0.0) != (plane.height(x[i]) < 0.0)) else { continue };
+                let (h0, h1) = (plane.height(x[i - 1]), plane.height(x[i]));
+                let w = (h0 / (h0 - h1)).clamp(0.0, 1.0);
+                let tc = t[i - 1] + (t[i] - t[i - 1]) * w;
+                if exit_tau[j].is_some_and(|te| tc > te) {
+                    continue;
+                }
+                let xc = x[i - 1].lerp(x[i], w);
+                if !plane.in_annulus(xc) {
+                    continue;
+                }
+                let dir = (x[i] - x[i - 1]).normalize_or_zero();
+                let g = self.scene.spacetime.metric(xc);
+                let momentum = match geodesic::past_directed_vt(&g, dir) {
+                    Some(vt) => geodesic::lower(&g, [vt, dir.x, dir.y, dir.z]),
+                    None => continue,
+                };
+                crossings[j].push((tc, DiskCrossing { disk: di, position: xc, momentum }));
+            }
+            crossings[j].sort_by(|a, b| a.0.total_cmp(&b.0));
+            for (_, cr) in &crossings[j] {
+                self.shading.add_crossing(&mut ray.comp, cr);
+            }
+            if c.captured {
+                ray.done = Some((RayStatus::Captured, ray.p, DVec3::ZERO));
+            } else if let Some(te) = exit_tau[j] {
+                next_state.push((j, te));
+            } else if matches!(region, Region::Far) {
+                next_state.push((j, *c.taus.last().unwrap_or(&0.0)));
+            } else {
+                // Neither out nor captured within the longest near segment:
+                // trapped for the network; the classical tracer decides.
+                ray.flag = ray.flag.or(Some(Flag::Budget));
+                ray.done = Some((RayStatus::Captured, ray.p, DVec3::ZERO));
+            }
+        }
+        // 4: states at the segment ends.
+        let srows: Vec<(DVec3, DVec3)> = next_state.iter().map(|&(j, _)| rows[j]).collect();
+        let staus: Vec<f64> = next_state.iter().flat_map(|&(_, t)| [t, t + cfg.fd_step]).collect();
+        let sx = self.eval(region, &srows, &staus, 2);
+        for (n, &(j, _)) in next_state.iter().enumerate() {
+            let ray = &mut rays[ids[j]];
+            ray.evals += 2;
+            let (x0, x1) = (sx[2 * n], sx[2 * n + 1]);
+            let v = (x1 - x0) / cfg.fd_step;
+            if !(x0.is_finite() && v.is_finite()) || v.length() == 0.0 {
+                ray.flag = ray.flag.or(Some(Flag::Speed));
+                ray.done = Some((RayStatus::Failed, ray.p, DVec3::ZERO));
+                continue;
+            }
+            if (v.length() - 1.0).abs() > self.opts.trust.speed_tolerance {
+                ray.flag = ray.flag.or(Some(Flag::Speed));
+            }
+            let (p, d) = (x0, v.normalize());
+            if let Region::Near(k) = region {
+                let hole = &self.scene.spacetime.holes[layout.near[k].hole];
+                let exit = trust::photon_constants(&self.scene.spacetime, hole, p, d);
+                match (ray.entry, exit) {
+                    (Some(a), Some(b)) if trust::constants_drift(hole, a, b) <= self.opts.trust.invariant_tolerance => {}
+                    _ => ray.flag = ray.flag.or(Some(Flag::Conservation)),
+                }
+            }
+            ray.p = p;
+            ray.d = d;
+            ray.segments += 1;
+            match region {
+                Region::Near(_) => {
+                    ray.region = Region::Far;
+                    ray.entry = None;
+                }
+                Region::Far => {
+                    let sky_c = DVec3::from_array(layout.sky_center);
+                    if (p - sky_c).length() >= layout.sky_radius - 1e-9 * layout.sky_radius {
+                        ray.done = Some((RayStatus::Sky, p, d));
+                    } else if let Region::Near(k) = layout.region_of(p) {
+                        self.enter_near(ray, k);
+                    } else if self.left(Region::Far, p) > 0.0 {
+                        // Past the far boundary but not inside a ball: the nearest ball.
+                        let k = (0..layout.near.len())
+                            .min_by(|&a, &b| {
+                                let da = (p - layout.center(a)).length() - layout.near[a].radius;
+                                let db = (p - layout.center(b)).length() - layout.near[b].radius;
+                                da.total_cmp(&db)
+                            })
+                            .unwrap_or(0);
+                        self.enter_near(ray, k);
+                    }
+                }
+            }
+            if ray.done.is_none() && ray.segments as usize >= cfg.max_segments {
+                ray.flag = ray.flag.or(Some(Flag::Budget));
+                ray.done = Some((RayStatus::Failed, p, DVec3::ZERO));
+            }
+        }
+    }
+
+    fn march(&self, dirs: &[DVec3]) -> Vec<Ray> {
+        let start_region = self.fields.layout.region_of(self.origin);
+        let mut rays: Vec<Ray> = dirs
+            .iter()
+            .map(|&d| Ray {
+                p: self.origin,
+                d: d.normalize(),
+                region: Region::Far,
+                comp: Compositor::default(),
+                segments: 0,
+                evals: 0,
+                flag: None,
+                entry: None,
+                done: None,
+            })
+            .collect();
+        if let Region::Near(k) = start_region {
+            for r in &mut rays {
+                self.enter_near(r, k);
+            }
+        }
+        for _ in 0..=self.fields.config.max_segments {
+            let regions = self.fields.layout.regions();
+            let mut any = false;
+            for region in regions {
+                let ids: Vec<usize> = (0..rays.len()).filter(|&i| rays[i].done.is_none() && rays[i].region == region).collect();
+                if !ids.is_empty() {
+                    any = true;
+                    self.segment(&mut rays, &ids, region);
+                }
+            }
+            if !any {
+                break;
+            }
+        }
+        for r in &mut rays {
+            if r.done.is_none() {
+                r.flag = r.flag.or(Some(Flag::Budget));
+                r.done = Some((RayStatus::Failed, r.p, DVec3::ZERO));
+            }
+        }
+        rays
+    }
+}
+
+impl RayShader for NeuralShader<'_> {
+    fn shade_rays(&self, dirs: &[DVec3]) -> Vec<RaySample> {
+        let mut out = Vec::with_capacity(dirs.len());
+        for chunk in dirs.chunks(self.opts.batch_rays.max(1)) {
+            let rays = self.march(chunk);
+            for (ray, &dir) in rays.iter().zip(chunk) {
+                self.counts.rays.fetch_add(1, Ordering::Relaxed);
+                if let Some(f) = ray.flag {
+                    self.counts.flagged.fetch_add(1, Ordering::Relaxed);
+                    let slot = match f {
+                        Flag::Conservation => &self.counts.flagged_conservation,
+                        Flag::Speed => &self.counts.flagged_speed,
+                        Flag::Critical => &self.counts.flagged_critical,
+                        Flag::Budget => &self.counts.flagged_budget,
+                    };
+                    slot.fetch_add(1, Ordering::Relaxed);
+                    if self.opts.fallback {
+                        out.push(self.classical.shade(dir));
+                        continue;
+                    }
+                }
+                let (status, pos, d) = ray.done.unwrap_or((RayStatus::Failed, ray.p, DVec3::ZERO));
+                out.push(self.shading.finish(&ray.comp, status, pos, d, ray.segments, ray.evals));
+            }
+        }
+        out
+    }
+    fn preferred_batch(&self) -> usize {
+        self.opts.batch_rays
+    }
+}

@@ -1,0 +1,226 @@
+//! Training one region's network: Adam, one-cycle learning rate, loss
+//! MSE(x) + w·MSE(v) with v the finite-difference chord, validation after
+//! every epoch, and the best validated weights kept (also when cancelled).
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Mutex;
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+use tch::nn::OptimizerConfig;
+use tch::{nn, Device, Kind, Tensor};
+
+use crate::config::{FieldConfig, NetConfig};
+use crate::data::RegionData;
+use crate::network::FieldNet;
+
+/// Live state of a training run, read by the caller's progress reporter.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Status {
+    pub phase: String,
+    /// Overall fraction done, 0…1.
+    pub fraction: f64,
+    pub loss: f64,
+    pub samples_per_second: f64,
+    pub eta_seconds: f64,
+}
+
+#[derive(Default)]
+pub struct Monitor {
+    pub cancel: AtomicBool,
+    pub status: Mutex<Status>,
+}
+
+impl Monitor {
+    pub fn set(&self, f: impl FnOnce(&mut Status)) {
+        if let Ok(mut s) = self.status.lock() {
+            f(&mut s);
+        }
+    }
+    pub fn snapshot(&self) -> Status {
+        self.status.lock().map(|s| s.clone()).unwrap_or_default()
+    }
+    pub fn cancelled(&self) -> bool {
+        self.cancel.load(Ordering::Relaxed)
+    }
+}
+
+/// What training one region produced.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct RegionReport {
+    pub region: String,
+    pub rays: usize,
+    pub validation_rays: usize,
+    /// (epoch, mean training loss, validation loss).
+    pub curve: Vec<(usize, f64, f64)>,
+    /// RMS position error on the validation rays (M), at the best epoch.
+    pub position_rms: f64,
+    /// RMS error of the finite-difference velocity (unit speed) there.
+    pub velocity_rms: f64,
+    pub data_seconds: f64,
+    pub train_seconds: f64,
+    /// Samples seen by the optimiser (each with its τ + ε partner).
+    pub samples_seen: f64,
+    /// Floating-point operations spent in training (forward + backward ≈ 3 × forward).
+    pub train_flops: f64,
+    pub completed: bool,
+}
+
+/// A region's data as device tensors.
+pub struct DeviceData {
+    starts: Tensor,
+    taus: Tensor,
+    positions: Tensor,
+    velocities: Tensor,
+    rays: i64,
+}
+
+impl DeviceData {
+    pub fn new(d: &RegionData, device: Device) -> DeviceData {
+        let (r, s) = (d.rays as i64, d.samples as i64);
+        DeviceData {
+            starts: Tensor::from_slice(&d.starts).view([r, 6]).to_device(device),
+            taus: Tensor::from_slice(&d.taus).view([r, s]).to_device(device),
+            positions: Tensor::from_slice(&d.positions).view([r, s, 3]).to_device(device),
+            velocities: Tensor::from_slice(&d.velocities).view([r, s, 3]).to_device(device),
+            rays: r,
+        }
+    }
+}
+
+/// Loss terms (position MSE, velocity MSE) of `net` on rays `idx` of `data`.
+fn losses(net: &FieldNet, data: &DeviceData, idx: &Tensor, fd: f64, train: bool) -> (Tensor, Tensor) {
+    let st = data.starts.index_select(0, idx);
+    let taus = data.taus.index_select(0, idx);
+    let s = taus.size()[1];
+    let both = Tensor::cat(&[&taus, &(&taus + fd)], 1);
+    let x = net.forward(&st.narrow(1, 0, 3), &st.narrow(1, 3, 3), &both, train);
+    let x0 = x.narrow(1, 0, s);
+    let v = (x.narrow(1, s, s) - &x0) / fd;
+    let ex = (x0 - data.positions.index_select(0, idx)).square().mean(Kind::Float);
+    let ev = (v - data.velocities.index_select(0, idx)).square().mean(Kind::Float);
+    (ex, ev)
+}
+
+/// Validation (position MSE, velocity MSE) in chunks, without gradients.
+fn validate(net: &FieldNet, data: &DeviceData, fd: f64) -> (f64, f64) {
+    if data.rays == 0 {
+        return (f64::NAN, f64::NAN);
+    }
+    tch::no_grad(|| {
+        let (mut sx, mut sv) = (0.0, 0.0);
+        let chunk = 2048i64;
+        let mut i = 0;
+        while i < data.rays {
+            let n = chunk.min(data.rays - i);
+            let idx = Tensor::arange_start(i, i + n, (Kind::Int64, data.starts.device()));
+            let (ex, ev) = losses(net, data, &idx, fd, false);
+            sx += ex.double_value(&[]) * n as f64;
+            sv += ev.double_value(&[]) * n as f64;
+            i += n;
+        }
+        (sx / data.rays as f64, sv / data.rays as f64)
+    })
+}
+
+/// One-cycle schedule: linear warm-up from lr/25 over the first 30 % of
+/// steps, cosine annealing to lr/10⁴ after.
+pub fn one_cycle(step: usize, total: usize, lr: f64) -> f64 {
+    let f = step as f64 / total.max(1) as f64;
+    if f < 0.3 {
+        lr / 25.0 + (lr - lr / 25.0) * f / 0.3
+    } else {
+        let c = (f - 0.3) / 0.7;
+        lr / 1e4 + (lr - lr / 1e4) * 0.5 * (1.0 + (std::f64::consts::PI * c).cos())
+    }
+}
+
+/// Train `net` in place. `progress_span` is the (start, length) of this
+/// region in the overall fraction reported to the monitor.
+pub fn train_region(
+    net: &mut FieldNet,
+    train: &RegionData,
+    val: &RegionData,
+    ncfg: &NetConfig,
+    cfg: &FieldConfig,
+    monitor: &Monitor,
+    progress_span: (f64, f64),
+    report: &mut RegionReport,
+) -> Result<(), tch::TchError> {
+    let device = net.vs.device();
+    let data = DeviceData::new(train, device);
+    let vdata = DeviceData::new(val, device);
+    let mut opt = nn::Adam::default().build(&net.vs, ncfg.learning_rate)?;
+    let batch = ncfg.batch_rays.max(1) as i64;
+    let steps_per_epoch = ((data.rays + batch - 1) / batch).max(1) as usize;
+    let total = steps_per_epoch * ncfg.epochs;
+    let t0 = Instant::now();
+    let mut best: Option<(f64, Vec<(String, Tensor)>)> = None;
+    let mut step = 0usize;
+    let samples_per_step = (batch * 2 * train.samples as i64) as f64;
+    let macs = net.macs_per_sample();
+    report.rays = train.rays;
+    report.validation_rays = val.rays;
+    report.completed = false;
+    'epochs: for epoch in 0..ncfg.epochs {
+        let perm = Tensor::randperm(data.rays, (Kind::Int64, device));
+        let mut sum = 0.0;
+        let mut count = 0usize;
+        for b in 0..steps_per_epoch as i64 {
+            if monitor.cancelled() {
+                break 'epochs;
+            }
+            let n = batch.min(data.rays - b * batch);
+            if n <= 0 {
+                break;
+            }
+            let idx = perm.narrow(0, b * batch, n);
+            let (ex, ev) = losses(net, &data, &idx, cfg.fd_step, true);
+            let loss = ex + ev * cfg.velocity_weight;
+            opt.set_lr(one_cycle(step, total, ncfg.learning_rate));
+            opt.zero_grad();
+            loss.backward();
+            opt.clip_grad_norm(10.0);
+            opt.step();
+            let l = loss.double_value(&[]);
+            sum += l;
+            count += 1;
+            step += 1;
+            report.samples_seen += samples_per_step;
+            if step % 20 == 0 || step == total {
+                let el = t0.elapsed().as_secs_f64();
+                let f = step as f64 / total as f64;
+                monitor.set(|s| {
+                    s.fraction = progress_span.0 + progress_span.1 * f;
+                    s.loss = l;
+                    s.samples_per_second = report.samples_seen / el.max(1e-9);
+                    s.eta_seconds = el / f.max(1e-9) * (1.0 - f);
+                });
+            }
+        }
+        let (vx, vv) = validate(net, &vdata, cfg.fd_step);
+        let vloss = vx + cfg.velocity_weight * vv;
+        report.curve.push((epoch, sum / count.max(1) as f64, vloss));
+        if best.as_ref().is_none_or(|(b, _)| vloss < *b || b.is_nan()) {
+            let snap = net.vs.variables().into_iter().map(|(k, t)| (k, t.detach().copy())).collect();
+            best = Some((vloss, snap));
+            report.position_rms = vx.sqrt();
+            report.velocity_rms = vv.sqrt();
+        }
+    }
+    if let Some((_, snap)) = best {
+        let vars = net.vs.variables();
+        tch::no_grad(|| {
+            for (k, t) in &snap {
+                if let Some(v) = vars.get(k) {
+                    let mut v = v.shallow_clone();
+                    v.copy_(t);
+                }
+            }
+        });
+    }
+    report.train_seconds += t0.elapsed().as_secs_f64();
+    report.train_flops += report.samples_seen * macs * 2.0 * 3.0;
+    report.completed = !monitor.cancelled();
+    Ok(())
+}

@@ -1,0 +1,55 @@
+//! Whether a neural prediction can be trusted, ray by ray (the paper has no
+//! such estimate). Three physics checks, each cheap next to the network:
+//!
+//! - conservation: inside a near field the photon's constants about that
+//!   hole, ξ = L_z/E and Carter's η = Q/E², are conserved up to the other
+//!   holes' small pull; the predicted exit state must carry the entry's;
+//! - speed: τ is Euclidean path length, so the finite-difference velocity of
+//!   the predicted path must have unit length;
+//! - the critical curve: rays entering a near field close to the shadow's
+//!   edge wind about the photon orbits, where the exit direction changes
+//!   without bound with the entry; no smooth network resolves them.
+//!
+//! A ray failing any check is traced classically (the fallback), so a
+//! rendered pixel with fallback is the classical pixel or the trusted neural one.
+
+use glam::DVec3;
+use gravlensx_core::geodesic;
+use gravlensx_core::spacetime::{KerrHole, Spacetime};
+
+#[derive(Clone, Copy, Debug)]
+pub struct TrustSettings {
+    /// Largest change of ξ or √η across a near field, in units of the hole's mass.
+    pub invariant_tolerance: f64,
+    /// Largest |speed − 1| of the predicted path.
+    pub speed_tolerance: f64,
+    /// Rays whose radial potential minimum is within this of zero are near-critical.
+    pub critical_band: f64,
+}
+
+impl Default for TrustSettings {
+    fn default() -> Self {
+        TrustSettings { invariant_tolerance: 0.25, speed_tolerance: 0.03, critical_band: 0.03 }
+    }
+}
+
+/// (ξ, η) of the photon moving along `dir` at `x`, about `hole`.
+pub fn photon_constants(st: &Spacetime, hole: &KerrHole, x: DVec3, dir: DVec3) -> Option<(f64, f64)> {
+    let g = st.metric(x);
+    let vt = geodesic::past_directed_vt(&g, dir)?;
+    let p = geodesic::lower(&g, [vt, dir.x, dir.y, dir.z]);
+    let (xi, eta) = geodesic::kerr_constants(hole, x, p);
+    (xi.is_finite() && eta.is_finite()).then_some((xi, eta))
+}
+
+/// Change of the constants between two states, as an impact-parameter-like
+/// length in units of the hole's mass.
+pub fn constants_drift(hole: &KerrHole, a: (f64, f64), b: (f64, f64)) -> f64 {
+    let root = |eta: f64| eta.signum() * eta.abs().sqrt();
+    ((a.0 - b.0).abs().max((root(a.1) - root(b.1)).abs())) / hole.mass
+}
+
+/// True where a ray with constants (ξ, η) about `hole` is near its critical curve.
+pub fn near_critical(hole: &KerrHole, c: (f64, f64), band: f64) -> bool {
+    geodesic::critical_curve_distance(hole.mass, hole.a, c.0, c.1).abs() < band
+}

@@ -1,0 +1,160 @@
+//! Neural fields against the classical tracer: training with the `test`
+//! preset, rendering quality, trust and fallback, hashing, the file format.
+//! Every test asserts a number.
+
+use std::sync::OnceLock;
+
+use glam::DVec3;
+use gravlensx_core::camera::Camera;
+use gravlensx_core::render::{render_with, ClassicalShader, Image, Pass, Progress};
+use gravlensx_core::scene::{parse_scene, Scene};
+use gravlensx_core::trace::{Method, TraceSettings};
+use gravlensx_neural::config::{FieldConfig, Preset};
+use gravlensx_neural::fields::{spacetime_hash, Fields, FieldsError};
+use gravlensx_neural::render::{NeuralOptions, NeuralShader};
+use gravlensx_neural::train::Monitor;
+use gravlensx_neural::trust::TrustSettings;
+use tch::Device;
+
+fn two_holes() -> Scene {
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../examples/two_black_holes.json")).unwrap();
+    parse_scene(&text, None).unwrap()
+}
+
+fn camera(scene: &Scene, w: usize, h: usize) -> Camera {
+    let c = scene.camera.clone().unwrap();
+    let rot = c.rotation;
+    Camera::pinhole_vfov(c.position, rot, 60f64.to_radians(), w, h, (0.0, 0.0))
+}
+
+fn fields() -> &'static Fields {
+    static F: OnceLock<Fields> = OnceLock::new();
+    F.get_or_init(|| {
+        let t = std::time::Instant::now();
+        let f = Fields::train(&two_holes(), FieldConfig::preset(Preset::Test), Device::Cpu, &Monitor::default()).unwrap();
+        eprintln!("test preset trained in {:.1} s: {:?}", t.elapsed().as_secs_f64(), f.record.regions.iter().map(|r| (r.position_rms, r.velocity_rms)).collect::<Vec<_>>());
+        f
+    })
+}
+
+fn options(fallback: bool) -> NeuralOptions {
+    NeuralOptions { fallback, trust: TrustSettings::default(), classical: TraceSettings::new(Method::Adaptive), batch_rays: 4096 }
+}
+
+fn classical(scene: &Scene, cam: &Camera) -> Image {
+    let sh = ClassicalShader::new(scene, cam, &[Pass::Combined], TraceSettings::new(Method::Adaptive));
+    render_with(&sh, cam, &[Pass::Combined], 1, &Progress::default()).unwrap().0.remove(0).1
+}
+
+fn neural(f: &Fields, scene: &Scene, cam: &Camera, fallback: bool) -> (Image, f64) {
+    let sh = NeuralShader::new(f, scene, cam, &[Pass::Combined], options(fallback));
+    let img = render_with(&sh, cam, &[Pass::Combined], 1, &Progress::default()).unwrap().0.remove(0).1;
+    let c = &sh.counts;
+    let frac = c.flagged.load(std::sync::atomic::Ordering::Relaxed) as f64 / c.rays.load(std::sync::atomic::Ordering::Relaxed) as f64;
+    eprintln!("flagged {frac:.3}: {:?}", c);
+    (img, frac)
+}
+
+/// PSNR over RGB, peak 1 (values clipped to [0, 1] as displayed).
+fn psnr(a: &Image, b: &Image) -> f64 {
+    let mut se = 0.0;
+    let mut n = 0.0;
+    for (pa, pb) in a.data.chunks(4).zip(b.data.chunks(4)) {
+        for c in 0..3 {
+            let d = pa[c].clamp(0.0, 1.0) as f64 - pb[c].clamp(0.0, 1.0) as f64;
+            se += d * d;
+            n += 1.0;
+        }
+    }
+    10.0 * (1.0 / (se / n).max(1e-20)).log10()
+}
+
+#[test]
+fn test_preset_renders_close_to_the_classical_image_and_fallback_only_helps() {
+    let scene = two_holes();
+    let cam = camera(&scene, 96, 54);
+    let reference = classical(&scene, &cam);
+    let f = fields();
+    assert!(f.record.complete);
+    let (plain, _) = neural(f, &scene, &cam, false);
+    let (fixed, flagged) = neural(f, &scene, &cam, true);
+    let (p_plain, p_fixed) = (psnr(&plain, &reference), psnr(&fixed, &reference));
+    eprintln!("PSNR neural {p_plain:.2} dB, with fallback {p_fixed:.2} dB, flagged {:.1} %", 100.0 * flagged);
+    assert!(p_plain > 14.0, "neural alone: {p_plain:.2} dB");
+    assert!(p_fixed >= p_plain, "fallback made it worse: {p_fixed:.2} < {p_plain:.2}");
+    assert!(flagged > 0.0 && flagged < 0.8, "flagged share {flagged}");
+    // Per pixel: with fallback a pixel is the neural one or the classical one.
+    let mut mixed = 0;
+    for ((pf, pp), pr) in fixed.data.chunks(4).zip(plain.data.chunks(4)).zip(reference.data.chunks(4)) {
+        if pf != pp && pf != pr {
+            mixed += 1;
+        }
+    }
+    assert_eq!(mixed, 0);
+}
+
+#[test]
+fn the_hash_changes_exactly_when_the_spacetime_does() {
+    let base = two_holes();
+    let cfg = FieldConfig::preset(Preset::Test);
+    let h0 = spacetime_hash(&base, &cfg).unwrap();
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../examples/two_black_holes.json")).unwrap();
+    let variant = |from: &str, to: &str| {
+        assert!(text.contains(from), "{from}");
+        spacetime_hash(&parse_scene(&text.replacen(from, to, 1), None).unwrap(), &cfg).unwrap()
+    };
+    // Not the spacetime: camera, disks, resolution.
+    assert_eq!(variant("\"position\": [0, 60, 5]", "\"position\": [3, 50, 9]"), h0);
+    assert_eq!(variant("\"inner_radius\": 6", "\"inner_radius\": 7"), h0);
+    assert_eq!(variant("\"width\": 1920", "\"width\": 640"), h0);
+    // The spacetime: a hole's position, mass, spin, capture radius; the sky; the preset.
+    assert_ne!(variant("[-30, 0, 0]", "[-30, 0, 0.5]"), h0);
+    assert_ne!(variant("\"mass\": 0.5", "\"mass\": 0.6"), h0);
+    assert_ne!(variant("\"spin\": [0, 0, -0.5]", "\"spin\": [0, 0, -0.4]"), h0);
+    assert_ne!(variant("\"capture_radius\": 1.6", "\"capture_radius\": 1.7"), h0);
+    assert_ne!(variant("\"radius\": 100", "\"radius\": 110"), h0);
+    assert_ne!(spacetime_hash(&base, &FieldConfig::preset(Preset::Fast)).unwrap(), h0);
+    assert_eq!(spacetime_hash(&base, &cfg).unwrap(), h0, "deterministic");
+}
+
+#[test]
+fn save_and_load_round_trip_bit_for_bit_and_damage_is_refused() {
+    let f = fields();
+    let bytes = f.to_bytes();
+    let g = Fields::from_bytes(&bytes, Device::Cpu).unwrap();
+    assert_eq!(g.to_bytes(), bytes, "a reloaded file writes the same bytes");
+    assert_eq!(g.hash, f.hash);
+    let scene = two_holes();
+    let cam = camera(&scene, 32, 18);
+    let (a, _) = neural(f, &scene, &cam, false);
+    let (b, _) = neural(&g, &scene, &cam, false);
+    assert_eq!(a.data, b.data, "identical renders");
+    g.check_scene(&scene).unwrap();
+
+    let err = |b: &[u8]| match Fields::from_bytes(b, Device::Cpu) {
+        Err(e @ FieldsError::Corrupt(_)) => e.to_string(),
+        Err(e) => panic!("wrong error kind: {e}"),
+        Ok(_) => panic!("damaged bytes accepted"),
+    };
+    let mut flipped = bytes.clone();
+    flipped[bytes.len() / 2] ^= 0x10;
+    assert!(err(&flipped).contains("checksum"), "{}", err(&flipped));
+    assert!(err(&bytes[..bytes.len() - 100]).contains("checksum"));
+    assert!(err(b"not a fields file at all, just some text here to be long enough.").contains("magic"));
+    // Another spacetime is refused by name.
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../examples/two_black_holes.json")).unwrap();
+    let other = parse_scene(&text.replacen("\"mass\": 0.5", "\"mass\": 0.6", 1), None).unwrap();
+    match g.check_scene(&other) {
+        Err(e @ FieldsError::Mismatch(_)) => assert!(e.to_string().contains("another spacetime")),
+        other => panic!("expected a mismatch, got {:?}", other.err()),
+    }
+}
+
+#[test]
+fn one_cycle_schedule_peaks_at_the_learning_rate() {
+    use gravlensx_neural::train::one_cycle;
+    assert!((one_cycle(0, 100, 1e-3) - 4e-5).abs() < 1e-12);
+    assert!((one_cycle(30, 100, 1e-3) - 1e-3).abs() < 1e-12);
+    assert!(one_cycle(100, 100, 1e-3) < 1e-6);
+    let _ = DVec3::ZERO;
+}
