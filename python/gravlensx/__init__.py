@@ -122,17 +122,35 @@ def render(
     passes: Iterable[str] | None = None,
     samples: int = 1,
     progress: Progress | None = None,
+    fields: Any = None,
+    fallback: bool = True,
 ) -> RenderResult:
     """Render ``scene`` through ``camera`` (default: the scene's own camera).
 
     method: "adaptive" (Dormand–Prince 5(4), default), "rk4" or "euler" (the
-    paper's baseline); tolerance for adaptive, step for rk4/euler.
+    paper's baseline); tolerance for adaptive, step for rk4/euler; "neural"
+    renders with trained ``fields`` (a ``gravlensx.neural.Fields`` or a path
+    to a saved one), tracing rays they cannot vouch for classically unless
+    ``fallback=False`` (stats then count the flagged rays).
     passes: any of PASSES (default all); only what they need is computed.
     samples: rays per pixel along each axis (samples² per pixel).
     progress(done_rows, total_rows) is called from this thread about ten
     times a second; returning False cancels (raises Cancelled), as does Ctrl-C.
     The GIL is released while rendering.
     """
+    if method == "neural":
+        if fields is None:
+            raise ValueError("fields: method='neural' needs trained fields (gravlensx.neural.train) or a path to saved ones")
+        from . import neural
+
+        if isinstance(fields, (str, os.PathLike)):
+            fields = neural.load(fields)
+        if not isinstance(fields, neural.Fields):
+            raise TypeError(f"fields: expected gravlensx.neural.Fields or a path, got {type(fields).__name__}")
+        return fields.render(scene, camera, passes=passes, samples=samples, fallback=fallback, tolerance=tolerance,
+                             progress=progress)
+    if fields is not None:
+        raise ValueError(f"fields: only used with method='neural', not {method!r}")
     text, base = _to_json(scene, "scene")
     cam = None if camera is None else _to_json(camera, "camera")[0]
     images, stats = _core.render(

@@ -4,30 +4,23 @@
 //! that names the field. Nothing here panics across the boundary.
 
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::time::Duration;
+use std::sync::atomic::{AtomicBool, AtomicUsize};
 
 use glam::DVec3;
 use numpy::ndarray::{Array1, Array2, Array3};
 use numpy::{IntoPyArray, PyReadonlyArray2};
 use pyo3::create_exception;
-use pyo3::exceptions::{PyException, PyRuntimeError, PyValueError};
+use pyo3::exceptions::{PyException, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use gravlensx_core::render::{Pass, Progress, RenderOptions};
-use gravlensx_core::scene::{parse_camera, parse_scene, InputError, Scene};
+use gravlensx_core::render::{Progress, RenderOptions};
 use gravlensx_core::trace::{map_rays, trace_batch, Method, TraceSettings};
 
+pub mod bridge;
+use bridge::{load_scene, run_with_progress};
+
 create_exception!(_core, Cancelled, PyException, "The operation was cancelled; nothing was returned.");
-
-fn value_error(e: InputError) -> PyErr {
-    PyValueError::new_err(e.to_string())
-}
-
-fn load_scene(scene_json: &str, base_dir: Option<String>) -> PyResult<Scene> {
-    parse_scene(scene_json, base_dir.map(PathBuf::from).as_deref()).map_err(value_error)
-}
 
 /// Integrator settings from keyword arguments, each checked by name.
 fn settings(method: &str, tolerance: Option<f64>, step: Option<f64>, max_steps: Option<i64>) -> PyResult<TraceSettings> {
@@ -55,59 +48,6 @@ fn settings(method: &str, tolerance: Option<f64>, step: Option<f64>, max_steps: 
     Ok(s)
 }
 
-/// Run `work` on a helper thread with the GIL released; on this thread call
-/// `progress(done, total)` about ten times a second. A callback returning
-/// False, raising, or a Ctrl-C cancels the work.
-fn run_with_progress<T: Send>(
-    py: Python<'_>,
-    progress: Option<Py<PyAny>>,
-    total: usize,
-    done: &AtomicUsize,
-    cancel: &AtomicBool,
-    work: impl FnOnce() -> T + Send,
-) -> PyResult<T> {
-    let mut callback_error: Option<PyErr> = None;
-    let result = py.detach(|| {
-        std::thread::scope(|scope| {
-            let handle = scope.spawn(work);
-            let mut last = usize::MAX;
-            while !handle.is_finished() {
-                std::thread::sleep(Duration::from_millis(50));
-                let n = done.load(Ordering::Relaxed);
-                Python::attach(|py| {
-                    if let Err(e) = py.check_signals() {
-                        cancel.store(true, Ordering::Relaxed);
-                        callback_error.get_or_insert(e);
-                    }
-                    if let (Some(cb), true) = (&progress, n != last && callback_error.is_none()) {
-                        match cb.call1(py, (n, total)) {
-                            Ok(r) => {
-                                if r.bind(py).is(&*pyo3::types::PyBool::new(py, false)) {
-                                    cancel.store(true, Ordering::Relaxed);
-                                }
-                            }
-                            Err(e) => {
-                                cancel.store(true, Ordering::Relaxed);
-                                callback_error = Some(e);
-                            }
-                        }
-                    }
-                });
-                last = n;
-            }
-            handle.join()
-        })
-    });
-    if let Some(e) = callback_error {
-        return Err(e);
-    }
-    let value = result.map_err(|_| PyRuntimeError::new_err("internal error: the render thread panicked"))?;
-    if let Some(cb) = &progress {
-        cb.call1(py, (total, total))?;
-    }
-    Ok(value)
-}
-
 /// Render a scene. Returns (passes, stats): passes maps a name to a float32
 /// array (H, W, C), row 0 at the top; stats is a dict of counts and seconds.
 #[pyfunction]
@@ -127,32 +67,9 @@ fn render<'py>(
     progress: Option<Py<PyAny>>,
 ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>)> {
     let scene = load_scene(scene_json, base_dir)?;
-    let camera = match camera_json {
-        Some(c) => {
-            let cam = parse_camera(c).map_err(value_error)?;
-            scene.check_camera(&cam, "camera").map_err(value_error)?;
-            cam
-        }
-        None => scene
-            .camera
-            .clone()
-            .ok_or_else(|| PyValueError::new_err("camera: the scene has no camera and none was given"))?,
-    };
-    let passes = match passes {
-        None => Pass::ALL.to_vec(),
-        Some(names) => names
-            .iter()
-            .map(|n| {
-                Pass::parse(n).ok_or_else(|| {
-                    let all: Vec<_> = Pass::ALL.iter().map(|p| p.name()).collect();
-                    PyValueError::new_err(format!("passes: unknown pass {n:?} (known: {})", all.join(", ")))
-                })
-            })
-            .collect::<PyResult<Vec<_>>>()?,
-    };
-    if !(1..=16).contains(&samples) {
-        return Err(PyValueError::new_err(format!("samples: must be between 1 and 16 per axis, got {samples}")));
-    }
+    let camera = bridge::scene_camera(&scene, camera_json)?;
+    let passes = bridge::parse_passes(passes)?;
+    bridge::check_samples(samples)?;
     let opts = RenderOptions { trace: settings(method, tolerance, step, max_steps)?, passes, samples: samples as u32 };
     let prog = Progress::default();
     let total = camera.height;
@@ -160,21 +77,7 @@ fn render<'py>(
         gravlensx_core::render(&scene, &camera, &opts, &prog)
     })?;
     let (images, stats) = out.map_err(|_| Cancelled::new_err("render cancelled"))?;
-    let dict = PyDict::new(py);
-    for (pass, img) in images {
-        let arr = Array3::from_shape_vec((img.height, img.width, img.channels), img.data)
-            .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
-        dict.set_item(pass.name(), arr.into_pyarray(py))?;
-    }
-    let st = PyDict::new(py);
-    st.set_item("rays", stats.rays)?;
-    st.set_item("escaped", stats.escaped)?;
-    st.set_item("captured", stats.captured)?;
-    st.set_item("failed", stats.failed)?;
-    st.set_item("steps", stats.steps)?;
-    st.set_item("evaluations", stats.evaluations)?;
-    st.set_item("max_steps", stats.max_steps)?;
-    st.set_item("seconds", stats.seconds)?;
+    let (dict, st) = bridge::render_output(py, images, &stats)?;
     st.set_item("method", opts.trace.method.name())?;
     Ok((dict, st))
 }

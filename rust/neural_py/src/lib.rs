@@ -1,0 +1,236 @@
+//! `gravlensx_neural`: neural fields from Python. Imported only by
+//! `gravlensx.neural` (after `import torch` has loaded libtorch), so a
+//! classical render never loads it. Thin like `_core`: arguments checked by
+//! name, the GIL released while Rust works, progress polled on this thread.
+
+use std::path::PathBuf;
+
+use pyo3::create_exception;
+use pyo3::exceptions::{PyException, PyOSError, PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyTuple};
+
+use _core::bridge::{self, load_scene};
+use gravlensx_core::render::{render_with, Progress};
+use gravlensx_core::trace::{Method, TraceSettings};
+use gravlensx_neural::config::{FieldConfig, Preset};
+use gravlensx_neural::fields::{parse_device, spacetime_hash as hash_of, Fields, FieldsError};
+use gravlensx_neural::render::{NeuralOptions, NeuralShader};
+use gravlensx_neural::train::Monitor;
+use gravlensx_neural::trust::TrustSettings;
+
+create_exception!(gravlensx_neural, Cancelled, PyException, "The operation was cancelled.");
+create_exception!(gravlensx_neural, FieldsFileError, PyValueError, "A fields file is damaged, truncated or not a fields file.");
+create_exception!(gravlensx_neural, FieldsMismatch, PyValueError, "Fields were trained for another spacetime or are incomplete.");
+
+fn py_err(e: FieldsError) -> PyErr {
+    match e {
+        FieldsError::Invalid(_) => PyValueError::new_err(e.to_string()),
+        FieldsError::Io(_) => PyOSError::new_err(e.to_string()),
+        FieldsError::Corrupt(_) => FieldsFileError::new_err(e.to_string()),
+        FieldsError::Mismatch(_) => FieldsMismatch::new_err(e.to_string()),
+        FieldsError::Torch(_) => PyRuntimeError::new_err(e.to_string()),
+    }
+}
+
+/// A preset, with `overrides` (JSON object) merged over it key by key.
+fn config(preset: &str, overrides: Option<&str>) -> PyResult<FieldConfig> {
+    let p = Preset::parse(preset).ok_or_else(|| {
+        PyValueError::new_err(format!("preset: must be one of {}, got {preset:?}", Preset::NAMES.join(", ")))
+    })?;
+    let cfg = FieldConfig::preset(p);
+    let Some(text) = overrides else { return Ok(cfg) };
+    let mut base = serde_json::to_value(&cfg).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+    let over: serde_json::Value =
+        serde_json::from_str(text).map_err(|e| PyValueError::new_err(format!("overrides: not JSON ({e})")))?;
+    fn merge(base: &mut serde_json::Value, over: &serde_json::Value, path: &str) -> PyResult<()> {
+        let Some(o) = over.as_object() else { return Err(PyValueError::new_err(format!("overrides{path}: must be an object"))) };
+        for (k, v) in o {
+            let field = format!("{path}.{k}");
+            let slot = base.get_mut(k).ok_or_else(|| PyValueError::new_err(format!("overrides{field}: unknown setting")))?;
+            if slot.is_object() {
+                merge(slot, v, &field)?;
+            } else {
+                *slot = v.clone();
+            }
+        }
+        Ok(())
+    }
+    merge(&mut base, &over, "")?;
+    let cfg: FieldConfig = serde_json::from_value(base).map_err(|e| PyValueError::new_err(format!("overrides: {e}")))?;
+    for (name, n) in [("near", &cfg.near), ("far", &cfg.far)] {
+        if n.width == 0 || n.rays < 16 || n.epochs == 0 || n.batch_rays == 0 || !(n.learning_rate > 0.0) {
+            return Err(PyValueError::new_err(format!(
+                "overrides.{name}: width, epochs and batch_rays must be positive, rays ≥ 16, learning_rate > 0"
+            )));
+        }
+    }
+    if cfg.samples_per_ray == 0 || cfg.coarse_samples < 2 || cfg.fine_samples < 2 || !(cfg.fd_step > 0.0) {
+        return Err(PyValueError::new_err("overrides: samples_per_ray ≥ 1, coarse/fine samples ≥ 2 and fd_step > 0 are required"));
+    }
+    Ok(cfg)
+}
+
+/// Trained neural fields for one spacetime.
+#[pyclass(name = "NativeFields", module = "gravlensx_neural")]
+struct NativeFields {
+    inner: Fields,
+}
+
+#[pymethods]
+impl NativeFields {
+    /// The spacetime hash these fields are keyed by (hex SHA-256).
+    #[getter]
+    fn hash(&self) -> String {
+        self.inner.hash.clone()
+    }
+    /// Config, layout and training record as JSON text.
+    fn metadata(&self) -> String {
+        self.inner.metadata_json()
+    }
+    fn save(&self, py: Python<'_>, path: PathBuf) -> PyResult<()> {
+        py.detach(|| self.inner.save(&path)).map_err(py_err)
+    }
+    /// Raise FieldsMismatch unless these fields belong to the scene.
+    #[pyo3(signature = (scene_json, base_dir=None))]
+    fn check(&self, scene_json: &str, base_dir: Option<String>) -> PyResult<()> {
+        let scene = load_scene(scene_json, base_dir)?;
+        self.inner.check_scene(&scene).map_err(py_err)
+    }
+    /// Render with the fields: (passes dict, stats dict) like `_core.render`,
+    /// stats also count flagged rays.
+    #[pyo3(signature = (scene_json, base_dir=None, camera_json=None, passes=None, samples=1, fallback=true, tolerance=None, batch_rays=16384, progress=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn render<'py>(
+        &self,
+        py: Python<'py>,
+        scene_json: &str,
+        base_dir: Option<String>,
+        camera_json: Option<&str>,
+        passes: Option<Vec<String>>,
+        samples: i64,
+        fallback: bool,
+        tolerance: Option<f64>,
+        batch_rays: i64,
+        progress: Option<Py<PyAny>>,
+    ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>)> {
+        let scene = load_scene(scene_json, base_dir)?;
+        self.inner.check_scene(&scene).map_err(py_err)?;
+        let camera = bridge::scene_camera(&scene, camera_json)?;
+        let passes = bridge::parse_passes(passes)?;
+        bridge::check_samples(samples)?;
+        if !(1..=1 << 22).contains(&batch_rays) {
+            return Err(PyValueError::new_err(format!("batch_rays: must be between 1 and 4194304, got {batch_rays}")));
+        }
+        let mut classical = TraceSettings::new(Method::Adaptive);
+        if let Some(t) = tolerance {
+            if !(t.is_finite() && (1e-14..=1e-1).contains(&t)) {
+                return Err(PyValueError::new_err(format!("tolerance: must be between 1e-14 and 0.1, got {t}")));
+            }
+            classical.tolerance = t;
+        }
+        let opts = NeuralOptions { fallback, trust: TrustSettings::default(), classical, batch_rays: batch_rays as usize };
+        let shader = NeuralShader::new(&self.inner, &scene, &camera, &passes, opts);
+        let prog = Progress::default();
+        let out = bridge::run_with_progress(py, progress, camera.height, &prog.rows_done, &prog.cancel, || {
+            render_with(&shader, &camera, &passes, samples as u32, &prog)
+        })?;
+        let (images, stats) = out.map_err(|_| Cancelled::new_err("render cancelled"))?;
+        let (dict, st) = bridge::render_output(py, images, &stats)?;
+        let c = &shader.counts;
+        let get = |a: &std::sync::atomic::AtomicU64| a.load(std::sync::atomic::Ordering::Relaxed);
+        st.set_item("method", "neural")?;
+        st.set_item("fallback", fallback)?;
+        st.set_item("flagged", get(&c.flagged))?;
+        st.set_item("flagged_conservation", get(&c.flagged_conservation))?;
+        st.set_item("flagged_speed", get(&c.flagged_speed))?;
+        st.set_item("flagged_critical", get(&c.flagged_critical))?;
+        st.set_item("flagged_budget", get(&c.flagged_budget))?;
+        st.set_item("network_samples", get(&c.network_samples))?;
+        Ok((dict, st))
+    }
+}
+
+/// Train fields for a scene. progress(status: dict) is called about ten
+/// times a second with phase, fraction, loss, samples_per_second and
+/// eta_seconds; returning False cancels (best weights so far are kept and the
+/// result is marked incomplete), as does Ctrl-C (which raises).
+#[pyfunction]
+#[pyo3(signature = (scene_json, base_dir=None, preset="fast", device="auto", overrides=None, threads=None, progress=None))]
+#[allow(clippy::too_many_arguments)]
+fn train(
+    py: Python<'_>,
+    scene_json: &str,
+    base_dir: Option<String>,
+    preset: &str,
+    device: &str,
+    overrides: Option<&str>,
+    threads: Option<i64>,
+    progress: Option<Py<PyAny>>,
+) -> PyResult<NativeFields> {
+    let scene = load_scene(scene_json, base_dir)?;
+    let cfg = config(preset, overrides)?;
+    let dev = parse_device(device).map_err(py_err)?;
+    if let Some(n) = threads {
+        if !(1..=1024).contains(&n) {
+            return Err(PyValueError::new_err(format!("threads: must be between 1 and 1024, got {n}")));
+        }
+        tch::set_num_threads(n as i32);
+    }
+    let monitor = Monitor::default();
+    let fields = bridge::run_polling(py, progress.as_ref(), &monitor.cancel, || Fields::train(&scene, cfg, dev, &monitor), |py| {
+        let s = monitor.snapshot();
+        let d = PyDict::new(py);
+        d.set_item("phase", &s.phase)?;
+        d.set_item("fraction", (s.fraction * 1000.0).round() / 1000.0)?;
+        d.set_item("loss", s.loss)?;
+        d.set_item("samples_per_second", s.samples_per_second.round())?;
+        d.set_item("eta_seconds", s.eta_seconds.round())?;
+        Ok(Some(PyTuple::new(py, [d])?))
+    })?;
+    Ok(NativeFields { inner: fields.map_err(py_err)? })
+}
+
+/// Load fields saved by `NativeFields.save`.
+#[pyfunction]
+#[pyo3(signature = (path, device="auto"))]
+fn load(py: Python<'_>, path: PathBuf, device: &str) -> PyResult<NativeFields> {
+    let dev = parse_device(device).map_err(py_err)?;
+    let f = py.detach(|| Fields::load(&path, dev)).map_err(py_err)?;
+    Ok(NativeFields { inner: f })
+}
+
+/// The hash fields for this scene and preset would have (no training).
+#[pyfunction]
+#[pyo3(signature = (scene_json, base_dir=None, preset="fast", overrides=None))]
+fn spacetime_hash(scene_json: &str, base_dir: Option<String>, preset: &str, overrides: Option<&str>) -> PyResult<String> {
+    let scene = load_scene(scene_json, base_dir)?;
+    hash_of(&scene, &config(preset, overrides)?).map_err(py_err)
+}
+
+/// A preset's full configuration as JSON text.
+#[pyfunction]
+#[pyo3(signature = (preset, overrides=None))]
+fn preset_config(preset: &str, overrides: Option<&str>) -> PyResult<String> {
+    serde_json::to_string(&config(preset, overrides)?).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+}
+
+#[pyfunction]
+fn cuda_available() -> bool {
+    tch::Cuda::is_available()
+}
+
+#[pymodule(name = "gravlensx_neural")]
+fn neural_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<NativeFields>()?;
+    m.add_function(wrap_pyfunction!(train, m)?)?;
+    m.add_function(wrap_pyfunction!(load, m)?)?;
+    m.add_function(wrap_pyfunction!(spacetime_hash, m)?)?;
+    m.add_function(wrap_pyfunction!(preset_config, m)?)?;
+    m.add_function(wrap_pyfunction!(cuda_available, m)?)?;
+    m.add("Cancelled", m.py().get_type::<Cancelled>())?;
+    m.add("FieldsFileError", m.py().get_type::<FieldsFileError>())?;
+    m.add("FieldsMismatch", m.py().get_type::<FieldsMismatch>())?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}

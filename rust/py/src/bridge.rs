@@ -1,0 +1,161 @@
+//! What every GravLensX extension module shares at the Python boundary (the
+//! core's `_core` and the neural fields' module): scene and camera loading
+//! with named errors, pass lists, GIL-free work with progress and cancel, and
+//! render results as numpy arrays.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::time::Duration;
+
+use numpy::ndarray::Array3;
+use numpy::IntoPyArray;
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyTuple};
+
+use gravlensx_core::camera::Camera;
+use gravlensx_core::render::{Image, Pass, RenderStats};
+use gravlensx_core::scene::{parse_camera, parse_scene, InputError, Scene};
+
+pub fn value_error(e: InputError) -> PyErr {
+    PyValueError::new_err(e.to_string())
+}
+
+pub fn load_scene(scene_json: &str, base_dir: Option<String>) -> PyResult<Scene> {
+    parse_scene(scene_json, base_dir.map(PathBuf::from).as_deref()).map_err(value_error)
+}
+
+/// The camera given as JSON (checked against the scene), else the scene's own.
+pub fn scene_camera(scene: &Scene, camera_json: Option<&str>) -> PyResult<Camera> {
+    match camera_json {
+        Some(c) => {
+            let cam = parse_camera(c).map_err(value_error)?;
+            scene.check_camera(&cam, "camera").map_err(value_error)?;
+            Ok(cam)
+        }
+        None => scene.camera.clone().ok_or_else(|| PyValueError::new_err("camera: the scene has no camera and none was given")),
+    }
+}
+
+/// Pass names → passes (default: all), naming an unknown one.
+pub fn parse_passes(passes: Option<Vec<String>>) -> PyResult<Vec<Pass>> {
+    match passes {
+        None => Ok(Pass::ALL.to_vec()),
+        Some(names) => names
+            .iter()
+            .map(|n| {
+                Pass::parse(n).ok_or_else(|| {
+                    let all: Vec<_> = Pass::ALL.iter().map(|p| p.name()).collect();
+                    PyValueError::new_err(format!("passes: unknown pass {n:?} (known: {})", all.join(", ")))
+                })
+            })
+            .collect(),
+    }
+}
+
+pub fn check_samples(samples: i64) -> PyResult<()> {
+    if !(1..=16).contains(&samples) {
+        return Err(PyValueError::new_err(format!("samples: must be between 1 and 16 per axis, got {samples}")));
+    }
+    Ok(())
+}
+
+/// (passes by name as (H, W, C) float32 arrays, stats dict).
+pub fn render_output<'py>(
+    py: Python<'py>,
+    images: Vec<(Pass, Image)>,
+    stats: &RenderStats,
+) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>)> {
+    let dict = PyDict::new(py);
+    for (pass, img) in images {
+        let arr = Array3::from_shape_vec((img.height, img.width, img.channels), img.data)
+            .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        dict.set_item(pass.name(), arr.into_pyarray(py))?;
+    }
+    let st = PyDict::new(py);
+    st.set_item("rays", stats.rays)?;
+    st.set_item("escaped", stats.escaped)?;
+    st.set_item("captured", stats.captured)?;
+    st.set_item("failed", stats.failed)?;
+    st.set_item("steps", stats.steps)?;
+    st.set_item("evaluations", stats.evaluations)?;
+    st.set_item("max_steps", stats.max_steps)?;
+    st.set_item("seconds", stats.seconds)?;
+    Ok((dict, st))
+}
+
+/// Run `work` on a helper thread with the GIL released; on this thread call
+/// `progress(done, total)` about ten times a second. A callback returning
+/// False, raising, or a Ctrl-C cancels the work.
+pub fn run_with_progress<T: Send>(
+    py: Python<'_>,
+    progress: Option<Py<PyAny>>,
+    total: usize,
+    done: &AtomicUsize,
+    cancel: &AtomicBool,
+    work: impl FnOnce() -> T + Send,
+) -> PyResult<T> {
+    let value = run_polling(py, progress.as_ref(), cancel, work, |py| {
+        let n = done.load(Ordering::Relaxed);
+        Ok(Some(PyTuple::new(py, [n, total])?))
+    })?;
+    if let Some(cb) = &progress {
+        cb.call1(py, (total, total))?;
+    }
+    Ok(value)
+}
+
+/// The general form: `args(py)` builds the callback's arguments each poll
+/// (None: nothing new to report).
+pub fn run_polling<T: Send>(
+    py: Python<'_>,
+    progress: Option<&Py<PyAny>>,
+    cancel: &AtomicBool,
+    work: impl FnOnce() -> T + Send,
+    args: impl Fn(Python<'_>) -> PyResult<Option<Bound<'_, PyTuple>>> + Sync,
+) -> PyResult<T> {
+    let mut callback_error: Option<PyErr> = None;
+    let mut last: Option<String> = None;
+    let result = py.detach(|| {
+        std::thread::scope(|scope| {
+            let handle = scope.spawn(work);
+            while !handle.is_finished() {
+                std::thread::sleep(Duration::from_millis(50));
+                Python::attach(|py| {
+                    if let Err(e) = py.check_signals() {
+                        cancel.store(true, Ordering::Relaxed);
+                        callback_error.get_or_insert(e);
+                    }
+                    let (Some(cb), true) = (progress, callback_error.is_none()) else { return };
+                    let call = args(py).and_then(|a| {
+                        let Some(a) = a else { return Ok(None) };
+                        // Only call when something changed since the last call.
+                        let key = a.repr().map(|r| r.to_string()).unwrap_or_default();
+                        if last.as_deref() == Some(key.as_str()) {
+                            return Ok(None);
+                        }
+                        last = Some(key);
+                        cb.call1(py, a).map(Some)
+                    });
+                    match call {
+                        Ok(Some(r)) => {
+                            if r.bind(py).is(&*pyo3::types::PyBool::new(py, false)) {
+                                cancel.store(true, Ordering::Relaxed);
+                            }
+                        }
+                        Ok(None) => {}
+                        Err(e) => {
+                            cancel.store(true, Ordering::Relaxed);
+                            callback_error = Some(e);
+                        }
+                    }
+                });
+            }
+            handle.join()
+        })
+    });
+    if let Some(e) = callback_error {
+        return Err(e);
+    }
+    result.map_err(|_| PyRuntimeError::new_err("internal error: the worker thread panicked"))
+}

@@ -1,0 +1,161 @@
+"""Neural fields from Python: the test preset trains in seconds and renders
+close to the classical image; hashing, save/load, damaged files, fallback,
+cancel and bad input. Skipped only where the neural module is not installed
+and GRAVLENSX_REQUIRE_NEURAL is unset (the README's test command sets it)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import gravlensx
+
+if os.environ.get("GRAVLENSX_REQUIRE_NEURAL"):
+    import gravlensx.neural as gn
+else:
+    gn = pytest.importorskip("gravlensx.neural")
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+def psnr(a: np.ndarray, b: np.ndarray) -> float:
+    a = np.clip(a[..., :3], 0, 1)
+    b = np.clip(b[..., :3], 0, 1)
+    return float(10 * np.log10(1.0 / max(np.mean((a - b) ** 2), 1e-20)))
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return gravlensx.load_scene(EXAMPLES / "two_black_holes.json")
+
+
+@pytest.fixture(scope="module")
+def fields(scene):
+    seen = []
+    f = gn.train(scene, preset="test", device="cpu", progress=seen.append)
+    assert f.complete
+    assert seen and {"phase", "fraction", "loss", "samples_per_second", "eta_seconds"} <= set(seen[-1])
+    return f
+
+
+def small(scene, w=64, h=36):
+    return dict(scene["camera"], width=w, height=h)
+
+
+def test_test_preset_reaches_its_stated_psnr_and_fallback_never_hurts(scene, fields):
+    cam = small(scene)
+    ref = gravlensx.render(scene, cam, passes=["combined", "status"])
+    plain = gravlensx.render(scene, cam, method="neural", fields=fields, fallback=False, passes=["combined", "status"])
+    fixed = gravlensx.render(scene, cam, method="neural", fields=fields, passes=["combined", "status"])
+    p_plain, p_fixed = psnr(plain["combined"], ref["combined"]), psnr(fixed["combined"], ref["combined"])
+    # Stated in the README: the test preset alone ≥ 13 dB; with fallback ≥ 20 dB.
+    assert p_plain >= 13.0, p_plain
+    assert p_fixed >= 20.0 and p_fixed >= p_plain, (p_plain, p_fixed)
+    st = fixed.stats
+    assert st["method"] == "neural" and 0 < st["flagged"] < st["rays"]
+    assert st["flagged"] == st["flagged_conservation"] + st["flagged_speed"] + st["flagged_critical"] + st["flagged_budget"]
+    # Flagged pixels are exactly the classical ones; the rest are neural.
+    same_as_ref = np.all(fixed["combined"] == ref["combined"], axis=-1)
+    same_as_plain = np.all(fixed["combined"] == plain["combined"], axis=-1)
+    assert np.all(same_as_ref | same_as_plain)
+    assert np.isfinite(fixed["combined"]).all() and np.isfinite(plain["combined"]).all()
+    assert set(np.unique(plain["status"])) <= {0.0, 1.0, 2.0}
+
+
+def test_every_pass_and_the_panorama_camera_render(scene, fields):
+    cam = dict(small(scene, 48, 24), type="equirectangular")
+    cam.pop("vfov_deg", None)
+    out = gravlensx.render(scene, cam, method="neural", fields=fields)
+    assert set(out) == set(gravlensx.PASSES)
+    assert out["combined"].shape == (24, 48, 4)
+    ref = gravlensx.render(scene, cam, passes=["combined"])
+    assert psnr(out["combined"], ref["combined"]) > 15.0
+
+
+def test_hash_keys_the_spacetime_not_the_camera(scene, fields):
+    assert gn.spacetime_hash(scene, "test") == fields.hash
+    moved_camera = dict(scene, camera=dict(scene["camera"], position=[5, 50, 10]))
+    assert gn.spacetime_hash(moved_camera, "test") == fields.hash
+    assert fields.matches(moved_camera)
+    holes = [dict(h) for h in scene["black_holes"]]
+    holes[1] = dict(holes[1], mass=0.6)
+    changed = dict(scene, black_holes=holes)
+    assert gn.spacetime_hash(changed, "test") != fields.hash
+    assert not fields.matches(changed)
+    with pytest.raises(gn.FieldsMismatch, match="another spacetime"):
+        gravlensx.render(changed, small(scene), method="neural", fields=fields)
+    assert gn.spacetime_hash(scene, "fast") != fields.hash
+
+
+def test_save_load_round_trip_and_damaged_files(scene, fields, tmp_path):
+    path = tmp_path / "f.glxfields"
+    fields.save(path)
+    again = gn.load(path, device="cpu")
+    assert again.hash == fields.hash and again.metadata == fields.metadata
+    path2 = tmp_path / "g.glxfields"
+    again.save(path2)
+    assert path.read_bytes() == path2.read_bytes()
+    cam = small(scene, 32, 18)
+    a = gravlensx.render(scene, cam, method="neural", fields=fields, fallback=False, passes=["combined"])["combined"]
+    b = gravlensx.render(scene, cam, method="neural", fields=str(path), fallback=False, passes=["combined"])["combined"]
+    assert np.array_equal(a, b)
+    raw = bytearray(path.read_bytes())
+    raw[len(raw) // 2] ^= 0x01
+    bad = tmp_path / "bad.glxfields"
+    bad.write_bytes(bytes(raw))
+    with pytest.raises(gn.FieldsFileError, match="checksum.*retrain"):
+        gn.load(bad)
+    bad.write_bytes(b"hello")
+    with pytest.raises(gn.FieldsFileError, match="magic"):
+        gn.load(bad)
+    with pytest.raises(OSError, match="path"):
+        gn.load(tmp_path / "missing.glxfields")
+
+
+def test_record_reports_training_cost_and_validation(fields):
+    rec = fields.record
+    assert [r["region"] for r in rec["regions"]] == ["near0", "near1", "far"]
+    for r in rec["regions"]:
+        assert r["completed"] and r["train_flops"] > 0 and r["samples_seen"] > 0
+        assert 0 < r["position_rms"] < 20 and len(r["curve"]) == fields.config[("far" if r["region"] == "far" else "near")]["epochs"]
+        assert r["curve"][-1][1] < r["curve"][0][1], "training loss fell"
+    assert rec["seconds"] < 120
+
+
+def test_cancel_keeps_best_weights_and_refuses_to_render(scene):
+    calls = []
+
+    def stop(status):
+        calls.append(status)
+        return not status["phase"].startswith("training")
+
+    with pytest.warns(RuntimeWarning, match="cancelled"):
+        f = gn.train(scene, preset="test", device="cpu", progress=stop, overrides={"near": {"epochs": 50}})
+    assert not f.complete
+    with pytest.raises(gn.FieldsMismatch, match="cancelled"):
+        f.render(scene, small(scene, 8, 4))
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(preset="huge"), "preset"),
+        (dict(device="tpu"), "device"),
+        (dict(overrides={"near": {"width": 0}}), "overrides.near"),
+        (dict(overrides={"colour": 3}), "overrides.colour"),
+        (dict(threads=0), "threads"),
+    ],
+)
+def test_bad_training_arguments_name_the_field(scene, kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        gn.train(scene, **kwargs)
+
+
+def test_neural_needs_fields_and_fields_need_neural(scene, fields):
+    with pytest.raises(ValueError, match="fields"):
+        gravlensx.render(scene, small(scene), method="neural")
+    with pytest.raises(ValueError, match="fields"):
+        gravlensx.render(scene, small(scene), method="adaptive", fields=fields)
