@@ -98,6 +98,12 @@ def main(argv: list[str] | None = None) -> int:
     bench.add_arguments(b)
     b.set_defaults(func=bench.run)
 
+    b2 = sub.add_parser("bench-neural", help="neural fields against classical and euler: PSNR/SSIM/FLIP, training and render time")
+    from . import bench_neural
+
+    bench_neural.add_arguments(b2)
+    b2.set_defaults(func=bench_neural.run)
+
     from . import stress
 
     st = sub.add_parser("stress", help="the numerical stress suite: failures, NaNs, steps and invariant drifts per case")
