@@ -147,23 +147,85 @@ def sky(scene: bpy.types.Scene, camera_position: list[float]) -> dict[str, Any]:
 
 
 def scene_to_dict(scene: bpy.types.Scene, depsgraph=None, environment: bool = False,
-                  environment_height: int | None = None) -> dict[str, Any]:
+                  environment_height: int | None = None, sky_at_origin: bool = False) -> dict[str, Any]:
     """The whole core scene for the frame `depsgraph` was evaluated at (the
-    current frame as the scene's objects have it when None)."""
+    current frame as the scene's objects have it when None). Neural fields
+    need a sky that stays put (`sky_at_origin`): it is part of their spacetime."""
     cam = camera(scene, depsgraph)
     if environment:
         # A world-aligned panorama from the camera position, for the World background.
         height = environment_height or max(128, cam["height"])
         cam = {"type": "equirectangular", "position": cam["position"],
                "rotation": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "width": 2 * height, "height": height}
-    return {"black_holes": black_holes(scene, depsgraph), "sky": sky(scene, cam["position"]), "camera": cam}
+    centre = [0.0, 0.0, 0.0] if sky_at_origin else cam["position"]
+    return {"black_holes": black_holes(scene, depsgraph), "sky": sky(scene, centre), "camera": cam}
 
 
-def render_settings(scene: bpy.types.Scene) -> dict[str, Any]:
+PRESET_NAMES = {"FAST": "fast", "PAPER": "paper", "TEST": "test"}
+
+
+def fields_dir(scene: bpy.types.Scene) -> str:
+    """The fields folder as an absolute path ('//' is the .blend's folder)."""
+    import os
+
+    d = scene.gravlensx.fields_dir or "//gravlensx_fields"
+    if d.startswith("//") and not bpy.data.filepath:
+        raise ExportError("fields folder: save the .blend first, so the fields can be stored beside it")
+    return os.path.normpath(bpy.path.abspath(d))
+
+
+def fields_path(scene: bpy.types.Scene, desc: dict[str, Any]) -> str:
+    """Where the fields for this frame's spacetime live: <folder>/<hash>.glxfields."""
+    import os
+
+    from gravlensx import neural
+
+    key = neural.spacetime_hash(desc, PRESET_NAMES[scene.gravlensx.neural_preset])
+    return os.path.join(fields_dir(scene), key[:24] + neural.FILE_SUFFIX)
+
+
+def _has_fields_files(scene: bpy.types.Scene) -> bool:
+    import os
+
+    try:
+        d = fields_dir(scene)
+    except ExportError:
+        return False
+    return os.path.isdir(d) and any(n.endswith(".glxfields") for n in os.listdir(d))
+
+
+def render_plan(scene: bpy.types.Scene, depsgraph=None, environment: bool = False,
+                environment_height: int | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(core scene, render keyword arguments) for this frame. NEURAL needs
+    fields trained for this frame's spacetime; AUTO uses them when they exist
+    and a GPU is there (on a CPU the adaptive tracer is faster), else adaptive."""
+    import os
+
     s = scene.gravlensx
-    if s.method == "NEURAL":
-        raise ExportError("method: neural fields are not available yet; use Auto or Adaptive")
-    method = {"AUTO": "adaptive", "ADAPTIVE": "adaptive", "RK4": "rk4", "EULER": "euler"}[s.method]
+    kw = dict(environment=environment, environment_height=environment_height)
+    wants_neural = s.method == "NEURAL" or (s.method == "AUTO" and _has_fields_files(scene))
+    if wants_neural:
+        try:
+            from gravlensx import neural
+        except ImportError as e:
+            if s.method == "NEURAL":
+                raise ExportError(f"method: neural fields need torch and gravlensx-neural in Blender's Python ({e})") from None
+            neural = None
+        if neural is not None and (s.method == "NEURAL" or neural.cuda_available()):
+            desc = scene_to_dict(scene, depsgraph, sky_at_origin=True, **kw)
+            path = fields_path(scene, desc)
+            if os.path.exists(path):
+                return desc, {"method": "neural", "fields": path, "tolerance": s.tolerance}
+            if s.method == "NEURAL":
+                raise ExportError(f"method: no trained fields for this frame's spacetime ({os.path.basename(path)} "
+                                  f"in {os.path.dirname(path)}): press Train Fields")
+    return scene_to_dict(scene, depsgraph, **kw), classical_settings(scene)
+
+
+def classical_settings(scene: bpy.types.Scene) -> dict[str, Any]:
+    """Render arguments of the scene's method when no fields are used."""
+    s = scene.gravlensx
+    method = {"AUTO": "adaptive", "ADAPTIVE": "adaptive", "RK4": "rk4", "EULER": "euler", "NEURAL": "adaptive"}[s.method]
     settings: dict[str, Any] = {"method": method}
     if method == "adaptive":
         settings["tolerance"] = s.tolerance

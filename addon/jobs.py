@@ -17,12 +17,14 @@ class JobBusy(RuntimeError):
 
 
 class TraceJob:
-    """One trace on a worker thread. At most one runs at a time (`start`
-    refuses a second), so two renders can never write the same images."""
+    """One long job (a trace, or training fields) on a worker thread: `frame`
+    has compute(progress) that touches no bpy data. At most one runs at a
+    time (`start` refuses a second), so two jobs never write the same data.
+    `progress` holds the latest arguments the work reported."""
 
     def __init__(self, frame):
         self.frame = frame
-        self.progress = (0, 1)
+        self.progress: tuple = (0, 1)
         self.result = None
         self.error: BaseException | None = None
         self._cancel = threading.Event()
@@ -32,14 +34,14 @@ class TraceJob:
     def start(self) -> "TraceJob":
         running = _active["job"]
         if running is not None and running._thread.is_alive():
-            raise JobBusy("a lensed trace is already running; wait for it or cancel it (Esc)")
+            raise JobBusy("a GravLensX job (trace or training) is already running; wait for it or cancel it (Esc)")
         _active["job"] = self
         self._thread.start()
         return self
 
     def _run(self) -> None:
-        def on_progress(done: int, total: int) -> bool:
-            self._events.put(("progress", (done, total)))
+        def on_progress(*args) -> bool:
+            self._events.put(("progress", args))
             return not self._cancel.is_set()
 
         try:

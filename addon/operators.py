@@ -147,4 +147,118 @@ class GRAVLENSX_OT_preview_toggle(bpy.types.Operator):
         return {"FINISHED"}
 
 
-CLASSES = (GRAVLENSX_OT_black_hole_add, GRAVLENSX_OT_trace_background, GRAVLENSX_OT_preview_toggle)
+class TrainWork:
+    """Training neural fields for the current frame's spacetime. Built on the
+    main thread (reads bpy); `compute` runs on the worker thread."""
+
+    def __init__(self, scene, depsgraph=None):
+        from . import export
+
+        self.desc = export.scene_to_dict(scene, depsgraph, sky_at_origin=True)
+        self.preset = export.PRESET_NAMES[scene.gravlensx.neural_preset]
+        self.path = export.fields_path(scene, self.desc)
+
+    def compute(self, progress=None):
+        import os
+        import warnings
+
+        from gravlensx import neural
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # cancel is reported by the operator
+            fields = neural.train(self.desc, preset=self.preset, progress=progress)
+        if fields.complete:
+            os.makedirs(os.path.dirname(self.path), exist_ok=True)
+            fields.save(self.path)
+        return fields
+
+
+def _train_summary(fields, path) -> str:
+    import os
+
+    rec = fields.record
+    return f"Fields trained in {rec['seconds'] / 60:.1f} min ({rec['device']}), saved as {os.path.basename(path)}"
+
+
+class GRAVLENSX_OT_train_fields(bpy.types.Operator):
+    """Train neural geodesic fields for this spacetime (holes and sky of the current frame) and save them in the fields folder; Esc cancels"""
+
+    bl_idname = "gravlensx.train_fields"
+    bl_label = "Train Fields"
+
+    _job = None
+    _timer = None
+
+    def _work(self, context):
+        try:
+            import gravlensx.neural  # noqa: F401
+        except ImportError as e:
+            self.report({"ERROR"}, str(e))
+            return None
+        try:
+            # The scene as it is now (its own values): what trace_frame and the
+            # render handlers export for this frame too, so the hashes agree.
+            return TrainWork(context.scene)
+        except ValueError as e:
+            self.report({"ERROR"}, str(e))
+            return None
+
+    def execute(self, context):
+        # Scripts and background mode: train in place.
+        work = self._work(context)
+        if work is None:
+            return {"CANCELLED"}
+        try:
+            fields = work.compute()
+        except ValueError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        self.report({"INFO"}, _train_summary(fields, work.path))
+        return {"FINISHED"}
+
+    def invoke(self, context, event):
+        from . import jobs
+
+        work = self._work(context)
+        if work is None:
+            return {"CANCELLED"}
+        try:
+            self._job = jobs.TraceJob(work).start()
+        except jobs.JobBusy as e:
+            self.report({"WARNING"}, str(e))
+            return {"CANCELLED"}
+        wm = context.window_manager
+        wm.progress_begin(0, 1000)
+        self._timer = wm.event_timer_add(0.25, window=context.window)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        if event.type == "ESC":
+            self._job.cancel()
+        if event.type != "TIMER":
+            return {"RUNNING_MODAL"}
+        finished = self._job.poll()
+        status = self._job.progress[0] if self._job.progress and isinstance(self._job.progress[0], dict) else None
+        if status:
+            context.window_manager.progress_update(int(1000 * status["fraction"]))
+            context.workspace.status_text_set(
+                f"GravLensX: {status['phase']} — {100 * status['fraction']:.0f}%, loss {status['loss']:.4g}, "
+                f"{status['samples_per_second']:,.0f} samples/s, ETA {status['eta_seconds']:.0f} s (Esc cancels)")
+        if not finished:
+            return {"RUNNING_MODAL"}
+        context.window_manager.event_timer_remove(self._timer)
+        context.window_manager.progress_end()
+        context.workspace.status_text_set(None)
+        job = self._job
+        if job.error is not None:
+            self.report({"ERROR"}, str(job.error))
+            return {"CANCELLED"}
+        if not job.result.complete:
+            self.report({"INFO"}, "Training cancelled: nothing was saved")
+            return {"CANCELLED"}
+        self.report({"INFO"}, _train_summary(job.result, job.frame.path))
+        return {"FINISHED"}
+
+
+CLASSES = (GRAVLENSX_OT_black_hole_add, GRAVLENSX_OT_trace_background, GRAVLENSX_OT_preview_toggle, GRAVLENSX_OT_train_fields)

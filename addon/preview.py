@@ -59,8 +59,10 @@ def view_frame(scene, region, rv3d) -> PreviewFrame:
     height = max(1, round(PREVIEW_WIDTH * region.height / max(region.width, 1)))
     cam = camera_from_matrices(rv3d.view_matrix, rv3d.window_matrix, width, height, scene.gravlensx.units_per_mass)
     desc = {"black_holes": export.black_holes(scene), "sky": export.sky(scene, cam["position"]), "camera": cam}
-    settings = export.render_settings(scene)
-    settings.setdefault("tolerance", 1e-5)  # a preview needs less accuracy
+    # The preview is always classical: a neural field needs its fixed sky and a trained spacetime.
+    settings = export.classical_settings(scene)
+    if settings["method"] == "adaptive":
+        settings["tolerance"] = max(settings["tolerance"], 1e-5)  # a preview needs less accuracy
     return PreviewFrame(desc, settings)
 
 

@@ -2,7 +2,7 @@
 All animatable; limits keep values physical (|spin| ≤ 1, mass > 0)."""
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
 
 class GRAVLENSX_PG_object(bpy.types.PropertyGroup):
@@ -26,7 +26,13 @@ METHODS = [
     ("ADAPTIVE", "Adaptive", "Dormand–Prince 5(4) with error control (accurate and fast)"),
     ("RK4", "RK4", "Fixed-step fourth-order Runge–Kutta"),
     ("EULER", "Euler", "The paper's fixed-step baseline (slow)"),
-    ("NEURAL", "Neural", "Trained neural geodesic fields (not available yet)"),
+    ("NEURAL", "Neural", "Trained neural geodesic fields (Train Fields first); untrusted rays are traced classically"),
+]
+
+PRESETS = [
+    ("FAST", "Fast", "Minutes on a CPU (about 10 for two holes on 2 cores)"),
+    ("PAPER", "Paper", "The paper's network sizes and sample counts: for a GPU, hours"),
+    ("TEST", "Test", "Seconds; rough fields for trying the workflow"),
 ]
 
 
@@ -50,6 +56,10 @@ class GRAVLENSX_PG_scene(bpy.types.PropertyGroup):
     ], default="IMAGE")
     save_passes: BoolProperty(name="Save Passes", description="Write the lensed passes (combined, sky, disk, alpha, direction) as EXR beside each rendered frame",
                               default=False)
+    neural_preset: EnumProperty(name="Fields Preset", items=PRESETS, default="FAST",
+                                description="Size and training effort of the neural fields")
+    fields_dir: StringProperty(name="Fields Folder", subtype="DIR_PATH", default="//gravlensx_fields",
+                               description="Where trained fields are saved and looked up (relative to the .blend, so a render farm finds them)")
     environment_height: IntProperty(name="Environment Height", description="Rows of the lensed environment (its width is twice that)",
                                     default=1024, min=16, soft_max=8192)
 

@@ -141,8 +141,7 @@ class Frame:
     def __init__(self, scene: bpy.types.Scene, depsgraph=None):
         self.environment = scene.gravlensx.output == "ENVIRONMENT"
         height = scene.gravlensx.environment_height if self.environment else None
-        self.desc = export.scene_to_dict(scene, depsgraph, environment=self.environment, environment_height=height)
-        self.settings = export.render_settings(scene)
+        self.desc, self.settings = export.render_plan(scene, depsgraph, environment=self.environment, environment_height=height)
         self.key = json.dumps([self.desc, self.settings, self.environment], sort_keys=True)
 
     @property

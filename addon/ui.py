@@ -20,8 +20,14 @@ class GRAVLENSX_PT_render(bpy.types.Panel):
         if s.output == "ENVIRONMENT":
             col.prop(s, "environment_height")
         col.prop(s, "method")
-        if s.method in {"AUTO", "ADAPTIVE"}:
+        if s.method in {"AUTO", "ADAPTIVE", "NEURAL"}:
             col.prop(s, "tolerance")
+        if s.method in {"AUTO", "NEURAL"}:
+            box = col.box()
+            box.label(text="Neural fields (sky centred on the world origin)", icon="NETWORK_DRIVE")
+            box.prop(s, "neural_preset")
+            box.prop(s, "fields_dir")
+            box.operator("gravlensx.train_fields", icon="PLAY")
         col.prop(s, "save_passes")
         col.prop(s, "units_per_mass")
         col.prop(s, "sky_radius")

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Set up everything from the package registries and run every test: the Rust
-# core's physics tests, the Python package's tests, and the Blender extension's
-# tests on the bpy module (headless Blender), with the extension zip built here.
+# core's physics tests, the neural fields' tests (torch from PyPI), the Python
+# package's tests, and the Blender extension's tests on the bpy module
+# (headless Blender), with the extension zip built here.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 python3 -m venv .venv
@@ -13,5 +14,9 @@ wheel=$(ls build/wheel/gravlensx-*.whl)
 .venv/bin/pip install --quiet --force-reinstall --no-deps "$wheel"
 .venv/bin/pip install --quiet "$wheel[test]" "bpy==5.0.1"
 zip=$(.venv/bin/python scripts/build_extension.py --wheel "$wheel" | tail -n 1)
+# Neural fields: torch==2.13.0 and the gravlensx_neural module built against it.
+bash scripts/build_neural.sh .venv
 cargo test --release -p gravlensx-core
-GRAVLENSX_REQUIRE_BLENDER=1 GRAVLENSX_EXTENSION_ZIP="$zip" .venv/bin/python -m pytest -q tests
+torch_lib=$(.venv/bin/python -c "import os, torch; print(os.path.join(os.path.dirname(torch.__file__), 'lib'))")
+PATH="$PWD/.venv/bin:$PATH" LIBTORCH_USE_PYTORCH=1 LD_LIBRARY_PATH="$torch_lib" cargo test --release -p gravlensx-neural
+GRAVLENSX_REQUIRE_NEURAL=1 GRAVLENSX_REQUIRE_BLENDER=1 GRAVLENSX_EXTENSION_ZIP="$zip" .venv/bin/python -m pytest -q tests
