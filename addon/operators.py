@@ -50,7 +50,51 @@ class GRAVLENSX_OT_black_hole_add(bpy.types.Operator):
         return self.execute(context)
 
 
-class GRAVLENSX_OT_trace_background(bpy.types.Operator):
+class JobModal:
+    """What a modal operator running one jobs.TraceJob needs: start it with a
+    progress bar and a timer, drain its events, cancel on Esc, clean up.
+    Subclasses say how far the job is (`job_fraction`) and what to do with
+    its outcome (`job_finished`)."""
+
+    _job = None
+    _timer = None
+    timer_interval = 0.1
+
+    def start_job(self, context, work):
+        from . import jobs
+
+        try:
+            self._job = jobs.TraceJob(work).start()
+        except jobs.JobBusy as e:
+            self.report({"WARNING"}, str(e))
+            return {"CANCELLED"}
+        wm = context.window_manager
+        wm.progress_begin(0, 1000)
+        self._timer = wm.event_timer_add(self.timer_interval, window=context.window)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        if event.type == "ESC":
+            self._job.cancel()
+        if event.type != "TIMER":
+            return {"RUNNING_MODAL"}
+        finished = self._job.poll()
+        context.window_manager.progress_update(int(1000 * self.job_fraction(context, self._job.progress)))
+        if not finished:
+            return {"RUNNING_MODAL"}
+        context.window_manager.event_timer_remove(self._timer)
+        context.window_manager.progress_end()
+        return self.job_finished(context, self._job)
+
+    def job_fraction(self, context, progress: tuple) -> float:
+        raise NotImplementedError
+
+    def job_finished(self, context, job):
+        raise NotImplementedError
+
+
+class GRAVLENSX_OT_trace_background(JobModal, bpy.types.Operator):
     """Trace the lensed background of the current frame in the background, with progress (Esc cancels)"""
 
     bl_idname = "gravlensx.trace_background"
@@ -58,9 +102,6 @@ class GRAVLENSX_OT_trace_background(bpy.types.Operator):
 
     render_after: bpy.props.BoolProperty(name="Render After", default=False,
                                          description="Render the image (F12) once the background is traced")
-
-    _job = None
-    _timer = None
 
     def execute(self, context):
         # Without an event loop (scripts, background mode) trace in place.
@@ -75,7 +116,7 @@ class GRAVLENSX_OT_trace_background(bpy.types.Operator):
         return {"FINISHED"}
 
     def invoke(self, context, event):
-        from . import jobs, render
+        from . import render
 
         try:
             frame = render.Frame(context.scene, context.evaluated_depsgraph_get())
@@ -86,30 +127,13 @@ class GRAVLENSX_OT_trace_background(bpy.types.Operator):
             if self.render_after:
                 bpy.ops.render.render("INVOKE_DEFAULT")
             return {"FINISHED"}
-        try:
-            self._job = jobs.TraceJob(frame).start()
-        except jobs.JobBusy as e:
-            self.report({"WARNING"}, str(e))
-            return {"CANCELLED"}
-        wm = context.window_manager
-        wm.progress_begin(0, 1000)
-        self._timer = wm.event_timer_add(0.1, window=context.window)
-        wm.modal_handler_add(self)
-        return {"RUNNING_MODAL"}
+        return self.start_job(context, frame)
 
-    def modal(self, context, event):
-        if event.type == "ESC":
-            self._job.cancel()
-        if event.type != "TIMER":
-            return {"RUNNING_MODAL"}
-        finished = self._job.poll()
-        done, total = self._job.progress
-        context.window_manager.progress_update(int(1000 * done / max(total, 1)))
-        if not finished:
-            return {"RUNNING_MODAL"}
-        context.window_manager.event_timer_remove(self._timer)
-        context.window_manager.progress_end()
-        job = self._job
+    def job_fraction(self, context, progress):
+        done, total = progress
+        return done / max(total, 1)
+
+    def job_finished(self, context, job):
         if job.error is not None:
             import gravlensx
 
@@ -180,14 +204,12 @@ def _train_summary(fields, path) -> str:
     return f"Fields trained in {rec['seconds'] / 60:.1f} min ({rec['device']}), saved as {os.path.basename(path)}"
 
 
-class GRAVLENSX_OT_train_fields(bpy.types.Operator):
+class GRAVLENSX_OT_train_fields(JobModal, bpy.types.Operator):
     """Train neural geodesic fields for this spacetime (holes and sky of the current frame) and save them in the fields folder; Esc cancels"""
 
     bl_idname = "gravlensx.train_fields"
     bl_label = "Train Fields"
-
-    _job = None
-    _timer = None
+    timer_interval = 0.25
 
     def _work(self, context):
         try:
@@ -217,40 +239,22 @@ class GRAVLENSX_OT_train_fields(bpy.types.Operator):
         return {"FINISHED"}
 
     def invoke(self, context, event):
-        from . import jobs
-
         work = self._work(context)
         if work is None:
             return {"CANCELLED"}
-        try:
-            self._job = jobs.TraceJob(work).start()
-        except jobs.JobBusy as e:
-            self.report({"WARNING"}, str(e))
-            return {"CANCELLED"}
-        wm = context.window_manager
-        wm.progress_begin(0, 1000)
-        self._timer = wm.event_timer_add(0.25, window=context.window)
-        wm.modal_handler_add(self)
-        return {"RUNNING_MODAL"}
+        return self.start_job(context, work)
 
-    def modal(self, context, event):
-        if event.type == "ESC":
-            self._job.cancel()
-        if event.type != "TIMER":
-            return {"RUNNING_MODAL"}
-        finished = self._job.poll()
-        status = self._job.progress[0] if self._job.progress and isinstance(self._job.progress[0], dict) else None
-        if status:
-            context.window_manager.progress_update(int(1000 * status["fraction"]))
-            context.workspace.status_text_set(
-                f"GravLensX: {status['phase']} — {100 * status['fraction']:.0f}%, loss {status['loss']:.4g}, "
-                f"{status['samples_per_second']:,.0f} samples/s, ETA {status['eta_seconds']:.0f} s (Esc cancels)")
-        if not finished:
-            return {"RUNNING_MODAL"}
-        context.window_manager.event_timer_remove(self._timer)
-        context.window_manager.progress_end()
+    def job_fraction(self, context, progress):
+        status = progress[0] if progress and isinstance(progress[0], dict) else None
+        if status is None:
+            return 0.0
+        context.workspace.status_text_set(
+            f"GravLensX: {status['phase']} — {100 * status['fraction']:.0f}%, loss {status['loss']:.4g}, "
+            f"{status['samples_per_second']:,.0f} samples/s, ETA {status['eta_seconds']:.0f} s (Esc cancels)")
+        return status["fraction"]
+
+    def job_finished(self, context, job):
         context.workspace.status_text_set(None)
-        job = self._job
         if job.error is not None:
             self.report({"ERROR"}, str(job.error))
             return {"CANCELLED"}

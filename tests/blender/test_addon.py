@@ -435,7 +435,10 @@ def _two_hole_scene(scene):
 def test_train_fields_then_render_with_them(scene, tmp_path):
     import os
 
-    neural = pytest.importorskip("gravlensx.neural") if not os.environ.get("GRAVLENSX_REQUIRE_NEURAL") else __import__("gravlensx.neural").neural
+    if os.environ.get("GRAVLENSX_REQUIRE_NEURAL"):
+        import gravlensx.neural as neural
+    else:
+        neural = pytest.importorskip("gravlensx.neural")
     from bl_ext.user_default.gravlensx import render
     a, _ = _two_hole_scene(scene)
     bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "holes.blend"))

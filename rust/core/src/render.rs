@@ -192,7 +192,8 @@ impl<'a> Shading<'a> {
 pub struct ClassicalShader<'a> {
     pub shading: Shading<'a>,
     pub origin: DVec3,
-    planes: Vec<crate::disk::DiskPlane>,
+    /// The disks' planes when a pass needs disks (none otherwise).
+    pub planes: Vec<crate::disk::DiskPlane>,
     settings: TraceSettings,
 }
 

@@ -138,28 +138,18 @@ impl FieldConfig {
                 validation_share: 0.05,
                 seed: 1,
             },
+            // The fast preset, shrunk to seconds.
             Preset::Test => FieldConfig {
                 preset: "test".into(),
                 frequencies: 3,
-                dropout: 0.0,
                 near: NetConfig { width: 32, blocks: 1, rays: 1500, epochs: 8, batch_rays: 32, learning_rate: 3e-3 },
                 far: NetConfig { width: 32, blocks: 1, rays: 1500, epochs: 8, batch_rays: 32, learning_rate: 3e-3 },
                 samples_per_ray: 16,
-                velocity_weight: 100.0,
-                fd_step: 0.06,
-                near_radius: 20.0,
-                margin: 0.1,
-                near_run_out: 5.0,
-                far_run_in: 2.0,
-                near_tau_max: 2.25,
                 coarse_samples: 12,
                 fine_samples: 8,
-                max_segments: 14,
-                generator: Generator::Adaptive,
                 tolerance: 1e-6,
-                boundary_share: 0.75,
                 validation_share: 0.1,
-                seed: 1,
+                ..FieldConfig::preset(Preset::Fast)
             },
         }
     }

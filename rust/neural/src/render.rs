@@ -18,9 +18,9 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use glam::DVec3;
 use gravlensx_core::camera::Camera;
-use gravlensx_core::disk::{Compositor, DiskPlane};
+use gravlensx_core::disk::Compositor;
 use gravlensx_core::geodesic;
-use gravlensx_core::render::{ClassicalShader, Pass, RaySample, RayShader, Shading};
+use gravlensx_core::render::{ClassicalShader, Pass, RaySample, RayShader};
 use gravlensx_core::scene::Scene;
 use gravlensx_core::trace::{DiskCrossing, RayStatus, TraceSettings};
 
@@ -54,10 +54,8 @@ pub struct NeuralCounts {
 pub struct NeuralShader<'a> {
     fields: &'a Fields,
     scene: &'a Scene,
-    shading: Shading<'a>,
+    /// The fallback; its shading and disk planes are this shader's too.
     classical: ClassicalShader<'a>,
-    planes: Vec<DiskPlane>,
-    origin: DVec3,
     opts: NeuralOptions,
     pub counts: NeuralCounts,
     /// One network call at a time: libtorch parallelises inside a call.
@@ -97,15 +95,10 @@ struct Coarse {
 
 impl<'a> NeuralShader<'a> {
     pub fn new(fields: &'a Fields, scene: &'a Scene, camera: &Camera, passes: &[Pass], opts: NeuralOptions) -> Self {
-        let shading = Shading::new(scene, camera, passes);
-        let planes = if shading.need_disk { scene.disks.iter().map(|d| d.plane.clone()).collect() } else { Vec::new() };
         NeuralShader {
             fields,
             scene,
             classical: ClassicalShader::new(scene, camera, passes, opts.classical),
-            shading,
-            planes,
-            origin: camera.position,
             opts,
             counts: NeuralCounts::default(),
             network: std::sync::Mutex::new(()),
@@ -194,7 +187,7 @@ impl<'a> NeuralShader<'a> {
                         break;
                     }
                 }
-                for (di, plane) in self.planes.iter().enumerate() {
+                for (di, plane) in self.classical.planes.iter().enumerate() {
                     for i in 1..=last {
                         if (plane.height(pts[i - 1]) < 0.0) != (plane.height(pts[i]) < 0.0) {
                             c.disks.push((di, c.taus[i - 1], c.taus[i]));
@@ -235,7 +228,7 @@ impl<'a> NeuralShader<'a> {
                 let (t, x) = (&ftaus[cursor * kf..(cursor + 1) * kf], &fx[cursor * kf..(cursor + 1) * kf]);
                 cursor += 1;
                 ray.evals += kf as u32;
-                let plane = &self.planes[di];
+                let plane = &self.classical.planes[di];
                 let Some(i) = (1..kf).find(|&i| (plane.height(x[i - 1]) < 0.0) != (plane.height(x[i]) < 0.0)) else { continue };
                 let (h0, h1) = (plane.height(x[i - 1]), plane.height(x[i]));
                 let w = (h0 / (h0 - h1)).clamp(0.0, 1.0);
@@ -257,7 +250,7 @@ impl<'a> NeuralShader<'a> {
             }
             crossings[j].sort_by(|a, b| a.0.total_cmp(&b.0));
             for (_, cr) in &crossings[j] {
-                self.shading.add_crossing(&mut ray.comp, cr);
+                self.classical.shading.add_crossing(&mut ray.comp, cr);
             }
             if c.captured {
                 ray.done = Some((RayStatus::Captured, ray.p, DVec3::ZERO));
@@ -333,11 +326,11 @@ impl<'a> NeuralShader<'a> {
     }
 
     fn march(&self, dirs: &[DVec3]) -> Vec<Ray> {
-        let start_region = self.fields.layout.region_of(self.origin);
+        let start_region = self.fields.layout.region_of(self.classical.origin);
         let mut rays: Vec<Ray> = dirs
             .iter()
             .map(|&d| Ray {
-                p: self.origin,
+                p: self.classical.origin,
                 d: d.normalize(),
                 region: Region::Far,
                 comp: Compositor::default(),
@@ -399,7 +392,7 @@ impl RayShader for NeuralShader<'_> {
                     }
                 }
                 let (status, pos, d) = ray.done.unwrap_or((RayStatus::Failed, ray.p, DVec3::ZERO));
-                out.push(self.shading.finish(&ray.comp, status, pos, d, ray.segments, ray.evals));
+                out.push(self.classical.shading.finish(&ray.comp, status, pos, d, ray.segments, ray.evals));
             }
         }
         out

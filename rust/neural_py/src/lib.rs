@@ -12,7 +12,6 @@ use pyo3::types::{PyDict, PyTuple};
 
 use _core::bridge::{self, load_scene};
 use gravlensx_core::render::{render_with, Progress};
-use gravlensx_core::trace::{Method, TraceSettings};
 use gravlensx_neural::config::{FieldConfig, Preset};
 use gravlensx_neural::fields::{parse_device, spacetime_hash as hash_of, Fields, FieldsError};
 use gravlensx_neural::render::{NeuralOptions, NeuralShader};
@@ -122,13 +121,8 @@ impl NativeFields {
         if !(1..=1 << 22).contains(&batch_rays) {
             return Err(PyValueError::new_err(format!("batch_rays: must be between 1 and 4194304, got {batch_rays}")));
         }
-        let mut classical = TraceSettings::new(Method::Adaptive);
-        if let Some(t) = tolerance {
-            if !(t.is_finite() && (1e-14..=1e-1).contains(&t)) {
-                return Err(PyValueError::new_err(format!("tolerance: must be between 1e-14 and 0.1, got {t}")));
-            }
-            classical.tolerance = t;
-        }
+        // The fallback integrator, checked as the classical render checks it.
+        let classical = bridge::settings("adaptive", tolerance, None, None)?;
         let opts = NeuralOptions { fallback, trust: TrustSettings::default(), classical, batch_rays: batch_rays as usize };
         let shader = NeuralShader::new(&self.inner, &scene, &camera, &passes, opts);
         let prog = Progress::default();

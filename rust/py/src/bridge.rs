@@ -16,6 +16,7 @@ use pyo3::types::{PyDict, PyTuple};
 use gravlensx_core::camera::Camera;
 use gravlensx_core::render::{Image, Pass, RenderStats};
 use gravlensx_core::scene::{parse_camera, parse_scene, InputError, Scene};
+use gravlensx_core::trace::{Method, TraceSettings};
 
 pub fn value_error(e: InputError) -> PyErr {
     PyValueError::new_err(e.to_string())
@@ -23,6 +24,32 @@ pub fn value_error(e: InputError) -> PyErr {
 
 pub fn load_scene(scene_json: &str, base_dir: Option<String>) -> PyResult<Scene> {
     parse_scene(scene_json, base_dir.map(PathBuf::from).as_deref()).map_err(value_error)
+}
+
+/// Integrator settings from keyword arguments, each checked by name.
+pub fn settings(method: &str, tolerance: Option<f64>, step: Option<f64>, max_steps: Option<i64>) -> PyResult<TraceSettings> {
+    let m = Method::parse(method)
+        .ok_or_else(|| PyValueError::new_err(format!("method: must be 'adaptive', 'rk4' or 'euler', got {method:?}")))?;
+    let mut s = TraceSettings::new(m);
+    if let Some(t) = tolerance {
+        if !(t.is_finite() && (1e-14..=1e-1).contains(&t)) {
+            return Err(PyValueError::new_err(format!("tolerance: must be between 1e-14 and 0.1, got {t}")));
+        }
+        s.tolerance = t;
+    }
+    if let Some(h) = step {
+        if !(h.is_finite() && h > 0.0 && h <= 100.0) {
+            return Err(PyValueError::new_err(format!("step: must be positive and at most 100, got {h}")));
+        }
+        s.step = h;
+    }
+    if let Some(n) = max_steps {
+        if !(1..=100_000_000).contains(&n) {
+            return Err(PyValueError::new_err(format!("max_steps: must be between 1 and 1e8, got {n}")));
+        }
+        s.max_steps = n as u32;
+    }
+    Ok(s)
 }
 
 /// The camera given as JSON (checked against the scene), else the scene's own.

@@ -15,38 +15,12 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use gravlensx_core::render::{Progress, RenderOptions};
-use gravlensx_core::trace::{map_rays, trace_batch, Method, TraceSettings};
+use gravlensx_core::trace::{map_rays, trace_batch};
 
 pub mod bridge;
-use bridge::{load_scene, run_with_progress};
+use bridge::{load_scene, run_with_progress, settings};
 
 create_exception!(_core, Cancelled, PyException, "The operation was cancelled; nothing was returned.");
-
-/// Integrator settings from keyword arguments, each checked by name.
-fn settings(method: &str, tolerance: Option<f64>, step: Option<f64>, max_steps: Option<i64>) -> PyResult<TraceSettings> {
-    let m = Method::parse(method)
-        .ok_or_else(|| PyValueError::new_err(format!("method: must be 'adaptive', 'rk4' or 'euler', got {method:?}")))?;
-    let mut s = TraceSettings::new(m);
-    if let Some(t) = tolerance {
-        if !(t.is_finite() && (1e-14..=1e-1).contains(&t)) {
-            return Err(PyValueError::new_err(format!("tolerance: must be between 1e-14 and 0.1, got {t}")));
-        }
-        s.tolerance = t;
-    }
-    if let Some(h) = step {
-        if !(h.is_finite() && h > 0.0 && h <= 100.0) {
-            return Err(PyValueError::new_err(format!("step: must be positive and at most 100, got {h}")));
-        }
-        s.step = h;
-    }
-    if let Some(n) = max_steps {
-        if !(1..=100_000_000).contains(&n) {
-            return Err(PyValueError::new_err(format!("max_steps: must be between 1 and 1e8, got {n}")));
-        }
-        s.max_steps = n as u32;
-    }
-    Ok(s)
-}
 
 /// Render a scene. Returns (passes, stats): passes maps a name to a float32
 /// array (H, W, C), row 0 at the top; stats is a dict of counts and seconds.
