@@ -250,7 +250,7 @@ class GRAVLENSX_OT_train_fields(JobModal, bpy.types.Operator):
             return 0.0
         context.workspace.status_text_set(
             f"GravLensX: {status['phase']} — {100 * status['fraction']:.0f}%, loss {status['loss']:.4g}, "
-            f"{status['samples_per_second']:,.0f} samples/s, ETA {status['eta_seconds']:.0f} s (Esc cancels)")
+            f"{status['rays_per_second']:,.0f} rays/s, ETA {status['eta_seconds']:.0f} s (Esc cancels)")
         return status["fraction"]
 
     def job_finished(self, context, job):

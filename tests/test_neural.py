@@ -37,7 +37,9 @@ def fields(scene):
     seen = []
     f = gn.train(scene, preset="test", device="cpu", progress=seen.append)
     assert f.complete
-    assert seen and {"phase", "fraction", "loss", "samples_per_second", "eta_seconds"} <= set(seen[-1])
+    assert seen and {"phase", "fraction", "loss", "rays_per_second", "samples_per_second", "eta_seconds"} <= set(seen[-1])
+    trained = [s for s in seen if s["phase"].startswith("training") and s["rays_per_second"] > 0]
+    assert trained and all(s["samples_per_second"] > s["rays_per_second"] for s in trained)
     return f
 
 
@@ -159,3 +161,39 @@ def test_neural_needs_fields_and_fields_need_neural(scene, fields):
         gravlensx.render(scene, small(scene), method="neural")
     with pytest.raises(ValueError, match="fields"):
         gravlensx.render(scene, small(scene), method="adaptive", fields=fields)
+
+
+def test_a_classical_render_never_loads_torch():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, gravlensx\n"
+        f"s = gravlensx.load_scene({str(EXAMPLES / 'two_black_holes.json')!r})\n"
+        "gravlensx.render(s, dict(s['camera'], width=8, height=4), passes=['combined'])\n"
+        "print(sorted(m for m in ('torch', 'gravlensx_neural', 'gravlensx.neural') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
+def test_the_papers_euler_generator_is_an_option(scene):
+    small_run = {"generator": "euler", "near": {"rays": 64, "epochs": 1}, "far": {"rays": 64, "epochs": 1}}
+    f = gn.train(scene, preset="test", device="cpu", overrides=small_run)
+    assert f.config["generator"] == "euler" and f.complete
+    assert f.hash != gn.spacetime_hash(scene, "test"), "the generator is part of the key"
+    assert all(r["rays"] > 32 for r in f.record["regions"])
+
+
+def test_command_line_renders_with_saved_fields_and_refuses_damaged_ones(fields, tmp_path, capsys):
+    from gravlensx.cli import main
+
+    path = tmp_path / "two.glxfields"
+    fields.save(path)
+    scene_file = str(EXAMPLES / "two_black_holes.json")
+    args = ["render", scene_file, "-o", str(tmp_path / "n.png"), "--width", "16", "--height", "9", "-q", "--method", "neural"]
+    assert main(args + ["--fields", str(path)]) == 0
+    assert "(neural)" in capsys.readouterr().out and (tmp_path / "n.png").stat().st_size > 0
+    path.write_bytes(path.read_bytes()[:-7])
+    assert main(args + ["--fields", str(path)]) == 2
+    assert "checksum" in capsys.readouterr().err

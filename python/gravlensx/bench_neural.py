@@ -111,7 +111,7 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
             if time.time() - last[0] > 30:
                 last[0] = time.time()
                 print(f"    {s['phase']}: {100 * s['fraction']:.0f}%, loss {s['loss']:.4g}, "
-                      f"{s['samples_per_second']:,.0f} samples/s, ETA {s['eta_seconds']:.0f} s", flush=True)
+                      f"{s['rays_per_second']:,.0f} rays/s, ETA {s['eta_seconds']:.0f} s", flush=True)
 
         fields = neural.train(scene, preset=args.preset, device=args.device, progress=progress)
         fields_path.parent.mkdir(parents=True, exist_ok=True)

@@ -59,6 +59,8 @@ def _render_command(args: argparse.Namespace) -> int:
         step=args.step,
         samples=args.samples,
         passes=passes,
+        fields=args.fields,
+        fallback=not args.no_fallback,
         progress=None if args.quiet else ProgressBar(f"{Path(args.scene).stem} {camera['width']}x{camera['height']}"),
     )
     out = Path(args.output)
@@ -84,7 +86,9 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("-o", "--output", required=True, help="output image; .exr keeps linear floats")
     r.add_argument("--width", type=int, help="override the camera's width in pixels")
     r.add_argument("--height", type=int, help="override the camera's height in pixels")
-    r.add_argument("--method", default="adaptive", choices=["adaptive", "rk4", "euler"])
+    r.add_argument("--method", default="adaptive", choices=["adaptive", "rk4", "euler", "neural"])
+    r.add_argument("--fields", help="neural: a fields file saved by gravlensx.neural (Fields.save)")
+    r.add_argument("--no-fallback", action="store_true", help="neural: do not trace flagged rays classically")
     r.add_argument("--tolerance", type=float, help="adaptive: per-step position tolerance in M")
     r.add_argument("--step", type=float, help="rk4/euler: fixed step in M")
     r.add_argument("--samples", type=int, default=1, help="rays per pixel along each axis")

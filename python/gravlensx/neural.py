@@ -148,7 +148,7 @@ def train(
     preset: "paper" (the paper's sizes, for a GPU), "fast" (minutes on two
     CPU cores), "test" (seconds). device: "auto" (CUDA when available), "cpu",
     "cuda[:N]". progress(status) gets a dict (phase, fraction, loss,
-    samples_per_second, eta_seconds) about ten times a second; returning
+    rays_per_second, samples_per_second, eta_seconds) about ten times a second; returning
     False cancels: the networks keep their best weights so far and the
     result has ``complete == False`` (it cannot render). The GIL is released.
     """

@@ -118,9 +118,9 @@ impl FieldConfig {
                 preset: "fast".into(),
                 frequencies: 6,
                 dropout: 0.0,
-                // ≈ 10 minutes for the two-hole scene on 2 CPU cores (benchmarks/neural.md).
-                near: NetConfig { width: 96, blocks: 3, rays: 40_000, epochs: 24, batch_rays: 64, learning_rate: 2e-3 },
-                far: NetConfig { width: 96, blocks: 3, rays: 40_000, epochs: 24, batch_rays: 64, learning_rate: 2e-3 },
+                // Under 15 minutes for the two-hole scene on 2 CPU cores (24 epochs took 15.2; benchmarks/neural.md).
+                near: NetConfig { width: 96, blocks: 3, rays: 40_000, epochs: 20, batch_rays: 64, learning_rate: 2e-3 },
+                far: NetConfig { width: 96, blocks: 3, rays: 40_000, epochs: 20, batch_rays: 64, learning_rate: 2e-3 },
                 samples_per_ray: 32,
                 velocity_weight: 100.0,
                 fd_step: 0.06,

@@ -22,6 +22,8 @@ pub struct Status {
     pub fraction: f64,
     pub loss: f64,
     pub samples_per_second: f64,
+    /// Training rays (each with all its samples) through the optimiser per second.
+    pub rays_per_second: f64,
     pub eta_seconds: f64,
 }
 
@@ -194,6 +196,7 @@ pub fn train_region(
                     s.fraction = progress_span.0 + progress_span.1 * f;
                     s.loss = l;
                     s.samples_per_second = report.samples_seen / el.max(1e-9);
+                    s.rays_per_second = s.samples_per_second / (2 * train.samples).max(1) as f64;
                     s.eta_seconds = el / f.max(1e-9) * (1.0 - f);
                 });
             }

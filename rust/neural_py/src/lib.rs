@@ -146,7 +146,7 @@ impl NativeFields {
 }
 
 /// Train fields for a scene. progress(status: dict) is called about ten
-/// times a second with phase, fraction, loss, samples_per_second and
+/// times a second with phase, fraction, loss, rays_per_second, samples_per_second and
 /// eta_seconds; returning False cancels (best weights so far are kept and the
 /// result is marked incomplete), as does Ctrl-C (which raises).
 #[pyfunction]
@@ -179,6 +179,7 @@ fn train(
         d.set_item("fraction", (s.fraction * 1000.0).round() / 1000.0)?;
         d.set_item("loss", s.loss)?;
         d.set_item("samples_per_second", s.samples_per_second.round())?;
+        d.set_item("rays_per_second", s.rays_per_second.round())?;
         d.set_item("eta_seconds", s.eta_seconds.round())?;
         Ok(Some(PyTuple::new(py, [d])?))
     })?;
