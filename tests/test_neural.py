@@ -65,6 +65,9 @@ def test_test_preset_reaches_its_stated_psnr_and_fallback_never_hurts(scene, fie
     assert np.all(same_as_ref | same_as_plain)
     assert np.isfinite(fixed["combined"]).all() and np.isfinite(plain["combined"]).all()
     assert set(np.unique(plain["status"])) <= {0.0, 1.0, 2.0}
+    # Far-field rays reach the sky instead of creeping towards it until the
+    # segment budget runs out (36 % failed before the straight last stretch; 4 % after).
+    assert np.mean(plain["status"] == 2) < 0.10
 
 
 def test_every_pass_and_the_panorama_camera_render(scene, fields):

@@ -28,6 +28,11 @@ use crate::fields::Fields;
 use crate::layout::Region;
 use crate::trust::{self, TrustSettings};
 
+/// Share of the sky radius over which a far-field ray that has nearly reached
+/// the sky is finished as a straight line: there the bending is of order
+/// M/R per unit length, far below the far network's position error.
+const SKY_SNAP: f64 = 0.01;
+
 #[derive(Clone, Copy, Debug)]
 pub struct NeuralOptions {
     /// Trace flagged rays classically.
@@ -253,6 +258,14 @@ impl<'a> NeuralShader<'a> {
                 self.classical.shading.add_crossing(&mut ray.comp, cr);
             }
             if c.captured {
+                // A capture must agree with the constants the ray entered with:
+                // a ray whose radial potential turns it back cannot fall in.
+                if let (Region::Near(k), Some(entry)) = (region, ray.entry) {
+                    let hole = &self.scene.spacetime.holes[layout.near[k].hole];
+                    if !trust::may_be_captured(hole, entry) {
+                        ray.flag = ray.flag.or(Some(Flag::Conservation));
+                    }
+                }
                 ray.done = Some((RayStatus::Captured, ray.p, DVec3::ZERO));
             } else if let Some(te) = exit_tau[j] {
                 next_state.push((j, te));
@@ -301,9 +314,8 @@ impl<'a> NeuralShader<'a> {
                 }
                 Region::Far => {
                     let sky_c = DVec3::from_array(layout.sky_center);
-                    if (p - sky_c).length() >= layout.sky_radius - 1e-9 * layout.sky_radius {
-                        ray.done = Some((RayStatus::Sky, p, d));
-                    } else if let Region::Near(k) = layout.region_of(p) {
+                    let to_sky = crate::layout::ray_sphere_exit(p - sky_c, d, layout.sky_radius);
+                    if let Region::Near(k) = layout.region_of(p) {
                         self.enter_near(ray, k);
                     } else if self.left(Region::Far, p) > 0.0 {
                         // Past the far boundary but not inside a ball: the nearest ball.
@@ -315,6 +327,12 @@ impl<'a> NeuralShader<'a> {
                             })
                             .unwrap_or(0);
                         self.enter_near(ray, k);
+                    } else if to_sky <= SKY_SNAP * layout.sky_radius && layout.far_jump(p, d) >= to_sky {
+                        // At (or within the network's error of) the sky with no ball
+                        // ahead: finish the last straight stretch. Without this the
+                        // far field keeps predicting a point just short of the sky,
+                        // segment after segment, until the budget runs out.
+                        ray.done = Some((RayStatus::Sky, p + d * to_sky, d));
                     }
                 }
             }

@@ -8,7 +8,8 @@
 //!   the predicted path must have unit length;
 //! - the critical curve: rays entering a near field close to the shadow's
 //!   edge wind about the photon orbits, where the exit direction changes
-//!   without bound with the entry; no smooth network resolves them.
+//!   without bound with the entry; no smooth network resolves them; and a
+//!   predicted capture must be one the entry constants allow.
 //!
 //! A ray failing any check is traced classically (the fallback), so a
 //! rendered pixel with fallback is the classical pixel or the trusted neural one.
@@ -52,4 +53,11 @@ pub fn constants_drift(hole: &KerrHole, a: (f64, f64), b: (f64, f64)) -> f64 {
 /// True where a ray with constants (ξ, η) about `hole` is near its critical curve.
 pub fn near_critical(hole: &KerrHole, c: (f64, f64), band: f64) -> bool {
     geodesic::critical_curve_distance(hole.mass, hole.a, c.0, c.1).abs() < band
+}
+
+/// Whether a lone hole could capture a ray with constants (ξ, η): its radial
+/// potential stays positive down to the horizon (distance ≥ 0; the
+/// near-critical band is flagged by `near_critical` anyway).
+pub fn may_be_captured(hole: &KerrHole, c: (f64, f64)) -> bool {
+    geodesic::critical_curve_distance(hole.mass, hole.a, c.0, c.1) >= 0.0
 }
