@@ -54,7 +54,7 @@ class GRAVLENSX_PG_scene(bpy.types.PropertyGroup):
         ("IMAGE", "Image", "Composite the lensed background under the render"),
         ("ENVIRONMENT", "Environment", "A lensed equirectangular environment from the camera, as the World background"),
     ], default="IMAGE")
-    save_passes: BoolProperty(name="Save Passes", description="Write the lensed passes (combined, sky, disk, alpha, direction) as EXR beside each rendered frame",
+    save_passes: BoolProperty(name="Save Passes", description="Write the lensed passes (combined, sky, disk, alpha, direction) as one multilayer EXR beside each rendered frame",
                               default=False)
     neural_preset: EnumProperty(name="Fields Preset", items=PRESETS, default="FAST",
                                 description="Size and training effort of the neural fields")

@@ -173,25 +173,37 @@ class Frame:
             for name, (label, colorspace) in PASS_IMAGES.items():
                 write_pixels(result_image(export.OWN_IMAGE_PREFIX + label, cam["width"], cam["height"], colorspace), result[name])
             if scene.gravlensx.save_passes and _rendering["active"]:
-                save_passes(scene, result)
+                try:
+                    save_passes(scene, result)
+                except OSError as e:  # a full disk or a read-only folder must not stop the render
+                    print(f"GravLensX: passes of frame {scene.frame_current} not saved: {e}")
         _last.update(key=self.key, stats=result.stats)
         return result.stats
 
 
 def save_passes(scene: bpy.types.Scene, result) -> list[str]:
-    """Write every pass as EXR beside the frame's render output:
-    <output>_gravlensx_<pass>.exr (linear floats; data passes as they are)."""
+    """Write every pass beside the frame's render output: one multilayer EXR
+    <output>_gravlensx.exr (layer GravLensX, a pass each), or, where no
+    OpenImageIO is available, an EXR per pass <output>_gravlensx_<pass>.exr.
+    Linear floats; data passes as they are. Returns the files written."""
     import os
 
     import gravlensx
 
+    from . import exr
+
     base = bpy.path.abspath(scene.render.frame_path(frame=scene.frame_current))
     stem = os.path.splitext(base)[0]
     os.makedirs(os.path.dirname(stem) or ".", exist_ok=True)
+    passes = {name: result[name] for name in ("combined", *PASS_IMAGES)}
+    if exr.openimageio() is not None:
+        path = f"{stem}_gravlensx.exr"
+        exr.write_multilayer(path, passes)
+        return [path]
     written = []
-    for name in ("combined", *PASS_IMAGES):
+    for name, pixels in passes.items():
         path = f"{stem}_gravlensx_{name}.exr"
-        gravlensx.save_image(path, result[name])
+        gravlensx.save_image(path, pixels)
         written.append(path)
     return written
 

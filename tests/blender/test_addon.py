@@ -257,8 +257,24 @@ def test_passes_are_blender_images_and_saved_beside_the_render(scene, tmp_path):
     assert alpha[..., 0].max() > 0.5 and disk[..., :3].max() > 0.01
     norms = np.linalg.norm(direction[..., :3], axis=-1)
     assert np.all((np.abs(norms - 1) < 1e-5) | (norms == 0))
-    for name in ("combined", "sky", "disk", "alpha", "direction"):
-        assert (tmp_path / f"shot_0003_gravlensx_{name}.exr").stat().st_size > 1000, name
+    # One multilayer EXR holds every pass, equal to the Blender images (row 0
+    # at the top in the file, at the bottom in Blender), and Blender reads it
+    # back as a multilayer image.
+    from bl_ext.user_default.gravlensx import exr
+
+    path = tmp_path / "shot_0003_gravlensx.exr"
+    saved = exr.read_multilayer(str(path))
+    assert sorted(saved) == ["alpha", "combined", "direction", "disk", "sky"]
+    for key, blender in (("combined", bg), ("sky", sky), ("disk", disk), ("alpha", alpha), ("direction", direction)):
+        n = saved[key].shape[2]
+        expected = blender[::-1, :, :n]  # alpha: the single channel Blender shows as grey
+        assert saved[key].shape[:2] == (48, 64) and np.abs(saved[key] - expected).max() < 1e-6, key
+    loaded = bpy.data.images.load(str(path))
+    tree = bpy.data.node_groups.new("read passes", "CompositorNodeTree")
+    node = tree.nodes.new("CompositorNodeImage")
+    node.image = loaded
+    assert loaded.type == "MULTILAYER"
+    assert {"Combined", "Sky", "Disk", "Mask", "Direction"} <= {o.name for o in node.outputs}
 
 
 def test_overlay_geometry_matches_the_kerr_radii(scene):
