@@ -1,6 +1,7 @@
 """Viewport overlay for black holes: horizon, photon orbits, disk annulus and
-spin axis, drawn with the gpu module. Nothing here runs in background mode
-(gpu calls fail there); the geometry is plain Python and tested headless."""
+spin axis, drawn with the gpu module. The handler is never added in
+background mode (gpu calls fail there); the geometry is plain Python, and
+tests run the draw code against a recording stand-in for gpu."""
 
 from __future__ import annotations
 
@@ -55,14 +56,20 @@ def hole_lines(obj, units_per_mass: float) -> dict[str, list[Vector]]:
     return lines
 
 
+LINE_WIDTH = 1.5  # pixels
+
+
 def draw():
+    """POST_VIEW draw handler. Wide lines need the polyline shader (plain
+    line widths are not supported on Metal and Vulkan)."""
     import gpu
     from gpu_extras.batch import batch_for_shader
 
     scene = bpy.context.scene
-    shader = gpu.shader.from_builtin("UNIFORM_COLOR")
+    shader = gpu.shader.from_builtin("POLYLINE_UNIFORM_COLOR")
+    shader.uniform_float("viewportSize", gpu.state.viewport_get()[2:])
+    shader.uniform_float("lineWidth", LINE_WIDTH)
     gpu.state.blend_set("ALPHA")
-    gpu.state.line_width_set(1.5)
     for obj in scene.objects:
         if not obj.gravlensx.is_black_hole or not obj.visible_get():
             continue

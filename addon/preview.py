@@ -1,7 +1,8 @@
 """Live lensed preview in the 3D viewport: while it is on, a timer watches the
 view and the holes; when either changes it traces a low-resolution lensed
 image of the current view on a worker thread (jobs.TraceJob) and the viewport
-draws it. Nothing is drawn or timed in background mode (no gpu there)."""
+draws it. Nothing is drawn or timed in background mode (no gpu there);
+tests drive the timer and the draw code with a stand-in view and gpu."""
 
 from __future__ import annotations
 
@@ -85,8 +86,9 @@ def _tick():
     if job is not None and job.poll():
         _state["job"] = None
         if job.error is None:
-            rgb = np.clip(job.result["combined"][..., :3], 0.0, 1.0) ** (1 / 2.2)  # linear → display
-            _state["pixels"] = np.concatenate([rgb, np.ones_like(rgb[..., :1])], axis=-1)[::-1].astype(np.float32)
+            # Linear, bottom row first (the texture's origin); drawn through the scene's view transform.
+            rgb = job.result["combined"][..., :3]
+            _state["pixels"] = np.ascontiguousarray(np.concatenate([rgb, np.ones_like(rgb[..., :1])], axis=-1)[::-1], dtype=np.float32)
             _state["texture"] = None
             _state["error"] = None
         elif not isinstance(job.error, Exception) or type(job.error).__name__ != "Cancelled":
@@ -119,8 +121,8 @@ def _draw():
         h, w = pixels.shape[:2]
         buf = gpu.types.Buffer("FLOAT", w * h * 4, pixels.ravel())
         _state["texture"] = gpu.types.GPUTexture((w, h), format="RGBA16F", data=buf)
-    region = bpy.context.region
-    draw_texture_2d(_state["texture"], (0, 0), region.width, region.height)
+    _x, _y, width, height = gpu.state.viewport_get()
+    draw_texture_2d(_state["texture"], (0, 0), width, height, is_scene_linear_with_rec709_srgb_target=True)
 
 
 def start() -> None:

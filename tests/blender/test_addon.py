@@ -306,6 +306,84 @@ def test_overlay_geometry_matches_the_kerr_radii(scene):
     assert (axis - hole.matrix_world.to_3x3() @ Vector((0, 0, 1))).length < 1e-6
 
 
+def test_overlay_draw_code_runs_against_the_gpu_api(scene, monkeypatch):
+    """The overlay's draw handler, run against the gpu stand-in (names, shader,
+    uniforms and attributes checked against this Blender's gpu module): one
+    line batch per drawn feature of each visible hole, with its colour."""
+    from bl_ext.user_default.gravlensx import overlay
+    from gpu_standin import Recorder
+
+    with_disk = add_hole((0, 0, 0), spin=0.5)
+    with_disk.gravlensx.disk_enabled = True
+    plain = add_hole((12, 0, 0))
+    hidden = add_hole((-12, 0, 0))
+    hidden.hide_set(True)
+    rec = Recorder(viewport=(0, 0, 800, 450)).install(monkeypatch)
+    overlay.draw()
+    expected = [(kind, len(verts)) for obj in (with_disk, plain)
+                for kind, verts in overlay.hole_lines(obj, 1.0).items() if verts]
+    assert [kind for kind, _ in expected].count("disk") == 1 and len(expected) == 7
+    assert len(rec.draws) == len(expected)
+    for (shader, primitive, count, uniforms), (kind, n) in zip(rec.draws, expected):
+        assert (shader, primitive, count) == ("POLYLINE_UNIFORM_COLOR", "LINES", n)
+        assert uniforms["color"] == overlay.COLOURS[kind]
+        assert tuple(uniforms["viewportSize"]) == (800, 450) and uniforms["lineWidth"] == overlay.LINE_WIDTH
+    assert rec.state["blend"] == "NONE"  # state restored for whatever draws next
+
+
+def test_live_preview_traces_the_view_on_a_worker_and_draws_it(scene, monkeypatch):
+    """The preview's timer and draw handler, driven with a stand-in 3D view
+    (the scene camera's matrices) and the gpu stand-in: the first tick starts a
+    trace, a later one collects it, the draw uploads it as a texture filling the
+    view; an unchanged view starts nothing, a moved hole starts a new trace."""
+    from types import SimpleNamespace
+
+    from bl_ext.user_default.gravlensx import preview
+    from gpu_standin import Recorder
+
+    look_along_y(scene.camera, (0, -30, 0))
+    hole = add_hole((0, 0, 0))
+    bpy.context.view_layer.update()
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    region = SimpleNamespace(width=384, height=216)
+    rv3d = SimpleNamespace(view_matrix=scene.camera.matrix_world.inverted(),
+                           window_matrix=scene.camera.calc_matrix_camera(depsgraph, x=384, y=216))
+    redraws = []
+    area = SimpleNamespace(tag_redraw=lambda: redraws.append(1))
+    monkeypatch.setattr(preview, "_find_view", lambda: (area, region, rv3d))
+    preview._state.update(on=True, key=None)
+    try:
+        assert preview._tick() == 0.2 and preview._state["job"] is not None
+        job = preview._state["job"]
+        job._thread.join(timeout=60)  # the worker is done; the tick (not this test) collects the result
+        preview._tick()
+        assert preview._state["job"] is None and preview._state["error"] is None and redraws
+        pixels = preview._state["pixels"]
+        direct = preview.view_frame(scene, region, rv3d).compute()["combined"]
+        assert pixels.shape == (108, 192, 4)
+        assert np.array_equal(pixels[::-1, :, :3], direct[..., :3])  # stored bottom row first
+        dark = pixels[..., :3].max(axis=-1) < 1e-6
+        assert 20 < dark.sum() < dark.size / 2  # the shadow is in view
+
+        rec = Recorder(viewport=(0, 0, 384, 216)).install(monkeypatch)
+        preview._draw()
+        (texture,) = rec.textures
+        assert texture["size"] == (192, 108) and texture["format"] == "RGBA16F"
+        shader, _, _, uniforms, position, width, height = rec.draws[0]
+        assert shader == "IMAGE_SCENE_LINEAR_TO_REC709_SRGB" and uniforms["image"] is texture
+        assert (position, width, height) == ((0, 0), 384, 216)
+
+        preview._tick()
+        assert preview._state["job"] is None  # nothing changed: nothing traced
+        hole.location.x = 3.0
+        bpy.context.view_layer.update()
+        preview._tick()
+        assert preview._state["job"] is not None
+    finally:
+        preview.stop()
+    assert preview._state["job"] is None and preview._state["pixels"] is None
+
+
 def test_a_missing_texture_gives_a_message_and_a_marked_frame_not_a_traceback(scene, tmp_path):
     from bl_ext.user_default.gravlensx import render
 
