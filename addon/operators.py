@@ -150,6 +150,27 @@ class GRAVLENSX_OT_trace_background(JobModal, bpy.types.Operator):
         return {"FINISHED"}
 
 
+class GRAVLENSX_OT_render_lensed(GRAVLENSX_OT_trace_background):
+    """Trace the lensed background with a progress bar (Esc cancels), then render the image"""
+
+    bl_idname = "gravlensx.render_lensed"
+    bl_label = "Render Lensed Image"
+
+    render_after: bpy.props.BoolProperty(default=True, options={"HIDDEN"})
+
+    @classmethod
+    def poll(cls, context):
+        # Bound to F12 (ui.KEYMAP): with GravLensX off, F12 falls through to Blender's own render.
+        return context.scene is not None and context.scene.gravlensx.enabled
+
+    def execute(self, context):
+        # Scripts: trace in place, then a blocking render (its handler reuses the trace).
+        result = super().execute(context)
+        if result == {"FINISHED"}:
+            bpy.ops.render.render()
+        return result
+
+
 class GRAVLENSX_OT_preview_toggle(bpy.types.Operator):
     """Show a live low-resolution lensed image of the 3D view, refreshed in the background when holes or the view change"""
 
@@ -265,4 +286,5 @@ class GRAVLENSX_OT_train_fields(JobModal, bpy.types.Operator):
         return {"FINISHED"}
 
 
-CLASSES = (GRAVLENSX_OT_black_hole_add, GRAVLENSX_OT_trace_background, GRAVLENSX_OT_preview_toggle, GRAVLENSX_OT_train_fields)
+CLASSES = (GRAVLENSX_OT_black_hole_add, GRAVLENSX_OT_trace_background, GRAVLENSX_OT_render_lensed, GRAVLENSX_OT_preview_toggle,
+           GRAVLENSX_OT_train_fields)

@@ -80,18 +80,31 @@ def menu_add(self, context):
 
 def menu_render(self, context):
     # Traces the lensed background with a progress bar and Esc to cancel, then renders.
-    op = self.layout.operator("gravlensx.trace_background", text="Render Lensed Image", icon="RENDER_STILL")
-    op.render_after = True
+    self.layout.operator("gravlensx.render_lensed", icon="RENDER_STILL")
 
 
 CLASSES = (GRAVLENSX_PT_render, GRAVLENSX_PT_object)
+
+# F12 in the Screen keymap (where Blender binds render.render): while GravLensX
+# is on, a still is traced with a progress bar and Esc before Blender renders
+# it; off, the operator's poll fails and F12 renders as always.
+KEYMAP = ("Screen", "EMPTY", "gravlensx.render_lensed", "F12")
+_keymap_items: list = []
 
 
 def attach():
     bpy.types.VIEW3D_MT_add.append(menu_add)
     bpy.types.TOPBAR_MT_render.append(menu_render)
+    keyconfig = bpy.context.window_manager.keyconfigs.addon
+    if keyconfig is not None:
+        name, space, idname, key = KEYMAP
+        km = keyconfig.keymaps.new(name=name, space_type=space)
+        _keymap_items.append((km, km.keymap_items.new(idname, key, "PRESS")))
 
 
 def detach():
+    for km, item in _keymap_items:
+        km.keymap_items.remove(item)
+    _keymap_items.clear()
     bpy.types.TOPBAR_MT_render.remove(menu_render)
     bpy.types.VIEW3D_MT_add.remove(menu_add)

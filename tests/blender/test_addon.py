@@ -306,6 +306,35 @@ def test_overlay_geometry_matches_the_kerr_radii(scene):
     assert (axis - hole.matrix_world.to_3x3() @ Vector((0, 0, 1))).length < 1e-6
 
 
+def test_f12_traces_first_when_enabled_and_is_blenders_own_when_off(scene):
+    """F12 is bound (add-on keymap, Screen) to Render Lensed Image, whose
+    poll is false while GravLensX is off, so F12 then renders as always; on,
+    it traces (with a progress bar and Esc when interactive) and then renders,
+    the render's handler reusing that trace."""
+    from bl_ext.user_default.gravlensx import render
+
+    items = [k for k in bpy.context.window_manager.keyconfigs.addon.keymaps["Screen"].keymap_items
+             if k.idname == "gravlensx.render_lensed"]
+    assert len(items) == 1 and (items[0].type, items[0].value) == ("F12", "PRESS")
+    assert not bpy.ops.gravlensx.render_lensed.poll()
+    look_along_y(scene.camera, (0, -30, 0))
+    add_hole((0, 0, 0))
+    scene.gravlensx.enabled = True
+    assert bpy.ops.gravlensx.render_lensed.poll()
+    rendered = []
+
+    def count(*_args):
+        rendered.append(1)
+
+    bpy.app.handlers.render_complete.append(count)
+    try:
+        assert bpy.ops.gravlensx.render_lensed() == {"FINISHED"}
+    finally:
+        bpy.app.handlers.render_complete.remove(count)
+    assert rendered == [1] and render._last["stats"]["rays"] == 64 * 48
+    assert render.Frame(scene).unchanged()  # the render reused the trace
+
+
 def test_overlay_draw_code_runs_against_the_gpu_api(scene, monkeypatch):
     """The overlay's draw handler, run against the gpu stand-in (names, shader,
     uniforms and attributes checked against this Blender's gpu module): one
