@@ -6,6 +6,7 @@ and GRAVLENSX_REQUIRE_NEURAL is unset (the README's test command sets it)."""
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -65,9 +66,10 @@ def test_test_preset_reaches_its_stated_psnr_and_fallback_never_hurts(scene, fie
     assert np.all(same_as_ref | same_as_plain)
     assert np.isfinite(fixed["combined"]).all() and np.isfinite(plain["combined"]).all()
     assert set(np.unique(plain["status"])) <= {0.0, 1.0, 2.0}
-    # Far-field rays reach the sky instead of creeping towards it until the
-    # segment budget runs out (36 % failed before the straight last stretch; 4 % after).
-    assert np.mean(plain["status"] == 2) < 0.10
+    # Far-field rays reach the sky instead of creeping towards it (36 % failed
+    # before the straight last stretch) or bouncing between the balls after
+    # an exit found a hair outside the sky sphere (5 % with the fast preset).
+    assert np.mean(plain["status"] == 2) < 0.01
 
 
 def test_every_pass_and_the_panorama_camera_render(scene, fields):
@@ -164,6 +166,32 @@ def test_neural_needs_fields_and_fields_need_neural(scene, fields):
         gravlensx.render(scene, small(scene), method="neural")
     with pytest.raises(ValueError, match="fields"):
         gravlensx.render(scene, small(scene), method="adaptive", fields=fields)
+
+
+def test_trust_thresholds_trade_flagged_rays_for_quality_and_bad_ones_are_named(scene, fields):
+    cam = small(scene)
+    ref = gravlensx.render(scene, cam, passes=["combined"])
+    defaults = gn.trust_defaults()
+    assert set(defaults) == set(gn.TRUST_KEYS) and all(v > 0 for v in defaults.values())
+    runs = {}
+    for scale in (0.25, 1.0, 4.0):
+        out = gravlensx.render(scene, cam, method="neural", fields=fields, passes=["combined"],
+                               trust={k: v * scale for k, v in defaults.items()})
+        runs[scale] = (out.stats["flagged"] / out.stats["rays"], psnr(out["combined"], ref["combined"]))
+    # Stricter thresholds flag more rays, and the classical fallback then makes the image closer.
+    assert runs[0.25][0] > runs[1.0][0] > runs[4.0][0], runs
+    assert runs[0.25][1] >= runs[4.0][1], runs
+    # Zero tolerance for drift and speed flags every ray that crossed a near field or moved.
+    everything = gravlensx.render(scene, cam, method="neural", fields=fields, passes=["combined"],
+                                  trust={"invariant_tolerance": 0.0, "speed_tolerance": 0.0})
+    assert everything.stats["flagged"] == everything.stats["rays"]
+    assert np.array_equal(everything["combined"], ref["combined"])
+    for trust, field in (({"invariant": 1.0}, "trust.invariant"), ({"speed_tolerance": -1.0}, "trust.speed_tolerance"),
+                         ({"critical_band": "wide"}, "trust.critical_band"), ({"critical_band": float("nan")}, "trust.critical_band")):
+        with pytest.raises(ValueError, match=re.escape(field)):
+            gravlensx.render(scene, cam, method="neural", fields=fields, trust=trust)
+    with pytest.raises(ValueError, match="trust"):
+        gravlensx.render(scene, cam, trust={"critical_band": 0.1})
 
 
 def test_a_classical_render_never_loads_torch():

@@ -124,6 +124,7 @@ def render(
     progress: Progress | None = None,
     fields: Any = None,
     fallback: bool = True,
+    trust: Mapping[str, float] | None = None,
 ) -> RenderResult:
     """Render ``scene`` through ``camera`` (default: the scene's own camera).
 
@@ -131,7 +132,8 @@ def render(
     paper's baseline); tolerance for adaptive, step for rk4/euler; "neural"
     renders with trained ``fields`` (a ``gravlensx.neural.Fields`` or a path
     to a saved one), tracing rays they cannot vouch for classically unless
-    ``fallback=False`` (stats then count the flagged rays).
+    ``fallback=False`` (stats then count the flagged rays); ``trust``
+    overrides the checks' thresholds (``gravlensx.neural.trust_defaults()``).
     passes: any of PASSES (default all); only what they need is computed.
     samples: rays per pixel along each axis (samples² per pixel).
     progress(done_rows, total_rows) is called from this thread about ten
@@ -148,9 +150,10 @@ def render(
         if not isinstance(fields, neural.Fields):
             raise TypeError(f"fields: expected gravlensx.neural.Fields or a path, got {type(fields).__name__}")
         return fields.render(scene, camera, passes=passes, samples=samples, fallback=fallback, tolerance=tolerance,
-                             progress=progress)
-    if fields is not None:
-        raise ValueError(f"fields: only used with method='neural', not {method!r}")
+                             trust=trust, progress=progress)
+    for name, value in (("fields", fields), ("trust", trust)):
+        if value is not None:
+            raise ValueError(f"{name}: only used with method='neural', not {method!r}")
     text, base = _to_json(scene, "scene")
     cam = None if camera is None else _to_json(camera, "camera")[0]
     images, stats = _core.render(

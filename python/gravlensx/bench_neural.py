@@ -26,6 +26,8 @@ PAPER_PSNR_VS_EULER = {
     "two_black_holes": {"disk + sky": 19.47, "sky only": 24.65, "disk only": 20.12},
     "three_black_holes": {"disk + sky": 20.52, "sky only": 24.98, "disk only": 21.70},
 }
+# Scales of the trust thresholds in the calibration table (1 = the defaults).
+TRUST_SCALES = (0.25, 0.5, 1.0, 2.0, 4.0)
 # Which pass each column of the paper's table compares.
 COLUMNS = {"disk + sky": "combined", "sky only": "sky", "disk only": "disk"}
 
@@ -123,6 +125,19 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
         out = render(scene, cam, method="neural", fields=fields, fallback=fb, passes=passes)
         out.stats["seconds"] = time.perf_counter() - t
         runs[label] = out
+    # Calibration: the trust thresholds scaled together, flagged share against
+    # the quality that fallback then gives (and its time).
+    calibration = []
+    defaults = neural.trust_defaults()
+    for scale in TRUST_SCALES:
+        trust = {k: v * scale for k, v in defaults.items()}
+        t = time.perf_counter()
+        out = render(scene, cam, method="neural", fields=fields, fallback=True, passes=passes, trust=trust)
+        seconds = time.perf_counter() - t
+        calibration.append({"scale": scale, "trust": trust, "flagged_share": out.stats["flagged"] / out.stats["rays"],
+                            "psnr": {col: psnr(out[p], ref[p]) for col, p in COLUMNS.items()}, "seconds": seconds})
+        print(f"    trust ×{scale}: {100 * calibration[-1]['flagged_share']:.1f} % flagged, "
+              f"{calibration[-1]['psnr']['disk + sky']:.2f} dB", flush=True)
     timings = {"adaptive": adaptive.stats["seconds"], "euler dτ=0.01": euler.stats["seconds"]}
     timings.update({k: v.stats["seconds"] for k, v in runs.items()})
     flops = sum(r["train_flops"] for r in rec["regions"])
@@ -142,6 +157,7 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
         "timings": timings,
         "vs_reference": {k: metrics(v, ref) for k, v in list(runs.items()) + [("euler dτ=0.01", euler)]},
         "vs_euler": {k: metrics(v, euler) for k, v in runs.items()},
+        "calibration": calibration,
     }
     strip = np.concatenate([ref["combined"][..., :3], runs["neural"]["combined"][..., :3],
                             runs["neural + fallback"]["combined"][..., :3]], axis=1)
@@ -176,7 +192,12 @@ def write_markdown(results: list[dict], path: Path) -> None:
                 p = PAPER_PSNR_VS_EULER[r["scene"]]
                 lines.append("| paper (PSNR only) | " + " | ".join(f"{v:.2f}" for v in p.values()) + " |")
             lines.append("")
-        lines += ["Render time at this resolution (s):", "", "| adaptive | euler dτ=0.01 | neural | neural + fallback |", "|---|---|---|---|",
+        lines += ["Trust calibration (all thresholds scaled together; PSNR against the reference, with fallback):", "",
+                  "| thresholds | flagged | disk + sky | sky only | disk only | render s |", "|---|---|---|---|---|---|"]
+        for c in r["calibration"]:
+            lines.append(f"| ×{c['scale']:g} | {100 * c['flagged_share']:.1f} % | " + " | ".join(f"{v:.2f}" for v in c["psnr"].values())
+                         + f" | {c['seconds']:.1f} |")
+        lines += ["", "Render time at this resolution (s):", "", "| adaptive | euler dτ=0.01 | neural | neural + fallback |", "|---|---|---|---|",
                   "| " + " | ".join(f"{r['timings'][k]:.2f}" for k in ("adaptive", "euler dτ=0.01", "neural", "neural + fallback")) + " |", ""]
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 

@@ -49,6 +49,30 @@ def cuda_available() -> bool:
     return bool(_native.cuda_available())
 
 
+# The trust checks' thresholds (rust/neural/src/trust.rs): the largest change
+# of ξ or √η across a near field (M), the largest |speed − 1| of a predicted
+# path, and the band about the critical curve flagged as unresolvable.
+TRUST_KEYS: tuple[str, ...] = ("invariant_tolerance", "speed_tolerance", "critical_band")
+
+
+def trust_defaults() -> dict[str, float]:
+    """The trust checks' default thresholds, by name."""
+    return dict(zip(TRUST_KEYS, _native.trust_defaults()))
+
+
+def _trust_settings(trust: Mapping[str, float] | None) -> tuple[float, float, float] | None:
+    if trust is None:
+        return None
+    unknown = set(trust) - set(TRUST_KEYS)
+    if unknown:
+        raise ValueError(f"trust.{sorted(unknown)[0]}: unknown threshold; known: {', '.join(TRUST_KEYS)}")
+    merged = {**trust_defaults(), **trust}
+    for k in TRUST_KEYS:
+        if isinstance(merged[k], bool) or not isinstance(merged[k], (int, float)):
+            raise ValueError(f"trust.{k}: must be a number, got {merged[k]!r}")
+    return tuple(float(merged[k]) for k in TRUST_KEYS)  # type: ignore[return-value]
+
+
 def _overrides(overrides: Mapping[str, Any] | None) -> str | None:
     return None if overrides is None else json.dumps(dict(overrides))
 
@@ -115,15 +139,19 @@ class Fields:
         fallback: bool = True,
         tolerance: float | None = None,
         batch_rays: int = 16384,
+        trust: dict[str, float] | None = None,
         progress: Callable[[int, int], Any] | None = None,
     ) -> RenderResult:
-        """Render with the fields (see ``gravlensx.render(method="neural")``)."""
+        """Render with the fields (see ``gravlensx.render(method="neural")``).
+        ``trust`` overrides the checks' thresholds (keys of ``TRUST_KEYS``, defaults ``trust_defaults()``):
+        smaller values flag (and, with fallback, trace classically) more rays."""
         text, base = _to_json(scene, "scene")
         cam = None if camera is None else _to_json(camera, "camera")[0]
         try:
             images, stats = self._native.render(
                 text, base, cam, passes=None if passes is None else list(passes), samples=samples,
-                fallback=fallback, tolerance=tolerance, batch_rays=batch_rays, progress=progress)
+                fallback=fallback, tolerance=tolerance, batch_rays=batch_rays,
+                trust=_trust_settings(trust), progress=progress)
         except _native.Cancelled as e:
             raise Cancelled(str(e)) from None
         result = RenderResult(images)

@@ -77,6 +77,11 @@ pub struct FieldConfig {
     pub coarse_samples: usize,
     pub fine_samples: usize,
     pub max_segments: usize,
+    /// Far field: add the first-order bending of the straight line by each
+    /// hole, in closed form, so the network learns only what it misses
+    /// (beyond the paper; files without the key had none).
+    #[serde(default)]
+    pub weak_field_prior: bool,
     pub generator: Generator,
     /// Tolerance of the adaptive generator.
     pub tolerance: f64,
@@ -108,6 +113,7 @@ impl FieldConfig {
                 coarse_samples: 10,
                 fine_samples: 10,
                 max_segments: 14,
+                weak_field_prior: false,
                 generator: Generator::Adaptive,
                 tolerance: 1e-8,
                 boundary_share: 0.0,
@@ -132,6 +138,7 @@ impl FieldConfig {
                 coarse_samples: 16,
                 fine_samples: 10,
                 max_segments: 14,
+                weak_field_prior: true,
                 generator: Generator::Adaptive,
                 tolerance: 1e-7,
                 boundary_share: 0.75,

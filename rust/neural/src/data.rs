@@ -120,7 +120,7 @@ pub fn start_of(layout: &Layout, cfg: &FieldConfig, region: Region, rng: &mut Rn
                 // Anywhere in the far region.
                 loop {
                     let p = sky_c + rng.unit_vector() * layout.sky_radius * rng.uniform().cbrt();
-                    if layout.region_of(p) == Region::Far && layout.past_boundary(Region::Far, p) < 0.0 {
+                    if layout.region_of(p) == Region::Far && layout.past_boundary(Region::Far, p, None) < 0.0 {
                         return (p, rng.unit_vector());
                     }
                 }

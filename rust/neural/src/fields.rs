@@ -159,7 +159,8 @@ impl Fields {
             .map(|r| {
                 let ncfg = if matches!(r, Region::Far) { &config.far } else { &config.near };
                 let norm = layout.normalisation(r, config.far_run_in);
-                (r, FieldNet::new(ncfg, config.frequencies, config.dropout, norm, device))
+                let prior = if config.weak_field_prior && r == Region::Far { layout.weak_field_masses() } else { Vec::new() };
+                (r, FieldNet::new(ncfg, config.frequencies, config.dropout, norm, &prior, device))
             })
             .collect();
         Fields { config, layout, hash, record: Record::default(), nets }

@@ -18,6 +18,10 @@ pub struct NearRegion {
     pub hole: usize,
     pub center: [f64; 3],
     pub radius: f64,
+    /// The hole's mass (for the far field's weak-field prior; 0 in files
+    /// written before it existed, which had no prior).
+    #[serde(default)]
+    pub mass: f64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -57,7 +61,7 @@ impl Layout {
                     2.0 * inner + cfg.margin
                 ));
             }
-            near.push(NearRegion { hole: k, center: h.position.to_array(), radius: r });
+            near.push(NearRegion { hole: k, center: h.position.to_array(), radius: r, mass: h.mass });
         }
         Ok(Layout { near, sky_center: sky_c.to_array(), sky_radius: sky_r, margin: cfg.margin })
     }
@@ -84,14 +88,19 @@ impl Layout {
 
     /// How far x is past the boundary of `region` (positive: it has left).
     /// Boundaries sit `margin` outside a near ball and inside it for the far
-    /// field, so consecutive segments overlap.
-    pub fn past_boundary(&self, region: Region, x: DVec3) -> f64 {
+    /// field, so consecutive segments overlap. `came_from`: the near ball a
+    /// far segment started from, whose boundary it cannot cross again (a ray
+    /// leaving a lone hole's ball, far outside its photon orbits, is past its
+    /// last radial turning point: it never turns back).
+    pub fn past_boundary(&self, region: Region, x: DVec3, came_from: Option<usize>) -> f64 {
         match region {
             Region::Near(k) => (x - self.center(k)).length() - (self.near[k].radius + self.margin),
             Region::Far => {
                 let mut s = (x - v3(self.sky_center)).length() - self.sky_radius;
-                for n in &self.near {
-                    s = s.max(n.radius - self.margin - (x - v3(n.center)).length());
+                for (k, n) in self.near.iter().enumerate() {
+                    if came_from != Some(k) {
+                        s = s.max(n.radius - self.margin - (x - v3(n.center)).length());
+                    }
                 }
                 s
             }
@@ -99,15 +108,27 @@ impl Layout {
     }
 
     /// Straight-line length from p along unit d to the first near ball
-    /// boundary (radius − margin) it would enter, else to the sky sphere.
-    pub fn far_jump(&self, p: DVec3, d: DVec3) -> f64 {
+    /// boundary (radius − margin) it would enter, other than `came_from`'s,
+    /// else to the sky sphere.
+    pub fn far_jump(&self, p: DVec3, d: DVec3, came_from: Option<usize>) -> f64 {
         let mut best = ray_sphere_exit(p - v3(self.sky_center), d, self.sky_radius);
-        for n in &self.near {
+        for (k, n) in self.near.iter().enumerate() {
+            if came_from == Some(k) {
+                continue;
+            }
             if let Some(t) = ray_sphere_entry(p - v3(n.center), d, n.radius - self.margin) {
                 best = best.min(t);
             }
         }
         best.max(0.0)
+    }
+
+    /// The point masses of the far field's weak-field prior: (centre, mass,
+    /// smallest closest approach used) per hole. (A near-field prior of its
+    /// own hole was tried: its networks came out less accurate and took twice
+    /// as long to train; strong bending is the network's to learn.)
+    pub fn weak_field_masses(&self) -> Vec<([f64; 3], f64, f64)> {
+        self.near.iter().map(|n| (n.center, n.mass, 0.5 * n.radius)).collect()
     }
 
     /// (centre, length scale, τ scale) that normalise a region's network inputs.

@@ -8,6 +8,11 @@
 //! samples. Residual MLP with softplus, then the output is a correction to the
 //! straight line: x = p + τ d + τ · net, exact at τ = 0 by construction, so
 //! the network only learns the bending.
+//!
+//! Beyond the paper, a far field may add a weak-field prior w(p, d, τ): the
+//! first-order (Born) bending of the straight line by each hole's mass, in
+//! closed form, x = p + τ d + w + τ · net. Far from the holes that is most
+//! of the bending, so the network learns only the small remainder.
 
 use glam::DVec3;
 use tch::nn::{self, Module};
@@ -26,6 +31,60 @@ pub struct FieldNet {
     center: [f32; 3],
     scale: f32,
     tau_scale: f32,
+    prior: Option<WeakField>,
+}
+
+/// Point masses bending straight lines to first order in M/r, in the
+/// Kerr–Schild coordinates and Euclidean path length the fields use. Along
+/// p + s d, a mass m at c with closest-approach vector b (at s = −σ0,
+/// σ0 = (p − c)·d) and r(σ) = √(b² + σ²), σ = σ0 + s, the past-directed
+/// photon's momentum changes by ṗ⊥ = −m b (σ − r)(3σ − r)/r⁵ while its
+/// coordinate velocity is tilted by 2m (1 − σ/r) b/r² (ẋ = p − 2H(l·p) n);
+/// the two cancel while the traced ray approaches the hole, so all the
+/// bending comes after it. Integrated twice from s = 0 (where the velocity
+/// is d by definition):
+///   w(τ) = m b [1/r1 − 1/r0 − 2(r1 − r0)/b² + τ σ0 (3b² + 2σ0²)/(b² r0³)],
+/// r0 = r(σ0), r1 = r(σ0 + τ); over the whole line the deflection is 4m/b.
+/// b² is kept above b_min² so a line through a hole (which the far field
+/// never follows there) stays finite.
+struct WeakField {
+    centers: Tensor,
+    masses: Tensor,
+    b_min2: Tensor,
+}
+
+impl WeakField {
+    fn new(masses: &[([f64; 3], f64, f64)], device: Device) -> Option<WeakField> {
+        if masses.iter().all(|m| m.1 == 0.0) {
+            return None;
+        }
+        let c: Vec<f32> = masses.iter().flat_map(|m| m.0.map(|v| v as f32)).collect();
+        let n = masses.len() as i64;
+        Some(WeakField {
+            centers: Tensor::from_slice(&c).view([1, n, 3]).to_device(device),
+            masses: Tensor::from_slice(&masses.iter().map(|m| m.1 as f32).collect::<Vec<_>>()).view([1, n]).to_device(device),
+            b_min2: Tensor::from_slice(&masses.iter().map(|m| (m.2 * m.2) as f32).collect::<Vec<_>>()).view([1, n]).to_device(device),
+        })
+    }
+
+    /// w for rays p, d (R, 3) at taus (R, K): (R, K, 3).
+    fn offset(&self, p: &Tensor, d: &Tensor, taus: &Tensor) -> Tensor {
+        let dev = p.device();
+        let (centers, masses, b_min2) = (self.centers.to_device(dev), self.masses.to_device(dev), self.b_min2.to_device(dev));
+        let rel = p.unsqueeze(1) - centers; // (R, H, 3)
+        let d1 = d.unsqueeze(1);
+        let sigma0 = (&rel * &d1).sum_dim_intlist(-1, false, Kind::Float); // (R, H)
+        let b = &rel - sigma0.unsqueeze(-1) * &d1; // (R, H, 3)
+        let b2 = b.square().sum_dim_intlist(-1, false, Kind::Float).maximum(&b_min2); // (R, H)
+        let r0 = (&b2 + sigma0.square()).sqrt(); // (R, H)
+        let t = taus.unsqueeze(2); // (R, K, 1)
+        let r1 = (b2.unsqueeze(1) + (&t + sigma0.unsqueeze(1)).square()).sqrt(); // (R, K, H)
+        let slope = &sigma0 * (&b2 * 3.0 + sigma0.square() * 2.0) / (&b2 * r0.pow_tensor_scalar(3)); // (R, H)
+        let g = r1.reciprocal() - r0.reciprocal().unsqueeze(1) - (&r1 - r0.unsqueeze(1)) * (b2.reciprocal() * 2.0).unsqueeze(1)
+            + &t * slope.unsqueeze(1); // (R, K, H)
+        let pull = b * masses.unsqueeze(-1); // (R, H, 3)
+        g.matmul(&pull) // (R, K, 3)
+    }
 }
 
 fn xavier(fan_in: usize, fan_out: usize) -> nn::LinearConfig {
@@ -37,8 +96,9 @@ fn xavier(fan_in: usize, fan_out: usize) -> nn::LinearConfig {
 }
 
 impl FieldNet {
-    /// A freshly initialised network (Xavier-normal) on `device`.
-    pub fn new(cfg: &NetConfig, frequencies: usize, dropout: f64, norm: (DVec3, f64, f64), device: Device) -> FieldNet {
+    /// A freshly initialised network (Xavier-normal) on `device`; `prior`
+    /// lists the (centre, mass, b_min) of a weak-field prior (empty: none).
+    pub fn new(cfg: &NetConfig, frequencies: usize, dropout: f64, norm: (DVec3, f64, f64), prior: &[([f64; 3], f64, f64)], device: Device) -> FieldNet {
         let vs = nn::VarStore::new(device);
         let root = vs.root();
         let enc = 6 * (2 * frequencies + 1);
@@ -64,6 +124,7 @@ impl FieldNet {
             center: c.as_vec3().to_array(),
             scale: s as f32,
             tau_scale: ts as f32,
+            prior: WeakField::new(prior, device),
         }
     }
 
@@ -95,7 +156,11 @@ impl FieldNet {
             h = h + y;
         }
         let bend = self.out.forward(&h.softplus()).view([r, k, 3]);
-        p.unsqueeze(1) + (d.unsqueeze(1) + bend) * taus.unsqueeze(2)
+        let x = p.unsqueeze(1) + (d.unsqueeze(1) + bend) * taus.unsqueeze(2);
+        match &self.prior {
+            Some(w) => x + w.offset(p, d, taus),
+            None => x,
+        }
     }
 
     /// Inference on host data: rays (p, d) and their τs (K per ray), in f32.

@@ -85,6 +85,8 @@ struct Ray {
     flag: Option<Flag>,
     /// Constants about the current near field's hole at entry.
     entry: Option<(f64, f64)>,
+    /// The near ball the current far segment started from (not re-entered).
+    came_from: Option<usize>,
     done: Option<(RayStatus, DVec3, DVec3)>,
 }
 
@@ -116,13 +118,14 @@ impl<'a> NeuralShader<'a> {
     }
 
     /// Where `x` has left `region` (the boundary test of the marching).
-    fn left(&self, region: Region, x: DVec3) -> f64 {
-        self.fields.layout.past_boundary(region, x)
+    fn left(&self, region: Region, x: DVec3, came_from: Option<usize>) -> f64 {
+        self.fields.layout.past_boundary(region, x, came_from)
     }
 
     fn enter_near(&self, ray: &mut Ray, k: usize) {
         let hole = &self.scene.spacetime.holes[self.fields.layout.near[k].hole];
         ray.region = Region::Near(k);
+        ray.came_from = None;
         ray.entry = trust::photon_constants(&self.scene.spacetime, hole, ray.p, ray.d);
         match ray.entry {
             Some(c) if trust::near_critical(hole, c, self.opts.trust.critical_band) => ray.flag = ray.flag.or(Some(Flag::Critical)),
@@ -154,11 +157,13 @@ impl<'a> NeuralShader<'a> {
         let kc = cfg.coarse_samples.max(2);
         let kf = cfg.fine_samples.max(2);
         let rows: Vec<(DVec3, DVec3)> = ids.iter().map(|&i| (rays[i].p, rays[i].d)).collect();
+        let came_from: Vec<Option<usize>> = ids.iter().map(|&i| rays[i].came_from).collect();
         let lengths: Vec<f64> = rows
             .iter()
-            .map(|&(p, d)| match region {
+            .zip(&came_from)
+            .map(|(&(p, d), &from)| match region {
                 Region::Near(k) => cfg.near_tau_max * layout.near[k].radius,
-                Region::Far => layout.far_jump(p, d) * 1.05 + 4.0 * layout.margin,
+                Region::Far => layout.far_jump(p, d, from) * 1.05 + 4.0 * layout.margin,
             })
             .collect();
         let taus: Vec<f64> = lengths.iter().flat_map(|&l| (1..=kc).map(move |i| l * i as f64 / kc as f64)).collect();
@@ -186,7 +191,7 @@ impl<'a> NeuralShader<'a> {
                             break;
                         }
                     }
-                    if self.left(region, pts[i]) > 0.0 {
+                    if self.left(region, pts[i], came_from[j]) > 0.0 {
                         c.exit = Some((c.taus[i - 1], c.taus[i]));
                         last = i;
                         break;
@@ -224,7 +229,7 @@ impl<'a> NeuralShader<'a> {
                 let (t, x) = (&ftaus[cursor * kf..(cursor + 1) * kf], &fx[cursor * kf..(cursor + 1) * kf]);
                 cursor += 1;
                 ray.evals += kf as u32;
-                let s: Vec<f64> = x.iter().map(|&p| self.left(region, p)).collect();
+                let s: Vec<f64> = x.iter().map(|&p| self.left(region, p, came_from[j])).collect();
                 let i = (1..kf).find(|&i| s[i] > 0.0).unwrap_or(kf - 1);
                 let w = if (s[i - 1] - s[i]).abs() > 0.0 { (s[i - 1] / (s[i - 1] - s[i])).clamp(0.0, 1.0) } else { 1.0 };
                 exit_tau[j] = Some(t[i - 1] + (t[i] - t[i - 1]) * w);
@@ -308,30 +313,29 @@ impl<'a> NeuralShader<'a> {
             ray.d = d;
             ray.segments += 1;
             match region {
-                Region::Near(_) => {
+                Region::Near(k) => {
                     ray.region = Region::Far;
                     ray.entry = None;
+                    ray.came_from = Some(k);
                 }
                 Region::Far => {
                     let sky_c = DVec3::from_array(layout.sky_center);
                     let to_sky = crate::layout::ray_sphere_exit(p - sky_c, d, layout.sky_radius);
-                    if let Region::Near(k) = layout.region_of(p) {
+                    let from = ray.came_from;
+                    let inside = match layout.region_of(p) {
+                        Region::Near(k) if Some(k) != from => Some(k),
+                        _ => None,
+                    };
+                    if let Some(k) = inside {
                         self.enter_near(ray, k);
-                    } else if self.left(Region::Far, p) > 0.0 {
-                        // Past the far boundary but not inside a ball: the nearest ball.
-                        let k = (0..layout.near.len())
-                            .min_by(|&a, &b| {
-                                let da = (p - layout.center(a)).length() - layout.near[a].radius;
-                                let db = (p - layout.center(b)).length() - layout.near[b].radius;
-                                da.total_cmp(&db)
-                            })
-                            .unwrap_or(0);
-                        self.enter_near(ray, k);
-                    } else if to_sky <= SKY_SNAP * layout.sky_radius && layout.far_jump(p, d) >= to_sky {
-                        // At (or within the network's error of) the sky with no ball
-                        // ahead: finish the last straight stretch. Without this the
-                        // far field keeps predicting a point just short of the sky,
-                        // segment after segment, until the budget runs out.
+                    } else if to_sky <= SKY_SNAP * layout.sky_radius && layout.far_jump(p, d, from) >= to_sky {
+                        // At, past (to_sky = 0) or within the network's error of the
+                        // sky with no ball ahead: finish the last straight stretch.
+                        // Without this the far field keeps predicting a point just
+                        // short of the sky, segment after segment, until the budget
+                        // runs out. (An exit found on the sky sphere used to be sent
+                        // to the nearest ball when it landed a hair outside, and
+                        // bounced between the balls until the budget ran out: 5 % of rays.)
                         ray.done = Some((RayStatus::Sky, p + d * to_sky, d));
                     }
                 }
@@ -356,6 +360,7 @@ impl<'a> NeuralShader<'a> {
                 evals: 0,
                 flag: None,
                 entry: None,
+                came_from: None,
                 done: None,
             })
             .collect();

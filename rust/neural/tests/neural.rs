@@ -158,3 +158,57 @@ fn one_cycle_schedule_peaks_at_the_learning_rate() {
     assert!(one_cycle(100, 100, 1e-3) < 1e-6);
     let _ = DVec3::ZERO;
 }
+
+/// The far field's weak-field prior alone (the network's output layer
+/// zeroed), for a ray passing b = 60 M from a lone Schwarzschild hole, against
+/// the exact geodesic: no bending while the traced ray approaches (Kerr–Schild
+/// coordinates put it all after closest approach), at most a tenth of the
+/// bending left afterwards, and a deflection within the exact one's
+/// second-order (15π/4)(M/b)² of it.
+#[test]
+fn weak_field_prior_bends_far_rays_as_the_exact_geodesic_to_first_order() {
+    use gravlensx_core::trace::Tracer;
+    use gravlensx_neural::layout::Region;
+    use gravlensx_neural::network::FieldNet;
+
+    let scene = parse_scene(r#"{"black_holes": [{"position": [0, 0, 0], "mass": 1.0, "spin": [0, 0, 0]}], "sky": {"radius": 2000}}"#, None).unwrap();
+    let cfg = FieldConfig::preset(Preset::Test);
+    let layout = gravlensx_neural::layout::Layout::new(&scene, &cfg).unwrap();
+    let prior = layout.weak_field_masses();
+    assert_eq!(prior.len(), 1);
+    let net = FieldNet::new(&cfg.far, cfg.frequencies, 0.0, layout.normalisation(Region::Far, cfg.far_run_in), &prior, Device::Cpu);
+    tch::no_grad(|| {
+        for (name, mut t) in net.vs.variables() {
+            if name.starts_with("out.") {
+                let _ = t.zero_();
+            }
+        }
+    });
+    let (b, start) = (60.0, 1500.0);
+    let (p, d) = (DVec3::new(-start, b, 0.0), DVec3::X);
+    let taus = [500.0, 1500.0, 1700.0, 2500.0, 2500.0 + cfg.fd_step];
+    let to32 = |v: DVec3| [v.x as f32, v.y as f32, v.z as f32];
+    let s = [to32(p), to32(d)].concat();
+    let x: Vec<f32> = net.positions(&[s.try_into().unwrap()], &taus.map(|t| t as f32), taus.len());
+    let predicted: Vec<DVec3> = x.chunks(3).map(|c| DVec3::new(c[0] as f64, c[1] as f64, c[2] as f64)).collect();
+    let mut settings = TraceSettings::new(Method::Adaptive);
+    settings.tolerance = 1e-10;
+    let tracer = Tracer { spacetime: &scene.spacetime, sky_center: DVec3::ZERO, sky_radius: 1e5, disks: &[], settings };
+    let (_, exact) = tracer.sample_path(p, d, &taus);
+    for (i, &tau) in taus[..4].iter().enumerate() {
+        let xe = exact[i].unwrap().0;
+        let line = p + d * tau;
+        let (bend, prior_bend, left) = ((xe - line).length(), (predicted[i] - line).length(), (xe - predicted[i]).length());
+        eprintln!("τ {tau}: exact bending {bend:.5} M, prior {prior_bend:.5} M, left {left:.5} M");
+        if tau < start {
+            assert!(bend < 1e-3 && prior_bend < 1e-3, "approach: exact {bend}, prior {prior_bend}");
+        } else {
+            assert!(bend > 0.1 && left < 0.1 * bend, "τ {tau}: bending {bend}, left {left}");
+        }
+    }
+    let v = (predicted[4] - predicted[3]) / cfg.fd_step;
+    let deflection = v.normalize().angle_between(d);
+    let exact_deflection = exact[3].unwrap().1.normalize().angle_between(d);
+    eprintln!("deflection: prior {deflection:.5} rad, 4M/b {:.5}, exact {exact_deflection:.5}", 4.0 / b);
+    assert!(exact_deflection > deflection && exact_deflection - deflection < 0.08 * exact_deflection);
+}

@@ -98,7 +98,7 @@ impl NativeFields {
     }
     /// Render with the fields: (passes dict, stats dict) like `_core.render`,
     /// stats also count flagged rays.
-    #[pyo3(signature = (scene_json, base_dir=None, camera_json=None, passes=None, samples=1, fallback=true, tolerance=None, batch_rays=16384, progress=None))]
+    #[pyo3(signature = (scene_json, base_dir=None, camera_json=None, passes=None, samples=1, fallback=true, tolerance=None, batch_rays=16384, trust=None, progress=None))]
     #[allow(clippy::too_many_arguments)]
     fn render<'py>(
         &self,
@@ -111,6 +111,7 @@ impl NativeFields {
         fallback: bool,
         tolerance: Option<f64>,
         batch_rays: i64,
+        trust: Option<(f64, f64, f64)>,
         progress: Option<Py<PyAny>>,
     ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>)> {
         let scene = load_scene(scene_json, base_dir)?;
@@ -123,7 +124,18 @@ impl NativeFields {
         }
         // The fallback integrator, checked as the classical render checks it.
         let classical = bridge::settings("adaptive", tolerance, None, None)?;
-        let opts = NeuralOptions { fallback, trust: TrustSettings::default(), classical, batch_rays: batch_rays as usize };
+        let trust = match trust {
+            None => TrustSettings::default(),
+            Some((invariant_tolerance, speed_tolerance, critical_band)) => {
+                for (name, v) in [("invariant_tolerance", invariant_tolerance), ("speed_tolerance", speed_tolerance), ("critical_band", critical_band)] {
+                    if !(v.is_finite() && v >= 0.0) {
+                        return Err(PyValueError::new_err(format!("trust.{name}: must be a finite number ≥ 0, got {v}")));
+                    }
+                }
+                TrustSettings { invariant_tolerance, speed_tolerance, critical_band }
+            }
+        };
+        let opts = NeuralOptions { fallback, trust, classical, batch_rays: batch_rays as usize };
         let shader = NeuralShader::new(&self.inner, &scene, &camera, &passes, opts);
         let prog = Progress::default();
         let out = bridge::run_with_progress(py, progress, camera.height, &prog.rows_done, &prog.cancel, || {
@@ -215,6 +227,13 @@ fn cuda_available() -> bool {
     tch::Cuda::is_available()
 }
 
+/// The trust checks' default thresholds: (invariant_tolerance, speed_tolerance, critical_band).
+#[pyfunction]
+fn trust_defaults() -> (f64, f64, f64) {
+    let t = TrustSettings::default();
+    (t.invariant_tolerance, t.speed_tolerance, t.critical_band)
+}
+
 #[pymodule(name = "gravlensx_neural")]
 fn neural_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<NativeFields>()?;
@@ -223,6 +242,7 @@ fn neural_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(spacetime_hash, m)?)?;
     m.add_function(wrap_pyfunction!(preset_config, m)?)?;
     m.add_function(wrap_pyfunction!(cuda_available, m)?)?;
+    m.add_function(wrap_pyfunction!(trust_defaults, m)?)?;
     m.add("Cancelled", m.py().get_type::<Cancelled>())?;
     m.add("FieldsFileError", m.py().get_type::<FieldsFileError>())?;
     m.add("FieldsMismatch", m.py().get_type::<FieldsMismatch>())?;
