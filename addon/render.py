@@ -246,15 +246,39 @@ def last_error() -> str | None:
     return _last["error"]
 
 
+# A frame of an F12 or animation render is traced in Blender's render thread,
+# which must not touch the UI; the main thread's event loop keeps running, and
+# a timer there shows the latest progress in the status bar.
+_progress: dict = {"text": None, "shown": None}
+
+
+def set_status(text: str | None) -> None:
+    workspace = bpy.context.workspace
+    if workspace is not None:
+        workspace.status_text_set(text)  # None restores the normal status bar
+
+
+def show_progress() -> float:
+    """Timer (main thread): put the render thread's trace progress in the status bar."""
+    text = _progress["text"]
+    if text != _progress["shown"]:
+        set_status(text)
+        _progress["shown"] = text
+    return 0.25
+
+
 def trace_for_render(scene: bpy.types.Scene, depsgraph=None) -> None:
     """trace_frame for handlers: a bad scene gives a message (console and
     panel) and a magenta background, never a traceback or a stale image."""
     step = {"next": 0.25}
+    frame_no = scene.frame_current
 
     def report(done: int, total: int) -> None:
+        if total:
+            _progress["text"] = f"GravLensX: tracing the lensed background of frame {frame_no}: {100 * done // total}%"
         # Farm logs and the console see long traces advance.
         if total and done / total >= step["next"] and done < total:
-            print(f"GravLensX: frame {scene.frame_current}: {100 * done // total}% traced")
+            print(f"GravLensX: frame {frame_no}: {100 * done // total}% traced")
             step["next"] += 0.25
 
     try:
@@ -271,6 +295,8 @@ def trace_for_render(scene: bpy.types.Scene, depsgraph=None) -> None:
         write_pixels(img, np.broadcast_to(np.array(ERROR_COLOUR, np.float32), (h, w, 4)))
         if scene.gravlensx.output == "IMAGE":
             ensure_compositor(scene).nodes["GravLensX Background"].image = img
+    finally:
+        _progress["text"] = None
 
 
 @persistent
@@ -311,6 +337,8 @@ HANDLERS = (
 def attach():
     for name, fn in HANDLERS:
         getattr(bpy.app.handlers, name).append(fn)
+    if not bpy.app.background:
+        bpy.app.timers.register(show_progress, first_interval=1.0, persistent=True)
 
 
 def detach():
@@ -318,3 +346,5 @@ def detach():
         handlers = getattr(bpy.app.handlers, name)
         while fn in handlers:
             handlers.remove(fn)
+    if bpy.app.timers.is_registered(show_progress):
+        bpy.app.timers.unregister(show_progress)

@@ -335,6 +335,34 @@ def test_f12_traces_first_when_enabled_and_is_blenders_own_when_off(scene):
     assert render.Frame(scene).unchanged()  # the render reused the trace
 
 
+def test_render_thread_trace_progress_reaches_the_status_bar_timer(scene, monkeypatch):
+    """A frame traced by the render handlers reports its progress to a shared
+    text that a main-thread timer puts in the status bar, and clears it when done."""
+    from bl_ext.user_default.gravlensx import render
+
+    look_along_y(scene.camera, (0, -30, 0))
+    add_hole((0, 0, 0))
+    scene.gravlensx.enabled = True
+    seen, shown = [], []
+
+    def tracing(scene, depsgraph=None, progress=None):
+        for done in (12, 48):
+            progress(done, 48)
+            seen.append(render._progress["text"])
+
+    monkeypatch.setattr(render, "trace_frame", tracing)
+    render.trace_for_render(scene)
+    assert seen == ["GravLensX: tracing the lensed background of frame 1: 25%",
+                    "GravLensX: tracing the lensed background of frame 1: 100%"]
+    assert render._progress["text"] is None  # cleared once the frame is traced
+    monkeypatch.setattr(render, "set_status", shown.append)
+    render._progress.update(text="GravLensX: tracing the lensed background of frame 1: 50%", shown=None)
+    assert render.show_progress() == 0.25 and render.show_progress() == 0.25
+    render._progress["text"] = None
+    render.show_progress()
+    assert shown == ["GravLensX: tracing the lensed background of frame 1: 50%", None]  # set once, then restored
+
+
 def test_overlay_draw_code_runs_against_the_gpu_api(scene, monkeypatch):
     """The overlay's draw handler, run against the gpu stand-in (names, shader,
     uniforms and attributes checked against this Blender's gpu module): one
