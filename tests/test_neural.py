@@ -228,3 +228,22 @@ def test_command_line_renders_with_saved_fields_and_refuses_damaged_ones(fields,
     path.write_bytes(path.read_bytes()[:-7])
     assert main(args + ["--fields", str(path)]) == 2
     assert "checksum" in capsys.readouterr().err
+
+
+def test_neural_stress_fast_subset_has_no_nans_and_fallback_never_hurts(tmp_path):
+    """`gravlensx stress --neural --fast`: fields of the test preset where they
+    are most likely to break (camera inside a near field, a full panorama, a
+    near-extremal hole seen in its disk plane)."""
+    import json
+    import subprocess
+    import sys
+
+    run = subprocess.run([sys.executable, "-m", "gravlensx", "stress", "--neural", "--fast", "--out", str(tmp_path),
+                          "--examples", str(EXAMPLES)], capture_output=True, text=True)
+    assert run.returncode == 0, run.stdout + run.stderr
+    reports = json.loads((tmp_path / "stress_neural.json").read_text())
+    assert len(reports) == 4 and "camera inside a near field" in run.stdout and "panorama" in run.stdout
+    for r in reports:
+        assert r["non_finite"] == 0 and r["worse"] == 0, r
+        assert r["psnr_fallback"] >= r["psnr_alone"] and r["psnr_fallback"] > 20.0, r
+        assert r["failed"] <= 0.02 * r["rays"], r

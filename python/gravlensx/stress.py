@@ -26,6 +26,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fast", action="store_true", help="only the fast subset (what the tests run)")
     p.add_argument("--only", help="run cases whose name contains this text")
     p.add_argument("--out", help="write the table (Markdown) and JSON into this folder")
+    p.add_argument("--neural", action="store_true", help="the neural fields' cases instead (needs gravlensx.neural)")
+    p.add_argument("--examples", default="examples", help="folder of the example scenes (--neural)")
 
 
 def _fmt(v: Any) -> str:
@@ -42,6 +44,10 @@ def row(r: dict[str, Any]) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.neural:
+        from . import stress_neural
+
+        return stress_neural.run(fast=args.fast, only=args.only, out=args.out, examples=args.examples)
     print("  ".join(f"{name:<{w}}" for name, w in COLUMNS))
 
     def show(r: dict[str, Any]) -> None:
