@@ -10,9 +10,9 @@
 //! the network only learns the bending.
 //!
 //! Beyond the paper, a far field may add a weak-field prior w(p, d, τ): the
-//! first-order (Born) bending of the straight line by each hole's mass, in
-//! closed form, x = p + τ d + w + τ · net. Far from the holes that is most
-//! of the bending, so the network learns only the small remainder.
+//! first-order bending of the straight line by each hole's mass, in closed
+//! form, x = p + τ d + w + τ · net. Far from the holes that is most of the
+//! bending (all but O(M/b)), so the network learns only the small remainder.
 
 use glam::DVec3;
 use tch::nn::{self, Module};
