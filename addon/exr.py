@@ -48,6 +48,13 @@ def openimageio():
         return None
 
 
+def _required():
+    oiio = openimageio()
+    if oiio is None:
+        raise RuntimeError("OpenImageIO is not available in this Python")
+    return oiio
+
+
 def channels(key: str, pixels: np.ndarray) -> tuple[list[str], np.ndarray]:
     """One pass's channel names and its (H, W, n) float32 data; a pass with
     fewer channels than its ids (RGB sky) is padded with an opaque alpha."""
@@ -64,9 +71,7 @@ def write_multilayer(path: str, passes: dict[str, np.ndarray]) -> None:
     full-float, ZIP-compressed multilayer EXR. Raises OSError with
     OpenImageIO's message when the file cannot be written, RuntimeError when
     no OpenImageIO is available."""
-    oiio = openimageio()
-    if oiio is None:
-        raise RuntimeError("OpenImageIO is not available in this Python")
+    oiio = _required()
     names, planes = [], []
     for key in PASSES:
         if key in passes:
@@ -91,9 +96,7 @@ def write_multilayer(path: str, passes: dict[str, np.ndarray]) -> None:
 
 def read_multilayer(path: str) -> dict[str, np.ndarray]:
     """The passes of a file write_multilayer wrote, by pass key (for tests and scripts)."""
-    oiio = openimageio()
-    if oiio is None:
-        raise RuntimeError("OpenImageIO is not available in this Python")
+    oiio = _required()
     inp = oiio.ImageInput.open(path)
     if inp is None:
         raise OSError(f"cannot read {path}: {oiio.geterror()}")

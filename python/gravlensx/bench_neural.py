@@ -131,11 +131,14 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
     defaults = neural.trust_defaults()
     for scale in TRUST_SCALES:
         trust = {k: v * scale for k, v in defaults.items()}
-        t = time.perf_counter()
-        out = render(scene, cam, method="neural", fields=fields, fallback=True, passes=passes, trust=trust)
-        seconds = time.perf_counter() - t
+        if scale == 1.0:  # the defaults: the fallback render above
+            out = runs["neural + fallback"]
+        else:
+            t = time.perf_counter()
+            out = render(scene, cam, method="neural", fields=fields, fallback=True, passes=passes, trust=trust)
+            out.stats["seconds"] = time.perf_counter() - t
         calibration.append({"scale": scale, "trust": trust, "flagged_share": out.stats["flagged"] / out.stats["rays"],
-                            "psnr": {col: psnr(out[p], ref[p]) for col, p in COLUMNS.items()}, "seconds": seconds})
+                            "psnr": {col: psnr(out[p], ref[p]) for col, p in COLUMNS.items()}, "seconds": out.stats["seconds"]})
         print(f"    trust ×{scale}: {100 * calibration[-1]['flagged_share']:.1f} % flagged, "
               f"{calibration[-1]['psnr']['disk + sky']:.2f} dB", flush=True)
     timings = {"adaptive": adaptive.stats["seconds"], "euler dτ=0.01": euler.stats["seconds"]}

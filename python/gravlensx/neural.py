@@ -139,7 +139,7 @@ class Fields:
         fallback: bool = True,
         tolerance: float | None = None,
         batch_rays: int = 16384,
-        trust: dict[str, float] | None = None,
+        trust: Mapping[str, float] | None = None,
         progress: Callable[[int, int], Any] | None = None,
     ) -> RenderResult:
         """Render with the fields (see ``gravlensx.render(method="neural")``).

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import copy
 import json
-import math
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -21,20 +20,20 @@ from typing import Any, Callable
 import numpy as np
 
 from . import load_scene, render
-
-EXAMPLES = {"folder": Path("examples")}  # where two_black_holes.json is (--examples)
+from .bench import psnr
 COLUMNS = [("case", 44), ("rays", 6), ("failed", 6), ("non-finite", 10), ("flagged", 8), ("PSNR alone", 10),
            ("PSNR fallback", 13), ("worse", 5), ("time s", 6)]
 
 
-def _two_holes() -> dict:
-    path = EXAMPLES["folder"] / "two_black_holes.json"
+def _two_holes(examples: Path) -> dict:
+    path = examples / "two_black_holes.json"
     if not path.exists():
         raise ValueError(f"examples: {path} not found (the neural stress cases use the repository's examples; see --examples)")
     return load_scene(path)
 
 
 def _single(spin: float, sky: float = 100.0) -> dict:
+    """One hole at the origin with a disk (needs no example file)."""
     return {"black_holes": [{"position": [0, 0, 0], "mass": 1.0, "spin": [0, 0, spin], "capture_radius": 1.6,
                              "disk": {"inner_radius": 3, "outer_radius": 12}}],
             "sky": {"radius": sky, "center": [0, 0, 0]},
@@ -47,35 +46,31 @@ def _with_camera(scene: dict, **camera: Any) -> dict:
     return s
 
 
-# (name, scene builder, camera size, note, in the fast subset)
-CASES: list[tuple[str, Callable[[], dict], tuple[int, int], str, bool]] = [
+# (name, scene builder from the examples folder, camera size, note, in the fast subset)
+CASES: list[tuple[str, Callable[[Path], dict], tuple[int, int], str, bool]] = [
     ("two holes, paper camera", _two_holes, (64, 36), "the fields' home ground", True),
-    ("two holes, camera inside a near field", lambda: _with_camera(_two_holes(), position=[-30, 12, 2], look_at=[-30, 0, 0]),
+    ("two holes, camera inside a near field", lambda ex: _with_camera(_two_holes(ex), position=[-30, 12, 2], look_at=[-30, 0, 0]),
      (48, 32), "rays start in a near region", True),
-    ("two holes, camera at the sky's edge", lambda: _with_camera(_two_holes(), position=[0, 97, 10]), (48, 27),
+    ("two holes, camera at the sky's edge", lambda ex: _with_camera(_two_holes(ex), position=[0, 97, 10]), (48, 27),
      "far segments of ~130 M straight into the balls", False),
-    ("two holes, panorama from the origin", lambda: _with_camera(_two_holes(), position=[0, 0, 0], look_at=[0, -1, 0], type="equirectangular"),
+    ("two holes, panorama from the origin",
+     lambda ex: _with_camera(_two_holes(ex), position=[0, 0, 0], look_at=[0, -1, 0], type="equirectangular"),
      (64, 32), "every direction, rays leaving straight for the sky", True),
-    ("two holes, looking at a hole's centre", lambda: _with_camera(_two_holes(), position=[-30, 50, 0], look_at=[-30, 0, 0],
-                                                                   vfov_deg=8), (32, 32), "most rays captured", False),
-    ("single Kerr a = 0.999, disk in its plane", lambda: _with_camera(_single(0.999), position=[0, 40, 0.0]), (48, 27),
+    ("two holes, looking at a hole's centre",
+     lambda ex: _with_camera(_two_holes(ex), position=[-30, 50, 0], look_at=[-30, 0, 0], vfov_deg=8),
+     (32, 32), "most rays captured", False),
+    ("single Kerr a = 0.999, disk in its plane", lambda ex: _with_camera(_single(0.999), position=[0, 40, 0.0]), (48, 27),
      "camera in the disk plane of a near-extremal hole", True),
-    ("single Kerr a = −0.999 (spin flipped)", lambda: _single(-0.999), (48, 27), "retrograde disk side", False),
-    ("single hole, sky just outside its near field", lambda: _with_camera(_single(0.5, sky=24.0), position=[0, 22, 2]),
+    ("single Kerr a = −0.999 (spin flipped)", lambda ex: _single(-0.999), (48, 27), "retrograde disk side", False),
+    ("single hole, sky just outside its near field", lambda ex: _with_camera(_single(0.5, sky=24.0), position=[0, 22, 2]),
      (48, 27), "near radius capped by the sky sphere", False),
 ]
 
 
-def psnr(a: np.ndarray, b: np.ndarray) -> float:
-    a = np.clip(np.nan_to_num(a[..., :3]), 0, 1)
-    b = np.clip(b[..., :3], 0, 1)
-    return float(10 * math.log10(1.0 / max(float(np.mean((a - b) ** 2)), 1e-20)))
-
-
-def run_case(name: str, build: Callable[[], dict], size: tuple[int, int], note: str, cache: dict) -> dict[str, Any]:
+def run_case(name: str, scene: dict, size: tuple[int, int], note: str, cache: dict) -> dict[str, Any]:
+    """One case; `cache` keeps trained fields by spacetime hash across cases."""
     from . import neural
 
-    scene = build()
     cam = dict(scene["camera"], width=size[0], height=size[1])
     t = time.perf_counter()
     key = neural.spacetime_hash(scene, "test")
@@ -104,14 +99,13 @@ def row(r: dict[str, Any]) -> list[str]:
 
 def run(fast: bool = False, only: str | None = None, out: str | None = None, examples: str = "examples") -> int:
     """Run the cases, print the table; 1 if any case has non-finite values or got worse with fallback."""
-    EXAMPLES["folder"] = Path(examples)
     print("  ".join(f"{n:<{w}}" for n, w in COLUMNS))
     cache: dict = {}
     reports = []
     for name, build, size, note, in_fast in CASES:
         if (fast and not in_fast) or (only and only not in name):
             continue
-        r = run_case(name, build, size, note, cache)
+        r = run_case(name, build(Path(examples)), size, note, cache)
         reports.append(r)
         print("  ".join(f"{c:<{w}}" for c, (_, w) in zip(row(r), COLUMNS)) + f"  ({note})", flush=True)
     bad = [r["name"] for r in reports if r["non_finite"] or r["worse"]]
