@@ -82,12 +82,24 @@ pub struct FieldConfig {
     /// (beyond the paper; files without the key had none).
     #[serde(default)]
     pub weak_field_prior: bool,
+    /// Near fields see a ray in its hole's own frame (radial axis, the ray's
+    /// plane about the hole, the spin and the other holes' pull expressed
+    /// there) and bend it in that frame: a lone hole's rays then differ only
+    /// in radius, angle to the radial and the spin's tilt, not in all six
+    /// start coordinates (beyond the paper; files without the key had none).
+    #[serde(default)]
+    pub hole_frame: bool,
     pub generator: Generator,
     /// Tolerance of the adaptive generator.
     pub tolerance: f64,
     /// Share of near-field rays started on the boundary heading in (the
     /// rendering distribution); the rest start anywhere inside.
     pub boundary_share: f64,
+    /// Share of those boundary rays aimed at the hole's photon orbits:
+    /// impact parameters uniform in 1.5–8 M, which holds every Kerr critical
+    /// curve (beyond the paper).
+    #[serde(default)]
+    pub critical_share: f64,
     /// Share of held-out validation rays.
     pub validation_share: f64,
     pub seed: u64,
@@ -114,9 +126,11 @@ impl FieldConfig {
                 fine_samples: 10,
                 max_segments: 14,
                 weak_field_prior: false,
+                hole_frame: false,
                 generator: Generator::Adaptive,
                 tolerance: 1e-8,
                 boundary_share: 0.0,
+                critical_share: 0.0,
                 validation_share: 0.01,
                 seed: 1,
             },
@@ -139,9 +153,13 @@ impl FieldConfig {
                 fine_samples: 10,
                 max_segments: 14,
                 weak_field_prior: true,
+                hole_frame: true,
                 generator: Generator::Adaptive,
                 tolerance: 1e-7,
                 boundary_share: 0.75,
+                // Exit directions of near0's escaping boundary rays: 3.1° RMS
+                // without, 2.2° at 0.25, 1.6° at 0.5 (two holes; benchmarks/neural_regions.md).
+                critical_share: 0.5,
                 validation_share: 0.05,
                 seed: 1,
             },

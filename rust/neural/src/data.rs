@@ -92,11 +92,19 @@ pub fn start_of(layout: &Layout, cfg: &FieldConfig, region: Region, rng: &mut Rn
             let r = layout.near[k].radius;
             if rng.uniform() < cfg.boundary_share {
                 // On the far field's boundary heading in: impact parameters
-                // half uniform (more rays near the hole), half isotropic flux.
+                // half uniform (more rays near the hole), half isotropic flux,
+                // and optionally a share aimed at the photon orbits.
                 let n = rng.unit_vector();
                 let r0 = r - layout.margin;
                 let u = rng.uniform();
-                let b = if rng.uniform() < 0.5 { r0 * u } else { r0 * u.sqrt() };
+                let m = layout.near[k].mass;
+                let b = if cfg.critical_share > 0.0 && rng.uniform() < cfg.critical_share {
+                    (m * (1.5 + 6.5 * u)).min(r0)
+                } else if rng.uniform() < 0.5 {
+                    r0 * u
+                } else {
+                    r0 * u.sqrt()
+                };
                 (c + n * r0, direction_at(-n, b / r0, rng))
             } else {
                 let r_min = (0.4 * r).max(2.0 * capture[k]);

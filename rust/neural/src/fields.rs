@@ -151,16 +151,29 @@ pub fn device_name(d: Device) -> String {
     }
 }
 
+/// The torch seed of region `i`'s initialisation (`stage` 0) or training
+/// (1): each region's network depends on the seed alone, not on the sizes
+/// or the training of the regions before it.
+fn region_seed(seed: u64, i: usize, stage: u64) -> i64 {
+    (seed.wrapping_mul(1_000_003).wrapping_add(2 * i as u64 + stage) & (i64::MAX as u64)) as i64
+}
+
 impl Fields {
     fn fresh(config: FieldConfig, layout: Layout, hash: String, device: Device) -> Fields {
         let nets = layout
             .regions()
             .into_iter()
-            .map(|r| {
+            .enumerate()
+            .map(|(i, r)| {
+                tch::manual_seed(region_seed(config.seed, i, 0));
                 let ncfg = if matches!(r, Region::Far) { &config.far } else { &config.near };
                 let norm = layout.normalisation(r, config.far_run_in);
                 let prior = if config.weak_field_prior && r == Region::Far { layout.weak_field_masses() } else { Vec::new() };
-                (r, FieldNet::new(ncfg, config.frequencies, config.dropout, norm, &prior, device))
+                let frame = match r {
+                    Region::Near(k) if config.hole_frame => Some(layout.hole_frame(k)),
+                    _ => None,
+                };
+                (r, FieldNet::new(ncfg, config.frequencies, config.dropout, norm, &prior, frame, device))
             })
             .collect();
         Fields { config, layout, hash, record: Record::default(), nets }
@@ -172,7 +185,6 @@ impl Fields {
     pub fn train(scene: &Scene, config: FieldConfig, device: Device, monitor: &Monitor) -> Result<Fields, FieldsError> {
         let layout = Layout::new(scene, &config).map_err(FieldsError::Invalid)?;
         let hash = hash_of(scene, &layout, &config);
-        tch::manual_seed(config.seed as i64);
         let mut fields = Fields::fresh(config, layout, hash, device);
         fields.record.device = device_name(device);
         let t0 = Instant::now();
@@ -206,6 +218,7 @@ impl Fields {
                 s.fraction = at / total;
             });
             let net = &mut fields.nets[i].1;
+            tch::manual_seed(region_seed(cfg.seed, i, 1));
             train_region(net, &train, &val, &ncfg, &cfg, monitor, (at / total, train_w / total), &mut report)?;
             at += train_w;
             fields.record.regions.push(report);

@@ -22,6 +22,10 @@ pub struct NearRegion {
     /// written before it existed, which had no prior).
     #[serde(default)]
     pub mass: f64,
+    /// The hole's spin vector over its mass, a/m along the spin axis (for
+    /// the near field's hole frame; 0 in files written before it existed).
+    #[serde(default)]
+    pub spin: [f64; 3],
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -61,7 +65,8 @@ impl Layout {
                     2.0 * inner + cfg.margin
                 ));
             }
-            near.push(NearRegion { hole: k, center: h.position.to_array(), radius: r, mass: h.mass });
+            let spin = h.frame.z_axis * (h.a / h.mass);
+            near.push(NearRegion { hole: k, center: h.position.to_array(), radius: r, mass: h.mass, spin: spin.to_array() });
         }
         Ok(Layout { near, sky_center: sky_c.to_array(), sky_radius: sky_r, margin: cfg.margin })
     }
@@ -129,6 +134,21 @@ impl Layout {
     /// as long to train; strong bending is the network's to learn.)
     pub fn weak_field_masses(&self) -> Vec<([f64; 3], f64, f64)> {
         self.near.iter().map(|n| (n.center, n.mass, 0.5 * n.radius)).collect()
+    }
+
+    /// What a near field's hole frame needs: the hole's spin over its mass,
+    /// and the unit direction of the Newtonian pull of the other holes at
+    /// its centre (zero for a lone hole).
+    pub fn hole_frame(&self, k: usize) -> ([f64; 3], [f64; 3]) {
+        let c = self.center(k);
+        let mut pull = DVec3::ZERO;
+        for (j, n) in self.near.iter().enumerate() {
+            if j != k {
+                let r = v3(n.center) - c;
+                pull += r * (n.mass / r.length().powi(3));
+            }
+        }
+        (self.near[k].spin, pull.normalize_or_zero().to_array())
     }
 
     /// (centre, length scale, τ scale) that normalise a region's network inputs.

@@ -6,16 +6,18 @@
 //! hole (a ball around it) and one far field (the rest of the sky sphere).
 //! Rendering marches a ray region by region with the networks, finds disk
 //! crossings on coarse-then-fine samples, and composites exactly as the
-//! classical renderer. Beyond the paper: the networks learn only what the
-//! closed-form first-order bending of each hole misses (a weak-field prior),
-//! every ray gets a trust verdict from physics checks, and untrusted rays are
-//! traced classically.
+//! classical renderer. Beyond the paper: a near field sees each ray in its
+//! hole's own frame (so a lone hole's symmetry is built in), more near-field
+//! training rays are aimed at the photon orbits, the far network learns only
+//! what the closed-form first-order bending of each hole misses (a
+//! weak-field prior), every ray gets a trust verdict from physics checks, and
+//! untrusted rays are traced classically.
 //!
 //! Pieces, one concern each:
 //! - [`config`]: presets (paper, fast, test) and every knob of the method;
 //! - [`layout`]: the regions of a scene and where a ray leaves them;
 //! - [`data`]: training rays sampled per region, integrated by the core;
-//! - [`network`]: Fourier encoding + residual softplus MLP, and the weak-field prior;
+//! - [`network`]: Fourier encoding + residual softplus MLP, the hole frame, the weak-field prior;
 //! - [`train`]: Adam with a one-cycle schedule, progress, cancel, best checkpoint;
 //! - [`fields`]: the trained set, its spacetime hash, its file format;
 //! - [`trust`]: the per-ray checks that decide the classical fallback;

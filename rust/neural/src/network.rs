@@ -9,6 +9,15 @@
 //! straight line: x = p + τ d + τ · net, exact at τ = 0 by construction, so
 //! the network only learns the bending.
 //!
+//! Beyond the paper, a near field may work in its hole's frame: e1 the
+//! radial unit vector of the start, e2 the direction's part perpendicular to
+//! it, e3 = e1 × e2. Its inputs are then the radius, the direction's angle to
+//! the radial (cos, sin), and the hole's spin and the other holes' pull in
+//! that frame; it predicts the bending in that frame. For a lone
+//! non-spinning hole the bending depends on radius, angle and τ alone and
+//! stays in the (e1, e2) plane, so the network no longer has to learn the
+//! rotation symmetry from data.
+//!
 //! Beyond the paper, a far field may add a weak-field prior w(p, d, τ): the
 //! first-order bending of the straight line by each hole's mass, in closed
 //! form, x = p + τ d + w + τ · net. Far from the holes that is most of the
@@ -32,6 +41,50 @@ pub struct FieldNet {
     scale: f32,
     tau_scale: f32,
     prior: Option<WeakField>,
+    frame: Option<HoleFrame>,
+}
+
+/// A near field's hole frame: the hole's spin over its mass and the unit
+/// pull of the other holes, both in world axes (turned into the ray's frame
+/// per ray).
+struct HoleFrame {
+    spin: Tensor,
+    pull: Tensor,
+}
+
+fn dot(a: &Tensor, b: &Tensor) -> Tensor {
+    (a * b).sum_dim_intlist(-1, true, Kind::Float)
+}
+
+impl HoleFrame {
+    fn new(spin: [f64; 3], pull: [f64; 3], device: Device) -> HoleFrame {
+        let t = |v: [f64; 3]| Tensor::from_slice(&v.map(|x| x as f32)).view([1, 3]).to_device(device);
+        HoleFrame { spin: t(spin), pull: t(pull) }
+    }
+
+    /// For starts `rel` (relative to the hole, normalised) and directions d,
+    /// both (R, 3): the frame-invariant inputs (R, 9) and the frame's axes as
+    /// rows (R, 3, 3).
+    fn inputs(&self, rel: &Tensor, d: &Tensor) -> (Tensor, Tensor) {
+        let dev = rel.device();
+        let r = dot(rel, rel).sqrt().clamp_min(1e-9);
+        let e1 = rel / &r;
+        let along = dot(d, &e1);
+        // A ray (almost) along the radial has no plane of its own: it takes
+        // a fixed perpendicular instead, so the frame stays defined.
+        let x_axis = Tensor::from_slice(&[1f32, 0.0, 0.0]).view([1, 3]).to_device(dev);
+        let y_axis = Tensor::from_slice(&[0f32, 1.0, 0.0]).view([1, 3]).to_device(dev);
+        let helper = x_axis.expand_as(&e1).where_self(&e1.narrow(1, 0, 1).abs().lt(0.9), &y_axis.expand_as(&e1));
+        let fixed = &helper - dot(&helper, &e1) * &e1;
+        let perp = d - &along * &e1;
+        let perp = perp.where_self(&dot(&perp, &perp).gt(1e-6), &fixed);
+        let e2 = &perp / dot(&perp, &perp).sqrt();
+        let e3 = e1.linalg_cross(&e2, 1);
+        let (spin, pull) = (self.spin.to_device(dev), self.pull.to_device(dev));
+        let local = |v: &Tensor| Tensor::cat(&[dot(v, &e1), dot(v, &e2), dot(v, &e3)], 1);
+        let inputs = Tensor::cat(&[r, along, dot(d, &e2), local(&spin), local(&pull)], 1);
+        (inputs, Tensor::stack(&[e1, e2, e3], 1))
+    }
 }
 
 /// Point masses bending straight lines to first order in M/r, in the
@@ -97,11 +150,21 @@ fn xavier(fan_in: usize, fan_out: usize) -> nn::LinearConfig {
 
 impl FieldNet {
     /// A freshly initialised network (Xavier-normal) on `device`; `prior`
-    /// lists the (centre, mass, b_min) of a weak-field prior (empty: none).
-    pub fn new(cfg: &NetConfig, frequencies: usize, dropout: f64, norm: (DVec3, f64, f64), prior: &[([f64; 3], f64, f64)], device: Device) -> FieldNet {
+    /// lists the (centre, mass, b_min) of a weak-field prior (empty: none);
+    /// `frame` the (spin, pull) of a near field's hole frame (None: world axes).
+    pub fn new(
+        cfg: &NetConfig,
+        frequencies: usize,
+        dropout: f64,
+        norm: (DVec3, f64, f64),
+        prior: &[([f64; 3], f64, f64)],
+        frame: Option<([f64; 3], [f64; 3])>,
+        device: Device,
+    ) -> FieldNet {
         let vs = nn::VarStore::new(device);
         let root = vs.root();
-        let enc = 6 * (2 * frequencies + 1);
+        let scalars = if frame.is_some() { 9 } else { 6 };
+        let enc = scalars * (2 * frequencies + 1);
         let w = cfg.width;
         let first = nn::linear(&root / "first", enc as i64, w as i64, xavier(enc + 1, w));
         let tau_weight = root.var("tau_weight", &[1, w as i64], nn::Init::Randn { mean: 0.0, stdev: (2.0 / (enc + 1 + w) as f64).sqrt() });
@@ -125,6 +188,7 @@ impl FieldNet {
             scale: s as f32,
             tau_scale: ts as f32,
             prior: WeakField::new(prior, device),
+            frame: frame.map(|(s, p)| HoleFrame::new(s, p, device)),
         }
     }
 
@@ -140,11 +204,35 @@ impl FieldNet {
 
     /// Positions for rays with starts p, d (R, 3) at path lengths taus (R, K): (R, K, 3).
     pub fn forward(&self, p: &Tensor, d: &Tensor, taus: &Tensor, train: bool) -> Tensor {
+        let x = self.forward_learned(p, d, taus, train);
+        match self.prior_offset(p, d, taus) {
+            Some(w) => x + w,
+            None => x,
+        }
+    }
+
+    /// The weak-field prior's share of `forward` (None without a prior).
+    /// Training subtracts it from the targets once instead of in every step.
+    pub fn prior_offset(&self, p: &Tensor, d: &Tensor, taus: &Tensor) -> Option<Tensor> {
+        self.prior.as_ref().map(|w| w.offset(p, d, taus))
+    }
+
+    /// `forward` without the prior: the straight line plus the learned bending.
+    pub fn forward_learned(&self, p: &Tensor, d: &Tensor, taus: &Tensor, train: bool) -> Tensor {
         let dev = p.device();
         let center = Tensor::from_slice(&self.center).to_device(dev).view([1, 3]);
         let pn = (p - &center) / self.scale as f64;
-        let mut feats = self.encode(&pn);
-        feats.extend(self.encode(d));
+        let (feats, axes) = match &self.frame {
+            Some(f) => {
+                let (inputs, axes) = f.inputs(&pn, d);
+                (self.encode(&inputs), Some(axes))
+            }
+            None => {
+                let mut feats = self.encode(&pn);
+                feats.extend(self.encode(d));
+                (feats, None)
+            }
+        };
         let h_ray = self.first.forward(&Tensor::cat(&feats, 1)); // (R, W)
         let t = taus / self.tau_scale as f64; // (R, K)
         let (r, k) = (taus.size()[0], taus.size()[1]);
@@ -156,11 +244,12 @@ impl FieldNet {
             h = h + y;
         }
         let bend = self.out.forward(&h.softplus()).view([r, k, 3]);
-        let x = p.unsqueeze(1) + (d.unsqueeze(1) + bend) * taus.unsqueeze(2);
-        match &self.prior {
-            Some(w) => x + w.offset(p, d, taus),
-            None => x,
-        }
+        // Bending predicted in the hole frame, back to world axes.
+        let bend = match &axes {
+            Some(e) => bend.matmul(e),
+            None => bend,
+        };
+        p.unsqueeze(1) + (d.unsqueeze(1) + bend) * taus.unsqueeze(2)
     }
 
     /// Inference on host data: rays (p, d) and their τs (K per ray), in f32.

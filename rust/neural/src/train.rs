@@ -66,6 +66,9 @@ pub struct RegionReport {
     /// Floating-point operations spent in training (forward + backward ≈ 3 × forward).
     pub train_flops: f64,
     pub completed: bool,
+    /// Times a diverging epoch was undone (best weights back, learning rate halved).
+    #[serde(default)]
+    pub rollbacks: usize,
 }
 
 /// A region's data as device tensors.
@@ -78,25 +81,47 @@ pub struct DeviceData {
 }
 
 impl DeviceData {
-    pub fn new(d: &RegionData, device: Device) -> DeviceData {
+    /// The data on `device`, with `net`'s weak-field prior (if any) taken
+    /// off the targets, so training steps evaluate only the learned part.
+    pub fn new(d: &RegionData, net: &FieldNet, fd: f64, device: Device) -> DeviceData {
         let (r, s) = (d.rays as i64, d.samples as i64);
-        DeviceData {
+        let data = DeviceData {
             starts: Tensor::from_slice(&d.starts).view([r, 6]).to_device(device),
             taus: Tensor::from_slice(&d.taus).view([r, s]).to_device(device),
             positions: Tensor::from_slice(&d.positions).view([r, s, 3]).to_device(device),
             velocities: Tensor::from_slice(&d.velocities).view([r, s, 3]).to_device(device),
             rays: r,
-        }
+        };
+        tch::no_grad(|| {
+            let chunk = 4096i64;
+            let mut i = 0;
+            while i < r {
+                let n = chunk.min(r - i);
+                let st = data.starts.narrow(0, i, n);
+                let taus = data.taus.narrow(0, i, n);
+                let both = Tensor::cat(&[&taus, &(&taus + fd)], 1);
+                if let Some(w) = net.prior_offset(&st.narrow(1, 0, 3), &st.narrow(1, 3, 3), &both) {
+                    let w0 = w.narrow(1, 0, s);
+                    let dw = (w.narrow(1, s, s) - &w0) / fd;
+                    let (mut x, mut v) = (data.positions.narrow(0, i, n), data.velocities.narrow(0, i, n));
+                    let _ = x.g_sub_(&w0);
+                    let _ = v.g_sub_(&dw);
+                }
+                i += n;
+            }
+        });
+        data
     }
 }
 
-/// Loss terms (position MSE, velocity MSE) of `net` on rays `idx` of `data`.
+/// Loss terms (position MSE, velocity MSE) of `net` on rays `idx` of `data`
+/// (whose targets have the prior taken off: see `DeviceData::new`).
 fn losses(net: &FieldNet, data: &DeviceData, idx: &Tensor, fd: f64, train: bool) -> (Tensor, Tensor) {
     let st = data.starts.index_select(0, idx);
     let taus = data.taus.index_select(0, idx);
     let s = taus.size()[1];
     let both = Tensor::cat(&[&taus, &(&taus + fd)], 1);
-    let x = net.forward(&st.narrow(1, 0, 3), &st.narrow(1, 3, 3), &both, train);
+    let x = net.forward_learned(&st.narrow(1, 0, 3), &st.narrow(1, 3, 3), &both, train);
     let x0 = x.narrow(1, 0, s);
     let v = (x.narrow(1, s, s) - &x0) / fd;
     let ex = (x0 - data.positions.index_select(0, idx)).square().mean(Kind::Float);
@@ -137,6 +162,21 @@ pub fn one_cycle(step: usize, total: usize, lr: f64) -> f64 {
     }
 }
 
+/// An epoch whose validation loss exceeds the best by this factor is undone.
+const DIVERGED: f64 = 1.25;
+
+fn restore(net: &FieldNet, snap: &[(String, Tensor)]) {
+    let vars = net.vs.variables();
+    tch::no_grad(|| {
+        for (k, t) in snap {
+            if let Some(v) = vars.get(k) {
+                let mut v = v.shallow_clone();
+                v.copy_(t);
+            }
+        }
+    });
+}
+
 /// Train `net` in place. `progress_span` is the (start, length) of this
 /// region in the overall fraction reported to the monitor.
 pub fn train_region(
@@ -150,9 +190,11 @@ pub fn train_region(
     report: &mut RegionReport,
 ) -> Result<(), tch::TchError> {
     let device = net.vs.device();
-    let data = DeviceData::new(train, device);
-    let vdata = DeviceData::new(val, device);
+    let data = DeviceData::new(train, net, cfg.fd_step, device);
+    let vdata = DeviceData::new(val, net, cfg.fd_step, device);
     let mut opt = nn::Adam::default().build(&net.vs, ncfg.learning_rate)?;
+    // Halved at every rollback.
+    let mut lr_scale = 1.0;
     let batch = ncfg.batch_rays.max(1) as i64;
     let steps_per_epoch = ((data.rays + batch - 1) / batch).max(1) as usize;
     let total = steps_per_epoch * ncfg.epochs;
@@ -179,7 +221,7 @@ pub fn train_region(
             let idx = perm.narrow(0, b * batch, n);
             let (ex, ev) = losses(net, &data, &idx, cfg.fd_step, true);
             let loss = ex + ev * cfg.velocity_weight;
-            opt.set_lr(one_cycle(step, total, ncfg.learning_rate));
+            opt.set_lr(one_cycle(step, total, ncfg.learning_rate) * lr_scale);
             opt.zero_grad();
             loss.backward();
             opt.clip_grad_norm(10.0);
@@ -209,21 +251,64 @@ pub fn train_region(
             best = Some((vloss, snap));
             report.position_rms = vx.sqrt();
             report.velocity_rms = vv.sqrt();
+        } else if let Some((b, snap)) = &best {
+            // A step near the peak learning rate can throw the network into
+            // a state it never leaves (the loss stalls well above its best,
+            // and dead softplus units fill the CPU with denormals): undo the
+            // epoch, with a fresh optimiser at half the rate.
+            if !(vloss < DIVERGED * b) {
+                restore(net, snap);
+                lr_scale *= 0.5;
+                opt = nn::Adam::default().build(&net.vs, ncfg.learning_rate * lr_scale)?;
+                report.rollbacks += 1;
+            }
         }
     }
-    if let Some((_, snap)) = best {
-        let vars = net.vs.variables();
-        tch::no_grad(|| {
-            for (k, t) in &snap {
-                if let Some(v) = vars.get(k) {
-                    let mut v = v.shallow_clone();
-                    v.copy_(t);
-                }
-            }
-        });
+    if let Some((_, snap)) = &best {
+        restore(net, snap);
     }
     report.train_seconds += t0.elapsed().as_secs_f64();
     report.train_flops += report.samples_seen * macs * 2.0 * 3.0;
     report.completed = !monitor.cancelled();
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::DVec3;
+
+    /// Taking the prior off the targets once gives the losses of evaluating
+    /// it in every forward pass against the raw targets.
+    #[test]
+    fn prior_off_the_targets_gives_the_same_losses() {
+        let cfg = NetConfig { width: 16, blocks: 1, rays: 0, epochs: 0, batch_rays: 0, learning_rate: 0.0 };
+        let prior = [([5.0, 0.0, 0.0], 1.0, 4.0), ([-7.0, 2.0, 0.0], 0.5, 4.0)];
+        tch::manual_seed(3);
+        let net = FieldNet::new(&cfg, 2, 0.0, (DVec3::ZERO, 50.0, 100.0), &prior, None, Device::Cpu);
+        let (rays, samples, fd) = (5usize, 4usize, 0.06);
+        let wave = |i: usize, f: f32| ((i as f32) * f).sin();
+        let data = RegionData {
+            rays,
+            samples,
+            starts: (0..rays * 6).map(|i| if i % 6 < 3 { 30.0 * wave(i, 1.3) } else { wave(i, 0.7) + 0.1 }).collect(),
+            taus: (0..rays * samples).map(|i| 1.0 + 20.0 * wave(i, 0.9).abs()).collect(),
+            positions: (0..rays * samples * 3).map(|i| 25.0 * wave(i, 0.31)).collect(),
+            velocities: (0..rays * samples * 3).map(|i| wave(i, 0.53)).collect(),
+        };
+        let idx = Tensor::arange(rays as i64, (Kind::Int64, Device::Cpu));
+        let (ex, ev) = losses(&net, &DeviceData::new(&data, &net, fd, Device::Cpu), &idx, fd, false);
+        // Directly: the full forward (with the prior) against the raw targets.
+        let (r, s) = (rays as i64, samples as i64);
+        let st = Tensor::from_slice(&data.starts).view([r, 6]);
+        let taus = Tensor::from_slice(&data.taus).view([r, s]);
+        let x = net.forward(&st.narrow(1, 0, 3), &st.narrow(1, 3, 3), &Tensor::cat(&[&taus, &(&taus + fd)], 1), false);
+        let x0 = x.narrow(1, 0, s);
+        let v = (x.narrow(1, s, s) - &x0) / fd;
+        let ex2 = (x0 - Tensor::from_slice(&data.positions).view([r, s, 3])).square().mean(Kind::Float);
+        let ev2 = (v - Tensor::from_slice(&data.velocities).view([r, s, 3])).square().mean(Kind::Float);
+        let (a, b, c, d) = (ex.double_value(&[]), ex2.double_value(&[]), ev.double_value(&[]), ev2.double_value(&[]));
+        assert!(net.prior_offset(&st.narrow(1, 0, 3), &st.narrow(1, 3, 3), &taus).is_some());
+        assert!((a - b).abs() < 1e-5 * b && (c - d).abs() < 1e-4 * d, "position {a} vs {b}, velocity {c} vs {d}");
+    }
 }

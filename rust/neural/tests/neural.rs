@@ -176,7 +176,7 @@ fn weak_field_prior_bends_far_rays_as_the_exact_geodesic_to_first_order() {
     let layout = gravlensx_neural::layout::Layout::new(&scene, &cfg).unwrap();
     let prior = layout.weak_field_masses();
     assert_eq!(prior.len(), 1);
-    let net = FieldNet::new(&cfg.far, cfg.frequencies, 0.0, layout.normalisation(Region::Far, cfg.far_run_in), &prior, Device::Cpu);
+    let net = FieldNet::new(&cfg.far, cfg.frequencies, 0.0, layout.normalisation(Region::Far, cfg.far_run_in), &prior, None, Device::Cpu);
     tch::no_grad(|| {
         for (name, mut t) in net.vs.variables() {
             if name.starts_with("out.") {
@@ -211,4 +211,71 @@ fn weak_field_prior_bends_far_rays_as_the_exact_geodesic_to_first_order() {
     let exact_deflection = exact[3].unwrap().1.normalize().angle_between(d);
     eprintln!("deflection: prior {deflection:.5} rad, 4M/b {:.5}, exact {exact_deflection:.5}", 4.0 / b);
     assert!(exact_deflection > deflection && exact_deflection - deflection < 0.08 * exact_deflection);
+}
+
+/// A near field in its hole's frame has the lone hole's symmetry built in:
+/// rotating a ray's start about the spin axis rotates the predicted path by
+/// the same angle, for any weights (here random ones), to float round-off.
+/// The same network in world axes does not (the symmetry is then left to
+/// the data), which shows the check can fail.
+#[test]
+fn hole_frame_near_field_turns_with_the_ray_about_the_spin_axis() {
+    use glam::DQuat;
+    use gravlensx_neural::layout::{Layout, Region};
+    use gravlensx_neural::network::FieldNet;
+
+    let scene = parse_scene(r#"{"black_holes": [{"position": [3, -2, 1], "mass": 1.0, "spin": [0.3, 0.2, 0.9]}], "sky": {"radius": 500}}"#, None).unwrap();
+    let cfg = FieldConfig::preset(Preset::Test);
+    let layout = Layout::new(&scene, &cfg).unwrap();
+    let (spin, pull) = layout.hole_frame(0);
+    assert_eq!(pull, [0.0; 3], "a lone hole has no external pull");
+    let axis = DVec3::from_array(spin).normalize();
+    let norm = layout.normalisation(Region::Near(0), cfg.far_run_in);
+    let c = layout.center(0);
+    tch::manual_seed(7);
+    let framed = FieldNet::new(&cfg.near, cfg.frequencies, 0.0, norm, &[], Some((spin, pull)), Device::Cpu);
+    let world = FieldNet::new(&cfg.near, cfg.frequencies, 0.0, norm, &[], None, Device::Cpu);
+    let taus = [3.0f32, 11.0, 27.0];
+    let path = |net: &FieldNet, p: DVec3, d: DVec3| -> Vec<DVec3> {
+        let s = [p.x, p.y, p.z, d.x, d.y, d.z].map(|v| v as f32);
+        net.positions(&[s], &taus, taus.len()).chunks(3).map(|v| DVec3::new(v[0] as f64, v[1] as f64, v[2] as f64)).collect()
+    };
+    let (p, d) = (c + DVec3::new(12.0, -5.0, 4.0), DVec3::new(-0.8, 0.5, -0.1).normalize());
+    let (mut worst_framed, mut worst_world, mut bent) = (0.0f64, 0.0f64, 0.0f64);
+    for angle in [0.7, 2.0, -2.9] {
+        let q = DQuat::from_axis_angle(axis, angle);
+        let (p2, d2) = (c + q * (p - c), q * d);
+        for (net, worst) in [(&framed, &mut worst_framed), (&world, &mut worst_world)] {
+            for ((x, x2), tau) in path(net, p, d).into_iter().zip(path(net, p2, d2)).zip(taus) {
+                *worst = worst.max((c + q * (x - c) - x2).length());
+                bent = bent.max((x - (p + d * tau as f64)).length());
+            }
+        }
+    }
+    eprintln!("rotation about the spin: framed {worst_framed:.2e} M, world axes {worst_world:.2e} M, bending {bent:.2e} M");
+    assert!(bent > 0.1, "random weights bend the ray ({bent})");
+    assert!(worst_framed < 1e-4 * bent.max(1.0), "hole frame breaks the symmetry by {worst_framed} M");
+    assert!(worst_world > 1e-2 * bent, "world axes keep the symmetry by chance ({worst_world} M)");
+}
+
+/// A learning rate far too high makes epochs diverge: each is undone (best
+/// weights back, rate halved), the run still finishes, and the fields keep
+/// the best validated weights, not the last ones.
+#[test]
+fn diverging_epochs_are_rolled_back() {
+    let mut cfg = FieldConfig::preset(Preset::Test);
+    for n in [&mut cfg.near, &mut cfg.far] {
+        n.rays = 300;
+        n.epochs = 6;
+        n.learning_rate = 3.0;
+    }
+    let f = Fields::train(&two_holes(), cfg, Device::Cpu, &Monitor::default()).unwrap();
+    let rollbacks: usize = f.record.regions.iter().map(|r| r.rollbacks).sum();
+    eprintln!("rollbacks per region: {:?}", f.record.regions.iter().map(|r| r.rollbacks).collect::<Vec<_>>());
+    assert!(f.record.complete && rollbacks >= 1, "rollbacks {rollbacks}");
+    for r in &f.record.regions {
+        let best = r.curve.iter().map(|c| c.2).fold(f64::INFINITY, f64::min);
+        let kept = r.position_rms.powi(2) + 100.0 * r.velocity_rms.powi(2);
+        assert!(best.is_finite() && (kept - best).abs() <= 1e-6 * best.max(1.0), "{}: kept {kept}, best {best}", r.region);
+    }
 }
