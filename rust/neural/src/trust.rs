@@ -11,6 +11,11 @@
 //!   without bound with the entry; no smooth network resolves them; and a
 //!   predicted capture must be one the entry constants allow.
 //!
+//! Blind spot: an error in the deflection angle within the ray's plane
+//! keeps ξ and η (the exit impact parameter is unchanged), so it passes the
+//! conservation check. Near fields in the hole frame make most of their
+//! errors of that kind.
+//!
 //! A ray failing any check is traced classically (the fallback), so a
 //! rendered pixel with fallback is the classical pixel or the trusted neural one.
 
