@@ -24,6 +24,8 @@ __all__ = [
     "Cancelled",
     "RenderResult",
     "DEFAULT_TOLERANCE",
+    "DEFAULT_MAP_TOLERANCE",
+    "DEFAULT_DISK_TOLERANCE",
     "PASSES",
     "kerr_radii",
     "load_scene",
@@ -36,6 +38,8 @@ __all__ = [
 
 __version__: str = _core.__version__
 DEFAULT_TOLERANCE: float = _core.DEFAULT_TOLERANCE
+DEFAULT_MAP_TOLERANCE: float = _core.DEFAULT_MAP_TOLERANCE
+DEFAULT_DISK_TOLERANCE: float = _core.DEFAULT_DISK_TOLERANCE
 PASSES: tuple[str, ...] = ("combined", "sky", "disk", "alpha", "direction", "steps", "evaluations", "status")
 
 SceneLike = Union[Mapping[str, Any], str, os.PathLike]
@@ -121,6 +125,9 @@ def render(
     max_steps: int | None = None,
     passes: Iterable[str] | None = None,
     samples: int = 1,
+    sampling: str = "map",
+    map_tolerance: float | None = None,
+    disk_tolerance: float | None = None,
     progress: Progress | None = None,
     fields: Any = None,
     fallback: bool = True,
@@ -136,6 +143,13 @@ def render(
     overrides the checks' thresholds (``gravlensx.neural.trust_defaults()``).
     passes: any of PASSES (default all); only what they need is computed.
     samples: rays per pixel along each axis (samples² per pixel).
+    sampling: "map" (default) traces the lensing map: a coarse lattice of
+    rays, refined where rays differ from their interpolation by more than
+    ``map_tolerance`` (exit direction, radians; default DEFAULT_MAP_TOLERANCE)
+    or ``disk_tolerance`` (disk hit point, M in the disk's plane), or change
+    status or the disks they cross; the rest is interpolated. "full" traces
+    every ray. ``stats["traced"]`` counts the rays integrated, ``stats["rays"]``
+    the samples (pixels × samples²).
     progress(done_rows, total_rows) is called from this thread about ten
     times a second; returning False cancels (raises Cancelled), as does Ctrl-C.
     The GIL is released while rendering.
@@ -167,6 +181,9 @@ def render(
         passes=None if passes is None else list(passes),
         samples=samples,
         progress=progress,
+        sampling=sampling,
+        map_tolerance=map_tolerance,
+        disk_tolerance=disk_tolerance,
     )
     result = RenderResult(images)
     result.stats = stats

@@ -7,6 +7,8 @@ import numpy.typing as npt
 
 __version__: str
 DEFAULT_TOLERANCE: float
+DEFAULT_MAP_TOLERANCE: float
+DEFAULT_DISK_TOLERANCE: float
 
 class Cancelled(Exception): ...
 
@@ -21,6 +23,9 @@ def render(
     passes: Optional[list[str]] = None,
     samples: int = 1,
     progress: Optional[Callable[[int, int], Any]] = None,
+    sampling: str = "map",
+    map_tolerance: Optional[float] = None,
+    disk_tolerance: Optional[float] = None,
 ) -> tuple[dict[str, npt.NDArray[np.float32]], dict[str, Any]]: ...
 def trace_rays(
     scene_json: str,

@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from . import PASSES, Cancelled, load_scene, render, save_image
+from . import DEFAULT_MAP_TOLERANCE, PASSES, Cancelled, load_scene, render, save_image
 
 
 class ProgressBar:
@@ -59,6 +59,8 @@ def _render_command(args: argparse.Namespace) -> int:
         step=args.step,
         samples=args.samples,
         passes=passes,
+        sampling=args.sampling,
+        map_tolerance=args.map_tolerance,
         fields=args.fields,
         fallback=not args.no_fallback,
         progress=None if args.quiet else ProgressBar(f"{Path(args.scene).stem} {camera['width']}x{camera['height']}"),
@@ -70,9 +72,9 @@ def _render_command(args: argparse.Namespace) -> int:
         save_image(out.with_name(f"{out.stem}_{name}.exr"), result[name])
     s = result.stats
     print(
-        f"{out}: {s['rays']} rays in {s['seconds']:.2f} s ({s['rays'] / max(s['seconds'], 1e-9):,.0f} rays/s), "
-        f"{s['escaped']} sky, {s['captured']} captured, {s['failed']} failed, "
-        f"{s['evaluations'] / max(s['rays'], 1):.0f} evaluations/ray ({s['method']})"
+        f"{out}: {s['rays']} rays in {s['seconds']:.2f} s, {s.get('traced', s['rays'])} traced "
+        f"({s.get('sampling', 'full')} sampling), {s['escaped']} sky, {s['captured']} captured, {s['failed']} failed, "
+        f"{s['evaluations'] / max(s.get('traced', s['rays']), 1):.0f} evaluations per traced ray ({s['method']})"
     )
     return 0
 
@@ -92,6 +94,10 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--tolerance", type=float, help="adaptive: per-step position tolerance in M")
     r.add_argument("--step", type=float, help="rk4/euler: fixed step in M")
     r.add_argument("--samples", type=int, default=1, help="rays per pixel along each axis")
+    r.add_argument("--sampling", default="map", choices=["map", "full"],
+                   help="map: trace the lensing map and interpolate where it is smooth (default); full: trace every ray")
+    r.add_argument("--map-tolerance", type=float,
+                   help=f"map: largest exit-direction error of an interpolated ray, rad (default {DEFAULT_MAP_TOLERANCE:g})")
     r.add_argument("--all-passes", action="store_true", help="also write every pass as OUT_<pass>.exr")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_render_command)

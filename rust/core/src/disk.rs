@@ -49,8 +49,8 @@ impl DiskLook {
     /// A crossing's rest-frame colour c (the paper composites c·σ with σ = ‖c‖)
     /// and the factor that scales its emission only: g⁴ in relativistic mode,
     /// so beaming changes brightness, not the disk's opacity.
-    pub fn emission(&self, plane: &DiskPlane, x: DVec3, redshift: f64) -> ([f32; 3], f32) {
-        let (pu, pv) = plane.plane_coords(x);
+    /// At in-plane coordinates (pu, pv) (see [`DiskPlane::plane_coords`]).
+    pub fn emission(&self, plane: &DiskPlane, pu: f64, pv: f64, redshift: f64) -> ([f32; 3], f32) {
         let mut c = match &self.texture {
             // Planar lookup: the texture spans the square [−outer, outer]².
             Some(t) => {

@@ -8,7 +8,12 @@
 //! - [`trace`]: one ray from camera to sky, capture or failure, with events;
 //! - [`camera`], [`sky`], [`disk`], [`texture`]: what rays start from and hit;
 //! - [`scene`]: the JSON scene contract and its validation;
-//! - [`render`]: images and passes; [`image_io`]: writing them;
+//! - [`shader`]: camera rays to samples (classical tracer; neural fields in
+//!   their own crate) and to ray records for the lensing map;
+//! - [`shading`]: disk crossings and the sky composited into colour;
+//! - [`sampler`]: which rays are traced: every sample, or the lensing map;
+//! - [`film`]: samples averaged into pixels and passes, render counters;
+//! - [`render`]: camera → sampler → shader → film; [`image_io`]: writing images;
 //! - [`stress`]: the numerical stress suite.
 
 // Index loops over 3- and 4-component arrays read like the formulas they
@@ -17,11 +22,15 @@
 
 pub mod camera;
 pub mod disk;
+pub mod film;
 pub mod geodesic;
 pub mod image_io;
 pub mod integrator;
 pub mod render;
+pub mod sampler;
 pub mod scene;
+pub mod shader;
+pub mod shading;
 pub mod sky;
 pub mod stress;
 pub mod spacetime;
@@ -29,5 +38,6 @@ pub mod texture;
 pub mod trace;
 
 pub use render::{render, Pass, RenderOptions, RenderStats};
+pub use sampler::{MapSettings, Sampling};
 pub use scene::{parse_camera, parse_scene, InputError, Scene};
 pub use trace::{Method, RayEnd, RayStatus, TraceSettings, Tracer};

@@ -483,13 +483,7 @@ impl Scene {
     /// A tracer for bare rays through this scene's spacetime and sky (disks are
     /// the renderer's business).
     pub fn ray_tracer(&self, settings: crate::trace::TraceSettings) -> crate::trace::Tracer<'_> {
-        crate::trace::Tracer {
-            spacetime: &self.spacetime,
-            sky_center: self.sky.center,
-            sky_radius: self.sky.radius,
-            disks: &[],
-            settings,
-        }
+        crate::trace::Tracer::new(&self.spacetime, &self.sky, &[], settings)
     }
 
     /// A camera must sit inside the sky and outside every hole's capture sphere and horizon.

@@ -389,7 +389,7 @@ fn run_render(width: usize, height: usize, check_threads: bool, settings: TraceS
     let eye = DVec3::new(0.0, 60.0, 5.0);
     let rot = Camera::look_at_rotation(eye, DVec3::ZERO, DVec3::Z).expect("camera");
     let cam = Camera::pinhole_vfov(eye, rot, 60f64.to_radians(), width, height, (0.0, 0.0));
-    let opts = RenderOptions { trace: settings, passes: vec![Pass::Combined, Pass::Status], samples: 1 };
+    let opts = RenderOptions::full(settings, vec![Pass::Combined, Pass::Status], 1);
     // Stream the image band by band, keeping only a hash and counts: memory
     // stays bounded by one band however large the image.
     let digest = |threads: usize| {

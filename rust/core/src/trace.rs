@@ -81,6 +81,8 @@ pub enum RayStatus {
 /// Why a ray failed (status 2).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Failure {
+    /// The ray's origin or direction is not finite, or the direction is zero.
+    InvalidRay,
     /// No past-directed null vector along the pixel direction at the camera.
     NoNullDirection,
     /// A state or derivative became NaN or infinite.
@@ -107,7 +109,7 @@ pub struct RayEnd {
     pub path_length: f64,
 }
 
-/// A crossing of a disk's plane inside its annulus.
+/// A crossing of a disk's plane (inside its annulus, unless asked for all).
 #[derive(Clone, Copy, Debug)]
 pub struct DiskCrossing {
     pub disk: usize,
@@ -125,6 +127,15 @@ pub struct Tracer<'a> {
     pub settings: TraceSettings,
 }
 
+/// Which disk crossings a trace reports.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Crossings {
+    /// Inside an annulus: what shading needs.
+    InAnnulus,
+    /// Anywhere on a disk's plane: what the lensing map classifies by.
+    AllOfPlane,
+}
+
 /// What the step's state slots 3..6 hold.
 #[derive(Clone, Copy)]
 enum Slots {
@@ -134,11 +145,40 @@ enum Slots {
     Direction,
 }
 
-impl Tracer<'_> {
+impl RayEnd {
+    fn new(status: RayStatus, failure: Option<Failure>, position: DVec3, steps: u32, evaluations: u32, path_length: f64) -> Self {
+        RayEnd { status, failure, position, direction: DVec3::ZERO, steps, evaluations, path_length }
+    }
+    /// The ray failed for `why` where it stood.
+    pub fn failed(why: Failure, position: DVec3, steps: u32, evaluations: u32, path_length: f64) -> Self {
+        RayEnd::new(RayStatus::Failed, Some(why), position, steps, evaluations, path_length)
+    }
+    /// The ray was captured at `position`.
+    pub fn captured(position: DVec3, steps: u32, evaluations: u32, path_length: f64) -> Self {
+        RayEnd::new(RayStatus::Captured, None, position, steps, evaluations, path_length)
+    }
+    /// The ray left through the sky sphere at `position` along `direction`.
+    pub fn sky(position: DVec3, direction: DVec3, steps: u32, evaluations: u32, path_length: f64) -> Self {
+        RayEnd { direction, ..RayEnd::new(RayStatus::Sky, None, position, steps, evaluations, path_length) }
+    }
+}
+
+impl<'a> Tracer<'a> {
+    /// A tracer through `spacetime` out to `sky`, seeing the disks `disks`.
+    pub fn new(spacetime: &'a Spacetime, sky: &crate::sky::Sky, disks: &'a [DiskPlane], settings: TraceSettings) -> Self {
+        Tracer { spacetime, sky_center: sky.center, sky_radius: sky.radius, disks, settings }
+    }
+
     /// Trace the past-directed null ray leaving `origin` along `dir`.
     /// `on_crossing` sees every disk crossing in order along the ray.
     pub fn trace(&self, origin: DVec3, dir: DVec3, on_crossing: &mut dyn FnMut(&DiskCrossing)) -> RayEnd {
         self.trace_observed(origin, dir, on_crossing, &mut |_, _| {})
+    }
+
+    /// As `trace`, but `on_crossing` sees every crossing of a disk's plane,
+    /// inside its annulus or not: the lensing map classifies rays by them.
+    pub fn trace_plane_crossings(&self, origin: DVec3, dir: DVec3, on_crossing: &mut dyn FnMut(&DiskCrossing)) -> RayEnd {
+        self.trace_inner(origin, dir, Crossings::AllOfPlane, on_crossing, &mut |_, _| {})
     }
 
     /// As `trace`, also showing every accepted step to `on_step` with the ray's
@@ -150,25 +190,27 @@ impl Tracer<'_> {
         on_crossing: &mut dyn FnMut(&DiskCrossing),
         on_step: &mut dyn FnMut(f64, &Step),
     ) -> RayEnd {
-        let failed = |steps, evals| RayEnd {
-            status: RayStatus::Failed,
-            failure: Some(Failure::NoNullDirection),
-            position: origin,
-            direction: DVec3::ZERO,
-            steps,
-            evaluations: evals,
-            path_length: 0.0,
-        };
+        self.trace_inner(origin, dir, Crossings::InAnnulus, on_crossing, on_step)
+    }
+
+    fn trace_inner(
+        &self,
+        origin: DVec3,
+        dir: DVec3,
+        which: Crossings,
+        on_crossing: &mut dyn FnMut(&DiskCrossing),
+        on_step: &mut dyn FnMut(f64, &Step),
+    ) -> RayEnd {
         if !(dir.length_squared() > 0.0) || !origin.is_finite() || !dir.is_finite() {
-            return failed(0, 0);
+            return RayEnd::failed(Failure::InvalidRay, origin, 0, 0, 0.0);
         }
         match self.settings.method {
-            Method::Euler => self.trace_euler(origin, dir.normalize(), on_crossing, on_step),
+            Method::Euler => self.trace_euler(origin, dir.normalize(), which, on_crossing, on_step),
             Method::Rk4 | Method::Adaptive => {
                 let Some(start) = geodesic::ray_start(self.spacetime, origin, dir) else {
-                    return failed(0, 0);
+                    return RayEnd::failed(Failure::NoNullDirection, origin, 0, 0, 0.0);
                 };
-                self.trace_hamiltonian(start, on_crossing, on_step)
+                self.trace_hamiltonian(start, which, on_crossing, on_step)
             }
         }
     }
@@ -176,6 +218,7 @@ impl Tracer<'_> {
     fn trace_hamiltonian(
         &self,
         start: geodesic::RayStart,
+        which: Crossings,
         on_crossing: &mut dyn FnMut(&DiskCrossing),
         on_step: &mut dyn FnMut(f64, &Step),
     ) -> RayEnd {
@@ -190,15 +233,7 @@ impl Tracer<'_> {
         let mut dopri = Dopri5::new(self.settings.tolerance, (0.01 * d0).clamp(1e-3, 1.0));
         let mut steps = 0u32;
         let mut tau = 0.0;
-        let end_at = |status, failure, y: &[f64; 6], steps, evals, path_length| RayEnd {
-            status,
-            failure,
-            position: DVec3::new(y[0], y[1], y[2]),
-            direction: DVec3::ZERO,
-            steps,
-            evaluations: evals,
-            path_length,
-        };
+        let at = |y: &[f64; 6]| DVec3::new(y[0], y[1], y[2]);
         while steps < self.settings.max_steps {
             let x = DVec3::new(y[0], y[1], y[2]);
             // Never step more than half the distance to the nearest hole: events
@@ -225,32 +260,32 @@ impl Tracer<'_> {
                             StepFailure::NonFinite => Failure::NonFinite,
                             StepFailure::StepTooSmall => Failure::StepUnderflow,
                         };
-                        return end_at(RayStatus::Failed, Some(f), &y, steps, evals + n, tau);
+                        return RayEnd::failed(f, at(&y), steps, evals + n, tau);
                     }
                 },
             };
             steps += 1;
             on_step(start.p_t, &step);
             if !finite(&step.y1) || !step.energy1.is_finite() {
-                return end_at(RayStatus::Failed, Some(Failure::NonFinite), &y, steps, evals, tau);
+                return RayEnd::failed(Failure::NonFinite, at(&y), steps, evals, tau);
             }
-            if let Some((status, theta)) = self.events(&step, slots, on_crossing) {
+            if let Some((status, theta)) = self.events(&step, slots, which, on_crossing) {
                 let ye = step.at(theta);
-                let mut end = end_at(status, None, &ye, steps, evals, tau + theta * step.h);
-                if status == RayStatus::Sky {
+                let path = tau + theta * step.h;
+                return if status == RayStatus::Sky {
                     let dy = rhs.eval(&ye);
-                    end.direction = DVec3::new(dy[0], dy[1], dy[2]).normalize();
-                    end.evaluations += 1;
-                }
-                return end;
+                    RayEnd::sky(at(&ye), DVec3::new(dy[0], dy[1], dy[2]).normalize(), steps, evals + 1, path)
+                } else {
+                    RayEnd::captured(at(&ye), steps, evals, path)
+                };
             }
             tau += step.h;
             if step.energy1 > self.settings.energy_limit * e0 {
-                return end_at(RayStatus::Captured, None, &step.y1, steps, evals, tau);
+                return RayEnd::captured(at(&step.y1), steps, evals, tau);
             }
             y = step.y1;
         }
-        end_at(RayStatus::Failed, Some(Failure::StepBudget), &y, steps, evals, tau)
+        RayEnd::failed(Failure::StepBudget, at(&y), steps, evals, tau)
     }
 
     /// The paper's Euler loop with its own capture rules: the capture sphere,
@@ -260,6 +295,7 @@ impl Tracer<'_> {
         &self,
         origin: DVec3,
         dir: DVec3,
+        which: Crossings,
         on_crossing: &mut dyn FnMut(&DiskCrossing),
         on_step: &mut dyn FnMut(f64, &Step),
     ) -> RayEnd {
@@ -269,45 +305,37 @@ impl Tracer<'_> {
         let mut d = dir;
         let mut near_path = vec![0.0f64; st.holes.len()];
         let mut steps = 0u32;
-        let end = |status, failure, x, direction, steps: u32| RayEnd {
-            status,
-            failure,
-            position: x,
-            direction,
-            steps,
-            evaluations: steps,
-            path_length: steps as f64 * dtau,
-        };
+        let path = |steps: u32| steps as f64 * dtau;
         while steps < self.settings.max_steps {
             let Some(step) = euler_step(st, x, d, dtau) else {
                 let why = if steps == 0 { Failure::NoNullDirection } else { Failure::NonFinite };
-                return end(RayStatus::Failed, Some(why), x, DVec3::ZERO, steps);
+                return RayEnd::failed(why, x, steps, steps, path(steps));
             };
             steps += 1;
             on_step(f64::NAN, &step);
             if !finite(&step.y1) {
-                return end(RayStatus::Failed, Some(Failure::NonFinite), x, DVec3::ZERO, steps);
+                return RayEnd::failed(Failure::NonFinite, x, steps, steps, path(steps));
             }
-            self.report_crossings(&step, Slots::Direction, 1.0, on_crossing);
+            self.report_crossings(&step, Slots::Direction, 1.0, which, on_crossing);
             x = DVec3::new(step.y1[0], step.y1[1], step.y1[2]);
             d = DVec3::new(step.y1[3], step.y1[4], step.y1[5]);
             if (x - self.sky_center).length() >= self.sky_radius {
-                return end(RayStatus::Sky, None, x, d, steps);
+                return RayEnd::sky(x, d, steps, steps, path(steps));
             }
             for (k, h) in st.holes.iter().enumerate() {
                 let dist = (x - h.position).length();
                 if dist < h.capture_radius {
-                    return end(RayStatus::Captured, None, x, DVec3::ZERO, steps);
+                    return RayEnd::captured(x, steps, steps, path(steps));
                 }
                 if dist < 2.4 {
                     near_path[k] += dtau;
                     if near_path[k] > 2.4 * std::f64::consts::TAU {
-                        return end(RayStatus::Captured, None, x, DVec3::ZERO, steps);
+                        return RayEnd::captured(x, steps, steps, path(steps));
                     }
                 }
             }
         }
-        end(RayStatus::Failed, Some(Failure::StepBudget), x, DVec3::ZERO, steps)
+        RayEnd::failed(Failure::StepBudget, x, steps, steps, path(steps))
     }
 
     /// Trace a ray and report its state at the path lengths `taus` (ascending,
@@ -347,7 +375,7 @@ impl Tracer<'_> {
 
     /// Locate capture and sky exit inside `step`, report the disk crossings
     /// before them, and say how and where (θ) the ray ends, if it does.
-    fn events(&self, step: &Step, slots: Slots, on_crossing: &mut dyn FnMut(&DiskCrossing)) -> Option<(RayStatus, f64)> {
+    fn events(&self, step: &Step, slots: Slots, which: Crossings, on_crossing: &mut dyn FnMut(&DiskCrossing)) -> Option<(RayStatus, f64)> {
         let x1 = DVec3::new(step.y1[0], step.y1[1], step.y1[2]);
         let mut stop: Option<(RayStatus, f64)> = None;
         for h in &self.spacetime.holes {
@@ -368,22 +396,30 @@ impl Tracer<'_> {
             }
         }
         let theta_stop = stop.map_or(1.0, |(_, t)| t);
-        self.report_crossings(step, slots, theta_stop, on_crossing);
+        self.report_crossings(step, slots, theta_stop, which, on_crossing);
         stop
     }
 
-    /// Every crossing of a disk annulus in `step` before `theta_stop`, in order.
-    fn report_crossings(&self, step: &Step, slots: Slots, theta_stop: f64, on_crossing: &mut dyn FnMut(&DiskCrossing)) {
+    /// Every crossing of a disk annulus (or, if asked, of a disk's plane) in
+    /// `step` before `theta_stop`, in order.
+    fn report_crossings(
+        &self,
+        step: &Step,
+        slots: Slots,
+        theta_stop: f64,
+        which: Crossings,
+        on_crossing: &mut dyn FnMut(&DiskCrossing),
+    ) {
         if self.disks.is_empty() {
             return;
         }
         let x0 = DVec3::new(step.y0[0], step.y0[1], step.y0[2]);
         let x1 = DVec3::new(step.y1[0], step.y1[1], step.y1[2]);
-        let mut found: [(f64, usize); 8] = [(0.0, 0); 8];
-        let mut n = 0;
+        // Most steps cross no plane; a step may cross any number of them.
+        let mut found: Vec<(f64, usize)> = Vec::new();
         for (k, disk) in self.disks.iter().enumerate() {
             let (h0, h1) = (disk.height(x0), disk.height(x1));
-            if (h0 < 0.0) == (h1 < 0.0) || n == found.len() {
+            if (h0 < 0.0) == (h1 < 0.0) {
                 continue;
             }
             let theta = if matches!(step.interp, crate::integrator::Interp::Linear) {
@@ -393,14 +429,13 @@ impl Tracer<'_> {
             };
             if theta <= theta_stop {
                 let xc = step.position_at(theta);
-                if disk.in_annulus(xc) {
-                    found[n] = (theta, k);
-                    n += 1;
+                if which == Crossings::AllOfPlane || disk.in_annulus(xc) {
+                    found.push((theta, k));
                 }
             }
         }
-        found[..n].sort_by(|a, b| a.0.total_cmp(&b.0));
-        for &(theta, k) in &found[..n] {
+        found.sort_by(|a, b| a.0.total_cmp(&b.0));
+        for &(theta, k) in &found {
             let y = step.at(theta);
             let position = DVec3::new(y[0], y[1], y[2]);
             let momentum = match slots {

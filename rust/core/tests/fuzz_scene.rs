@@ -104,7 +104,7 @@ fn check(scene: &Value) {
                 }
                 let mut trace = TraceSettings::new(Method::Adaptive);
                 trace.max_steps = 3000;
-                let opts = RenderOptions { trace, passes: Pass::ALL.to_vec(), samples: 1 };
+                let opts = RenderOptions::full(trace, Pass::ALL.to_vec(), 1);
                 let (images, _) = gravlensx_core::render(&s, cam, &opts, &Default::default()).unwrap();
                 for (p, img) in images {
                     assert!(img.data.iter().all(|v| v.is_finite()), "NaN in pass {p:?} for {text}");

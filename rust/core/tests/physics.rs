@@ -403,11 +403,7 @@ fn three_hole_paper_scene_has_no_failed_rays() {
     let scene = gravlensx_core::parse_scene(json, None).unwrap();
     let mut cam = scene.camera.clone().unwrap();
     cam = gravlensx_core::camera::Camera::pinhole_vfov(cam.position, cam.rotation, 60f64.to_radians(), 96, 54, (0.0, 0.0));
-    let opts = gravlensx_core::RenderOptions {
-        trace: TraceSettings::new(Method::Adaptive),
-        passes: vec![gravlensx_core::Pass::Status],
-        samples: 1,
-    };
+    let opts = gravlensx_core::RenderOptions::full(TraceSettings::new(Method::Adaptive), vec![gravlensx_core::Pass::Status], 1);
     let (_, stats) = gravlensx_core::render(&scene, &cam, &opts, &Default::default()).unwrap();
     assert_eq!(stats.rays, 96 * 54);
     assert_eq!(stats.failed, 0, "{stats:?}");

@@ -15,6 +15,7 @@ use pyo3::types::{PyDict, PyTuple};
 
 use gravlensx_core::camera::Camera;
 use gravlensx_core::render::{Image, Pass, RenderStats};
+use gravlensx_core::sampler::{MapSettings, Sampling};
 use gravlensx_core::scene::{parse_camera, parse_scene, InputError, Scene};
 use gravlensx_core::trace::{Method, TraceSettings};
 
@@ -50,6 +51,36 @@ pub fn settings(method: &str, tolerance: Option<f64>, step: Option<f64>, max_ste
         s.max_steps = n as u32;
     }
     Ok(s)
+}
+
+/// Sampling from keyword arguments: "map" (the lensing map, with its
+/// tolerances) or "full" (every sample traced), each checked by name.
+pub fn sampling(name: &str, map_tolerance: Option<f64>, disk_tolerance: Option<f64>) -> PyResult<Sampling> {
+    let mut map = MapSettings::default();
+    if let Some(t) = map_tolerance {
+        if !(t.is_finite() && (1e-9..=0.1).contains(&t)) {
+            return Err(PyValueError::new_err(format!("map_tolerance: must be between 1e-9 and 0.1 rad, got {t}")));
+        }
+        map.tolerance = t;
+    }
+    if let Some(t) = disk_tolerance {
+        if !(t.is_finite() && (1e-9..=10.0).contains(&t)) {
+            return Err(PyValueError::new_err(format!("disk_tolerance: must be between 1e-9 and 10 M, got {t}")));
+        }
+        map.disk_tolerance = t;
+    }
+    match name {
+        "map" => Ok(Sampling::Map(map)),
+        "full" => {
+            for (field, given) in [("map_tolerance", map_tolerance), ("disk_tolerance", disk_tolerance)] {
+                if given.is_some() {
+                    return Err(PyValueError::new_err(format!("{field}: only used with sampling='map'")));
+                }
+            }
+            Ok(Sampling::Full)
+        }
+        _ => Err(PyValueError::new_err(format!("sampling: must be 'map' or 'full', got {name:?}"))),
+    }
 }
 
 /// The camera given as JSON (checked against the scene), else the scene's own.
@@ -101,6 +132,8 @@ pub fn render_output<'py>(
     }
     let st = PyDict::new(py);
     st.set_item("rays", stats.rays)?;
+    st.set_item("traced", stats.traced)?;
+    st.set_item("shadow_filled", stats.shadow_filled)?;
     st.set_item("escaped", stats.escaped)?;
     st.set_item("captured", stats.captured)?;
     st.set_item("failed", stats.failed)?;

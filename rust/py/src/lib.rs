@@ -15,6 +15,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use gravlensx_core::render::{Progress, RenderOptions};
+use gravlensx_core::sampler::Sampling;
 use gravlensx_core::trace::{map_rays, trace_batch};
 
 pub mod bridge;
@@ -25,7 +26,7 @@ create_exception!(_core, Cancelled, PyException, "The operation was cancelled; n
 /// Render a scene. Returns (passes, stats): passes maps a name to a float32
 /// array (H, W, C), row 0 at the top; stats is a dict of counts and seconds.
 #[pyfunction]
-#[pyo3(signature = (scene_json, base_dir=None, camera_json=None, method="adaptive", tolerance=None, step=None, max_steps=None, passes=None, samples=1, progress=None))]
+#[pyo3(signature = (scene_json, base_dir=None, camera_json=None, method="adaptive", tolerance=None, step=None, max_steps=None, passes=None, samples=1, progress=None, sampling="map", map_tolerance=None, disk_tolerance=None))]
 #[allow(clippy::too_many_arguments)]
 fn render<'py>(
     py: Python<'py>,
@@ -39,12 +40,20 @@ fn render<'py>(
     passes: Option<Vec<String>>,
     samples: i64,
     progress: Option<Py<PyAny>>,
+    sampling: &str,
+    map_tolerance: Option<f64>,
+    disk_tolerance: Option<f64>,
 ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>)> {
     let scene = load_scene(scene_json, base_dir)?;
     let camera = bridge::scene_camera(&scene, camera_json)?;
     let passes = bridge::parse_passes(passes)?;
     bridge::check_samples(samples)?;
-    let opts = RenderOptions { trace: settings(method, tolerance, step, max_steps)?, passes, samples: samples as u32 };
+    let opts = RenderOptions {
+        trace: settings(method, tolerance, step, max_steps)?,
+        passes,
+        samples: samples as u32,
+        sampling: bridge::sampling(sampling, map_tolerance, disk_tolerance)?,
+    };
     let prog = Progress::default();
     let total = camera.height;
     let out = run_with_progress(py, progress, total, &prog.rows_done, &prog.cancel, || {
@@ -53,6 +62,7 @@ fn render<'py>(
     let (images, stats) = out.map_err(|_| Cancelled::new_err("render cancelled"))?;
     let (dict, st) = bridge::render_output(py, images, &stats)?;
     st.set_item("method", opts.trace.method.name())?;
+    st.set_item("sampling", if matches!(opts.sampling, Sampling::Full) { "full" } else { "map" })?;
     Ok((dict, st))
 }
 
@@ -288,5 +298,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("Cancelled", m.py().get_type::<Cancelled>())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("DEFAULT_TOLERANCE", gravlensx_core::trace::DEFAULT_TOLERANCE)?;
+    m.add("DEFAULT_MAP_TOLERANCE", gravlensx_core::sampler::DEFAULT_MAP_TOLERANCE)?;
+    m.add("DEFAULT_DISK_TOLERANCE", gravlensx_core::sampler::DEFAULT_DISK_TOLERANCE)?;
     Ok(())
 }

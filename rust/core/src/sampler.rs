@@ -1,0 +1,415 @@
+//! Samplers decide which camera rays are shaded. Both work on the grid of
+//! camera samples (n × n per pixel, centred in their sub-pixels):
+//!
+//! - **full**: every sample is a ray, shaded by the shader;
+//! - **map**: the lensing map. Most of a lensed picture is a smooth map from
+//!   the camera's sample grid to the ray's geometry (status, exit point and
+//!   direction, disk-plane hits with their redshift), so only the rays the
+//!   picture needs are traced:
+//!   1. a coarse lattice of rays every `cell` pixels;
+//!   2. for each cell, rays at its edge midpoints and centre, each compared
+//!      with the bilinear prediction from the cell's corners;
+//!   3. a cell passes when all nine rays share one class (status, capturing
+//!      hole, and the sequence of disk planes crossed near their annuli) and
+//!      every check is within tolerance of its prediction; it is then filled
+//!      by biquadratic interpolation through the nine traced rays (exact at
+//!      all of them). Whether an interpolated disk-plane point lies on the
+//!      annulus is decided per sample, so disk edges need no refinement;
+//!   4. a cell that fails is split in four and the children checked the same
+//!      way, down to single samples, which are traced.
+//!
+//!   A captured cell (one shadow, no disk in front) is filled without
+//!   interpolating anything. Interpolated samples are shaded from their
+//!   interpolated geometry, so the sky texture and the disk are looked up
+//!   per sample at full resolution. Failed rays (status 2) never pass a cell,
+//!   so every failure is a traced ray.
+//!
+//! The image is processed in bands one coarse cell high, in parallel; a band
+//! asks the shader for all the rays of one refinement level at once.
+
+use glam::DVec3;
+
+use crate::camera::Camera;
+use crate::film::{Film, Progress};
+use crate::shader::{LensShader, RayRecord, RayShader};
+use crate::shading::RaySample;
+use crate::trace::RayStatus;
+
+/// How camera samples become rays.
+#[derive(Clone, Copy, Debug)]
+pub enum Sampling {
+    /// Trace every sample.
+    Full,
+    /// Trace the lensing map and interpolate where it is smooth.
+    Map(MapSettings),
+}
+
+/// Default largest exit-direction error of an interpolated sample, radians.
+pub const DEFAULT_MAP_TOLERANCE: f64 = 1e-4;
+/// Default largest error of an interpolated disk hit, M in the disk's plane.
+pub const DEFAULT_DISK_TOLERANCE: f64 = 1e-2;
+
+/// The lensing map's error control.
+#[derive(Clone, Copy, Debug)]
+pub struct MapSettings {
+    /// Largest exit-point and exit-direction error of an interpolated
+    /// sample's bilinear prediction, radians on the sky.
+    pub tolerance: f64,
+    /// The same for disk hits: M in the disk's plane.
+    pub disk_tolerance: f64,
+    /// The same for a disk hit's redshift, relative.
+    pub redshift_tolerance: f64,
+    /// Spacing of the coarse lattice in pixels (≥ 2).
+    pub cell: usize,
+}
+
+impl Default for MapSettings {
+    fn default() -> Self {
+        MapSettings {
+            tolerance: DEFAULT_MAP_TOLERANCE,
+            disk_tolerance: DEFAULT_DISK_TOLERANCE,
+            redshift_tolerance: 1e-3,
+            cell: 16,
+        }
+    }
+}
+
+/// The camera's sample grid: `width·n` × `height·n` samples, (i, j) from the
+/// top-left, sample (i, j) in pixel (i / n, j / n).
+pub struct SampleGrid<'a> {
+    pub camera: &'a Camera,
+    pub n: usize,
+}
+
+impl SampleGrid<'_> {
+    pub fn width(&self) -> usize {
+        self.camera.width * self.n
+    }
+    pub fn height(&self) -> usize {
+        self.camera.height * self.n
+    }
+    /// The direction of sample (i, j).
+    pub fn direction(&self, i: usize, j: usize) -> DVec3 {
+        let n = self.n as f64;
+        let (col, sx) = (i / self.n, i % self.n);
+        let (row, sy) = (j / self.n, j % self.n);
+        let fx = (col as f64 + (sx as f64 + 0.5) / n) / self.camera.width as f64;
+        let fy = (row as f64 + (sy as f64 + 0.5) / n) / self.camera.height as f64;
+        self.camera.direction(fx, fy)
+    }
+    /// The directions of pixel rows `rows`, in pixel order.
+    pub fn pixel_order(&self, rows: std::ops::Range<usize>) -> impl Iterator<Item = (usize, usize)> + '_ {
+        let n = self.n;
+        rows.flat_map(move |row| {
+            (0..self.camera.width).flat_map(move |col| (0..n).flat_map(move |sy| (0..n).map(move |sx| (col * n + sx, row * n + sy))))
+        })
+    }
+}
+
+/// Full sampling of pixel rows `rows`: every sample shaded, in pixel order.
+pub fn full_rows(shader: &dyn RayShader, grid: &SampleGrid, rows: std::ops::Range<usize>, film: &Film) -> Vec<RaySample> {
+    let dirs: Vec<DVec3> = grid.pixel_order(rows).map(|(i, j)| grid.direction(i, j)).collect();
+    let shaded = shader.shade_rays(&dirs);
+    for s in &shaded {
+        film.count_traced(s.steps as u64, s.evals as u64);
+    }
+    shaded
+}
+
+/// A cell of the sample grid between corner samples (i0, j0) and (i1, j1).
+#[derive(Clone, Copy, Debug)]
+struct Cell {
+    i0: usize,
+    i1: usize,
+    j0: usize,
+    j1: usize,
+}
+
+/// The corners and, where the cell is wide enough, the midpoint of a side.
+fn nodes_1d(a: usize, b: usize) -> ([usize; 3], usize) {
+    if b <= a {
+        ([a, a, a], 1)
+    } else if b - a == 1 {
+        ([a, b, b], 2)
+    } else {
+        ([a, (a + b) / 2, b], 3)
+    }
+}
+
+impl Cell {
+    fn xnodes(&self) -> ([usize; 3], usize) {
+        nodes_1d(self.i0, self.i1)
+    }
+    fn ynodes(&self) -> ([usize; 3], usize) {
+        nodes_1d(self.j0, self.j1)
+    }
+    /// Every sample of the cell is a node.
+    fn atomic(&self) -> bool {
+        self.i1 - self.i0 <= 2 && self.j1 - self.j0 <= 2
+    }
+    fn split(&self) -> Vec<Cell> {
+        let (xs, nx) = self.xnodes();
+        let (ys, ny) = self.ynodes();
+        let xr: Vec<(usize, usize)> = if nx == 3 { vec![(xs[0], xs[1]), (xs[1], xs[2])] } else { vec![(self.i0, self.i1)] };
+        let yr: Vec<(usize, usize)> = if ny == 3 { vec![(ys[0], ys[1]), (ys[1], ys[2])] } else { vec![(self.j0, self.j1)] };
+        let mut out = Vec::with_capacity(4);
+        for &(j0, j1) in &yr {
+            for &(i0, i1) in &xr {
+                out.push(Cell { i0, i1, j0, j1 });
+            }
+        }
+        out
+    }
+}
+
+/// Lagrange weights of the nodes `xs[..n]` at x.
+fn lagrange(xs: &[usize; 3], n: usize, x: usize) -> [f64; 3] {
+    let mut w = [0.0; 3];
+    let x = x as f64;
+    for a in 0..n {
+        let mut l = 1.0;
+        for b in 0..n {
+            if a != b {
+                l *= (x - xs[b] as f64) / (xs[a] as f64 - xs[b] as f64);
+            }
+        }
+        w[a] = l;
+    }
+    w
+}
+
+/// Two records can share a cell: same status, same capturing hole when
+/// captured, and the same sequence of disk planes crossed near their annuli.
+fn same_class(a: &RayRecord, b: &RayRecord) -> bool {
+    a.status == b.status
+        && a.status != RayStatus::Failed
+        && (a.status != RayStatus::Captured || a.hole == b.hole)
+        && a.hits.len() == b.hits.len()
+        && a.hits.iter().zip(&b.hits).all(|(x, y)| x.disk == y.disk)
+}
+
+/// The lensing map of one band of pixel rows.
+pub struct MapBand<'a> {
+    pub shader: &'a dyn LensShader,
+    pub grid: &'a SampleGrid<'a>,
+    pub settings: MapSettings,
+    pub film: &'a Film<'a>,
+}
+
+impl MapBand<'_> {
+    /// Trace and interpolate pixel rows `rows` (at most `cell` of them);
+    /// samples in pixel order, or None when cancelled.
+    pub fn run(&self, rows: std::ops::Range<usize>, progress: &Progress) -> Option<Vec<RaySample>> {
+        let (gw, gh) = (self.grid.width(), self.grid.height());
+        let n = self.grid.n;
+        let j_lo = rows.start * n;
+        let j_hi = if rows.end == self.grid.camera.height { gh - 1 } else { rows.end * n };
+        let stride = self.settings.cell.max(2) * n;
+        let mut xs: Vec<usize> = (0..gw.saturating_sub(1)).step_by(stride).collect();
+        xs.push(gw - 1);
+        if xs.len() == 1 {
+            xs.push(gw - 1);
+        }
+        let mut active: Vec<Cell> = xs.windows(2).map(|w| Cell { i0: w[0], i1: w[1], j0: j_lo, j1: j_hi }).collect();
+
+        let band_rows = j_hi - j_lo + 1;
+        let mut slots: Vec<Option<RayRecord>> = vec![None; band_rows * gw];
+        let at = |i: usize, j: usize| (j - j_lo) * gw + i;
+        let mut traced = vec![false; band_rows * gw];
+        while !active.is_empty() {
+            if progress.cancelled() {
+                return None;
+            }
+            // Every node of every active cell that is not traced yet, once.
+            let mut want: Vec<(usize, usize)> = Vec::new();
+            for c in &active {
+                let (xn, nx) = c.xnodes();
+                let (yn, ny) = c.ynodes();
+                for &j in &yn[..ny] {
+                    for &i in &xn[..nx] {
+                        if !traced[at(i, j)] {
+                            traced[at(i, j)] = true;
+                            want.push((i, j));
+                        }
+                    }
+                }
+            }
+            if !want.is_empty() {
+                let dirs: Vec<DVec3> = want.iter().map(|&(i, j)| self.grid.direction(i, j)).collect();
+                let recs = self.shader.lens_records(&dirs);
+                for (&(i, j), rec) in want.iter().zip(recs) {
+                    self.film.count_traced(rec.steps as u64, rec.evaluations as u64);
+                    slots[at(i, j)] = Some(rec);
+                }
+            }
+            let mut next = Vec::new();
+            for c in active {
+                if c.atomic() {
+                    continue;
+                }
+                if self.smooth(&c, &slots, &at) {
+                    self.fill(&c, &mut slots, &at, gw, gh);
+                } else {
+                    next.extend(c.split());
+                }
+            }
+            active = next;
+        }
+        let shading = self.shader.shading();
+        let out = self.grid.pixel_order(rows.clone()).map(|(i, j)| {
+            let rec = slots[at(i, j)].as_ref().expect("the map covers every sample of its band");
+            shading.shade_record(rec)
+        });
+        let out: Vec<RaySample> = out.collect();
+        progress.rows_done.fetch_add(rows.len(), std::sync::atomic::Ordering::Relaxed);
+        Some(out)
+    }
+
+    /// Where the straight line of sample (i, j) would leave the sky (unit
+    /// vector from its centre), and its direction. The map interpolates the
+    /// rays' departures from these, which are exact in flat space and smooth
+    /// wherever lensing is, instead of the camera projection's own curvature.
+    fn straight(&self, i: usize, j: usize) -> (DVec3, DVec3) {
+        let sky = &self.shader.shading().scene.sky;
+        let d = self.grid.direction(i, j);
+        let oc = self.grid.camera.position - sky.center;
+        let b = d.dot(oc);
+        let t = -b + (b * b - (oc.length_squared() - sky.radius * sky.radius)).max(0.0).sqrt();
+        ((oc + t * d) / sky.radius, d)
+    }
+
+    /// The exit point as a unit vector from the sky's centre, and the direction.
+    fn unit_exit(&self, r: &RayRecord) -> (DVec3, DVec3) {
+        ((r.exit_point - self.shader.shading().scene.sky.center).normalize_or_zero(), r.direction)
+    }
+
+    /// A traced sample's departure from its straight line.
+    fn residual(&self, r: &RayRecord, i: usize, j: usize) -> (DVec3, DVec3) {
+        let (e, d) = self.unit_exit(r);
+        let (se, sd) = self.straight(i, j);
+        (e - se, d - sd)
+    }
+
+    /// Whether the cell's nine traced rays share a class and its checks lie
+    /// within tolerance of the bilinear prediction from its corners.
+    fn smooth(&self, c: &Cell, slots: &[Option<RayRecord>], at: &dyn Fn(usize, usize) -> usize) -> bool {
+        let get = |i, j| slots[at(i, j)].as_ref().expect("nodes are traced before they are judged");
+        let corners = [get(c.i0, c.j0), get(c.i1, c.j0), get(c.i0, c.j1), get(c.i1, c.j1)];
+        let (xn, nx) = c.xnodes();
+        let (yn, ny) = c.ynodes();
+        let first = corners[0];
+        if !corners.iter().all(|r| same_class(first, r)) {
+            return false;
+        }
+        let escaped = first.status == RayStatus::Sky;
+        let corner_at = [(c.i0, c.j0), (c.i1, c.j0), (c.i0, c.j1), (c.i1, c.j1)];
+        let res: Vec<(DVec3, DVec3)> = (0..4).map(|k| self.residual(corners[k], corner_at[k].0, corner_at[k].1)).collect();
+        for &j in &yn[..ny] {
+            for &i in &xn[..nx] {
+                let is_corner = (i == c.i0 || i == c.i1) && (j == c.j0 || j == c.j1);
+                if is_corner {
+                    continue;
+                }
+                let r = get(i, j);
+                if !same_class(first, r) {
+                    return false;
+                }
+                let tx = if c.i1 > c.i0 { (i - c.i0) as f64 / (c.i1 - c.i0) as f64 } else { 0.0 };
+                let ty = if c.j1 > c.j0 { (j - c.j0) as f64 / (c.j1 - c.j0) as f64 } else { 0.0 };
+                let w = [(1.0 - tx) * (1.0 - ty), tx * (1.0 - ty), (1.0 - tx) * ty, tx * ty];
+                let blend = |f: &dyn Fn(&RayRecord) -> DVec3| -> DVec3 { (0..4).map(|k| w[k] * f(corners[k])).sum() };
+                if escaped {
+                    let (straight_exit, straight_dir) = self.straight(i, j);
+                    let exit = (straight_exit + (0..4).map(|k| w[k] * res[k].0).sum::<DVec3>()).normalize_or_zero();
+                    let dir = (straight_dir + (0..4).map(|k| w[k] * res[k].1).sum::<DVec3>()).normalize_or_zero();
+                    let (true_exit, _) = self.unit_exit(r);
+                    if (exit - true_exit).length() > self.settings.tolerance
+                        || (dir - r.direction).length() > self.settings.tolerance
+                    {
+                        return false;
+                    }
+                }
+                for (k, hit) in r.hits.iter().enumerate() {
+                    let uv = blend(&|q| DVec3::new(q.hits[k].uv[0], q.hits[k].uv[1], q.hits[k].redshift));
+                    let du = ((uv.x - hit.uv[0]).powi(2) + (uv.y - hit.uv[1]).powi(2)).sqrt();
+                    if du > self.settings.disk_tolerance
+                        || (uv.z - hit.redshift).abs() > self.settings.redshift_tolerance * hit.redshift.abs()
+                    {
+                        return false;
+                    }
+                }
+            }
+        }
+        true
+    }
+
+    /// Fill the samples the cell owns that are not traced, by biquadratic
+    /// (Lagrange) interpolation through its traced nodes. A cell owns
+    /// [i0, i1) × [j0, j1), and its far edges where they are the grid's last.
+    fn fill(&self, c: &Cell, slots: &mut [Option<RayRecord>], at: &dyn Fn(usize, usize) -> usize, gw: usize, gh: usize) {
+        let (xn, nx) = c.xnodes();
+        let (yn, ny) = c.ynodes();
+        let i_end = if c.i1 == gw - 1 { c.i1 + 1 } else { c.i1 };
+        let j_end = if c.j1 == gh - 1 { c.j1 + 1 } else { c.j1 };
+        let template = slots[at(c.i0, c.j0)].clone().expect("corners are traced");
+        let center = self.shader.shading().scene.sky.center;
+        let radius = self.shader.shading().scene.sky.radius;
+        let shadow = template.status == RayStatus::Captured && template.hits.is_empty();
+        // The nodes' values once: departures of the exit point (unit vector)
+        // and direction from the straight line, per-hit uv and redshift.
+        let mut node_vals: Vec<(DVec3, DVec3, Vec<[f64; 3]>)> = Vec::with_capacity(nx * ny);
+        for &j in &yn[..ny] {
+            for &i in &xn[..nx] {
+                let r = slots[at(i, j)].as_ref().expect("nodes are traced");
+                let hits = r.hits.iter().map(|h| [h.uv[0], h.uv[1], h.redshift]).collect();
+                let (de, dd) = self.residual(r, i, j);
+                node_vals.push((de, dd, hits));
+            }
+        }
+        let mut filled = 0u64;
+        for j in c.j0..j_end {
+            let wy = lagrange(&yn, ny, j);
+            for i in c.i0..i_end {
+                if slots[at(i, j)].is_some() {
+                    continue;
+                }
+                filled += 1;
+                let mut rec = template.clone();
+                rec.steps = 0;
+                rec.evaluations = 0;
+                if !shadow {
+                    let wx = lagrange(&xn, nx, i);
+                    let mut exit = DVec3::ZERO;
+                    let mut dir = DVec3::ZERO;
+                    let mut hits = vec![[0.0f64; 3]; rec.hits.len()];
+                    for b in 0..ny {
+                        for a in 0..nx {
+                            let w = wx[a] * wy[b];
+                            let (e, d, hs) = &node_vals[b * nx + a];
+                            exit += w * *e;
+                            dir += w * *d;
+                            for (acc, h) in hits.iter_mut().zip(hs) {
+                                for k in 0..3 {
+                                    acc[k] += w * h[k];
+                                }
+                            }
+                        }
+                    }
+                    if rec.status == RayStatus::Sky {
+                        let (se, sd) = self.straight(i, j);
+                        rec.exit_point = center + radius * (se + exit).normalize_or_zero();
+                        rec.direction = (sd + dir).normalize_or_zero();
+                    }
+                    for (h, v) in rec.hits.iter_mut().zip(hits) {
+                        h.uv = [v[0], v[1]];
+                        h.redshift = v[2];
+                    }
+                }
+                slots[at(i, j)] = Some(rec);
+            }
+        }
+        if shadow {
+            self.film.count_shadow_filled(filled);
+        }
+    }
+}

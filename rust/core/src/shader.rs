@@ -1,0 +1,156 @@
+//! Ray shaders turn camera directions into what the film needs. The classical
+//! shader integrates every ray with the tracer; neural fields (their own
+//! crate) are another. A shader serves the two samplers:
+//! - [`RayShader::shade_rays`]: finished samples, for the full sampler;
+//! - [`LensShader::lens_records`]: the ray's geometry alone (status, exit
+//!   point and direction, every disk-plane crossing), which the lensing map
+//!   interpolates between traced rays and then shades with [`Shading`].
+
+use glam::DVec3;
+
+use crate::camera::Camera;
+use crate::disk::{Compositor, DiskPlane};
+use crate::film::Pass;
+use crate::scene::Scene;
+use crate::shading::{RaySample, Shading};
+use crate::trace::{RayStatus, TraceSettings, Tracer};
+
+/// Turns camera rays into samples.
+pub trait RayShader: Sync {
+    /// Shade the camera rays leaving the camera along the unit directions `dirs`.
+    fn shade_rays(&self, dirs: &[DVec3]) -> Vec<RaySample>;
+    /// Rays the shader wants per call (the samplers group rays to reach it).
+    fn preferred_batch(&self) -> usize {
+        1
+    }
+}
+
+/// Disk-plane crossings between `HIT_INNER`·inner and `HIT_OUTER`·outer of
+/// a disk's centre are recorded, inside its annulus or not: the map
+/// interpolates their in-plane points and decides per sample whether the
+/// point lies on the annulus, so a disk's edges are as sharp as traced ones
+/// without refining along them. Crossings farther out or deeper in cannot
+/// reach the annulus between neighbouring rays; recording them would only
+/// make rays that graze the plane far away, or wind into a hole, look
+/// different from their neighbours.
+pub const HIT_INNER: f64 = 0.5;
+pub const HIT_OUTER: f64 = 2.0;
+
+/// One crossing of a disk's plane near its annulus.
+#[derive(Clone, Copy, Debug)]
+pub struct PlaneHit {
+    pub disk: u32,
+    /// In-plane coordinates (u, v) relative to the disk's centre, in M.
+    pub uv: [f64; 2],
+    /// Redshift g there (1 for disks drawn without relativity).
+    pub redshift: f64,
+}
+
+/// A camera ray's geometry: everything the film needs, before colour.
+#[derive(Clone, Debug)]
+pub struct RayRecord {
+    pub status: RayStatus,
+    /// Sky: the exit point on the sky sphere. Captured or failed: where it stopped.
+    pub exit_point: DVec3,
+    /// Unit exit direction (zero unless status is Sky).
+    pub direction: DVec3,
+    /// The hole nearest to where a captured ray stopped (which shadow it is in).
+    pub hole: u32,
+    /// Every crossing of a disk plane, in order along the ray.
+    pub hits: Vec<PlaneHit>,
+    pub steps: u32,
+    pub evaluations: u32,
+}
+
+/// A shader that can serve the lensing map.
+pub trait LensShader: RayShader {
+    /// The geometry of the rays along `dirs`.
+    fn lens_records(&self, dirs: &[DVec3]) -> Vec<RayRecord>;
+    /// How records become colour.
+    fn shading(&self) -> &Shading<'_>;
+}
+
+impl Shading<'_> {
+    /// The sample of a ray with geometry `rec` (traced or interpolated).
+    pub fn shade_record(&self, rec: &RayRecord) -> RaySample {
+        let mut comp = Compositor::default();
+        if self.need_disk {
+            for h in &rec.hits {
+                let plane = &self.scene.disks[h.disk as usize].plane;
+                let r2 = h.uv[0] * h.uv[0] + h.uv[1] * h.uv[1];
+                if r2 >= plane.inner * plane.inner && r2 <= plane.outer * plane.outer {
+                    self.add_emission(&mut comp, h.disk as usize, h.uv[0], h.uv[1], h.redshift);
+                }
+            }
+        }
+        self.finish(&comp, rec.status, rec.exit_point, rec.direction, rec.steps, rec.evaluations)
+    }
+}
+
+/// The classical shader: every ray integrated by the tracer.
+pub struct ClassicalShader<'a> {
+    pub shading: Shading<'a>,
+    pub origin: DVec3,
+    /// The disks' planes when a pass needs disks (none otherwise).
+    pub planes: Vec<DiskPlane>,
+    settings: TraceSettings,
+}
+
+impl<'a> ClassicalShader<'a> {
+    pub fn new(scene: &'a Scene, camera: &Camera, passes: &[Pass], settings: TraceSettings) -> Self {
+        let shading = Shading::new(scene, camera, passes);
+        let planes = if shading.need_disk { scene.disks.iter().map(|d| d.plane.clone()).collect() } else { Vec::new() };
+        ClassicalShader { shading, origin: camera.position, planes, settings }
+    }
+
+    fn tracer(&self) -> Tracer<'_> {
+        let scene = self.shading.scene;
+        Tracer::new(&scene.spacetime, &scene.sky, &self.planes, self.settings)
+    }
+
+    /// Trace and shade one camera ray.
+    pub fn shade(&self, dir: DVec3) -> RaySample {
+        let mut comp = Compositor::default();
+        let end = self.tracer().trace(self.origin, dir, &mut |c| self.shading.add_crossing(&mut comp, c));
+        self.shading.finish(&comp, end.status, end.position, end.direction, end.steps, end.evaluations)
+    }
+
+    /// Trace one camera ray's geometry, with every disk-plane crossing.
+    pub fn record(&self, dir: DVec3) -> RayRecord {
+        let mut hits = Vec::new();
+        let tracer = self.tracer();
+        let end = tracer.trace_plane_crossings(self.origin, dir, &mut |c| {
+            let plane = &self.planes[c.disk];
+            let (u, v) = plane.plane_coords(c.position);
+            let r = (u * u + v * v).sqrt();
+            if r >= HIT_INNER * plane.inner && r <= HIT_OUTER * plane.outer {
+                hits.push(PlaneHit { disk: c.disk as u32, uv: [u, v], redshift: self.shading.crossing_redshift(c) });
+            }
+        });
+        let hole = self.shading.scene.spacetime.nearest_hole(end.position).1 as u32;
+        RayRecord {
+            status: end.status,
+            exit_point: end.position,
+            direction: end.direction,
+            hole,
+            hits,
+            steps: end.steps,
+            evaluations: end.evaluations,
+        }
+    }
+}
+
+impl RayShader for ClassicalShader<'_> {
+    fn shade_rays(&self, dirs: &[DVec3]) -> Vec<RaySample> {
+        dirs.iter().map(|&d| self.shade(d)).collect()
+    }
+}
+
+impl LensShader for ClassicalShader<'_> {
+    fn lens_records(&self, dirs: &[DVec3]) -> Vec<RayRecord> {
+        dirs.iter().map(|&d| self.record(d)).collect()
+    }
+    fn shading(&self) -> &Shading<'_> {
+        &self.shading
+    }
+}

@@ -1,0 +1,100 @@
+//! Shading: how a ray's events become colour. Disk crossings are composited
+//! front to back with the paper's emission–absorption rule, then the sky
+//! behind. Every shader (classical, neural) and both samplers (full, lensing
+//! map) composite through this one place, so they agree pixel for pixel.
+
+use glam::DVec3;
+
+use crate::camera::Camera;
+use crate::disk::{keplerian_redshift, Compositor};
+use crate::film::Pass;
+use crate::scene::Scene;
+use crate::trace::{DiskCrossing, RayStatus};
+
+/// What one camera ray contributes to the film.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct RaySample {
+    pub rgb: [f32; 3],
+    pub sky: [f32; 3],
+    pub disk: [f32; 3],
+    pub alpha: f32,
+    pub direction: [f32; 3],
+    pub steps: f32,
+    pub evals: f32,
+    pub status: f32,
+}
+
+/// Scene-wide shading state: the scene, the receiving observer, and which
+/// parts of the colour the requested passes need.
+pub struct Shading<'a> {
+    pub scene: &'a Scene,
+    /// u^t of the receiving observer at rest at the camera (the normal
+    /// observer's inside an ergoregion).
+    pub observer_ut: f64,
+    pub need_sky: bool,
+    pub need_disk: bool,
+}
+
+impl<'a> Shading<'a> {
+    pub fn new(scene: &'a Scene, camera: &Camera, passes: &[Pass]) -> Self {
+        let wants = |p: Pass| passes.contains(&p);
+        let g_cam = scene.spacetime.metric(camera.position);
+        Shading {
+            scene,
+            observer_ut: if g_cam[0][0] < 0.0 { 1.0 / (-g_cam[0][0]).sqrt() } else { 1.0 },
+            need_sky: wants(Pass::Combined) || wants(Pass::Sky),
+            need_disk: wants(Pass::Combined) || wants(Pass::Disk) || wants(Pass::Alpha),
+        }
+    }
+
+    /// The redshift g of a crossing (1 for a disk drawn without relativity).
+    pub fn crossing_redshift(&self, c: &DiskCrossing) -> f64 {
+        let d = &self.scene.disks[c.disk];
+        if d.look.relativistic {
+            let g = self.scene.spacetime.metric(c.position);
+            keplerian_redshift(&self.scene.spacetime.holes[d.hole], &g, c.position, c.momentum, self.observer_ut)
+        } else {
+            1.0
+        }
+    }
+
+    /// Composite one disk crossing (its covariant momentum sets the redshift).
+    pub fn add_crossing(&self, comp: &mut Compositor, c: &DiskCrossing) {
+        let (u, v) = self.scene.disks[c.disk].plane.plane_coords(c.position);
+        self.add_emission(comp, c.disk, u, v, self.crossing_redshift(c));
+    }
+
+    /// Composite the emission of disk `disk` at in-plane coordinates (u, v)
+    /// seen with redshift g.
+    pub fn add_emission(&self, comp: &mut Compositor, disk: usize, u: f64, v: f64, redshift: f64) {
+        let d = &self.scene.disks[disk];
+        let (colour, boost) = d.look.emission(&d.plane, u, v, redshift);
+        if colour.iter().all(|v| v.is_finite()) && boost.is_finite() {
+            comp.add_crossing(colour, boost);
+        }
+    }
+
+    /// The sample of a ray that ended with `status` at `position` (the exit
+    /// point for the sky) travelling along `direction`, after its crossings.
+    pub fn finish(&self, comp: &Compositor, status: RayStatus, position: DVec3, direction: DVec3, steps: u32, evals: u32) -> RaySample {
+        let escaped = status == RayStatus::Sky;
+        let sky = if escaped && self.need_sky { self.scene.sky.radiance(position) } else { [0.0; 3] };
+        let t = comp.transmittance;
+        let mut s = RaySample {
+            sky,
+            disk: comp.emitted,
+            alpha: if escaped { 1.0 - t } else { 1.0 },
+            steps: steps as f32,
+            evals: evals as f32,
+            status: status as u8 as f32,
+            ..Default::default()
+        };
+        for i in 0..3 {
+            s.rgb[i] = comp.emitted[i] + t * sky[i];
+        }
+        if escaped {
+            s.direction = [direction.x as f32, direction.y as f32, direction.z as f32];
+        }
+        s
+    }
+}

@@ -1,0 +1,204 @@
+//! The lensing map against the full trace: every test compares numbers.
+
+use glam::DVec3;
+use gravlensx_core::camera::Camera;
+use gravlensx_core::render::{render, ClassicalShader, Image, Pass, Progress, RenderOptions, RenderStats};
+use gravlensx_core::sampler::{MapSettings, Sampling};
+use gravlensx_core::trace::{Method, TraceSettings};
+use gravlensx_core::{parse_scene, Scene};
+
+fn scene(json: &str) -> Scene {
+    parse_scene(json, None).unwrap()
+}
+
+fn paper_scene(name: &str) -> Scene {
+    let path = format!("{}/../../examples/{name}.json", env!("CARGO_MANIFEST_DIR"));
+    scene(&std::fs::read_to_string(path).unwrap())
+}
+
+fn resized(scene: &Scene, w: usize, h: usize) -> Camera {
+    let c = scene.camera.clone().unwrap();
+    Camera::pinhole_vfov(c.position, c.rotation, 60f64.to_radians(), w, h, (0.0, 0.0))
+}
+
+fn run(scene: &Scene, cam: &Camera, passes: &[Pass], sampling: Sampling) -> (Vec<(Pass, Image)>, RenderStats) {
+    let opts = RenderOptions { trace: TraceSettings::new(Method::Adaptive), passes: passes.to_vec(), samples: 1, sampling };
+    render(scene, cam, &opts, &Progress::default()).unwrap()
+}
+
+fn map(tolerance: f64) -> Sampling {
+    Sampling::Map(MapSettings { tolerance, ..Default::default() })
+}
+
+fn pass<'a>(images: &'a [(Pass, Image)], p: Pass) -> &'a Image {
+    &images.iter().find(|(q, _)| *q == p).unwrap().1
+}
+
+/// Largest distance between the exit directions of two renders, radians
+/// (chord ≈ angle), over pixels both see escape.
+fn max_direction_error(a: &Image, b: &Image) -> f64 {
+    a.data
+        .chunks(3)
+        .zip(b.data.chunks(3))
+        .filter(|(x, y)| x.iter().any(|v| *v != 0.0) && y.iter().any(|v| *v != 0.0))
+        .map(|(x, y)| (0..3).map(|k| ((x[k] - y[k]) as f64).powi(2)).sum::<f64>().sqrt())
+        .fold(0.0, f64::max)
+}
+
+/// PSNR of the RGB of `combined` against a reference, peak = the reference's brightest channel.
+fn psnr(reference: &Image, test: &Image) -> f64 {
+    let mut se = 0.0;
+    let mut peak = 0.0f32;
+    let mut n = 0usize;
+    for (k, (a, b)) in reference.data.iter().zip(&test.data).enumerate() {
+        if k % 4 == 3 {
+            continue;
+        }
+        se += ((a - b) as f64).powi(2);
+        peak = peak.max(*a);
+        n += 1;
+    }
+    10.0 * ((peak as f64).powi(2) / (se / n as f64)).log10()
+}
+
+#[test]
+fn flat_space_map_is_straight_lines_and_traces_little() {
+    // A hole of negligible mass far behind the camera: the sky sphere's rays are straight.
+    let s = scene(
+        r#"{"black_holes": [{"position": [0, 0, -900], "mass": 1e-9}], "sky": {"radius": 1000},
+            "camera": {"position": [0, 0, 0], "look_at": [0, 1, 0], "up": [0, 0, 1], "vfov_deg": 60, "width": 256, "height": 144}}"#,
+    );
+    let cam = s.camera.clone().unwrap();
+    let (img, st) = run(&s, &cam, &[Pass::Direction, Pass::Status], map(1e-4));
+    let dirs = pass(&img, Pass::Direction);
+    let mut worst = 0.0f64;
+    for row in 0..cam.height {
+        for col in 0..cam.width {
+            let d = cam.pixel_direction(col, row);
+            let got = &dirs.data[3 * (row * cam.width + col)..][..3];
+            worst = worst.max((DVec3::new(got[0] as f64, got[1] as f64, got[2] as f64) - d).length());
+        }
+    }
+    assert!(worst < 1e-5, "interpolated exit directions are off straight lines by {worst:e}");
+    assert!(pass(&img, Pass::Status).data.iter().all(|&v| v == 0.0));
+    let share = st.traced as f64 / st.rays as f64;
+    assert!(share < 0.03, "traced share {share}");
+    assert_eq!(st.rays, (cam.width * cam.height) as u64);
+}
+
+#[test]
+fn schwarzschild_shadow_edge_matches_the_full_trace() {
+    let s = scene(
+        r#"{"black_holes": [{"position": [0, 0, 0], "mass": 1, "capture_radius": 1.5}], "sky": {"radius": 200},
+            "camera": {"position": [0, -40, 0], "look_at": [0, 0, 0], "up": [0, 0, 1], "vfov_deg": 30, "width": 160, "height": 120}}"#,
+    );
+    let cam = s.camera.clone().unwrap();
+    let (full, _) = run(&s, &cam, &[Pass::Status], Sampling::Full);
+    let (m, st) = run(&s, &cam, &[Pass::Status], map(1e-3));
+    let (a, b) = (&pass(&full, Pass::Status).data, &pass(&m, Pass::Status).data);
+    let captured = a.iter().filter(|&&v| v == 1.0).count();
+    assert!(captured > 500, "the shadow is in the picture ({captured} px)");
+    let differ = a.iter().zip(b).filter(|(x, y)| x != y).count();
+    assert_eq!(differ, 0, "status differs from the full trace on {differ} pixels");
+    assert!(st.shadow_filled > 0, "the inside of the shadow is filled without tracing");
+    assert!(st.traced * 4 < st.rays * 3, "{st:?}");
+}
+
+#[test]
+fn paper_scenes_stay_within_the_error_bound() {
+    for (name, min_psnr) in [("two_black_holes", 60.0), ("three_black_holes", 50.0)] {
+        let s = paper_scene(name);
+        let cam = resized(&s, 192, 108);
+        let passes = [Pass::Combined, Pass::Direction, Pass::Status];
+        let (full, _) = run(&s, &cam, &passes, Sampling::Full);
+        let tol = 1e-3;
+        let (m, st) = run(&s, &cam, &passes, map(tol));
+        let err = max_direction_error(pass(&full, Pass::Direction), pass(&m, Pass::Direction));
+        let db = psnr(pass(&full, Pass::Combined), pass(&m, Pass::Combined));
+        let (a, b) = (&pass(&full, Pass::Status).data, &pass(&m, Pass::Status).data);
+        let differ = a.iter().zip(b).filter(|(x, y)| x != y).count();
+        eprintln!("{name}: max direction error {err:.2e} rad, {db:.1} dB, {differ} status differences, traced {}/{}", st.traced, st.rays);
+        assert!(err <= tol, "{name}: exit-direction error {err:e} above the tolerance {tol:e}");
+        assert!(db >= min_psnr, "{name}: {db:.1} dB against the full trace");
+        assert!(differ <= 4, "{name}: status differs on {differ} pixels");
+        assert!(st.traced < st.rays, "{name}: {st:?}");
+    }
+}
+
+#[test]
+fn a_thin_ring_disk_is_never_skipped() {
+    // A ring 0.1 M wide, seen from 50 M: thinner than the coarse lattice by far.
+    let s = scene(
+        r#"{"black_holes": [{"position": [0, 0, 0], "mass": 1, "spin": [0, 0, 0.5], "capture_radius": 1.6,
+              "disk": {"inner_radius": 10.0, "outer_radius": 10.1}}],
+            "sky": {"radius": 200},
+            "camera": {"position": [0, -50, 12], "look_at": [0, 0, 0], "up": [0, 0, 1], "vfov_deg": 40, "width": 200, "height": 120}}"#,
+    );
+    let cam = s.camera.clone().unwrap();
+    let (full, _) = run(&s, &cam, &[Pass::Alpha], Sampling::Full);
+    let (m, _) = run(&s, &cam, &[Pass::Alpha], map(1e-3));
+    let (a, b) = (&pass(&full, Pass::Alpha).data, &pass(&m, Pass::Alpha).data);
+    let ring = a.iter().filter(|&&v| v > 0.0).count();
+    assert!(ring > 100, "the ring is in the picture ({ring} px)");
+    let missed = a.iter().zip(b).filter(|(x, y)| **x > 0.0 && **y == 0.0).count();
+    let extra = a.iter().zip(b).filter(|(x, y)| **x == 0.0 && **y > 0.0).count();
+    assert!(missed <= ring / 100 && extra <= ring / 100, "ring pixels: {ring}, missed {missed}, extra {extra}");
+}
+
+#[test]
+fn full_sampling_is_the_per_pixel_trace_bit_for_bit() {
+    let s = paper_scene("two_black_holes");
+    let cam = resized(&s, 48, 27);
+    let (img, st) = run(&s, &cam, &[Pass::Combined], Sampling::Full);
+    assert_eq!(st.traced, st.rays);
+    let shader = ClassicalShader::new(&s, &cam, &[Pass::Combined], TraceSettings::new(Method::Adaptive));
+    let combined = pass(&img, Pass::Combined);
+    for row in 0..cam.height {
+        for col in 0..cam.width {
+            let px = shader.shade(cam.pixel_direction(col, row));
+            let got = &combined.data[4 * (row * cam.width + col)..][..3];
+            assert_eq!(got, &px.rgb[..], "pixel ({col}, {row})");
+        }
+    }
+}
+
+#[test]
+fn supersampling_is_interpolated_inside_smooth_cells() {
+    let s = paper_scene("two_black_holes");
+    let cam = resized(&s, 96, 54);
+    let opts = |sampling| RenderOptions { trace: TraceSettings::new(Method::Adaptive), passes: vec![Pass::Combined], samples: 3, sampling };
+    let (full, sf) = render(&s, &cam, &opts(Sampling::Full), &Progress::default()).unwrap();
+    let (m, sm) = render(&s, &cam, &opts(map(1e-3)), &Progress::default()).unwrap();
+    assert_eq!(sm.rays, sf.rays);
+    assert!(sm.traced * 2 < sf.traced, "map traced {} of {}", sm.traced, sf.traced);
+    let db = psnr(&full[0].1, &m[0].1);
+    assert!(db > 50.0, "{db:.1} dB");
+}
+
+#[test]
+fn twelve_disks_on_one_plane_are_all_composited() {
+    // Twelve coplanar disks of twelve feather-weight holes, all covering the
+    // origin, which the camera looks straight down at: the first step that
+    // reaches the plane crosses all twelve annuli at once.
+    let hole = |k: usize| {
+        let x = 200.0 + 30.0 * k as f64;
+        format!(r#"{{"position": [{x}, 0, 0], "mass": 1e-6, "disk": {{"inner_radius": 150, "outer_radius": 1000}}}}"#)
+    };
+    let scene_of = |holes: &[String]| {
+        scene(&format!(
+            r#"{{"black_holes": [{}], "sky": {{"radius": 4000}},
+                "camera": {{"position": [0, 0, 50], "look_at": [0, 0, 0], "up": [0, 1, 0], "vfov_deg": 10, "width": 8, "height": 8}}}}"#,
+            holes.join(",")
+        ))
+    };
+    let transmitted = |s: &Scene| {
+        let cam = s.camera.clone().unwrap();
+        let (img, _) = run(s, &cam, &[Pass::Alpha], Sampling::Full);
+        1.0 - pass(&img, Pass::Alpha).data[27] as f64
+    };
+    let all: Vec<String> = (0..12).map(hole).collect();
+    let expected: f64 = (0..12).map(|k| transmitted(&scene_of(&[hole(k)]))).product();
+    let t12 = transmitted(&scene_of(&all));
+    assert!(expected > 1e-6 && expected < 0.9, "the twelve disks hide part of the sky ({expected})");
+    assert!((t12 - expected).abs() < 1e-4, "twelve disks transmit {t12}, the product of each alone is {expected}");
+}
