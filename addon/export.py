@@ -4,12 +4,14 @@ bpy data: call it on the main thread, then trace anywhere."""
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import tempfile
 from typing import Any
 
 import bpy
+import numpy as np
 from mathutils import Matrix, Vector
 
 # Images this add-on writes: never read back as a sky (no feedback loops).
@@ -21,22 +23,39 @@ class ExportError(ValueError):
 
 
 def image_path(image: bpy.types.Image, what: str) -> str:
-    """A file the core can read for `image`: its own file, or a saved copy of a
-    packed or generated image."""
-    if image.source == "FILE" and not image.packed_file:
+    """A file the core can read for `image`: its own file when that holds what
+    Blender shows, else an EXR of its pixels (a generated, painted, packed or
+    edited image). The EXR's name carries a digest of the pixels, so an edit
+    is a new file (and a new frame key: the frame is traced again)."""
+    if image.source == "FILE" and not image.packed_file and not image.is_dirty:
         path = bpy.path.abspath(image.filepath, library=image.library)
         if os.path.isfile(path):
             return path
         raise ExportError(f"{what}: image file '{path}' not found")
-    copy = image.copy()
-    try:
-        path = os.path.join(tempfile.gettempdir(), f"gravlensx_{bpy.path.clean_name(image.name)}.exr")
-        copy.filepath_raw = path
-        copy.file_format = "OPEN_EXR"
-        copy.save()
-    finally:
-        bpy.data.images.remove(copy)
+    pixels = linear_pixels(image, what)
+    digest = hashlib.sha1(pixels.tobytes()).hexdigest()[:16]
+    path = os.path.join(tempfile.gettempdir(), f"gravlensx_{bpy.path.clean_name(image.name)}_{digest}.exr")
+    if not os.path.isfile(path):
+        import gravlensx
+
+        gravlensx.save_image(path, pixels)
     return path
+
+
+def linear_pixels(image: bpy.types.Image, what: str) -> np.ndarray:
+    """The image as Blender shows it, (H, W, 3) linear float32, row 0 at the
+    top. Byte images in sRGB hold encoded values; float images and data
+    (Non-Color) images hold linear ones."""
+    w, h = image.size
+    if w == 0 or h == 0 or image.channels == 0:
+        raise ExportError(f"{what}: image '{image.name}' has no pixels (is its file missing?)")
+    flat = np.empty(w * h * image.channels, dtype=np.float32)
+    image.pixels.foreach_get(flat)
+    px = flat.reshape(h, w, image.channels)[::-1]
+    rgb = px[..., :3] if image.channels >= 3 else np.repeat(px[..., :1], 3, axis=-1)
+    if not image.is_float and image.colorspace_settings.name == "sRGB":
+        rgb = np.where(rgb <= 0.04045, rgb / 12.92, ((rgb + 0.055) / 1.055) ** 2.4)
+    return np.ascontiguousarray(rgb, dtype=np.float32)
 
 
 def world_environment_image(scene: bpy.types.Scene) -> bpy.types.Image | None:

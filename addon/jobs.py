@@ -8,8 +8,7 @@ from __future__ import annotations
 import queue
 import threading
 
-
-_active: dict = {"job": None}
+from .session import SESSION
 
 
 class JobBusy(RuntimeError):
@@ -32,10 +31,9 @@ class TraceJob:
         self._thread = threading.Thread(target=self._run, name="GravLensX trace", daemon=True)
 
     def start(self) -> "TraceJob":
-        running = _active["job"]
-        if running is not None and running._thread.is_alive():
+        if running() is not None:
             raise JobBusy("a GravLensX job (trace or training) is already running; wait for it or cancel it (Esc)")
-        _active["job"] = self
+        SESSION.job = self
         self._thread.start()
         return self
 
@@ -74,5 +72,5 @@ class TraceJob:
 
 def running() -> "TraceJob | None":
     """The job still running, if any."""
-    job = _active["job"]
+    job = SESSION.job
     return job if job is not None and job._thread.is_alive() else None

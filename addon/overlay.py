@@ -62,6 +62,13 @@ LINE_WIDTH = 1.5  # pixels
 def draw():
     """POST_VIEW draw handler. Wide lines need the polyline shader (plain
     line widths are not supported on Metal and Vulkan)."""
+    from . import handlers
+
+    with handlers.guarded("overlay drawing"):
+        _draw_holes()
+
+
+def _draw_holes():
     import gpu
     from gpu_extras.batch import batch_for_shader
 
@@ -70,15 +77,17 @@ def draw():
     shader.uniform_float("viewportSize", gpu.state.viewport_get()[2:])
     shader.uniform_float("lineWidth", LINE_WIDTH)
     gpu.state.blend_set("ALPHA")
-    for obj in scene.objects:
-        if not obj.gravlensx.is_black_hole or not obj.visible_get():
-            continue
-        for kind, verts in hole_lines(obj, scene.gravlensx.units_per_mass).items():
-            if verts:
-                batch = batch_for_shader(shader, "LINES", {"pos": [tuple(v) for v in verts]})
-                shader.uniform_float("color", COLOURS[kind])
-                batch.draw(shader)
-    gpu.state.blend_set("NONE")
+    try:
+        for obj in scene.objects:
+            if not obj.gravlensx.is_black_hole or not obj.visible_get():
+                continue
+            for kind, verts in hole_lines(obj, scene.gravlensx.units_per_mass).items():
+                if verts:
+                    batch = batch_for_shader(shader, "LINES", {"pos": [tuple(v) for v in verts]})
+                    shader.uniform_float("color", COLOURS[kind])
+                    batch.draw(shader)
+    finally:
+        gpu.state.blend_set("NONE")  # whatever draws next starts from the default
 
 
 def attach():

@@ -13,11 +13,10 @@ import bpy
 import numpy as np
 from mathutils import Matrix
 
-from . import export, jobs
+from . import compat, export, handlers, jobs
+from .session import SESSION
 
 PREVIEW_WIDTH = 192  # pixels across; the height follows the view's aspect
-
-_state: dict = {"on": False, "job": None, "key": None, "pixels": None, "texture": None, "handle": None, "error": None}
 
 
 def camera_from_matrices(view_matrix: Matrix, projection_matrix: Matrix, width: int, height: int, units: float) -> dict:
@@ -55,6 +54,12 @@ class PreviewFrame:
         return gravlensx.render(self.desc, passes=["combined"], progress=progress, **self.settings)
 
 
+def encode_srgb(linear: np.ndarray) -> np.ndarray:
+    """Linear Rec.709 → sRGB-encoded values in [0, 1]."""
+    x = np.clip(linear, 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055).astype(np.float32)
+
+
 def view_frame(scene, region, rv3d) -> PreviewFrame:
     width = PREVIEW_WIDTH
     height = max(1, round(PREVIEW_WIDTH * region.height / max(region.width, 1)))
@@ -79,71 +84,98 @@ def _find_view():
 
 def _tick():
     """Timer: collect a finished job, start a new one when the view or scene changed."""
-    if not _state["on"]:
+    state = SESSION.preview
+    if not state.on:
         return None
+    with handlers.guarded("preview"):
+        return _step(state)
+    state.error = SESSION.last_error
+    return 0.5
+
+
+def _step(state) -> float:
+    import gravlensx
+
     area, region, rv3d = _find_view()
-    job = _state["job"]
+    job = state.job
     if job is not None and job.poll():
-        _state["job"] = None
+        state.job = None
         if job.error is None:
-            # Linear, bottom row first (the texture's origin); drawn through the scene's view transform.
+            # Bottom row first (the texture's origin); linear, drawn through the scene's view
+            # transform, where this Blender can (else sRGB-encoded here).
             rgb = job.result["combined"][..., :3]
-            _state["pixels"] = np.ascontiguousarray(np.concatenate([rgb, np.ones_like(rgb[..., :1])], axis=-1)[::-1], dtype=np.float32)
-            _state["texture"] = None
-            _state["error"] = None
-        elif not isinstance(job.error, Exception) or type(job.error).__name__ != "Cancelled":
-            _state["error"] = str(job.error)
+            if not compat.draws_scene_linear():
+                rgb = encode_srgb(rgb)
+            state.pixels = np.ascontiguousarray(np.concatenate([rgb, np.ones_like(rgb[..., :1])], axis=-1)[::-1], dtype=np.float32)
+            state.texture = None
+            state.error = None
+        elif not isinstance(job.error, gravlensx.Cancelled):
+            state.error = str(job.error)
         if area is not None:
             area.tag_redraw()
-    if region is not None and _state["job"] is None:
+    if region is not None and state.job is None:
         try:
             frame = view_frame(bpy.context.scene, region, rv3d)
         except ValueError as e:
-            _state["error"] = str(e)
+            state.error = str(e)
             return 0.5
-        if frame.key != _state["key"]:
+        if frame.key != state.key:
             try:
-                _state["job"] = jobs.TraceJob(frame).start()
-                _state["key"] = frame.key
+                state.job = jobs.TraceJob(frame).start()
+                state.key = frame.key
             except jobs.JobBusy:
                 pass  # a render's trace is running: try again on the next tick
     return 0.2
 
 
 def _draw():
-    import gpu
-    from gpu_extras.presets import draw_texture_2d
+    with handlers.guarded("preview drawing"):
+        _draw_pixels(SESSION.preview)
 
-    pixels = _state["pixels"]
-    if pixels is None:
+
+def _draw_pixels(state) -> None:
+    import gpu
+
+    if state.pixels is None:
         return
-    if _state["texture"] is None:
-        h, w = pixels.shape[:2]
-        buf = gpu.types.Buffer("FLOAT", w * h * 4, pixels.ravel())
-        _state["texture"] = gpu.types.GPUTexture((w, h), format="RGBA16F", data=buf)
+    if state.texture is None:
+        h, w = state.pixels.shape[:2]
+        buf = gpu.types.Buffer("FLOAT", w * h * 4, state.pixels.ravel())
+        state.texture = gpu.types.GPUTexture((w, h), format="RGBA16F", data=buf)
     _x, _y, width, height = gpu.state.viewport_get()
-    draw_texture_2d(_state["texture"], (0, 0), width, height, is_scene_linear_with_rec709_srgb_target=True)
+    compat.draw_texture(state.texture, width, height, scene_linear=compat.draws_scene_linear())
 
 
 def start() -> None:
-    if bpy.app.background or _state["on"]:
+    """Switch the preview on (not in background mode: no viewport there)."""
+    if bpy.app.background:
         return
-    _state.update(on=True, key=None)
-    _state["handle"] = bpy.types.SpaceView3D.draw_handler_add(_draw, (), "WINDOW", "POST_PIXEL")
+    begin()
+
+
+def begin() -> None:
+    state = SESSION.preview
+    if state.on:
+        return
+    state.on, state.key = True, None
+    state.handle = bpy.types.SpaceView3D.draw_handler_add(_draw, (), "WINDOW", "POST_PIXEL")
     bpy.app.timers.register(_tick, first_interval=0.1)
 
 
 def stop() -> None:
-    _state["on"] = False
-    if _state["job"] is not None:
-        _state["job"].cancel()
-    if _state["handle"] is not None:
-        bpy.types.SpaceView3D.draw_handler_remove(_state["handle"], "WINDOW")
-    _state.update(handle=None, job=None, pixels=None, texture=None)
+    state = SESSION.preview
+    state.on = False
+    if state.job is not None:
+        state.job.cancel()
+    if state.handle is not None:
+        bpy.types.SpaceView3D.draw_handler_remove(state.handle, "WINDOW")
+    if bpy.app.timers.is_registered(_tick):
+        bpy.app.timers.unregister(_tick)
+    state.handle = state.job = state.pixels = state.texture = None
 
 
 def running() -> bool:
-    return _state["on"]
+    return SESSION.preview.on
 
 
 def detach() -> None:

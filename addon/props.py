@@ -36,15 +36,15 @@ PRESETS = [
 ]
 
 
-def _enabled_changed(self, context):
+def _wiring_changed(self, context):
     from . import render
 
-    render.set_enabled(self.id_data, self.enabled)
+    render.settings_changed(self.id_data)
 
 
 class GRAVLENSX_PG_scene(bpy.types.PropertyGroup):
     enabled: BoolProperty(name="Lensed Background", description="Render the lensed background under the scene",
-                          default=False, update=_enabled_changed)
+                          default=False, update=_wiring_changed)
     method: EnumProperty(name="Method", items=METHODS, default="AUTO")
     tolerance: FloatProperty(name="Tolerance", description="Adaptive: position error per step, in M", default=1e-6, min=1e-12, max=1e-2, precision=8)
     sky_radius: FloatProperty(name="Sky Radius", description="Radius of the sky sphere around the camera, in M", default=1000.0, min=1.0, soft_max=1e6)
@@ -53,7 +53,7 @@ class GRAVLENSX_PG_scene(bpy.types.PropertyGroup):
     output: EnumProperty(name="Output", items=[
         ("IMAGE", "Image", "Composite the lensed background under the render"),
         ("ENVIRONMENT", "Environment", "A lensed equirectangular environment from the camera, as the World background"),
-    ], default="IMAGE")
+    ], default="IMAGE", update=_wiring_changed)
     save_passes: BoolProperty(name="Save Passes", description="Write the lensed passes (combined, sky, disk, alpha, direction) as one multilayer EXR beside each rendered frame",
                               default=False)
     neural_preset: EnumProperty(name="Fields Preset", items=PRESETS, default="FAST",

@@ -1,9 +1,10 @@
 """Render integration: before each frame is rendered (F12, animation, or
 ``blender -b file.blend -a`` on a farm), trace the lensed background for that
 frame's camera and holes, write it into an image, and composite the scene's
-own render over it through the compositor (``scene.compositing_node_group``),
-keeping whatever compositing the user already has. A frame whose holes,
-camera and settings did not change reuses the previous result."""
+own render over it through the compositor, keeping whatever compositing the
+user already has (compat.py says how each Blender version composites). A
+frame whose holes, camera and settings did not change reuses the previous
+result."""
 
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ import bpy
 import numpy as np
 from bpy.app.handlers import persistent
 
-from . import export
+from . import compat, export, handlers
+from .session import SESSION
 
 IMAGE_NAME = export.OWN_IMAGE_PREFIX + "Background"
 # Passes kept as Blender images for compositors (colour space per pass).
@@ -25,9 +27,16 @@ PASS_IMAGES = {
 }
 ENV_IMAGE_NAME = export.OWN_IMAGE_PREFIX + "Environment"
 GROUP_NAME = "GravLensX Composite"
+BACKGROUND_NODE = "GravLensX Background"
+OVER_NODE = "GravLensX Alpha Over"
+ENV_NODE = "GravLensX Environment"
+# What the add-on changed and puts back when the background is switched off
+# (custom properties, so they survive saving the .blend).
 USER_TREE_KEY = "gravlensx_user_tree"
+USE_NODES_KEY = "gravlensx_user_use_nodes"
+FILM_KEY = "gravlensx_user_film_transparent"
+WORLD_KEY = "gravlensx_user_background"
 
-_last: dict = {"key": None, "stats": None, "error": None}
 ERROR_COLOUR = (1.0, 0.0, 1.0, 1.0)  # what a frame that could not be traced shows
 
 
@@ -60,12 +69,38 @@ def write_pixels(img: bpy.types.Image, pixels: np.ndarray) -> None:
     img.update()
 
 
-def ensure_compositor(scene: bpy.types.Scene) -> bpy.types.NodeTree:
-    """Our compositor tree: the scene's render (or the user's own compositor
-    tree, wrapped as a group) alpha-over the lensed background."""
-    tree = scene.compositing_node_group
-    if tree is not None and tree.name.startswith(GROUP_NAME):
-        return tree
+def ensure_compositor(scene: bpy.types.Scene) -> bpy.types.Node:
+    """Composite the scene's render (or the user's own compositing) alpha-over
+    the lensed background; returns the Image node that shows the background."""
+    if compat.GROUP_COMPOSITOR:
+        tree = _ensure_group_compositor(scene)
+    else:
+        tree = _ensure_scene_compositor(scene)
+    return tree.nodes[BACKGROUND_NODE]
+
+
+def _background_nodes(tree: bpy.types.NodeTree, scene: bpy.types.Scene, foreground: bpy.types.NodeSocket,
+                      output: bpy.types.NodeSocket) -> None:
+    """background image ─┐
+       foreground ───── Alpha Over ── output"""
+    bg = tree.nodes.new("CompositorNodeImage")
+    bg.name = BACKGROUND_NODE
+    bg.image = result_image(IMAGE_NAME, *export.resolution(scene))
+    over = tree.nodes.new("CompositorNodeAlphaOver")
+    over.name = OVER_NODE
+    back, front = compat.alpha_over_inputs(over)
+    tree.links.new(bg.outputs["Image"], back)
+    tree.links.new(foreground, front)
+    tree.links.new(over.outputs["Image"], output)
+    x, y = output.node.location
+    bg.location, over.location = (x - 500, y - 250), (x - 250, y)
+
+
+def _ensure_group_compositor(scene: bpy.types.Scene) -> bpy.types.NodeTree:
+    """5.x: our own compositor group, the user's group (if any) inside it."""
+    tree = compat.compositor_group(scene)
+    if tree is not None and (tree.name.startswith(GROUP_NAME) or BACKGROUND_NODE in tree.nodes):
+        return tree  # ours, or a tree with our nodes in it (from a file saved by Blender 4)
     user_tree = tree
     ng = bpy.data.node_groups.new(GROUP_NAME, "CompositorNodeTree")
     ng.interface.new_socket(name="Image", in_out="OUTPUT", socket_type="NodeSocketColor")
@@ -77,62 +112,142 @@ def ensure_compositor(scene: bpy.types.Scene) -> bpy.types.NodeTree:
         group = ng.nodes.new("CompositorNodeGroup")
         group.node_tree = user_tree
         fg = group.outputs[0]
-    bg = ng.nodes.new("CompositorNodeImage")
-    bg.name = "GravLensX Background"
-    bg.image = result_image(IMAGE_NAME, *export.resolution(scene))
-    over = ng.nodes.new("CompositorNodeAlphaOver")
     out = ng.nodes.new("NodeGroupOutput")
-    ng.links.new(bg.outputs["Image"], over.inputs["Background"])
-    ng.links.new(fg, over.inputs["Foreground"])
-    ng.links.new(over.outputs["Image"], out.inputs["Image"])
-    for i, node in enumerate((bg, over, out)):
-        node.location = (300 * i, 0)
-    scene.compositing_node_group = ng
+    out.location = (800, 0)
+    _background_nodes(ng, scene, fg, out.inputs["Image"])
+    compat.set_compositor_group(scene, ng)
     return ng
 
 
+def _ensure_scene_compositor(scene: bpy.types.Scene) -> bpy.types.NodeTree:
+    """Before 5.0: our nodes inserted in the scene's own tree, between what
+    feeds its Composite node and that node."""
+    if USE_NODES_KEY not in scene:
+        scene[USE_NODES_KEY] = scene.use_nodes
+    tree = compat.scene_compositor(scene)
+    out = next((n for n in tree.nodes if n.type == "COMPOSITE"), None)
+    over = _over_node(tree)
+    if over is not None and out is not None and any(link.from_node == over for link in out.inputs["Image"].links):
+        return tree
+    # Missing, or broken (a file saved by Blender 5 keeps our nodes, not
+    # their links): take ours out and insert them afresh.
+    _remove_ours(tree)
+    if out is None:
+        out = tree.nodes.new("CompositorNodeComposite")
+    image_in = out.inputs["Image"]
+    if image_in.is_linked:
+        fg = image_in.links[0].from_socket
+    else:
+        layers = next((n for n in tree.nodes if n.type == "R_LAYERS"), None) or tree.nodes.new("CompositorNodeRLayers")
+        fg = layers.outputs["Image"]
+    _background_nodes(tree, scene, fg, image_in)
+    return tree
+
+
+def _remove_ours(tree: bpy.types.NodeTree) -> None:
+    """Take our nodes out of a tree, linking what our Alpha Over composited
+    over the background to where the Alpha Over went."""
+    over = _over_node(tree)
+    if over is not None:
+        _back, front = compat.alpha_over_inputs(over)
+        source = front.links[0].from_socket if front.is_linked else None
+        targets = [link.to_socket for link in over.outputs["Image"].links]
+        tree.nodes.remove(over)
+        for target in targets if source is not None else ():
+            tree.links.new(source, target)
+    for node in [n for n in tree.nodes if n.name.startswith((BACKGROUND_NODE, OVER_NODE))]:
+        tree.nodes.remove(node)
+
+
+def _over_node(tree: bpy.types.NodeTree) -> bpy.types.Node | None:
+    """The Alpha Over node our background feeds, if the tree has ours."""
+    bg = tree.nodes.get(BACKGROUND_NODE)
+    links = bg.outputs["Image"].links if bg is not None else ()
+    return next((link.to_node for link in links if link.to_node.type == "ALPHAOVER"), None)
+
+
 def restore_compositor(scene: bpy.types.Scene) -> None:
-    """Put the user's compositor tree back (when the lensed background is turned off)."""
-    tree = scene.compositing_node_group
-    if tree is None or not tree.name.startswith(GROUP_NAME):
-        return
-    user = bpy.data.node_groups.get(tree.get(USER_TREE_KEY, ""))
-    scene.compositing_node_group = user
+    """Put the user's compositing back (when the lensed background is off)."""
+    if compat.GROUP_COMPOSITOR:
+        tree = compat.compositor_group(scene)
+        if tree is not None and tree.name.startswith(GROUP_NAME):
+            compat.set_compositor_group(scene, bpy.data.node_groups.get(tree.get(USER_TREE_KEY, "")))
+            return
+        # Else our nodes may sit in the user's own tree (a file saved by Blender 4).
+    else:
+        tree = scene.node_tree
+    if tree is not None:
+        _remove_ours(tree)
+    if USE_NODES_KEY in scene:
+        if not compat.GROUP_COMPOSITOR:
+            scene.use_nodes = bool(scene[USE_NODES_KEY])
+        del scene[USE_NODES_KEY]
 
 
-FILM_KEY = "gravlensx_user_film_transparent"
-
-
-def set_enabled(scene: bpy.types.Scene, enabled: bool) -> None:
-    """Wire (or unwire) the compositor when the lensed background is switched;
-    the user's film transparency comes back when it is switched off."""
-    if enabled and scene.gravlensx.output == "IMAGE":
+def sync(scene: bpy.types.Scene) -> None:
+    """Set the scene up for its GravLensX settings, whatever they were before:
+    enabled with Output Image, the compositor wired and the film transparent;
+    otherwise the user's compositing and film transparency, and (unless the
+    output is Environment) the user's World background."""
+    s = scene.gravlensx
+    if s.enabled and s.output == "IMAGE":
         if FILM_KEY not in scene:
             scene[FILM_KEY] = scene.render.film_transparent
         ensure_compositor(scene)
         scene.render.film_transparent = True
-    elif not enabled:
+    else:
         restore_compositor(scene)
         if FILM_KEY in scene:
             scene.render.film_transparent = bool(scene[FILM_KEY])
             del scene[FILM_KEY]
-    _last.update(key=None, stats=None)
+    if not (s.enabled and s.output == "ENVIRONMENT"):
+        restore_world_environment(scene)
+
+
+def settings_changed(scene: bpy.types.Scene) -> None:
+    """Property update (enabled, output): rewire, and trace the next frame anew."""
+    with handlers.guarded("settings"):
+        sync(scene)
+        SESSION.forget_frames()
 
 
 def ensure_world_environment(scene: bpy.types.Scene, image: bpy.types.Image) -> None:
     world = scene.world or bpy.data.worlds.new("World")
     scene.world = world
-    if world.node_tree is None:  # Blender < 5 only; 5.x worlds always have nodes
-        world.use_nodes = True
-    nodes, links = world.node_tree.nodes, world.node_tree.links
-    env = nodes.get("GravLensX Environment") or nodes.new("ShaderNodeTexEnvironment")
-    env.name = "GravLensX Environment"
-    env.image = image
+    tree = compat.world_tree(world)
+    nodes, links = tree.nodes, tree.links
     background = next((n for n in nodes if n.type == "BACKGROUND"), None) or nodes.new("ShaderNodeBackground")
+    env = nodes.get(ENV_NODE)
+    if env is None:
+        colour = background.inputs["Color"]
+        if colour.is_linked:  # what the user had there comes back with restore_world_environment
+            link = colour.links[0]
+            world[WORLD_KEY] = "\n".join((background.name, link.from_node.name, link.from_socket.identifier))
+        env = nodes.new("ShaderNodeTexEnvironment")
+        env.name = ENV_NODE
+        env.location = background.location.x - 300, background.location.y
+    env.image = image
     links.new(env.outputs["Color"], background.inputs["Color"])
     output = next((n for n in nodes if n.type == "OUTPUT_WORLD"), None) or nodes.new("ShaderNodeOutputWorld")
     if not output.inputs["Surface"].is_linked:
         links.new(background.outputs["Background"], output.inputs["Surface"])
+
+
+def restore_world_environment(scene: bpy.types.Scene) -> None:
+    """Take the lensed environment out of the World, relinking what fed its
+    Background colour before."""
+    world = scene.world
+    if world is None or world.node_tree is None or ENV_NODE not in world.node_tree.nodes:
+        return
+    nodes = world.node_tree.nodes
+    nodes.remove(nodes[ENV_NODE])
+    if WORLD_KEY in world:
+        background_name, node_name, socket_id = world[WORLD_KEY].split("\n")
+        del world[WORLD_KEY]
+        background, node = nodes.get(background_name), nodes.get(node_name)
+        socket = next((o for o in node.outputs if o.identifier == socket_id), None) if node else None
+        if background is not None and socket is not None:
+            world.node_tree.links.new(socket, background.inputs["Color"])
 
 
 class Frame:
@@ -149,7 +264,7 @@ class Frame:
         return ENV_IMAGE_NAME if self.environment else IMAGE_NAME
 
     def unchanged(self) -> bool:
-        return self.key == _last["key"] and bpy.data.images.get(self.image_name) is not None
+        return self.key == SESSION.last_key and bpy.data.images.get(self.image_name) is not None
 
     def compute(self, progress=None):
         """Trace (any thread: touches no bpy data). Raises gravlensx.Cancelled."""
@@ -163,21 +278,19 @@ class Frame:
         cam = self.desc["camera"]
         img = result_image(self.image_name, cam["width"], cam["height"])
         write_pixels(img, result["combined"])
+        sync(scene)
         if self.environment:
-            restore_compositor(scene)
             ensure_world_environment(scene, img)
         else:
-            tree = ensure_compositor(scene)
-            tree.nodes["GravLensX Background"].image = img
-            scene.render.film_transparent = True
+            ensure_compositor(scene).image = img
             for name, (label, colorspace) in PASS_IMAGES.items():
                 write_pixels(result_image(export.OWN_IMAGE_PREFIX + label, cam["width"], cam["height"], colorspace), result[name])
-            if scene.gravlensx.save_passes and _rendering["active"]:
+            if scene.gravlensx.save_passes and SESSION.rendering:
                 try:
                     save_passes(scene, result)
                 except OSError as e:  # a full disk or a read-only folder must not stop the render
                     print(f"GravLensX: passes of frame {scene.frame_current} not saved: {e}")
-        _last.update(key=self.key, stats=result.stats)
+        SESSION.last_key, SESSION.last_stats = self.key, result.stats
         return result.stats
 
 
@@ -228,28 +341,27 @@ def trace_frame(scene: bpy.types.Scene, depsgraph=None, progress=None) -> dict |
 # Blender calls render_pre before it evaluates an animation frame, then
 # frame_change_post with the render's evaluated depsgraph: a still is traced in
 # render_pre, every animation frame again (when it changed) in frame_change_post.
-_rendering = {"active": False}
+# Every handler reports its errors through handlers.guarded (no tracebacks).
 
 
 @persistent
 def on_render_init(scene, *_args):
-    _rendering["active"] = True
+    SESSION.rendering = True
 
 
 @persistent
 def on_render_end(scene, *_args):
-    _rendering["active"] = False
+    SESSION.rendering = False
 
 
 def last_error() -> str | None:
-    """The message of the last frame that could not be traced (for the UI)."""
-    return _last["error"]
+    """The message of the last thing that failed (for the UI)."""
+    return SESSION.last_error
 
 
 # A frame of an F12 or animation render is traced in Blender's render thread,
 # which must not touch the UI; the main thread's event loop keeps running, and
-# a timer there shows the latest progress in the status bar.
-_progress: dict = {"text": None, "shown": None}
+# a timer there shows the latest progress (or the last error) in the status bar.
 
 
 def set_status(text: str | None) -> None:
@@ -258,24 +370,41 @@ def set_status(text: str | None) -> None:
         workspace.status_text_set(text)  # None restores the normal status bar
 
 
+def status_line() -> str | None:
+    if SESSION.progress_text is not None:
+        return SESSION.progress_text
+    return f"GravLensX: {SESSION.last_error}" if SESSION.last_error else None
+
+
 def show_progress() -> float:
     """Timer (main thread): put the render thread's trace progress in the status bar."""
-    text = _progress["text"]
-    if text != _progress["shown"]:
-        set_status(text)
-        _progress["shown"] = text
+    with handlers.guarded("status bar"):
+        text = status_line()
+        if text != SESSION.progress_shown:
+            SESSION.progress_shown = text
+            set_status(text)
     return 0.25
 
 
+def mark_failed(scene: bpy.types.Scene) -> None:
+    """A frame that could not be traced shows magenta, never a stale background."""
+    w, h = export.resolution(scene)
+    img = result_image(IMAGE_NAME, w, h)
+    write_pixels(img, np.broadcast_to(np.array(ERROR_COLOUR, np.float32), (h, w, 4)))
+    if scene.gravlensx.output == "IMAGE":
+        ensure_compositor(scene).image = img
+
+
 def trace_for_render(scene: bpy.types.Scene, depsgraph=None) -> None:
-    """trace_frame for handlers: a bad scene gives a message (console and
-    panel) and a magenta background, never a traceback or a stale image."""
+    """trace_frame for handlers: a frame that cannot be traced gives a message
+    (console, panel, status bar) and a magenta background, never a traceback
+    or a stale image."""
     step = {"next": 0.25}
     frame_no = scene.frame_current
 
     def report(done: int, total: int) -> None:
         if total:
-            _progress["text"] = f"GravLensX: tracing the lensed background of frame {frame_no}: {100 * done // total}%"
+            SESSION.progress_text = f"GravLensX: tracing the lensed background of frame {frame_no}: {100 * done // total}%"
         # Farm logs and the console see long traces advance.
         if total and done / total >= step["next"] and done < total:
             print(f"GravLensX: frame {frame_no}: {100 * done // total}% traced")
@@ -284,44 +413,40 @@ def trace_for_render(scene: bpy.types.Scene, depsgraph=None) -> None:
     try:
         stats = trace_frame(scene, depsgraph, progress=report)
         if stats is not None:
-            print(f"GravLensX: frame {scene.frame_current}: {stats['rays']} rays in {stats['seconds']:.1f} s, "
+            print(f"GravLensX: frame {frame_no}: {stats['rays']} rays in {stats['seconds']:.1f} s, "
                   f"{stats['failed']} failed")
-        _last["error"] = None
-    except ValueError as e:
-        _last.update(error=str(e), key=None)
-        print(f"GravLensX: frame {scene.frame_current} not traced: {e}")
-        w, h = export.resolution(scene)
-        img = result_image(IMAGE_NAME, w, h)
-        write_pixels(img, np.broadcast_to(np.array(ERROR_COLOUR, np.float32), (h, w, 4)))
-        if scene.gravlensx.output == "IMAGE":
-            ensure_compositor(scene).nodes["GravLensX Background"].image = img
+        SESSION.last_error = None
+    except Exception as e:
+        SESSION.last_key = None
+        handlers.report(f"frame {frame_no} not traced: {handlers.message(e)}")
+        with handlers.guarded(f"frame {frame_no} not traced"):
+            mark_failed(scene)
     finally:
-        _progress["text"] = None
+        SESSION.progress_text = None
 
 
 @persistent
 def on_render_pre(scene, *_args):
-    if not scene.gravlensx.enabled:
-        return
-    # Scripts (and farms) render synchronously on the main thread, perhaps
-    # right after moving things: evaluate there. An interactive F12 calls this
-    # from its render thread, where the objects' matrices are already current
-    # and evaluating a depsgraph is not safe.
-    import threading
+    with handlers.guarded("render"):
+        if not scene.gravlensx.enabled:
+            return
+        # A file saved by another Blender version may be wired its way.
+        sync(scene)
+        # Scripts (and farms) render synchronously on the main thread, perhaps
+        # right after moving things: evaluate there. An interactive F12 calls this
+        # from its render thread, where the objects' matrices are already current
+        # and evaluating a depsgraph is not safe.
+        import threading
 
-    on_main = threading.current_thread() is threading.main_thread()
-    trace_for_render(scene, bpy.context.evaluated_depsgraph_get() if on_main and bpy.context.view_layer else None)
+        on_main = threading.current_thread() is threading.main_thread()
+        trace_for_render(scene, bpy.context.evaluated_depsgraph_get() if on_main and bpy.context.view_layer else None)
 
 
 @persistent
 def on_frame_change_post(scene, depsgraph=None):
-    if _rendering["active"] and scene.gravlensx.enabled:
-        trace_for_render(scene, depsgraph)
-
-
-@persistent
-def on_load_post(*_args):
-    _last.update(key=None, stats=None, error=None)
+    with handlers.guarded("render"):
+        if SESSION.rendering and scene.gravlensx.enabled:
+            trace_for_render(scene, depsgraph)
 
 
 HANDLERS = (
@@ -330,7 +455,6 @@ HANDLERS = (
     ("render_cancel", on_render_end),
     ("render_pre", on_render_pre),
     ("frame_change_post", on_frame_change_post),
-    ("load_post", on_load_post),
 )
 
 
@@ -343,8 +467,8 @@ def attach():
 
 def detach():
     for name, fn in HANDLERS:
-        handlers = getattr(bpy.app.handlers, name)
-        while fn in handlers:
-            handlers.remove(fn)
+        registered = getattr(bpy.app.handlers, name)
+        while fn in registered:
+            registered.remove(fn)
     if bpy.app.timers.is_registered(show_progress):
         bpy.app.timers.unregister(show_progress)

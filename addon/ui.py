@@ -39,12 +39,12 @@ class GRAVLENSX_PT_render(bpy.types.Panel):
                      depress=preview.running())
         from . import render
 
-        if render.last_error():
+        error = render.last_error()
+        if error:
             box = self.layout.box()
             box.alert = True
-            box.label(text="Last frame not traced:", icon="ERROR")
-            for line in render.last_error().split(": ", 1):
-                box.label(text=line)
+            for i, line in enumerate(error.split(": ", 1)):
+                box.label(text=line, icon="ERROR" if i == 0 else "NONE")
 
 
 class GRAVLENSX_PT_object(bpy.types.Panel):

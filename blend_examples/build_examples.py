@@ -1,6 +1,9 @@
 """Build the example .blend files with bpy (run: python blend_examples/build_examples.py).
 
-The paper's two- and three-hole scenes (PAPER.md: positions, masses, spins,
+Build them with the oldest Blender the extension supports (bpy 4.2): newer
+versions open older files, not the other way round.
+
+The paper's two- and three-hole scenes (GravLensX, Sun et al., ICCV 2025: positions, masses, spins,
 capture radius 1.6, disks 6–15 M, camera at (0, 60, 5) looking at the origin,
 vertical FOV 60°, 1920×1080) and a single Kerr hole with a relativistic disk.
 Each renders headless out of the box once the GravLensX extension is
@@ -64,25 +67,26 @@ def hole(location, mass, spin, capture=1.6, disk=(6.0, 15.0), relativistic=False
 
 def build(out_dir: Path = HERE) -> list[Path]:
     ensure_addon()
+    bpy.context.preferences.filepaths.save_version = 0  # no .blend1 backups beside the examples
     paths = []
 
     new_scene((0, 60, 5))
     hole((-30, 0, 0), 1.0, 1.0, name="A (m 1, a/m +1)")
     hole((30, 0, 0), 0.5, -1.0, name="B (m 0.5, a/m -1)")
     paths.append(out_dir / "two_black_holes.blend")
-    bpy.ops.wm.save_as_mainfile(filepath=str(paths[-1]))
+    bpy.ops.wm.save_as_mainfile(filepath=str(paths[-1]), compress=True)
 
     new_scene((0, 60, 5))
     hole((30, 17.32, 0), 1.0, 1.0, name="A (a/m +1)")
     hole((-30, 17.32, 0), 1.0, -1.0, name="B (a/m -1)")
     hole((0, -34.64, 0), 1.0, 1.0, name="C (a/m +1)")
     paths.append(out_dir / "three_black_holes.blend")
-    bpy.ops.wm.save_as_mainfile(filepath=str(paths[-1]))
+    bpy.ops.wm.save_as_mainfile(filepath=str(paths[-1]), compress=True)
 
     new_scene((0, 35, 6), vfov_deg=40.0, size=(1280, 720))
     hole((0, 0, 0), 1.0, 0.9, capture=0.0, disk=(0.0, 14.0), relativistic=True, name="Kerr (a/m 0.9)")
     paths.append(out_dir / "single_kerr.blend")
-    bpy.ops.wm.save_as_mainfile(filepath=str(paths[-1]))
+    bpy.ops.wm.save_as_mainfile(filepath=str(paths[-1]), compress=True)
     return paths
 
 

@@ -31,6 +31,11 @@ def documented_shaders() -> dict[str, tuple[set[str], set[str]]]:
 
 
 SHADERS = documented_shaders()
+# Uniforms a shader has that this Blender's docs leave out (documented from 5.0 on).
+UNDOCUMENTED = {"POLYLINE_UNIFORM_COLOR": {"color"}}
+for _name, _extra in UNDOCUMENTED.items():
+    if _name in SHADERS:
+        SHADERS[_name][1].update(_extra)
 
 
 def real(path: str):
@@ -92,7 +97,7 @@ class Recorder:
         def draw_texture_2d(*args, **kwargs):
             bound = inspect.signature(real_presets.draw_texture_2d).bind(*args, **kwargs)
             bound.apply_defaults()
-            linear = bound.arguments["is_scene_linear_with_rec709_srgb_target"]
+            linear = bound.arguments.get("is_scene_linear_with_rec709_srgb_target", False)  # 5.x only
             shader = Shader("IMAGE_SCENE_LINEAR_TO_REC709_SRGB" if linear else "IMAGE")
             shader.uniform_sampler("image", bound.arguments["texture"])
             batch = Batch(shader, "TRIS", {"pos": [(0, 0)] * 4, "texCoord": [(0, 0)] * 4})
@@ -100,7 +105,7 @@ class Recorder:
             rec.draws[-1] += (tuple(bound.arguments["position"]), bound.arguments["width"], bound.arguments["height"])
 
         def texture(size, *, format="RGBA8", data=None, **_):
-            formats = re.findall(r"``([A-Z0-9_]+)``", real_gpu.types.GPUTexture.__doc__)
+            formats = re.findall(r"`{1,2}([A-Z0-9_]+)`{1,2}", real_gpu.types.GPUTexture.__doc__)  # 4.x: single backticks
             assert format in formats, f"{format} is not a GPUTexture format"
             assert data is None or len(data) == size[0] * size[1] * 4
             tex = {"size": tuple(size), "format": format, "data": data}

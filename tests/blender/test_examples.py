@@ -5,11 +5,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-import pytest
-
 import bpy
 import gravlensx
+import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 

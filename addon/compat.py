@@ -1,0 +1,83 @@
+"""What differs between the Blender versions this extension supports: 4.2 LTS,
+4.5 LTS and 5.x. Every version test lives here; the rest of the add-on asks
+these functions instead of reading ``bpy.app.version``.
+
+- The compositor: 5.x composites through a node group the scene points at
+  (``scene.compositing_node_group``, output through a Group Output node);
+  before 5.0 each scene owns one embedded tree (``scene.node_tree``, switched
+  on by ``scene.use_nodes``) that ends in a Composite node.
+- Alpha Over's inputs are named Background/Foreground in 5.x; before, both
+  were "Image" (input 1 the background, input 2 the foreground).
+- World node trees: 5.x worlds always have one; before, ``world.use_nodes``
+  creates it.
+- Drawing a scene-linear texture through the view transform
+  (``draw_texture_2d(..., is_scene_linear_with_rec709_srgb_target=True)``)
+  is 5.x only; before, the viewport preview is drawn sRGB-encoded.
+"""
+
+from __future__ import annotations
+
+import bpy
+
+# The oldest Blender this extension runs on (keep blender_manifest.toml's
+# blender_version_min equal).
+MINIMUM = (4, 2, 0)
+
+GROUP_COMPOSITOR = hasattr(bpy.types.Scene, "compositing_node_group")
+BEFORE_5 = tuple(bpy.app.version) < (5, 0, 0)
+
+
+def unsupported() -> str | None:
+    """Why this Blender cannot run the extension, or None when it can."""
+    if tuple(bpy.app.version) < MINIMUM:
+        have = ".".join(map(str, bpy.app.version[:2]))
+        return f"GravLensX needs Blender {MINIMUM[0]}.{MINIMUM[1]} or later (this is {have})"
+    return None
+
+
+def compositor_group(scene: bpy.types.Scene) -> bpy.types.NodeTree | None:
+    """5.x: the node group the scene composites through (None: no compositing)."""
+    return scene.compositing_node_group
+
+
+def set_compositor_group(scene: bpy.types.Scene, tree: bpy.types.NodeTree | None) -> None:
+    scene.compositing_node_group = tree
+
+
+def scene_compositor(scene: bpy.types.Scene) -> bpy.types.NodeTree:
+    """Before 5.0: the scene's own compositor tree, switched on (Blender creates
+    it with a Render Layers node wired to a Composite node)."""
+    scene.use_nodes = True
+    return scene.node_tree
+
+
+def alpha_over_inputs(node: bpy.types.Node) -> tuple[bpy.types.NodeSocket, bpy.types.NodeSocket]:
+    """(background, foreground) inputs of an Alpha Over node."""
+    if "Background" in node.inputs:
+        return node.inputs["Background"], node.inputs["Foreground"]
+    return node.inputs[1], node.inputs[2]
+
+
+def world_tree(world: bpy.types.World) -> bpy.types.NodeTree:
+    if BEFORE_5 and not world.use_nodes:  # 5.x worlds always use their nodes
+        world.use_nodes = True
+    return world.node_tree
+
+
+def draws_scene_linear() -> bool:
+    """Whether the viewport can draw a scene-linear texture (5.x)."""
+    import inspect
+
+    from gpu_extras.presets import draw_texture_2d
+
+    return "is_scene_linear_with_rec709_srgb_target" in inspect.signature(draw_texture_2d).parameters
+
+
+def draw_texture(texture, width: int, height: int, scene_linear: bool) -> None:
+    """Fill the region with `texture` (scene-linear if `scene_linear`, else display sRGB)."""
+    from gpu_extras.presets import draw_texture_2d
+
+    if scene_linear:
+        draw_texture_2d(texture, (0, 0), width, height, is_scene_linear_with_rec709_srgb_target=True)
+    else:
+        draw_texture_2d(texture, (0, 0), width, height)

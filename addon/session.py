@@ -1,0 +1,81 @@
+"""The add-on's state for one Blender session, in one object (`SESSION`):
+what the render handlers, the live preview and the background jobs remember
+between calls. Opening a file (File ▸ Open, or reverting) resets it in one
+place, `on_load_post`, so nothing from the previous file keeps drawing or is
+mistaken for a trace of the new one."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import bpy
+from bpy.app.handlers import persistent
+
+
+@dataclass
+class PreviewState:
+    """The live viewport preview (preview.py)."""
+
+    on: bool = False
+    job: Any = None  # the jobs.TraceJob tracing the current view
+    key: str | None = None  # what the last started trace was of
+    pixels: Any = None  # (H, W, 4) float32, bottom row first
+    texture: Any = None  # gpu texture of `pixels`, made when first drawn
+    handle: Any = None  # the SpaceView3D draw handler
+    error: str | None = None
+
+
+@dataclass
+class Session:
+    # The last frame traced for a render (render.py): its key, the core's
+    # stats, and the message of the last frame that could not be traced.
+    last_key: str | None = None
+    last_stats: dict | None = None
+    last_error: str | None = None
+    # True between render_init and render_complete/cancel.
+    rendering: bool = False
+    # The render thread's progress line, and what the status bar shows now.
+    progress_text: str | None = None
+    progress_shown: str | None = None
+    preview: PreviewState = field(default_factory=PreviewState)
+    # The one jobs.TraceJob that may run at a time (kept across a reset while
+    # its thread still runs, so a second job is still refused).
+    job: Any = None
+
+    def forget_frames(self) -> None:
+        """The next frame is traced again (settings or the file changed)."""
+        self.last_key = None
+        self.last_stats = None
+
+
+SESSION = Session()
+
+
+def reset() -> None:
+    """Stop the preview and forget everything traced, keeping a job whose
+    thread still runs (it is cancelled; `jobs.running` sees it until it ends)."""
+    from . import preview
+
+    preview.stop()
+    if SESSION.job is not None:
+        SESSION.job.cancel()
+    SESSION.__dict__.update(Session(job=SESSION.job).__dict__)
+
+
+@persistent
+def on_load_post(*_args) -> None:
+    from . import handlers
+
+    with handlers.guarded("opening the file"):
+        reset()
+
+
+def attach() -> None:
+    bpy.app.handlers.load_post.append(on_load_post)
+
+
+def detach() -> None:
+    while on_load_post in bpy.app.handlers.load_post:
+        bpy.app.handlers.load_post.remove(on_load_post)
+    reset()

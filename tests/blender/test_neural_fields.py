@@ -1,0 +1,74 @@
+"""Neural fields from Blender: train, save beside the .blend, render with them."""
+
+from __future__ import annotations
+
+import os
+
+import bpy
+import numpy as np
+import pytest
+from blender_helpers import add_hole
+from mathutils import Vector
+
+
+def _two_hole_scene(scene):
+    """The paper's two holes (sky 100 M at the origin), camera as the paper's, small."""
+    scene.render.resolution_x, scene.render.resolution_y = 64, 36
+    scene.gravlensx.sky_radius = 100.0
+    a = add_hole((-30, 0, 0), mass=1.0, spin=1.0)
+    b = add_hole((30, 0, 0), mass=0.5, spin=-1.0)
+    for h in (a, b):
+        h.gravlensx.capture_radius = 1.6
+        h.gravlensx.disk_enabled = True
+        h.gravlensx.disk_inner_radius = 6.0
+        h.gravlensx.disk_outer_radius = 15.0
+    cam = scene.camera
+    cam.location = (0, 60, 5)
+    direction = Vector((0, 0, 0)) - cam.location
+    cam.rotation_euler = direction.to_track_quat("-Z", "Y").to_euler()
+    return a, b
+
+
+def test_train_fields_then_render_with_them(scene, tmp_path):
+
+    if os.environ.get("GRAVLENSX_REQUIRE_NEURAL"):
+        import gravlensx.neural as neural
+    else:
+        neural = pytest.importorskip("gravlensx.neural", exc_type=ImportError)  # no torch here
+    from bl_ext.user_default.gravlensx import render
+    a, _ = _two_hole_scene(scene)
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "holes.blend"))
+    s = scene.gravlensx
+    s.enabled = True
+    s.method = "NEURAL"
+    s.neural_preset = "TEST"
+    # No fields yet: a clear message, no traceback.
+    with pytest.raises(ValueError, match="Train Fields"):
+        render.trace_frame(scene)
+    assert bpy.ops.gravlensx.train_fields() == {"FINISHED"}
+    files = list((tmp_path / "gravlensx_fields").glob("*.glxfields"))
+    assert len(files) == 1
+    fields = neural.load(files[0])
+    assert fields.config["preset"] == "test" and fields.complete
+    stats = render.trace_frame(scene)
+    assert stats["method"] == "neural" and 0 < stats["flagged"] < stats["rays"]
+    neural_px = np.array(bpy.data.images[render.IMAGE_NAME].pixels[:]).reshape(36, 64, 4)[::-1]
+    # The classical render of the same frame with the same (origin-centred) sky.
+    import gravlensx
+    from bl_ext.user_default.gravlensx import export
+
+    classical_px = gravlensx.render(export.scene_to_dict(scene, sky_at_origin=True), passes=["combined"])["combined"]
+    mse = np.mean((np.clip(neural_px[..., :3], 0, 1) - np.clip(classical_px[..., :3], 0, 1)) ** 2)
+    assert 10 * np.log10(1 / mse) > 20.0  # the test preset with fallback (tests/test_neural.py states the same)
+    # Moving the camera keeps the fields; changing a hole needs new ones.
+    s.method = "NEURAL"
+    scene.camera.location.x += 3.0
+    bpy.context.view_layer.update()
+    assert render.trace_frame(scene)["method"] == "neural"
+    a.gravlensx.mass = 1.1
+    with pytest.raises(ValueError, match="Train Fields"):
+        render.trace_frame(scene)
+    # AUTO on a machine without a GPU: the classical tracer.
+    a.gravlensx.mass = 1.0
+    s.method = "AUTO"
+    assert render.trace_frame(scene)["method"] == ("neural" if neural.cuda_available() else "adaptive")
