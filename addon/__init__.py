@@ -10,11 +10,13 @@ handlers (how callbacks report errors), compat (what differs between Blender
 versions).
 """
 
+import atexit
+
 import bpy
 
 from . import compat
 
-MODULES: tuple = ()
+MODULES: tuple = ()  # the modules whose classes are registered now
 
 
 def register():
@@ -33,13 +35,19 @@ def register():
     render.attach()
     overlay.attach()
     session.attach()
+    # The bpy module (4.2, 4.5) crashes or hangs when the interpreter exits
+    # with Python operator or panel classes still registered, as they are when
+    # a script (a farm job) calls register() itself: unregister first.
+    atexit.register(unregister)
 
 
 def unregister():
-    from . import overlay, props, render, session, ui
-
+    global MODULES
     if not MODULES:
         return
+    from . import overlay, props, render, session, ui
+
+    atexit.unregister(unregister)
     session.detach()
     overlay.detach()
     render.detach()
@@ -48,3 +56,4 @@ def unregister():
     for module in reversed(MODULES):
         for cls in reversed(module.CLASSES):
             bpy.utils.unregister_class(cls)
+    MODULES = ()

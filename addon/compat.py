@@ -23,7 +23,7 @@ import bpy
 # blender_version_min equal).
 MINIMUM = (4, 2, 0)
 
-GROUP_COMPOSITOR = hasattr(bpy.types.Scene, "compositing_node_group")
+GROUP_COMPOSITOR = "compositing_node_group" in bpy.types.Scene.bl_rna.properties
 BEFORE_5 = tuple(bpy.app.version) < (5, 0, 0)
 
 
@@ -64,13 +64,20 @@ def world_tree(world: bpy.types.World) -> bpy.types.NodeTree:
     return world.node_tree
 
 
-def draws_scene_linear() -> bool:
-    """Whether the viewport can draw a scene-linear texture (5.x)."""
+def _draws_scene_linear() -> bool:
     import inspect
 
     from gpu_extras.presets import draw_texture_2d
 
     return "is_scene_linear_with_rec709_srgb_target" in inspect.signature(draw_texture_2d).parameters
+
+
+DRAWS_SCENE_LINEAR = _draws_scene_linear()
+
+
+def draws_scene_linear() -> bool:
+    """Whether the viewport can draw a scene-linear texture (5.x)."""
+    return DRAWS_SCENE_LINEAR
 
 
 def draw_texture(texture, width: int, height: int, scene_linear: bool) -> None:

@@ -4,7 +4,7 @@
 # created on first use, reused after), with the given gravlensx wheel and the
 # extension zip, which the tests install into a fresh Blender user folder.
 #
-#   bash scripts/test_blender.sh VERSION WHEEL ZIP [pytest arguments]
+#   bash scripts/test_blender.sh VERSION WHEEL ZIP [pytest arguments, test paths]
 #   bash scripts/test_blender.sh 4.5.17 build/wheel/gravlensx-*.whl dist/gravlensx-*.zip
 #
 # Each Blender runs its own Python 3.11 (bpy 4.2 to 5.0 are built for it).
@@ -27,4 +27,9 @@ fi
 "$venv/bin/pip" install --quiet "bpy==$version" "$wheel[test]"
 "$venv/bin/pip" install --quiet --force-reinstall --no-deps "$wheel"
 echo "Blender tests on bpy $version ($venv)"
-GRAVLENSX_REQUIRE_BLENDER=1 GRAVLENSX_EXTENSION_ZIP="$zip" "$venv/bin/python" -m pytest -q tests/blender "$@"
+# The Blender tests, or the test files and ids given among the pytest arguments.
+targets=(tests/blender)
+for arg in "$@"; do
+  case $arg in -*) ;; *) targets=() ;; esac
+done
+GRAVLENSX_REQUIRE_BLENDER=1 GRAVLENSX_EXTENSION_ZIP="$zip" "$venv/bin/python" -m pytest -q "${targets[@]}" "$@"

@@ -82,7 +82,7 @@ def test_objects_in_front_of_the_hole_stay_visible(scene, tmp_path):
     assert corner[:3].max() > 1e-3  # the lensed sky around it
 
 
-GROUP_COMPOSITOR = hasattr(bpy.types.Scene, "compositing_node_group")  # 5.x
+GROUP_COMPOSITOR = "compositing_node_group" in bpy.types.Scene.bl_rna.properties  # 5.x
 
 
 def user_compositing(scene):
@@ -192,10 +192,19 @@ def test_passes_are_blender_images_and_saved_beside_the_render(scene, tmp_path):
     # back as a multilayer image.
     from bl_ext.user_default.gravlensx import exr
 
+    named = (("combined", bg), ("sky", sky), ("disk", disk), ("alpha", alpha), ("direction", direction))
+    if exr.openimageio() is None:  # bpy 4.2 bundles no OpenImageIO: an EXR per pass
+        assert not (tmp_path / "shot_0003_gravlensx.exr").exists()
+        for key, blender in named:
+            img = bpy.data.images.load(str(tmp_path / f"shot_0003_gravlensx_{key}.exr"))
+            back = np.array(img.pixels[:], dtype=np.float32).reshape(48, 64, 4)
+            n = 1 if key == "alpha" else 3
+            assert np.abs(back[..., :n] - blender[..., :n]).max() < 1e-6, key
+        return
     path = tmp_path / "shot_0003_gravlensx.exr"
     saved = exr.read_multilayer(str(path))
     assert sorted(saved) == ["alpha", "combined", "direction", "disk", "sky"]
-    for key, blender in (("combined", bg), ("sky", sky), ("disk", disk), ("alpha", alpha), ("direction", direction)):
+    for key, blender in named:
         n = saved[key].shape[2]
         expected = blender[::-1, :, :n]  # alpha: the single channel Blender shows as grey
         assert saved[key].shape[:2] == (48, 64) and np.abs(saved[key] - expected).max() < 1e-6, key
