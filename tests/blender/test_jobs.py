@@ -5,7 +5,7 @@ from __future__ import annotations
 import bpy
 import numpy as np
 import pytest
-from blender_helpers import compositor, add_hole, look_along_y
+from blender_helpers import add_hole, compositor, look_along_y
 
 
 def test_cancelling_leaves_the_previous_background_and_scene_unchanged(scene):

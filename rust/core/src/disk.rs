@@ -81,12 +81,12 @@ pub fn procedural_disk(u: f64, v: f64, inner: f64, redshift: f64) -> [f32; 3] {
     // Peak of this profile is at x = 49/36; normalise so it is 1 there.
     let profile = |x: f64| x.powf(-0.75) * (1.0 - x.powf(-0.5)).max(0.0).powf(0.25);
     let t_rel = profile(x) / profile(49.0 / 36.0);
-    let t_kelvin = 6500.0 * t_rel * redshift;
+    let t_kelvin = 4000.0 * t_rel * redshift;
     let intensity = t_rel * t_rel;
     let phi = v.atan2(u);
     let streak = 0.8 + 0.2 * (3.0 * phi + 4.0 * r.ln()).sin().powi(2);
     let rgb = blackbody_rgb(t_kelvin);
-    let k = (intensity * streak * 0.9) as f32;
+    let k = (intensity * streak * 0.8) as f32;
     [rgb[0] * k, rgb[1] * k, rgb[2] * k]
 }
 
