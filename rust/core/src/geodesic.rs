@@ -4,51 +4,10 @@
 use glam::DVec3;
 
 use crate::integrator::{Rhs, Y};
-use crate::spacetime::{Metric4, PhaseDerivative, Spacetime};
-
-/// The past-directed root v^t < 0 of g_{μν} v^μ v^ν = 0 with v^i = `dir`.
-///
-/// Outside ergoregions exactly one root is negative. Inside one both roots can
-/// share a sign; we take the past-directed root of smaller magnitude, and
-/// report None where no past-directed null vector has this spatial direction.
-pub fn past_directed_vt(g: &Metric4, dir: DVec3) -> Option<f64> {
-    let d = [dir.x, dir.y, dir.z];
-    let a = g[0][0];
-    let mut b = 0.0;
-    let mut c = 0.0;
-    for i in 0..3 {
-        b += 2.0 * g[0][i + 1] * d[i];
-        for j in 0..3 {
-            c += g[i + 1][j + 1] * d[i] * d[j];
-        }
-    }
-    let disc = b * b - 4.0 * a * c;
-    if !(disc >= 0.0) {
-        return None;
-    }
-    let sq = disc.sqrt();
-    // Numerically stable pair of roots.
-    let q = -0.5 * (b + b.signum() * sq);
-    let roots = if a.abs() < 1e-300 { [-c / b, f64::NAN] } else { [q / a, if q != 0.0 { c / q } else { f64::NAN }] };
-    let mut best: Option<f64> = None;
-    for r in roots {
-        if r < 0.0 && r.is_finite() && best.is_none_or(|b: f64| r.abs() < b.abs()) {
-            best = Some(r);
-        }
-    }
-    best
-}
-
-/// Lower an index: p_μ = g_{μν} v^ν.
-pub fn lower(g: &Metric4, v: [f64; 4]) -> [f64; 4] {
-    let mut p = [0.0; 4];
-    for mu in 0..4 {
-        for nu in 0..4 {
-            p[mu] += g[mu][nu] * v[nu];
-        }
-    }
-    p
-}
+use crate::metric::{Lu4, Metric4};
+// The metric algebra lives in `metric`; these keep `geodesic::` paths working.
+pub use crate::metric::{lower, null_momentum, past_directed_vt};
+use crate::spacetime::{PhaseDerivative, Spacetime};
 
 /// A ray ready to integrate: the constant p_t and the phase-space state.
 #[derive(Clone, Copy, Debug)]
@@ -68,13 +27,7 @@ pub struct RayStart {
 pub fn ray_start(st: &Spacetime, origin: DVec3, dir: DVec3) -> Option<RayStart> {
     let dir = dir.normalize();
     let g = st.metric(origin);
-    let v = if g[0][0] < 0.0 {
-        let vt = past_directed_vt(&g, dir)?;
-        [vt, dir.x, dir.y, dir.z]
-    } else {
-        normal_observer_ray(&g, dir)?
-    };
-    let p = lower(&g, v);
+    let p = if g[0][0] < 0.0 { null_momentum(&g, dir)? } else { lower(&g, normal_observer_ray(&g, dir)?) };
     let y = [origin.x, origin.y, origin.z, p[1], p[2], p[3]];
     if !(p[0].is_finite() && y.iter().all(|c| c.is_finite())) {
         return None;
@@ -85,7 +38,7 @@ pub fn ray_start(st: &Spacetime, origin: DVec3, dir: DVec3) -> Option<RayStart> 
 /// The past-directed null vector seen along `dir` by the normal observer:
 /// k = −(n + e), n^μ = (1, −β^i)/α, e = −dir/|dir|_γ with γ_ij = g_ij.
 fn normal_observer_ray(g: &Metric4, dir: DVec3) -> Option<[f64; 4]> {
-    let inv_t = crate::spacetime::Lu4::new(g).solve([1.0, 0.0, 0.0, 0.0]); // g^{μt}
+    let inv_t = Lu4::new(g).solve([1.0, 0.0, 0.0, 0.0]); // g^{μt}
     let gtt_inv = inv_t[0];
     if !(gtt_inv < 0.0) {
         return None; // inside a horizon: t is not a time function here

@@ -2,7 +2,8 @@
 //! of several spinning black holes, rendered with thin disks and a sky sphere.
 //!
 //! One module per concern:
-//! - [`spacetime`]: the metric, its analytic derivatives, the Hamiltonian force;
+//! - [`metric`]: the metric algebra at a point (assembly, raising, lowering, null vectors);
+//! - [`spacetime`]: the holes, their analytic derivatives, the Hamiltonian force;
 //! - [`geodesic`]: initial data from a pixel direction, the ray ODE, invariants;
 //! - [`integrator`]: Euler (the paper's baseline), RK4, Dormand–Prince 5(4);
 //! - [`trace`]: one ray from camera to sky, capture or failure, with events;
@@ -20,11 +21,12 @@ pub mod disk;
 pub mod geodesic;
 pub mod image_io;
 pub mod integrator;
+pub mod metric;
 pub mod render;
 pub mod scene;
 pub mod sky;
-pub mod stress;
 pub mod spacetime;
+pub mod stress;
 pub mod texture;
 pub mod trace;
 

@@ -14,6 +14,9 @@
 
 use glam::{DMat3, DVec3};
 
+use crate::metric::{kerr_schild_raise, metric_from_parts, WOODBURY_MAX_HOLES};
+pub use crate::metric::{metric_from_terms, HoleTerm, Lu4, Metric4};
+
 /// One black hole, as the spacetime sees it.
 #[derive(Clone, Debug)]
 pub struct KerrHole {
@@ -57,6 +60,12 @@ impl KerrHole {
         (rp * rp + self.a * self.a).sqrt()
     }
 
+    /// The radius around the hole that rays and other objects may not enter:
+    /// its capture sphere or the Euclidean extent of its horizon, whichever is larger.
+    pub fn exclusion_radius(&self) -> f64 {
+        self.capture_radius.max(self.horizon_extent())
+    }
+
     /// Equatorial circular photon orbits (prograde, retrograde) in
     /// Boyer–Lindquist r: 2m(1 + cos(⅔ arccos(∓a/m))).
     pub fn photon_orbits(&self) -> (f64, f64) {
@@ -85,6 +94,16 @@ impl KerrHole {
         }
     }
 
+    /// World vector → hole-local vector.
+    #[inline]
+    pub fn vec_to_local(&self, v: DVec3) -> DVec3 {
+        if self.axis_aligned {
+            v
+        } else {
+            self.frame.transpose() * v
+        }
+    }
+
     /// Hole-local vector → world vector.
     #[inline]
     pub fn vec_to_world(&self, v: DVec3) -> DVec3 {
@@ -103,13 +122,7 @@ impl KerrHole {
             return t;
         }
         let r = self.frame;
-        HoleTerm {
-            f: t.f,
-            grad_f: r * t.grad_f,
-            l: r * t.l,
-            jac_l: r * t.jac_l * r.transpose(),
-            r: t.r,
-        }
+        HoleTerm { f: t.f, grad_f: r * t.grad_f, l: r * t.l, jac_l: r * t.jac_l * r.transpose(), r: t.r }
     }
 }
 
@@ -122,17 +135,6 @@ pub fn frame_with_z(z: DVec3) -> DMat3 {
     let x = helper.cross(z).normalize();
     let y = z.cross(x);
     DMat3::from_cols(x, y, z)
-}
-
-/// One hole's contribution at a point: f, ∇f, the spatial part of l (l_t = 1),
-/// its Jacobian (column j = ∂l/∂x_j) and the Kerr–Schild radius.
-#[derive(Clone, Copy, Debug)]
-pub struct HoleTerm {
-    pub f: f64,
-    pub grad_f: DVec3,
-    pub l: DVec3,
-    pub jac_l: DMat3,
-    pub r: f64,
 }
 
 /// Kerr–Schild quantities of one hole in its own frame (spin along +z), with
@@ -182,14 +184,184 @@ pub fn kerr_term_local(m: f64, a: f64, p: DVec3) -> HoleTerm {
     HoleTerm { f, grad_f, l, jac_l, r }
 }
 
-/// The metric g_{μν} as a 4×4 array (index 0 = t).
-pub type Metric4 = [[f64; 4]; 4];
+/// What one hole's force and Christoffel terms share at a point: the
+/// Kerr–Schild radius and its reciprocals, f and l, in the hole's own frame
+/// (l also in world coordinates). Built once per hole and evaluation.
+#[derive(Clone, Copy, Debug, Default)]
+struct HoleCore {
+    /// Position relative to the hole, in its frame.
+    p: DVec3,
+    a: f64,
+    r: f64,
+    inv_r: f64,
+    inv_q: f64,
+    /// s = r² + a² and 1/s.
+    s: f64,
+    inv_s: f64,
+    f: f64,
+    /// 2 m r² / Q², so that ∂f = (2 m r²/Q²)(3a²z² − r⁴) ∂r − (2a² f z/Q) ẑ needs no division.
+    f_over_rq: f64,
+    l_local: DVec3,
+    l: DVec3,
+}
+
+impl HoleCore {
+    /// r, f and l of a hole of mass `m` and spin `a` at `p` (its frame), as in
+    /// `kerr_term_local` (same operations, so f and l agree to the last bit).
+    #[inline]
+    fn new(m: f64, a: f64, p: DVec3) -> Self {
+        let (x, y, z) = (p.x, p.y, p.z);
+        let a2 = a * a;
+        let rho2 = x * x + y * y + z * z;
+        let kappa = 0.5 * (rho2 - a2);
+        let r2 = if kappa >= 0.0 {
+            kappa + (kappa * kappa + a2 * z * z).sqrt()
+        } else {
+            a2 * z * z / ((kappa * kappa + a2 * z * z).sqrt() - kappa)
+        };
+        let r = r2.sqrt();
+        let r3 = r2 * r;
+        let q = r2 * r2 + a2 * z * z;
+        let inv_q = 1.0 / q;
+        let f = 2.0 * m * r3 * inv_q;
+        let s = r2 + a2;
+        let inv_s = 1.0 / s;
+        let l_local = DVec3::new((r * x + a * y) * inv_s, (r * y - a * x) * inv_s, z / r);
+        let f_over_rq = 2.0 * m * r2 * inv_q * inv_q;
+        HoleCore { p, a, r, inv_r: 1.0 / r, inv_q, s, inv_s, f, f_over_rq, l_local, l: l_local }
+    }
+
+    /// ∂r (local): (r³x, r³y, r z s)/Q.
+    #[inline]
+    fn grad_r(&self) -> DVec3 {
+        let r3q = self.r * self.r * self.r * self.inv_q;
+        DVec3::new(r3q * self.p.x, r3q * self.p.y, self.r * self.p.z * self.s * self.inv_q)
+    }
+
+    /// ∂f = αf ∂r + βf ẑ: (αf, βf).
+    #[inline]
+    fn grad_f_coefficients(&self) -> (f64, f64) {
+        let (a2, z) = (self.a * self.a, self.p.z);
+        let r4 = self.r * self.r * self.r * self.r;
+        (self.f_over_rq * (3.0 * a2 * z * z - r4), -2.0 * a2 * self.f * z * self.inv_q)
+    }
+
+    /// ∂_i (l·u) at fixed u (local), without the Jacobian of l:
+    /// with A = x u_x + y u_y and N/s = l_x u_x + l_y u_y,
+    /// ∂(l·u) = [(A − 2 r N/s)/s − z u_z/r²] ∂r + ((r u_x − a u_y)/s, (r u_y + a u_x)/s, u_z/r).
+    #[inline]
+    fn grad_l_dot(&self, u: DVec3, dr: DVec3) -> DVec3 {
+        let (p, l, r, a) = (self.p, self.l_local, self.r, self.a);
+        let n_over_s = l.x * u.x + l.y * u.y;
+        let big_a = p.x * u.x + p.y * u.y;
+        let alpha = (big_a - 2.0 * r * n_over_s) * self.inv_s - l.z * u.z * self.inv_r;
+        alpha * dr + DVec3::new((r * u.x - a * u.y) * self.inv_s, (r * u.y + a * u.x) * self.inv_s, u.z * self.inv_r)
+    }
+
+    /// This hole's share of dp_i/dλ = ½ ∂_i g_{αβ} v^α v^β in its frame, for
+    /// v = (vt, u): with s = l_μ v^μ, ½ s² ∂f + f s ∂(l·u).
+    #[inline]
+    fn force(&self, vt: f64, u: DVec3) -> DVec3 {
+        let sk = vt + self.l_local.dot(u);
+        let dr = self.grad_r();
+        let (af, bf) = self.grad_f_coefficients();
+        let c1 = 0.5 * sk * sk;
+        let c2 = self.f * sk;
+        let mut out = (c1 * af) * dr + c2 * self.grad_l_dot(u, dr);
+        out.z += c1 * bf;
+        out
+    }
+
+    /// This hole's share of w_ν = ∂_α g_{νβ} v^α v^β − ½ ∂_ν g_{αβ} v^α v^β
+    /// (t component, spatial part in its frame). With s = l·v, D = (u·∂):
+    /// w_t = D f s + f D s',  w_i = (D f s + f D s') l_i + f s D l_i − ½ s² ∂_i f − f s ∂_i(l·u),
+    /// D s' = (D l)·u; D l from D r = ∂r·u, D n_x = D r x + r u_x + a u_y, D s = 2 r D r.
+    #[inline]
+    fn christoffel_w(&self, vt: f64, u: DVec3) -> (f64, DVec3) {
+        let (p, l, r, a) = (self.p, self.l_local, self.r, self.a);
+        let sk = vt + l.dot(u);
+        let dr = self.grad_r();
+        let (af, bf) = self.grad_f_coefficients();
+        let d_r = dr.dot(u);
+        let d_f = af * d_r + bf * u.z;
+        let two_r_dr = 2.0 * r * d_r;
+        let d_l = DVec3::new(
+            (d_r * p.x + r * u.x + a * u.y - two_r_dr * l.x) * self.inv_s,
+            (d_r * p.y + r * u.y - a * u.x - two_r_dr * l.y) * self.inv_s,
+            (u.z - l.z * d_r) * self.inv_r,
+        );
+        let w_t = d_f * sk + self.f * d_l.dot(u);
+        let mut grad_f = af * dr;
+        grad_f.z += bf;
+        let w = w_t * l + self.f * sk * d_l - 0.5 * sk * sk * grad_f - self.f * sk * self.grad_l_dot(u, dr);
+        (w_t, w)
+    }
+}
+
+/// The metric and the per-hole quantities at one point: what the Euler
+/// baseline needs for its null condition and its Christoffel term.
+pub struct LocalGeometry<'a> {
+    pub metric: Metric4,
+    holes: &'a [KerrHole],
+    cores: SmallList<HoleCore>,
+    general: bool,
+}
+
+impl LocalGeometry<'_> {
+    /// Coordinate acceleration a^μ = −Γ^μ_{αβ} v^α v^β (the paper's form of the
+    /// geodesic equation), from g a = −w with
+    /// w_ν = ∂_α g_{νβ} v^α v^β − ½ ∂_ν g_{αβ} v^α v^β.
+    pub fn christoffel_acceleration(&self, v: [f64; 4]) -> [f64; 4] {
+        let vs = DVec3::new(v[1], v[2], v[3]);
+        let mut w = [0.0; 4];
+        for (h, c) in self.holes.iter().zip(self.cores.as_slice()) {
+            let (wt, wi) = c.christoffel_w(v[0], h.vec_to_local(vs));
+            let wi = h.vec_to_world(wi);
+            w[0] += wt;
+            w[1] += wi.x;
+            w[2] += wi.y;
+            w[3] += wi.z;
+        }
+        let sol = raise(self.cores.as_slice(), &|| self.metric, w, false, self.general).0;
+        [-sol[0], -sol[1], -sol[2], -sol[3]]
+    }
+}
+
+/// g^{μν} p_ν (and g^{tt} when `want_gtt`) from the hole cores: closed form for
+/// one hole, Woodbury up to `WOODBURY_MAX_HOLES`, else (or where the small
+/// system is ill-conditioned, or `general`) the 4×4 LU of the metric.
+#[inline]
+fn raise(cs: &[HoleCore], metric: &dyn Fn() -> Metric4, p: [f64; 4], want_gtt: bool, general: bool) -> ([f64; 4], f64) {
+    if !general {
+        if cs.len() == 1 {
+            // Exact Kerr–Schild inverse: g^{μν} = η^{μν} − f l^μ l^ν, l^μ = (−1, l).
+            let (f, l) = (cs[0].f, cs[0].l);
+            let lp = -p[0] + l.x * p[1] + l.y * p[2] + l.z * p[3];
+            let c = f * lp;
+            return ([-p[0] + c, p[1] - c * l.x, p[2] - c * l.y, p[3] - c * l.z], -1.0 - f);
+        }
+        if cs.len() <= WOODBURY_MAX_HOLES {
+            let mut f = [0.0; WOODBURY_MAX_HOLES];
+            let mut l = [DVec3::ZERO; WOODBURY_MAX_HOLES];
+            for (k, c) in cs.iter().enumerate() {
+                f[k] = c.f;
+                l[k] = c.l;
+            }
+            if let Some(out) = kerr_schild_raise(&f[..cs.len()], &l[..cs.len()], p, want_gtt) {
+                return out;
+            }
+        }
+    }
+    let lu = Lu4::new(&metric());
+    (lu.solve(p), if want_gtt { lu.solve([1.0, 0.0, 0.0, 0.0])[0] } else { f64::NAN })
+}
 
 /// The superposed spacetime.
 #[derive(Clone, Debug)]
 pub struct Spacetime {
     pub holes: Vec<KerrHole>,
-    /// Use the general 4×4 solve even for one hole (tests compare the two paths).
+    /// Use today's reference formulation everywhere: Jacobians of l and the
+    /// general 4×4 solve, even for one hole (tests compare the two paths).
     pub force_general_inverse: bool,
 }
 
@@ -201,7 +373,7 @@ pub struct PhaseDerivative {
     /// dp_i/dλ.
     pub dp: DVec3,
     /// Lapse α = 1/√(−g^{tt}) of the normal observer, for the photon's energy
-    /// α|v^t|; NaN unless asked for (it costs a second solve with several holes).
+    /// α|v^t|; NaN unless asked for.
     pub lapse: f64,
 }
 
@@ -210,28 +382,69 @@ impl Spacetime {
         Spacetime { holes, force_general_inverse: false }
     }
 
-    /// Per-hole terms at `x` (small, stack-allocated for up to 8 holes).
+    /// Per-hole terms with Jacobians at `x` (the reference formulation).
     #[inline]
-    fn terms(&self, x: DVec3) -> TermList {
-        let mut list = TermList::default();
+    fn terms(&self, x: DVec3) -> SmallList<HoleTerm> {
+        let mut list = SmallList::default();
         for h in &self.holes {
             list.push(h.term(x));
         }
         list
     }
 
+    /// Per-hole cores at `x`.
+    #[inline]
+    fn cores(&self, x: DVec3) -> SmallList<HoleCore> {
+        let mut list = SmallList::default();
+        for h in &self.holes {
+            let mut c = HoleCore::new(h.mass, h.a, h.to_local(x));
+            c.l = h.vec_to_world(c.l_local);
+            list.push(c);
+        }
+        list
+    }
+
     /// g_{μν} at `x`.
     pub fn metric(&self, x: DVec3) -> Metric4 {
-        metric_from_terms(self.terms(x).as_slice())
+        metric_from_parts(self.cores(x).as_slice().iter().map(|c| (c.f, c.l)))
+    }
+
+    /// The metric and per-hole quantities at `x`, for the Euler baseline.
+    pub fn local_geometry(&self, x: DVec3) -> LocalGeometry<'_> {
+        let cores = self.cores(x);
+        let metric = metric_from_parts(cores.as_slice().iter().map(|c| (c.f, c.l)));
+        LocalGeometry { metric, holes: &self.holes, cores, general: self.force_general_inverse }
     }
 
     /// g^{μν} p_ν, dp_i/dλ and (`with_lapse`) the lapse at (x, p), p = (p_t, p_x, p_y, p_z).
+    ///
+    /// Each hole's r, f and l are computed once (`HoleCore`), the velocity is
+    /// raised by `raise`, and each hole's force uses the contracted gradient
+    /// ∂(l·v) instead of the Jacobian of l.
     #[inline]
     pub fn phase_derivative(&self, x: DVec3, p: [f64; 4], with_lapse: bool) -> PhaseDerivative {
+        if self.force_general_inverse {
+            return self.phase_derivative_reference(x, p, with_lapse);
+        }
+        let cores = self.cores(x);
+        let cs = cores.as_slice();
+        let metric = || metric_from_parts(cs.iter().map(|c| (c.f, c.l)));
+        let (v, gtt_inv) = raise(cs, &metric, p, with_lapse, false);
+        let vs = DVec3::new(v[1], v[2], v[3]);
+        let mut dp = DVec3::ZERO;
+        for (h, c) in self.holes.iter().zip(cs) {
+            dp += h.vec_to_world(c.force(v[0], h.vec_to_local(vs)));
+        }
+        let lapse = if with_lapse && gtt_inv < 0.0 { 1.0 / (-gtt_inv).sqrt() } else { f64::NAN };
+        PhaseDerivative { v, dp, lapse }
+    }
+
+    /// `phase_derivative` in the reference formulation: the Jacobian of l per
+    /// hole and the general 4×4 solve (one hole: the exact inverse unless forced).
+    pub fn phase_derivative_reference(&self, x: DVec3, p: [f64; 4], with_lapse: bool) -> PhaseDerivative {
         let terms = self.terms(x);
         let ts = terms.as_slice();
         let (v, gtt_inv) = if ts.len() == 1 && !self.force_general_inverse {
-            // Exact Kerr–Schild inverse: g^{μν} = η^{μν} − f l^μ l^ν, l^μ = (−1, l).
             let t = &ts[0];
             let lp = -p[0] + t.l.x * p[1] + t.l.y * p[2] + t.l.z * p[3];
             let c = t.f * lp;
@@ -252,51 +465,16 @@ impl Spacetime {
         PhaseDerivative { v, dp, lapse }
     }
 
-    /// Coordinate acceleration a^μ = −Γ^μ_{αβ} v^α v^β (the paper's form of the
-    /// geodesic equation), from g a = −w with
-    /// w_ν = ∂_α g_{νβ} v^α v^β − ½ ∂_ν g_{αβ} v^α v^β.
+    /// Coordinate acceleration a^μ = −Γ^μ_{αβ} v^α v^β at `x` (see
+    /// `LocalGeometry::christoffel_acceleration`; with `force_general_inverse`
+    /// the reference formulation with Jacobians and the 4×4 solve).
     pub fn christoffel_acceleration(&self, x: DVec3, v: [f64; 4]) -> [f64; 4] {
-        let terms = self.terms(x);
-        let ts = terms.as_slice();
-        self.christoffel_from_terms(ts, &metric_from_terms(ts), v)
-    }
-
-    /// One evaluation of the paper's Euler step at x for the unit spatial
-    /// direction `dir`: the past-directed v^t from the null condition and the
-    /// acceleration, sharing a single evaluation of the hole terms.
-    pub fn euler_kinematics(&self, x: DVec3, dir: DVec3) -> Option<(f64, [f64; 4])> {
-        let terms = self.terms(x);
-        let ts = terms.as_slice();
-        let g = metric_from_terms(ts);
-        let vt = crate::geodesic::past_directed_vt(&g, dir)?;
-        Some((vt, self.christoffel_from_terms(ts, &g, [vt, dir.x, dir.y, dir.z])))
-    }
-
-    fn christoffel_from_terms(&self, ts: &[HoleTerm], g: &Metric4, v: [f64; 4]) -> [f64; 4] {
-        let vs = DVec3::new(v[1], v[2], v[3]);
-        let mut w = [0.0; 4];
-        for t in ts {
-            let s = v[0] + t.l.dot(vs);
-            let dl = t.jac_l * vs; // (v·∂) l
-            let df = t.grad_f.dot(vs);
-            let ds = dl.dot(vs);
-            let grad_lv = t.jac_l.transpose() * vs; // ∂_ν (l·v) with v fixed
-            // ν = t: l_t = 1, no t-derivatives.
-            w[0] += df * s + t.f * ds;
-            let wi = df * s * t.l + t.f * s * dl + t.f * ds * t.l - 0.5 * s * s * t.grad_f - t.f * s * grad_lv;
-            w[1] += wi.x;
-            w[2] += wi.y;
-            w[3] += wi.z;
+        if self.force_general_inverse {
+            let terms = self.terms(x);
+            let ts = terms.as_slice();
+            return christoffel_reference(ts, &metric_from_terms(ts), v);
         }
-        let sol = if ts.len() == 1 && !self.force_general_inverse {
-            let t = &ts[0];
-            let lw = -w[0] + t.l.dot(DVec3::new(w[1], w[2], w[3]));
-            let c = t.f * lw;
-            [-w[0] + c, w[1] - c * t.l.x, w[2] - c * t.l.y, w[3] - c * t.l.z]
-        } else {
-            Lu4::new(g).solve(w)
-        };
-        [-sol[0], -sol[1], -sol[2], -sol[3]]
+        self.local_geometry(x).christoffel_acceleration(v)
     }
 
     /// Smallest Euclidean distance from `x` to a hole centre, and that hole's index.
@@ -313,49 +491,43 @@ impl Spacetime {
     }
 }
 
-/// g_{μν} assembled from the hole terms.
-#[inline]
-pub fn metric_from_terms(ts: &[HoleTerm]) -> Metric4 {
-    let mut g = [[0.0; 4]; 4];
-    g[0][0] = -1.0;
-    g[1][1] = 1.0;
-    g[2][2] = 1.0;
-    g[3][3] = 1.0;
+/// The Christoffel contraction from hole terms with Jacobians and the 4×4 solve.
+fn christoffel_reference(ts: &[HoleTerm], g: &Metric4, v: [f64; 4]) -> [f64; 4] {
+    let vs = DVec3::new(v[1], v[2], v[3]);
+    let mut w = [0.0; 4];
     for t in ts {
-        let l = [1.0, t.l.x, t.l.y, t.l.z];
-        for i in 0..4 {
-            for j in i..4 {
-                g[i][j] += t.f * l[i] * l[j];
-            }
-        }
+        let s = v[0] + t.l.dot(vs);
+        let dl = t.jac_l * vs; // (v·∂) l
+        let df = t.grad_f.dot(vs);
+        let ds = dl.dot(vs);
+        let grad_lv = t.jac_l.transpose() * vs; // ∂_ν (l·v) with v fixed
+                                                // ν = t: l_t = 1, no t-derivatives.
+        w[0] += df * s + t.f * ds;
+        let wi = df * s * t.l + t.f * s * dl + t.f * ds * t.l - 0.5 * s * s * t.grad_f - t.f * s * grad_lv;
+        w[1] += wi.x;
+        w[2] += wi.y;
+        w[3] += wi.z;
     }
-    for i in 0..4 {
-        for j in 0..i {
-            g[i][j] = g[j][i];
-        }
-    }
-    g
+    let sol = Lu4::new(g).solve(w);
+    [-sol[0], -sol[1], -sol[2], -sol[3]]
 }
 
-/// The stack list of hole terms (scenes rarely have more than a handful of holes).
-struct TermList {
-    inline: [HoleTerm; 8],
+/// A stack list of per-hole values (scenes rarely have more than a handful of holes).
+struct SmallList<T: Copy + Default> {
+    inline: [T; 8],
     len: usize,
-    spill: Vec<HoleTerm>,
+    spill: Vec<T>,
 }
 
-const ZERO_TERM: HoleTerm =
-    HoleTerm { f: 0.0, grad_f: DVec3::ZERO, l: DVec3::ZERO, jac_l: DMat3::ZERO, r: 0.0 };
-
-impl Default for TermList {
+impl<T: Copy + Default> Default for SmallList<T> {
     fn default() -> Self {
-        TermList { inline: [ZERO_TERM; 8], len: 0, spill: Vec::new() }
+        SmallList { inline: [T::default(); 8], len: 0, spill: Vec::new() }
     }
 }
 
-impl TermList {
+impl<T: Copy + Default> SmallList<T> {
     #[inline]
-    fn push(&mut self, t: HoleTerm) {
+    fn push(&mut self, t: T) {
         if self.len < 8 {
             self.inline[self.len] = t;
         } else {
@@ -367,62 +539,11 @@ impl TermList {
         self.len += 1;
     }
     #[inline]
-    fn as_slice(&self) -> &[HoleTerm] {
+    fn as_slice(&self) -> &[T] {
         if self.len > 8 {
             &self.spill
         } else {
             &self.inline[..self.len]
         }
-    }
-}
-
-/// LU factorisation with partial pivoting of a 4×4 matrix.
-pub struct Lu4 {
-    lu: [[f64; 4]; 4],
-    perm: [usize; 4],
-}
-
-impl Lu4 {
-    pub fn new(a: &Metric4) -> Self {
-        let mut lu = *a;
-        let mut perm = [0, 1, 2, 3];
-        for k in 0..4 {
-            let mut piv = k;
-            for i in k + 1..4 {
-                if lu[i][k].abs() > lu[piv][k].abs() {
-                    piv = i;
-                }
-            }
-            lu.swap(k, piv);
-            perm.swap(k, piv);
-            let d = lu[k][k];
-            for i in k + 1..4 {
-                let m = lu[i][k] / d;
-                lu[i][k] = m;
-                for j in k + 1..4 {
-                    lu[i][j] -= m * lu[k][j];
-                }
-            }
-        }
-        Lu4 { lu, perm }
-    }
-
-    pub fn solve(&self, b: [f64; 4]) -> [f64; 4] {
-        let mut y = [0.0; 4];
-        for i in 0..4 {
-            let mut s = b[self.perm[i]];
-            for j in 0..i {
-                s -= self.lu[i][j] * y[j];
-            }
-            y[i] = s;
-        }
-        for i in (0..4).rev() {
-            let mut s = y[i];
-            for j in i + 1..4 {
-                s -= self.lu[i][j] * y[j];
-            }
-            y[i] = s / self.lu[i][i];
-        }
-        y
     }
 }

@@ -8,13 +8,16 @@
 use glam::DVec3;
 
 use super::{Interp, Step, Y};
+use crate::metric::past_directed_vt;
 use crate::spacetime::Spacetime;
 
 /// Advance (x, unit direction) by one Euler step. Returns the step as a
 /// `Step` whose state slots hold (x, direction), with a linear interpolant,
 /// or None where the null condition has no past-directed root.
 pub fn euler_step(st: &Spacetime, x: DVec3, dir: DVec3, dtau: f64) -> Option<Step> {
-    let (vt, a) = st.euler_kinematics(x, dir)?;
+    let geometry = st.local_geometry(x);
+    let vt = past_directed_vt(&geometry.metric, dir)?;
+    let a = geometry.christoffel_acceleration([vt, dir.x, dir.y, dir.z]);
     let v = dir + DVec3::new(a[1], a[2], a[3]) * dtau;
     let n = v.length();
     if !(n > 0.0 && n.is_finite()) {

@@ -1,0 +1,212 @@
+//! Microbenchmark of the ray ODE's right-hand side (`PathLengthRhs::eval`,
+//! i.e. `Spacetime::phase_derivative` plus the path-length scaling) and of one
+//! Dormand–Prince step, for 1, 2, 3 and 8 holes with spins along z and tilted,
+//! at states on real rays 3–60 M from the holes. It also measures this core's
+//! floating-point peak with an FMA-throughput loop, for the ratio.
+//!
+//!   cargo run --release -p gravlensx-core --example rhs_bench [-- --quick]
+//!
+//! It uses only APIs that exist since the first release of the RHS, so the same
+//! file runs on older checkouts for comparisons.
+
+use std::hint::black_box;
+use std::time::Instant;
+
+use glam::DVec3;
+use gravlensx_core::geodesic::{ray_start, PathLengthRhs};
+use gravlensx_core::integrator::dopri5::Dopri5;
+use gravlensx_core::integrator::{Rhs, Y};
+use gravlensx_core::spacetime::{KerrHole, Spacetime};
+
+/// Deterministic uniform numbers in [0, 1).
+struct Lcg(u64);
+impl Lcg {
+    fn next(&mut self) -> f64 {
+        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+    fn unit(&mut self) -> DVec3 {
+        loop {
+            let v = DVec3::new(self.next(), self.next(), self.next()) * 2.0 - 1.0;
+            let n = v.length();
+            if n > 0.1 && n < 1.0 {
+                return v / n;
+            }
+        }
+    }
+}
+
+/// (position, mass, spin parameter) of the scenes: the paper's two- and three-hole
+/// scenes, one hole, and eight on a ring of radius 40.
+fn layout(n: usize) -> Vec<(DVec3, f64, f64)> {
+    match n {
+        1 => vec![(DVec3::ZERO, 1.0, 0.9)],
+        2 => vec![(DVec3::new(-30.0, 0.0, 0.0), 1.0, 1.0), (DVec3::new(30.0, 0.0, 0.0), 0.5, -0.5)],
+        3 => vec![
+            (DVec3::new(30.0, 17.32, 0.0), 1.0, 1.0),
+            (DVec3::new(-30.0, 17.32, 0.0), 1.0, -1.0),
+            (DVec3::new(0.0, -34.64, 0.0), 1.0, 1.0),
+        ],
+        _ => (0..n)
+            .map(|k| {
+                let phi = k as f64 * std::f64::consts::TAU / n as f64;
+                let m = 0.5 + 0.5 * (k % 2) as f64;
+                (40.0 * DVec3::new(phi.cos(), phi.sin(), 0.0), m, if k % 3 == 0 { -0.9 * m } else { 0.9 * m })
+            })
+            .collect(),
+    }
+}
+
+fn spacetime(n: usize, tilted: bool) -> Spacetime {
+    let holes = layout(n)
+        .into_iter()
+        .enumerate()
+        .map(|(k, (pos, m, a))| {
+            let axis = if tilted { DVec3::new(0.3 + 0.1 * k as f64, -0.4, 1.0).normalize() } else { DVec3::Z };
+            KerrHole::new(pos, m, axis * a, 1.6 * m)
+        })
+        .collect();
+    Spacetime::new(holes)
+}
+
+/// Ray states (p_t, y) at 3–60 M from a random hole, random directions.
+fn states(st: &Spacetime, count: usize, rng: &mut Lcg) -> Vec<(f64, Y)> {
+    let mut out = Vec::with_capacity(count);
+    while out.len() < count {
+        let h = &st.holes[(rng.next() * st.holes.len() as f64) as usize % st.holes.len()];
+        let d = 3.0 + 57.0 * rng.next() * rng.next();
+        let x = h.position + rng.unit() * d;
+        if let Some(s) = ray_start(st, x, rng.unit()) {
+            out.push((s.p_t, s.y));
+        }
+    }
+    out
+}
+
+/// Median of `runs` timings of `f` (seconds).
+fn median_time(runs: usize, mut f: impl FnMut()) -> f64 {
+    let mut t: Vec<f64> = (0..runs)
+        .map(|_| {
+            let t0 = Instant::now();
+            f();
+            t0.elapsed().as_secs_f64()
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[runs / 2]
+}
+
+/// ns per `eval` over the state set.
+fn time_eval(st: &Spacetime, set: &[(f64, Y)], reps: usize) -> f64 {
+    let secs = median_time(7, || {
+        let mut acc = 0.0;
+        for _ in 0..reps {
+            for (p_t, y) in set {
+                let rhs = PathLengthRhs { spacetime: st, p_t: *p_t };
+                acc += black_box(rhs.eval(black_box(y)))[3];
+            }
+        }
+        black_box(acc);
+    });
+    secs * 1e9 / (reps * set.len()) as f64
+}
+
+/// ns per accepted Dormand–Prince step (first step from each state, h = 0.05 M) and evaluations per step.
+fn time_step(st: &Spacetime, set: &[(f64, Y)], reps: usize) -> (f64, f64) {
+    let mut evals = 0u64;
+    let mut steps = 0u64;
+    let secs = median_time(7, || {
+        evals = 0;
+        steps = 0;
+        for _ in 0..reps {
+            for (p_t, y) in set {
+                let rhs = PathLengthRhs { spacetime: st, p_t: *p_t };
+                let mut stepper = Dopri5::new(1e-6, 0.05);
+                if let Ok((s, n)) = stepper.step(&rhs, black_box(y), 1e3, 1e-13) {
+                    black_box(s.y1);
+                    evals += n as u64;
+                    steps += 1;
+                }
+            }
+        }
+    });
+    (secs * 1e9 / steps as f64, evals as f64 / steps as f64)
+}
+
+/// Peak double-precision FLOP/s of one core: 4-wide FMA (AVX2) on 10
+/// independent accumulators, 2 FLOP per lane, and the scalar mul+add peak
+/// (what code built for baseline x86-64, as this crate is, can reach).
+#[cfg(target_arch = "x86_64")]
+fn peak() -> (f64, f64) {
+    use std::arch::x86_64::*;
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn fma_loop(iters: u64) -> f64 {
+        let m = _mm256_set1_pd(0.999_999_9);
+        let c = _mm256_set1_pd(1e-9);
+        let mut a = [_mm256_set1_pd(1.0); 10];
+        for _ in 0..iters {
+            for acc in a.iter_mut() {
+                *acc = _mm256_fmadd_pd(*acc, m, c);
+            }
+        }
+        let mut out = [0.0; 4];
+        let mut s = a[0];
+        for v in &a[1..] {
+            s = _mm256_add_pd(s, *v);
+        }
+        _mm256_storeu_pd(out.as_mut_ptr(), s);
+        out.iter().sum()
+    }
+    fn scalar_loop(iters: u64) -> f64 {
+        let m = black_box(0.999_999_9);
+        let c = black_box(1e-9);
+        let mut a = [1.0f64; 12];
+        for _ in 0..iters {
+            for acc in a.iter_mut() {
+                *acc = *acc * m + c;
+            }
+        }
+        a.iter().sum()
+    }
+    let iters = 20_000_000u64;
+    let vector = if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+        let s = median_time(5, || {
+            black_box(unsafe { fma_loop(black_box(iters)) });
+        });
+        (iters * 10 * 4 * 2) as f64 / s
+    } else {
+        f64::NAN
+    };
+    let s = median_time(5, || {
+        black_box(scalar_loop(black_box(iters)));
+    });
+    (vector, (iters * 12 * 2) as f64 / s)
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn peak() -> (f64, f64) {
+    (f64::NAN, f64::NAN)
+}
+
+fn main() {
+    let quick = std::env::args().any(|a| a == "--quick");
+    let (reps, step_reps) = if quick { (20, 2) } else { (200, 20) };
+    let (vector_peak, scalar_peak) = peak();
+    println!(
+        "peak per core: {:.2} GFLOP/s (AVX2 FMA), {:.2} GFLOP/s (scalar mul+add)",
+        vector_peak * 1e-9,
+        scalar_peak * 1e-9
+    );
+    println!("holes | spins   | ns/eval | ns/step | evals/step");
+    for n in [1usize, 2, 3, 8] {
+        for tilted in [false, true] {
+            let st = spacetime(n, tilted);
+            let mut rng = Lcg(12345 + n as u64);
+            let set = states(&st, 512, &mut rng);
+            let ns_eval = time_eval(&st, &set, reps);
+            let (ns_step, evals) = time_step(&st, &set, step_reps);
+            let spin = if tilted { "tilted" } else { "along z" };
+            println!("{n:5} | {spin:7} | {ns_eval:7.1} | {ns_step:7.1} | {evals:.2}");
+        }
+    }
+}
