@@ -17,6 +17,7 @@ use gravlensx_core::geodesic::{ray_start, PathLengthRhs};
 use gravlensx_core::integrator::dopri5::Dopri5;
 use gravlensx_core::integrator::{Rhs, Y};
 use gravlensx_core::spacetime::{KerrHole, Spacetime};
+use gravlensx_core::{parse_camera, parse_scene, Method, TraceSettings, Tracer};
 
 /// Deterministic uniform numbers in [0, 1).
 struct Lcg(u64);
@@ -83,8 +84,9 @@ fn states(st: &Spacetime, count: usize, rng: &mut Lcg) -> Vec<(f64, Y)> {
     out
 }
 
-/// Median of `runs` timings of `f` (seconds).
-fn median_time(runs: usize, mut f: impl FnMut()) -> f64 {
+/// Fastest of `runs` timings of `f` (seconds): the least disturbed by other
+/// processes on a shared machine.
+fn best_time(runs: usize, mut f: impl FnMut()) -> f64 {
     let mut t: Vec<f64> = (0..runs)
         .map(|_| {
             let t0 = Instant::now();
@@ -93,12 +95,12 @@ fn median_time(runs: usize, mut f: impl FnMut()) -> f64 {
         })
         .collect();
     t.sort_by(f64::total_cmp);
-    t[runs / 2]
+    t[0]
 }
 
 /// ns per `eval` over the state set.
 fn time_eval(st: &Spacetime, set: &[(f64, Y)], reps: usize) -> f64 {
-    let secs = median_time(7, || {
+    let secs = best_time(7, || {
         let mut acc = 0.0;
         for _ in 0..reps {
             for (p_t, y) in set {
@@ -115,7 +117,7 @@ fn time_eval(st: &Spacetime, set: &[(f64, Y)], reps: usize) -> f64 {
 fn time_step(st: &Spacetime, set: &[(f64, Y)], reps: usize) -> (f64, f64) {
     let mut evals = 0u64;
     let mut steps = 0u64;
-    let secs = median_time(7, || {
+    let secs = best_time(7, || {
         evals = 0;
         steps = 0;
         for _ in 0..reps {
@@ -170,14 +172,14 @@ fn peak() -> (f64, f64) {
     }
     let iters = 20_000_000u64;
     let vector = if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
-        let s = median_time(5, || {
+        let s = best_time(5, || {
             black_box(unsafe { fma_loop(black_box(iters)) });
         });
         (iters * 10 * 4 * 2) as f64 / s
     } else {
         f64::NAN
     };
-    let s = median_time(5, || {
+    let s = best_time(5, || {
         black_box(scalar_loop(black_box(iters)));
     });
     (vector, (iters * 12 * 2) as f64 / s)
@@ -188,8 +190,88 @@ fn peak() -> (f64, f64) {
     (f64::NAN, f64::NAN)
 }
 
+/// Where a ray's time goes apart from the RHS: the paper's two-hole scene
+/// (examples/two_black_holes.json, run from the repository root), every 16th
+/// pixel of its camera at 320×180, traced adaptively with and without its disk
+/// planes. Prints ns per ray, evaluations per ray, and the share of the time
+/// that `evaluations × ns/eval` (ns/eval measured on states along these rays' paths) explains.
+fn trace_overhead(quick: bool) {
+    let Ok(text) = std::fs::read_to_string("examples/two_black_holes.json") else {
+        println!("(examples/two_black_holes.json not found: run from the repository root for the trace section)");
+        return;
+    };
+    let mut json: serde_json::Value = serde_json::from_str(&text).expect("scene JSON");
+    json["camera"]["width"] = 320.into();
+    json["camera"]["height"] = 180.into();
+    let scene = parse_scene(&json.to_string(), Some(std::path::Path::new("examples"))).expect("scene");
+    let camera = parse_camera(&json["camera"].to_string()).expect("camera");
+    let stride = if quick { 61 } else { 16 };
+    let rays: Vec<_> = (0..320 * 180).step_by(stride).map(|i| camera.pixel_direction(i % 320, i / 320)).collect();
+    let planes: Vec<_> = scene.disks.iter().map(|d| d.plane.clone()).collect();
+    // States visited by these rays, to time the RHS where the rays spend their evaluations.
+    let st = &scene.spacetime;
+    let tracer = |disks| Tracer {
+        spacetime: st,
+        sky_center: scene.sky.center,
+        sky_radius: scene.sky.radius,
+        disks,
+        settings: TraceSettings::new(Method::Adaptive),
+    };
+    let mut visited: Vec<(f64, Y)> = Vec::new();
+    for (k, d) in rays.iter().enumerate().step_by(8) {
+        let mut n = 0;
+        tracer(&planes).trace_observed(camera.position, *d, &mut |_| {}, &mut |p_t, s| {
+            n += 1;
+            if n % 4 == k % 4 {
+                visited.push((p_t, s.y1));
+            }
+        });
+    }
+    let ns_eval = time_eval(st, &visited, if quick { 5 } else { 50 });
+    for (label, disks) in [("no disks", &[][..]), ("with disks", &planes[..])] {
+        let t = tracer(disks);
+        let mut evals = 0u64;
+        let mut steps = 0u64;
+        let secs = best_time(5, || {
+            evals = 0;
+            steps = 0;
+            for d in &rays {
+                let end = t.trace(camera.position, *d, &mut |c| {
+                    black_box(c);
+                });
+                evals += end.evaluations as u64;
+                steps += end.steps as u64;
+            }
+        });
+        let ns_ray = secs * 1e9 / rays.len() as f64;
+        let per_ray = evals as f64 / rays.len() as f64;
+        println!(
+            "trace {label:10}: {ns_ray:9.0} ns/ray, {per_ray:6.1} evals/ray, {:6.1} steps/ray, {ns_eval:6.1} ns/eval on their states, RHS share {:4.1} %",
+            steps as f64 / rays.len() as f64,
+            100.0 * per_ray * ns_eval / ns_ray
+        );
+    }
+}
+
 fn main() {
-    let quick = std::env::args().any(|a| a == "--quick");
+    let args: Vec<String> = std::env::args().collect();
+    // `--count N REPS`: only evaluate the N-hole set (spins along z) REPS times, no timing:
+    // for instruction counts under valgrind --tool=callgrind (difference two REPS).
+    if let Some(i) = args.iter().position(|a| a == "--count") {
+        let n: usize = args[i + 1].parse().expect("holes");
+        let reps: usize = args[i + 2].parse().expect("reps");
+        let st = spacetime(n, args.iter().any(|a| a == "--tilted"));
+        let set = states(&st, 512, &mut Lcg(12345 + n as u64));
+        let mut acc = 0.0;
+        for _ in 0..reps {
+            for (p_t, y) in &set {
+                acc += black_box(PathLengthRhs { spacetime: &st, p_t: *p_t }.eval(black_box(y)))[3];
+            }
+        }
+        println!("{acc}");
+        return;
+    }
+    let quick = args.iter().any(|a| a == "--quick");
     let (reps, step_reps) = if quick { (20, 2) } else { (200, 20) };
     let (vector_peak, scalar_peak) = peak();
     println!(
@@ -209,4 +291,5 @@ fn main() {
             println!("{n:5} | {spin:7} | {ns_eval:7.1} | {ns_step:7.1} | {evals:.2}");
         }
     }
+    trace_overhead(quick);
 }

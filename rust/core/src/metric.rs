@@ -132,7 +132,7 @@ pub const WOODBURY_MIN_PIVOT: f64 = 1e-4;
 /// None where a pivot falls below `WOODBURY_MIN_PIVOT`: det g = −det M, so
 /// that happens only near points where g itself degenerates (inside horizons),
 /// and a backward-stable 4×4 LU is the right tool there.
-#[inline]
+#[inline(always)]
 pub fn kerr_schild_raise(f: &[f64], l: &[DVec3], p: [f64; 4], want_gtt: bool) -> Option<([f64; 4], f64)> {
     const N: usize = WOODBURY_MAX_HOLES;
     let n = f.len();

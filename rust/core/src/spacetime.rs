@@ -208,7 +208,7 @@ struct HoleCore {
 impl HoleCore {
     /// r, f and l of a hole of mass `m` and spin `a` at `p` (its frame), as in
     /// `kerr_term_local` (same operations, so f and l agree to the last bit).
-    #[inline]
+    #[inline(always)]
     fn new(m: f64, a: f64, p: DVec3) -> Self {
         let (x, y, z) = (p.x, p.y, p.z);
         let a2 = a * a;
@@ -232,14 +232,14 @@ impl HoleCore {
     }
 
     /// ∂r (local): (r³x, r³y, r z s)/Q.
-    #[inline]
+    #[inline(always)]
     fn grad_r(&self) -> DVec3 {
         let r3q = self.r * self.r * self.r * self.inv_q;
         DVec3::new(r3q * self.p.x, r3q * self.p.y, self.r * self.p.z * self.s * self.inv_q)
     }
 
     /// ∂f = αf ∂r + βf ẑ: (αf, βf).
-    #[inline]
+    #[inline(always)]
     fn grad_f_coefficients(&self) -> (f64, f64) {
         let (a2, z) = (self.a * self.a, self.p.z);
         let r4 = self.r * self.r * self.r * self.r;
@@ -249,7 +249,7 @@ impl HoleCore {
     /// ∂_i (l·u) at fixed u (local), without the Jacobian of l:
     /// with A = x u_x + y u_y and N/s = l_x u_x + l_y u_y,
     /// ∂(l·u) = [(A − 2 r N/s)/s − z u_z/r²] ∂r + ((r u_x − a u_y)/s, (r u_y + a u_x)/s, u_z/r).
-    #[inline]
+    #[inline(always)]
     fn grad_l_dot(&self, u: DVec3, dr: DVec3) -> DVec3 {
         let (p, l, r, a) = (self.p, self.l_local, self.r, self.a);
         let n_over_s = l.x * u.x + l.y * u.y;
@@ -260,7 +260,7 @@ impl HoleCore {
 
     /// This hole's share of dp_i/dλ = ½ ∂_i g_{αβ} v^α v^β in its frame, for
     /// v = (vt, u): with s = l_μ v^μ, ½ s² ∂f + f s ∂(l·u).
-    #[inline]
+    #[inline(always)]
     fn force(&self, vt: f64, u: DVec3) -> DVec3 {
         let sk = vt + self.l_local.dot(u);
         let dr = self.grad_r();
@@ -276,7 +276,7 @@ impl HoleCore {
     /// (t component, spatial part in its frame). With s = l·v, D = (u·∂):
     /// w_t = D f s + f D s',  w_i = (D f s + f D s') l_i + f s D l_i − ½ s² ∂_i f − f s ∂_i(l·u),
     /// D s' = (D l)·u; D l from D r = ∂r·u, D n_x = D r x + r u_x + a u_y, D s = 2 r D r.
-    #[inline]
+    #[inline(always)]
     fn christoffel_w(&self, vt: f64, u: DVec3) -> (f64, DVec3) {
         let (p, l, r, a) = (self.p, self.l_local, self.r, self.a);
         let sk = vt + l.dot(u);
@@ -330,7 +330,7 @@ impl LocalGeometry<'_> {
 /// g^{μν} p_ν (and g^{tt} when `want_gtt`) from the hole cores: closed form for
 /// one hole, Woodbury up to `WOODBURY_MAX_HOLES`, else (or where the small
 /// system is ill-conditioned, or `general`) the 4×4 LU of the metric.
-#[inline]
+#[inline(always)]
 fn raise(cs: &[HoleCore], metric: &dyn Fn() -> Metric4, p: [f64; 4], want_gtt: bool, general: bool) -> ([f64; 4], f64) {
     if !general {
         if cs.len() == 1 {
@@ -396,10 +396,8 @@ impl Spacetime {
     #[inline]
     fn cores(&self, x: DVec3) -> SmallList<HoleCore> {
         let mut list = SmallList::default();
-        for h in &self.holes {
-            let mut c = HoleCore::new(h.mass, h.a, h.to_local(x));
-            c.l = h.vec_to_world(c.l_local);
-            list.push(c);
+        for k in 0..self.holes.len() {
+            list.push(self.core(k, x));
         }
         list
     }
@@ -416,18 +414,45 @@ impl Spacetime {
         LocalGeometry { metric, holes: &self.holes, cores, general: self.force_general_inverse }
     }
 
+    /// Hole `k`'s core at `x`.
+    #[inline(always)]
+    fn core(&self, k: usize, x: DVec3) -> HoleCore {
+        let h = &self.holes[k];
+        let mut c = HoleCore::new(h.mass, h.a, h.to_local(x));
+        c.l = h.vec_to_world(c.l_local);
+        c
+    }
+
     /// g^{μν} p_ν, dp_i/dλ and (`with_lapse`) the lapse at (x, p), p = (p_t, p_x, p_y, p_z).
     ///
     /// Each hole's r, f and l are computed once (`HoleCore`), the velocity is
     /// raised by `raise`, and each hole's force uses the contracted gradient
-    /// ∂(l·v) instead of the Jacobian of l.
+    /// ∂(l·v) instead of the Jacobian of l. The cores live in an array of the
+    /// exact hole count for up to three holes, so the loops unroll.
     #[inline]
     pub fn phase_derivative(&self, x: DVec3, p: [f64; 4], with_lapse: bool) -> PhaseDerivative {
         if self.force_general_inverse {
             return self.phase_derivative_reference(x, p, with_lapse);
         }
-        let cores = self.cores(x);
-        let cs = cores.as_slice();
+        let n = self.holes.len();
+        match n {
+            1 => self.phase_from_cores(&[self.core(0, x)], p, with_lapse),
+            2 => self.phase_from_cores(&[self.core(0, x), self.core(1, x)], p, with_lapse),
+            3 => self.phase_from_cores(&[self.core(0, x), self.core(1, x), self.core(2, x)], p, with_lapse),
+            4..=8 => {
+                let cs: [HoleCore; 8] =
+                    std::array::from_fn(|k| if k < n { self.core(k, x) } else { HoleCore::default() });
+                self.phase_from_cores(&cs[..n], p, with_lapse)
+            }
+            _ => {
+                let cs: Vec<HoleCore> = (0..n).map(|k| self.core(k, x)).collect();
+                self.phase_from_cores(&cs, p, with_lapse)
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn phase_from_cores(&self, cs: &[HoleCore], p: [f64; 4], with_lapse: bool) -> PhaseDerivative {
         let metric = || metric_from_parts(cs.iter().map(|c| (c.f, c.l)));
         let (v, gtt_inv) = raise(cs, &metric, p, with_lapse, false);
         let vs = DVec3::new(v[1], v[2], v[3]);
