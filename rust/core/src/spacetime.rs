@@ -393,7 +393,7 @@ impl Spacetime {
     }
 
     /// Per-hole cores at `x`.
-    #[inline]
+    #[inline(always)]
     fn cores(&self, x: DVec3) -> SmallList<HoleCore> {
         let mut list = SmallList::default();
         for k in 0..self.holes.len() {
@@ -408,6 +408,7 @@ impl Spacetime {
     }
 
     /// The metric and per-hole quantities at `x`, for the Euler baseline.
+    #[inline(always)]
     pub fn local_geometry(&self, x: DVec3) -> LocalGeometry<'_> {
         let cores = self.cores(x);
         let metric = metric_from_parts(cores.as_slice().iter().map(|c| (c.f, c.l)));
