@@ -112,9 +112,10 @@ pub fn null_momentum(g: &Metric4, dir: DVec3) -> Option<[f64; 4]> {
     Some(lower(g, [vt, dir.x, dir.y, dir.z]))
 }
 
-/// Most holes for which `kerr_schild_raise` is used. Beyond three, assembling
-/// g and factoring it 4×4 costs fewer operations than the N×N elimination
-/// (L has rank ≤ 4, so the small system grows without carrying more information).
+/// Most holes for which `kerr_schild_raise` is used. From four holes on,
+/// assembling g (30 FLOP per hole) and factoring it 4×4 costs as much as the
+/// N×N elimination or less (L has rank ≤ 4, so the small system grows
+/// without carrying more information).
 pub const WOODBURY_MAX_HOLES: usize = 3;
 
 /// Smallest pivot, relative to the largest entry of its row, that the N×N

@@ -360,7 +360,7 @@ fn raise(cs: &[HoleCore], metric: &dyn Fn() -> Metric4, p: [f64; 4], want_gtt: b
 #[derive(Clone, Debug)]
 pub struct Spacetime {
     pub holes: Vec<KerrHole>,
-    /// Use today's reference formulation everywhere: Jacobians of l and the
+    /// Use the reference formulation everywhere: Jacobians of l and the
     /// general 4×4 solve, even for one hole (tests compare the two paths).
     pub force_general_inverse: bool,
 }
