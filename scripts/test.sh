@@ -2,7 +2,7 @@
 # Set up everything from the package registries and run every test: the Rust
 # core's physics tests, the neural fields' tests (torch from PyPI), the Python
 # package's tests, and the Blender extension's tests on the bpy module
-# (headless Blender), with the extension zip built here.
+# (headless Blender 5.0.1, 4.5 LTS and 4.2 LTS), with the extension zip built here.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 python3 -m venv .venv
@@ -20,3 +20,6 @@ cargo test --release -p gravlensx-core
 torch_lib=$(.venv/bin/python -c "import os, torch; print(os.path.join(os.path.dirname(torch.__file__), 'lib'))")
 PATH="$PWD/.venv/bin:$PATH" LIBTORCH_USE_PYTORCH=1 LD_LIBRARY_PATH="$torch_lib" cargo test --release -p gravlensx-neural
 GRAVLENSX_REQUIRE_NEURAL=1 GRAVLENSX_REQUIRE_BLENDER=1 GRAVLENSX_EXTENSION_ZIP="$zip" .venv/bin/python -m pytest -q tests
+# The LTS releases the manifest claims: the Blender tests on each one's bpy.
+bash scripts/test_blender.sh 4.5.17 "$wheel" "$zip"
+bash scripts/test_blender.sh 4.2.23 "$wheel" "$zip"

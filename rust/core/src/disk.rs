@@ -5,7 +5,8 @@
 
 use glam::{DMat3, DVec3};
 
-use crate::spacetime::{KerrHole, Metric4};
+use crate::metric::Metric4;
+use crate::spacetime::KerrHole;
 use crate::texture::{Texture, Wrap};
 
 /// Where a disk is.

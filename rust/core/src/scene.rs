@@ -327,7 +327,7 @@ pub fn build_scene(spec: &SceneSpec, base: Option<&Path>) -> Result<Scene> {
         for j in 0..i {
             let (hi, hj) = (&holes[i], &holes[j]);
             let d = (hi.position - hj.position).length();
-            let reach = extent(hi) + extent(hj);
+            let reach = hi.exclusion_radius() + hj.exclusion_radius();
             if d <= reach {
                 return Err(InputError::new(
                     format!("black_holes[{i}].position"),
@@ -350,7 +350,7 @@ pub fn build_scene(spec: &SceneSpec, base: Option<&Path>) -> Result<Scene> {
         return Err(InputError::new("sky.radius", format!("must be positive, got {radius}")));
     }
     for (i, h) in holes.iter().enumerate() {
-        let reach = (h.position - center).length() + extent(h);
+        let reach = (h.position - center).length() + h.exclusion_radius();
         if reach >= radius {
             return Err(InputError::new(
                 "sky.radius",
@@ -379,12 +379,6 @@ pub fn build_scene(spec: &SceneSpec, base: Option<&Path>) -> Result<Scene> {
         scene.check_camera(c, "camera")?;
     }
     Ok(scene)
-}
-
-/// The radius around a hole that nothing else may enter: its capture sphere
-/// or the Euclidean extent of its horizon, whichever is larger.
-fn extent(h: &KerrHole) -> f64 {
-    h.capture_radius.max(h.horizon_extent())
 }
 
 pub fn build_camera(c: &CameraSpec, root: &str) -> Result<Camera> {

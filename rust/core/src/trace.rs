@@ -443,10 +443,7 @@ impl<'a> Tracer<'a> {
                 Slots::Direction => {
                     let g = self.spacetime.metric(position);
                     let dir = DVec3::new(y[3], y[4], y[5]);
-                    match geodesic::past_directed_vt(&g, dir) {
-                        Some(vt) => geodesic::lower(&g, [vt, dir.x, dir.y, dir.z]),
-                        None => [f64::NAN; 4],
-                    }
+                    crate::metric::null_momentum(&g, dir).unwrap_or([f64::NAN; 4])
                 }
             };
             on_crossing(&DiskCrossing { disk: k, position, momentum });
