@@ -23,7 +23,7 @@ fn main() {
     let base = std::path::Path::new(path).parent();
     let scene = parse_scene(&json.to_string(), base).expect("scene");
     let camera = parse_camera(&json["camera"].to_string()).expect("camera");
-    let opts = RenderOptions { trace: TraceSettings::new(method), passes: Pass::ALL.to_vec(), samples: 1 };
+    let opts = RenderOptions::full(TraceSettings::new(method), Pass::ALL.to_vec(), 1);
     let t0 = std::time::Instant::now();
     let (images, stats) = render(&scene, &camera, &opts, &Progress::default()).expect("render");
     let secs = t0.elapsed().as_secs_f64();
