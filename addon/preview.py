@@ -16,7 +16,7 @@ from mathutils import Matrix
 from . import compat, export, handlers, jobs
 from .session import SESSION
 
-PREVIEW_WIDTH = 192  # pixels across; the height follows the view's aspect
+PREVIEW_WIDTH = 480  # pixels across; the height follows the view's aspect (the lensing map keeps it interactive)
 
 
 def camera_from_matrices(view_matrix: Matrix, projection_matrix: Matrix, width: int, height: int, units: float) -> dict:

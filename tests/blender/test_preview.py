@@ -40,7 +40,7 @@ def test_live_preview_traces_the_view_on_a_worker_and_draws_it(scene, monkeypatc
         assert state.job is None and state.error is None and redraws
         pixels = state.pixels
         direct = preview.view_frame(scene, region, rv3d).compute()["combined"]
-        assert pixels.shape == (108, 192, 4)
+        assert pixels.shape == (270, 480, 4)
         # Stored bottom row first; linear where this Blender draws scene-linear textures, else sRGB.
         linear = compat.draws_scene_linear()
         expected = direct[..., :3] if linear else preview.encode_srgb(direct[..., :3])
@@ -51,7 +51,7 @@ def test_live_preview_traces_the_view_on_a_worker_and_draws_it(scene, monkeypatc
         rec = Recorder(viewport=(0, 0, 384, 216)).install(monkeypatch)
         preview._draw()
         (texture,) = rec.textures
-        assert texture["size"] == (192, 108) and texture["format"] == "RGBA16F"
+        assert texture["size"] == (480, 270) and texture["format"] == "RGBA16F"
         shader, _, _, uniforms, position, width, height = rec.draws[0]
         assert shader == ("IMAGE_SCENE_LINEAR_TO_REC709_SRGB" if linear else "IMAGE") and uniforms["image"] is texture
         assert (position, width, height) == ((0, 0), 384, 216)

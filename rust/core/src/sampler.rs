@@ -45,7 +45,7 @@ pub enum Sampling {
 }
 
 /// Default largest exit-direction error of an interpolated sample, radians.
-pub const DEFAULT_MAP_TOLERANCE: f64 = 1e-4;
+pub const DEFAULT_MAP_TOLERANCE: f64 = 1e-2;
 /// Default largest error of an interpolated disk hit, M in the disk's plane.
 pub const DEFAULT_DISK_TOLERANCE: f64 = 1e-2;
 
