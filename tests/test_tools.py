@@ -2,11 +2,20 @@
 
 from __future__ import annotations
 
+import argparse
 import json
+import re
 import subprocess
 import sys
+from pathlib import Path
 
-from gravlensx.bench import pareto_front
+import numpy as np
+
+import gravlensx
+from gravlensx import cli
+from gravlensx.tools.metrics import pareto_front, psnr, to_srgb
+
+README = Path(__file__).resolve().parent.parent / "README.md"
 
 
 def test_pareto_front_keeps_exactly_the_undominated_points():
@@ -15,8 +24,24 @@ def test_pareto_front_keeps_exactly_the_undominated_points():
 
 
 def test_bench_writes_table_json_and_plot(tmp_path):
-    run = subprocess.run([sys.executable, "-m", "gravlensx", "bench", "--width", "16", "--height", "9", "--quick", "--plot",
-                          "--out", str(tmp_path)], capture_output=True, text=True)
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "gravlensx",
+            "bench",
+            "--width",
+            "16",
+            "--height",
+            "9",
+            "--quick",
+            "--plot",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert run.returncode == 0, run.stderr
     meta = json.loads((tmp_path / "two_black_holes.json").read_text())
     settings = [r["setting"] for r in meta["rows"]]
@@ -32,13 +57,55 @@ def test_bench_writes_table_json_and_plot(tmp_path):
     assert "| setting |" in (tmp_path / "two_black_holes.md").read_text()
 
 
-def test_stress_fast_subset_prints_every_case(tmp_path):
-    run = subprocess.run([sys.executable, "-m", "gravlensx", "stress", "--fast", "--out", str(tmp_path)],
-                         capture_output=True, text=True)
+def test_stress_command_prints_and_writes_its_table(tmp_path):
+    # The fast subset itself runs in `cargo test` (rust/core/tests/components.rs); here one
+    # cheap case checks the command's table, summary and files.
+    run = subprocess.run(
+        [sys.executable, "-m", "gravlensx", "stress", "--fast", "--only", "spin a = m exactly", "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+    )
     assert run.returncode == 0, run.stdout + run.stderr
     reports = json.loads((tmp_path / "stress.json").read_text())
-    assert len(reports) >= 18
+    assert len(reports) >= 1 and all("spin a = m exactly" in r["name"] for r in reports)
     assert all(r["failed"] == 0 and r["non_finite"] == 0 and r["wrong"] == 0 for r in reports)
     assert "no failures, no non-finite values" in run.stdout
-    for needle in ["spin a = m exactly", "camera inside the ergosphere", "photon sphere graze", "thread counts"]:
-        assert needle in run.stdout
+    md = (tmp_path / "stress.md").read_text()
+    assert "| case |" in md and "spin a = m exactly" in md
+
+
+def test_to_srgb_is_the_core_transfer_function():
+    x = np.array([-1.0, 0.0, 0.0031308, 0.18, 0.5, 1.0, 2.0], dtype=np.float32)
+    expected = np.where(
+        np.clip(x, 0, 1) <= 0.0031308, 12.92 * np.clip(x, 0, 1), 1.055 * np.power(np.clip(x, 0, 1), 1 / 2.4) - 0.055
+    )
+    assert np.allclose(to_srgb(x), expected, atol=1e-6)
+    assert to_srgb(np.zeros((2, 3, 4))).shape == (2, 3, 4)
+    assert abs(psnr(np.zeros((2, 2, 3)), np.full((2, 2, 3), 0.1)) - 20.0) < 1e-9
+
+
+def _options() -> dict[str, list[str]]:
+    """Every subcommand's option strings, from the argparse parser itself."""
+    parser = cli.build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return {
+        name: [o for a in p._actions for o in a.option_strings if o not in ("-h", "--help")]
+        for name, p in sub.choices.items()
+    }
+
+
+def test_cli_docstring_and_readme_list_every_subcommand_and_flag():
+    readme = README.read_text(encoding="utf-8")
+    section = readme[readme.index("## Command line") :]
+    section = section[: section.index("\n## ", 3)]
+    for name, flags in _options().items():
+        for text, where in ((cli.__doc__ or "", "cli.py docstring"), (section, "README CLI section")):
+            assert re.search(rf"gravlensx {re.escape(name)}\b", text), f"{where} lacks `gravlensx {name}`"
+            missing = [f for f in flags if not re.search(rf"{re.escape(f)}\b", text)]
+            assert not missing, f"{where} lacks {name} flags {missing}"
+
+
+def test_constants_come_from_the_core():
+    assert gravlensx.PASSES[0] == "combined" and len(gravlensx.PASSES) == 8
+    assert gravlensx._core.METHODS == ("adaptive", "rk4", "euler")
+    assert 0 < gravlensx.DEFAULT_TOLERANCE < 1e-3

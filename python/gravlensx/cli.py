@@ -1,4 +1,28 @@
-"""Command line: ``gravlensx render SCENE -o OUT`` and ``gravlensx bench``."""
+"""The ``gravlensx`` command line (also ``python -m gravlensx``).
+
+``gravlensx render SCENE -o OUT`` renders a scene file to an image:
+  ``-o/--output`` (required; .exr keeps linear floats, .png/.jpg/.tif are sRGB),
+  ``--width``, ``--height`` (override the camera's), ``--method`` (adaptive,
+  rk4, euler or neural), ``--fields`` (neural: a saved fields file),
+  ``--no-fallback`` (neural: keep flagged rays), ``--tolerance`` (adaptive),
+  ``--step`` (rk4/euler), ``--samples`` (rays per pixel per axis),
+  ``--all-passes`` (also OUT_<pass>.exr for every pass), ``-q/--quiet``.
+
+``gravlensx bench``: time against error for every classical method:
+  ``--scene`` (default the two-hole example), ``--width``, ``--height``,
+  ``--out`` (folder), ``--quick``, ``--plot``, ``--replot``.
+
+``gravlensx bench-neural``: neural fields against the classical tracer:
+  ``--scenes``, ``--examples``, ``--preset``, ``--device``, ``--width``,
+  ``--height``, ``--out`` (output stem), ``--fields-dir``.
+
+``gravlensx stress``: the numerical stress suite:
+  ``--fast``, ``--only TEXT``, ``--out FOLDER``, ``--neural`` (the neural
+  fields' cases), ``--examples`` (with --neural).
+
+Bad input prints ``error: field: message`` and exits 2; a cancel (Ctrl-C)
+exits 130. The benchmark and stress code lives in :mod:`gravlensx.tools`.
+"""
 
 from __future__ import annotations
 
@@ -6,14 +30,15 @@ import argparse
 import sys
 import time
 from pathlib import Path
+from typing import TextIO
 
-from . import PASSES, Cancelled, load_scene, render, save_image
+from . import PASSES, Cancelled, _core, load_scene, render, save_image
 
 
 class ProgressBar:
     """A one-line text progress bar on stderr with rate and ETA."""
 
-    def __init__(self, label: str, stream=sys.stderr) -> None:
+    def __init__(self, label: str, stream: TextIO = sys.stderr) -> None:
         self.label = label
         self.stream = stream
         self.start = time.perf_counter()
@@ -77,7 +102,8 @@ def _render_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """Every subcommand and flag (the module docstring and the README list them)."""
     parser = argparse.ArgumentParser(prog="gravlensx", description="Lensed renders of spinning black holes.")
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -86,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("-o", "--output", required=True, help="output image; .exr keeps linear floats")
     r.add_argument("--width", type=int, help="override the camera's width in pixels")
     r.add_argument("--height", type=int, help="override the camera's height in pixels")
-    r.add_argument("--method", default="adaptive", choices=["adaptive", "rk4", "euler", "neural"])
+    r.add_argument("--method", default="adaptive", choices=[*_core.METHODS, "neural"])
     r.add_argument("--fields", help="neural: a fields file saved by gravlensx.neural (Fields.save)")
     r.add_argument("--no-fallback", action="store_true", help="neural: do not trace flagged rays classically")
     r.add_argument("--tolerance", type=float, help="adaptive: per-step position tolerance in M")
@@ -96,25 +122,28 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_render_command)
 
-    from . import bench
+    from .tools import bench, bench_neural, stress
 
     b = sub.add_parser("bench", help="time against error for every method on the two-hole paper scene")
     bench.add_arguments(b)
     b.set_defaults(func=bench.run)
 
-    b2 = sub.add_parser("bench-neural", help="neural fields against classical and euler: PSNR/SSIM/FLIP, training and render time")
-    from . import bench_neural
-
+    b2 = sub.add_parser(
+        "bench-neural", help="neural fields against classical and euler: PSNR/SSIM/FLIP, training and render time"
+    )
     bench_neural.add_arguments(b2)
     b2.set_defaults(func=bench_neural.run)
 
-    from . import stress
-
-    st = sub.add_parser("stress", help="the numerical stress suite: failures, NaNs, steps and invariant drifts per case")
+    st = sub.add_parser(
+        "stress", help="the numerical stress suite: failures, NaNs, steps and invariant drifts per case"
+    )
     stress.add_arguments(st)
     st.set_defaults(func=stress.run)
+    return parser
 
-    args = parser.parse_args(argv)
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     except ValueError as e:

@@ -10,15 +10,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from . import DEFAULT_TOLERANCE, load_scene, render
+from .. import DEFAULT_TOLERANCE, load_scene, render
+from .metrics import exit_angle_errors, pareto_front, psnr
+from .report import machine
 
 PASSES = ["combined", "direction", "status", "evaluations"]
 REFERENCE_TOLERANCE = 1e-11
@@ -27,7 +25,11 @@ REFERENCE_TOLERANCE = 1e-11
 def add_arguments(p: argparse.ArgumentParser) -> None:
     here = Path(__file__).resolve()
     default_scene = next(
-        (str(c / "examples" / "two_black_holes.json") for c in [Path.cwd(), *here.parents] if (c / "examples" / "two_black_holes.json").exists()),
+        (
+            str(c / "examples" / "two_black_holes.json")
+            for c in [Path.cwd(), *here.parents]
+            if (c / "examples" / "two_black_holes.json").exists()
+        ),
         "examples/two_black_holes.json",
     )
     p.add_argument("--scene", default=default_scene, help="scene file (default: the two-hole paper scene)")
@@ -37,17 +39,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="fewer settings (smoke test)")
     p.add_argument("--plot", action="store_true", help="also draw time against error (PNG, Pareto front marked)")
     p.add_argument("--replot", action="store_true", help="only redraw the plot from the folder's JSON")
-
-
-def pareto_front(points: list[tuple[float, float]]) -> list[int]:
-    """Indices of the points (time, quality) that no other point beats on both:
-    nothing is at least as fast and at least as good, and better in one. Sorted by time."""
-    front = []
-    for i, (t, q) in enumerate(points):
-        dominated = any((t2 <= t and q2 >= q) and (t2 < t or q2 > q) for j, (t2, q2) in enumerate(points) if j != i)
-        if not dominated:
-            front.append(i)
-    return sorted(front, key=lambda i: points[i][0])
 
 
 def plot(meta: dict[str, Any], path: Path) -> None:
@@ -67,17 +58,31 @@ def plot(meta: dict[str, Any], path: Path) -> None:
         ("psnr_db", "PSNR of combined vs reference (dB, higher is better)", False, lambda v: v),
         ("mean_exit_angle_error", "mean exit-angle error (rad, lower is better)", True, lambda v: max(v, floor)),
     ]
-    for ax, (key, label, log, clamp) in zip(axes, panels):
+    for ax, (key, label, log, clamp) in zip(axes, panels, strict=True):
         pts = [(r["seconds"], clamp(r[key]) if not log else -clamp(r[key])) for r in rows]
         front = pareto_front(pts)
         for r in rows:
             y = clamp(r[key])
             ax.scatter(r["seconds"], y, color=colours.get(r["method"], "gray"), s=36, zorder=3)
-            ax.annotate(r["setting"].replace(" (paper)", "").replace(" (default)", ""), (r["seconds"], y),
-                        textcoords="offset points", xytext=(5, 4), fontsize=7)
-        ax.plot([rows[i]["seconds"] for i in front], [clamp(rows[i][key]) for i in front], "k--", lw=1, label="Pareto front", zorder=2)
+            ax.annotate(
+                r["setting"].replace(" (paper)", "").replace(" (default)", ""),
+                (r["seconds"], y),
+                textcoords="offset points",
+                xytext=(5, 4),
+                fontsize=7,
+            )
+        ax.plot(
+            [rows[i]["seconds"] for i in front],
+            [clamp(rows[i][key]) for i in front],
+            "k--",
+            lw=1,
+            label="Pareto front",
+            zorder=2,
+        )
         d = next(r for r in rows if "(default)" in r["setting"])
-        ax.scatter(d["seconds"], clamp(d[key]), marker="*", s=320, facecolor="gold", edgecolor="k", zorder=4, label="default")
+        ax.scatter(
+            d["seconds"], clamp(d[key]), marker="*", s=320, facecolor="gold", edgecolor="k", zorder=4, label="default"
+        )
         ax.set_xscale("log")
         if log:
             ax.set_yscale("log")
@@ -94,37 +99,6 @@ def plot(meta: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
-def psnr(a: np.ndarray, b: np.ndarray) -> float:
-    mse = float(np.mean((np.clip(a[..., :3], 0, 1) - np.clip(b[..., :3], 0, 1)) ** 2))
-    return float("inf") if mse == 0 else 10 * np.log10(1.0 / mse)
-
-
-def exit_angle_errors(run: dict, ref: dict) -> tuple[float, float, float]:
-    """Mean and max angle (rad) between exit directions where both reached the
-    sky, and the share of pixels whose status differs."""
-    both = (run["status"][..., 0] == 0) & (ref["status"][..., 0] == 0)
-    a = run["direction"][both].astype(np.float64)
-    b = ref["direction"][both].astype(np.float64)
-    a /= np.linalg.norm(a, axis=-1, keepdims=True)
-    b /= np.linalg.norm(b, axis=-1, keepdims=True)
-    # 2·asin(|a − b|/2) stays accurate for tiny angles, where arccos of a dot product does not.
-    ang = 2 * np.arcsin(np.clip(np.linalg.norm(a - b, axis=-1) / 2, 0, 1))
-    mismatch = float(np.mean(run["status"][..., 0] != ref["status"][..., 0]))
-    return (float(ang.mean()) if ang.size else 0.0, float(ang.max()) if ang.size else 0.0, mismatch)
-
-
-def machine() -> str:
-    cpu = platform.processor() or "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} logical cores, {platform.system()} {platform.release()}, Python {platform.python_version()}"
-
-
 def settings(quick: bool) -> list[tuple[str, dict[str, Any]]]:
     s: list[tuple[str, dict[str, Any]]] = [
         ("euler dτ=0.01 (paper)", {"method": "euler", "step": 0.01}),
@@ -133,7 +107,13 @@ def settings(quick: bool) -> list[tuple[str, dict[str, Any]]]:
     rk4 = [0.4, 0.2] if quick else [0.8, 0.4, 0.2, 0.1]
     s += [(f"rk4 h={h}", {"method": "rk4", "step": h}) for h in rk4]
     tols = [1e-4, 1e-6] if quick else [1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8]
-    s += [(f"adaptive tol={t:g}" + (" (default)" if t == DEFAULT_TOLERANCE else ""), {"method": "adaptive", "tolerance": t}) for t in tols]
+    s += [
+        (
+            f"adaptive tol={t:g}" + (" (default)" if t == DEFAULT_TOLERANCE else ""),
+            {"method": "adaptive", "tolerance": t},
+        )
+        for t in tols
+    ]
     return s
 
 
@@ -150,10 +130,15 @@ def run(args: argparse.Namespace) -> int:
     ref = render(scene, method="adaptive", tolerance=REFERENCE_TOLERANCE, passes=PASSES)
     check = render(scene, method="adaptive", tolerance=REFERENCE_TOLERANCE * 10, passes=PASSES)
     ref_self = exit_angle_errors(check, ref)
-    print(f"reference: adaptive tol={REFERENCE_TOLERANCE:g}, {ref.stats['seconds']:.1f} s; "
-          f"tol×10 differs by mean {ref_self[0]:.1e} rad, PSNR {psnr(check['combined'], ref['combined']):.1f} dB")
+    print(
+        f"reference: adaptive tol={REFERENCE_TOLERANCE:g}, {ref.stats['seconds']:.1f} s; "
+        f"tol×10 differs by mean {ref_self[0]:.1e} rad, PSNR {psnr(check['combined'], ref['combined']):.1f} dB"
+    )
     rows = []
-    header = f"{'setting':<28} {'time s':>8} {'rays/s':>10} {'evals/ray':>10} {'mean err rad':>13} {'max err rad':>12} {'status diff':>11} {'PSNR dB':>8} {'speed-up':>9}"
+    header = (
+        f"{'setting':<28} {'time s':>8} {'rays/s':>10} {'evals/ray':>10} {'mean err rad':>13} {'max err rad':>12} "
+        f"{'status diff':>11} {'PSNR dB':>8} {'speed-up':>9}"
+    )
     print(header)
     euler_time = None
     for label, kw in settings(args.quick):
@@ -177,30 +162,55 @@ def run(args: argparse.Namespace) -> int:
             euler_time = wall
         row["speedup_vs_euler_0.01"] = euler_time / wall
         rows.append(row)
-        print(f"{label:<28} {wall:8.2f} {row['rays_per_second']:10.0f} {row['evaluations_per_ray']:10.0f} "
-              f"{mean_err:13.2e} {max_err:12.2e} {mismatch:11.4f} {row['psnr_db']:8.2f} {row['speedup_vs_euler_0.01']:9.1f}")
+        print(
+            f"{label:<28} {wall:8.2f} {row['rays_per_second']:10.0f} {row['evaluations_per_ray']:10.0f} "
+            f"{mean_err:13.2e} {max_err:12.2e} {mismatch:11.4f} {row['psnr_db']:8.2f} "
+            f"{row['speedup_vs_euler_0.01']:9.1f}"
+        )
     default = next(r for r in rows if "(default)" in r["setting"])
-    verdict = (f"default: {default['psnr_db']:.1f} dB (goal ≥ 40), {default['speedup_vs_euler_0.01']:.0f}× faster than "
-               f"euler dτ=0.01 (goal ≥ 50)")
+    verdict = (
+        f"default: {default['psnr_db']:.1f} dB (goal ≥ 40), {default['speedup_vs_euler_0.01']:.0f}× faster than "
+        f"euler dτ=0.01 (goal ≥ 50)"
+    )
     print(verdict)
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
-    meta = {"scene": name, "width": args.width, "height": args.height, "machine": machine(),
-            "reference_tolerance": REFERENCE_TOLERANCE, "reference_seconds": ref.stats["seconds"],
-            "reference_self_error_rad": ref_self[0], "rows": rows, "verdict": verdict,
-            "date": time.strftime("%Y-%m-%d")}
+    meta = {
+        "scene": name,
+        "width": args.width,
+        "height": args.height,
+        "machine": machine(),
+        "reference_tolerance": REFERENCE_TOLERANCE,
+        "reference_seconds": ref.stats["seconds"],
+        "reference_self_error_rad": ref_self[0],
+        "rows": rows,
+        "verdict": verdict,
+        "date": time.strftime("%Y-%m-%d"),
+    }
     (out_dir / f"{name}.json").write_text(json.dumps(meta, indent=2))
-    md = [f"# Benchmark: {name}, {args.width}×{args.height}, disk + sky", "",
-          f"Machine: {meta['machine']}. Date: {meta['date']}. Command: `gravlensx bench --width {args.width} --height {args.height}`.", "",
-          f"Reference: adaptive, tolerance {REFERENCE_TOLERANCE:g} ({ref.stats['seconds']:.1f} s); the same at ×10 tolerance differs from it by "
-          f"{ref_self[0]:.1e} rad on average. Errors are exit-direction angles over pixels where both rays reached the sky; "
-          "'status diff' is the share of pixels whose ray status (sky, captured) differs; PSNR is of `combined` (clipped to [0, 1]).", "",
-          "| setting | time (s) | rays/s | evaluations/ray | mean exit-angle error (rad) | max (rad) | status diff | PSNR (dB) | speed-up vs euler dτ=0.01 |",
-          "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    md = [
+        f"# Benchmark: {name}, {args.width}×{args.height}, disk + sky",
+        "",
+        f"Machine: {meta['machine']}. Date: {meta['date']}. "
+        f"Command: `gravlensx bench --width {args.width} --height {args.height}`.",
+        "",
+        f"Reference: adaptive, tolerance {REFERENCE_TOLERANCE:g} ({ref.stats['seconds']:.1f} s); "
+        "the same at ×10 tolerance differs from it by "
+        f"{ref_self[0]:.1e} rad on average. "
+        "Errors are exit-direction angles over pixels where both rays reached the sky; "
+        "'status diff' is the share of pixels whose ray status (sky, captured) differs; "
+        "PSNR is of `combined` (clipped to [0, 1]).",
+        "",
+        "| setting | time (s) | rays/s | evaluations/ray | mean exit-angle error (rad) | max (rad) | status diff "
+        "| PSNR (dB) | speed-up vs euler dτ=0.01 |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
     for r in rows:
-        md.append(f"| {r['setting']} | {r['seconds']:.2f} | {r['rays_per_second']:.0f} | {r['evaluations_per_ray']:.0f} | "
-                  f"{r['mean_exit_angle_error']:.2e} | {r['max_exit_angle_error']:.2e} | {r['status_mismatch']:.4f} | "
-                  f"{r['psnr_db']:.2f} | {r['speedup_vs_euler_0.01']:.1f} |")
+        md.append(
+            f"| {r['setting']} | {r['seconds']:.2f} | {r['rays_per_second']:.0f} | {r['evaluations_per_ray']:.0f} | "
+            f"{r['mean_exit_angle_error']:.2e} | {r['max_exit_angle_error']:.2e} | {r['status_mismatch']:.4f} | "
+            f"{r['psnr_db']:.2f} | {r['speedup_vs_euler_0.01']:.1f} |"
+        )
     md += ["", verdict, ""]
     if args.plot:
         plot(meta, out_dir / f"{name}.png")

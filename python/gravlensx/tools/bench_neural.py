@@ -15,11 +15,13 @@ from typing import Any
 
 import numpy as np
 
-from . import load_scene, render, save_image
-from .bench import machine, psnr
+from .. import load_scene, render, save_image
+from .metrics import COLUMNS, image_metrics, psnr
+from .report import machine
 
-# The paper's training cost for the two-hole scene (PAPER.md): two near fields
-# of ~13.8 GPU-hours and a far field of 33.5, on RTX 3090s (35.6 TFLOP/s fp32 peak).
+# The paper's training cost (GravLensX, Sun et al., ICCV 2025): per near field
+# about 13.8 GPU-hours and for the far field 33.5, on RTX 3090s (35.6 TFLOP/s
+# fp32 peak); and its PSNR against its Euler baseline (dτ 0.01).
 PAPER_GPU_HOURS = {"two_black_holes": 2 * 13.8 + 33.5, "three_black_holes": 3 * 13.8 + 33.5}
 RTX3090_PEAK_FLOPS = 35.6e12
 PAPER_PSNR_VS_EULER = {
@@ -28,14 +30,12 @@ PAPER_PSNR_VS_EULER = {
 }
 # Scales of the trust thresholds in the calibration table (1 = the defaults).
 TRUST_SCALES = (0.25, 0.5, 1.0, 2.0, 4.0)
-# Which pass each column of the paper's table compares.
-COLUMNS = {"disk + sky": "combined", "sky only": "sky", "disk only": "disk"}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenes", nargs="+", default=["two_black_holes", "three_black_holes"])
     p.add_argument("--examples", default="examples", help="folder of the scene files (<scene>.json)")
-    p.add_argument("--preset", default="fast", choices=["paper", "fast", "test"])
+    p.add_argument("--preset", default="fast", help="paper, fast or test (gravlensx.neural.PRESETS)")
     p.add_argument("--device", default="auto")
     p.add_argument("--width", type=int, default=320)
     p.add_argument("--height", type=int, default=180)
@@ -43,53 +43,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fields-dir", default="build/fields", help="where trained fields are kept and reused")
 
 
-def to_srgb(x: np.ndarray) -> np.ndarray:
-    x = np.clip(x, 0, 1)
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055).astype(np.float32)
-
-
-def _gauss_blur(img: np.ndarray, sigma: float = 1.5, radius: int = 5) -> np.ndarray:
-    k = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma) ** 2)
-    k /= k.sum()
-    pad = np.pad(img, ((radius, radius), (radius, radius)), mode="reflect")
-    rows = sum(k[i] * pad[:, i : i + img.shape[1]] for i in range(2 * radius + 1))
-    return sum(k[i] * rows[i : i + img.shape[0], :] for i in range(2 * radius + 1))
-
-
-def ssim(a: np.ndarray, b: np.ndarray) -> float:
-    """SSIM (Wang et al. 2004: Gaussian window σ 1.5, K1 0.01, K2 0.03) on
-    sRGB-encoded values, averaged over the colour channels."""
-    a, b = to_srgb(a[..., :3]).astype(np.float64), to_srgb(b[..., :3]).astype(np.float64)
-    c1, c2 = 0.01**2, 0.03**2
-    vals = []
-    for ch in range(3):
-        x, y = a[..., ch], b[..., ch]
-        mx, my = _gauss_blur(x), _gauss_blur(y)
-        sxx = _gauss_blur(x * x) - mx * mx
-        syy = _gauss_blur(y * y) - my * my
-        sxy = _gauss_blur(x * y) - mx * my
-        m = ((2 * mx * my + c1) * (2 * sxy + c2)) / ((mx * mx + my * my + c1) * (sxx + syy + c2))
-        vals.append(m.mean())
-    return float(np.mean(vals))
-
-
-def flip(a: np.ndarray, b: np.ndarray) -> float:
-    """Mean LDR-FLIP (NVIDIA, `flip-evaluator`) of test a against reference b, sRGB."""
-    import flip_evaluator
-
-    _, mean, _ = flip_evaluator.evaluate(to_srgb(b[..., :3]), to_srgb(a[..., :3]), "LDR")
-    return float(mean)
-
-
-def metrics(test: dict, ref: dict) -> dict[str, dict[str, float]]:
-    out = {}
-    for col, p in COLUMNS.items():
-        out[col] = {"psnr": psnr(test[p], ref[p]), "ssim": ssim(test[p], ref[p]), "flip": flip(test[p], ref[p])}
-    return out
-
-
 def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
-    from . import neural
+    from .. import neural
 
     scene = load_scene(Path(args.examples) / f"{name}.json")
     cam = dict(scene["camera"], width=args.width, height=args.height)
@@ -112,8 +67,11 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
         def progress(s: dict) -> None:
             if time.time() - last[0] > 30:
                 last[0] = time.time()
-                print(f"    {s['phase']}: {100 * s['fraction']:.0f}%, loss {s['loss']:.4g}, "
-                      f"{s['rays_per_second']:,.0f} rays/s, ETA {s['eta_seconds']:.0f} s", flush=True)
+                print(
+                    f"    {s['phase']}: {100 * s['fraction']:.0f}%, loss {s['loss']:.4g}, "
+                    f"{s['rays_per_second']:,.0f} rays/s, ETA {s['eta_seconds']:.0f} s",
+                    flush=True,
+                )
 
         fields = neural.train(scene, preset=args.preset, device=args.device, progress=progress)
         fields_path.parent.mkdir(parents=True, exist_ok=True)
@@ -127,7 +85,7 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
         runs[label] = out
     # Calibration: the trust thresholds scaled together, flagged share against
     # the quality that fallback then gives (and its time).
-    calibration = []
+    calibration: list[dict[str, Any]] = []
     defaults = neural.trust_defaults()
     for scale in TRUST_SCALES:
         trust = {k: v * scale for k, v in defaults.items()}
@@ -137,10 +95,20 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
             t = time.perf_counter()
             out = render(scene, cam, method="neural", fields=fields, fallback=True, passes=passes, trust=trust)
             out.stats["seconds"] = time.perf_counter() - t
-        calibration.append({"scale": scale, "trust": trust, "flagged_share": out.stats["flagged"] / out.stats["rays"],
-                            "psnr": {col: psnr(out[p], ref[p]) for col, p in COLUMNS.items()}, "seconds": out.stats["seconds"]})
-        print(f"    trust ×{scale}: {100 * calibration[-1]['flagged_share']:.1f} % flagged, "
-              f"{calibration[-1]['psnr']['disk + sky']:.2f} dB", flush=True)
+        calibration.append(
+            {
+                "scale": scale,
+                "trust": trust,
+                "flagged_share": out.stats["flagged"] / out.stats["rays"],
+                "psnr": {col: psnr(out[p], ref[p]) for col, p in COLUMNS.items()},
+                "seconds": out.stats["seconds"],
+            }
+        )
+        print(
+            f"    trust ×{scale}: {100 * calibration[-1]['flagged_share']:.1f} % flagged, "
+            f"{calibration[-1]['psnr']['disk + sky']:.2f} dB",
+            flush=True,
+        )
     timings = {"adaptive": adaptive.stats["seconds"], "euler dτ=0.01": euler.stats["seconds"]}
     timings.update({k: v.stats["seconds"] for k, v in runs.items()})
     flops = sum(r["train_flops"] for r in rec["regions"])
@@ -155,39 +123,67 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
         "paper_gpu_hours": PAPER_GPU_HOURS[name],
         "paper_flops_at_peak": paper_flops,
         "flagged_share": runs["neural + fallback"].stats["flagged"] / runs["neural + fallback"].stats["rays"],
-        "flagged": {k: runs["neural"].stats[k] for k in runs["neural"].stats if k.startswith("flagged")},
-        "regions": [{k: r[k] for k in ("region", "position_rms", "velocity_rms", "data_seconds", "train_seconds")} for r in rec["regions"]],
+        "flagged": {k: v for k, v in runs["neural"].stats.items() if k.startswith("flagged")},
+        "regions": [
+            {k: r[k] for k in ("region", "position_rms", "velocity_rms", "data_seconds", "train_seconds")}
+            for r in rec["regions"]
+        ],
         "timings": timings,
-        "vs_reference": {k: metrics(v, ref) for k, v in list(runs.items()) + [("euler dτ=0.01", euler)]},
-        "vs_euler": {k: metrics(v, euler) for k, v in runs.items()},
+        "vs_reference": {k: image_metrics(v, ref) for k, v in list(runs.items()) + [("euler dτ=0.01", euler)]},
+        "vs_euler": {k: image_metrics(v, euler) for k, v in runs.items()},
         "calibration": calibration,
     }
-    strip = np.concatenate([ref["combined"][..., :3], runs["neural"]["combined"][..., :3],
-                            runs["neural + fallback"]["combined"][..., :3]], axis=1)
+    strip = np.concatenate(
+        [ref["combined"][..., :3], runs["neural"]["combined"][..., :3], runs["neural + fallback"]["combined"][..., :3]],
+        axis=1,
+    )
     save_image(f"{args.out}_{name}.png", strip)
     return result
 
 
 def write_markdown(results: list[dict], path: Path) -> None:
-    lines = ["# Neural fields against the classical tracer", "",
-             "Written by `gravlensx bench-neural` (python/gravlensx/bench_neural.py); every number below comes from",
-             f"one process on {machine()}.", ""]
+    lines = [
+        "# Neural fields against the classical tracer",
+        "",
+        "Written by `gravlensx bench-neural` (python/gravlensx/tools/bench_neural.py); every number below comes from",
+        f"one process on {machine()}.",
+        "",
+    ]
     for r in results:
         w, h = r["resolution"]
         lines += [f"## {r['scene']} ({w}×{h}, preset `{r['preset']}`, device {r['device']})", ""]
-        lines += [f"![reference | neural | neural + fallback](neural_{r['scene']}.png)", "",
-                  "*Left: converged classical reference; middle: neural fields alone; right: with classical fallback for flagged rays.*", ""]
+        lines += [
+            f"![reference | neural | neural + fallback](neural_{r['scene']}.png)",
+            "",
+            "*Left: converged classical reference; middle: neural fields alone; "
+            "right: with classical fallback for flagged rays.*",
+            "",
+        ]
         ratio = r["paper_flops_at_peak"] / max(r["train_flops"], 1.0)
-        lines += [f"Training: {r['train_seconds'] / 60:.1f} min on {r['device']}, {r['train_flops']:.3g} FLOP "
-                  f"(paper: {r['paper_gpu_hours']:.1f} GPU-hours on RTX 3090s, ≤ {r['paper_flops_at_peak']:.3g} FLOP at peak: "
-                  f"{ratio:,.0f}× ours; {r['paper_gpu_hours'] * 60 / (r['train_seconds'] / 60):,.0f}× our wall-clock).", ""]
+        lines += [
+            f"Training: {r['train_seconds'] / 60:.1f} min on {r['device']}, {r['train_flops']:.3g} FLOP "
+            f"(paper: {r['paper_gpu_hours']:.1f} GPU-hours on RTX 3090s, "
+            f"≤ {r['paper_flops_at_peak']:.3g} FLOP at peak: "
+            f"{ratio:,.0f}× ours; {r['paper_gpu_hours'] * 60 / (r['train_seconds'] / 60):,.0f}× our wall-clock).",
+            "",
+        ]
         lines += ["| region | position RMS (M) | velocity RMS | data s | train s |", "|---|---|---|---|---|"]
         for g in r["regions"]:
-            lines.append(f"| {g['region']} | {g['position_rms']:.3f} | {g['velocity_rms']:.4f} | {g['data_seconds']:.1f} | {g['train_seconds']:.1f} |")
+            lines.append(
+                f"| {g['region']} | {g['position_rms']:.3f} | {g['velocity_rms']:.4f} | {g['data_seconds']:.1f} "
+                f"| {g['train_seconds']:.1f} |"
+            )
         lines += ["", f"Flagged by the trust checks: {100 * r['flagged_share']:.1f} % of rays ({r['flagged']}).", ""]
-        for title, table, ref_name in (("against the converged reference", r["vs_reference"], "reference"),
-                                       ("against the Euler baseline (the paper's comparison)", r["vs_euler"], "euler")):
-            lines += [f"PSNR (dB) / SSIM / FLIP {title}:", "", "| render | disk + sky | sky only | disk only |", "|---|---|---|---|"]
+        for title, table, ref_name in (
+            ("against the converged reference", r["vs_reference"], "reference"),
+            ("against the Euler baseline (the paper's comparison)", r["vs_euler"], "euler"),
+        ):
+            lines += [
+                f"PSNR (dB) / SSIM / FLIP {title}:",
+                "",
+                "| render | disk + sky | sky only | disk only |",
+                "|---|---|---|---|",
+            ]
             for label, cols in table.items():
                 cells = [f"{c['psnr']:.2f} / {c['ssim']:.3f} / {c['flip']:.3f}" for c in cols.values()]
                 lines.append(f"| {label} | " + " | ".join(cells) + " |")
@@ -195,17 +191,37 @@ def write_markdown(results: list[dict], path: Path) -> None:
                 p = PAPER_PSNR_VS_EULER[r["scene"]]
                 lines.append("| paper (PSNR only) | " + " | ".join(f"{v:.2f}" for v in p.values()) + " |")
             lines.append("")
-        lines += ["Trust calibration (all thresholds scaled together; PSNR against the reference, with fallback):", "",
-                  "| thresholds | flagged | disk + sky | sky only | disk only | render s |", "|---|---|---|---|---|---|"]
+        lines += [
+            "Trust calibration (all thresholds scaled together; PSNR against the reference, with fallback):",
+            "",
+            "| thresholds | flagged | disk + sky | sky only | disk only | render s |",
+            "|---|---|---|---|---|---|",
+        ]
         for c in r["calibration"]:
-            lines.append(f"| ×{c['scale']:g} | {100 * c['flagged_share']:.1f} % | " + " | ".join(f"{v:.2f}" for v in c["psnr"].values())
-                         + f" | {c['seconds']:.1f} |")
-        lines += ["", "Render time at this resolution (s):", "", "| adaptive | euler dτ=0.01 | neural | neural + fallback |", "|---|---|---|---|",
-                  "| " + " | ".join(f"{r['timings'][k]:.2f}" for k in ("adaptive", "euler dτ=0.01", "neural", "neural + fallback")) + " |", ""]
+            lines.append(
+                f"| ×{c['scale']:g} | {100 * c['flagged_share']:.1f} % | "
+                + " | ".join(f"{v:.2f}" for v in c["psnr"].values())
+                + f" | {c['seconds']:.1f} |"
+            )
+        lines += [
+            "",
+            "Render time at this resolution (s):",
+            "",
+            "| adaptive | euler dτ=0.01 | neural | neural + fallback |",
+            "|---|---|---|---|",
+            "| "
+            + " | ".join(f"{r['timings'][k]:.2f}" for k in ("adaptive", "euler dτ=0.01", "neural", "neural + fallback"))
+            + " |",
+            "",
+        ]
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
 def run(args: argparse.Namespace) -> int:
+    from .. import SceneError, neural
+
+    if args.preset not in neural.PRESETS:
+        raise SceneError("preset", f"must be one of {', '.join(neural.PRESETS)}, got {args.preset!r}")
     results = [bench_scene(s, args) for s in args.scenes]
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

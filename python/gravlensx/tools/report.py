@@ -1,0 +1,39 @@
+"""What every report shares: the machine it ran on, and tables as aligned
+text (printed as cases finish) or Markdown (written at the end)."""
+
+from __future__ import annotations
+
+import os
+import platform
+from collections.abc import Sequence
+from pathlib import Path
+
+
+def machine() -> str:
+    """CPU model, logical cores, OS and Python version, in one line."""
+    cpu = platform.processor() or "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    system = f"{platform.system()} {platform.release()}"
+    return f"{cpu}, {os.cpu_count()} logical cores, {system}, Python {platform.python_version()}"
+
+
+def text_row(cells: Sequence[str], columns: Sequence[tuple[str, int]]) -> str:
+    """One row of a fixed-width text table; ``columns`` are (title, width)."""
+    return "  ".join(f"{c:<{w}}" for c, (_, w) in zip(cells, columns, strict=True))
+
+
+def text_header(columns: Sequence[tuple[str, int]]) -> str:
+    return text_row([name for name, _ in columns], columns)
+
+
+def markdown_table(titles: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+    """Lines of a Markdown table."""
+    lines = ["| " + " | ".join(titles) + " |", "|" + "---|" * len(titles)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return lines
