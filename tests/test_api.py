@@ -21,13 +21,28 @@ def schwarzschild_scene(distance: float = 30.0, width: int = 64, height: int = 6
     return {
         "black_holes": [{"position": [0, 0, 0], "mass": 1.0, **hole}],
         "sky": {"radius": 200},
-        "camera": {"position": [0, -distance, 0], "look_at": [0, 0, 0], "vfov_deg": vfov, "width": width, "height": height},
+        "camera": {
+            "position": [0, -distance, 0],
+            "look_at": [0, 0, 0],
+            "vfov_deg": vfov,
+            "width": width,
+            "height": height,
+        },
     }
 
 
 def test_render_returns_every_pass_with_its_shape_and_dtype():
     out = gravlensx.render(schwarzschild_scene(width=40, height=30))
-    channels = {"combined": 4, "sky": 3, "disk": 3, "alpha": 1, "direction": 3, "steps": 1, "evaluations": 1, "status": 1}
+    channels = {
+        "combined": 4,
+        "sky": 3,
+        "disk": 3,
+        "alpha": 1,
+        "direction": 3,
+        "steps": 1,
+        "evaluations": 1,
+        "status": 1,
+    }
     assert set(out) == set(channels)
     for name, c in channels.items():
         assert out[name].shape == (30, 40, c), name
@@ -86,10 +101,23 @@ def test_single_crossing_of_a_uniform_disk_gives_the_paper_compositing(tmp_path)
     tex = np.broadcast_to(colour, (8, 8, 3)).copy()
     gravlensx.save_image(tmp_path / "disk.exr", tex)
     scene = {
-        "black_holes": [{"position": [0, 0, 0], "mass": 1.0, "disk": {"inner_radius": 10, "outer_radius": 14, "texture": str(tmp_path / "disk.exr")}}],
+        "black_holes": [
+            {
+                "position": [0, 0, 0],
+                "mass": 1.0,
+                "disk": {"inner_radius": 10, "outer_radius": 14, "texture": str(tmp_path / "disk.exr")},
+            }
+        ],
         "sky": {"radius": 200},
         # Face-on from far above: the outer annulus is crossed once on its way out.
-        "camera": {"position": [0, 0, 150], "look_at": [0, 0, 0], "up": [0, 1, 0], "vfov_deg": 12, "width": 65, "height": 65},
+        "camera": {
+            "position": [0, 0, 150],
+            "look_at": [0, 0, 0],
+            "up": [0, 1, 0],
+            "vfov_deg": 12,
+            "width": 65,
+            "height": 65,
+        },
     }
     out = gravlensx.render(scene)
     sigma = float(np.linalg.norm(colour))
@@ -105,17 +133,29 @@ def test_flat_space_panorama_reproduces_the_sky_texture(tmp_path):
     scene = {
         "black_holes": [],
         "sky": {"radius": 50, "texture": str(tmp_path / "sky.exr")},
-        "camera": {"type": "equirectangular", "position": [0, 0, 0], "rotation": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "width": 64, "height": 32},
+        "camera": {
+            "type": "equirectangular",
+            "position": [0, 0, 0],
+            "rotation": [[1, 0, 0], [0, 1, 0], [0, 0, 1]],
+            "width": 64,
+            "height": 32,
+        },
     }
     out = gravlensx.render(scene, passes=["sky"])
     np.testing.assert_allclose(out["sky"], tex, atol=2e-5)
 
 
 def test_a_panorama_without_orientation_is_world_aligned():
-    scene = {"black_holes": [], "sky": {"radius": 10}, "camera": {"type": "equirectangular", "position": [0, 0, 0], "width": 8, "height": 4}}
+    scene = {
+        "black_holes": [],
+        "sky": {"radius": 10},
+        "camera": {"type": "equirectangular", "position": [0, 0, 0], "width": 8, "height": 4},
+    }
     d = gravlensx.render(scene, passes=["direction"])["direction"]
     # Image centre looks along +x, the top row upward (Blender's World mapping).
-    assert np.allclose(d[1:3, 3:5].mean(axis=(0, 1)) / np.linalg.norm(d[1:3, 3:5].mean(axis=(0, 1))), [1, 0, 0], atol=0.2)
+    assert np.allclose(
+        d[1:3, 3:5].mean(axis=(0, 1)) / np.linalg.norm(d[1:3, 3:5].mean(axis=(0, 1))), [1, 0, 0], atol=0.2
+    )
     assert (d[0, :, 2] > 0.7).all()
 
 
@@ -136,7 +176,9 @@ def test_trace_rays_reports_exit_points_on_the_sky_and_unit_directions():
 def test_all_methods_agree_on_a_weak_field_ray():
     scene = schwarzschild_scene()
     d = [[0.6, 0.8, 0.0]]
-    exits = [gravlensx.trace_rays(scene, [[0, -30, 0]], d, method=m)["direction"][0] for m in ("adaptive", "rk4", "euler")]
+    exits = [
+        gravlensx.trace_rays(scene, [[0, -30, 0]], d, method=m)["direction"][0] for m in ("adaptive", "rk4", "euler")
+    ]
     assert np.abs(exits[0] - exits[1]).max() < 1e-6
     assert np.abs(exits[0] - exits[2]).max() < 1e-3
 
@@ -237,7 +279,9 @@ def test_sample_rays_follows_each_ray_along_its_length():
     assert not s["valid"][2][taus > s["path_length"][2]].any()
     # Sampling at each escaped ray's own path length lands on its exit point.
     for i in (0, 2):
-        at_end = gravlensx.sample_rays(scene, origins[i:i + 1], dirs[i:i + 1], [s["path_length"][i]], tolerance=1e-10)
+        at_end = gravlensx.sample_rays(
+            scene, origins[i : i + 1], dirs[i : i + 1], [s["path_length"][i]], tolerance=1e-10
+        )
         np.testing.assert_allclose(at_end["position"][0, 0], ends["position"][i], atol=1e-6)
     np.testing.assert_allclose(np.linalg.norm(s["direction"][s["valid"]], axis=-1), 1.0, atol=1e-12)
     with pytest.raises(ValueError, match=r"taus\[2\]: must not decrease"):

@@ -7,6 +7,7 @@ from __future__ import annotations
 import copy
 import math
 import os
+from typing import Any
 
 import numpy as np
 import pytest
@@ -15,10 +16,15 @@ from hypothesis import strategies as st
 
 import gravlensx
 
-BASE = {
+BASE: dict[str, Any] = {
     "black_holes": [
-        {"position": [-8.0, 0.0, 0.0], "mass": 1.0, "spin": [0.0, 0.0, 0.9], "capture_radius": 1.6,
-         "disk": {"inner_radius": 3.0, "outer_radius": 6.0, "relativistic": True}},
+        {
+            "position": [-8.0, 0.0, 0.0],
+            "mass": 1.0,
+            "spin": [0.0, 0.0, 0.9],
+            "capture_radius": 1.6,
+            "disk": {"inner_radius": 3.0, "outer_radius": 6.0, "relativistic": True},
+        },
         {"position": [8.0, 0.0, 0.0], "mass": 0.5, "spin": [0.1, 0.2, -0.3]},
     ],
     "sky": {"radius": 60.0},
@@ -31,8 +37,20 @@ numbers = st.one_of(
     st.integers(min_value=-(10**20), max_value=10**20),
 )
 leaf = st.one_of(numbers, st.text(max_size=5), st.none(), st.booleans(), st.just([]), st.just({}))
-json_like = st.recursive(leaf, lambda inner: st.one_of(st.lists(inner, max_size=4), st.dictionaries(st.sampled_from(
-    ["black_holes", "sky", "camera", "mass", "position", "spin", "disk", "radius", "width", "height", "zz"]), inner, max_size=4)), max_leaves=20)
+json_like = st.recursive(
+    leaf,
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=4),
+        st.dictionaries(
+            st.sampled_from(
+                ["black_holes", "sky", "camera", "mass", "position", "spin", "disk", "radius", "width", "height", "zz"]
+            ),
+            inner,
+            max_size=4,
+        ),
+    ),
+    max_leaves=20,
+)
 
 
 def leaf_paths(node, path=()):
@@ -60,8 +78,11 @@ def check_render(scene) -> None:
 
 
 # FUZZ_EXAMPLES=2000 for a deep run; CI uses the default.
-fuzz = settings(max_examples=int(os.environ.get("FUZZ_EXAMPLES", "150")), deadline=None,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+fuzz = settings(
+    max_examples=int(os.environ.get("FUZZ_EXAMPLES", "150")),
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
+)
 
 
 @fuzz
@@ -85,8 +106,10 @@ def test_valid_scene_with_one_value_replaced(path, value):
 
 
 @fuzz
-@given(st.lists(st.lists(numbers, min_size=3, max_size=3), min_size=1, max_size=4),
-       st.lists(st.lists(numbers, min_size=3, max_size=3), min_size=1, max_size=4))
+@given(
+    st.lists(st.lists(numbers, min_size=3, max_size=3), min_size=1, max_size=4),
+    st.lists(st.lists(numbers, min_size=3, max_size=3), min_size=1, max_size=4),
+)
 def test_trace_rays_with_arbitrary_arrays(origins, directions):
     try:
         r = gravlensx.trace_rays(BASE, origins, directions, max_steps=3000)
@@ -100,10 +123,19 @@ def test_trace_rays_with_arbitrary_arrays(origins, directions):
 
 @pytest.mark.filterwarnings("ignore:.*rays failed:RuntimeWarning")
 @fuzz
-@given(st.dictionaries(st.sampled_from(["method", "tolerance", "step", "max_steps", "samples"]),
-                       st.one_of(numbers, st.sampled_from(["adaptive", "rk4", "euler", "x"])), max_size=3))
+@given(
+    st.dictionaries(
+        st.sampled_from(["method", "tolerance", "step", "max_steps", "samples"]),
+        st.one_of(numbers, st.sampled_from(["adaptive", "rk4", "euler", "x"])),
+        max_size=3,
+    )
+)
 def test_arbitrary_settings(kwargs):
-    kwargs = {k: v for k, v in kwargs.items() if not (k == "max_steps" and isinstance(v, (int, float)) and math.isfinite(v) and v > 20000)}
+    kwargs = {
+        k: v
+        for k, v in kwargs.items()
+        if not (k == "max_steps" and isinstance(v, (int, float)) and math.isfinite(v) and v > 20000)
+    }
     try:
         out = gravlensx.render(BASE, passes=["combined"], **kwargs)
     except (ValueError, TypeError, OverflowError) as e:
