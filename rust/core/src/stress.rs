@@ -12,12 +12,11 @@ use glam::DVec3;
 use rayon::prelude::*;
 
 use crate::camera::Camera;
-use crate::disk::{DiskLook, DiskPlane};
+use crate::disk::DiskPlane;
 use crate::geodesic::{self, angular_momentum, energy_from_null_condition, null_constraint};
 use crate::integrator::Step;
 use crate::render::{render_bands, Pass, Progress, RenderOptions};
-use crate::scene::{Scene, SceneDisk};
-use crate::sky::Sky;
+use crate::scene::Scene;
 use crate::spacetime::{frame_with_z, KerrHole, Spacetime};
 use crate::trace::{Failure, Method, RayEnd, RayStatus, TraceSettings, Tracer};
 
@@ -50,6 +49,8 @@ pub struct StressReport {
 }
 
 /// A ray case: a spacetime, a sky, rays and (optionally) what each must do.
+/// Built with `RayCase::new` (sky radius 100 M, no disks, no expectations,
+/// the default tolerance) and the methods that change one of those.
 struct RayCase {
     spacetime: Spacetime,
     sky_radius: f64,
@@ -59,6 +60,35 @@ struct RayCase {
     /// A tolerance this case needs instead of the default, with the reason in `note`.
     tolerance: Option<f64>,
     note: &'static str,
+}
+
+impl RayCase {
+    fn new(spacetime: Spacetime, rays: Vec<(DVec3, DVec3)>, note: &'static str) -> RayCase {
+        RayCase { spacetime, sky_radius: 100.0, disks: Vec::new(), rays, expected: None, tolerance: None, note }
+    }
+
+    /// The spacetime, sky and disk planes of a scene (textures do not matter here).
+    fn in_scene(scene: Scene, rays: Vec<(DVec3, DVec3)>, note: &'static str) -> RayCase {
+        let disks = scene.disks.iter().map(|d| d.plane.clone()).collect();
+        RayCase { sky_radius: scene.sky.radius, disks, ..RayCase::new(scene.spacetime, rays, note) }
+    }
+
+    fn sky(self, sky_radius: f64) -> RayCase {
+        RayCase { sky_radius, ..self }
+    }
+
+    fn disks(self, disks: Vec<DiskPlane>) -> RayCase {
+        RayCase { disks, ..self }
+    }
+
+    /// Each ray's status must be the given one (counted as `wrong` otherwise).
+    fn expect(self, expected: Vec<RayStatus>) -> RayCase {
+        RayCase { expected: Some(expected), ..self }
+    }
+
+    fn tolerance(self, tolerance: f64) -> RayCase {
+        RayCase { tolerance: Some(tolerance), ..self }
+    }
 }
 
 pub struct StressCase {
@@ -97,49 +127,40 @@ fn all_sky_rays(eye: DVec3, n: usize) -> Vec<(DVec3, DVec3)> {
 }
 
 fn single(spin: [f64; 3], note: &'static str) -> RayCase {
-    RayCase {
-        spacetime: Spacetime::new(vec![hole([0.0; 3], 1.0, spin, 0.0)]),
-        sky_radius: 100.0,
-        disks: vec![],
-        rays: camera_rays(DVec3::new(0.0, -25.0, 2.0), DVec3::ZERO, 30.0, 40),
-        expected: None,
-        tolerance: None,
-        note,
-    }
+    let st = Spacetime::new(vec![hole([0.0; 3], 1.0, spin, 0.0)]);
+    RayCase::new(st, camera_rays(DVec3::new(0.0, -25.0, 2.0), DVec3::ZERO, 30.0, 40), note)
 }
 
-fn paper_two() -> Spacetime {
-    Spacetime::new(vec![hole([-30.0, 0.0, 0.0], 1.0, [0.0, 0.0, 1.0], 1.6), hole([30.0, 0.0, 0.0], 0.5, [0.0, 0.0, -0.5], 1.6)])
+/// One of the paper's scenes from examples/, as the physics tests read them
+/// (compiled in, so the suite runs from any directory and from Python).
+fn example(name: &str) -> Scene {
+    let json = match name {
+        "two_black_holes" => include_str!("../../../examples/two_black_holes.json"),
+        "three_black_holes" => include_str!("../../../examples/three_black_holes.json"),
+        other => panic!("no example scene {other}"),
+    };
+    crate::scene::parse_scene(json, None).expect("the example scenes are valid")
 }
 
-fn paper_disks(st: &Spacetime) -> Vec<DiskPlane> {
-    st.holes
-        .iter()
-        .map(|h| DiskPlane { center: h.position, frame: frame_with_z(DVec3::Z), inner: 6.0, outer: 15.0 })
-        .collect()
+/// The paper's camera: from (0, 60, 5) towards the origin, vertical FOV 60°.
+fn paper_camera_rays(n: usize) -> Vec<(DVec3, DVec3)> {
+    camera_rays(DVec3::new(0.0, 60.0, 5.0), DVec3::ZERO, 60.0, n)
 }
 
 pub fn cases() -> Vec<StressCase> {
     use CaseKind::*;
     let c = |name, fast, f: fn() -> RayCase| StressCase { name, fast, kind: Rays(f) };
+    let render = |name, fast, width, height, check_threads| StressCase { name, fast, kind: Render { width, height, check_threads } };
     vec![
         c("spin a = m exactly", true, || single([0.0, 0.0, 1.0], "extremal Kerr, camera at 25 M")),
         c("spin a = 0.999 m", true, || single([0.0, 0.0, 0.999], "near-extremal Kerr")),
         c("negative spin", true, || single([0.0, 0.0, -0.8], "spin along −z")),
         c("tilted spin axis", true, || single([0.45, -0.3, 0.8], "a = 0.96 about a tilted axis")),
         c("paper two-hole scene", true, || {
-            let st = paper_two();
-            let disks = paper_disks(&st);
-            RayCase { spacetime: st, sky_radius: 100.0, disks, rays: camera_rays(DVec3::new(0.0, 60.0, 5.0), DVec3::ZERO, 60.0, 48), expected: None, tolerance: None, note: "extremal, opposite spins, disks" }
+            RayCase::in_scene(example("two_black_holes"), paper_camera_rays(48), "extremal, opposite spins, disks")
         }),
         c("paper three-hole scene", true, || {
-            let st = Spacetime::new(vec![
-                hole([30.0, 17.32, 0.0], 1.0, [0.0, 0.0, 1.0], 1.6),
-                hole([-30.0, 17.32, 0.0], 1.0, [0.0, 0.0, -1.0], 1.6),
-                hole([0.0, -34.64, 0.0], 1.0, [0.0, 0.0, 1.0], 1.6),
-            ]);
-            let disks = paper_disks(&st);
-            RayCase { spacetime: st, sky_radius: 100.0, disks, rays: camera_rays(DVec3::new(0.0, 60.0, 5.0), DVec3::ZERO, 60.0, 48), expected: None, tolerance: None, note: "has trapped orbits of the superposed metric" }
+            RayCase::in_scene(example("three_black_holes"), paper_camera_rays(48), "has trapped orbits of the superposed metric")
         }),
         c("photon sphere graze |b − b_c| = 1e-9", true, || {
             let st = Spacetime::new(vec![hole([0.0; 3], 1.0, [0.0; 3], 0.0)]);
@@ -154,127 +175,73 @@ pub fn cases() -> Vec<StressCase> {
                 expected.push(RayStatus::Captured);
             }
             let rays = bs.iter().map(|&b| geodesic::ray_with_impact_parameter(&st, b, 500.0)).collect();
-            RayCase {
-                spacetime: st,
-                sky_radius: 1000.0,
-                disks: vec![],
-                rays,
-                expected: Some(expected),
-                tolerance: Some(1e-13),
-                note: "b above b_c must escape, below captured; resolving 1e-9 of b_c takes tolerance 1e-13",
-            }
+            RayCase::new(st, rays, "b above b_c must escape, below captured; resolving 1e-9 of b_c takes tolerance 1e-13")
+                .sky(1000.0)
+                .expect(expected)
+                .tolerance(1e-13)
         }),
-        c("between two holes 12 M apart", true, || RayCase {
-            spacetime: Spacetime::new(vec![hole([-6.0, 0.0, 0.0], 1.0, [0.0, 0.0, 0.9], 0.0), hole([6.0, 0.0, 0.0], 1.0, [0.0, 0.0, -0.9], 0.0)]),
-            sky_radius: 100.0,
-            disks: vec![],
-            rays: camera_rays(DVec3::new(0.0, -30.0, 1.0), DVec3::ZERO, 20.0, 40),
-            expected: None,
-            tolerance: None,
-            note: "rays through the gap, horizon tests only",
+        c("between two holes 12 M apart", true, || {
+            let st =
+                Spacetime::new(vec![hole([-6.0, 0.0, 0.0], 1.0, [0.0, 0.0, 0.9], 0.0), hole([6.0, 0.0, 0.0], 1.0, [0.0, 0.0, -0.9], 0.0)]);
+            RayCase::new(st, camera_rays(DVec3::new(0.0, -30.0, 1.0), DVec3::ZERO, 20.0, 40), "rays through the gap, horizon tests only")
         }),
-        c("holes 5 M apart", true, || RayCase {
-            spacetime: Spacetime::new(vec![hole([-2.5, 0.0, 0.0], 1.0, [0.0; 3], 0.0), hole([2.5, 0.0, 0.0], 1.0, [0.0; 3], 0.0)]),
-            sky_radius: 100.0,
-            disks: vec![],
-            rays: camera_rays(DVec3::new(0.0, -30.0, 3.0), DVec3::ZERO, 25.0, 40),
-            expected: None,
-            tolerance: None,
-            note: "horizons 1 M apart",
+        c("holes 5 M apart", true, || {
+            let st = Spacetime::new(vec![hole([-2.5, 0.0, 0.0], 1.0, [0.0; 3], 0.0), hole([2.5, 0.0, 0.0], 1.0, [0.0; 3], 0.0)]);
+            RayCase::new(st, camera_rays(DVec3::new(0.0, -30.0, 3.0), DVec3::ZERO, 25.0, 40), "horizons 1 M apart")
         }),
         c("holes 1e4 M apart", true, || {
             let far = DVec3::new(5000.0, 0.0, 0.0);
             let mut rays = camera_rays(far + DVec3::new(0.0, -30.0, 2.0), far, 30.0, 24);
             rays.extend(camera_rays(far + DVec3::new(0.0, -30.0, 2.0), -far, 0.2, 16));
-            RayCase {
-                spacetime: Spacetime::new(vec![hole([-5000.0, 0.0, 0.0], 1.0, [0.0, 0.0, 0.7], 0.0), hole([5000.0, 0.0, 0.0], 1.0, [0.0, 0.0, 0.7], 0.0)]),
-                sky_radius: 2e4,
-                disks: vec![],
-                rays,
-                expected: None,
-                tolerance: None,
-                note: "near one hole, and looking across at the other",
-            }
+            let st = Spacetime::new(vec![
+                hole([-5000.0, 0.0, 0.0], 1.0, [0.0, 0.0, 0.7], 0.0),
+                hole([5000.0, 0.0, 0.0], 1.0, [0.0, 0.0, 0.7], 0.0),
+            ]);
+            RayCase::new(st, rays, "near one hole, and looking across at the other").sky(2e4)
         }),
-        c("camera at 1e4 M", true, || RayCase {
-            spacetime: Spacetime::new(vec![hole([0.0; 3], 1.0, [0.0, 0.0, 0.9], 0.0)]),
-            sky_radius: 2e4,
-            disks: vec![],
-            rays: camera_rays(DVec3::new(0.0, -1e4, 0.0), DVec3::ZERO, 0.2, 32),
-            expected: None,
-            tolerance: None,
-            note: "shadow ~0.06° across",
+        c("camera at 1e4 M", true, || {
+            let st = Spacetime::new(vec![hole([0.0; 3], 1.0, [0.0, 0.0, 0.9], 0.0)]);
+            RayCase::new(st, camera_rays(DVec3::new(0.0, -1e4, 0.0), DVec3::ZERO, 0.2, 32), "shadow ~0.06° across").sky(2e4)
         }),
-        c("camera at 1e6 M, sky 2e6 M", true, || RayCase {
-            spacetime: Spacetime::new(vec![hole([0.0; 3], 1.0, [0.0, 0.0, 0.9], 0.0)]),
-            sky_radius: 2e6,
-            disks: vec![],
-            rays: camera_rays(DVec3::new(0.0, -1e6, 0.0), DVec3::ZERO, 0.002, 32),
-            expected: None,
-            tolerance: None,
-            note: "shadow ~6e-4° across",
+        c("camera at 1e6 M, sky 2e6 M", true, || {
+            let st = Spacetime::new(vec![hole([0.0; 3], 1.0, [0.0, 0.0, 0.9], 0.0)]);
+            RayCase::new(st, camera_rays(DVec3::new(0.0, -1e6, 0.0), DVec3::ZERO, 0.002, 32), "shadow ~6e-4° across").sky(2e6)
         }),
-        c("camera just outside a capture sphere", true, || RayCase {
-            spacetime: Spacetime::new(vec![hole([0.0; 3], 1.0, [0.0, 0.0, 0.6], 2.5)]),
-            sky_radius: 100.0,
-            disks: vec![],
-            rays: all_sky_rays(DVec3::new(0.0, -(2.5 + 1e-6), 0.0), 40),
-            expected: None,
-            tolerance: None,
-            note: "1e-6 M outside",
+        c("camera just outside a capture sphere", true, || {
+            let st = Spacetime::new(vec![hole([0.0; 3], 1.0, [0.0, 0.0, 0.6], 2.5)]);
+            RayCase::new(st, all_sky_rays(DVec3::new(0.0, -(2.5 + 1e-6), 0.0), 40), "1e-6 M outside")
         }),
-        c("camera inside the ergosphere", true, || RayCase {
-            spacetime: Spacetime::new(vec![hole([0.0; 3], 1.0, [0.0, 0.0, 0.99], 0.0)]),
-            sky_radius: 100.0,
-            disks: vec![],
-            rays: all_sky_rays(DVec3::new((1.6f64 * 1.6 + 0.99 * 0.99).sqrt(), 0.0, 0.0), 40),
-            expected: None,
-            tolerance: None,
-            note: "r = 1.6 M on the equator (ergosphere to 2 M): normal-observer directions",
+        c("camera inside the ergosphere", true, || {
+            let st = Spacetime::new(vec![hole([0.0; 3], 1.0, [0.0, 0.0, 0.99], 0.0)]);
+            let eye = DVec3::new((1.6f64 * 1.6 + 0.99 * 0.99).sqrt(), 0.0, 0.0);
+            RayCase::new(st, all_sky_rays(eye, 40), "r = 1.6 M on the equator (ergosphere to 2 M): normal-observer directions")
         }),
         c("camera in an edge-on disk's plane", true, || {
             let st = Spacetime::new(vec![hole([0.0; 3], 1.0, [0.0, 0.0, 0.9], 0.0)]);
             let disks = vec![DiskPlane { center: DVec3::ZERO, frame: frame_with_z(DVec3::Z), inner: 3.0, outer: 20.0 }];
-            RayCase { spacetime: st, sky_radius: 100.0, disks, rays: camera_rays(DVec3::new(0.0, -40.0, 0.0), DVec3::ZERO, 40.0, 40), expected: None, tolerance: None, note: "camera at z = 0 exactly" }
+            RayCase::new(st, camera_rays(DVec3::new(0.0, -40.0, 0.0), DVec3::ZERO, 40.0, 40), "camera at z = 0 exactly").disks(disks)
         }),
-        c("mass ratio 1e-3", true, || RayCase {
-            spacetime: Spacetime::new(vec![hole([-10.0, 0.0, 0.0], 1.0, [0.0, 0.0, 0.9], 0.0), hole([10.0, 0.0, 0.0], 1e-3, [0.0, 0.0, 1e-3], 0.0)]),
-            sky_radius: 100.0,
-            disks: vec![],
-            rays: camera_rays(DVec3::new(10.0, -1.0, 0.0), DVec3::new(10.0, 0.0, 0.0), 30.0, 40),
-            expected: None,
-            tolerance: None,
-            note: "camera 1000 small-hole masses from the small hole",
+        c("mass ratio 1e-3", true, || {
+            let st = Spacetime::new(vec![
+                hole([-10.0, 0.0, 0.0], 1.0, [0.0, 0.0, 0.9], 0.0),
+                hole([10.0, 0.0, 0.0], 1e-3, [0.0, 0.0, 1e-3], 0.0),
+            ]);
+            let rays = camera_rays(DVec3::new(10.0, -1.0, 0.0), DVec3::new(10.0, 0.0, 0.0), 30.0, 40);
+            RayCase::new(st, rays, "camera 1000 small-hole masses from the small hole")
         }),
-        c("sky barely outside the hole", true, || RayCase {
-            spacetime: Spacetime::new(vec![hole([0.0; 3], 1.0, [0.0, 0.0, 0.5], 0.0)]),
-            sky_radius: 2.2,
-            disks: vec![],
-            rays: all_sky_rays(DVec3::new(0.0, 0.0, 2.1), 40),
-            expected: None,
-            tolerance: None,
-            note: "sky radius 2.2 M, horizon 1.87 M",
+        c("sky barely outside the hole", true, || {
+            let st = Spacetime::new(vec![hole([0.0; 3], 1.0, [0.0, 0.0, 0.5], 0.0)]);
+            RayCase::new(st, all_sky_rays(DVec3::new(0.0, 0.0, 2.1), 40), "sky radius 2.2 M, horizon 1.87 M").sky(2.2)
         }),
-        c("sky radius 1e6 M", true, || RayCase {
-            spacetime: paper_two(),
-            sky_radius: 1e6,
-            disks: vec![],
-            rays: camera_rays(DVec3::new(0.0, 60.0, 5.0), DVec3::ZERO, 60.0, 32),
-            expected: None,
-            tolerance: None,
-            note: "paper holes, far sky",
+        c("sky radius 1e6 M", true, || {
+            RayCase::new(example("two_black_holes").spacetime, paper_camera_rays(32), "paper holes, far sky").sky(1e6)
         }),
-        c("sky radius 1e15 M", true, || RayCase {
-            spacetime: paper_two(),
-            sky_radius: 1e15,
-            disks: vec![],
-            rays: camera_rays(DVec3::new(0.0, 60.0, 5.0), DVec3::ZERO, 60.0, 16),
-            expected: None,
-            tolerance: None,
-            note: "the largest sky accepted; steps keep growing past coordinate round-off (found by fuzzing)",
+        c("sky radius 1e15 M", true, || {
+            let note = "the largest sky accepted; steps keep growing past coordinate round-off (found by fuzzing)";
+            RayCase::new(example("two_black_holes").spacetime, paper_camera_rays(16), note).sky(1e15)
         }),
-        StressCase { name: "two-hole render, thread counts and runs", fast: true, kind: Render { width: 96, height: 54, check_threads: true } },
-        StressCase { name: "4K two-hole render, bounded memory", fast: false, kind: Render { width: 3840, height: 2160, check_threads: false } },
+        render("two-hole render, thread counts and runs", true, 96, 54, true),
+        render("4K two-hole render, bounded memory", false, 3840, 2160, false),
     ]
 }
 
@@ -368,27 +335,11 @@ fn run_rays(case: RayCase, mut settings: TraceSettings) -> StressReport {
     r
 }
 
-/// The two-hole paper scene as a runtime scene (procedural disks and sky).
-fn two_hole_scene() -> Scene {
-    let st = paper_two();
-    let disks = st
-        .holes
-        .iter()
-        .enumerate()
-        .map(|(i, h)| SceneDisk {
-            hole: i,
-            plane: DiskPlane { center: h.position, frame: frame_with_z(DVec3::Z), inner: 6.0, outer: 15.0 },
-            look: DiskLook { texture: None, brightness: 1.0, relativistic: false },
-        })
-        .collect();
-    Scene { spacetime: st, sky: Sky { center: DVec3::ZERO, radius: 100.0, texture: None, brightness: 1.0 }, disks, camera: None }
-}
-
 fn run_render(width: usize, height: usize, check_threads: bool, settings: TraceSettings) -> StressReport {
-    let scene = two_hole_scene();
-    let eye = DVec3::new(0.0, 60.0, 5.0);
-    let rot = Camera::look_at_rotation(eye, DVec3::ZERO, DVec3::Z).expect("camera");
-    let cam = Camera::pinhole_vfov(eye, rot, 60f64.to_radians(), width, height, (0.0, 0.0));
+    let scene = example("two_black_holes");
+    let paper = scene.camera.as_ref().expect("the example has the paper's camera");
+    let rot = paper.rotation;
+    let cam = Camera::pinhole_vfov(paper.position, rot, 60f64.to_radians(), width, height, (0.0, 0.0));
     let opts = RenderOptions { trace: settings, passes: vec![Pass::Combined, Pass::Status], samples: 1 };
     // Stream the image band by band, keeping only a hash and counts: memory
     // stays bounded by one band however large the image.
@@ -436,11 +387,7 @@ fn run_render(width: usize, height: usize, check_threads: bool, settings: TraceS
 
 /// The cases to run: all or the fast subset, optionally those whose name contains `filter`.
 pub fn selected(fast_only: bool, filter: Option<&str>) -> Vec<StressCase> {
-    cases()
-        .into_iter()
-        .filter(|c| !fast_only || c.fast)
-        .filter(|c| filter.is_none_or(|f| c.name.contains(f)))
-        .collect()
+    cases().into_iter().filter(|c| !fast_only || c.fast).filter(|c| filter.is_none_or(|f| c.name.contains(f))).collect()
 }
 
 /// The integrator the suite stresses: the default adaptive one.
