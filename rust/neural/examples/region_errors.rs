@@ -37,7 +37,6 @@ fn main() {
     for (i, region) in fields.layout.regions().into_iter().enumerate() {
         let d = data::generate(&scene, &fields.layout, cfg, region, rays, 1000 + i as u64, &AtomicUsize::new(0), &AtomicBool::new(false))
             .expect("data");
-        let net = fields.net(region);
         let s = d.samples;
         let starts: Vec<[f32; 6]> = d.starts.chunks(6).map(|c| c.try_into().unwrap()).collect();
         let eps = cfg.fd_step as f32;
@@ -47,7 +46,7 @@ fn main() {
             taus2.extend_from_slice(t);
             taus2.extend(t.iter().map(|x| x + eps));
         }
-        let x = net.positions(&starts, &taus2, 2 * s);
+        let x = fields.positions(region, &starts, &taus2, 2 * s);
         // (bin, boundary start) -> (rays, sum sq pos, sum sq vel)
         let mut acc = vec![[0.0f64; 4]; 2 * (bins.len() - 1)];
         let mut total = [0.0f64; 2];
@@ -58,7 +57,8 @@ fn main() {
                 Region::Near(k) => {
                     let hole = &scene.spacetime.holes[fields.layout.near[k].hole];
                     let c = trust::photon_constants(&scene.spacetime, hole, p, dir).unwrap_or((0.0, 0.0));
-                    let on_boundary = ((p - fields.layout.center(k)).length() - (fields.layout.near[k].radius - fields.layout.margin)).abs() < 1e-3;
+                    let on_boundary =
+                        ((p - fields.layout.center(k)).length() - (fields.layout.near[k].radius - fields.layout.margin)).abs() < 1e-3;
                     (geodesic::critical_curve_distance(hole.mass, hole.a, c.0, c.1), on_boundary)
                 }
                 Region::Far => (-1.0, false),

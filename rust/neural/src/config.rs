@@ -1,6 +1,7 @@
 //! Every knob of the method, and the three presets.
 //!
-//! `paper` follows PAPER.md (sizes, sample counts, schedule) and is meant for
+//! `paper` follows the paper (GravLensX, Sun et al., ICCV 2025: network
+//! sizes, sample counts, schedule) and is meant for
 //! a GPU; `fast` trains the two-hole scene in minutes on two CPU cores;
 //! `test` trains in seconds for the test suite. The configuration is part of
 //! the spacetime hash: fields trained with other settings never match.

@@ -51,12 +51,9 @@ impl RegionTracer {
         settings.tolerance = cfg.tolerance;
         let mut spacetime = scene.spacetime.clone();
         match region {
-            Region::Near(k) => RegionTracer {
-                spacetime,
-                sky_center: layout.center(k),
-                sky_radius: layout.near[k].radius + cfg.near_run_out,
-                settings,
-            },
+            Region::Near(k) => {
+                RegionTracer { spacetime, sky_center: layout.center(k), sky_radius: layout.near[k].radius + cfg.near_run_out, settings }
+            }
             Region::Far => {
                 // Far rays stop a little inside each near ball (the paper's 18 of 20).
                 for (h, n) in spacetime.holes.iter_mut().zip(&layout.near) {

@@ -9,9 +9,10 @@
 
 use std::path::Path;
 use std::sync::atomic::AtomicUsize;
+use std::sync::{Mutex, MutexGuard};
 use std::time::Instant;
 
-use gravlensx_core::scene::Scene;
+use gravlensx_core::scene::{InputError, Scene};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use tch::{Device, Kind, Tensor};
@@ -23,12 +24,14 @@ use crate::network::FieldNet;
 use crate::train::{train_region, Monitor, RegionReport};
 
 const MAGIC: &[u8; 16] = b"GRAVLENSXFIELDS1";
+/// The file name suffix of saved fields (Python, the CLI and the add-on use this one).
+pub const FILE_SUFFIX: &str = ".glxfields";
 pub const FORMAT_VERSION: u32 = 1;
 
 #[derive(Debug)]
 pub enum FieldsError {
     /// Bad input, naming the field.
-    Invalid(String),
+    Invalid(InputError),
     Io(String),
     /// The file is damaged or not a fields file.
     Corrupt(String),
@@ -40,7 +43,8 @@ pub enum FieldsError {
 impl std::fmt::Display for FieldsError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            FieldsError::Invalid(m) | FieldsError::Io(m) | FieldsError::Torch(m) => write!(f, "{m}"),
+            FieldsError::Invalid(e) => write!(f, "{e}"),
+            FieldsError::Io(m) | FieldsError::Torch(m) => write!(f, "{m}"),
             FieldsError::Corrupt(m) => write!(f, "corrupt fields file: {m}; retrain the fields"),
             FieldsError::Mismatch(m) => write!(f, "{m}; retrain the fields for this scene"),
         }
@@ -68,14 +72,19 @@ pub struct Fields {
     pub layout: Layout,
     pub hash: String,
     pub record: Record,
-    /// One network per region, in `layout.regions()` order.
-    pub nets: Vec<(Region, FieldNet)>,
+    /// One network per region, in `layout.regions()` order. Read through
+    /// `positions` (which holds `network`) once the fields are shared.
+    nets: Vec<(Region, FieldNet)>,
+    /// One network call at a time: libtorch parallelises inside a call, and
+    /// this lock is what makes sharing a `&Fields` across threads sound.
+    network: Mutex<()>,
 }
 
-// Safety: after training, a Fields is only read. libtorch allows concurrent
-// reads of tensors, and the renderer serialises its network calls anyway
-// (`NeuralShader::eval` holds a lock), so sharing a &Fields across the
-// film's threads never races on a tensor.
+// Safety: tensors are not Sync because libtorch gives no guarantee for
+// concurrent use of one tensor. Through a shared `&Fields` the networks are
+// only reached by `positions` and `tensors`, both under `network`; training
+// and loading need `&mut self` or own the value. So no two threads ever touch
+// a tensor at once.
 unsafe impl Sync for Fields {}
 
 /// What the spacetime hash covers: everything that changes the geodesics or
@@ -97,12 +106,8 @@ pub fn spacetime_hash(scene: &Scene, cfg: &FieldConfig) -> Result<String, Fields
 }
 
 fn hash_of(scene: &Scene, layout: &Layout, cfg: &FieldConfig) -> String {
-    let holes = scene
-        .spacetime
-        .holes
-        .iter()
-        .map(|h| (h.position.to_array(), h.mass, h.a, h.frame.z_axis.to_array(), h.capture_radius))
-        .collect();
+    let holes =
+        scene.spacetime.holes.iter().map(|h| (h.position.to_array(), h.mass, h.a, h.frame.z_axis.to_array(), h.capture_radius)).collect();
     let key = HashedSpacetime { format: FORMAT_VERSION, holes, layout, config: cfg };
     let text = serde_json::to_string(&key).unwrap_or_default();
     hex(&Sha256::digest(text.as_bytes()))
@@ -110,6 +115,15 @@ fn hash_of(scene: &Scene, layout: &Layout, cfg: &FieldConfig) -> String {
 
 fn hex(b: &[u8]) -> String {
     b.iter().map(|x| format!("{x:02x}")).collect()
+}
+
+fn is_sha256_hex(s: &str) -> bool {
+    s.len() == 64 && s.bytes().all(|b| b.is_ascii_hexdigit())
+}
+
+/// The first digits of a hash, for messages (never panics, whatever the text).
+fn short(hash: &str) -> &str {
+    hash.char_indices().nth(12).map_or(hash, |(i, _)| &hash[..i])
 }
 
 fn region_name(r: Region) -> String {
@@ -127,6 +141,10 @@ fn region_from_name(s: &str) -> Option<Region> {
     }
 }
 
+fn invalid(field: &str, message: impl Into<String>) -> FieldsError {
+    FieldsError::Invalid(InputError::new(field, message))
+}
+
 /// "auto" → CUDA when available, else CPU; "cpu"; "cuda" / "cuda:N".
 pub fn parse_device(s: &str) -> Result<Device, FieldsError> {
     match s.to_ascii_lowercase().as_str() {
@@ -134,12 +152,12 @@ pub fn parse_device(s: &str) -> Result<Device, FieldsError> {
         "cpu" => Ok(Device::Cpu),
         d if d == "cuda" || d.starts_with("cuda:") => {
             if !tch::Cuda::is_available() {
-                return Err(FieldsError::Invalid("device: CUDA was requested but no CUDA device is available".into()));
+                return Err(invalid("device", "CUDA was requested but no CUDA device is available"));
             }
             let n = d.strip_prefix("cuda:").map_or(Ok(0), |n| n.parse::<usize>());
-            n.map(Device::Cuda).map_err(|_| FieldsError::Invalid(format!("device: bad CUDA index in {s:?}")))
+            n.map(Device::Cuda).map_err(|_| invalid("device", format!("bad CUDA index in {s:?}")))
         }
-        _ => Err(FieldsError::Invalid(format!("device: must be 'auto', 'cpu' or 'cuda[:N]', got {s:?}"))),
+        _ => Err(invalid("device", format!("must be 'auto', 'cpu' or 'cuda[:N]', got {s:?}"))),
     }
 }
 
@@ -176,7 +194,7 @@ impl Fields {
                 (r, FieldNet::new(ncfg, config.frequencies, config.dropout, norm, &prior, frame, device))
             })
             .collect();
-        Fields { config, layout, hash, record: Record::default(), nets }
+        Fields { config, layout, hash, record: Record::default(), nets, network: Mutex::new(()) }
     }
 
     /// Train fields for `scene`: data per region from the core, then each
@@ -242,8 +260,8 @@ impl Fields {
         if h != self.hash {
             return Err(FieldsError::Mismatch(format!(
                 "fields: trained for another spacetime (fields {}…, scene {}…): the holes, the sky or the region setup differ",
-                &self.hash[..12],
-                &h[..12]
+                short(&self.hash),
+                short(&h)
             )));
         }
         if !self.record.complete {
@@ -266,6 +284,7 @@ impl Fields {
 
     /// Every tensor as (region/name, shape, f32 data), names sorted.
     fn tensors(&self) -> Vec<(String, Vec<i64>, Vec<f32>)> {
+        let _one_at_a_time = self.lock();
         let mut out = Vec::new();
         for (r, net) in &self.nets {
             let mut vars: Vec<_> = net.vs.variables().into_iter().collect();
@@ -339,6 +358,9 @@ impl Fields {
         let layout: Layout = serde_json::from_value(field("layout")?).map_err(|e| corrupt(&format!("layout: {e}")))?;
         let record: Record = serde_json::from_value(field("record")?).map_err(|e| corrupt(&format!("record: {e}")))?;
         let hash = field("hash")?.as_str().unwrap_or_default().to_string();
+        if !is_sha256_hex(&hash) {
+            return Err(corrupt("the spacetime hash is not 64 hexadecimal digits"));
+        }
         let payload = &body[24 + hlen..];
         let mut fields = Fields::fresh(config, layout, hash, device);
         fields.record = record;
@@ -353,8 +375,7 @@ impl Fields {
             let len = entry["len"].as_u64().unwrap_or(u64::MAX) as usize;
             let end = offset.checked_add(len).and_then(|e| e.checked_mul(4)).filter(|&e| e <= payload.len());
             let end = end.ok_or_else(|| corrupt(&format!("tensor {name} lies outside the file")))?;
-            let data: Vec<f32> =
-                payload[offset * 4..end].chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+            let data: Vec<f32> = payload[offset * 4..end].chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
             let net = fields.nets.iter().find(|(r, _)| *r == region).ok_or_else(|| corrupt(&format!("no network for {rname}")))?;
             let vars = net.1.vs.variables();
             let var = vars.get(vname).ok_or_else(|| corrupt(&format!("unexpected tensor {name}")))?;
@@ -372,7 +393,18 @@ impl Fields {
         Ok(fields)
     }
 
-    pub fn net(&self, r: Region) -> &FieldNet {
-        &self.nets.iter().find(|(q, _)| *q == r).expect("a network per region").1
+    fn lock(&self) -> MutexGuard<'_, ()> {
+        self.network.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Region `r`'s network at `taus` (k per start) for the starts (p, d):
+    /// 3 values per τ, row by row (see `FieldNet::positions`); empty if the
+    /// layout has no such region.
+    pub fn positions(&self, r: Region, starts: &[[f32; 6]], taus: &[f32], k: usize) -> Vec<f32> {
+        let _one_at_a_time = self.lock();
+        match self.nets.iter().find(|(q, _)| *q == r) {
+            Some((_, net)) => net.positions(starts, taus, k),
+            None => Vec::new(),
+        }
     }
 }

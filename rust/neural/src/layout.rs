@@ -2,7 +2,7 @@
 //! (inside the sky sphere, outside the balls), and where a ray leaves them.
 
 use glam::DVec3;
-use gravlensx_core::scene::Scene;
+use gravlensx_core::scene::{InputError, Scene};
 use serde::{Deserialize, Serialize};
 
 use crate::config::FieldConfig;
@@ -44,7 +44,7 @@ impl Layout {
     /// The regions for `scene`: near balls of the configured radius, shrunk to
     /// 0.45 of the distance to the nearest other hole (so balls never touch)
     /// and kept inside the sky. Errors name the offending hole.
-    pub fn new(scene: &Scene, cfg: &FieldConfig) -> Result<Layout, String> {
+    pub fn new(scene: &Scene, cfg: &FieldConfig) -> Result<Layout, InputError> {
         let holes = &scene.spacetime.holes;
         let sky_c = scene.sky.center;
         let sky_r = scene.sky.radius;
@@ -59,10 +59,13 @@ impl Layout {
             r = r.min(sky_r - (h.position - sky_c).length() - 4.0 * cfg.margin);
             let inner = h.capture_radius.max(h.horizon_extent());
             if !(r > 2.0 * inner + cfg.margin) {
-                return Err(format!(
-                    "black_holes[{k}]: no room for a near field (radius would be {r:.3} M, needs more than {:.3}): \
-                     holes too close to each other or to the sky sphere",
-                    2.0 * inner + cfg.margin
+                return Err(InputError::new(
+                    format!("black_holes[{k}]"),
+                    format!(
+                        "no room for a near field (radius would be {r:.3} M, needs more than {:.3}): \
+                         holes too close to each other or to the sky sphere",
+                        2.0 * inner + cfg.margin
+                    ),
                 ));
             }
             let spin = h.frame.z_axis * (h.a / h.mass);

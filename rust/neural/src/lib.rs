@@ -21,15 +21,15 @@
 //! - [`train`]: Adam with a one-cycle schedule, progress, cancel, best checkpoint;
 //! - [`fields`]: the trained set, its spacetime hash, its file format;
 //! - [`trust`]: the per-ray checks that decide the classical fallback;
-//! - [`render`]: the batched neural ray shader for the core's film.
+//! - [`shader`]: the batched neural ray shader for the core's film.
 
 pub mod config;
 pub mod data;
 pub mod fields;
 pub mod layout;
 pub mod network;
-pub mod render;
 pub mod rng;
+pub mod shader;
 pub mod train;
 pub mod trust;
 

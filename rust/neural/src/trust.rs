@@ -21,6 +21,7 @@
 
 use glam::DVec3;
 use gravlensx_core::geodesic;
+use gravlensx_core::scene::InputError;
 use gravlensx_core::spacetime::{KerrHole, Spacetime};
 
 #[derive(Clone, Copy, Debug)]
@@ -36,6 +37,34 @@ pub struct TrustSettings {
 impl Default for TrustSettings {
     fn default() -> Self {
         TrustSettings { invariant_tolerance: 0.25, speed_tolerance: 0.03, critical_band: 0.03 }
+    }
+}
+
+impl TrustSettings {
+    /// The thresholds' names, as Python and the add-on spell them, in `values()` order.
+    pub const KEYS: [&'static str; 3] = ["invariant_tolerance", "speed_tolerance", "critical_band"];
+
+    pub fn values(&self) -> [f64; 3] {
+        [self.invariant_tolerance, self.speed_tolerance, self.critical_band]
+    }
+
+    /// These settings with some thresholds replaced by name; an unknown name
+    /// or a value that is not finite and ≥ 0 is refused as `trust.<name>`.
+    pub fn with(mut self, overrides: &[(String, f64)]) -> Result<TrustSettings, InputError> {
+        for (name, v) in overrides {
+            let field = format!("trust.{name}");
+            let slot = match name.as_str() {
+                "invariant_tolerance" => &mut self.invariant_tolerance,
+                "speed_tolerance" => &mut self.speed_tolerance,
+                "critical_band" => &mut self.critical_band,
+                _ => return Err(InputError::new(field, format!("unknown threshold; known: {}", Self::KEYS.join(", ")))),
+            };
+            if !(v.is_finite() && *v >= 0.0) {
+                return Err(InputError::new(field, format!("must be a finite number ≥ 0, got {v}")));
+            }
+            *slot = *v;
+        }
+        Ok(self)
     }
 }
 

@@ -11,7 +11,7 @@ use gravlensx_core::scene::{parse_scene, Scene};
 use gravlensx_core::trace::{Method, TraceSettings};
 use gravlensx_neural::config::{FieldConfig, Preset};
 use gravlensx_neural::fields::{spacetime_hash, Fields, FieldsError};
-use gravlensx_neural::render::{NeuralOptions, NeuralShader};
+use gravlensx_neural::shader::{NeuralOptions, NeuralShader};
 use gravlensx_neural::train::Monitor;
 use gravlensx_neural::trust::TrustSettings;
 use tch::Device;
@@ -32,7 +32,11 @@ fn fields() -> &'static Fields {
     F.get_or_init(|| {
         let t = std::time::Instant::now();
         let f = Fields::train(&two_holes(), FieldConfig::preset(Preset::Test), Device::Cpu, &Monitor::default()).unwrap();
-        eprintln!("test preset trained in {:.1} s: {:?}", t.elapsed().as_secs_f64(), f.record.regions.iter().map(|r| (r.position_rms, r.velocity_rms)).collect::<Vec<_>>());
+        eprintln!(
+            "test preset trained in {:.1} s: {:?}",
+            t.elapsed().as_secs_f64(),
+            f.record.regions.iter().map(|r| (r.position_rms, r.velocity_rms)).collect::<Vec<_>>()
+        );
         f
     })
 }
@@ -150,6 +154,45 @@ fn save_and_load_round_trip_bit_for_bit_and_damage_is_refused() {
     }
 }
 
+/// `bytes` with the header's hash replaced and the checksum recomputed: a
+/// file that passes the checksum but carries a malformed hash.
+fn with_hash(bytes: &[u8], hash: &str) -> Vec<u8> {
+    use sha2::{Digest, Sha256};
+    let hlen = u64::from_le_bytes(bytes[16..24].try_into().unwrap()) as usize;
+    let mut header: serde_json::Value = serde_json::from_slice(&bytes[24..24 + hlen]).unwrap();
+    header["hash"] = serde_json::Value::String(hash.into());
+    let text = header.to_string();
+    let mut out = bytes[..16].to_vec();
+    out.extend_from_slice(&(text.len() as u64).to_le_bytes());
+    out.extend_from_slice(text.as_bytes());
+    out.extend_from_slice(&bytes[24 + hlen..bytes.len() - 32]);
+    let digest = Sha256::digest(&out);
+    out.extend_from_slice(&digest);
+    out
+}
+
+#[test]
+fn a_valid_checksum_with_a_malformed_hash_is_refused_not_a_panic() {
+    let f = fields();
+    let bytes = f.to_bytes();
+    // The rewrite itself is faithful: the real hash loads.
+    assert_eq!(Fields::from_bytes(&with_hash(&bytes, &f.hash), Device::Cpu).unwrap().hash, f.hash);
+    for bad in ["", "abc", "ééééééééééééé", &"g".repeat(64), &f.hash[..63]] {
+        match Fields::from_bytes(&with_hash(&bytes, bad), Device::Cpu) {
+            Err(FieldsError::Corrupt(m)) => assert!(m.contains("hash"), "{m}"),
+            Err(e) => panic!("{bad:?}: wrong error {e}"),
+            Ok(_) => panic!("{bad:?}: a malformed hash was accepted"),
+        }
+    }
+    // A mismatch message shortens both hashes safely.
+    let mut other = two_holes();
+    other.spacetime.holes[0].mass *= 1.01;
+    match f.check_scene(&other) {
+        Err(FieldsError::Mismatch(m)) => assert!(m.contains(&f.hash[..12]), "{m}"),
+        _ => panic!("a changed hole must not match"),
+    }
+}
+
 #[test]
 fn one_cycle_schedule_peaks_at_the_learning_rate() {
     use gravlensx_neural::train::one_cycle;
@@ -171,7 +214,8 @@ fn weak_field_prior_bends_far_rays_as_the_exact_geodesic_to_first_order() {
     use gravlensx_neural::layout::Region;
     use gravlensx_neural::network::FieldNet;
 
-    let scene = parse_scene(r#"{"black_holes": [{"position": [0, 0, 0], "mass": 1.0, "spin": [0, 0, 0]}], "sky": {"radius": 2000}}"#, None).unwrap();
+    let scene = parse_scene(r#"{"black_holes": [{"position": [0, 0, 0], "mass": 1.0, "spin": [0, 0, 0]}], "sky": {"radius": 2000}}"#, None)
+        .unwrap();
     let cfg = FieldConfig::preset(Preset::Test);
     let layout = gravlensx_neural::layout::Layout::new(&scene, &cfg).unwrap();
     let prior = layout.weak_field_masses();
@@ -224,7 +268,9 @@ fn hole_frame_near_field_turns_with_the_ray_about_the_spin_axis() {
     use gravlensx_neural::layout::{Layout, Region};
     use gravlensx_neural::network::FieldNet;
 
-    let scene = parse_scene(r#"{"black_holes": [{"position": [3, -2, 1], "mass": 1.0, "spin": [0.3, 0.2, 0.9]}], "sky": {"radius": 500}}"#, None).unwrap();
+    let scene =
+        parse_scene(r#"{"black_holes": [{"position": [3, -2, 1], "mass": 1.0, "spin": [0.3, 0.2, 0.9]}], "sky": {"radius": 500}}"#, None)
+            .unwrap();
     let cfg = FieldConfig::preset(Preset::Test);
     let layout = Layout::new(&scene, &cfg).unwrap();
     let (spin, pull) = layout.hole_frame(0);
@@ -277,5 +323,42 @@ fn diverging_epochs_are_rolled_back() {
         let best = r.curve.iter().map(|c| c.2).fold(f64::INFINITY, f64::min);
         let kept = r.position_rms.powi(2) + 100.0 * r.velocity_rms.powi(2);
         assert!(best.is_finite() && (kept - best).abs() <= 1e-6 * best.max(1.0), "{}: kept {kept}, best {best}", r.region);
+    }
+}
+
+#[test]
+fn trust_thresholds_are_set_by_name_and_bad_ones_are_refused_naming_the_key() {
+    let d = TrustSettings::default();
+    assert_eq!(TrustSettings::KEYS.len(), d.values().len());
+    let t = d.with(&[("speed_tolerance".into(), 0.5), ("critical_band".into(), 0.0)]).unwrap();
+    assert_eq!(t.values(), [d.invariant_tolerance, 0.5, 0.0]);
+    for (name, v, field) in [
+        ("speed", 0.1, "trust.speed"),
+        ("critical_band", -1.0, "trust.critical_band"),
+        ("invariant_tolerance", f64::NAN, "trust.invariant_tolerance"),
+    ] {
+        let e = d.with(&[(name.to_string(), v)]).unwrap_err();
+        assert_eq!(e.field, field, "{e}");
+    }
+}
+
+#[test]
+fn shared_fields_give_every_thread_the_serial_answer() {
+    // Fields is Sync through its own lock: concurrent network calls from the
+    // film's threads must each get what one thread alone gets.
+    use gravlensx_neural::layout::Region;
+    let f = fields();
+    let starts: Vec<[f32; 6]> = (0..64).map(|i| [-10.0 + 0.1 * i as f32, 5.0, 1.0, 1.0, 0.0, 0.0]).collect();
+    let taus: Vec<f32> = (0..64 * 4).map(|i| (i % 4) as f32 + 0.5).collect();
+    let serial = f.positions(Region::Far, &starts, &taus, 4);
+    assert_eq!(serial.len(), taus.len() * 3);
+    assert!(serial.iter().all(|v| v.is_finite()));
+    let runs: Vec<Vec<f32>> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..4).map(|_| s.spawn(|| f.positions(Region::Far, &starts, &taus, 4))).collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    for run in runs {
+        let worst = run.iter().zip(&serial).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        assert!(worst <= 1e-5, "a concurrent call differs by {worst}");
     }
 }

@@ -1,8 +1,9 @@
-//! The neural ray shader: camera rays marched region by region with the
+//! The neural ray shader (a `RayShader`): camera rays marched region by region with the
 //! fields, in batches, for the core's film (so every pass, supersampling and
 //! banding are the classical renderer's).
 //!
-//! Per segment (at most `max_segments` per ray):
+//! Per segment (at most `max_segments` per ray; `segment` runs the steps,
+//! batched over every ray in one region):
 //! 1. coarse samples along τ (near: up to `near_tau_max`·radius; far: the
 //!    straight-line distance to the next near ball or the sky, plus slack);
 //! 2. the first coarse sample past the region's boundary (or inside the
@@ -63,8 +64,6 @@ pub struct NeuralShader<'a> {
     classical: ClassicalShader<'a>,
     opts: NeuralOptions,
     pub counts: NeuralCounts,
-    /// One network call at a time: libtorch parallelises inside a call.
-    network: std::sync::Mutex<()>,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq)]
@@ -90,6 +89,16 @@ struct Ray {
     done: Option<(RayStatus, DVec3, DVec3)>,
 }
 
+/// What the fine pass found on one ray.
+struct Fine {
+    /// τ of the exit, where the ray left the region.
+    exit_tau: Option<f64>,
+    /// (τ, crossing), in order along the ray, none past the exit.
+    crossings: Vec<(f64, DiskCrossing)>,
+    /// Network samples spent on this ray.
+    evals: u32,
+}
+
 /// What the coarse pass found on one ray.
 struct Coarse {
     /// τ of the coarse grid, τ[0] = 0.
@@ -108,7 +117,6 @@ impl<'a> NeuralShader<'a> {
             classical: ClassicalShader::new(scene, camera, passes, opts.classical),
             opts,
             counts: NeuralCounts::default(),
-            network: std::sync::Mutex::new(()),
         }
     }
 
@@ -139,10 +147,7 @@ impl<'a> NeuralShader<'a> {
         let starts: Vec<[f32; 6]> =
             rows.iter().map(|(p, d)| [p.x as f32, p.y as f32, p.z as f32, d.x as f32, d.y as f32, d.z as f32]).collect();
         let t: Vec<f32> = taus.iter().map(|&v| v as f32).collect();
-        let out = {
-            let _one_at_a_time = self.network.lock().unwrap_or_else(|e| e.into_inner());
-            self.fields.net(region).positions(&starts, &t, k)
-        };
+        let out = self.fields.positions(region, &starts, &t, k);
         self.counts.network_samples.fetch_add(taus.len() as u64, Ordering::Relaxed);
         if out.len() != 3 * taus.len() {
             return vec![DVec3::NAN; taus.len()];
@@ -150,144 +155,178 @@ impl<'a> NeuralShader<'a> {
         out.chunks_exact(3).map(|c| DVec3::new(c[0] as f64, c[1] as f64, c[2] as f64)).collect()
     }
 
-    /// One segment for the rays `ids` that are all in `region`.
+    /// One segment for the rays `ids` that are all in `region`: the four
+    /// steps of the module doc, each batched over the rays.
     fn segment(&self, rays: &mut [Ray], ids: &[usize], region: Region) {
+        let rows: Vec<(DVec3, DVec3)> = ids.iter().map(|&i| (rays[i].p, rays[i].d)).collect();
+        let came_from: Vec<Option<usize>> = ids.iter().map(|&i| rays[i].came_from).collect();
+        let coarse = self.coarse(region, &rows, &came_from);
+        let fine = self.refine(region, &rows, &came_from, &coarse);
+        let mut ends = Vec::new();
+        for (j, (c, f)) in coarse.iter().zip(fine).enumerate() {
+            if let Some(tau) = self.settle(&mut rays[ids[j]], region, c, f) {
+                ends.push((j, tau));
+            }
+        }
+        self.advance(rays, ids, region, &rows, &ends);
+    }
+
+    /// Steps 1–2: coarse samples along each ray, and the brackets of its exit
+    /// and of its disk crossings.
+    fn coarse(&self, region: Region, rows: &[(DVec3, DVec3)], came_from: &[Option<usize>]) -> Vec<Coarse> {
         let cfg = &self.fields.config;
         let layout = &self.fields.layout;
         let kc = cfg.coarse_samples.max(2);
-        let kf = cfg.fine_samples.max(2);
-        let rows: Vec<(DVec3, DVec3)> = ids.iter().map(|&i| (rays[i].p, rays[i].d)).collect();
-        let came_from: Vec<Option<usize>> = ids.iter().map(|&i| rays[i].came_from).collect();
-        let lengths: Vec<f64> = rows
-            .iter()
-            .zip(&came_from)
-            .map(|(&(p, d), &from)| match region {
-                Region::Near(k) => cfg.near_tau_max * layout.near[k].radius,
-                Region::Far => layout.far_jump(p, d, from) * 1.05 + 4.0 * layout.margin,
-            })
-            .collect();
-        let taus: Vec<f64> = lengths.iter().flat_map(|&l| (1..=kc).map(move |i| l * i as f64 / kc as f64)).collect();
-        let xs = self.eval(region, &rows, &taus, kc);
-        // 1–2: brackets.
-        let coarse: Vec<Coarse> = ids
-            .iter()
-            .enumerate()
-            .map(|(j, _)| {
-                let mut grid = vec![0.0];
-                grid.extend_from_slice(&taus[j * kc..(j + 1) * kc]);
-                let mut pts = vec![rows[j].0];
-                pts.extend_from_slice(&xs[j * kc..(j + 1) * kc]);
-                let mut c = Coarse { taus: grid, exit: None, captured: false, disks: Vec::new() };
-                let mut last = kc;
-                for i in 1..=kc {
-                    if !pts[i].is_finite() {
-                        last = i - 1;
-                        break;
-                    }
-                    if let Region::Near(k) = region {
-                        if (pts[i] - layout.center(k)).length() < self.capture_radius(k) {
-                            c.captured = true;
-                            last = i;
-                            break;
-                        }
-                    }
-                    if self.left(region, pts[i], came_from[j]) > 0.0 {
-                        c.exit = Some((c.taus[i - 1], c.taus[i]));
-                        last = i;
-                        break;
-                    }
+        let lengths = rows.iter().zip(came_from).map(|(&(p, d), &from)| match region {
+            Region::Near(k) => cfg.near_tau_max * layout.near[k].radius,
+            Region::Far => layout.far_jump(p, d, from) * 1.05 + 4.0 * layout.margin,
+        });
+        let taus: Vec<f64> = lengths.flat_map(|l| (1..=kc).map(move |i| l * i as f64 / kc as f64)).collect();
+        let xs = self.eval(region, rows, &taus, kc);
+        (0..rows.len())
+            .map(|j| self.brackets(region, rows[j].0, &taus[j * kc..(j + 1) * kc], &xs[j * kc..(j + 1) * kc], came_from[j]))
+            .collect()
+    }
+
+    /// Step 2 for one ray: `taus`, `xs` are its coarse samples after the start `p`.
+    fn brackets(&self, region: Region, p: DVec3, taus: &[f64], xs: &[DVec3], came_from: Option<usize>) -> Coarse {
+        let kc = taus.len();
+        let mut grid = vec![0.0];
+        grid.extend_from_slice(taus);
+        let mut pts = vec![p];
+        pts.extend_from_slice(xs);
+        let mut c = Coarse { taus: grid, exit: None, captured: false, disks: Vec::new() };
+        let mut last = kc;
+        for i in 1..=kc {
+            if !pts[i].is_finite() {
+                last = i - 1;
+                break;
+            }
+            if let Region::Near(k) = region {
+                if (pts[i] - self.fields.layout.center(k)).length() < self.capture_radius(k) {
+                    c.captured = true;
+                    last = i;
+                    break;
                 }
-                for (di, plane) in self.classical.planes.iter().enumerate() {
-                    for i in 1..=last {
-                        if (plane.height(pts[i - 1]) < 0.0) != (plane.height(pts[i]) < 0.0) {
-                            c.disks.push((di, c.taus[i - 1], c.taus[i]));
-                        }
-                    }
+            }
+            if self.left(region, pts[i], came_from) > 0.0 {
+                c.exit = Some((c.taus[i - 1], c.taus[i]));
+                last = i;
+                break;
+            }
+        }
+        for (di, plane) in self.classical.planes.iter().enumerate() {
+            for i in 1..=last {
+                if (plane.height(pts[i - 1]) < 0.0) != (plane.height(pts[i]) < 0.0) {
+                    c.disks.push((di, c.taus[i - 1], c.taus[i]));
                 }
-                c
-            })
-            .collect();
-        // 3: fine samples in every bracket (the exit's first).
+            }
+        }
+        c
+    }
+
+    /// Step 3: fine samples in every bracket locate each ray's exit and its
+    /// disk crossings (sorted along the ray, those past the exit dropped).
+    fn refine(&self, region: Region, rows: &[(DVec3, DVec3)], came_from: &[Option<usize>], coarse: &[Coarse]) -> Vec<Fine> {
+        let kf = self.fields.config.fine_samples.max(2);
         let mut frows = Vec::new();
         let mut ftaus = Vec::new();
         for (j, c) in coarse.iter().enumerate() {
-            let brackets = c.exit.into_iter().chain(c.disks.iter().map(|&(_, a, b)| (a, b)));
-            for (a, b) in brackets {
+            // The exit's bracket first, then the disks' in order.
+            for (a, b) in c.exit.into_iter().chain(c.disks.iter().map(|&(_, a, b)| (a, b))) {
                 frows.push(rows[j]);
                 ftaus.extend((0..kf).map(|i| a + (b - a) * i as f64 / (kf - 1) as f64));
             }
         }
         let fx = self.eval(region, &frows, &ftaus, kf);
-        let mut cursor = 0usize;
-        let mut next_state: Vec<(usize, f64)> = Vec::new(); // (row, τ at which to read the state)
-        let mut crossings: Vec<Vec<(f64, DiskCrossing)>> = vec![Vec::new(); ids.len()];
-        let mut exit_tau: Vec<Option<f64>> = vec![None; ids.len()];
-        for (j, c) in coarse.iter().enumerate() {
-            let ray = &mut rays[ids[j]];
-            ray.evals += kc as u32;
-            if c.exit.is_some() {
-                let (t, x) = (&ftaus[cursor * kf..(cursor + 1) * kf], &fx[cursor * kf..(cursor + 1) * kf]);
-                cursor += 1;
-                ray.evals += kf as u32;
-                let s: Vec<f64> = x.iter().map(|&p| self.left(region, p, came_from[j])).collect();
-                let i = (1..kf).find(|&i| s[i] > 0.0).unwrap_or(kf - 1);
-                let w = if (s[i - 1] - s[i]).abs() > 0.0 { (s[i - 1] / (s[i - 1] - s[i])).clamp(0.0, 1.0) } else { 1.0 };
-                exit_tau[j] = Some(t[i - 1] + (t[i] - t[i - 1]) * w);
-            }
-            for &(di, _, _) in &c.disks {
-                let (t, x) = (&ftaus[cursor * kf..(cursor + 1) * kf], &fx[cursor * kf..(cursor + 1) * kf]);
-                cursor += 1;
-                ray.evals += kf as u32;
-                let plane = &self.classical.planes[di];
-                let Some(i) = (1..kf).find(|&i| (plane.height(x[i - 1]) < 0.0) != (plane.height(x[i]) < 0.0)) else { continue };
-                let (h0, h1) = (plane.height(x[i - 1]), plane.height(x[i]));
-                let w = (h0 / (h0 - h1)).clamp(0.0, 1.0);
-                let tc = t[i - 1] + (t[i] - t[i - 1]) * w;
-                if exit_tau[j].is_some_and(|te| tc > te) {
-                    continue;
+        let mut samples = ftaus.chunks_exact(kf).zip(fx.chunks_exact(kf));
+        coarse
+            .iter()
+            .zip(came_from)
+            .map(|(c, &from)| {
+                let mut fine = Fine { exit_tau: None, crossings: Vec::new(), evals: 0 };
+                if c.exit.is_some() {
+                    let Some((t, x)) = samples.next() else { return fine };
+                    fine.evals += kf as u32;
+                    let s: Vec<f64> = x.iter().map(|&p| self.left(region, p, from)).collect();
+                    let i = (1..kf).find(|&i| s[i] > 0.0).unwrap_or(kf - 1);
+                    let w = if (s[i - 1] - s[i]).abs() > 0.0 { (s[i - 1] / (s[i - 1] - s[i])).clamp(0.0, 1.0) } else { 1.0 };
+                    fine.exit_tau = Some(t[i - 1] + (t[i] - t[i - 1]) * w);
                 }
-                let xc = x[i - 1].lerp(x[i], w);
-                if !plane.in_annulus(xc) {
-                    continue;
-                }
-                let dir = (x[i] - x[i - 1]).normalize_or_zero();
-                let g = self.scene.spacetime.metric(xc);
-                let momentum = match geodesic::past_directed_vt(&g, dir) {
-                    Some(vt) => geodesic::lower(&g, [vt, dir.x, dir.y, dir.z]),
-                    None => continue,
-                };
-                crossings[j].push((tc, DiskCrossing { disk: di, position: xc, momentum }));
-            }
-            crossings[j].sort_by(|a, b| a.0.total_cmp(&b.0));
-            for (_, cr) in &crossings[j] {
-                self.classical.shading.add_crossing(&mut ray.comp, cr);
-            }
-            if c.captured {
-                // A capture must agree with the constants the ray entered with:
-                // a ray whose radial potential turns it back cannot fall in.
-                if let (Region::Near(k), Some(entry)) = (region, ray.entry) {
-                    let hole = &self.scene.spacetime.holes[layout.near[k].hole];
-                    if !trust::may_be_captured(hole, entry) {
-                        ray.flag = ray.flag.or(Some(Flag::Conservation));
+                for &(di, _, _) in &c.disks {
+                    let Some((t, x)) = samples.next() else { break };
+                    fine.evals += kf as u32;
+                    if let Some(crossing) = self.crossing(di, t, x) {
+                        if !fine.exit_tau.is_some_and(|te| crossing.0 > te) {
+                            fine.crossings.push(crossing);
+                        }
                     }
                 }
-                ray.done = Some((RayStatus::Captured, ray.p, DVec3::ZERO));
-            } else if let Some(te) = exit_tau[j] {
-                next_state.push((j, te));
-            } else if matches!(region, Region::Far) {
-                next_state.push((j, *c.taus.last().unwrap_or(&0.0)));
-            } else {
-                // Neither out nor captured within the longest near segment:
-                // trapped for the network; the classical tracer decides.
-                ray.flag = ray.flag.or(Some(Flag::Budget));
-                ray.done = Some((RayStatus::Captured, ray.p, DVec3::ZERO));
-            }
+                fine.crossings.sort_by(|a, b| a.0.total_cmp(&b.0));
+                fine
+            })
+            .collect()
+    }
+
+    /// Where fine samples `x` at `t` cross disk `di` inside its annulus: (τ, crossing).
+    fn crossing(&self, di: usize, t: &[f64], x: &[DVec3]) -> Option<(f64, DiskCrossing)> {
+        let plane = &self.classical.planes[di];
+        let i = (1..x.len()).find(|&i| (plane.height(x[i - 1]) < 0.0) != (plane.height(x[i]) < 0.0))?;
+        let (h0, h1) = (plane.height(x[i - 1]), plane.height(x[i]));
+        let w = (h0 / (h0 - h1)).clamp(0.0, 1.0);
+        let tc = t[i - 1] + (t[i] - t[i - 1]) * w;
+        let xc = x[i - 1].lerp(x[i], w);
+        if !plane.in_annulus(xc) {
+            return None;
         }
-        // 4: states at the segment ends.
-        let srows: Vec<(DVec3, DVec3)> = next_state.iter().map(|&(j, _)| rows[j]).collect();
-        let staus: Vec<f64> = next_state.iter().flat_map(|&(_, t)| [t, t + cfg.fd_step]).collect();
+        let dir = (x[i] - x[i - 1]).normalize_or_zero();
+        let g = self.scene.spacetime.metric(xc);
+        let vt = geodesic::past_directed_vt(&g, dir)?;
+        let momentum = geodesic::lower(&g, [vt, dir.x, dir.y, dir.z]);
+        Some((tc, DiskCrossing { disk: di, position: xc, momentum }))
+    }
+
+    /// Composite a ray's crossings and decide how its segment ends: captured,
+    /// out of the budget, or (returned) the τ at which to read its next state.
+    fn settle(&self, ray: &mut Ray, region: Region, c: &Coarse, f: Fine) -> Option<f64> {
+        ray.evals += self.fields.config.coarse_samples.max(2) as u32 + f.evals;
+        for (_, cr) in &f.crossings {
+            self.classical.shading.add_crossing(&mut ray.comp, cr);
+        }
+        if c.captured {
+            // A capture must agree with the constants the ray entered with:
+            // a ray whose radial potential turns it back cannot fall in.
+            if let (Region::Near(k), Some(entry)) = (region, ray.entry) {
+                let hole = &self.scene.spacetime.holes[self.fields.layout.near[k].hole];
+                if !trust::may_be_captured(hole, entry) {
+                    ray.flag = ray.flag.or(Some(Flag::Conservation));
+                }
+            }
+            ray.done = Some((RayStatus::Captured, ray.p, DVec3::ZERO));
+            None
+        } else if let Some(te) = f.exit_tau {
+            Some(te)
+        } else if matches!(region, Region::Far) {
+            Some(*c.taus.last().unwrap_or(&0.0))
+        } else {
+            // Neither out nor captured within the longest near segment:
+            // trapped for the network; the classical tracer decides.
+            ray.flag = ray.flag.or(Some(Flag::Budget));
+            ray.done = Some((RayStatus::Captured, ray.p, DVec3::ZERO));
+            None
+        }
+    }
+
+    /// Step 4: the state (position, finite-difference direction) at each
+    /// segment end `(row, τ)` starts the ray's next segment, after the trust
+    /// checks of the exit; a far segment may end the ray at the sky.
+    fn advance(&self, rays: &mut [Ray], ids: &[usize], region: Region, rows: &[(DVec3, DVec3)], ends: &[(usize, f64)]) {
+        let cfg = &self.fields.config;
+        let layout = &self.fields.layout;
+        let srows: Vec<(DVec3, DVec3)> = ends.iter().map(|&(j, _)| rows[j]).collect();
+        let staus: Vec<f64> = ends.iter().flat_map(|&(_, t)| [t, t + cfg.fd_step]).collect();
         let sx = self.eval(region, &srows, &staus, 2);
-        for (n, &(j, _)) in next_state.iter().enumerate() {
+        for (n, &(j, _)) in ends.iter().enumerate() {
             let ray = &mut rays[ids[j]];
             ray.evals += 2;
             let (x0, x1) = (sx[2 * n], sx[2 * n + 1]);
@@ -331,11 +370,10 @@ impl<'a> NeuralShader<'a> {
                     } else if to_sky <= SKY_SNAP * layout.sky_radius && layout.far_jump(p, d, from) >= to_sky {
                         // At, past (to_sky = 0) or within the network's error of the
                         // sky with no ball ahead: finish the last straight stretch.
-                        // Without this the far field keeps predicting a point just
-                        // short of the sky, segment after segment, until the budget
-                        // runs out. (An exit found on the sky sphere used to be sent
-                        // to the nearest ball when it landed a hair outside, and
-                        // bounced between the balls until the budget ran out: 5 % of rays.)
+                        // Otherwise the far field keeps predicting a point just short
+                        // of the sky, segment after segment, until the budget runs
+                        // out; and an exit a hair outside the sky must not be sent
+                        // on to the nearest ball.
                         ray.done = Some((RayStatus::Sky, p + d * to_sky, d));
                     }
                 }
