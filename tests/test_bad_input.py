@@ -1,4 +1,5 @@
-"""Bad input raises ValueError naming the offending field; nothing crashes."""
+"""Bad input raises gravlensx.SceneError (a ValueError) naming the offending
+field in ``.field``; nothing crashes."""
 
 from __future__ import annotations
 
@@ -7,13 +8,14 @@ import math
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 import gravlensx
 
-BASE = {
+BASE: dict[str, Any] = {
     "black_holes": [
         {"position": [-10, 0, 0], "mass": 1.0, "spin": [0, 0, 0.5], "capture_radius": 1.6, "disk": {"outer_radius": 5}},
         {"position": [10, 0, 0], "mass": 0.5},
@@ -25,7 +27,7 @@ BASE = {
 
 def mutate(path: str, value):
     scene = copy.deepcopy(BASE)
-    node = scene
+    node: Any = scene
     keys = path.split(".")
     for k in keys[:-1]:
         node = node[int(k)] if k.isdigit() else node[k]
@@ -82,6 +84,62 @@ def test_bad_scene_values_name_the_field(path, value, field, words):
     assert words in msg, msg
 
 
+# (mutation, value, the exact .field): the core's InputError reaches Python as SceneError.
+FIELDS = [
+    ("black_holes.0.mass", -1.0, "black_holes[0].mass"),
+    ("black_holes.1.spin", [0, 0, 0.6], "black_holes[1].spin"),
+    ("sky.radius", math.nan, "sky.radius"),
+    ("camera.width", 0, "camera.width"),
+    ("camera.up", [0, -20, -1], "camera.up"),
+    ("black_holes.0.disk.outer_radius", 1.0, "black_holes[0].disk.outer_radius"),
+    ("sky.texture", "/nonexistent/sky.exr", "sky.texture"),
+    ("black_holes.0.massive", 3, "black_holes[0].massive"),
+]
+
+
+@pytest.mark.parametrize("path,value,field", FIELDS, ids=[c[2] for c in FIELDS])
+def test_scene_errors_carry_the_field(path, value, field):
+    with pytest.raises(gravlensx.SceneError) as info:
+        gravlensx.render(mutate(path, value), passes=["status"])
+    e = info.value
+    assert isinstance(e, ValueError)
+    assert e.field == field
+    assert e.message and field not in e.message
+    assert str(e) == f"{field}: {e.message}"
+
+
+def test_scene_errors_from_settings_arrays_and_python_carry_the_field():
+    cases = [
+        (lambda: gravlensx.render(BASE, method="leapfrog"), "method"),
+        (lambda: gravlensx.render(BASE, tolerance=0.0), "tolerance"),
+        (lambda: gravlensx.render(BASE, passes=["beauty"]), "passes"),
+        (lambda: gravlensx.render(BASE, samples=0), "samples"),
+        (lambda: gravlensx.trace_rays(BASE, [[0, 40, 0]], [[0, 0, 0]]), "directions[0]"),
+        (lambda: gravlensx.trace_rays(BASE, np.zeros((3, 2)), np.ones((3, 3))), "origins"),
+        (lambda: gravlensx.sample_rays(BASE, [[0, 40, 0]], [[0, -1, 0]], [1.0, 0.5]), "taus[1]"),
+        (lambda: gravlensx.kerr_radii(1.0, 2.0), "a"),
+        (lambda: gravlensx.render({"black_holes": []}), "camera"),
+        (lambda: gravlensx.render("/nonexistent/scene.json"), "scene"),
+        (lambda: gravlensx.render(BASE, trust={"critical_band": 0.1}), "trust"),
+        (lambda: gravlensx.save_image("x.png", np.zeros((2, 2, 2))), "image"),
+    ]
+    for call, field in cases:
+        with pytest.raises(gravlensx.SceneError) as info:
+            call()
+        assert info.value.field == field, (field, str(info.value))
+
+
+def test_scene_error_pickles_with_its_field():
+    import pickle
+
+    e = pickle.loads(pickle.dumps(gravlensx.SceneError("camera.width", "must be between 1 and 16384 pixels, got 0")))
+    assert (e.field, e.message, str(e)) == (
+        "camera.width",
+        "must be between 1 and 16384 pixels, got 0",
+        "camera.width: must be between 1 and 16384 pixels, got 0",
+    )
+
+
 def test_the_good_base_scene_renders():
     out = gravlensx.render(BASE)
     assert out["combined"].shape == (6, 8, 4)
@@ -134,9 +192,15 @@ def test_malformed_json_and_missing_file():
 
 def test_cli_reports_errors_without_a_traceback(tmp_path):
     scene = tmp_path / "bad.json"
-    scene.write_text('{"black_holes": [{"position": [0,0,0], "mass": -3}], "camera": {"position": [0,30,0], "width": 4, "height": 4}}')
-    run = subprocess.run([sys.executable, "-m", "gravlensx", "render", str(scene), "-o", str(tmp_path / "x.png")],
-                         capture_output=True, text=True)
+    scene.write_text(
+        '{"black_holes": [{"position": [0,0,0], "mass": -3}], '
+        '"camera": {"position": [0,30,0], "width": 4, "height": 4}}'
+    )
+    run = subprocess.run(
+        [sys.executable, "-m", "gravlensx", "render", str(scene), "-o", str(tmp_path / "x.png")],
+        capture_output=True,
+        text=True,
+    )
     assert run.returncode == 2
     assert "black_holes[0].mass: must be positive" in run.stderr
     assert "Traceback" not in run.stderr
@@ -145,8 +209,24 @@ def test_cli_reports_errors_without_a_traceback(tmp_path):
 def test_cli_renders_an_example(tmp_path):
     example = Path(__file__).resolve().parent.parent / "examples" / "two_black_holes.json"
     out = tmp_path / "two.png"
-    run = subprocess.run([sys.executable, "-m", "gravlensx", "render", str(example), "-o", str(out), "--width", "64", "--height", "36", "-q"],
-                         capture_output=True, text=True)
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "gravlensx",
+            "render",
+            str(example),
+            "-o",
+            str(out),
+            "--width",
+            "64",
+            "--height",
+            "36",
+            "-q",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert run.returncode == 0, run.stderr
     assert out.stat().st_size > 1000
     assert "0 failed" in run.stdout

@@ -8,6 +8,7 @@ from __future__ import annotations
 import os
 import re
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -35,10 +36,12 @@ def scene():
 
 @pytest.fixture(scope="module")
 def fields(scene):
-    seen = []
+    seen: list[dict[str, Any]] = []
     f = gn.train(scene, preset="test", device="cpu", progress=seen.append)
     assert f.complete
-    assert seen and {"phase", "fraction", "loss", "rays_per_second", "samples_per_second", "eta_seconds"} <= set(seen[-1])
+    assert seen and {"phase", "fraction", "loss", "rays_per_second", "samples_per_second", "eta_seconds"} <= set(
+        seen[-1]
+    )
     trained = [s for s in seen if s["phase"].startswith("training") and s["rays_per_second"] > 0]
     assert trained and all(s["samples_per_second"] > s["rays_per_second"] for s in trained)
     return f
@@ -59,7 +62,10 @@ def test_test_preset_reaches_its_stated_psnr_and_fallback_never_hurts(scene, fie
     assert p_fixed >= 20.0 and p_fixed >= p_plain, (p_plain, p_fixed)
     st = fixed.stats
     assert st["method"] == "neural" and 0 < st["flagged"] < st["rays"]
-    assert st["flagged"] == st["flagged_conservation"] + st["flagged_speed"] + st["flagged_critical"] + st["flagged_budget"]
+    assert (
+        st["flagged"]
+        == st["flagged_conservation"] + st["flagged_speed"] + st["flagged_critical"] + st["flagged_budget"]
+    )
     # Flagged pixels are exactly the classical ones; the rest are neural.
     same_as_ref = np.all(fixed["combined"] == ref["combined"], axis=-1)
     same_as_plain = np.all(fixed["combined"] == plain["combined"], axis=-1)
@@ -127,7 +133,10 @@ def test_record_reports_training_cost_and_validation(fields):
     assert [r["region"] for r in rec["regions"]] == ["near0", "near1", "far"]
     for r in rec["regions"]:
         assert r["completed"] and r["train_flops"] > 0 and r["samples_seen"] > 0
-        assert 0 < r["position_rms"] < 20 and len(r["curve"]) == fields.config[("far" if r["region"] == "far" else "near")]["epochs"]
+        assert (
+            0 < r["position_rms"] < 20
+            and len(r["curve"]) == fields.config[("far" if r["region"] == "far" else "near")]["epochs"]
+        )
         assert r["curve"][-1][1] < r["curve"][0][1], "training loss fell"
     assert rec["seconds"] < 120
 
@@ -157,8 +166,16 @@ def test_cancel_keeps_best_weights_and_refuses_to_render(scene):
     ],
 )
 def test_bad_training_arguments_name_the_field(scene, kwargs, field):
-    with pytest.raises(ValueError, match=field):
+    with pytest.raises(gravlensx.SceneError) as info:
         gn.train(scene, **kwargs)
+    assert info.value.field == field, str(info.value)
+
+
+def test_constants_come_from_the_neural_crate():
+    assert gn.PRESETS == ("paper", "fast", "test")
+    assert gn.FILE_SUFFIX == ".glxfields"
+    assert tuple(gn.trust_defaults()) == gn.TRUST_KEYS == ("invariant_tolerance", "speed_tolerance", "critical_band")
+    assert all(v > 0 for v in gn.trust_defaults().values())
 
 
 def test_neural_needs_fields_and_fields_need_neural(scene, fields):
@@ -175,21 +192,39 @@ def test_trust_thresholds_trade_flagged_rays_for_quality_and_bad_ones_are_named(
     assert set(defaults) == set(gn.TRUST_KEYS) and all(v > 0 for v in defaults.values())
     runs = {}
     for scale in (0.25, 1.0, 4.0):
-        out = gravlensx.render(scene, cam, method="neural", fields=fields, passes=["combined"],
-                               trust={k: v * scale for k, v in defaults.items()})
+        out = gravlensx.render(
+            scene,
+            cam,
+            method="neural",
+            fields=fields,
+            passes=["combined"],
+            trust={k: v * scale for k, v in defaults.items()},
+        )
         runs[scale] = (out.stats["flagged"] / out.stats["rays"], psnr(out["combined"], ref["combined"]))
     # Stricter thresholds flag more rays, and the classical fallback then makes the image closer.
     assert runs[0.25][0] > runs[1.0][0] > runs[4.0][0], runs
     assert runs[0.25][1] >= runs[4.0][1], runs
     # Zero tolerance for drift and speed flags every ray that crossed a near field or moved.
-    everything = gravlensx.render(scene, cam, method="neural", fields=fields, passes=["combined"],
-                                  trust={"invariant_tolerance": 0.0, "speed_tolerance": 0.0})
+    everything = gravlensx.render(
+        scene,
+        cam,
+        method="neural",
+        fields=fields,
+        passes=["combined"],
+        trust={"invariant_tolerance": 0.0, "speed_tolerance": 0.0},
+    )
     assert everything.stats["flagged"] == everything.stats["rays"]
     assert np.array_equal(everything["combined"], ref["combined"])
-    for trust, field in (({"invariant": 1.0}, "trust.invariant"), ({"speed_tolerance": -1.0}, "trust.speed_tolerance"),
-                         ({"critical_band": "wide"}, "trust.critical_band"), ({"critical_band": float("nan")}, "trust.critical_band")):
-        with pytest.raises(ValueError, match=re.escape(field)):
+    bad: list[tuple[dict[str, Any], str]] = [
+        ({"invariant": 1.0}, "trust.invariant"),
+        ({"speed_tolerance": -1.0}, "trust.speed_tolerance"),
+        ({"critical_band": "wide"}, "trust.critical_band"),
+        ({"critical_band": float("nan")}, "trust.critical_band"),
+    ]
+    for trust, field in bad:
+        with pytest.raises(gravlensx.SceneError, match=re.escape(field)) as info:
             gravlensx.render(scene, cam, method="neural", fields=fields, trust=trust)
+        assert info.value.field == field
     with pytest.raises(ValueError, match="trust"):
         gravlensx.render(scene, cam, trust={"critical_band": 0.1})
 
@@ -222,7 +257,19 @@ def test_command_line_renders_with_saved_fields_and_refuses_damaged_ones(fields,
     path = tmp_path / "two.glxfields"
     fields.save(path)
     scene_file = str(EXAMPLES / "two_black_holes.json")
-    args = ["render", scene_file, "-o", str(tmp_path / "n.png"), "--width", "16", "--height", "9", "-q", "--method", "neural"]
+    args = [
+        "render",
+        scene_file,
+        "-o",
+        str(tmp_path / "n.png"),
+        "--width",
+        "16",
+        "--height",
+        "9",
+        "-q",
+        "--method",
+        "neural",
+    ]
     assert main(args + ["--fields", str(path)]) == 0
     assert "(neural)" in capsys.readouterr().out and (tmp_path / "n.png").stat().st_size > 0
     path.write_bytes(path.read_bytes()[:-7])
@@ -238,8 +285,22 @@ def test_neural_stress_fast_subset_has_no_nans_and_fallback_never_hurts(tmp_path
     import subprocess
     import sys
 
-    run = subprocess.run([sys.executable, "-m", "gravlensx", "stress", "--neural", "--fast", "--out", str(tmp_path),
-                          "--examples", str(EXAMPLES)], capture_output=True, text=True)
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "gravlensx",
+            "stress",
+            "--neural",
+            "--fast",
+            "--out",
+            str(tmp_path),
+            "--examples",
+            str(EXAMPLES),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert run.returncode == 0, run.stdout + run.stderr
     reports = json.loads((tmp_path / "stress_neural.json").read_text())
     assert len(reports) == 4 and "camera inside a near field" in run.stdout and "panorama" in run.stdout

@@ -3,7 +3,8 @@
 A thin, typed layer over the Rust core (``gravlensx._core``). Scenes and
 cameras are dicts, JSON text or paths to JSON files (see the README for the
 scene format). Images come back as float32 numpy arrays (H, W, C), linear
-colour, row 0 at the top.
+colour, row 0 at the top. Bad input raises :class:`SceneError` (a
+ValueError) whose ``field`` names the culprit.
 """
 
 from __future__ import annotations
@@ -12,17 +13,22 @@ import json
 import math
 import os
 import warnings
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, Sequence, Union
+from typing import Any
 
 import numpy as np
 
 from . import _core
 from ._core import Cancelled
+from ._errors import SceneError
+from ._stats import RenderStats
 
 __all__ = [
     "Cancelled",
     "RenderResult",
+    "RenderStats",
+    "SceneError",
     "DEFAULT_TOLERANCE",
     "PASSES",
     "kerr_radii",
@@ -35,17 +41,19 @@ __all__ = [
 ]
 
 __version__: str = _core.__version__
+#: The adaptive integrator's default per-step tolerance (M), the core's.
 DEFAULT_TOLERANCE: float = _core.DEFAULT_TOLERANCE
-PASSES: tuple[str, ...] = ("combined", "sky", "disk", "alpha", "direction", "steps", "evaluations", "status")
+#: Every pass a render can produce, in the core's order.
+PASSES: tuple[str, ...] = _core.PASSES
 
-SceneLike = Union[Mapping[str, Any], str, os.PathLike]
+SceneLike = Mapping[str, Any] | str | os.PathLike
 Progress = Callable[[int, int], Any]
 
 
 class RenderResult(dict):
     """The passes of a render by name, plus ``stats`` (ray counts, seconds)."""
 
-    stats: dict[str, Any]
+    stats: RenderStats
 
 
 def _finite_safe(value: Any) -> Any:
@@ -76,7 +84,7 @@ def _to_json(obj: SceneLike, what: str) -> tuple[str, str | None]:
         try:
             return path.read_text(encoding="utf-8"), str(path.resolve().parent)
         except OSError as e:
-            raise ValueError(f"{what}: cannot read {text!r}: {e.strerror or e}") from None
+            raise SceneError(what, f"cannot read {text!r}: {e.strerror or e}") from None
     raise TypeError(f"{what}: expected a dict, JSON text or a path, got {type(obj).__name__}")
 
 
@@ -92,9 +100,9 @@ def load_scene(path: str | os.PathLike) -> dict[str, Any]:
     try:
         scene = json.loads(text)
     except json.JSONDecodeError as e:
-        raise ValueError(f"scene: not valid JSON ({e})") from None
+        raise SceneError("scene", f"not valid JSON ({e})") from None
     if not isinstance(scene, dict):
-        raise ValueError("scene: the top level must be an object")
+        raise SceneError("scene", "the top level must be an object")
     for hole in scene.get("black_holes", []) or []:
         disk = hole.get("disk") if isinstance(hole, dict) else None
         if isinstance(disk, dict) and isinstance(disk.get("texture"), str):
@@ -106,7 +114,7 @@ def load_scene(path: str | os.PathLike) -> dict[str, Any]:
 
 
 def validate_scene(scene: SceneLike) -> dict[str, Any]:
-    """Check a scene; returns a summary, raises ValueError naming the bad field."""
+    """Check a scene; returns a summary, raises SceneError naming the bad field."""
     text, base = _to_json(scene, "scene")
     return _core.validate_scene(text, base)
 
@@ -142,18 +150,28 @@ def render(
     """
     if method == "neural":
         if fields is None:
-            raise ValueError("fields: method='neural' needs trained fields (gravlensx.neural.train) or a path to saved ones")
+            raise SceneError(
+                "fields", "method='neural' needs trained fields (gravlensx.neural.train) or a path to saved ones"
+            )
         from . import neural
 
         if isinstance(fields, (str, os.PathLike)):
             fields = neural.load(fields)
         if not isinstance(fields, neural.Fields):
             raise TypeError(f"fields: expected gravlensx.neural.Fields or a path, got {type(fields).__name__}")
-        return fields.render(scene, camera, passes=passes, samples=samples, fallback=fallback, tolerance=tolerance,
-                             trust=trust, progress=progress)
+        return fields.render(
+            scene,
+            camera,
+            passes=passes,
+            samples=samples,
+            fallback=fallback,
+            tolerance=tolerance,
+            trust=trust,
+            progress=progress,
+        )
     for name, value in (("fields", fields), ("trust", trust)):
         if value is not None:
-            raise ValueError(f"{name}: only used with method='neural', not {method!r}")
+            raise SceneError(name, f"only used with method='neural', not {method!r}")
     text, base = _to_json(scene, "scene")
     cam = None if camera is None else _to_json(camera, "camera")[0]
     images, stats = _core.render(
@@ -224,20 +242,30 @@ def sample_rays(
     try:
         t = np.ascontiguousarray(taus, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError) as e:
-        raise ValueError(f"taus: must be a sequence of numbers ({e})") from None
-    return _core.sample_rays(text, _as_rows("origins", origins), _as_rows("directions", directions), t, base_dir=base,
-                             method=method, tolerance=tolerance, step=step, max_steps=max_steps, progress=progress)
+        raise SceneError("taus", f"must be a sequence of numbers ({e})") from None
+    return _core.sample_rays(
+        text,
+        _as_rows("origins", origins),
+        _as_rows("directions", directions),
+        t,
+        base_dir=base,
+        method=method,
+        tolerance=tolerance,
+        step=step,
+        max_steps=max_steps,
+        progress=progress,
+    )
 
 
 def _as_rows(name: str, a: Any) -> np.ndarray:
     try:
         arr = np.ascontiguousarray(a, dtype=np.float64)
     except (TypeError, ValueError) as e:
-        raise ValueError(f"{name}: must be an (N, 3) array of numbers ({e})") from None
+        raise SceneError(name, f"must be an (N, 3) array of numbers ({e})") from None
     if arr.ndim == 1 and arr.shape[0] == 3:
         arr = arr[None, :]
     if arr.ndim != 2 or arr.shape[1] != 3:
-        raise ValueError(f"{name}: must have shape (N, 3), got {arr.shape}")
+        raise SceneError(name, f"must have shape (N, 3), got {arr.shape}")
     return arr
 
 
@@ -247,5 +275,5 @@ def save_image(path: str | os.PathLike, image: np.ndarray) -> None:
     if arr.ndim == 2:
         arr = arr[:, :, None]
     if arr.ndim != 3 or arr.shape[2] not in (1, 3, 4):
-        raise ValueError(f"image: must have shape (H, W, 1|3|4), got {arr.shape}")
+        raise SceneError("image", f"must have shape (H, W, 1|3|4), got {arr.shape}")
     _core.save_image(os.fspath(path), np.ascontiguousarray(arr))

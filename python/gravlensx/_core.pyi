@@ -1,44 +1,50 @@
-"""Type stubs for the Rust extension module gravlensx._core."""
+"""Type stubs for the Rust extension module gravlensx._core (rust/py/src)."""
 
-from typing import Any, Callable, Optional
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from ._stats import RenderStats
+
 __version__: str
 DEFAULT_TOLERANCE: float
+PASSES: tuple[str, ...]
+METHODS: tuple[str, ...]
 
 class Cancelled(Exception): ...
 
 def render(
     scene_json: str,
-    base_dir: Optional[str] = None,
-    camera_json: Optional[str] = None,
+    base_dir: str | None = None,
+    camera_json: str | None = None,
     method: str = "adaptive",
-    tolerance: Optional[float] = None,
-    step: Optional[float] = None,
-    max_steps: Optional[int] = None,
-    passes: Optional[list[str]] = None,
+    tolerance: float | None = None,
+    step: float | None = None,
+    max_steps: int | None = None,
+    passes: list[str] | None = None,
     samples: int = 1,
-    progress: Optional[Callable[[int, int], Any]] = None,
-) -> tuple[dict[str, npt.NDArray[np.float32]], dict[str, Any]]: ...
+    progress: Callable[[int, int], Any] | None = None,
+) -> tuple[dict[str, npt.NDArray[np.float32]], RenderStats]: ...
 def trace_rays(
     scene_json: str,
     origins: npt.NDArray[np.float64],
     directions: npt.NDArray[np.float64],
-    base_dir: Optional[str] = None,
+    base_dir: str | None = None,
     method: str = "adaptive",
-    tolerance: Optional[float] = None,
-    step: Optional[float] = None,
-    max_steps: Optional[int] = None,
-    progress: Optional[Callable[[int, int], Any]] = None,
+    tolerance: float | None = None,
+    step: float | None = None,
+    max_steps: int | None = None,
+    progress: Callable[[int, int], Any] | None = None,
 ) -> dict[str, np.ndarray]: ...
-def validate_scene(scene_json: str, base_dir: Optional[str] = None) -> dict[str, Any]: ...
+def validate_scene(scene_json: str, base_dir: str | None = None) -> dict[str, Any]: ...
 def save_image(path: str, image: npt.NDArray[np.float32]) -> None: ...
+def linear_to_srgb(values: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]: ...
 def stress(
     fast: bool = True,
-    only: Optional[str] = None,
-    on_case: Optional[Callable[[dict[str, Any]], Any]] = None,
+    only: str | None = None,
+    on_case: Callable[[dict[str, Any]], Any] | None = None,
 ) -> list[dict[str, Any]]: ...
 def kerr_radii(mass: float, a: float) -> dict[str, float]: ...
 def sample_rays(
@@ -46,10 +52,10 @@ def sample_rays(
     origins: npt.NDArray[np.float64],
     directions: npt.NDArray[np.float64],
     taus: npt.NDArray[np.float64],
-    base_dir: Optional[str] = None,
+    base_dir: str | None = None,
     method: str = "adaptive",
-    tolerance: Optional[float] = None,
-    step: Optional[float] = None,
-    max_steps: Optional[int] = None,
-    progress: Optional[Callable[[int, int], Any]] = None,
+    tolerance: float | None = None,
+    step: float | None = None,
+    max_steps: int | None = None,
+    progress: Callable[[int, int], Any] | None = None,
 ) -> dict[str, np.ndarray]: ...

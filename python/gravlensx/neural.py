@@ -19,10 +19,12 @@ from __future__ import annotations
 import json
 import os
 import warnings
-from typing import Any, Callable, Mapping
+from collections.abc import Callable, Mapping
+from typing import Any
 
 try:
     import torch  # noqa: F401  (loads libtorch, CUDA included, before our module links to it)
+
     import gravlensx_neural as _native
 except ImportError as e:  # pragma: no cover - depends on the installation
     raise ImportError(
@@ -33,13 +35,25 @@ except ImportError as e:  # pragma: no cover - depends on the installation
 from . import RenderResult, SceneLike, _to_json
 from ._core import Cancelled
 
-__all__ = ["Fields", "FieldsFileError", "FieldsMismatch", "PRESETS", "cuda_available", "load", "preset_config",
-           "spacetime_hash", "train", "FILE_SUFFIX"]
+__all__ = [
+    "Fields",
+    "FieldsFileError",
+    "FieldsMismatch",
+    "PRESETS",
+    "cuda_available",
+    "load",
+    "preset_config",
+    "spacetime_hash",
+    "train",
+    "FILE_SUFFIX",
+]
 
 FieldsFileError = _native.FieldsFileError
 FieldsMismatch = _native.FieldsMismatch
-PRESETS: tuple[str, ...] = ("paper", "fast", "test")
-FILE_SUFFIX = ".glxfields"
+#: Preset names, the neural crate's (rust/neural/src/config.rs).
+PRESETS: tuple[str, ...] = _native.PRESETS
+#: File name suffix of saved fields.
+FILE_SUFFIX: str = _native.FILE_SUFFIX
 
 TrainProgress = Callable[[dict[str, Any]], Any]
 
@@ -49,28 +63,15 @@ def cuda_available() -> bool:
     return bool(_native.cuda_available())
 
 
-# The trust checks' thresholds (rust/neural/src/trust.rs): the largest change
-# of ξ or √η across a near field (M), the largest |speed − 1| of a predicted
-# path, and the band about the critical curve flagged as unresolvable.
-TRUST_KEYS: tuple[str, ...] = ("invariant_tolerance", "speed_tolerance", "critical_band")
+#: The trust checks' thresholds (rust/neural/src/trust.rs): the largest change
+#: of ξ or √η across a near field (M), the largest |speed − 1| of a predicted
+#: path, and the band about the critical curve flagged as unresolvable.
+TRUST_KEYS: tuple[str, ...] = _native.TRUST_KEYS
 
 
 def trust_defaults() -> dict[str, float]:
     """The trust checks' default thresholds, by name."""
-    return dict(zip(TRUST_KEYS, _native.trust_defaults()))
-
-
-def _trust_settings(trust: Mapping[str, float] | None) -> tuple[float, float, float] | None:
-    if trust is None:
-        return None
-    unknown = set(trust) - set(TRUST_KEYS)
-    if unknown:
-        raise ValueError(f"trust.{sorted(unknown)[0]}: unknown threshold; known: {', '.join(TRUST_KEYS)}")
-    merged = {**trust_defaults(), **trust}
-    for k in TRUST_KEYS:
-        if isinstance(merged[k], bool) or not isinstance(merged[k], (int, float)):
-            raise ValueError(f"trust.{k}: must be a number, got {merged[k]!r}")
-    return tuple(float(merged[k]) for k in TRUST_KEYS)  # type: ignore[return-value]
+    return _native.trust_defaults()
 
 
 def _overrides(overrides: Mapping[str, Any] | None) -> str | None:
@@ -149,9 +150,17 @@ class Fields:
         cam = None if camera is None else _to_json(camera, "camera")[0]
         try:
             images, stats = self._native.render(
-                text, base, cam, passes=None if passes is None else list(passes), samples=samples,
-                fallback=fallback, tolerance=tolerance, batch_rays=batch_rays,
-                trust=_trust_settings(trust), progress=progress)
+                text,
+                base,
+                cam,
+                passes=None if passes is None else list(passes),
+                samples=samples,
+                fallback=fallback,
+                tolerance=tolerance,
+                batch_rays=batch_rays,
+                trust=None if trust is None else dict(trust),
+                progress=progress,
+            )
         except _native.Cancelled as e:
             raise Cancelled(str(e)) from None
         result = RenderResult(images)
@@ -181,11 +190,14 @@ def train(
     result has ``complete == False`` (it cannot render). The GIL is released.
     """
     text, base = _to_json(scene, "scene")
-    native = _native.train(text, base, preset=preset, device=device, overrides=_overrides(overrides),
-                           threads=threads, progress=progress)
+    native = _native.train(
+        text, base, preset=preset, device=device, overrides=_overrides(overrides), threads=threads, progress=progress
+    )
     fields = Fields(native)
     if not fields.complete:
-        warnings.warn("training was cancelled: the fields are incomplete and cannot render", RuntimeWarning, stacklevel=2)
+        warnings.warn(
+            "training was cancelled: the fields are incomplete and cannot render", RuntimeWarning, stacklevel=2
+        )
     return fields
 
 

@@ -8,13 +8,13 @@ use std::path::PathBuf;
 use pyo3::create_exception;
 use pyo3::exceptions::{PyException, PyOSError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyTuple};
+use pyo3::types::{PyBool, PyDict, PyTuple};
 
-use _core::bridge::{self, load_scene};
+use _core::bridge::{self, input_error, load_scene, scene_error};
 use gravlensx_core::render::{render_with, Progress};
 use gravlensx_neural::config::{FieldConfig, Preset};
-use gravlensx_neural::fields::{parse_device, spacetime_hash as hash_of, Fields, FieldsError};
-use gravlensx_neural::render::{NeuralOptions, NeuralShader};
+use gravlensx_neural::fields::{parse_device, spacetime_hash as hash_of, Fields, FieldsError, FILE_SUFFIX};
+use gravlensx_neural::shader::{NeuralOptions, NeuralShader};
 use gravlensx_neural::train::Monitor;
 use gravlensx_neural::trust::TrustSettings;
 
@@ -24,7 +24,7 @@ create_exception!(gravlensx_neural, FieldsMismatch, PyValueError, "Fields were t
 
 fn py_err(e: FieldsError) -> PyErr {
     match e {
-        FieldsError::Invalid(_) => PyValueError::new_err(e.to_string()),
+        FieldsError::Invalid(e) => input_error(e),
         FieldsError::Io(_) => PyOSError::new_err(e.to_string()),
         FieldsError::Corrupt(_) => FieldsFileError::new_err(e.to_string()),
         FieldsError::Mismatch(_) => FieldsMismatch::new_err(e.to_string()),
@@ -34,19 +34,17 @@ fn py_err(e: FieldsError) -> PyErr {
 
 /// A preset, with `overrides` (JSON object) merged over it key by key.
 fn config(preset: &str, overrides: Option<&str>) -> PyResult<FieldConfig> {
-    let p = Preset::parse(preset).ok_or_else(|| {
-        PyValueError::new_err(format!("preset: must be one of {}, got {preset:?}", Preset::NAMES.join(", ")))
-    })?;
+    let p = Preset::parse(preset)
+        .ok_or_else(|| scene_error("preset", format!("must be one of {}, got {preset:?}", Preset::NAMES.join(", "))))?;
     let cfg = FieldConfig::preset(p);
     let Some(text) = overrides else { return Ok(cfg) };
     let mut base = serde_json::to_value(&cfg).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
-    let over: serde_json::Value =
-        serde_json::from_str(text).map_err(|e| PyValueError::new_err(format!("overrides: not JSON ({e})")))?;
+    let over: serde_json::Value = serde_json::from_str(text).map_err(|e| scene_error("overrides", format!("not JSON ({e})")))?;
     fn merge(base: &mut serde_json::Value, over: &serde_json::Value, path: &str) -> PyResult<()> {
-        let Some(o) = over.as_object() else { return Err(PyValueError::new_err(format!("overrides{path}: must be an object"))) };
+        let Some(o) = over.as_object() else { return Err(scene_error(format!("overrides{path}"), "must be an object")) };
         for (k, v) in o {
             let field = format!("{path}.{k}");
-            let slot = base.get_mut(k).ok_or_else(|| PyValueError::new_err(format!("overrides{field}: unknown setting")))?;
+            let slot = base.get_mut(k).ok_or_else(|| scene_error(format!("overrides{field}"), "unknown setting"))?;
             if slot.is_object() {
                 merge(slot, v, &field)?;
             } else {
@@ -56,16 +54,17 @@ fn config(preset: &str, overrides: Option<&str>) -> PyResult<FieldConfig> {
         Ok(())
     }
     merge(&mut base, &over, "")?;
-    let cfg: FieldConfig = serde_json::from_value(base).map_err(|e| PyValueError::new_err(format!("overrides: {e}")))?;
+    let cfg: FieldConfig = serde_json::from_value(base).map_err(|e| scene_error("overrides", e.to_string()))?;
     for (name, n) in [("near", &cfg.near), ("far", &cfg.far)] {
         if n.width == 0 || n.rays < 16 || n.epochs == 0 || n.batch_rays == 0 || !(n.learning_rate > 0.0) {
-            return Err(PyValueError::new_err(format!(
-                "overrides.{name}: width, epochs and batch_rays must be positive, rays ≥ 16, learning_rate > 0"
-            )));
+            return Err(scene_error(
+                format!("overrides.{name}"),
+                "width, epochs and batch_rays must be positive, rays ≥ 16, learning_rate > 0",
+            ));
         }
     }
     if cfg.samples_per_ray == 0 || cfg.coarse_samples < 2 || cfg.fine_samples < 2 || !(cfg.fd_step > 0.0) {
-        return Err(PyValueError::new_err("overrides: samples_per_ray ≥ 1, coarse/fine samples ≥ 2 and fd_step > 0 are required"));
+        return Err(scene_error("overrides", "samples_per_ray ≥ 1, coarse/fine samples ≥ 2 and fd_step > 0 are required"));
     }
     Ok(cfg)
 }
@@ -111,7 +110,7 @@ impl NativeFields {
         fallback: bool,
         tolerance: Option<f64>,
         batch_rays: i64,
-        trust: Option<(f64, f64, f64)>,
+        trust: Option<Bound<'py, PyDict>>,
         progress: Option<Py<PyAny>>,
     ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>)> {
         let scene = load_scene(scene_json, base_dir)?;
@@ -120,20 +119,13 @@ impl NativeFields {
         let passes = bridge::parse_passes(passes)?;
         bridge::check_samples(samples)?;
         if !(1..=1 << 22).contains(&batch_rays) {
-            return Err(PyValueError::new_err(format!("batch_rays: must be between 1 and 4194304, got {batch_rays}")));
+            return Err(scene_error("batch_rays", format!("must be between 1 and 4194304, got {batch_rays}")));
         }
         // The fallback integrator, checked as the classical render checks it.
         let classical = bridge::settings("adaptive", tolerance, None, None)?;
         let trust = match trust {
             None => TrustSettings::default(),
-            Some((invariant_tolerance, speed_tolerance, critical_band)) => {
-                for (name, v) in [("invariant_tolerance", invariant_tolerance), ("speed_tolerance", speed_tolerance), ("critical_band", critical_band)] {
-                    if !(v.is_finite() && v >= 0.0) {
-                        return Err(PyValueError::new_err(format!("trust.{name}: must be a finite number ≥ 0, got {v}")));
-                    }
-                }
-                TrustSettings { invariant_tolerance, speed_tolerance, critical_band }
-            }
+            Some(d) => TrustSettings::default().with(&trust_overrides(&d)?).map_err(input_error)?,
         };
         let opts = NeuralOptions { fallback, trust, classical, batch_rays: batch_rays as usize };
         let shader = NeuralShader::new(&self.inner, &scene, &camera, &passes, opts);
@@ -155,6 +147,19 @@ impl NativeFields {
         st.set_item("network_samples", get(&c.network_samples))?;
         Ok((dict, st))
     }
+}
+
+/// (name, value) pairs of a trust mapping; a value that is not a number is
+/// refused naming `trust.<name>` (range and names are `TrustSettings::with`'s).
+fn trust_overrides(d: &Bound<'_, PyDict>) -> PyResult<Vec<(String, f64)>> {
+    d.iter()
+        .map(|(k, v)| {
+            let name: String = k.extract().map_err(|_| scene_error("trust", format!("keys must be strings, got {k}")))?;
+            let value = if v.is_instance_of::<PyBool>() { None } else { v.extract::<f64>().ok() };
+            let value = value.ok_or_else(|| scene_error(format!("trust.{name}"), format!("must be a number, got {v}")))?;
+            Ok((name, value))
+        })
+        .collect()
 }
 
 /// Train fields for a scene. progress(status: dict) is called about ten
@@ -179,22 +184,28 @@ fn train(
     let dev = parse_device(device).map_err(py_err)?;
     if let Some(n) = threads {
         if !(1..=1024).contains(&n) {
-            return Err(PyValueError::new_err(format!("threads: must be between 1 and 1024, got {n}")));
+            return Err(scene_error("threads", format!("must be between 1 and 1024, got {n}")));
         }
         tch::set_num_threads(n as i32);
     }
     let monitor = Monitor::default();
-    let fields = bridge::run_polling(py, progress.as_ref(), &monitor.cancel, || Fields::train(&scene, cfg, dev, &monitor), |py| {
-        let s = monitor.snapshot();
-        let d = PyDict::new(py);
-        d.set_item("phase", &s.phase)?;
-        d.set_item("fraction", (s.fraction * 1000.0).round() / 1000.0)?;
-        d.set_item("loss", s.loss)?;
-        d.set_item("samples_per_second", s.samples_per_second.round())?;
-        d.set_item("rays_per_second", s.rays_per_second.round())?;
-        d.set_item("eta_seconds", s.eta_seconds.round())?;
-        Ok(Some(PyTuple::new(py, [d])?))
-    })?;
+    let fields = bridge::run_polling(
+        py,
+        progress.as_ref(),
+        &monitor.cancel,
+        || Fields::train(&scene, cfg, dev, &monitor),
+        |py| {
+            let s = monitor.snapshot();
+            let d = PyDict::new(py);
+            d.set_item("phase", &s.phase)?;
+            d.set_item("fraction", (s.fraction * 1000.0).round() / 1000.0)?;
+            d.set_item("loss", s.loss)?;
+            d.set_item("samples_per_second", s.samples_per_second.round())?;
+            d.set_item("rays_per_second", s.rays_per_second.round())?;
+            d.set_item("eta_seconds", s.eta_seconds.round())?;
+            Ok(Some(PyTuple::new(py, [d])?))
+        },
+    )?;
     Ok(NativeFields { inner: fields.map_err(py_err)? })
 }
 
@@ -227,11 +238,14 @@ fn cuda_available() -> bool {
     tch::Cuda::is_available()
 }
 
-/// The trust checks' default thresholds: (invariant_tolerance, speed_tolerance, critical_band).
+/// The trust checks' default thresholds by name.
 #[pyfunction]
-fn trust_defaults() -> (f64, f64, f64) {
-    let t = TrustSettings::default();
-    (t.invariant_tolerance, t.speed_tolerance, t.critical_band)
+fn trust_defaults(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
+    let d = PyDict::new(py);
+    for (k, v) in TrustSettings::KEYS.iter().zip(TrustSettings::default().values()) {
+        d.set_item(k, v)?;
+    }
+    Ok(d)
 }
 
 #[pymodule(name = "gravlensx_neural")]
@@ -247,5 +261,8 @@ fn neural_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("FieldsFileError", m.py().get_type::<FieldsFileError>())?;
     m.add("FieldsMismatch", m.py().get_type::<FieldsMismatch>())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add("PRESETS", PyTuple::new(m.py(), Preset::NAMES)?)?;
+    m.add("FILE_SUFFIX", FILE_SUFFIX)?;
+    m.add("TRUST_KEYS", PyTuple::new(m.py(), TrustSettings::KEYS)?)?;
     Ok(())
 }

@@ -11,41 +11,60 @@ use numpy::ndarray::Array3;
 use numpy::IntoPyArray;
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyTuple};
+use pyo3::sync::PyOnceLock;
+use pyo3::types::{PyDict, PyTuple, PyType};
 
 use gravlensx_core::camera::Camera;
 use gravlensx_core::render::{Image, Pass, RenderStats};
 use gravlensx_core::scene::{parse_camera, parse_scene, InputError, Scene};
 use gravlensx_core::trace::{Method, TraceSettings};
 
-pub fn value_error(e: InputError) -> PyErr {
-    PyValueError::new_err(e.to_string())
+/// `gravlensx.SceneError(field, message)`, the one exception for bad input.
+/// The class is Python's (python/gravlensx/_errors.py): every extension module
+/// that compiles this file raises the same type. Should the import fail (the
+/// module used outside its package), a plain ValueError with the same text.
+pub fn scene_error(field: impl Into<String>, message: impl Into<String>) -> PyErr {
+    static SCENE_ERROR: PyOnceLock<Py<PyType>> = PyOnceLock::new();
+    let (field, message) = (field.into(), message.into());
+    Python::attach(|py| match SCENE_ERROR.import(py, "gravlensx._errors", "SceneError") {
+        Ok(cls) => PyErr::from_type(cls.clone(), (field, message)),
+        Err(_) => PyValueError::new_err(InputError::new(field, message).to_string()),
+    })
+}
+
+pub fn input_error(e: InputError) -> PyErr {
+    scene_error(e.field, e.message)
 }
 
 pub fn load_scene(scene_json: &str, base_dir: Option<String>) -> PyResult<Scene> {
-    parse_scene(scene_json, base_dir.map(PathBuf::from).as_deref()).map_err(value_error)
+    parse_scene(scene_json, base_dir.map(PathBuf::from).as_deref()).map_err(input_error)
 }
+
+/// The classical integrators by the names Python uses, the default first.
+pub const METHODS: [Method; 3] = [Method::Adaptive, Method::Rk4, Method::Euler];
 
 /// Integrator settings from keyword arguments, each checked by name.
 pub fn settings(method: &str, tolerance: Option<f64>, step: Option<f64>, max_steps: Option<i64>) -> PyResult<TraceSettings> {
-    let m = Method::parse(method)
-        .ok_or_else(|| PyValueError::new_err(format!("method: must be 'adaptive', 'rk4' or 'euler', got {method:?}")))?;
+    let m = Method::parse(method).ok_or_else(|| {
+        let names: Vec<String> = METHODS.iter().map(|m| format!("'{}'", m.name())).collect();
+        scene_error("method", format!("must be one of {}, got {method:?}", names.join(", ")))
+    })?;
     let mut s = TraceSettings::new(m);
     if let Some(t) = tolerance {
         if !(t.is_finite() && (1e-14..=1e-1).contains(&t)) {
-            return Err(PyValueError::new_err(format!("tolerance: must be between 1e-14 and 0.1, got {t}")));
+            return Err(scene_error("tolerance", format!("must be between 1e-14 and 0.1, got {t}")));
         }
         s.tolerance = t;
     }
     if let Some(h) = step {
         if !(h.is_finite() && h > 0.0 && h <= 100.0) {
-            return Err(PyValueError::new_err(format!("step: must be positive and at most 100, got {h}")));
+            return Err(scene_error("step", format!("must be positive and at most 100, got {h}")));
         }
         s.step = h;
     }
     if let Some(n) = max_steps {
         if !(1..=100_000_000).contains(&n) {
-            return Err(PyValueError::new_err(format!("max_steps: must be between 1 and 1e8, got {n}")));
+            return Err(scene_error("max_steps", format!("must be between 1 and 1e8, got {n}")));
         }
         s.max_steps = n as u32;
     }
@@ -56,11 +75,11 @@ pub fn settings(method: &str, tolerance: Option<f64>, step: Option<f64>, max_ste
 pub fn scene_camera(scene: &Scene, camera_json: Option<&str>) -> PyResult<Camera> {
     match camera_json {
         Some(c) => {
-            let cam = parse_camera(c).map_err(value_error)?;
-            scene.check_camera(&cam, "camera").map_err(value_error)?;
+            let cam = parse_camera(c).map_err(input_error)?;
+            scene.check_camera(&cam, "camera").map_err(input_error)?;
             Ok(cam)
         }
-        None => scene.camera.clone().ok_or_else(|| PyValueError::new_err("camera: the scene has no camera and none was given")),
+        None => scene.camera.clone().ok_or_else(|| scene_error("camera", "the scene has no camera and none was given")),
     }
 }
 
@@ -73,7 +92,7 @@ pub fn parse_passes(passes: Option<Vec<String>>) -> PyResult<Vec<Pass>> {
             .map(|n| {
                 Pass::parse(n).ok_or_else(|| {
                     let all: Vec<_> = Pass::ALL.iter().map(|p| p.name()).collect();
-                    PyValueError::new_err(format!("passes: unknown pass {n:?} (known: {})", all.join(", ")))
+                    scene_error("passes", format!("unknown pass {n:?} (known: {})", all.join(", ")))
                 })
             })
             .collect(),
@@ -82,7 +101,7 @@ pub fn parse_passes(passes: Option<Vec<String>>) -> PyResult<Vec<Pass>> {
 
 pub fn check_samples(samples: i64) -> PyResult<()> {
     if !(1..=16).contains(&samples) {
-        return Err(PyValueError::new_err(format!("samples: must be between 1 and 16 per axis, got {samples}")));
+        return Err(scene_error("samples", format!("must be between 1 and 16 per axis, got {samples}")));
     }
     Ok(())
 }
@@ -95,8 +114,8 @@ pub fn render_output<'py>(
 ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>)> {
     let dict = PyDict::new(py);
     for (pass, img) in images {
-        let arr = Array3::from_shape_vec((img.height, img.width, img.channels), img.data)
-            .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        let arr =
+            Array3::from_shape_vec((img.height, img.width, img.channels), img.data).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
         dict.set_item(pass.name(), arr.into_pyarray(py))?;
     }
     let st = PyDict::new(py);

@@ -1,7 +1,8 @@
 //! `gravlensx._core`: the Python face of the core. Deliberately thin: it
 //! converts arguments, releases the GIL while Rust works, reports progress
-//! from the calling thread, and turns every input problem into a ValueError
-//! that names the field. Nothing here panics across the boundary.
+//! from the calling thread, and turns every input problem into a
+//! `gravlensx.SceneError` (a ValueError) whose `.field` names the culprit.
+//! Nothing here panics across the boundary.
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicUsize};
@@ -10,15 +11,15 @@ use glam::DVec3;
 use numpy::ndarray::{Array1, Array2, Array3};
 use numpy::{IntoPyArray, PyReadonlyArray2};
 use pyo3::create_exception;
-use pyo3::exceptions::{PyException, PyValueError};
+use pyo3::exceptions::PyException;
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
+use pyo3::types::{PyDict, PyTuple};
 
-use gravlensx_core::render::{Progress, RenderOptions};
+use gravlensx_core::render::{Pass, Progress, RenderOptions};
 use gravlensx_core::trace::{map_rays, trace_batch};
 
 pub mod bridge;
-use bridge::{load_scene, run_with_progress, settings};
+use bridge::{load_scene, run_with_progress, scene_error, settings};
 
 create_exception!(_core, Cancelled, PyException, "The operation was cancelled; nothing was returned.");
 
@@ -47,9 +48,8 @@ fn render<'py>(
     let opts = RenderOptions { trace: settings(method, tolerance, step, max_steps)?, passes, samples: samples as u32 };
     let prog = Progress::default();
     let total = camera.height;
-    let out = run_with_progress(py, progress, total, &prog.rows_done, &prog.cancel, || {
-        gravlensx_core::render(&scene, &camera, &opts, &prog)
-    })?;
+    let out =
+        run_with_progress(py, progress, total, &prog.rows_done, &prog.cancel, || gravlensx_core::render(&scene, &camera, &opts, &prog))?;
     let (images, stats) = out.map_err(|_| Cancelled::new_err("render cancelled"))?;
     let (dict, st) = bridge::render_output(py, images, &stats)?;
     st.set_item("method", opts.trace.method.name())?;
@@ -59,7 +59,7 @@ fn render<'py>(
 fn rows3(name: &str, a: &PyReadonlyArray2<'_, f64>) -> PyResult<Vec<DVec3>> {
     let v = a.as_array();
     if v.ncols() != 3 {
-        return Err(PyValueError::new_err(format!("{name}: must have shape (N, 3), got {:?}", v.shape())));
+        return Err(scene_error(name, format!("must have shape (N, 3), got {:?}", v.shape())));
     }
     v.rows()
         .into_iter()
@@ -69,7 +69,7 @@ fn rows3(name: &str, a: &PyReadonlyArray2<'_, f64>) -> PyResult<Vec<DVec3>> {
             if p.is_finite() {
                 Ok(p)
             } else {
-                Err(PyValueError::new_err(format!("{name}[{i}]: must be finite, got {p}")))
+                Err(scene_error(format!("{name}[{i}]"), format!("must be finite, got {p}")))
             }
         })
         .collect()
@@ -80,10 +80,10 @@ fn ray_pairs(origins: &PyReadonlyArray2<'_, f64>, directions: &PyReadonlyArray2<
     let o = rows3("origins", origins)?;
     let d = rows3("directions", directions)?;
     if o.len() != d.len() {
-        return Err(PyValueError::new_err(format!("directions: {} rows, but origins has {}", d.len(), o.len())));
+        return Err(scene_error("directions", format!("{} rows, but origins has {}", d.len(), o.len())));
     }
     if let Some(i) = d.iter().position(|v| v.length_squared() == 0.0) {
-        return Err(PyValueError::new_err(format!("directions[{i}]: must be non-zero")));
+        return Err(scene_error(format!("directions[{i}]"), "must be non-zero"));
     }
     Ok(o.into_iter().zip(d).collect())
 }
@@ -152,10 +152,10 @@ fn sample_rays<'py>(
     let rays = ray_pairs(&origins, &directions)?;
     let taus: Vec<f64> = taus.as_array().iter().copied().collect();
     if let Some(i) = taus.iter().position(|t| !(t.is_finite() && *t >= 0.0)) {
-        return Err(PyValueError::new_err(format!("taus[{i}]: must be finite and ≥ 0, got {}", taus[i])));
+        return Err(scene_error(format!("taus[{i}]"), format!("must be finite and ≥ 0, got {}", taus[i])));
     }
     if let Some(i) = taus.windows(2).position(|w| w[1] < w[0]) {
-        return Err(PyValueError::new_err(format!("taus[{}]: must not decrease ({} after {})", i + 1, taus[i + 1], taus[i])));
+        return Err(scene_error(format!("taus[{}]", i + 1), format!("must not decrease ({} after {})", taus[i + 1], taus[i])));
     }
     let s = settings(method, tolerance, step, max_steps)?;
     let tracer = scene.ray_tracer(s);
@@ -188,18 +188,14 @@ fn sample_rays<'py>(
     Ok(out)
 }
 
-/// Validate a scene; returns a summary dict (holes, disks, camera) or raises ValueError.
+/// Validate a scene; returns a summary dict (holes, disks, camera) or raises SceneError.
 #[pyfunction]
 #[pyo3(signature = (scene_json, base_dir=None))]
 fn validate_scene<'py>(py: Python<'py>, scene_json: &str, base_dir: Option<String>) -> PyResult<Bound<'py, PyDict>> {
     let scene = load_scene(scene_json, base_dir)?;
     let out = PyDict::new(py);
-    let holes: Vec<(f64, f64, f64, f64)> = scene
-        .spacetime
-        .holes
-        .iter()
-        .map(|h| (h.mass, h.a, h.horizon_radius(), h.isco_prograde()))
-        .collect();
+    let holes: Vec<(f64, f64, f64, f64)> =
+        scene.spacetime.holes.iter().map(|h| (h.mass, h.a, h.horizon_radius(), h.isco_prograde())).collect();
     out.set_item("holes", holes)?;
     out.set_item("disks", scene.disks.len())?;
     out.set_item("has_camera", scene.camera.is_some())?;
@@ -212,10 +208,10 @@ fn validate_scene<'py>(py: Python<'py>, scene_json: &str, base_dir: Option<Strin
 #[pyfunction]
 fn kerr_radii<'py>(py: Python<'py>, mass: f64, a: f64) -> PyResult<Bound<'py, PyDict>> {
     if !(mass.is_finite() && mass > 0.0) {
-        return Err(PyValueError::new_err(format!("mass: must be positive, got {mass}")));
+        return Err(scene_error("mass", format!("must be positive, got {mass}")));
     }
     if !(a.is_finite() && a.abs() <= mass) {
-        return Err(PyValueError::new_err(format!("a: |a| must not exceed the mass {mass}, got {a}")));
+        return Err(scene_error("a", format!("|a| must not exceed the mass {mass}, got {a}")));
     }
     let h = gravlensx_core::spacetime::KerrHole::new(DVec3::ZERO, mass, DVec3::new(0.0, 0.0, a.abs()), 0.0);
     let (pro, retro) = h.photon_orbits();
@@ -233,7 +229,15 @@ fn save_image(path: PathBuf, image: numpy::PyReadonlyArray3<'_, f32>) -> PyResul
     let a = image.as_array();
     let (h, w, c) = (a.shape()[0], a.shape()[1], a.shape()[2]);
     let data: Vec<f32> = a.iter().copied().collect();
-    gravlensx_core::image_io::save(&path, w, h, c, &data).map_err(PyValueError::new_err)
+    gravlensx_core::image_io::save(&path, w, h, c, &data).map_err(|m| scene_error("path", m))
+}
+
+/// The core's sRGB encoding (`texture::linear_to_srgb`, what PNG output
+/// uses) applied to every value of a float32 array of any shape: clipped to
+/// [0, 1], then encoded.
+#[pyfunction]
+fn linear_to_srgb<'py>(py: Python<'py>, values: numpy::PyReadonlyArrayDyn<'py, f32>) -> Bound<'py, numpy::PyArrayDyn<f32>> {
+    values.as_array().mapv(gravlensx_core::texture::linear_to_srgb).into_pyarray(py)
 }
 
 /// Run the stress suite (`fast` = the subset the tests use; `only` filters
@@ -285,8 +289,11 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(save_image, m)?)?;
     m.add_function(wrap_pyfunction!(stress, m)?)?;
     m.add_function(wrap_pyfunction!(kerr_radii, m)?)?;
+    m.add_function(wrap_pyfunction!(linear_to_srgb, m)?)?;
     m.add("Cancelled", m.py().get_type::<Cancelled>())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("DEFAULT_TOLERANCE", gravlensx_core::trace::DEFAULT_TOLERANCE)?;
+    m.add("PASSES", PyTuple::new(m.py(), Pass::ALL.map(Pass::name))?)?;
+    m.add("METHODS", PyTuple::new(m.py(), bridge::METHODS.map(|m| m.name()))?)?;
     Ok(())
 }

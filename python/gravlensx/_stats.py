@@ -1,0 +1,34 @@
+"""The statistics a render returns beside its passes."""
+
+from __future__ import annotations
+
+from typing import NotRequired, TypedDict
+
+
+class RenderStats(TypedDict):
+    """What a render counts. Every render: camera rays (``rays`` = samples),
+    how they ended (``escaped`` to the sky, ``captured``, ``failed``),
+    integrator ``steps`` and derivative ``evaluations`` summed over rays, the
+    most steps one ray took, wall-clock ``seconds`` and the ``method``.
+    Neural renders add whether ``fallback`` was on, the rays the trust checks
+    flagged (in all and per check) and the network samples evaluated."""
+
+    rays: int
+    escaped: int
+    captured: int
+    failed: int
+    steps: int
+    evaluations: int
+    max_steps: int
+    seconds: float
+    method: str
+    #: Rays actually integrated (fewer than ``rays`` where the sampler
+    #: interpolates); absent until the core reports it.
+    traced: NotRequired[int]
+    fallback: NotRequired[bool]
+    flagged: NotRequired[int]
+    flagged_conservation: NotRequired[int]
+    flagged_speed: NotRequired[int]
+    flagged_critical: NotRequired[int]
+    flagged_budget: NotRequired[int]
+    network_samples: NotRequired[int]
