@@ -50,9 +50,9 @@ fn main() {
         // (bin, boundary start) -> (rays, sum sq pos, sum sq vel)
         let mut acc = vec![[0.0f64; 4]; 2 * (bins.len() - 1)];
         let mut total = [0.0f64; 2];
-        for r in 0..d.rays {
-            let p = DVec3::new(starts[r][0] as f64, starts[r][1] as f64, starts[r][2] as f64);
-            let dir = DVec3::new(starts[r][3] as f64, starts[r][4] as f64, starts[r][5] as f64);
+        for (r, start) in starts.iter().enumerate().take(d.rays) {
+            let p = DVec3::new(start[0] as f64, start[1] as f64, start[2] as f64);
+            let dir = DVec3::new(start[3] as f64, start[4] as f64, start[5] as f64);
             let (crit, boundary) = match region {
                 Region::Near(k) => {
                     let hole = &scene.spacetime.holes[fields.layout.near[k].hole];

@@ -134,8 +134,13 @@ pub fn start_of(layout: &Layout, cfg: &FieldConfig, region: Region, rng: &mut Rn
     }
 }
 
+/// One training ray: start (p, d) as 6 floats, and per sample τ, position
+/// (3 floats) and velocity (3 floats).
+type RaySamples = (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>);
+
 /// Generate `rays` training rays for `region` (stream `stream` of the seed).
 /// Returns None if cancelled. `done` counts finished rays.
+#[allow(clippy::too_many_arguments)]
 pub fn generate(
     scene: &Scene,
     layout: &Layout,
@@ -155,7 +160,7 @@ pub fn generate(
         Region::Near(k) => cfg.near_tau_max * layout.near[k].radius,
         Region::Far => 0.0,
     };
-    let one = |i: usize| -> Option<(Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>)> {
+    let one = |i: usize| -> Option<RaySamples> {
         let mut rng = Rng::new(cfg.seed, stream, i as u64);
         let (p, d) = start_of(layout, cfg, region, &mut rng, &capture);
         let end = tracer.trace(p, d, &mut |_| {});

@@ -87,12 +87,15 @@ pub struct Fields {
 // a tensor at once.
 unsafe impl Sync for Fields {}
 
+/// A hole as hashed: position, mass, spin a, spin axis, capture radius.
+type HashedHole = ([f64; 3], f64, f64, [f64; 3], f64);
+
 /// What the spacetime hash covers: everything that changes the geodesics or
 /// the networks, nothing that does not (camera, disks, textures, frame).
 #[derive(Serialize)]
 struct HashedSpacetime<'a> {
     format: u32,
-    holes: Vec<([f64; 3], f64, f64, [f64; 3], f64)>,
+    holes: Vec<HashedHole>,
     layout: &'a Layout,
     config: &'a FieldConfig,
 }

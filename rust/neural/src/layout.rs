@@ -58,7 +58,8 @@ impl Layout {
             }
             r = r.min(sky_r - (h.position - sky_c).length() - 4.0 * cfg.margin);
             let inner = h.capture_radius.max(h.horizon_extent());
-            if !(r > 2.0 * inner + cfg.margin) {
+            // Too small, or NaN.
+            if r.partial_cmp(&(2.0 * inner + cfg.margin)) != Some(std::cmp::Ordering::Greater) {
                 return Err(InputError::new(
                     format!("black_holes[{k}]"),
                     format!(

@@ -241,7 +241,11 @@ impl FieldNet {
         for (a, b) in &self.blocks {
             let y = b.forward(&a.forward(&h).softplus());
             let y = if self.dropout > 0.0 { y.dropout(self.dropout, train) } else { y };
-            h = h + y;
+            // Not `h += y`: autograd needs the h that the softplus above read.
+            #[allow(clippy::assign_op_pattern)]
+            {
+                h = h + y;
+            }
         }
         let bend = self.out.forward(&h.softplus()).view([r, k, 3]);
         // Bending predicted in the hole frame, back to world axes.

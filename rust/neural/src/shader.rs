@@ -13,6 +13,7 @@
 //!    exit and the crossings;
 //! 4. the state at the exit (position, finite-difference direction) starts
 //!    the next segment. Crossings are composited in order, as classically.
+//!
 //! Trust checks (see `trust`) flag rays; with fallback they are traced classically.
 
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -197,19 +198,19 @@ impl<'a> NeuralShader<'a> {
         pts.extend_from_slice(xs);
         let mut c = Coarse { taus: grid, exit: None, captured: false, disks: Vec::new() };
         let mut last = kc;
-        for i in 1..=kc {
-            if !pts[i].is_finite() {
+        for (i, &x) in pts.iter().enumerate().skip(1) {
+            if !x.is_finite() {
                 last = i - 1;
                 break;
             }
             if let Region::Near(k) = region {
-                if (pts[i] - self.fields.layout.center(k)).length() < self.capture_radius(k) {
+                if (x - self.fields.layout.center(k)).length() < self.capture_radius(k) {
                     c.captured = true;
                     last = i;
                     break;
                 }
             }
-            if self.left(region, pts[i], came_from) > 0.0 {
+            if self.left(region, x, came_from) > 0.0 {
                 c.exit = Some((c.taus[i - 1], c.taus[i]));
                 last = i;
                 break;

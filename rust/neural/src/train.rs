@@ -179,6 +179,7 @@ fn restore(net: &FieldNet, snap: &[(String, Tensor)]) {
 
 /// Train `net` in place. `progress_span` is the (start, length) of this
 /// region in the overall fraction reported to the monitor.
+#[allow(clippy::too_many_arguments)]
 pub fn train_region(
     net: &mut FieldNet,
     train: &RegionData,
@@ -231,7 +232,7 @@ pub fn train_region(
             count += 1;
             step += 1;
             report.samples_seen += samples_per_step;
-            if step % 20 == 0 || step == total {
+            if step.is_multiple_of(20) || step == total {
                 let el = t0.elapsed().as_secs_f64();
                 let f = step as f64 / total as f64;
                 monitor.set(|s| {
@@ -256,7 +257,8 @@ pub fn train_region(
             // a state it never leaves (the loss stalls well above its best,
             // and dead softplus units fill the CPU with denormals): undo the
             // epoch, with a fresh optimiser at half the rate.
-            if !(vloss < DIVERGED * b) {
+            // Not below the threshold, NaN included.
+            if vloss.partial_cmp(&(DIVERGED * b)) != Some(std::cmp::Ordering::Less) {
                 restore(net, snap);
                 lr_scale *= 0.5;
                 opt = nn::Adam::default().build(&net.vs, ncfg.learning_rate * lr_scale)?;

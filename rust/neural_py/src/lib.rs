@@ -32,6 +32,11 @@ fn py_err(e: FieldsError) -> PyErr {
     }
 }
 
+/// x > 0 (false for NaN).
+fn positive(x: f64) -> bool {
+    x.partial_cmp(&0.0) == Some(std::cmp::Ordering::Greater)
+}
+
 /// A preset, with `overrides` (JSON object) merged over it key by key.
 fn config(preset: &str, overrides: Option<&str>) -> PyResult<FieldConfig> {
     let p = Preset::parse(preset)
@@ -56,14 +61,14 @@ fn config(preset: &str, overrides: Option<&str>) -> PyResult<FieldConfig> {
     merge(&mut base, &over, "")?;
     let cfg: FieldConfig = serde_json::from_value(base).map_err(|e| scene_error("overrides", e.to_string()))?;
     for (name, n) in [("near", &cfg.near), ("far", &cfg.far)] {
-        if n.width == 0 || n.rays < 16 || n.epochs == 0 || n.batch_rays == 0 || !(n.learning_rate > 0.0) {
+        if n.width == 0 || n.rays < 16 || n.epochs == 0 || n.batch_rays == 0 || !positive(n.learning_rate) {
             return Err(scene_error(
                 format!("overrides.{name}"),
                 "width, epochs and batch_rays must be positive, rays ≥ 16, learning_rate > 0",
             ));
         }
     }
-    if cfg.samples_per_ray == 0 || cfg.coarse_samples < 2 || cfg.fine_samples < 2 || !(cfg.fd_step > 0.0) {
+    if cfg.samples_per_ray == 0 || cfg.coarse_samples < 2 || cfg.fine_samples < 2 || !positive(cfg.fd_step) {
         return Err(scene_error("overrides", "samples_per_ray ≥ 1, coarse/fine samples ≥ 2 and fd_step > 0 are required"));
     }
     Ok(cfg)
