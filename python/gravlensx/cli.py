@@ -120,10 +120,17 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--tolerance", type=float, help="adaptive: per-step position tolerance in M")
     r.add_argument("--step", type=float, help="rk4/euler: fixed step in M")
     r.add_argument("--samples", type=int, default=1, help="rays per pixel along each axis")
-    r.add_argument("--sampling", default="map", choices=["map", "full"],
-                   help="map: trace the lensing map and interpolate where it is smooth (default); full: trace every ray")
-    r.add_argument("--map-tolerance", type=float,
-                   help=f"map: largest exit-direction error of an interpolated ray, rad (default {DEFAULT_MAP_TOLERANCE:g})")
+    r.add_argument(
+        "--sampling",
+        default="map",
+        choices=["map", "full"],
+        help="map: trace the lensing map and interpolate where it is smooth (default); full: trace every ray",
+    )
+    r.add_argument(
+        "--map-tolerance",
+        type=float,
+        help=f"map: largest exit-direction error of an interpolated ray, rad (default {DEFAULT_MAP_TOLERANCE:g})",
+    )
     r.add_argument("--all-passes", action="store_true", help="also write every pass as OUT_<pass>.exr")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_render_command)

@@ -1,21 +1,27 @@
 """``gravlensx bench``: render time against image error for every method.
 
-Renders the two-hole paper scene (disk + sky) with the paper's Euler baseline
-(dτ 0.01 and 0.05), fixed-step RK4 and the adaptive default at several
-tolerances, in one process, against a converged reference render; prints and
-writes a table (Markdown and JSON) with the machine described.
+Renders a paper scene (disk + sky; default the two-hole one) with the paper's
+Euler baseline (dτ 0.01 and 0.05), fixed-step RK4 and the adaptive integrator
+at several tolerances, each tracing every ray (sampling "full"), and the
+lensing map (sampling "map") at several map tolerances, in one process,
+against a converged full reference render; prints and writes a table
+(Markdown and JSON) with the machine described. ``--no-slow`` leaves out
+Euler, RK4 and the tolerance sweep, for production sizes such as 1920×1080.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from pathlib import Path
 from typing import Any
 
-from .. import DEFAULT_TOLERANCE, load_scene, render
-from .metrics import exit_angle_errors, pareto_front, psnr
+import numpy as np
+
+from .. import DEFAULT_MAP_TOLERANCE, DEFAULT_TOLERANCE, load_scene, render
+from .metrics import exit_angle_errors, exit_angles, pareto_front, psnr
 from .report import machine
 
 PASSES = ["combined", "direction", "status", "evaluations"]
@@ -37,6 +43,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--height", type=int, default=180)
     p.add_argument("--out", default="benchmarks", help="folder for the table (Markdown + JSON)")
     p.add_argument("--quick", action="store_true", help="fewer settings (smoke test)")
+    p.add_argument("--no-slow", action="store_true", help="no Euler, RK4 or tolerance sweep (for large images)")
+    p.add_argument(
+        "--reference-tolerance",
+        type=float,
+        default=REFERENCE_TOLERANCE,
+        help=f"adaptive tolerance of the full reference render (default {REFERENCE_TOLERANCE:g})",
+    )
     p.add_argument("--plot", action="store_true", help="also draw time against error (PNG, Pareto front marked)")
     p.add_argument("--replot", action="store_true", help="only redraw the plot from the folder's JSON")
 
@@ -51,7 +64,13 @@ def plot(meta: dict[str, Any], path: Path) -> None:
 
     rows = meta["rows"]
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
-    colours = {"euler": "tab:red", "rk4": "tab:blue", "adaptive": "tab:green", "neural": "tab:purple"}
+    colours = {
+        "euler": "tab:red",
+        "rk4": "tab:blue",
+        "adaptive": "tab:green",
+        "map": "tab:orange",
+        "neural": "tab:purple",
+    }
     # Errors at or below the reference's own accuracy are plotted at that floor.
     floor = max(meta.get("reference_self_error_rad", 0.0), 1e-13)
     panels = [
@@ -63,7 +82,8 @@ def plot(meta: dict[str, Any], path: Path) -> None:
         front = pareto_front(pts)
         for r in rows:
             y = clamp(r[key])
-            ax.scatter(r["seconds"], y, color=colours.get(r["method"], "gray"), s=36, zorder=3)
+            kind = "map" if r.get("sampling") == "map" else r["method"]
+            ax.scatter(r["seconds"], y, color=colours.get(kind, "gray"), s=36, zorder=3)
             ax.annotate(
                 r["setting"].replace(" (paper)", "").replace(" (default)", ""),
                 (r["seconds"], y),
@@ -90,7 +110,7 @@ def plot(meta: dict[str, Any], path: Path) -> None:
         ax.set_ylabel(label)
         ax.grid(True, which="both", alpha=0.3)
         for m, c in colours.items():
-            if any(r["method"] == m for r in rows):
+            if any(("map" if r.get("sampling") == "map" else r["method"]) == m for r in rows):
                 ax.scatter([], [], color=c, label=m)
         ax.legend(fontsize=8, loc="best")
     fig.suptitle(f"Run time against error, {meta['scene']} (disk + sky), every method in one process")
@@ -99,20 +119,26 @@ def plot(meta: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
-def settings(quick: bool) -> list[tuple[str, dict[str, Any]]]:
-    s: list[tuple[str, dict[str, Any]]] = [
-        ("euler dτ=0.01 (paper)", {"method": "euler", "step": 0.01}),
-        ("euler dτ=0.05", {"method": "euler", "step": 0.05}),
-    ]
-    rk4 = [0.4, 0.2] if quick else [0.8, 0.4, 0.2, 0.1]
-    s += [(f"rk4 h={h}", {"method": "rk4", "step": h}) for h in rk4]
-    tols = [1e-4, 1e-6] if quick else [1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8]
+def settings(quick: bool, slow: bool = True) -> list[tuple[str, dict[str, Any]]]:
+    """(label, render arguments) of every row; the full rows first, Euler dτ=0.01 first of all when run."""
+    full = {"sampling": "full"}
+    s: list[tuple[str, dict[str, Any]]] = []
+    if slow:
+        s += [
+            ("euler dτ=0.01 (paper)", {"method": "euler", "step": 0.01, **full}),
+            ("euler dτ=0.05", {"method": "euler", "step": 0.05, **full}),
+        ]
+        rk4 = [0.4, 0.2] if quick else [0.8, 0.4, 0.2, 0.1]
+        s += [(f"rk4 h={h}", {"method": "rk4", "step": h, **full}) for h in rk4]
+    tols = [DEFAULT_TOLERANCE] if quick or not slow else [1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8]
+    s += [(f"adaptive tol={t:g} full", {"method": "adaptive", "tolerance": t, **full}) for t in tols]
+    maps = [DEFAULT_MAP_TOLERANCE] if quick else [1e-3, 3e-3, DEFAULT_MAP_TOLERANCE, 3e-2]
     s += [
         (
-            f"adaptive tol={t:g}" + (" (default)" if t == DEFAULT_TOLERANCE else ""),
-            {"method": "adaptive", "tolerance": t},
+            f"map tol={m:g}" + (" (default)" if m == DEFAULT_MAP_TOLERANCE else ""),
+            {"method": "adaptive", "sampling": "map", "map_tolerance": m},
         )
-        for t in tols
+        for m in maps
     ]
     return s
 
@@ -126,51 +152,68 @@ def run(args: argparse.Namespace) -> int:
         return 0
     scene = load_scene(args.scene)
     scene["camera"]["width"], scene["camera"]["height"] = args.width, args.height
+    slow = not args.no_slow
+    ref_tol = args.reference_tolerance
     print(f"# {name}, {args.width}x{args.height}, 1 ray per pixel; {machine()}")
-    ref = render(scene, method="adaptive", tolerance=REFERENCE_TOLERANCE, passes=PASSES)
-    check = render(scene, method="adaptive", tolerance=REFERENCE_TOLERANCE * 10, passes=PASSES)
+    ref = render(scene, method="adaptive", tolerance=ref_tol, passes=PASSES, sampling="full")
+    check = render(scene, method="adaptive", tolerance=ref_tol * 10, passes=PASSES, sampling="full")
     ref_self = exit_angle_errors(check, ref)
     print(
-        f"reference: adaptive tol={REFERENCE_TOLERANCE:g}, {ref.stats['seconds']:.1f} s; "
+        f"reference: adaptive tol={ref_tol:g} full, {ref.stats['seconds']:.1f} s; "
         f"tol×10 differs by mean {ref_self[0]:.1e} rad, PSNR {psnr(check['combined'], ref['combined']):.1f} dB"
     )
+    # One pixel's angle at the image centre, to state exit errors in pixels.
+    pixel_rad = 2 * math.tan(math.radians(scene["camera"].get("vfov_deg", 60)) / 2) / args.height
     rows = []
     header = (
-        f"{'setting':<28} {'time s':>8} {'rays/s':>10} {'evals/ray':>10} {'mean err rad':>13} {'max err rad':>12} "
-        f"{'status diff':>11} {'PSNR dB':>8} {'speed-up':>9}"
+        f"{'setting':<28} {'time s':>8} {'traced':>7} {'evals/ray':>10} {'mean err rad':>13} {'p99.9 px':>9} "
+        f"{'max px':>8} {'status diff':>11} {'PSNR dB':>8} {'vs full':>8} {'vs euler':>9}"
     )
     print(header)
     euler_time = None
-    for label, kw in settings(args.quick):
+    full_time = None
+    for label, kw in settings(args.quick, slow):
         t0 = time.perf_counter()
         out = render(scene, passes=PASSES, **kw)
         wall = time.perf_counter() - t0
         mean_err, max_err, mismatch = exit_angle_errors(out, ref)
+        ang = exit_angles(out, ref)
+        traced = out.stats["traced"]
         row = {
             "setting": label,
             **kw,
             "seconds": wall,
             "rays_per_second": out.stats["rays"] / wall,
-            "evaluations_per_ray": out.stats["evaluations"] / out.stats["rays"],
+            "traced_share": traced / out.stats["rays"],
+            "evaluations_per_ray": out.stats["evaluations"] / max(traced, 1),
             "mean_exit_angle_error": mean_err,
             "max_exit_angle_error": max_err,
+            "p999_exit_error_px": float(np.quantile(ang, 0.999)) / pixel_rad if ang.size else 0.0,
+            "max_exit_error_px": max_err / pixel_rad,
             "status_mismatch": mismatch,
             "psnr_db": psnr(out["combined"], ref["combined"]),
             "failed_rays": out.stats["failed"],
         }
-        if euler_time is None:
+        if label.startswith("euler dτ=0.01"):
             euler_time = wall
-        row["speedup_vs_euler_0.01"] = euler_time / wall
+        if kw.get("sampling") == "full" and kw.get("tolerance") == DEFAULT_TOLERANCE:
+            full_time = wall
+        row["speedup_vs_euler_0.01"] = euler_time / wall if euler_time else None
+        row["speedup_vs_full"] = full_time / wall if full_time else None
         rows.append(row)
+        vs_euler = f"{row['speedup_vs_euler_0.01']:9.1f}" if euler_time else f"{'-':>9}"
+        vs_full = f"{row['speedup_vs_full']:8.1f}" if full_time else f"{'-':>8}"
         print(
-            f"{label:<28} {wall:8.2f} {row['rays_per_second']:10.0f} {row['evaluations_per_ray']:10.0f} "
-            f"{mean_err:13.2e} {max_err:12.2e} {mismatch:11.4f} {row['psnr_db']:8.2f} "
-            f"{row['speedup_vs_euler_0.01']:9.1f}"
+            f"{label:<28} {wall:8.2f} {100 * row['traced_share']:6.1f}% {row['evaluations_per_ray']:10.0f} "
+            f"{mean_err:13.2e} {row['p999_exit_error_px']:9.4f} {row['max_exit_error_px']:8.4f} {mismatch:11.5f} "
+            f"{row['psnr_db']:8.2f} {vs_full} {vs_euler}"
         )
     default = next(r for r in rows if "(default)" in r["setting"])
     verdict = (
-        f"default: {default['psnr_db']:.1f} dB (goal ≥ 40), {default['speedup_vs_euler_0.01']:.0f}× faster than "
-        f"euler dτ=0.01 (goal ≥ 50)"
+        f"default (map tol={DEFAULT_MAP_TOLERANCE:g}, adaptive tol={DEFAULT_TOLERANCE:g}): "
+        f"{default['psnr_db']:.1f} dB against the full reference, {default['speedup_vs_full']:.1f}× faster than "
+        "the full trace"
+        + (f", {default['speedup_vs_euler_0.01']:.0f}× faster than euler dτ=0.01" if euler_time else "")
     )
     print(verdict)
     out_dir = Path(args.out)
@@ -180,41 +223,54 @@ def run(args: argparse.Namespace) -> int:
         "width": args.width,
         "height": args.height,
         "machine": machine(),
-        "reference_tolerance": REFERENCE_TOLERANCE,
+        "reference_tolerance": ref_tol,
         "reference_seconds": ref.stats["seconds"],
         "reference_self_error_rad": ref_self[0],
         "rows": rows,
         "verdict": verdict,
         "date": time.strftime("%Y-%m-%d"),
     }
-    (out_dir / f"{name}.json").write_text(json.dumps(meta, indent=2))
+    stem = name if (args.width, args.height) == (320, 180) else f"{name}_{args.width}x{args.height}"
+    (out_dir / f"{stem}.json").write_text(json.dumps(meta, indent=2))
     md = [
         f"# Benchmark: {name}, {args.width}×{args.height}, disk + sky",
         "",
         f"Machine: {meta['machine']}. Date: {meta['date']}. "
-        f"Command: `gravlensx bench --width {args.width} --height {args.height}`.",
+        f"Command: `gravlensx bench --scene examples/{name}.json --width {args.width} --height {args.height}"
+        + (" --no-slow" if not slow else "")
+        + (f" --reference-tolerance {ref_tol:g}" if ref_tol != REFERENCE_TOLERANCE else "")
+        + "`.",
         "",
-        f"Reference: adaptive, tolerance {REFERENCE_TOLERANCE:g} ({ref.stats['seconds']:.1f} s); "
+        f"Reference: adaptive, tolerance {ref_tol:g}, every ray traced ({ref.stats['seconds']:.1f} s); "
         "the same at ×10 tolerance differs from it by "
         f"{ref_self[0]:.1e} rad on average. "
-        "Errors are exit-direction angles over pixels where both rays reached the sky; "
+        "'full' rows trace every ray; 'map' rows trace the lensing map (adaptive tolerance "
+        f"{DEFAULT_TOLERANCE:g}) and interpolate where it is smooth. 'traced' is the share of rays integrated. "
+        "Errors are exit-direction angles over pixels where both rays reached the sky, in radians and in "
+        f"pixels ({pixel_rad:.2e} rad at the centre); "
         "'status diff' is the share of pixels whose ray status (sky, captured) differs; "
-        "PSNR is of `combined` (clipped to [0, 1]).",
+        "PSNR is of `combined` (clipped to [0, 1]). Speed-ups are wall-clock ratios in this process.",
         "",
-        "| setting | time (s) | rays/s | evaluations/ray | mean exit-angle error (rad) | max (rad) | status diff "
-        "| PSNR (dB) | speed-up vs euler dτ=0.01 |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| setting | time (s) | traced | evaluations/traced ray | mean exit-angle error (rad) | p99.9 (px) "
+        "| max (px) | status diff | PSNR (dB) | speed-up vs full | speed-up vs euler dτ=0.01 |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
+
+    def ratio(v: float | None) -> str:
+        return "–" if v is None else f"{v:.1f}"
+
     for r in rows:
         md.append(
-            f"| {r['setting']} | {r['seconds']:.2f} | {r['rays_per_second']:.0f} | {r['evaluations_per_ray']:.0f} | "
-            f"{r['mean_exit_angle_error']:.2e} | {r['max_exit_angle_error']:.2e} | {r['status_mismatch']:.4f} | "
-            f"{r['psnr_db']:.2f} | {r['speedup_vs_euler_0.01']:.1f} |"
+            f"| {r['setting']} | {r['seconds']:.2f} | {100 * r['traced_share']:.1f} % | "
+            f"{r['evaluations_per_ray']:.0f} | "
+            f"{r['mean_exit_angle_error']:.2e} | {r['p999_exit_error_px']:.4f} | {r['max_exit_error_px']:.4f} | "
+            f"{r['status_mismatch']:.5f} | {r['psnr_db']:.2f} | {ratio(r['speedup_vs_full'])} | "
+            f"{ratio(r['speedup_vs_euler_0.01'])} |"
         )
     md += ["", verdict, ""]
     if args.plot:
-        plot(meta, out_dir / f"{name}.png")
-        md += [f"![time against error](./{name}.png)", ""]
-    (out_dir / f"{name}.md").write_text("\n".join(md))
-    print(f"wrote {out_dir / (name + '.md')} and .json" + (" and .png" if args.plot else ""))
+        plot(meta, out_dir / f"{stem}.png")
+        md += [f"![time against error](./{stem}.png)", ""]
+    (out_dir / f"{stem}.md").write_text("\n".join(md))
+    print(f"wrote {out_dir / (stem + '.md')} and .json" + (" and .png" if args.plot else ""))
     return 0

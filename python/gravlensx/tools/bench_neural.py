@@ -50,10 +50,10 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
     cam = dict(scene["camera"], width=args.width, height=args.height)
     passes = ["combined", "sky", "disk", "status"]
     print(f"[{name}] reference (adaptive tol 1e-10) …", flush=True)
-    ref = render(scene, cam, tolerance=1e-10, passes=passes)
+    ref = render(scene, cam, tolerance=1e-10, passes=passes, sampling="full")
     print(f"[{name}] adaptive (default tol) and euler dτ 0.01 (paper baseline) …", flush=True)
-    adaptive = render(scene, cam, passes=passes)
-    euler = render(scene, cam, method="euler", step=0.01, passes=passes)
+    adaptive = render(scene, cam, passes=passes, sampling="full")
+    euler = render(scene, cam, method="euler", step=0.01, passes=passes, sampling="full")
     fields_path = Path(args.fields_dir) / f"{name}.{args.preset}{neural.FILE_SUFFIX}"
     fields = None
     if fields_path.exists():

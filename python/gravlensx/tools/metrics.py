@@ -67,16 +67,21 @@ def image_metrics(test: Mapping[str, Any], ref: Mapping[str, Any]) -> dict[str, 
     return out
 
 
-def exit_angle_errors(run: Mapping[str, Any], ref: Mapping[str, Any]) -> tuple[float, float, float]:
-    """Mean and max angle (rad) between exit directions where both reached the
-    sky, and the share of pixels whose status differs."""
+def exit_angles(run: Mapping[str, Any], ref: Mapping[str, Any]) -> np.ndarray:
+    """Angles (rad) between exit directions, over pixels where both reached the sky."""
     both = (run["status"][..., 0] == 0) & (ref["status"][..., 0] == 0)
     a = run["direction"][both].astype(np.float64)
     b = ref["direction"][both].astype(np.float64)
     a /= np.linalg.norm(a, axis=-1, keepdims=True)
     b /= np.linalg.norm(b, axis=-1, keepdims=True)
     # 2·asin(|a − b|/2) stays accurate for tiny angles, where arccos of a dot product does not.
-    ang = 2 * np.arcsin(np.clip(np.linalg.norm(a - b, axis=-1) / 2, 0, 1))
+    return np.asarray(2 * np.arcsin(np.clip(np.linalg.norm(a - b, axis=-1) / 2, 0, 1)))
+
+
+def exit_angle_errors(run: Mapping[str, Any], ref: Mapping[str, Any]) -> tuple[float, float, float]:
+    """Mean and max angle (rad) between exit directions where both reached the
+    sky, and the share of pixels whose status differs."""
+    ang = exit_angles(run, ref)
     mismatch = float(np.mean(run["status"][..., 0] != ref["status"][..., 0]))
     return (float(ang.mean()) if ang.size else 0.0, float(ang.max()) if ang.size else 0.0, mismatch)
 

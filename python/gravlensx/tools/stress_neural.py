@@ -136,7 +136,7 @@ def run_case(name: str, scene: dict, size: tuple[int, int], note: str, cache: di
         cache[key] = neural.train(scene, preset="test", device="cpu")
     fields = cache[key]
     passes = ["combined", "status"]
-    classical = render(scene, cam, passes=passes)
+    classical = render(scene, cam, passes=passes, sampling="full")
     alone = render(scene, cam, method="neural", fields=fields, fallback=False, passes=passes)
     fixed = render(scene, cam, method="neural", fields=fields, fallback=True, passes=passes)
     p_alone, p_fixed = psnr(alone["combined"], classical["combined"]), psnr(fixed["combined"], classical["combined"])
