@@ -6,11 +6,14 @@
   rk4, euler or neural), ``--fields`` (neural: a saved fields file),
   ``--no-fallback`` (neural: keep flagged rays), ``--tolerance`` (adaptive),
   ``--step`` (rk4/euler), ``--samples`` (rays per pixel per axis),
-  ``--all-passes`` (also OUT_<pass>.exr for every pass), ``-q/--quiet``.
+  ``--sampling`` (map, the default: the lensing map; full: every ray),
+  ``--map-tolerance`` (map: rad), ``--all-passes`` (also OUT_<pass>.exr for
+  every pass), ``-q/--quiet``.
 
-``gravlensx bench``: time against error for every classical method:
+``gravlensx bench``: time against error for every classical method and the lensing map:
   ``--scene`` (default the two-hole example), ``--width``, ``--height``,
-  ``--out`` (folder), ``--quick``, ``--plot``, ``--replot``.
+  ``--out`` (folder), ``--quick``, ``--no-slow`` (no Euler, RK4 or tolerance
+  sweep), ``--reference-tolerance``, ``--plot``, ``--replot``.
 
 ``gravlensx bench-neural``: neural fields against the classical tracer:
   ``--scenes``, ``--examples``, ``--preset``, ``--device``, ``--width``,

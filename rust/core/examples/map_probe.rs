@@ -19,24 +19,31 @@ fn main() {
     println!("full: {:.2} s traced {}", st.seconds, st.traced);
     for tol in tols {
         let dt: f64 = std::env::var("DT").map_or(1e-2, |v| v.parse().unwrap());
-        let opts = RenderOptions { sampling: Sampling::Map(MapSettings { tolerance: tol, disk_tolerance: dt, ..Default::default() }), ..full.clone() };
+        let opts = RenderOptions {
+            sampling: Sampling::Map(MapSettings { tolerance: tol, disk_tolerance: dt, ..Default::default() }),
+            ..full.clone()
+        };
         let (img, sm) = render(&scene, &cam, &opts, &Progress::default()).unwrap();
         let a = &ref_img[0].1.data;
         let b = &img[0].1.data;
         let mut se = 0.0f64;
         let mut peak = 0.0f32;
         for k in 0..a.len() {
-            if k % 4 == 3 { continue; }
+            if k % 4 == 3 {
+                continue;
+            }
             se += ((a[k] - b[k]) as f64).powi(2);
             peak = peak.max(a[k]);
         }
         let mse = se / (a.len() as f64 * 0.75);
         let psnr = 10.0 * (peak as f64 * peak as f64 / mse).log10();
         let (da, db) = (&ref_img[1].1.data, &img[1].1.data);
-        let mut errs: Vec<f64> = (0..da.len() / 3).map(|p| {
-            let d: f64 = (0..3).map(|k| ((da[3*p+k] - db[3*p+k]) as f64).powi(2)).sum();
-            d.sqrt()
-        }).collect();
+        let mut errs: Vec<f64> = (0..da.len() / 3)
+            .map(|p| {
+                let d: f64 = (0..3).map(|k| ((da[3 * p + k] - db[3 * p + k]) as f64).powi(2)).sum();
+                d.sqrt()
+            })
+            .collect();
         errs.sort_by(|x, y| x.total_cmp(y));
         let mask: Vec<u8> = img[3].1.data.iter().map(|&v| if v > 0.0 { 255 } else { 0 }).collect();
         let mut pgm = format!("P5 {w} {h} 255\n").into_bytes();

@@ -274,11 +274,7 @@ fn main() {
     let quick = args.iter().any(|a| a == "--quick");
     let (reps, step_reps) = if quick { (20, 2) } else { (200, 20) };
     let (vector_peak, scalar_peak) = peak();
-    println!(
-        "peak per core: {:.2} GFLOP/s (AVX2 FMA), {:.2} GFLOP/s (scalar mul+add)",
-        vector_peak * 1e-9,
-        scalar_peak * 1e-9
-    );
+    println!("peak per core: {:.2} GFLOP/s (AVX2 FMA), {:.2} GFLOP/s (scalar mul+add)", vector_peak * 1e-9, scalar_peak * 1e-9);
     println!("holes | spins   | ns/eval | ns/step | evals/step");
     for n in [1usize, 2, 3, 8] {
         for tilted in [false, true] {

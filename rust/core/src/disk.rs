@@ -97,7 +97,13 @@ pub fn blackbody_rgb(t: f64) -> [f32; 3] {
     let t = t.clamp(1000.0, 40000.0) / 100.0;
     let r = if t <= 66.0 { 255.0 } else { 329.698727446 * (t - 60.0).powf(-0.1332047592) };
     let g = if t <= 66.0 { 99.4708025861 * t.ln() - 161.1195681661 } else { 288.1221695283 * (t - 60.0).powf(-0.0755148492) };
-    let b = if t >= 66.0 { 255.0 } else if t <= 19.0 { 0.0 } else { 138.5177312231 * (t - 10.0).ln() - 305.0447927307 };
+    let b = if t >= 66.0 {
+        255.0
+    } else if t <= 19.0 {
+        0.0
+    } else {
+        138.5177312231 * (t - 10.0).ln() - 305.0447927307
+    };
     let lin = |c: f64| crate::texture::srgb_to_linear((c.clamp(0.0, 255.0) / 255.0) as f32);
     let (r, g, b) = (lin(r), lin(g), lin(b));
     let m = r.max(g).max(b).max(1e-6);

@@ -168,7 +168,7 @@ impl<'a> Film<'a> {
             .collect();
         let rows = pixels.len() / self.width;
         let images = self.passes.iter().map(|&p| (p, pass_image(p, &pixels, self.width, rows))).collect();
-        Band { row0, rows, passes: images, sample_bytes: samples.len() * std::mem::size_of::<RaySample>() }
+        Band { row0, rows, passes: images, sample_bytes: std::mem::size_of_val(samples) }
     }
 
     pub fn finish(&self, seconds: f64) -> RenderStats {

@@ -118,10 +118,8 @@ pub fn render_map_bands(
     let per_group = (BAND_PIXELS / (w * cell)).max(4 * rayon::current_num_threads()).max(1);
     let bands: Vec<std::ops::Range<usize>> = (0..h).step_by(cell).map(|r| r..(r + cell).min(h)).collect();
     for group in bands.chunks(per_group) {
-        let done: Vec<Option<Vec<RaySample>>> = group
-            .par_iter()
-            .map(|rows| if progress.cancelled() { None } else { map_band.run(rows.clone(), progress) })
-            .collect();
+        let done: Vec<Option<Vec<RaySample>>> =
+            group.par_iter().map(|rows| if progress.cancelled() { None } else { map_band.run(rows.clone(), progress) }).collect();
         if progress.cancelled() || done.iter().any(|r| r.is_none()) {
             return Err(Cancelled);
         }
@@ -133,7 +131,12 @@ pub fn render_map_bands(
 }
 
 /// Render into full images, one per requested pass, with the classical tracer.
-pub fn render(scene: &Scene, camera: &Camera, opts: &RenderOptions, progress: &Progress) -> Result<(Vec<(Pass, Image)>, RenderStats), Cancelled> {
+pub fn render(
+    scene: &Scene,
+    camera: &Camera,
+    opts: &RenderOptions,
+    progress: &Progress,
+) -> Result<(Vec<(Pass, Image)>, RenderStats), Cancelled> {
     collect_bands(camera, &opts.passes, |sink| render_bands(scene, camera, opts, progress, sink))
 }
 

@@ -65,12 +65,7 @@ pub struct MapSettings {
 
 impl Default for MapSettings {
     fn default() -> Self {
-        MapSettings {
-            tolerance: DEFAULT_MAP_TOLERANCE,
-            disk_tolerance: DEFAULT_DISK_TOLERANCE,
-            redshift_tolerance: 1e-3,
-            cell: 16,
-        }
+        MapSettings { tolerance: DEFAULT_MAP_TOLERANCE, disk_tolerance: DEFAULT_DISK_TOLERANCE, redshift_tolerance: 1e-3, cell: 16 }
     }
 }
 
@@ -323,9 +318,7 @@ impl MapBand<'_> {
                     let exit = (straight_exit + (0..4).map(|k| w[k] * res[k].0).sum::<DVec3>()).normalize_or_zero();
                     let dir = (straight_dir + (0..4).map(|k| w[k] * res[k].1).sum::<DVec3>()).normalize_or_zero();
                     let (true_exit, _) = self.unit_exit(r);
-                    if (exit - true_exit).length() > self.settings.tolerance
-                        || (dir - r.direction).length() > self.settings.tolerance
-                    {
+                    if (exit - true_exit).length() > self.settings.tolerance || (dir - r.direction).length() > self.settings.tolerance {
                         return false;
                     }
                 }

@@ -254,10 +254,7 @@ pub fn build_scene(spec: &SceneSpec, base: Option<&Path>) -> Result<Scene> {
         };
         let a = spin.length();
         if a > mass * (1.0 + 1e-12) {
-            return Err(InputError::new(
-                f("spin"),
-                format!("|spin| = {a} exceeds the mass {mass} (a Kerr hole needs |a| ≤ m)"),
-            ));
+            return Err(InputError::new(f("spin"), format!("|spin| = {a} exceeds the mass {mass} (a Kerr hole needs |a| ≤ m)")));
         }
         let spin = if a > mass { spin * (mass / a) } else { spin };
         let a = spin.length();
@@ -294,10 +291,7 @@ pub fn build_scene(spec: &SceneSpec, base: Option<&Path>) -> Result<Scene> {
                 return Err(InputError::new(f("disk.inner_radius"), format!("must be ≥ 0, got {inner}")));
             }
             if !(outer > inner) {
-                return Err(InputError::new(
-                    f("disk.outer_radius"),
-                    format!("must exceed the inner radius {inner}, got {outer}"),
-                ));
+                return Err(InputError::new(f("disk.outer_radius"), format!("must exceed the inner radius {inner}, got {outer}")));
             }
             let brightness = match d.brightness {
                 Some(b) => finite(&f("disk.brightness"), b)?,
@@ -314,11 +308,7 @@ pub fn build_scene(spec: &SceneSpec, base: Option<&Path>) -> Result<Scene> {
             disks.push(SceneDisk {
                 hole: i,
                 plane: DiskPlane { center: position, frame, inner, outer },
-                look: DiskLook {
-                    texture,
-                    brightness: brightness as f32,
-                    relativistic: d.relativistic.unwrap_or(false),
-                },
+                look: DiskLook { texture, brightness: brightness as f32, relativistic: d.relativistic.unwrap_or(false) },
             });
         }
         holes.push(hole);
@@ -352,10 +342,7 @@ pub fn build_scene(spec: &SceneSpec, base: Option<&Path>) -> Result<Scene> {
     for (i, h) in holes.iter().enumerate() {
         let reach = (h.position - center).length() + h.exclusion_radius();
         if reach >= radius {
-            return Err(InputError::new(
-                "sky.radius",
-                format!("{radius} does not enclose black_holes[{i}] (needs more than {reach:.4})"),
-            ));
+            return Err(InputError::new("sky.radius", format!("{radius} does not enclose black_holes[{i}] (needs more than {reach:.4})")));
         }
     }
     let brightness = match sky_spec.brightness {
@@ -391,10 +378,7 @@ pub fn build_camera(c: &CameraSpec, root: &str) -> Result<Camera> {
     }
     let (width, height) = (c.width as usize, c.height as usize);
     if width * height > MAX_PIXELS {
-        return Err(InputError::new(
-            f("width"),
-            format!("{width}×{height} exceeds the limit of {MAX_PIXELS} pixels"),
-        ));
+        return Err(InputError::new(f("width"), format!("{width}×{height} exceeds the limit of {MAX_PIXELS} pixels")));
     }
     let kind = c.kind.as_deref().unwrap_or("pinhole");
     let panorama = matches!(kind, "equirectangular" | "panorama");

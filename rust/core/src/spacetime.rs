@@ -441,8 +441,7 @@ impl Spacetime {
             2 => self.phase_from_cores(&[self.core(0, x), self.core(1, x)], p, with_lapse),
             3 => self.phase_from_cores(&[self.core(0, x), self.core(1, x), self.core(2, x)], p, with_lapse),
             4..=8 => {
-                let cs: [HoleCore; 8] =
-                    std::array::from_fn(|k| if k < n { self.core(k, x) } else { HoleCore::default() });
+                let cs: [HoleCore; 8] = std::array::from_fn(|k| if k < n { self.core(k, x) } else { HoleCore::default() });
                 self.phase_from_cores(&cs[..n], p, with_lapse)
             }
             _ => {

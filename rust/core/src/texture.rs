@@ -27,10 +27,7 @@ impl Texture {
             .map_err(|e| format!("cannot read '{}': {e}", path.display()))?
             .decode()
             .map_err(|e| format!("cannot decode '{}': {e}", path.display()))?;
-        let is_float = matches!(
-            img.color(),
-            image::ColorType::Rgb32F | image::ColorType::Rgba32F
-        );
+        let is_float = matches!(img.color(), image::ColorType::Rgb32F | image::ColorType::Rgba32F);
         let rgb = img.to_rgb32f();
         let (w, h) = (rgb.width() as usize, rgb.height() as usize);
         if w == 0 || h == 0 {
@@ -41,7 +38,13 @@ impl Texture {
             .map(|p| {
                 let mut c = [p[0], p[1], p[2]];
                 for v in &mut c {
-                    *v = if !v.is_finite() { 0.0 } else if is_float { v.max(0.0) } else { srgb_to_linear(*v) };
+                    *v = if !v.is_finite() {
+                        0.0
+                    } else if is_float {
+                        v.max(0.0)
+                    } else {
+                        srgb_to_linear(*v)
+                    };
                 }
                 c
             })

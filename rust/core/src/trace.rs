@@ -402,14 +402,7 @@ impl<'a> Tracer<'a> {
 
     /// Every crossing of a disk annulus (or, if asked, of a disk's plane) in
     /// `step` before `theta_stop`, in order.
-    fn report_crossings(
-        &self,
-        step: &Step,
-        slots: Slots,
-        theta_stop: f64,
-        which: Crossings,
-        on_crossing: &mut dyn FnMut(&DiskCrossing),
-    ) {
+    fn report_crossings(&self, step: &Step, slots: Slots, theta_stop: f64, which: Crossings, on_crossing: &mut dyn FnMut(&DiskCrossing)) {
         if self.disks.is_empty() {
             return;
         }

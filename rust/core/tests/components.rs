@@ -93,9 +93,9 @@ fn compositing_follows_the_paper() {
     c.add_crossing(e, 1.0);
     c.add_crossing(e, 1.0);
     let t1 = (-sigma).exp();
-    for i in 0..3 {
-        let want = e[i] * sigma * (1.0 + t1);
-        assert!((c.emitted[i] - want).abs() < 1e-7);
+    for (got, ei) in c.emitted.iter().zip(e) {
+        let want = ei * sigma * (1.0 + t1);
+        assert!((got - want).abs() < 1e-7);
     }
     assert!((c.transmittance - (-2.0 * sigma).exp()).abs() < 1e-7);
     // Beaming scales emission, not opacity.

@@ -70,8 +70,20 @@ fn arbitrary_json() -> impl Strategy<Value = Value> {
         prop_oneof![
             prop::collection::vec(inner.clone(), 0..6).prop_map(Value::Array),
             prop::collection::hash_map(
-                prop_oneof![Just("black_holes"), Just("sky"), Just("camera"), Just("mass"), Just("position"), Just("spin"), Just("disk"), Just("radius"), Just("width"), Just("height"), Just("zzz")]
-                    .prop_map(String::from),
+                prop_oneof![
+                    Just("black_holes"),
+                    Just("sky"),
+                    Just("camera"),
+                    Just("mass"),
+                    Just("position"),
+                    Just("spin"),
+                    Just("disk"),
+                    Just("radius"),
+                    Just("width"),
+                    Just("height"),
+                    Just("zzz")
+                ]
+                .prop_map(String::from),
                 inner,
                 0..6
             )
@@ -90,12 +102,12 @@ fn check(scene: &Value) {
     match gravlensx_core::parse_scene(&text, None) {
         Err(e) => {
             assert!(!e.message.is_empty());
-            if REJECTED.fetch_add(1, Relaxed) % 5000 == 0 {
+            if REJECTED.fetch_add(1, Relaxed).is_multiple_of(5000) {
                 eprintln!("rejected so far: {} (e.g. {e})", REJECTED.load(Relaxed));
             }
         }
         Ok(s) => {
-            if RENDERED.fetch_add(1, Relaxed) % 500 == 0 {
+            if RENDERED.fetch_add(1, Relaxed).is_multiple_of(500) {
                 eprintln!("valid scenes rendered so far: {}", RENDERED.load(Relaxed));
             }
             if let Some(cam) = &s.camera {

@@ -30,7 +30,7 @@ fn map(tolerance: f64) -> Sampling {
     Sampling::Map(MapSettings { tolerance, ..Default::default() })
 }
 
-fn pass<'a>(images: &'a [(Pass, Image)], p: Pass) -> &'a Image {
+fn pass(images: &[(Pass, Image)], p: Pass) -> &Image {
     &images.iter().find(|(q, _)| *q == p).unwrap().1
 }
 

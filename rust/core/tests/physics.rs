@@ -25,12 +25,7 @@ fn schwarzschild() -> Spacetime {
 
 #[test]
 fn analytic_derivatives_match_finite_differences() {
-    let points = [
-        DVec3::new(3.0, -2.0, 1.5),
-        DVec3::new(-1.2, 0.7, 0.3),
-        DVec3::new(0.4, 2.5, -1.9),
-        DVec3::new(7.0, 1.0, -0.01),
-    ];
+    let points = [DVec3::new(3.0, -2.0, 1.5), DVec3::new(-1.2, 0.7, 0.3), DVec3::new(0.4, 2.5, -1.9), DVec3::new(7.0, 1.0, -0.01)];
     let mut worst: f64 = 0.0;
     for a in [0.0, 0.5, 0.999, 1.0] {
         for &p in &points {
@@ -142,8 +137,8 @@ fn tilted_spin_gives_rotated_results() {
         (DVec3::new(-4.0, 25.0, 8.0), DVec3::new(0.15, -1.0, -0.33)),
     ] {
         let a = tracer(&st_z, 60.0, s).trace(o, d, &mut |_| {});
-        let b = Tracer { spacetime: &st_t, sky_center: c, sky_radius: 60.0, disks: &[], settings: s }
-            .trace(c + rot * o, rot * d, &mut |_| {});
+        let b =
+            Tracer { spacetime: &st_t, sky_center: c, sky_radius: 60.0, disks: &[], settings: s }.trace(c + rot * o, rot * d, &mut |_| {});
         assert_eq!(a.status, b.status);
         worst = worst.max((rot * a.position + c - b.position).length());
         worst = worst.max((rot * a.direction - b.direction).length());
@@ -188,7 +183,7 @@ fn sweep_to_periapsis(b: f64, r_a: f64) -> f64 {
         }
     };
     // Composite 5-point Gauss–Legendre.
-    let nodes = [0.0, -0.5384693101056831, 0.5384693101056831, -0.9061798459386640, 0.9061798459386640];
+    let nodes = [0.0, -0.5384693101056831, 0.5384693101056831, -0.906179845938664, 0.906179845938664];
     let weights = [0.5688888888888889, 0.4786286704993665, 0.4786286704993665, 0.2369268850561891, 0.2369268850561891];
     let n = 400;
     let hpanel = smax / n as f64;

@@ -47,11 +47,7 @@ fn scene(n: usize, tilted: bool) -> Spacetime {
         .into_iter()
         .enumerate()
         .map(|(k, (pos, m, a))| {
-            let axis = if tilted {
-                DVec3::new(0.3 + 0.2 * k as f64, -0.5, 1.0 - 0.1 * k as f64).normalize()
-            } else {
-                DVec3::Z
-            };
+            let axis = if tilted { DVec3::new(0.3 + 0.2 * k as f64, -0.5, 1.0 - 0.1 * k as f64).normalize() } else { DVec3::Z };
             KerrHole::new(pos, m, axis * a, 1.6 * m)
         })
         .collect();
@@ -77,11 +73,7 @@ fn sample_points(st: &Spacetime, rng: &mut Lcg, per_hole: usize) -> Vec<(DVec3, 
     for h in &st.holes {
         for i in 0..per_hole {
             let near = i % 2 == 0;
-            let d = if near {
-                h.horizon_extent() * 1.2 + (6.0 - h.horizon_extent() * 1.2) * rng.next()
-            } else {
-                10.0 + 190.0 * rng.next()
-            };
+            let d = if near { h.horizon_extent() * 1.2 + (6.0 - h.horizon_extent() * 1.2) * rng.next() } else { 10.0 + 190.0 * rng.next() };
             let x = h.position + rng.unit() * d;
             let p = if i % 3 == 0 {
                 let u = rng.unit();

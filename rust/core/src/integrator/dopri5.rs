@@ -150,6 +150,4 @@ impl Dopri5 {
             h *= (0.9 * err.powf(-0.2)).clamp(0.1, 0.9);
         }
     }
-
-
 }
