@@ -221,30 +221,34 @@ def render_plan(scene: bpy.types.Scene, depsgraph=None, environment: bool = Fals
     import os
 
     s = scene.gravlensx
-    kw = dict(environment=environment, environment_height=environment_height)
     wants_neural = s.method == "NEURAL" or (s.method == "AUTO" and _has_fields_files(scene))
     if wants_neural:
         try:
             from gravlensx import neural
         except ImportError as e:
             if s.method == "NEURAL":
-                raise ExportError(f"method: neural fields need torch and gravlensx-neural in Blender's Python ({e})") from None
-            neural = None
-        if neural is not None and (s.method == "NEURAL" or neural.cuda_available()):
-            desc = scene_to_dict(scene, depsgraph, sky_at_origin=True, **kw)
-            path = fields_path(scene, desc)
-            if os.path.exists(path):
-                return desc, {"method": "neural", "fields": path, "tolerance": s.tolerance}
-            if s.method == "NEURAL":
-                raise ExportError(f"method: no trained fields for this frame's spacetime ({os.path.basename(path)} "
-                                  f"in {os.path.dirname(path)}): press Train Fields")
-    return scene_to_dict(scene, depsgraph, **kw), classical_settings(scene)
+                raise ExportError("method: neural fields need torch and gravlensx-neural "
+                                  f"in Blender's Python ({e})") from None
+            # AUTO without the neural package: classical below.
+        else:
+            if s.method == "NEURAL" or neural.cuda_available():
+                desc = scene_to_dict(scene, depsgraph, environment=environment,
+                                     environment_height=environment_height, sky_at_origin=True)
+                path = fields_path(scene, desc)
+                if os.path.exists(path):
+                    return desc, {"method": "neural", "fields": path, "tolerance": s.tolerance}
+                if s.method == "NEURAL":
+                    raise ExportError("method: no trained fields for this frame's spacetime "
+                                      f"({os.path.basename(path)} in {os.path.dirname(path)}): press Train Fields")
+    desc = scene_to_dict(scene, depsgraph, environment=environment, environment_height=environment_height)
+    return desc, classical_settings(scene)
 
 
 def classical_settings(scene: bpy.types.Scene) -> dict[str, Any]:
     """Render arguments of the scene's method when no fields are used."""
     s = scene.gravlensx
-    method = {"AUTO": "adaptive", "ADAPTIVE": "adaptive", "RK4": "rk4", "EULER": "euler", "NEURAL": "adaptive"}[s.method]
+    method = {"AUTO": "adaptive", "ADAPTIVE": "adaptive", "RK4": "rk4", "EULER": "euler",
+              "NEURAL": "adaptive"}[s.method]
     settings: dict[str, Any] = {"method": method}
     if method == "adaptive":
         settings["tolerance"] = s.tolerance

@@ -37,7 +37,8 @@ def openimageio():
         pass
     import bpy
 
-    bundled = os.path.join(bpy.utils.system_resource("PYTHON"), "lib", f"python{sys.version_info.major}.{sys.version_info.minor}", "site-packages")
+    python = f"python{sys.version_info.major}.{sys.version_info.minor}"
+    bundled = os.path.join(bpy.utils.system_resource("PYTHON"), "lib", python, "site-packages")
     if os.path.isdir(os.path.join(bundled, "OpenImageIO")) and bundled not in sys.path:
         sys.path.append(bundled)
     try:

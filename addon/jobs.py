@@ -30,7 +30,7 @@ class TraceJob:
         self._events: queue.Queue = queue.Queue()
         self._thread = threading.Thread(target=self._run, name="GravLensX trace", daemon=True)
 
-    def start(self) -> "TraceJob":
+    def start(self) -> TraceJob:
         if running() is not None:
             raise JobBusy("a GravLensX job (trace or training) is already running; wait for it or cancel it (Esc)")
         SESSION.job = self
@@ -70,7 +70,7 @@ class TraceJob:
         return self.poll() or not self._thread.is_alive()
 
 
-def running() -> "TraceJob | None":
+def running() -> TraceJob | None:
     """The job still running, if any."""
     job = SESSION.job
     return job if job is not None and job._thread.is_alive() else None

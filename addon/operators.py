@@ -1,6 +1,7 @@
 """Operators: add a black hole (an empty whose display size is its horizon)."""
 
 import math
+from typing import TYPE_CHECKING
 
 import bpy
 from bpy.props import FloatProperty, FloatVectorProperty
@@ -60,6 +61,10 @@ class JobModal:
     _timer = None
     timer_interval = 0.1
 
+    if TYPE_CHECKING:
+        # Provided by bpy.types.Operator, which every subclass also derives from.
+        def report(self, type: set[str], message: str) -> None: ...
+
     def start_job(self, context, work):
         from . import jobs
 
@@ -75,17 +80,19 @@ class JobModal:
         return {"RUNNING_MODAL"}
 
     def modal(self, context, event):
+        job = self._job
+        assert job is not None, "modal handler added only by start_job, after the job started"
         if event.type == "ESC":
-            self._job.cancel()
+            job.cancel()
         if event.type != "TIMER":
             return {"RUNNING_MODAL"}
-        finished = self._job.poll()
-        context.window_manager.progress_update(int(1000 * self.job_fraction(context, self._job.progress)))
+        finished = job.poll()
+        context.window_manager.progress_update(int(1000 * self.job_fraction(context, job.progress)))
         if not finished:
             return {"RUNNING_MODAL"}
         context.window_manager.event_timer_remove(self._timer)
         context.window_manager.progress_end()
-        return self.job_finished(context, self._job)
+        return self.job_finished(context, job)
 
     def job_fraction(self, context, progress: tuple) -> float:
         raise NotImplementedError
@@ -172,7 +179,9 @@ class GRAVLENSX_OT_render_lensed(GRAVLENSX_OT_trace_background):
 
 
 class GRAVLENSX_OT_preview_toggle(bpy.types.Operator):
-    """Show a live low-resolution lensed image of the 3D view, refreshed in the background when holes or the view change"""
+    # Blender shows the docstring verbatim as the tooltip: the backslash keeps it one line.
+    """Show a live low-resolution lensed image of the 3D view, refreshed in the background when holes or \
+the view change"""
 
     bl_idname = "gravlensx.preview_toggle"
     bl_label = "Lensed Preview"
@@ -226,7 +235,9 @@ def _train_summary(fields, path) -> str:
 
 
 class GRAVLENSX_OT_train_fields(JobModal, bpy.types.Operator):
-    """Train neural geodesic fields for this spacetime (holes and sky of the current frame) and save them in the fields folder; Esc cancels"""
+    # Blender shows the docstring verbatim as the tooltip: the backslash keeps it one line.
+    """Train neural geodesic fields for this spacetime (holes and sky of the current frame) and save them in \
+the fields folder; Esc cancels"""
 
     bl_idname = "gravlensx.train_fields"
     bl_label = "Train Fields"
@@ -286,5 +297,5 @@ class GRAVLENSX_OT_train_fields(JobModal, bpy.types.Operator):
         return {"FINISHED"}
 
 
-CLASSES = (GRAVLENSX_OT_black_hole_add, GRAVLENSX_OT_trace_background, GRAVLENSX_OT_render_lensed, GRAVLENSX_OT_preview_toggle,
-           GRAVLENSX_OT_train_fields)
+CLASSES = (GRAVLENSX_OT_black_hole_add, GRAVLENSX_OT_trace_background, GRAVLENSX_OT_render_lensed,
+           GRAVLENSX_OT_preview_toggle, GRAVLENSX_OT_train_fields)

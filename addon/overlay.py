@@ -22,9 +22,10 @@ COLOURS = {
 
 def circle(frame: Matrix, radius: float, segments: int = 64) -> list[Vector]:
     """Line-list vertices of a circle of `radius` in the frame's local XY plane."""
-    pts = [frame @ Vector((radius * math.cos(2 * math.pi * i / segments), radius * math.sin(2 * math.pi * i / segments), 0.0))
-           for i in range(segments + 1)]
-    return [p for a, b in zip(pts, pts[1:]) for p in (a, b)]
+    angles = [2 * math.pi * i / segments for i in range(segments + 1)]
+    pts = [frame @ Vector((radius * math.cos(t), radius * math.sin(t), 0.0)) for t in angles]
+    # Consecutive pairs: pts[1:] is one shorter, so zip stops at the last point.
+    return [p for a, b in zip(pts, pts[1:], strict=False) for p in (a, b)]
 
 
 def hole_lines(obj, units_per_mass: float) -> dict[str, list[Vector]]:
@@ -43,7 +44,7 @@ def hole_lines(obj, units_per_mass: float) -> dict[str, list[Vector]]:
         return math.sqrt(r * r + a * a) * scale
 
     r_plus = radii["horizon"]
-    lines = {"horizon": [], "photon": [], "disk": [], "axis": []}
+    lines: dict[str, list[Vector]] = {"horizon": [], "photon": [], "disk": [], "axis": []}
     for rot in (Matrix.Identity(4), Matrix.Rotation(math.pi / 2, 4, "X"), Matrix.Rotation(math.pi / 2, 4, "Y")):
         lines["horizon"] += circle(frame @ rot, euclid(r_plus))
     for r in (radii["photon_prograde"], radii["photon_retrograde"]):

@@ -106,7 +106,8 @@ def _step(state) -> float:
             rgb = job.result["combined"][..., :3]
             if not compat.draws_scene_linear():
                 rgb = encode_srgb(rgb)
-            state.pixels = np.ascontiguousarray(np.concatenate([rgb, np.ones_like(rgb[..., :1])], axis=-1)[::-1], dtype=np.float32)
+            rgba = np.concatenate([rgb, np.ones_like(rgb[..., :1])], axis=-1)
+            state.pixels = np.ascontiguousarray(rgba[::-1], dtype=np.float32)
             state.texture = None
             state.error = None
         elif not isinstance(job.error, gravlensx.Cancelled):

@@ -11,14 +11,19 @@ class GRAVLENSX_PG_object(bpy.types.PropertyGroup):
                         default=1.0, min=1e-6, soft_max=10.0)
     spin: FloatProperty(name="Spin a/M", description="Spin about the object's local +Z, in units of the mass",
                         default=0.0, min=-1.0, max=1.0)
-    capture_radius: FloatProperty(name="Capture Radius", description="Rays closer than this (in M) end as captured; 0 = automatic (horizon test only)",
+    capture_radius: FloatProperty(name="Capture Radius",
+                                  description="Rays closer than this (in M) end as captured; "
+                                              "0 = automatic (horizon test only)",
                                   default=0.0, min=0.0, soft_max=10.0)
     disk_enabled: BoolProperty(name="Accretion Disk", default=False)
-    disk_inner_radius: FloatProperty(name="Inner Radius", description="In M; 0 = the prograde ISCO", default=0.0, min=0.0, soft_max=50.0)
+    disk_inner_radius: FloatProperty(name="Inner Radius", description="In M; 0 = the prograde ISCO",
+                                     default=0.0, min=0.0, soft_max=50.0)
     disk_outer_radius: FloatProperty(name="Outer Radius", description="In M", default=15.0, min=0.01, soft_max=200.0)
-    disk_texture: PointerProperty(name="Texture", type=bpy.types.Image, description="Planar disk texture; none = procedural temperature profile")
+    disk_texture: PointerProperty(name="Texture", type=bpy.types.Image,
+                                  description="Planar disk texture; none = procedural temperature profile")
     disk_brightness: FloatProperty(name="Brightness", default=1.0, min=0.0, soft_max=10.0)
-    disk_relativistic: BoolProperty(name="Relativistic", description="Keplerian redshift and Doppler beaming", default=False)
+    disk_relativistic: BoolProperty(name="Relativistic", description="Keplerian redshift and Doppler beaming",
+                                    default=False)
 
 
 METHODS = [
@@ -46,21 +51,30 @@ class GRAVLENSX_PG_scene(bpy.types.PropertyGroup):
     enabled: BoolProperty(name="Lensed Background", description="Render the lensed background under the scene",
                           default=False, update=_wiring_changed)
     method: EnumProperty(name="Method", items=METHODS, default="AUTO")
-    tolerance: FloatProperty(name="Tolerance", description="Adaptive: position error per step, in M", default=1e-6, min=1e-12, max=1e-2, precision=8)
-    sky_radius: FloatProperty(name="Sky Radius", description="Radius of the sky sphere around the camera, in M", default=1000.0, min=1.0, soft_max=1e6)
-    sky_image: PointerProperty(name="Sky", type=bpy.types.Image, description="Equirectangular sky; none = the World's environment texture, else a procedural grid")
-    units_per_mass: FloatProperty(name="Units per M", description="Blender units per mass unit M", default=1.0, min=1e-6, soft_max=1000.0)
+    tolerance: FloatProperty(name="Tolerance", description="Adaptive: position error per step, in M",
+                             default=1e-6, min=1e-12, max=1e-2, precision=8)
+    sky_radius: FloatProperty(name="Sky Radius", description="Radius of the sky sphere around the camera, in M",
+                              default=1000.0, min=1.0, soft_max=1e6)
+    sky_image: PointerProperty(name="Sky", type=bpy.types.Image,
+                               description="Equirectangular sky; none = the World's environment texture, "
+                                           "else a procedural grid")
+    units_per_mass: FloatProperty(name="Units per M", description="Blender units per mass unit M",
+                                  default=1.0, min=1e-6, soft_max=1000.0)
     output: EnumProperty(name="Output", items=[
         ("IMAGE", "Image", "Composite the lensed background under the render"),
         ("ENVIRONMENT", "Environment", "A lensed equirectangular environment from the camera, as the World background"),
     ], default="IMAGE", update=_wiring_changed)
-    save_passes: BoolProperty(name="Save Passes", description="Write the lensed passes (combined, sky, disk, alpha, direction) as one multilayer EXR beside each rendered frame",
+    save_passes: BoolProperty(name="Save Passes",
+                              description="Write the lensed passes (combined, sky, disk, alpha, direction) "
+                                          "as one multilayer EXR beside each rendered frame",
                               default=False)
     neural_preset: EnumProperty(name="Fields Preset", items=PRESETS, default="FAST",
                                 description="Size and training effort of the neural fields")
     fields_dir: StringProperty(name="Fields Folder", subtype="DIR_PATH", default="//gravlensx_fields",
-                               description="Where trained fields are saved and looked up (relative to the .blend, so a render farm finds them)")
-    environment_height: IntProperty(name="Environment Height", description="Rows of the lensed environment (its width is twice that)",
+                               description="Where trained fields are saved and looked up "
+                                           "(relative to the .blend, so a render farm finds them)")
+    environment_height: IntProperty(name="Environment Height",
+                                    description="Rows of the lensed environment (its width is twice that)",
                                     default=1024, min=16, soft_max=8192)
 
 

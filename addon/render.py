@@ -106,7 +106,9 @@ def _ensure_group_compositor(scene: bpy.types.Scene) -> bpy.types.NodeTree:
     ng.interface.new_socket(name="Image", in_out="OUTPUT", socket_type="NodeSocketColor")
     if user_tree is not None:
         ng[USER_TREE_KEY] = user_tree.name  # restored when the background is switched off
-    if user_tree is None or not any(i.in_out == "OUTPUT" for i in user_tree.interface.items_tree if i.item_type == "SOCKET"):
+    has_output = user_tree is not None and any(i.in_out == "OUTPUT" for i in user_tree.interface.items_tree
+                                               if i.item_type == "SOCKET")
+    if not has_output:
         fg = ng.nodes.new("CompositorNodeRLayers").outputs["Image"]
     else:
         group = ng.nodes.new("CompositorNodeGroup")
@@ -256,7 +258,8 @@ class Frame:
     def __init__(self, scene: bpy.types.Scene, depsgraph=None):
         self.environment = scene.gravlensx.output == "ENVIRONMENT"
         height = scene.gravlensx.environment_height if self.environment else None
-        self.desc, self.settings = export.render_plan(scene, depsgraph, environment=self.environment, environment_height=height)
+        self.desc, self.settings = export.render_plan(scene, depsgraph, environment=self.environment,
+                                                      environment_height=height)
         self.key = json.dumps([self.desc, self.settings, self.environment], sort_keys=True)
 
     @property
@@ -284,7 +287,8 @@ class Frame:
         else:
             ensure_compositor(scene).image = img
             for name, (label, colorspace) in PASS_IMAGES.items():
-                write_pixels(result_image(export.OWN_IMAGE_PREFIX + label, cam["width"], cam["height"], colorspace), result[name])
+                image = result_image(export.OWN_IMAGE_PREFIX + label, cam["width"], cam["height"], colorspace)
+                write_pixels(image, result[name])
             if scene.gravlensx.save_passes and SESSION.rendering:
                 try:
                     save_passes(scene, result)
@@ -404,7 +408,8 @@ def trace_for_render(scene: bpy.types.Scene, depsgraph=None) -> None:
 
     def report(done: int, total: int) -> None:
         if total:
-            SESSION.progress_text = f"GravLensX: tracing the lensed background of frame {frame_no}: {100 * done // total}%"
+            SESSION.progress_text = (f"GravLensX: tracing the lensed background of frame {frame_no}: "
+                                     f"{100 * done // total}%")
         # Farm logs and the console see long traces advance.
         if total and done / total >= step["next"] and done < total:
             print(f"GravLensX: frame {frame_no}: {100 * done // total}% traced")

@@ -22,7 +22,8 @@ import gpu_extras.presets as real_presets
 def documented_shaders() -> dict[str, tuple[set[str], set[str]]]:
     """Built-in shader name → (attribute names, uniform names), from gpu.shader's docs."""
     shaders = {}
-    for name, attrs, uniforms in re.findall(r"``([A-Z0-9_]+)``\s*\n\s*:Attributes: ([^\n]*)\n\s*:Uniforms: ([^\n]*)", real_gpu.shader.__doc__):
+    entry = r"``([A-Z0-9_]+)``\s*\n\s*:Attributes: ([^\n]*)\n\s*:Uniforms: ([^\n]*)"
+    for name, attrs, uniforms in re.findall(entry, real_gpu.shader.__doc__):
         def names(text):
             return set() if text.strip() == "none" else {part.split()[-1] for part in text.split(",")}
 
@@ -75,12 +76,13 @@ class Recorder:
             setattr(module, attr, fn)
         return module
 
-    def install(self, monkeypatch) -> "Recorder":
+    def install(self, monkeypatch) -> Recorder:
         rec = self
 
         class Batch:
             def __init__(self, shader, primitive, content, indices=None):
-                assert set(content) == shader.attributes, f"{shader.name} takes {sorted(shader.attributes)}, got {sorted(content)}"
+                assert set(content) == shader.attributes, (
+                    f"{shader.name} takes {sorted(shader.attributes)}, got {sorted(content)}")
                 self.shader, self.primitive = shader, primitive
                 self.count = len(next(iter(content.values())))
                 assert all(len(v) == self.count for v in content.values())
@@ -105,7 +107,8 @@ class Recorder:
             rec.draws[-1] += (tuple(bound.arguments["position"]), bound.arguments["width"], bound.arguments["height"])
 
         def texture(size, *, format="RGBA8", data=None, **_):
-            formats = re.findall(r"`{1,2}([A-Z0-9_]+)`{1,2}", real_gpu.types.GPUTexture.__doc__)  # 4.x: single backticks
+            # 4.x: single backticks
+            formats = re.findall(r"`{1,2}([A-Z0-9_]+)`{1,2}", real_gpu.types.GPUTexture.__doc__)
             assert format in formats, f"{format} is not a GPUTexture format"
             assert data is None or len(data) == size[0] * size[1] * 4
             tex = {"size": tuple(size), "format": format, "data": data}

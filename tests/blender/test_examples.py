@@ -6,9 +6,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import bpy
-import gravlensx
 import numpy as np
 import pytest
+
+import gravlensx
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -5,9 +5,10 @@ shows them."""
 from __future__ import annotations
 
 import bpy
-import gravlensx
 import numpy as np
 import pytest
+
+import gravlensx
 
 
 def traced_sky(scene, image) -> np.ndarray:

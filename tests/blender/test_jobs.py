@@ -9,8 +9,9 @@ from blender_helpers import add_hole, compositor, look_along_y
 
 
 def test_cancelling_leaves_the_previous_background_and_scene_unchanged(scene):
-    import gravlensx
     from bl_ext.user_default.gravlensx import jobs, render
+
+    import gravlensx
 
     look_along_y(scene.camera, (0, -30, 0))
     add_hole((0, 0, 0))

@@ -54,8 +54,9 @@ def test_train_fields_then_render_with_them(scene, tmp_path):
     assert stats["method"] == "neural" and 0 < stats["flagged"] < stats["rays"]
     neural_px = np.array(bpy.data.images[render.IMAGE_NAME].pixels[:]).reshape(36, 64, 4)[::-1]
     # The classical render of the same frame with the same (origin-centred) sky.
-    import gravlensx
     from bl_ext.user_default.gravlensx import export
+
+    import gravlensx
 
     classical_px = gravlensx.render(export.scene_to_dict(scene, sky_at_origin=True), passes=["combined"])["combined"]
     mse = np.mean((np.clip(neural_px[..., :3], 0, 1) - np.clip(classical_px[..., :3], 0, 1)) ** 2)

@@ -18,7 +18,8 @@ def test_operator_creates_a_black_hole_sized_to_its_horizon(scene):
     assert tuple(obj.location) == pytest.approx((1, 2, 3))
 
 
-@pytest.mark.parametrize("kwargs,field", [({"mass": -1.0}, "mass"), ({"mass": 0.0}, "mass"), ({"spin": 1.5}, "spin"), ({"spin": -1.01}, "spin")])
+@pytest.mark.parametrize("kwargs,field", [({"mass": -1.0}, "mass"), ({"mass": 0.0}, "mass"),
+                                          ({"spin": 1.5}, "spin"), ({"spin": -1.01}, "spin")])
 def test_bad_values_are_refused_with_a_message(scene, kwargs, field):
     before = len(bpy.data.objects)
     with pytest.raises(RuntimeError, match=field):

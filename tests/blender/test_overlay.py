@@ -13,13 +13,15 @@ from mathutils import Vector
 
 
 def test_overlay_geometry_matches_the_kerr_radii(scene):
-    import gravlensx
     from bl_ext.user_default.gravlensx import overlay
 
+    import gravlensx
+
     r = gravlensx.kerr_radii(1.0, 0.0)
-    assert (r["horizon"], r["isco_prograde"], r["photon_prograde"], r["photon_retrograde"]) == pytest.approx((2, 6, 3, 3))
+    keys = ("horizon", "isco_prograde", "photon_prograde", "photon_retrograde")
+    assert tuple(r[k] for k in keys) == pytest.approx((2, 6, 3, 3))
     r = gravlensx.kerr_radii(1.0, 1.0)
-    assert (r["horizon"], r["isco_prograde"], r["photon_prograde"], r["photon_retrograde"]) == pytest.approx((1, 1, 1, 4), abs=1e-6)
+    assert tuple(r[k] for k in keys) == pytest.approx((1, 1, 1, 4), abs=1e-6)
     scene.gravlensx.units_per_mass = 2.0
     hole = add_hole((5, 0, 0), mass=1.0, spin=0.6)
     hole.rotation_euler = (0.4, 0.0, 0.0)
@@ -59,7 +61,7 @@ def test_overlay_draw_code_runs_against_the_gpu_api(scene, monkeypatch):
                 for kind, verts in overlay.hole_lines(obj, 1.0).items() if verts]
     assert [kind for kind, _ in expected].count("disk") == 1 and len(expected) == 7
     assert len(rec.draws) == len(expected)
-    for (shader, primitive, count, uniforms), (kind, n) in zip(rec.draws, expected):
+    for (shader, primitive, count, uniforms), (kind, n) in zip(rec.draws, expected, strict=True):
         assert (shader, primitive, count) == ("POLYLINE_UNIFORM_COLOR", "LINES", n)
         assert uniforms["color"] == overlay.COLOURS[kind]
         assert tuple(uniforms["viewportSize"]) == (800, 450) and uniforms["lineWidth"] == overlay.LINE_WIDTH

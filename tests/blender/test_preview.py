@@ -70,8 +70,9 @@ def test_live_preview_traces_the_view_on_a_worker_and_draws_it(scene, monkeypatc
 def test_preview_camera_from_view_matrices_sees_what_the_scene_camera_sees(scene):
     """The viewport preview derives its camera from a view and projection
     matrix; fed the scene camera's, it must trace exactly the render's rays."""
-    import gravlensx
     from bl_ext.user_default.gravlensx import export, preview
+
+    import gravlensx
 
     scene.render.resolution_x, scene.render.resolution_y = 80, 50
     scene.render.pixel_aspect_x = 1.25

@@ -9,8 +9,9 @@ import math
 import bpy
 import numpy as np
 import pytest
-from analytic import critical_coordinate_angle
 from blender_helpers import add_hole, look_along_y, projected_pixel, render_pixels, shadow_stats
+
+from analytic import critical_coordinate_angle
 
 
 def test_shadow_has_the_analytic_radius_and_lands_on_the_projected_hole(scene, tmp_path):
@@ -295,7 +296,8 @@ def test_panoramic_camera_sees_the_sky_as_cycles_does(scene, tmp_path):
     angle = np.degrees(np.arccos(np.clip((da * db).sum(-1), -1, 1)))[away_from_seam]
     pixel = 360 / 128
     assert away_from_seam.mean() > 0.8
-    assert np.median(angle) < 0.2 * pixel and np.quantile(angle, 0.9) < 0.5 * pixel, (np.median(angle), np.quantile(angle, 0.9))
+    median, q90 = np.median(angle), np.quantile(angle, 0.9)
+    assert median < 0.2 * pixel and q90 < 0.5 * pixel, (median, q90)
 
 
 def test_render_thread_trace_progress_reaches_the_status_bar_timer(scene, monkeypatch):
