@@ -16,6 +16,8 @@ wheel=$(ls build/wheel/gravlensx-*.whl)
 zip=$(.venv/bin/python scripts/build_extension.py --wheel "$wheel" | tail -n 1)
 # Neural fields: torch==2.13.0 and the gravlensx_neural module built against it.
 bash scripts/build_neural.sh .venv
+# Linters: rustfmt, clippy -D warnings (all crates), ruff, mypy.
+bash scripts/lint.sh .venv
 cargo test --release -p gravlensx-core
 torch_lib=$(.venv/bin/python -c "import os, torch; print(os.path.join(os.path.dirname(torch.__file__), 'lib'))")
 PATH="$PWD/.venv/bin:$PATH" LIBTORCH_USE_PYTORCH=1 LD_LIBRARY_PATH="$torch_lib" cargo test --release -p gravlensx-neural
