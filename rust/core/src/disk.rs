@@ -144,7 +144,8 @@ pub fn keplerian_redshift(hole: &KerrHole, g: &Metric4, x: DVec3, p: [f64; 4], o
     }
 }
 
-/// Front-to-back emission–absorption (PAPER.md): each crossing adds c·σ·T and
+/// Front-to-back emission–absorption (the GravLensX paper, Sun et al., ICCV
+/// 2025): each crossing adds c·σ·T and
 /// multiplies T by exp(−σ), σ = ‖c‖; the sky then adds sky·T. A relativistic
 /// disk scales the emitted c·σ by g⁴ (`boost`), not σ.
 #[derive(Clone, Copy, Debug)]
