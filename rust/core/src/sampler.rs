@@ -47,7 +47,7 @@ pub enum Sampling {
 /// Default largest exit-direction error of an interpolated sample, radians.
 pub const DEFAULT_MAP_TOLERANCE: f64 = 1e-2;
 /// Default largest error of an interpolated disk hit, M in the disk's plane.
-pub const DEFAULT_DISK_TOLERANCE: f64 = 1e-2;
+pub const DEFAULT_DISK_TOLERANCE: f64 = 5e-2;
 
 /// The lensing map's error control.
 #[derive(Clone, Copy, Debug)]

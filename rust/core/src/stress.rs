@@ -265,7 +265,7 @@ fn run_rays(case: RayCase, mut settings: TraceSettings) -> StressReport {
     if let Some(t) = case.tolerance {
         settings.tolerance = t;
     }
-    let tracer = Tracer { spacetime: &case.spacetime, sky_center: DVec3::ZERO, sky_radius: case.sky_radius, disks: &case.disks, settings };
+    let tracer = Tracer::to_sphere(&case.spacetime, DVec3::ZERO, case.sky_radius, &case.disks, settings);
     let single = case.spacetime.holes.len() == 1;
     let (center, axis) = case.spacetime.holes.first().map_or((DVec3::ZERO, DVec3::Z), |h| (h.position, h.frame.z_axis));
     struct One {

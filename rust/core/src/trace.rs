@@ -166,7 +166,13 @@ impl RayEnd {
 impl<'a> Tracer<'a> {
     /// A tracer through `spacetime` out to `sky`, seeing the disks `disks`.
     pub fn new(spacetime: &'a Spacetime, sky: &crate::sky::Sky, disks: &'a [DiskPlane], settings: TraceSettings) -> Self {
-        Tracer { spacetime, sky_center: sky.center, sky_radius: sky.radius, disks, settings }
+        Tracer::to_sphere(spacetime, sky.center, sky.radius, disks, settings)
+    }
+
+    /// A tracer that ends rays on the sphere of `radius` about `center`
+    /// (a sky, or a neural field's region boundary).
+    pub fn to_sphere(spacetime: &'a Spacetime, center: DVec3, radius: f64, disks: &'a [DiskPlane], settings: TraceSettings) -> Self {
+        Tracer { spacetime, sky_center: center, sky_radius: radius, disks, settings }
     }
 
     /// Trace the past-directed null ray leaving `origin` along `dir`.

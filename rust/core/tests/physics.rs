@@ -7,7 +7,7 @@ use gravlensx_core::spacetime::{kerr_term_local, KerrHole, Spacetime};
 use gravlensx_core::trace::{Method, RayEnd, RayStatus, TraceSettings, Tracer};
 
 fn tracer<'a>(st: &'a Spacetime, sky_radius: f64, settings: TraceSettings) -> Tracer<'a> {
-    Tracer { spacetime: st, sky_center: DVec3::ZERO, sky_radius, disks: &[], settings }
+    Tracer::to_sphere(st, DVec3::ZERO, sky_radius, &[], settings)
 }
 
 fn adaptive(tol: f64) -> TraceSettings {
@@ -137,8 +137,7 @@ fn tilted_spin_gives_rotated_results() {
         (DVec3::new(-4.0, 25.0, 8.0), DVec3::new(0.15, -1.0, -0.33)),
     ] {
         let a = tracer(&st_z, 60.0, s).trace(o, d, &mut |_| {});
-        let b =
-            Tracer { spacetime: &st_t, sky_center: c, sky_radius: 60.0, disks: &[], settings: s }.trace(c + rot * o, rot * d, &mut |_| {});
+        let b = Tracer::to_sphere(&st_t, c, 60.0, &[], s).trace(c + rot * o, rot * d, &mut |_| {});
         assert_eq!(a.status, b.status);
         worst = worst.max((rot * a.position + c - b.position).length());
         worst = worst.max((rot * a.direction - b.direction).length());
@@ -468,8 +467,7 @@ fn curved_samples_follow_the_ray_and_its_length() {
 /// Covariant momentum (any scale) of the ray moving along `dir` at `x`.
 fn momentum_along(st: &Spacetime, x: DVec3, dir: DVec3) -> [f64; 4] {
     let g = st.metric(x);
-    let vt = geodesic::past_directed_vt(&g, dir).unwrap();
-    geodesic::lower(&g, [vt, dir.x, dir.y, dir.z])
+    gravlensx_core::metric::null_momentum(&g, dir).unwrap()
 }
 
 #[test]

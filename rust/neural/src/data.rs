@@ -69,7 +69,7 @@ impl RegionTracer {
         }
     }
     fn tracer(&self) -> Tracer<'_> {
-        Tracer { spacetime: &self.spacetime, sky_center: self.sky_center, sky_radius: self.sky_radius, disks: &[], settings: self.settings }
+        Tracer::to_sphere(&self.spacetime, self.sky_center, self.sky_radius, &[], self.settings)
     }
 }
 
@@ -153,7 +153,7 @@ pub fn generate(
 ) -> Option<RegionData> {
     let rt = RegionTracer::new(scene, layout, cfg, region);
     let tracer = rt.tracer();
-    let capture: Vec<f64> = scene.spacetime.holes.iter().map(|h| h.capture_radius.max(h.horizon_extent())).collect();
+    let capture: Vec<f64> = scene.spacetime.holes.iter().map(|h| h.exclusion_radius()).collect();
     let s = cfg.samples_per_ray;
     let eps = cfg.fd_step;
     let tau_max = match region {

@@ -57,7 +57,7 @@ impl Layout {
                 }
             }
             r = r.min(sky_r - (h.position - sky_c).length() - 4.0 * cfg.margin);
-            let inner = h.capture_radius.max(h.horizon_extent());
+            let inner = h.exclusion_radius();
             // Too small, or NaN.
             if r.partial_cmp(&(2.0 * inner + cfg.margin)) != Some(std::cmp::Ordering::Greater) {
                 return Err(InputError::new(

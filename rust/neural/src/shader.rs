@@ -21,7 +21,6 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use glam::DVec3;
 use gravlensx_core::camera::Camera;
 use gravlensx_core::disk::Compositor;
-use gravlensx_core::geodesic;
 use gravlensx_core::render::{ClassicalShader, Pass, RaySample, RayShader};
 use gravlensx_core::scene::Scene;
 use gravlensx_core::trace::{DiskCrossing, RayStatus, TraceSettings};
@@ -123,7 +122,7 @@ impl<'a> NeuralShader<'a> {
 
     fn capture_radius(&self, k: usize) -> f64 {
         let h = &self.scene.spacetime.holes[self.fields.layout.near[k].hole];
-        h.capture_radius.max(h.horizon_extent()) * 1.05
+        h.exclusion_radius() * 1.05
     }
 
     /// Where `x` has left `region` (the boundary test of the marching).
@@ -282,8 +281,7 @@ impl<'a> NeuralShader<'a> {
         }
         let dir = (x[i] - x[i - 1]).normalize_or_zero();
         let g = self.scene.spacetime.metric(xc);
-        let vt = geodesic::past_directed_vt(&g, dir)?;
-        let momentum = geodesic::lower(&g, [vt, dir.x, dir.y, dir.z]);
+        let momentum = gravlensx_core::metric::null_momentum(&g, dir)?;
         Some((tc, DiskCrossing { disk: di, position: xc, momentum }))
     }
 

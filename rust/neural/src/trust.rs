@@ -71,8 +71,7 @@ impl TrustSettings {
 /// (ξ, η) of the photon moving along `dir` at `x`, about `hole`.
 pub fn photon_constants(st: &Spacetime, hole: &KerrHole, x: DVec3, dir: DVec3) -> Option<(f64, f64)> {
     let g = st.metric(x);
-    let vt = geodesic::past_directed_vt(&g, dir)?;
-    let p = geodesic::lower(&g, [vt, dir.x, dir.y, dir.z]);
+    let p = gravlensx_core::metric::null_momentum(&g, dir)?;
     let (xi, eta) = geodesic::kerr_constants(hole, x, p);
     (xi.is_finite() && eta.is_finite()).then_some((xi, eta))
 }

@@ -237,7 +237,7 @@ fn weak_field_prior_bends_far_rays_as_the_exact_geodesic_to_first_order() {
     let predicted: Vec<DVec3> = x.chunks(3).map(|c| DVec3::new(c[0] as f64, c[1] as f64, c[2] as f64)).collect();
     let mut settings = TraceSettings::new(Method::Adaptive);
     settings.tolerance = 1e-10;
-    let tracer = Tracer { spacetime: &scene.spacetime, sky_center: DVec3::ZERO, sky_radius: 1e5, disks: &[], settings };
+    let tracer = Tracer::to_sphere(&scene.spacetime, DVec3::ZERO, 1e5, &[], settings);
     let (_, exact) = tracer.sample_path(p, d, &taus);
     for (i, &tau) in taus[..4].iter().enumerate() {
         let xe = exact[i].unwrap().0;
