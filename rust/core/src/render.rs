@@ -61,7 +61,6 @@ pub fn render_bands_with(
     progress: &Progress,
     sink: &mut dyn FnMut(usize, &Band),
 ) -> Result<RenderStats, Cancelled> {
-    let t0 = std::time::Instant::now();
     let (w, h) = (camera.width, camera.height);
     let film = Film::new(w, passes, samples);
     let grid = SampleGrid { camera, n: film.samples };
@@ -70,31 +69,16 @@ pub fn render_bands_with(
     // band, rows are grouped to the shader's preferred batch.
     let band_rows = (BAND_PIXELS / w).clamp(1, h);
     let group_rows = shader.preferred_batch().div_ceil(w * nn).clamp(1, band_rows);
-    let mut row0 = 0;
-    while row0 < h {
-        let rows = band_rows.min(h - row0);
-        let groups: Vec<std::ops::Range<usize>> =
-            (row0..row0 + rows).step_by(group_rows).map(|r| r..(r + group_rows).min(row0 + rows)).collect();
-        let band: Vec<Option<Vec<RaySample>>> = groups
-            .into_par_iter()
-            .map(|g| {
-                if progress.cancelled() {
-                    return None;
-                }
-                let len = g.len();
-                let out = full_rows(shader, &grid, g, &film);
-                progress.rows_done.fetch_add(len, std::sync::atomic::Ordering::Relaxed);
-                Some(out)
-            })
-            .collect();
-        if progress.cancelled() || band.iter().any(|r| r.is_none()) {
-            return Err(Cancelled);
-        }
-        let samples: Vec<RaySample> = band.into_iter().flatten().flatten().collect();
-        sink(row0, &film.develop(row0, &samples));
-        row0 += rows;
-    }
-    Ok(film.finish(t0.elapsed().as_secs_f64()))
+    let bands: Vec<Vec<Rows>> = (0..h)
+        .step_by(band_rows)
+        .map(|b| (b..(b + band_rows).min(h)).step_by(group_rows).map(|r| r..(r + group_rows).min(b + band_rows).min(h)).collect())
+        .collect();
+    stream(&film, &bands, progress, sink, |rows| {
+        let len = rows.len();
+        let out = full_rows(shader, &grid, rows, &film);
+        progress.rows_done.fetch_add(len, std::sync::atomic::Ordering::Relaxed);
+        Some(out)
+    })
 }
 
 /// Lensing-map sampling with a shader that serves it: bands one coarse cell
@@ -108,18 +92,34 @@ pub fn render_map_bands(
     progress: &Progress,
     sink: &mut dyn FnMut(usize, &Band),
 ) -> Result<RenderStats, Cancelled> {
-    let t0 = std::time::Instant::now();
     let (w, h) = (camera.width, camera.height);
     let film = Film::new(w, passes, samples);
     let grid = SampleGrid { camera, n: film.samples };
     let cell = map.cell.max(2);
     let map_band = MapBand { shader, grid: &grid, settings: map, film: &film };
-    // Enough bands at once to keep every thread busy, few enough to bound memory.
+    // Enough cell bands at once to keep every thread busy, few enough to bound memory.
     let per_group = (BAND_PIXELS / (w * cell)).max(4 * rayon::current_num_threads()).max(1);
-    let bands: Vec<std::ops::Range<usize>> = (0..h).step_by(cell).map(|r| r..(r + cell).min(h)).collect();
-    for group in bands.chunks(per_group) {
+    let cells: Vec<Rows> = (0..h).step_by(cell).map(|r| r..(r + cell).min(h)).collect();
+    let groups: Vec<Vec<Rows>> = cells.chunks(per_group).map(|g| g.to_vec()).collect();
+    stream(&film, &groups, progress, sink, |rows| map_band.run(rows, progress))
+}
+
+type Rows = std::ops::Range<usize>;
+
+/// Shade each group's row ranges in parallel (`work` gives their samples in
+/// pixel order, None when cancelled), then develop the group as one band
+/// and hand it to `sink`, groups in order from the top.
+fn stream(
+    film: &Film,
+    groups: &[Vec<Rows>],
+    progress: &Progress,
+    sink: &mut dyn FnMut(usize, &Band),
+    work: impl Fn(Rows) -> Option<Vec<RaySample>> + Sync,
+) -> Result<RenderStats, Cancelled> {
+    let t0 = std::time::Instant::now();
+    for group in groups {
         let done: Vec<Option<Vec<RaySample>>> =
-            group.par_iter().map(|rows| if progress.cancelled() { None } else { map_band.run(rows.clone(), progress) }).collect();
+            group.par_iter().map(|rows| if progress.cancelled() { None } else { work(rows.clone()) }).collect();
         if progress.cancelled() || done.iter().any(|r| r.is_none()) {
             return Err(Cancelled);
         }
