@@ -53,7 +53,7 @@ def small(scene, w=64, h=36):
 
 def test_test_preset_reaches_its_stated_psnr_and_fallback_never_hurts(scene, fields):
     cam = small(scene)
-    ref = gravlensx.render(scene, cam, passes=["combined", "status"])
+    ref = gravlensx.render(scene, cam, passes=["combined", "status"], sampling="full")
     plain = gravlensx.render(scene, cam, method="neural", fields=fields, fallback=False, passes=["combined", "status"])
     fixed = gravlensx.render(scene, cam, method="neural", fields=fields, passes=["combined", "status"])
     p_plain, p_fixed = psnr(plain["combined"], ref["combined"]), psnr(fixed["combined"], ref["combined"])
@@ -84,7 +84,7 @@ def test_every_pass_and_the_panorama_camera_render(scene, fields):
     out = gravlensx.render(scene, cam, method="neural", fields=fields)
     assert set(out) == set(gravlensx.PASSES)
     assert out["combined"].shape == (24, 48, 4)
-    ref = gravlensx.render(scene, cam, passes=["combined"])
+    ref = gravlensx.render(scene, cam, passes=["combined"], sampling="full")
     assert psnr(out["combined"], ref["combined"]) > 15.0
 
 
@@ -187,7 +187,7 @@ def test_neural_needs_fields_and_fields_need_neural(scene, fields):
 
 def test_trust_thresholds_trade_flagged_rays_for_quality_and_bad_ones_are_named(scene, fields):
     cam = small(scene)
-    ref = gravlensx.render(scene, cam, passes=["combined"])
+    ref = gravlensx.render(scene, cam, passes=["combined"], sampling="full")
     defaults = gn.trust_defaults()
     assert set(defaults) == set(gn.TRUST_KEYS) and all(v > 0 for v in defaults.values())
     runs = {}

@@ -157,7 +157,8 @@ def render(
     or ``disk_tolerance`` (disk hit point, M in the disk's plane), or change
     status or the disks they cross; the rest is interpolated. "full" traces
     every ray. ``stats["traced"]`` counts the rays integrated, ``stats["rays"]``
-    the samples (pixels × samples²).
+    the samples (pixels × samples²). Neural renders trace every sample for
+    now: the lensing map serves the classical tracer.
     progress(done_rows, total_rows) is called from this thread about ten
     times a second; returning False cancels (raises Cancelled), as does Ctrl-C.
     The GIL is released while rendering.
