@@ -127,7 +127,8 @@ impl<'a> ClassicalShader<'a> {
                 hits.push(PlaneHit { disk: c.disk as u32, uv: [u, v], redshift: self.shading.crossing_redshift(c) });
             }
         });
-        let hole = self.shading.scene.spacetime.nearest_hole(end.position).1 as u32;
+        // Only a captured ray's shadow needs naming; the map compares it for those alone.
+        let hole = if end.status == RayStatus::Captured { self.shading.scene.spacetime.nearest_hole(end.position).1 as u32 } else { 0 };
         RayRecord {
             status: end.status,
             exit_point: end.position,

@@ -143,18 +143,25 @@ pub fn frame_with_z(z: DVec3) -> DMat3 {
 /// r² = κ + √(κ² + a² z²), κ = (ρ² − a²)/2 avoids the cancellation of the
 /// textbook form. Differentiating r⁴ − (ρ² − a²) r² − a² z² = 0 gives
 /// ∂r/∂x = r³x/Q, ∂r/∂y = r³y/Q, ∂r/∂z = r z (r² + a²)/Q with Q = r⁴ + a² z².
+/// r² of the Kerr–Schild radius at `p` (hole frame) for spin² `a2`:
+/// κ + √(κ² + a² z²), κ = (ρ² − a²)/2.
+#[inline(always)]
+fn kerr_schild_r2(a2: f64, p: DVec3) -> f64 {
+    let rho2 = p.x * p.x + p.y * p.y + p.z * p.z;
+    let kappa = 0.5 * (rho2 - a2);
+    if kappa >= 0.0 {
+        kappa + (kappa * kappa + a2 * p.z * p.z).sqrt()
+    } else {
+        // Inside the ring's disc: the same root, written without cancellation.
+        a2 * p.z * p.z / ((kappa * kappa + a2 * p.z * p.z).sqrt() - kappa)
+    }
+}
+
 #[inline]
 pub fn kerr_term_local(m: f64, a: f64, p: DVec3) -> HoleTerm {
     let (x, y, z) = (p.x, p.y, p.z);
     let a2 = a * a;
-    let rho2 = x * x + y * y + z * z;
-    let kappa = 0.5 * (rho2 - a2);
-    let r2 = if kappa >= 0.0 {
-        kappa + (kappa * kappa + a2 * z * z).sqrt()
-    } else {
-        // Inside the ring's disc: the same root, written without cancellation.
-        a2 * z * z / ((kappa * kappa + a2 * z * z).sqrt() - kappa)
-    };
+    let r2 = kerr_schild_r2(a2, p);
     let r = r2.sqrt();
     let r3 = r2 * r;
     let z2 = z * z;
@@ -212,13 +219,7 @@ impl HoleCore {
     fn new(m: f64, a: f64, p: DVec3) -> Self {
         let (x, y, z) = (p.x, p.y, p.z);
         let a2 = a * a;
-        let rho2 = x * x + y * y + z * z;
-        let kappa = 0.5 * (rho2 - a2);
-        let r2 = if kappa >= 0.0 {
-            kappa + (kappa * kappa + a2 * z * z).sqrt()
-        } else {
-            a2 * z * z / ((kappa * kappa + a2 * z * z).sqrt() - kappa)
-        };
+        let r2 = kerr_schild_r2(a2, p);
         let r = r2.sqrt();
         let r3 = r2 * r;
         let q = r2 * r2 + a2 * z * z;
