@@ -3,6 +3,7 @@ textures, progress, cancellation and GIL release."""
 
 from __future__ import annotations
 
+import json
 import math
 import threading
 import time
@@ -252,6 +253,37 @@ def test_scene_as_path_json_text_and_dict_agree():
     b = gravlensx.render(path.read_text(), cam, passes=["combined"])["combined"]
     c = gravlensx.render(gravlensx.load_scene(path), cam, passes=["combined"])["combined"]
     assert np.array_equal(a, b) and np.array_equal(a, c)
+
+
+def test_load_scene_makes_texture_paths_absolute(tmp_path, monkeypatch):
+    # A sky texture beside the scene file, named relative to it, and a disk
+    # texture given as an absolute path, which must stay as it is.
+    folder = tmp_path / "scene"
+    folder.mkdir()
+    sky = np.zeros((8, 16, 3), np.float32)
+    sky[:, 8:] = 1.0
+    gravlensx.save_image(folder / "sky.exr", sky)
+    disk_texture = str(tmp_path / "disk.exr")
+    gravlensx.save_image(disk_texture, np.ones((4, 4, 3), np.float32))
+    spec = {
+        "black_holes": [
+            {"position": [0, 0, 0], "mass": 1, "disk": {"inner_radius": 6, "outer_radius": 12, "texture": disk_texture}}
+        ],
+        "sky": {"radius": 500, "texture": "sky.exr"},
+        "camera": {"position": [0, -30, 2], "look_at": [0, 0, 0], "vfov_deg": 40, "width": 16, "height": 9},
+    }
+    (folder / "scene.json").write_text(json.dumps(spec))
+    monkeypatch.chdir(tmp_path)
+    scene = gravlensx.load_scene("scene/scene.json")
+    assert scene["sky"]["texture"] == str(folder / "sky.exr")
+    assert scene["black_holes"][0]["disk"]["texture"] == disk_texture
+    # The dict renders from any directory, as the file does.
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    a = gravlensx.render(scene, passes=["sky"])["sky"]
+    b = gravlensx.render(folder / "scene.json", passes=["sky"])["sky"]
+    assert np.array_equal(a, b) and a.max() > 0.5
 
 
 def test_supersampling_averages_subpixel_rays():

@@ -15,7 +15,7 @@ import os
 import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -107,14 +107,9 @@ def load_scene(path: str | os.PathLike) -> dict[str, Any]:
         raise SceneError("scene", f"not valid JSON ({e})") from None
     if not isinstance(scene, dict):
         raise SceneError("scene", "the top level must be an object")
-    for hole in scene.get("black_holes", []) or []:
-        disk = hole.get("disk") if isinstance(hole, dict) else None
-        if isinstance(disk, dict) and isinstance(disk.get("texture"), str):
-            disk["texture"] = str(Path(base or ".", disk["texture"]))
-    sky = scene.get("sky")
-    if isinstance(sky, dict) and isinstance(sky.get("texture"), str):
-        sky["texture"] = str(Path(base or ".", sky["texture"]))
-    return scene
+    # The core knows which fields are texture paths and how it resolves them.
+    absolute = _core.absolute_texture_paths(json.dumps(_finite_safe(scene)), base or os.getcwd())
+    return cast(dict[str, Any], json.loads(absolute))
 
 
 def validate_scene(scene: SceneLike) -> dict[str, Any]:

@@ -41,5 +41,5 @@ pub mod trace;
 
 pub use render::{render, Pass, RenderOptions, RenderStats};
 pub use sampler::{MapSettings, Sampling};
-pub use scene::{parse_camera, parse_scene, InputError, Scene};
+pub use scene::{absolute_texture_paths, parse_camera, parse_scene, InputError, Scene};
 pub use trace::{Method, RayEnd, RayStatus, TraceSettings, Tracer};

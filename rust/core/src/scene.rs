@@ -226,6 +226,26 @@ fn vec3(field: &str, v: &[Real; 3]) -> Result<DVec3> {
     Ok(DVec3::new(finite(field, v[0])?, finite(field, v[1])?, finite(field, v[2])?))
 }
 
+/// The scene document (JSON text) with every texture path that `build_scene`
+/// would resolve against `base_dir` made absolute, so the document can be
+/// used from another directory. Other fields are left as they are.
+pub fn absolute_texture_paths(json: &str, base_dir: &Path) -> Result<String> {
+    let mut doc: serde_json::Value = from_json(json, "scene")?;
+    if !doc.is_object() {
+        return Err(InputError::new("scene", "the top level must be an object"));
+    }
+    let absolute = |field: Option<&mut serde_json::Value>| {
+        if let Some(serde_json::Value::String(p)) = field {
+            *p = resolve(Some(base_dir), p).to_string_lossy().into_owned();
+        }
+    };
+    if let Some(serde_json::Value::Array(holes)) = doc.get_mut("black_holes") {
+        holes.iter_mut().for_each(|hole| absolute(hole.pointer_mut("/disk/texture")));
+    }
+    absolute(doc.pointer_mut("/sky/texture"));
+    Ok(doc.to_string())
+}
+
 fn resolve(base: Option<&Path>, p: &str) -> PathBuf {
     let path = Path::new(p);
     match base {

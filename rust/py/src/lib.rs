@@ -198,6 +198,12 @@ fn sample_rays<'py>(
     Ok(out)
 }
 
+/// The scene's JSON text with its texture paths made absolute against `base_dir`.
+#[pyfunction]
+fn absolute_texture_paths(scene_json: &str, base_dir: &str) -> PyResult<String> {
+    gravlensx_core::absolute_texture_paths(scene_json, std::path::Path::new(base_dir)).map_err(bridge::input_error)
+}
+
 /// Validate a scene; returns a summary dict (holes, disks, camera) or raises SceneError.
 #[pyfunction]
 #[pyo3(signature = (scene_json, base_dir=None))]
@@ -296,6 +302,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(trace_rays, m)?)?;
     m.add_function(wrap_pyfunction!(sample_rays, m)?)?;
     m.add_function(wrap_pyfunction!(validate_scene, m)?)?;
+    m.add_function(wrap_pyfunction!(absolute_texture_paths, m)?)?;
     m.add_function(wrap_pyfunction!(save_image, m)?)?;
     m.add_function(wrap_pyfunction!(stress, m)?)?;
     m.add_function(wrap_pyfunction!(kerr_radii, m)?)?;
