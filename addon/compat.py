@@ -13,9 +13,16 @@ these functions instead of reading ``bpy.app.version``.
 - Drawing a scene-linear texture through the view transform
   (``draw_texture_2d(..., is_scene_linear_with_rec709_srgb_target=True)``)
   is 5.x only; before, the viewport preview is drawn sRGB-encoded.
+- Cycles custom cameras (camera type CUSTOM, an OSL camera shader) exist
+  from 4.5 on: the Lensed Scene output needs them.
+- The bpy module from the package registry ships Blender's bundled
+  site-packages (OpenImageIO, oslquery) without putting it on sys.path.
 """
 
 from __future__ import annotations
+
+import os
+import sys
 
 import bpy
 
@@ -25,6 +32,7 @@ MINIMUM = (4, 2, 0)
 
 GROUP_COMPOSITOR = "compositing_node_group" in bpy.types.Scene.bl_rna.properties
 BEFORE_5 = tuple(bpy.app.version) < (5, 0, 0)
+HAS_CUSTOM_CAMERA = "CUSTOM" in bpy.types.Camera.bl_rna.properties["type"].enum_items.keys()
 
 
 def unsupported() -> str | None:
@@ -88,3 +96,24 @@ def draw_texture(texture, width: int, height: int, scene_linear: bool) -> None:
         draw_texture_2d(texture, (0, 0), width, height, is_scene_linear_with_rec709_srgb_target=True)
     else:
         draw_texture_2d(texture, (0, 0), width, height)
+
+
+def bundled_site_packages(module: str) -> bool:
+    """Make Blender's bundled `module` importable: Blender puts its bundled
+    site-packages on sys.path, the bpy module does not, so append it (the
+    user's own packages come first). Returns whether the folder holds it."""
+    python = f"python{sys.version_info.major}.{sys.version_info.minor}"
+    bundled = os.path.join(bpy.utils.system_resource("PYTHON"), "lib", python, "site-packages")
+    if not os.path.isdir(os.path.join(bundled, module)):
+        return False
+    if bundled not in sys.path:
+        sys.path.append(bundled)
+    return True
+
+
+def ensure_oslquery() -> None:
+    """Cycles compiles a custom camera's shader with the oslquery module."""
+    try:
+        import oslquery  # noqa: F401
+    except ImportError:
+        bundled_site_packages("oslquery")

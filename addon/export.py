@@ -126,7 +126,10 @@ def camera(scene: bpy.types.Scene, depsgraph=None) -> dict[str, Any]:
         "width": width,
         "height": height,
     }
-    if data.type == "PANO":
+    from . import lensed
+
+    kind = lensed.user_camera_type(data)
+    if kind == "PANO":
         if getattr(data, "panorama_type", "") != "EQUIRECTANGULAR":
             raise ExportError("camera: of the panoramic cameras only Equirectangular is supported")
         # Blender's panoramic cameras look along local −Z too; ours maps the
@@ -135,8 +138,8 @@ def camera(scene: bpy.types.Scene, depsgraph=None) -> dict[str, Any]:
         spec["rotation"] = [list(r) for r in (rot @ Matrix(to_blender))]
         spec["type"] = "equirectangular"
         return spec
-    if data.type != "PERSP":
-        raise ExportError(f"camera: {data.type.lower()} cameras are not supported (use perspective or equirectangular)")
+    if kind != "PERSP":
+        raise ExportError(f"camera: {kind.lower()} cameras are not supported (use perspective or equirectangular)")
     aspect = scene.render.pixel_aspect_x / scene.render.pixel_aspect_y
     shown_w, shown_h = width * aspect, height
     fit = data.sensor_fit

@@ -6,9 +6,6 @@ compositor's Image node), Nuke and OpenImageIO tools show one layer
 
 from __future__ import annotations
 
-import os
-import sys
-
 import numpy as np
 
 LAYER = "GravLensX"
@@ -35,12 +32,9 @@ def openimageio():
         return OpenImageIO
     except ImportError:
         pass
-    import bpy
+    from . import compat
 
-    python = f"python{sys.version_info.major}.{sys.version_info.minor}"
-    bundled = os.path.join(bpy.utils.system_resource("PYTHON"), "lib", python, "site-packages")
-    if os.path.isdir(os.path.join(bundled, "OpenImageIO")) and bundled not in sys.path:
-        sys.path.append(bundled)
+    compat.bundled_site_packages("OpenImageIO")
     try:
         import OpenImageIO
 

@@ -63,7 +63,14 @@ class GRAVLENSX_PG_scene(bpy.types.PropertyGroup):
     output: EnumProperty(name="Output", items=[
         ("IMAGE", "Image", "Composite the lensed background under the render"),
         ("ENVIRONMENT", "Environment", "A lensed equirectangular environment from the camera, as the World background"),
+        ("SCENE", "Lensed Scene", "Cycles renders the scene itself through the holes, with a custom camera "
+                                  "(Blender 4.5+; objects beyond the lensing sphere are lensed)"),
     ], default="IMAGE", update=_wiring_changed)
+    map_dir: StringProperty(name="Map Folder", subtype="DIR_PATH", default="//gravlensx_map",
+                            description="Lensed Scene: where each frame's lensing map is written "
+                                        "(relative to the .blend, so a render farm finds it)")
+    map_scale: IntProperty(name="Map Detail", description="Lensed Scene: lensing-map samples per pixel along each axis",
+                           default=1, min=1, max=4)
     save_passes: BoolProperty(name="Save Passes",
                               description="Write the lensed passes (combined, sky, disk, alpha, direction) "
                                           "as one multilayer EXR beside each rendered frame",

@@ -4,7 +4,8 @@ frame's camera and holes, write it into an image, and composite the scene's
 own render over it through the compositor, keeping whatever compositing the
 user already has (compat.py says how each Blender version composites). A
 frame whose holes, camera and settings did not change reuses the previous
-result."""
+result. Output Lensed Scene (lensed.py) traces a lensing map instead, which a
+custom camera follows, and adds the disks' emission over the render."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ import bpy
 import numpy as np
 from bpy.app.handlers import persistent
 
-from . import compat, export, handlers
+from . import compat, export, handlers, lensed
 from .session import SESSION
 
 IMAGE_NAME = export.OWN_IMAGE_PREFIX + "Background"
@@ -69,26 +70,35 @@ def write_pixels(img: bpy.types.Image, pixels: np.ndarray) -> None:
     img.update()
 
 
-def ensure_compositor(scene: bpy.types.Scene) -> bpy.types.Node:
+def ensure_compositor(scene: bpy.types.Scene, on_top: bool = False) -> bpy.types.Node:
     """Composite the scene's render (or the user's own compositing) alpha-over
-    the lensed background; returns the Image node that shows the background."""
-    if compat.GROUP_COMPOSITOR:
-        tree = _ensure_group_compositor(scene)
-    else:
-        tree = _ensure_scene_compositor(scene)
+    the lensed background, or (`on_top`: Lensed Scene) our image over the
+    render (alpha 0: added); returns the Image node that shows our image."""
+    tree = _ensure_group_compositor(scene, on_top) if compat.GROUP_COMPOSITOR else _ensure_scene_compositor(scene, on_top)
+    if _is_on_top(tree) != on_top:  # the other arrangement: wire it afresh
+        restore_compositor(scene)
+        tree = _ensure_group_compositor(scene, on_top) if compat.GROUP_COMPOSITOR else _ensure_scene_compositor(scene, on_top)
     return tree.nodes[BACKGROUND_NODE]
 
 
+def _is_on_top(tree: bpy.types.NodeTree) -> bool:
+    over = _over_node(tree)
+    return over is not None and any(link.from_node.name == BACKGROUND_NODE
+                                    for link in compat.alpha_over_inputs(over)[1].links)
+
+
 def _background_nodes(tree: bpy.types.NodeTree, scene: bpy.types.Scene, foreground: bpy.types.NodeSocket,
-                      output: bpy.types.NodeSocket) -> None:
+                      output: bpy.types.NodeSocket, on_top: bool = False) -> None:
     """background image ─┐
-       foreground ───── Alpha Over ── output"""
+       foreground ───── Alpha Over ── output   (the two swapped when on_top)"""
     bg = tree.nodes.new("CompositorNodeImage")
     bg.name = BACKGROUND_NODE
     bg.image = result_image(IMAGE_NAME, *export.resolution(scene))
     over = tree.nodes.new("CompositorNodeAlphaOver")
     over.name = OVER_NODE
     back, front = compat.alpha_over_inputs(over)
+    if on_top:
+        back, front = front, back
     tree.links.new(bg.outputs["Image"], back)
     tree.links.new(foreground, front)
     tree.links.new(over.outputs["Image"], output)
@@ -96,7 +106,7 @@ def _background_nodes(tree: bpy.types.NodeTree, scene: bpy.types.Scene, foregrou
     bg.location, over.location = (x - 500, y - 250), (x - 250, y)
 
 
-def _ensure_group_compositor(scene: bpy.types.Scene) -> bpy.types.NodeTree:
+def _ensure_group_compositor(scene: bpy.types.Scene, on_top: bool) -> bpy.types.NodeTree:
     """5.x: our own compositor group, the user's group (if any) inside it."""
     tree = compat.compositor_group(scene)
     if tree is not None and (tree.name.startswith(GROUP_NAME) or BACKGROUND_NODE in tree.nodes):
@@ -116,12 +126,12 @@ def _ensure_group_compositor(scene: bpy.types.Scene) -> bpy.types.NodeTree:
         fg = group.outputs[0]
     out = ng.nodes.new("NodeGroupOutput")
     out.location = (800, 0)
-    _background_nodes(ng, scene, fg, out.inputs["Image"])
+    _background_nodes(ng, scene, fg, out.inputs["Image"], on_top)
     compat.set_compositor_group(scene, ng)
     return ng
 
 
-def _ensure_scene_compositor(scene: bpy.types.Scene) -> bpy.types.NodeTree:
+def _ensure_scene_compositor(scene: bpy.types.Scene, on_top: bool) -> bpy.types.NodeTree:
     """Before 5.0: our nodes inserted in the scene's own tree, between what
     feeds its Composite node and that node."""
     if USE_NODES_KEY not in scene:
@@ -142,7 +152,7 @@ def _ensure_scene_compositor(scene: bpy.types.Scene) -> bpy.types.NodeTree:
     else:
         layers = next((n for n in tree.nodes if n.type == "R_LAYERS"), None) or tree.nodes.new("CompositorNodeRLayers")
         fg = layers.outputs["Image"]
-    _background_nodes(tree, scene, fg, image_in)
+    _background_nodes(tree, scene, fg, image_in, on_top)
     return tree
 
 
@@ -151,8 +161,9 @@ def _remove_ours(tree: bpy.types.NodeTree) -> None:
     over the background to where the Alpha Over went."""
     over = _over_node(tree)
     if over is not None:
-        _back, front = compat.alpha_over_inputs(over)
-        source = front.links[0].from_socket if front.is_linked else None
+        back, front = compat.alpha_over_inputs(over)
+        render_in = back if _is_on_top(tree) else front
+        source = render_in.links[0].from_socket if render_in.is_linked else None
         targets = [link.to_socket for link in over.outputs["Image"].links]
         tree.nodes.remove(over)
         for target in targets if source is not None else ():
@@ -189,19 +200,28 @@ def restore_compositor(scene: bpy.types.Scene) -> None:
 def sync(scene: bpy.types.Scene) -> None:
     """Set the scene up for its GravLensX settings, whatever they were before:
     enabled with Output Image, the compositor wired and the film transparent;
-    otherwise the user's compositing and film transparency, and (unless the
-    output is Environment) the user's World background."""
+    with Output Lensed Scene (where this Blender has custom cameras), the
+    camera lensing and the disks' emission added in the compositor;
+    otherwise the user's compositing, film transparency and cameras, and
+    (unless the output is Environment) the user's World background."""
     s = scene.gravlensx
-    if s.enabled and s.output == "IMAGE":
-        if FILM_KEY not in scene:
-            scene[FILM_KEY] = scene.render.film_transparent
-        ensure_compositor(scene)
-        scene.render.film_transparent = True
+    image = s.enabled and s.output == "IMAGE"
+    lensing = s.enabled and s.output == "SCENE" and lensed.unsupported(scene) is None
+    if image or lensing:
+        ensure_compositor(scene, on_top=lensing)
     else:
         restore_compositor(scene)
-        if FILM_KEY in scene:
-            scene.render.film_transparent = bool(scene[FILM_KEY])
-            del scene[FILM_KEY]
+    if image:
+        if FILM_KEY not in scene:
+            scene[FILM_KEY] = scene.render.film_transparent
+        scene.render.film_transparent = True
+    elif FILM_KEY in scene:
+        scene.render.film_transparent = bool(scene[FILM_KEY])
+        del scene[FILM_KEY]
+    if lensing and scene.camera is not None and scene.camera.type == "CAMERA":
+        lensed.ensure_camera(scene.camera.data)
+    elif not lensing:
+        lensed.restore_cameras()
     if not (s.enabled and s.output == "ENVIRONMENT"):
         restore_world_environment(scene)
 
@@ -256,28 +276,50 @@ class Frame:
     """What one frame needs traced, read from bpy on the main thread."""
 
     def __init__(self, scene: bpy.types.Scene, depsgraph=None):
-        self.environment = scene.gravlensx.output == "ENVIRONMENT"
-        height = scene.gravlensx.environment_height if self.environment else None
+        s = scene.gravlensx
+        self.environment = s.output == "ENVIRONMENT"
+        self.lensed = s.output == "SCENE"
+        if self.lensed and (why := lensed.unsupported(scene)) is not None:
+            raise export.ExportError(why)
+        height = s.environment_height if self.environment else None
         self.desc, self.settings = export.render_plan(scene, depsgraph, environment=self.environment,
                                                       environment_height=height)
-        self.key = json.dumps([self.desc, self.settings, self.environment], sort_keys=True)
+        lens = [s.map_scale, s.units_per_mass] if self.lensed else None
+        self.key = json.dumps([self.desc, self.settings, self.environment, lens], sort_keys=True)
+        self.map = lensed.LensMap(scene, depsgraph, self.desc, self.key) if self.lensed else None
 
     @property
     def image_name(self) -> str:
         return ENV_IMAGE_NAME if self.environment else IMAGE_NAME
 
     def unchanged(self) -> bool:
+        if self.map is not None:
+            return self.key == SESSION.last_key and self.map.on_disk()
         return self.key == SESSION.last_key and bpy.data.images.get(self.image_name) is not None
+
+    def use_map(self, scene: bpy.types.Scene) -> None:
+        """Lensed Scene: render through this frame's map (written, or found on disk)."""
+        sync(scene)
+        ensure_compositor(scene, on_top=True).image = self.map.use(scene)
+        SESSION.last_key = self.key
 
     def compute(self, progress=None):
         """Trace (any thread: touches no bpy data). Raises gravlensx.Cancelled."""
         import gravlensx
 
-        passes = ["combined"] if self.environment else ["combined", *PASS_IMAGES]
+        if self.lensed:
+            passes = list(lensed.PASSES)
+        else:
+            passes = ["combined"] if self.environment else ["combined", *PASS_IMAGES]
         return gravlensx.render(self.desc, passes=passes, progress=progress, **self.settings)
 
     def apply(self, scene: bpy.types.Scene, result) -> dict:
         """Write a finished result into Blender (main thread only)."""
+        if self.map is not None:
+            self.map.write(result)
+            self.use_map(scene)
+            SESSION.last_stats = result.stats
+            return result.stats
         cam = self.desc["camera"]
         img = result_image(self.image_name, cam["width"], cam["height"])
         write_pixels(img, result["combined"])
@@ -336,6 +378,9 @@ def trace_frame(scene: bpy.types.Scene, depsgraph=None, progress=None) -> dict |
     frame = Frame(scene, depsgraph)
     if frame.unchanged():
         return None
+    if frame.map is not None and frame.map.on_disk():  # traced before (this session or another, or a farm node)
+        frame.use_map(scene)
+        return None
     running = jobs.running()
     if running is not None:
         running.wait()
@@ -391,7 +436,11 @@ def show_progress() -> float:
 
 
 def mark_failed(scene: bpy.types.Scene) -> None:
-    """A frame that could not be traced shows magenta, never a stale background."""
+    """A frame that could not be traced shows magenta, never a stale
+    background (Lensed Scene: no lensed rays, black)."""
+    if scene.gravlensx.output == "SCENE":
+        lensed.blank(scene)
+        return
     w, h = export.resolution(scene)
     img = result_image(IMAGE_NAME, w, h)
     write_pixels(img, np.broadcast_to(np.array(ERROR_COLOUR, np.float32), (h, w, 4)))

@@ -19,6 +19,8 @@ class GRAVLENSX_PT_render(bpy.types.Panel):
         col.prop(s, "output")
         if s.output == "ENVIRONMENT":
             col.prop(s, "environment_height")
+        if s.output == "SCENE":
+            draw_lensed_scene(col, context.scene)
         col.prop(s, "method")
         if s.method in {"AUTO", "ADAPTIVE", "NEURAL"}:
             col.prop(s, "tolerance")
@@ -45,6 +47,29 @@ class GRAVLENSX_PT_render(bpy.types.Panel):
             box.alert = True
             for i, line in enumerate(error.split(": ", 1)):
                 box.label(text=line, icon="ERROR" if i == 0 else "NONE")
+
+
+def draw_lensed_scene(col, scene) -> None:
+    """Output Lensed Scene: its settings and what it does and does not lens."""
+    from . import lensed
+
+    s = scene.gravlensx
+    why = lensed.unsupported(scene)
+    box = col.box()
+    if why is not None:
+        box.alert = True
+        box.label(text=why.split(": ", 1)[1], icon="ERROR")
+        return
+    box.prop(s, "map_scale")
+    box.prop(s, "map_dir")
+    radius = lensed.sphere_radius_units(scene)
+    for i, line in enumerate((
+        f"Lensed beyond the lensing sphere: {radius:g} BU around the camera (Sky Radius)",
+        "Objects inside the sphere are composited unlensed",
+        "Only camera rays are lensed; light reaches surfaces straight",
+        "Custom cameras run on CPU and OptiX devices; no depth of field",
+    )):
+        box.label(text=line, icon="INFO" if i == 0 else "BLANK1")
 
 
 class GRAVLENSX_PT_object(bpy.types.Panel):

@@ -21,6 +21,9 @@ pub enum Pass {
     Alpha,
     /// Unit exit direction (zero where captured or failed), 3 channels.
     Direction,
+    /// Exit point on the sky sphere, in M (zero where captured or failed),
+    /// 3 channels: with Direction, the ray that leaves the lensing sphere.
+    Position,
     /// Integrator steps per ray, 1 channel (0 for samples the lensing map
     /// interpolated: they cost no steps).
     Steps,
@@ -31,8 +34,17 @@ pub enum Pass {
 }
 
 impl Pass {
-    pub const ALL: [Pass; 8] =
-        [Pass::Combined, Pass::Sky, Pass::Disk, Pass::Alpha, Pass::Direction, Pass::Steps, Pass::Evaluations, Pass::Status];
+    pub const ALL: [Pass; 9] = [
+        Pass::Combined,
+        Pass::Sky,
+        Pass::Disk,
+        Pass::Alpha,
+        Pass::Direction,
+        Pass::Position,
+        Pass::Steps,
+        Pass::Evaluations,
+        Pass::Status,
+    ];
     pub fn name(self) -> &'static str {
         match self {
             Pass::Combined => "combined",
@@ -40,6 +52,7 @@ impl Pass {
             Pass::Disk => "disk",
             Pass::Alpha => "alpha",
             Pass::Direction => "direction",
+            Pass::Position => "position",
             Pass::Steps => "steps",
             Pass::Evaluations => "evaluations",
             Pass::Status => "status",
@@ -51,7 +64,7 @@ impl Pass {
     pub fn channels(self) -> usize {
         match self {
             Pass::Combined => 4,
-            Pass::Sky | Pass::Disk | Pass::Direction => 3,
+            Pass::Sky | Pass::Disk | Pass::Direction | Pass::Position => 3,
             _ => 1,
         }
     }
@@ -147,6 +160,9 @@ impl<'a> Film<'a> {
             .map(|px| {
                 let mut acc = RaySample { status: px[0].status, ..Default::default() };
                 let mut dir_sum = [0.0f32; 3];
+                // Exit points averaged over the samples that escaped (the others have none).
+                let mut pos_sum = [0.0f32; 3];
+                let mut escaped = 0u32;
                 for s in px {
                     self.stats.count_sample(s);
                     for i in 0..3 {
@@ -154,7 +170,9 @@ impl<'a> Film<'a> {
                         acc.sky[i] += s.sky[i] * inv;
                         acc.disk[i] += s.disk[i] * inv;
                         dir_sum[i] += s.direction[i];
+                        pos_sum[i] += s.position[i];
                     }
+                    escaped += (s.status == 0.0) as u32;
                     acc.alpha += s.alpha * inv;
                     acc.steps += s.steps * inv;
                     acc.evals += s.evals * inv;
@@ -162,6 +180,9 @@ impl<'a> Film<'a> {
                 let norm = (dir_sum[0] * dir_sum[0] + dir_sum[1] * dir_sum[1] + dir_sum[2] * dir_sum[2]).sqrt();
                 if norm > 0.0 {
                     acc.direction = [dir_sum[0] / norm, dir_sum[1] / norm, dir_sum[2] / norm];
+                }
+                if escaped > 0 {
+                    acc.position = pos_sum.map(|v| v / escaped as f32);
                 }
                 acc
             })
@@ -198,6 +219,7 @@ fn pass_image(pass: Pass, pixels: &[RaySample], w: usize, rows: usize) -> Image 
             Pass::Disk => data.extend_from_slice(&s.disk),
             Pass::Alpha => data.push(s.alpha),
             Pass::Direction => data.extend_from_slice(&s.direction),
+            Pass::Position => data.extend_from_slice(&s.position),
             Pass::Steps => data.push(s.steps),
             Pass::Evaluations => data.push(s.evals),
             Pass::Status => data.push(s.status),

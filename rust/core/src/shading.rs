@@ -19,6 +19,8 @@ pub struct RaySample {
     pub disk: [f32; 3],
     pub alpha: f32,
     pub direction: [f32; 3],
+    /// Exit point on the sky sphere, in M (zero unless the ray escaped).
+    pub position: [f32; 3],
     pub steps: f32,
     pub evals: f32,
     pub status: f32,
@@ -94,6 +96,7 @@ impl<'a> Shading<'a> {
         }
         if escaped {
             s.direction = [direction.x as f32, direction.y as f32, direction.z as f32];
+            s.position = [position.x as f32, position.y as f32, position.z as f32];
         }
         s
     }

@@ -202,3 +202,60 @@ fn twelve_disks_on_one_plane_are_all_composited() {
     assert!(expected > 1e-6 && expected < 0.9, "the twelve disks hide part of the sky ({expected})");
     assert!((t12 - expected).abs() < 1e-4, "twelve disks transmit {t12}, the product of each alone is {expected}");
 }
+
+#[test]
+fn position_pass_is_the_exit_point_on_the_sky_sphere() {
+    // Flat space: the exit point is where the straight pixel ray meets the
+    // sphere, camera + R·d (the camera is its centre).
+    let flat = scene(
+        r#"{"black_holes": [{"position": [0, 0, -900], "mass": 1e-9}], "sky": {"radius": 1000, "center": [3, -2, 1]},
+            "camera": {"position": [3, -2, 1], "look_at": [3, 1, 1], "up": [0, 0, 1], "vfov_deg": 60, "width": 64, "height": 36}}"#,
+    );
+    let cam = flat.camera.clone().unwrap();
+    for sampling in [Sampling::Full, map(1e-4)] {
+        let (img, _) = run(&flat, &cam, &[Pass::Position], sampling);
+        let pos = pass(&img, Pass::Position);
+        assert_eq!(pos.channels, 3);
+        let mut worst = 0.0f64;
+        for row in 0..cam.height {
+            for col in 0..cam.width {
+                let want = cam.position + 1000.0 * cam.pixel_direction(col, row);
+                let got = &pos.data[3 * (row * cam.width + col)..][..3];
+                worst = worst.max((DVec3::new(got[0] as f64, got[1] as f64, got[2] as f64) - want).length());
+            }
+        }
+        // f32 of a 1000 M vector: ~1e-4 M resolution.
+        assert!(worst < 2e-3, "exit points off the straight rays' by {worst:e} M");
+    }
+    // A hole: exit points lie on the sphere where rays escape, are zero in the
+    // shadow, and the map's agree with the full trace.
+    let s = scene(
+        r#"{"black_holes": [{"position": [0, 0, 0], "mass": 1}], "sky": {"radius": 200, "center": [0, -40, 0]},
+            "camera": {"position": [0, -40, 0], "look_at": [0, 0, 0], "up": [0, 0, 1], "vfov_deg": 30, "width": 96, "height": 72}}"#,
+    );
+    let cam = s.camera.clone().unwrap();
+    let (full, _) = run(&s, &cam, &[Pass::Position, Pass::Status], Sampling::Full);
+    let (m, _) = run(&s, &cam, &[Pass::Position, Pass::Status], map(1e-4));
+    let centre = DVec3::new(0.0, -40.0, 0.0);
+    let (status, pf, pm) = (&pass(&full, Pass::Status).data, &pass(&full, Pass::Position).data, &pass(&m, Pass::Position).data);
+    let mut worst_radius = 0.0f64;
+    let mut worst_map = 0.0f64;
+    let mut escaped = 0;
+    for (k, &st) in status.iter().enumerate() {
+        let p = DVec3::new(pf[3 * k] as f64, pf[3 * k + 1] as f64, pf[3 * k + 2] as f64);
+        let q = DVec3::new(pm[3 * k] as f64, pm[3 * k + 1] as f64, pm[3 * k + 2] as f64);
+        if st == 0.0 {
+            escaped += 1;
+            worst_radius = worst_radius.max(((p - centre).length() - 200.0).abs());
+            if pass(&m, Pass::Status).data[k] == 0.0 {
+                worst_map = worst_map.max((p - q).length());
+            }
+        } else {
+            assert_eq!(p, DVec3::ZERO, "a captured ray has no exit point");
+        }
+    }
+    assert!(escaped > 1000 && escaped < status.len(), "{escaped} of {} escaped", status.len());
+    assert!(worst_radius < 1e-2, "exit points off the sphere by {worst_radius:e} M");
+    // tolerance 1e-4 rad of direction at 200 M: 0.02 M of exit point.
+    assert!(worst_map < 0.05, "map exit points differ from the full trace by {worst_map:e} M");
+}

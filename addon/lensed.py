@@ -1,0 +1,193 @@
+"""Output "Lensed Scene" (Blender 4.5+, Cycles): the scene itself seen
+through the holes. For each frame the core traces the lensing map of the
+frame's camera (per map pixel: exit point on the lensing sphere, exit
+direction, status, transmittance, disk emission); the map is written as float
+EXRs beside the .blend (or the output), and the camera becomes a Cycles custom
+camera (lens_camera.osl) that starts every camera ray at its exit point along
+its exit direction, with the transmittance as throughput. Cycles then renders
+everything beyond the lensing sphere lensed (meshes, volumes, visible lamps,
+the World); the disks' emission is added in the compositor.
+
+Only camera rays are lensed: light reaching a surface travels straight, as
+in Cycles. Objects inside the lensing sphere are not seen by the lensed rays
+(they start on the sphere). Aperture (depth of field) is not applied: each
+ray starts at its exit point. Camera motion blur follows the camera's
+transform, the map is the frame's.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from typing import Any
+
+import bpy
+import numpy as np
+
+from . import compat, export
+
+TEXT_NAME = "GravLensX Lens"
+SHADER_FILE = os.path.join(os.path.dirname(__file__), "lens_camera.osl")
+# On camera data: what the user had (type, custom mode, custom shader name),
+# put back when the mode is switched off.
+USER_CAMERA_KEY = "gravlensx_user_lens"
+DISK_IMAGE = export.OWN_IMAGE_PREFIX + "Disk Emission"
+PASSES = ("position", "direction", "status", "alpha", "disk")
+SUFFIXES = ("ray", "position", "disk")
+
+
+def unsupported(scene: bpy.types.Scene) -> str | None:
+    """Why this Blender or scene cannot render a Lensed Scene, or None."""
+    if not compat.HAS_CUSTOM_CAMERA:
+        have = ".".join(map(str, bpy.app.version[:2]))
+        return (f"output: Lensed Scene needs Blender 4.5 or later (Cycles custom cameras); this is {have}. "
+                "Use Output Image or Environment")
+    if scene.render.engine != "CYCLES":
+        return "output: Lensed Scene renders with Cycles (set the render engine to Cycles)"
+    return None
+
+
+def sphere_radius_units(scene: bpy.types.Scene) -> float:
+    """The lensing sphere's radius in Blender units (centred on the camera)."""
+    s = scene.gravlensx
+    return s.sky_radius * s.units_per_mass
+
+
+def lens_text() -> bpy.types.Text:
+    """The camera shader as a text block, kept equal to lens_camera.osl."""
+    with open(SHADER_FILE, encoding="utf-8") as f:
+        source = f.read()
+    text = bpy.data.texts.get(TEXT_NAME) or bpy.data.texts.new(TEXT_NAME)
+    if text.as_string() != source:
+        text.from_string(source)
+    return text
+
+
+def ensure_camera(data: bpy.types.Camera) -> None:
+    """Make the camera a custom camera running our shader (compiled when set)."""
+    if USER_CAMERA_KEY not in data:
+        shader = data.custom_shader.name if data.custom_shader is not None else ""
+        data[USER_CAMERA_KEY] = "\n".join((data.type, data.custom_mode, shader))
+    compat.ensure_oslquery()
+    text = lens_text()
+    if data.type != "CUSTOM":
+        data.type = "CUSTOM"
+    if data.custom_mode != "INTERNAL":
+        data.custom_mode = "INTERNAL"
+    if data.custom_shader != text or not data.custom_bytecode:
+        data.custom_shader = text  # compiles it, and makes its parameters
+    if "ray_map" not in data.cycles_custom:
+        raise export.ExportError("output: the Lensed Scene camera shader did not compile (see the console)")
+
+
+def restore_cameras() -> None:
+    """Put back every camera this mode changed."""
+    for data in bpy.data.cameras:
+        if USER_CAMERA_KEY not in data:
+            continue
+        kind, mode, shader = str(data[USER_CAMERA_KEY]).split("\n")
+        del data[USER_CAMERA_KEY]
+        data.type = kind
+        data.custom_mode = mode
+        data.custom_shader = bpy.data.texts.get(shader) if shader else None
+
+
+def user_camera_type(data: bpy.types.Camera) -> str:
+    """The projection the user chose (ours is CUSTOM only while this mode is on)."""
+    if data.type == "CUSTOM" and USER_CAMERA_KEY in data:
+        return str(data[USER_CAMERA_KEY]).split("\n")[0]
+    return str(data.type)
+
+
+def map_dir(scene: bpy.types.Scene) -> str:
+    """Where the maps go: the Map Folder ('//' beside the .blend), or beside
+    the render output while the .blend is unsaved."""
+    d = scene.gravlensx.map_dir or "//gravlensx_map"
+    if d.startswith("//") and not bpy.data.filepath:
+        out = bpy.path.abspath(scene.render.filepath) or os.getcwd()
+        return os.path.join(os.path.dirname(out) or os.getcwd(), d[2:])
+    return os.path.normpath(bpy.path.abspath(d))
+
+
+class LensMap:
+    """The files and camera transform of one frame's lensing map."""
+
+    def __init__(self, scene: bpy.types.Scene, depsgraph, desc: dict[str, Any], key: str):
+        scale = scene.gravlensx.map_scale
+        cam = desc["camera"]
+        cam["width"], cam["height"] = cam["width"] * scale, cam["height"] * scale
+        desc["sky"].pop("texture", None)  # the World is Cycles' own: no sky colour needed
+        obj = export.evaluated(scene.camera, depsgraph)
+        mw = obj.matrix_world
+        # World → the custom camera's space (+Z forward, +Y up: Blender's local −Z, +Y).
+        rot = np.array(mw.to_3x3().normalized(), dtype=np.float64)
+        self.to_camera = rot.T * np.array([[1.0], [1.0], [-1.0]])
+        self.origin = np.array(mw.translation, dtype=np.float64)
+        self.units = scene.gravlensx.units_per_mass
+        self.size = (cam["width"], cam["height"])
+        self.frame_size = export.resolution(scene)
+        digest = hashlib.sha1(key.encode()).hexdigest()[:16]
+        stem = os.path.join(map_dir(scene), f"{bpy.path.clean_name(scene.name)}_{digest}")
+        self.paths = {name: f"{stem}_{name}.exr" for name in SUFFIXES}
+
+    def on_disk(self) -> bool:
+        return all(os.path.isfile(p) for p in self.paths.values())
+
+    def write(self, result) -> None:
+        """The traced passes as the shader's EXRs (any thread: no bpy)."""
+        import gravlensx
+
+        h, w = self.size[1], self.size[0]
+        status = result["status"][..., 0]
+        escaped = status == 0
+        trans = np.where(escaped, 1.0 - result["alpha"][..., 0], 0.0)
+        direction = result["direction"].reshape(-1, 3) @ self.to_camera.T
+        position = (result["position"].reshape(-1, 3) * self.units - self.origin) @ self.to_camera.T
+        ray = np.zeros((h, w, 4), np.float32)
+        ray[..., :3] = direction.reshape(h, w, 3)
+        ray[..., 3] = trans
+        pos = np.zeros((h, w, 4), np.float32)
+        pos[..., :3] = np.where(escaped[..., None], position.reshape(h, w, 3), 0.0)
+        pos[..., 3] = escaped
+        # Disk emission at the frame's resolution (the mean of each map block),
+        # alpha 0: the compositor adds it over the render.
+        fw, fh = self.frame_size
+        k = w // fw
+        disk = result["disk"].reshape(fh, k, fw, k, 3).mean(axis=(1, 3))
+        emission = np.zeros((fh, fw, 4), np.float32)
+        emission[..., :3] = disk
+        os.makedirs(os.path.dirname(self.paths["ray"]), exist_ok=True)
+        for name, pixels in (("ray", ray), ("position", pos), ("disk", emission)):
+            tmp = self.paths[name] + ".part.exr"
+            gravlensx.save_image(tmp, pixels)
+            os.replace(tmp, self.paths[name])  # a farm node never reads half a file
+
+    def use(self, scene: bpy.types.Scene) -> bpy.types.Image:
+        """Point the camera shader at this map; returns the disk image (main
+        or render thread: sets properties only)."""
+        data = scene.camera.data
+        ensure_camera(data)
+        params = data.cycles_custom
+        params["ray_map"] = self.paths["ray"]
+        params["position_map"] = self.paths["position"]
+        params["width"], params["height"] = self.size
+        data.update_tag()
+        img = bpy.data.images.get(DISK_IMAGE)
+        if img is None:
+            img = bpy.data.images.load(self.paths["disk"], check_existing=False)
+            img.name = DISK_IMAGE
+        elif bpy.path.abspath(img.filepath) != self.paths["disk"]:
+            img.filepath = self.paths["disk"]
+        img.colorspace_settings.name = "Linear Rec.709"
+        img.alpha_mode = "PREMUL"
+        img.reload()
+        return img
+
+
+def blank(scene: bpy.types.Scene) -> None:
+    """A frame that could not be traced renders no lensed rays (black), never a stale map."""
+    if scene.camera is not None and USER_CAMERA_KEY in scene.camera.data:
+        params = scene.camera.data.cycles_custom
+        if "ray_map" in params:
+            params["ray_map"] = ""
+            params["position_map"] = ""
