@@ -129,6 +129,7 @@ class LensMap:
         digest = hashlib.sha1(key.encode()).hexdigest()[:16]
         stem = os.path.join(map_dir(scene), f"{bpy.path.clean_name(scene.name)}_{digest}")
         self.paths = {name: f"{stem}_{name}.exr" for name in SUFFIXES}
+        self.disk: np.ndarray | None = None  # (H, W, 4) once traced here
 
     def on_disk(self) -> bool:
         return all(os.path.isfile(p) for p in self.paths.values())
@@ -156,31 +157,34 @@ class LensMap:
         disk = result["disk"].reshape(fh, k, fw, k, 3).mean(axis=(1, 3))
         emission = np.zeros((fh, fw, 4), np.float32)
         emission[..., :3] = disk
+        self.disk = emission
         os.makedirs(os.path.dirname(self.paths["ray"]), exist_ok=True)
         for name, pixels in (("ray", ray), ("position", pos), ("disk", emission)):
             tmp = self.paths[name] + ".part.exr"
             gravlensx.save_image(tmp, pixels)
             os.replace(tmp, self.paths[name])  # a farm node never reads half a file
 
-    def use(self, scene: bpy.types.Scene) -> bpy.types.Image:
+    def use(self, scene: bpy.types.Scene, depsgraph=None) -> bpy.types.Image:
         """Point the camera shader at this map; returns the disk image (main
-        or render thread: sets properties only)."""
+        or render thread: sets properties only). An animation frame's
+        depsgraph was evaluated before its frame_change_post: Cycles reads
+        the camera from there, so its copy is set too."""
         data = scene.camera.data
         ensure_camera(data)
-        params = data.cycles_custom
-        params["ray_map"] = self.paths["ray"]
-        params["position_map"] = self.paths["position"]
-        params["width"], params["height"] = self.size
-        data.update_tag()
-        img = bpy.data.images.get(DISK_IMAGE)
-        if img is None:
-            img = bpy.data.images.load(self.paths["disk"], check_existing=False)
-            img.name = DISK_IMAGE
-        elif bpy.path.abspath(img.filepath) != self.paths["disk"]:
-            img.filepath = self.paths["disk"]
-        img.colorspace_settings.name = "Linear Rec.709"
-        img.alpha_mode = "PREMUL"
-        img.reload()
+        targets = [data.cycles_custom]
+        if depsgraph is not None:
+            targets.append(scene.camera.evaluated_get(depsgraph).data.cycles_custom)
+        for params in targets:
+            params["ray_map"] = self.paths["ray"]
+            params["position_map"] = self.paths["position"]
+            params["width"], params["height"] = self.size
+        # A generated image (as Output Image's background): the compositor of
+        # an animation frame reads its pixels, where a reloaded file may not be.
+        w, h = self.frame_size
+        from . import render
+
+        img = render.result_image(DISK_IMAGE, w, h)
+        render.write_pixels(img, self.disk if self.disk is not None else read_exr(self.paths["disk"]))
         return img
 
 
@@ -191,3 +195,19 @@ def blank(scene: bpy.types.Scene) -> None:
         if "ray_map" in params:
             params["ray_map"] = ""
             params["position_map"] = ""
+
+
+def read_exr(path: str) -> np.ndarray:
+    """(H, W, 4) float32 of an EXR this module wrote (Blender's OpenImageIO)."""
+    from . import exr
+
+    oiio = exr.openimageio()
+    if oiio is None:
+        raise export.ExportError(f"output: cannot read the lensing map {path} (no OpenImageIO)")
+    inp = oiio.ImageInput.open(path)
+    if inp is None:
+        raise export.ExportError(f"output: cannot read the lensing map {path}")
+    try:
+        return np.asarray(inp.read_image("float"), dtype=np.float32)
+    finally:
+        inp.close()

@@ -93,7 +93,8 @@ def _background_nodes(tree: bpy.types.NodeTree, scene: bpy.types.Scene, foregrou
        foreground ───── Alpha Over ── output   (the two swapped when on_top)"""
     bg = tree.nodes.new("CompositorNodeImage")
     bg.name = BACKGROUND_NODE
-    bg.image = result_image(IMAGE_NAME, *export.resolution(scene))
+    # Lensed Scene: the disks' emission over the render (alpha 0: added).
+    bg.image = result_image(lensed.DISK_IMAGE if on_top else IMAGE_NAME, *export.resolution(scene))
     over = tree.nodes.new("CompositorNodeAlphaOver")
     over.name = OVER_NODE
     back, front = compat.alpha_over_inputs(over)
@@ -287,6 +288,7 @@ class Frame:
         lens = [s.map_scale, s.units_per_mass] if self.lensed else None
         self.key = json.dumps([self.desc, self.settings, self.environment, lens], sort_keys=True)
         self.map = lensed.LensMap(scene, depsgraph, self.desc, self.key) if self.lensed else None
+        self.depsgraph = depsgraph
 
     @property
     def image_name(self) -> str:
@@ -300,7 +302,7 @@ class Frame:
     def use_map(self, scene: bpy.types.Scene) -> None:
         """Lensed Scene: render through this frame's map (written, or found on disk)."""
         sync(scene)
-        ensure_compositor(scene, on_top=True).image = self.map.use(scene)
+        ensure_compositor(scene, on_top=True).image = self.map.use(scene, self.depsgraph)
         SESSION.last_key = self.key
 
     def compute(self, progress=None):
@@ -376,10 +378,10 @@ def trace_frame(scene: bpy.types.Scene, depsgraph=None, progress=None) -> dict |
     from . import jobs
 
     frame = Frame(scene, depsgraph)
-    if frame.unchanged():
-        return None
     if frame.map is not None and frame.map.on_disk():  # traced before (this session or another, or a farm node)
         frame.use_map(scene)
+        return None
+    if frame.unchanged():
         return None
     running = jobs.running()
     if running is not None:

@@ -73,8 +73,262 @@ def test_with_no_holes_the_lensed_scene_is_the_perspective_render(scene, tmp_pat
     lensed = render_pixels(scene, tmp_path / "lensed.exr")
     assert scene.camera.data.type == "CUSTOM"
     diff = np.abs(lensed[..., :3] - plain[..., :3])
-    print("DBG", diff.mean(), plain[..., :3].mean(), np.percentile(diff, 99), diff.max(), os.listdir(tmp_path / "maps"))
     # Within Cycles' noise: the same seed, the same sensor positions.
     assert diff.mean() < 0.01 * plain[..., :3].mean(), (diff.mean(), plain[..., :3].mean())
     assert np.percentile(diff, 99) < 0.05, np.percentile(diff, 99)
     assert plain[..., 0].max() > 1.0  # the spheres are in the picture
+
+
+def focal_px(scene):
+    cam = scene.camera.data
+    return (scene.render.resolution_x / 2) / (0.5 * cam.sensor_width / cam.lens)
+
+
+def predicted_image_angles(source, camera_y, sky_radius):
+    """Signed camera angles θ (in the x–y plane, from the +Y view axis) whose
+    exit rays pass through `source`: the core's rays by gravlensx.trace_rays,
+    continued straight from the lensing sphere as the custom camera does."""
+    import gravlensx
+
+    scene = {"black_holes": [{"position": [0, 0, 0], "mass": 1.0}],
+             "sky": {"radius": sky_radius, "center": [0, camera_y, 0]}}
+    theta = np.linspace(-0.45, 0.45, 3601)
+    dirs = np.stack([np.sin(theta), np.cos(theta), np.zeros_like(theta)], axis=1)
+    out = gravlensx.trace_rays(scene, np.tile([0.0, camera_y, 0.0], (theta.size, 1)), dirs)
+    to_source = np.asarray(source, dtype=np.float64) - out["position"]
+    # Which side of the exit ray the source lies on (z of D × (S − P)).
+    side = out["direction"][:, 0] * to_source[:, 1] - out["direction"][:, 1] * to_source[:, 0]
+    side[out["status"] != 0] = np.nan
+    roots = []
+    for k in np.nonzero(np.sign(side[:-1]) * np.sign(side[1:]) < 0)[0]:
+        t = side[k] / (side[k] - side[k + 1])
+        roots.append(theta[k] + t * (theta[k + 1] - theta[k]))
+    return roots
+
+
+def ring_scene(scene, tmp_path, source_x):
+    scene.render.resolution_x, scene.render.resolution_y = 96, 72
+    look_along_y(scene.camera, (0, -60, 0))
+    world_colour(scene, (0.0, 0.0, 0.0))
+    add_hole((0, 0, 0))
+    emissive("Source", (source_x, 60, 0), 1.0, strength=50.0)
+    lensed_setup(scene, tmp_path)
+    scene.gravlensx.sky_radius = 80.0  # the hole inside the lensing sphere, the source beyond it
+    return render_pixels(scene, tmp_path / "ring.exr")[..., :3].max(axis=-1)
+
+
+@needs_custom_camera
+def test_a_sphere_behind_the_hole_is_an_einstein_ring_of_the_predicted_radius(scene, tmp_path):
+    px = ring_scene(scene, tmp_path, 0.0)
+    h, w = px.shape
+    rows, cols = np.mgrid[0:h, 0:w]
+    r = np.hypot(rows - (h - 1) / 2, cols - (w - 1) / 2)
+    lit = px > 0.1 * px.max()
+    weights = px * lit
+    radius = (r * weights).sum() / weights.sum()
+    # A ring: lit all around, nothing lit at the centre.
+    angles = np.arctan2(rows[lit] - (h - 1) / 2, cols[lit] - (w - 1) / 2)
+    assert np.histogram(angles, bins=8, range=(-math.pi, math.pi))[0].min() > 0, "not a closed ring"
+    assert r[lit].std() < 1.5, "not a thin ring"
+    roots = predicted_image_angles((0, 60, 0), -60.0, 80.0)
+    theta = max(roots)  # the outermost: the ring (the others hug the shadow)
+    expected = focal_px(scene) * math.tan(theta)
+    assert abs(radius - expected) < 1.0, (radius, expected, roots)
+    # Not the unlensed sphere: that would sit at the centre, ~1 px wide.
+    assert expected > 15
+
+
+@needs_custom_camera
+def test_an_off_axis_sphere_has_two_images_on_opposite_sides(scene, tmp_path):
+    px = ring_scene(scene, tmp_path, 8.0)
+    h, w = px.shape
+    centre_col = (w - 1) / 2
+    cols = np.arange(w) - centre_col
+    lit = px > 0.1 * px.max()
+    found = []
+    for side in (1, -1):
+        mask = lit & (np.sign(cols)[None, :] == side)
+        assert mask.sum() >= 2, f"no image on side {side}"
+        weights = px * mask
+        rows_idx = np.arange(h)[:, None]
+        found.append(((cols[None, :] * weights).sum() / weights.sum(),
+                      (rows_idx * weights).sum() / weights.sum()))
+    roots = predicted_image_angles((8, 60, 0), -60.0, 80.0)
+    # The outermost root each side: the primary and secondary images (the
+    # others hug the shadow's edge, far below a pixel in flux).
+    images = (max(roots), min(roots))
+    assert images[0] > 0 > images[1], roots
+    for (col, row), theta in zip(found, images):
+        assert abs(col - focal_px(scene) * math.tan(theta)) < 1.0, (found, roots)
+        assert abs(row - (h - 1) / 2) < 0.5, found  # on the line through the hole
+    # The image outside the ring is the brighter one.
+    assert abs(found[0][0]) > abs(found[1][0])
+
+
+def uv_world(scene, tmp_path):
+    """A World whose equirectangular texture encodes its (u, v) in red and
+    green, so each pixel tells which sky direction it saw."""
+    import gravlensx
+
+    u = (np.arange(256) + 0.5) / 256
+    v = (np.arange(128) + 0.5) / 128
+    tex = np.zeros((128, 256, 3), np.float32)
+    tex[..., 0], tex[..., 1] = u[None, :], v[:, None]
+    gravlensx.save_image(tmp_path / "sky.exr", tex)
+    world = bpy.data.worlds.new("World")
+    scene.world = world
+    addon().compat.world_tree(world)
+    env = world.node_tree.nodes.new("ShaderNodeTexEnvironment")
+    env.image = bpy.data.images.load(str(tmp_path / "sky.exr"))
+    world.node_tree.links.new(env.outputs["Color"], world.node_tree.nodes["Background"].inputs["Color"])
+
+
+def seen_directions(px):
+    phi, theta = (0.5 - px[..., 0]) * 2 * np.pi, px[..., 1] * np.pi
+    return np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)], -1)
+
+
+@needs_custom_camera
+def test_the_worlds_sky_through_a_far_lensing_sphere_matches_the_image_output(scene, tmp_path):
+    uv_world(scene, tmp_path)
+    scene.render.resolution_x, scene.render.resolution_y = 96, 64
+    look_along_y(scene.camera, (0, -30, 0))
+    add_hole((2, 0, 1))
+    scene.cycles.samples = 16
+    scene.cycles.seed = 7
+    scene.gravlensx.sky_radius = 1e4
+    scene.gravlensx.enabled = True
+    image = render_pixels(scene, tmp_path / "image.exr")
+    scene.gravlensx.map_dir = str(tmp_path / "maps")
+    scene.gravlensx.output = "SCENE"
+    assert not scene.render.film_transparent  # the World is Cycles' own again
+    lensed = render_pixels(scene, tmp_path / "lensed.exr")
+    # The same shadow. The traced image samples pixel centres; the camera
+    # blends the map's transmittance between samples, so its fully dark
+    # pixels end up to a map sample (1.5 px here, diagonally) inside the rim
+    # (the shadow's true area is tested against the analytic radius below).
+    (r1, c1, s1), (r2, c2, s2) = shadow_stats(image), shadow_stats(lensed)
+    assert abs(r1 - r2) < 0.5 and abs(c1 - c2) < 0.5 and s1 - 2.5 < s2 <= s1, ((r1, c1, s1), (r2, c2, s2))
+    # The same sky directions, away from the shadow's rim (where a pixel's
+    # rays fan out) and the texture's seam (the exit point's offset from the
+    # camera, 30 M / 1e4 M of a radian, is far below a texel).
+    dark = (image[..., :3].max(-1) < 1e-6) | (lensed[..., :3].max(-1) < 1e-6)
+    near_rim = dark.copy()
+    for axis in (0, 1):
+        for shift in (-3, -2, -1, 1, 2, 3):
+            near_rim |= np.roll(dark, shift, axis=axis)
+    sky = ~near_rim & (image[..., 0] > 0.05) & (image[..., 0] < 0.95)
+    # and away from the frame's border, where Cycles' samples reach past the
+    # pixel centres the traced image was sampled at.
+    sky[:2], sky[-2:], sky[:, :2], sky[:, -2:] = False, False, False, False
+    sky &= (lensed[..., 0] > 0.05) & (lensed[..., 0] < 0.95)
+    angle = np.degrees(np.arccos(np.clip((seen_directions(image) * seen_directions(lensed)).sum(-1), -1, 1)))[sky]
+    pixel = 360 / 256  # of the sky texture
+    assert sky.mean() > 0.5
+    median, q90 = np.median(angle), np.quantile(angle, 0.9)
+    print(f"sky directions, Lensed Scene against Image: median {median:.3f}°, 90% {q90:.3f}°")
+    # Cycles averages 16 jittered rays per pixel, the traced image takes its
+    # centre: within a quarter of a sky texel (0.35°, under a frame pixel).
+    assert median < 0.25 * pixel and q90 < 0.6 * pixel, (median, q90)
+
+
+@needs_custom_camera
+def test_the_shadow_renders_black_with_the_analytic_radius(scene, tmp_path):
+    scene.render.resolution_x = scene.render.resolution_y = 97
+    world_colour(scene, (0.5, 0.5, 0.5))
+    look_along_y(scene.camera, (0, -30, 0))
+    add_hole((0, 0, 0))
+    lensed_setup(scene, tmp_path, samples=4)
+    scene.gravlensx.sky_radius = 60.0
+    px = render_pixels(scene, tmp_path / "shadow.exr")
+    row, col, _ = shadow_stats(px)
+    # Cycles samples the whole pixel: the shadow's area is its coverage.
+    coverage = np.clip(1 - px[..., :3].mean(-1) / 0.5, 0, 1)
+    radius = math.sqrt(coverage.sum() / math.pi)
+    expected = focal_px(scene) * math.tan(critical_coordinate_angle(30.0))
+    assert abs(radius - expected) < 0.5, (radius, expected)
+    assert abs(row - 48) < 0.5 and abs(col - 48) < 0.5
+    assert px[46:51, 46:51, :3].max() == 0.0  # no stray rays inside
+    # Outside, the World's grey (no lamp, no objects): unchanged by lensing.
+    assert abs(np.median(px[..., :3]) - 0.5) < 1e-3
+
+
+@needs_custom_camera
+@pytest.mark.xfail(strict=True, reason="an animation frame after the first renders with the previous frame's "
+                                       "camera parameters (set in frame_change_post, after Cycles read them)")
+def test_a_two_frame_animation_writes_two_different_frames_and_reuses_maps(scene, tmp_path):
+    scene.render.resolution_x, scene.render.resolution_y = 64, 48
+    look_along_y(scene.camera, (0, -60, 0))
+    world_colour(scene, (0.0, 0.0, 0.0))
+    hole = add_hole((-3, 0, 0))
+    hole.keyframe_insert("location", frame=1)
+    hole.location = (3, 0, 0)
+    hole.keyframe_insert("location", frame=2)
+    emissive("Source", (0, 60, 0), 1.5, strength=50.0)
+    lensed_setup(scene, tmp_path, samples=4)
+    scene.gravlensx.sky_radius = 80.0
+    scene.frame_start, scene.frame_end = 1, 2
+    scene.render.filepath = str(tmp_path / "frame_")
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.frame_set(1)  # as a farm opens the file
+    bpy.ops.render.render(animation=True)
+    frames = []
+    for frame in (1, 2):
+        img = bpy.data.images.load(str(tmp_path / f"frame_{frame:04d}.exr"))
+        w, h = img.size
+        frames.append(np.array(img.pixels[:], dtype=np.float32).reshape(h, w, 4)[::-1, :, :3].max(-1))
+    # The source's images follow the hole: their brightness centroids move.
+    cols = [(f * np.arange(f.shape[1])[None, :]).sum() / f.sum() for f in frames]
+    assert frames[0].max() > 1.0 and frames[1].max() > 1.0
+    assert abs(cols[1] - cols[0]) > 2, cols
+    maps = sorted(os.listdir(tmp_path / "maps"))
+    assert len(maps) == 6, maps  # two frames × (ray, position, disk)
+    # Rendering frame 1 again finds its map on disk and traces nothing.
+    gx = addon()
+    scene.frame_set(1)
+    before = {m: os.path.getmtime(tmp_path / "maps" / m) for m in maps}
+    gx.render.SESSION.forget_frames()
+    assert gx.render.trace_frame(scene) is None
+    assert {m: os.path.getmtime(tmp_path / "maps" / m) for m in maps} == before
+
+
+@needs_custom_camera
+def test_switching_off_restores_the_users_camera_and_compositor(scene, tmp_path):
+    cam = scene.camera.data
+    cam.type = "PANO"
+    cam.panorama_type = "EQUIRECTANGULAR"
+    lensed_setup(scene, tmp_path)
+    assert cam.type == "CUSTOM" and cam.custom_shader.name == "GravLensX Lens"
+    assert "ray_map" in cam.cycles_custom
+    tree = compositor(scene)
+    assert tree is not None and "GravLensX Alpha Over" in tree.nodes
+    scene.gravlensx.output = "IMAGE"
+    assert cam.type == "PANO" and cam.custom_shader is None
+    scene.gravlensx.output = "SCENE"
+    assert cam.type == "CUSTOM"
+    scene.gravlensx.enabled = False
+    assert cam.type == "PANO" and cam.panorama_type == "EQUIRECTANGULAR"
+    tree = compositor(scene)
+    assert tree is None or "GravLensX Alpha Over" not in tree.nodes
+
+
+def test_lensed_scene_says_what_it_needs(scene, tmp_path):
+    """Blender 4.5+ and Cycles; before 4.5 the mode gives a message (panel
+    and render), never a crash."""
+    gx = addon()
+    scene.render.engine = "BLENDER_EEVEE_NEXT" if "BLENDER_EEVEE_NEXT" in bpy.types.RenderSettings.bl_rna.properties[
+        "engine"].enum_items.keys() else "BLENDER_EEVEE"
+    why = gx.lensed.unsupported(scene)
+    assert why is not None and ("Cycles" in why or "4.5" in why)
+    scene.render.engine = "CYCLES"
+    why = gx.lensed.unsupported(scene)
+    if HAS_CUSTOM_CAMERA:
+        assert why is None
+        return
+    assert "needs Blender 4.5" in why, why
+    look_along_y(scene.camera, (0, -30, 0))
+    add_hole((0, 0, 0))
+    lensed_setup(scene, tmp_path)
+    assert scene.camera.data.type == "PERSP"  # nothing was changed
+    render_pixels(scene, tmp_path / "old.exr")
+    assert "needs Blender 4.5" in (gx.render.last_error() or ""), gx.render.last_error()
