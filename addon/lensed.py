@@ -171,13 +171,11 @@ class LensMap:
         the camera from there, so its copy is set too."""
         data = scene.camera.data
         ensure_camera(data)
-        targets = [data.cycles_custom]
-        if depsgraph is not None:
-            targets.append(scene.camera.evaluated_get(depsgraph).data.cycles_custom)
-        for params in targets:
-            params["ray_map"] = self.paths["ray"]
-            params["position_map"] = self.paths["position"]
-            params["width"], params["height"] = self.size
+        params = data.cycles_custom
+        params["ray_map"] = self.paths["ray"]
+        params["position_map"] = self.paths["position"]
+        params["width"], params["height"] = self.size
+        data.update_tag()
         # A generated image (as Output Image's background): the compositor of
         # an animation frame reads its pixels, where a reloaded file may not be.
         w, h = self.frame_size

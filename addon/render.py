@@ -74,10 +74,11 @@ def ensure_compositor(scene: bpy.types.Scene, on_top: bool = False) -> bpy.types
     """Composite the scene's render (or the user's own compositing) alpha-over
     the lensed background, or (`on_top`: Lensed Scene) our image over the
     render (alpha 0: added); returns the Image node that shows our image."""
-    tree = _ensure_group_compositor(scene, on_top) if compat.GROUP_COMPOSITOR else _ensure_scene_compositor(scene, on_top)
+    ensure = _ensure_group_compositor if compat.GROUP_COMPOSITOR else _ensure_scene_compositor
+    tree = ensure(scene, on_top)
     if _is_on_top(tree) != on_top:  # the other arrangement: wire it afresh
         restore_compositor(scene)
-        tree = _ensure_group_compositor(scene, on_top) if compat.GROUP_COMPOSITOR else _ensure_scene_compositor(scene, on_top)
+        tree = ensure(scene, on_top)
     return tree.nodes[BACKGROUND_NODE]
 
 
@@ -301,6 +302,7 @@ class Frame:
 
     def use_map(self, scene: bpy.types.Scene) -> None:
         """Lensed Scene: render through this frame's map (written, or found on disk)."""
+        assert self.map is not None
         sync(scene)
         ensure_compositor(scene, on_top=True).image = self.map.use(scene, self.depsgraph)
         SESSION.last_key = self.key

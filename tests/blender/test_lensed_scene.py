@@ -11,7 +11,7 @@ import os
 import bpy
 import numpy as np
 import pytest
-from blender_helpers import add_hole, compositor, look_along_y, render_pixels, shadow_stats
+from blender_helpers import add_hole, compositor, look_along_y, projected_pixel, render_pixels, shadow_stats
 
 from analytic import critical_coordinate_angle
 
@@ -158,7 +158,7 @@ def test_an_off_axis_sphere_has_two_images_on_opposite_sides(scene, tmp_path):
     # others hug the shadow's edge, far below a pixel in flux).
     images = (max(roots), min(roots))
     assert images[0] > 0 > images[1], roots
-    for (col, row), theta in zip(found, images):
+    for (col, row), theta in zip(found, images, strict=True):
         assert abs(col - focal_px(scene) * math.tan(theta)) < 1.0, (found, roots)
         assert abs(row - (h - 1) / 2) < 0.5, found  # on the line through the hole
     # The image outside the ring is the brighter one.
@@ -254,12 +254,10 @@ def test_the_shadow_renders_black_with_the_analytic_radius(scene, tmp_path):
 
 
 @needs_custom_camera
-@pytest.mark.xfail(strict=True, reason="an animation frame after the first renders with the previous frame's "
-                                       "camera parameters (set in frame_change_post, after Cycles read them)")
 def test_a_two_frame_animation_writes_two_different_frames_and_reuses_maps(scene, tmp_path):
     scene.render.resolution_x, scene.render.resolution_y = 64, 48
     look_along_y(scene.camera, (0, -60, 0))
-    world_colour(scene, (0.0, 0.0, 0.0))
+    world_colour(scene, (0.05, 0.05, 0.05))
     hole = add_hole((-3, 0, 0))
     hole.keyframe_insert("location", frame=1)
     hole.location = (3, 0, 0)
@@ -276,13 +274,19 @@ def test_a_two_frame_animation_writes_two_different_frames_and_reuses_maps(scene
     for frame in (1, 2):
         img = bpy.data.images.load(str(tmp_path / f"frame_{frame:04d}.exr"))
         w, h = img.size
-        frames.append(np.array(img.pixels[:], dtype=np.float32).reshape(h, w, 4)[::-1, :, :3].max(-1))
-    # The source's images follow the hole: their brightness centroids move.
-    cols = [(f * np.arange(f.shape[1])[None, :]).sum() / f.sum() for f in frames]
-    assert frames[0].max() > 1.0 and frames[1].max() > 1.0
-    assert abs(cols[1] - cols[0]) > 2, cols
+        frames.append(np.array(img.pixels[:], dtype=np.float32).reshape(h, w, 4)[::-1])
+        bpy.data.images.remove(img)
+    assert np.abs(frames[0][..., :3] - frames[1][..., :3]).mean() > 0.1 * frames[0][..., :3].mean()
     maps = sorted(os.listdir(tmp_path / "maps"))
     assert len(maps) == 6, maps  # two frames × (ray, position, disk)
+    for frame, px in zip((1, 2), frames, strict=True):
+        # Each frame's shadow where Blender projects that frame's hole, and
+        # the frame as a still of it renders it (same seed: same numbers).
+        scene.frame_set(frame)
+        _, col, _ = shadow_stats(px, threshold=1e-3)
+        assert abs(col - projected_pixel(scene, hole.matrix_world.translation)[1]) < 1.0, (frame, col)
+        still = render_pixels(scene, tmp_path / f"still_{frame}.exr")
+        assert np.abs(still[..., :3] - px[..., :3]).max() < 1e-4
     # Rendering frame 1 again finds its map on disk and traces nothing.
     gx = addon()
     scene.frame_set(1)

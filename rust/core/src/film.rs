@@ -34,17 +34,8 @@ pub enum Pass {
 }
 
 impl Pass {
-    pub const ALL: [Pass; 9] = [
-        Pass::Combined,
-        Pass::Sky,
-        Pass::Disk,
-        Pass::Alpha,
-        Pass::Direction,
-        Pass::Position,
-        Pass::Steps,
-        Pass::Evaluations,
-        Pass::Status,
-    ];
+    pub const ALL: [Pass; 9] =
+        [Pass::Combined, Pass::Sky, Pass::Disk, Pass::Alpha, Pass::Direction, Pass::Position, Pass::Steps, Pass::Evaluations, Pass::Status];
     pub fn name(self) -> &'static str {
         match self {
             Pass::Combined => "combined",
