@@ -10,9 +10,12 @@ the World); the disks' emission is added in the compositor.
 
 Only camera rays are lensed: light reaching a surface travels straight, as
 in Cycles. Objects inside the lensing sphere are not seen by the lensed rays
-(they start on the sphere). Aperture (depth of field) is not applied: each
-ray starts at its exit point. Camera motion blur follows the camera's
-transform, the map is the frame's.
+(they start on the sphere): a second scene ("GravLensX Near <scene>", the
+same objects, a plain copy of the camera clipped at the sphere's radius, a
+transparent film) renders them unlensed, and the compositor lays it over
+the lensed render, as Output Image does with the whole scene. Aperture
+(depth of field) is not applied: each ray starts at its exit point. Camera
+motion blur follows the camera's transform, the map is the frame's.
 """
 
 from __future__ import annotations
@@ -80,10 +83,86 @@ def ensure_camera(data: bpy.types.Camera) -> None:
         raise export.ExportError("output: the Lensed Scene camera shader did not compile (see the console)")
 
 
-def restore_cameras() -> None:
-    """Put back every camera this mode changed."""
+NEAR_PREFIX = "GravLensX Near "
+NEAR_KEY = "gravlensx_near_of"  # on a near scene: the scene it renders the inside of
+# Camera settings the near camera copies from the user's camera.
+CAMERA_SETTINGS = ("lens", "lens_unit", "sensor_width", "sensor_height", "sensor_fit", "shift_x", "shift_y",
+                   "clip_start", "panorama_type", "fisheye_fov", "fisheye_lens", "latitude_min", "latitude_max",
+                   "longitude_min", "longitude_max")
+
+
+def near_scene(scene: bpy.types.Scene) -> bpy.types.Scene:
+    """The scene that renders what lies inside the lensing sphere, unlensed:
+    the same collections and objects, the World, the render size and
+    samples, a transparent film, and a camera that follows the scene's (a
+    Copy Transforms constraint, so animation needs nothing more) with the
+    user's projection, clipped at the sphere's radius."""
+    name = NEAR_PREFIX + scene.name
+    near = bpy.data.scenes.get(name)
+    if near is None or near.get(NEAR_KEY) != scene.name:
+        near = bpy.data.scenes.new(name)
+        near[NEAR_KEY] = scene.name
+    _mirror(scene.collection, near.collection)
+    near.world = scene.world
+    r, nr = scene.render, near.render
+    nr.engine = "CYCLES"
+    for attr in ("resolution_x", "resolution_y", "resolution_percentage", "pixel_aspect_x", "pixel_aspect_y"):
+        setattr(nr, attr, getattr(r, attr))
+    nr.film_transparent = True
+    for attr in ("samples", "seed", "device", "use_denoising", "pixel_filter_type", "filter_width"):
+        setattr(near.cycles, attr, getattr(scene.cycles, attr))
+    cam = near.camera
+    if cam is None:
+        cam = bpy.data.objects.new(NEAR_PREFIX + "Camera", bpy.data.cameras.new(NEAR_PREFIX + "Camera"))
+        near.collection.objects.link(cam)
+        near.camera = cam
+        cam.constraints.new("COPY_TRANSFORMS")
+    cam.constraints[0].target = scene.camera
+    user = scene.camera.data
+    cam.data.type = user_camera_type(user)
+    for attr in CAMERA_SETTINGS:
+        setattr(cam.data, attr, getattr(user, attr))
+    cam.data.clip_end = max(sphere_radius_units(scene), cam.data.clip_start * 1.001)
+    return near
+
+
+def _mirror(source: bpy.types.Collection, target: bpy.types.Collection) -> None:
+    """Link into `target` the children and objects of `source` (the near
+    scene's own camera stays)."""
+    for child in source.children:
+        if child.name not in target.children:
+            target.children.link(child)
+    for child in list(target.children):
+        if child.name not in source.children:
+            target.children.unlink(child)
+    for obj in source.objects:
+        if obj.name not in target.objects:
+            target.objects.link(obj)
+    for obj in list(target.objects):
+        if obj.name not in source.objects and not obj.name.startswith(NEAR_PREFIX):
+            target.objects.unlink(obj)
+
+
+def remove_near_scene(scene: bpy.types.Scene) -> None:
+    for near in [s for s in bpy.data.scenes if s.get(NEAR_KEY) == scene.name]:
+        cam = near.camera
+        bpy.data.scenes.remove(near)
+        if cam is not None and cam.name.startswith(NEAR_PREFIX) and cam.users == 0:
+            data = cam.data
+            bpy.data.objects.remove(cam)
+            if data is not None and data.users == 0:
+                bpy.data.cameras.remove(data)
+
+
+def restore(scene: bpy.types.Scene) -> None:
+    """Put back every camera this mode changed (but those of scenes still
+    lensing), and take the scene's near scene out."""
+    remove_near_scene(scene)
+    in_use = {s.camera.data.name for s in bpy.data.scenes
+              if s != scene and s.camera is not None and s.camera.type == "CAMERA"
+              and getattr(s, "gravlensx", None) is not None and s.gravlensx.enabled and s.gravlensx.output == "SCENE"}
     for data in bpy.data.cameras:
-        if USER_CAMERA_KEY not in data:
+        if USER_CAMERA_KEY not in data or data.name in in_use:
             continue
         kind, mode, shader = str(data[USER_CAMERA_KEY]).split("\n")
         del data[USER_CAMERA_KEY]

@@ -30,6 +30,9 @@ ENV_IMAGE_NAME = export.OWN_IMAGE_PREFIX + "Environment"
 GROUP_NAME = "GravLensX Composite"
 BACKGROUND_NODE = "GravLensX Background"
 OVER_NODE = "GravLensX Alpha Over"
+# Lensed Scene: the near scene's render (inside the lensing sphere) over the rest.
+NEAR_LAYERS_NODE = "GravLensX Near Layers"
+NEAR_OVER_NODE = "GravLensX Near Over"
 ENV_NODE = "GravLensX Environment"
 # What the add-on changed and puts back when the background is switched off
 # (custom properties, so they survive saving the .blend).
@@ -79,7 +82,32 @@ def ensure_compositor(scene: bpy.types.Scene, on_top: bool = False) -> bpy.types
     if _is_on_top(tree) != on_top:  # the other arrangement: wire it afresh
         restore_compositor(scene)
         tree = ensure(scene, on_top)
+    if on_top and scene.camera is not None and scene.camera.type == "CAMERA":
+        _ensure_near_nodes(tree, lensed.near_scene(scene))
     return tree.nodes[BACKGROUND_NODE]
+
+
+def _ensure_near_nodes(tree: bpy.types.NodeTree, near: bpy.types.Scene) -> None:
+    """Our Alpha Over ── Near Over ── where it went
+       near scene's Render Layers ─┘ (in front)"""
+    layers = tree.nodes.get(NEAR_LAYERS_NODE)
+    if layers is None:
+        over = _over_node(tree)
+        assert over is not None
+        layers = tree.nodes.new("CompositorNodeRLayers")
+        layers.name = NEAR_LAYERS_NODE
+        near_over = tree.nodes.new("CompositorNodeAlphaOver")
+        near_over.name = NEAR_OVER_NODE
+        targets = [link.to_socket for link in over.outputs["Image"].links]
+        back, front = compat.alpha_over_inputs(near_over)
+        tree.links.new(over.outputs["Image"], back)
+        for target in targets:
+            tree.links.new(near_over.outputs["Image"], target)
+        x, y = over.location
+        layers.location, near_over.location = (x, y - 350), (x + 220, y)
+        tree.links.new(layers.outputs["Image"], front)
+    if layers.scene != near:
+        layers.scene = near
 
 
 def _is_on_top(tree: bpy.types.NodeTree) -> bool:
@@ -161,6 +189,16 @@ def _ensure_scene_compositor(scene: bpy.types.Scene, on_top: bool) -> bpy.types.
 def _remove_ours(tree: bpy.types.NodeTree) -> None:
     """Take our nodes out of a tree, linking what our Alpha Over composited
     over the background to where the Alpha Over went."""
+    near_over = tree.nodes.get(NEAR_OVER_NODE)
+    if near_over is not None:
+        back, _front = compat.alpha_over_inputs(near_over)
+        source = back.links[0].from_socket if back.is_linked else None
+        targets = [link.to_socket for link in near_over.outputs["Image"].links]
+        tree.nodes.remove(near_over)
+        for target in targets if source is not None else ():
+            tree.links.new(source, target)
+    if NEAR_LAYERS_NODE in tree.nodes:
+        tree.nodes.remove(tree.nodes[NEAR_LAYERS_NODE])
     over = _over_node(tree)
     if over is not None:
         back, front = compat.alpha_over_inputs(over)
@@ -223,7 +261,7 @@ def sync(scene: bpy.types.Scene) -> None:
     if lensing and scene.camera is not None and scene.camera.type == "CAMERA":
         lensed.ensure_camera(scene.camera.data)
     elif not lensing:
-        lensed.restore_cameras()
+        lensed.restore(scene)
     if not (s.enabled and s.output == "ENVIRONMENT"):
         restore_world_environment(scene)
 

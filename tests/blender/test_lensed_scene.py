@@ -310,10 +310,38 @@ def test_switching_off_restores_the_users_camera_and_compositor(scene, tmp_path)
     assert cam.type == "PANO" and cam.custom_shader is None
     scene.gravlensx.output = "SCENE"
     assert cam.type == "CUSTOM"
+    assert "GravLensX Near Scene" in bpy.data.scenes
     scene.gravlensx.enabled = False
     assert cam.type == "PANO" and cam.panorama_type == "EQUIRECTANGULAR"
     tree = compositor(scene)
-    assert tree is None or "GravLensX Alpha Over" not in tree.nodes
+    assert tree is None or not any(n.name.startswith("GravLensX") for n in tree.nodes)
+    assert "GravLensX Near Scene" not in bpy.data.scenes
+    assert not any(o.name.startswith("GravLensX Near") for o in bpy.data.objects)
+
+
+@needs_custom_camera
+def test_an_object_inside_the_lensing_sphere_stays_visible_in_front(scene, tmp_path):
+    scene.render.resolution_x = scene.render.resolution_y = 65
+    look_along_y(scene.camera, (0, -30, 0))
+    world_colour(scene, (0.5, 0.5, 0.5))
+    add_hole((0, 0, 0))
+    near = emissive("Near", (0, -20, 0), 0.5, strength=1.0, colour=(0.0, 1.0, 0.0))  # 10 BU away: inside
+    lensed_setup(scene, tmp_path, samples=4)
+    scene.gravlensx.sky_radius = 60.0
+    px = render_pixels(scene, tmp_path / "near.exr")
+    # The sphere in front of the shadow, in its own colour, unlensed: where
+    # Blender projects it, its projected size.
+    centre = px[30:35, 30:35, :3]
+    assert np.allclose(centre, (0.0, 1.0, 0.0), atol=1e-3), centre.mean(axis=(0, 1))
+    green = (px[..., 1] > 0.5) & (px[..., 0] < 0.1)
+    radius_px = math.sqrt(green.sum() / math.pi)
+    expected = focal_px(scene) * math.tan(math.asin(0.5 / 10.0))
+    assert abs(radius_px - expected) < 1.0, (radius_px, expected)
+    # Around it the shadow stays black, beyond it the World's grey.
+    ring = px[20:45, 20:45, :3].max(-1)
+    assert (ring[~green[20:45, 20:45]] < 1e-6).sum() > 100
+    assert abs(np.median(px[..., :3]) - 0.5) < 1e-3
+    assert near.name in bpy.data.scenes["GravLensX Near Scene"].objects
 
 
 def test_lensed_scene_says_what_it_needs(scene, tmp_path):
