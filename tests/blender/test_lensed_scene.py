@@ -364,3 +364,59 @@ def test_lensed_scene_says_what_it_needs(scene, tmp_path):
     assert scene.camera.data.type == "PERSP"  # nothing was changed
     render_pixels(scene, tmp_path / "old.exr")
     assert "needs Blender 4.5" in (gx.render.last_error() or ""), gx.render.last_error()
+
+
+@needs_custom_camera
+def test_a_saved_file_renders_its_animation_on_a_farm_node_with_no_extra_steps(scene, tmp_path, installed):
+    """As `blender -b file.blend -a` on a fresh machine: the extension
+    installed, the .blend opened, the animation rendered; the maps are traced
+    there (none were shipped) into the folder beside the .blend."""
+    import shutil
+    import subprocess
+    import sys
+    import textwrap
+
+    scene.render.resolution_x, scene.render.resolution_y = 48, 36
+    look_along_y(scene.camera, (0, -60, 0))
+    world_colour(scene, (0.05, 0.05, 0.05))
+    hole = add_hole((-3, 0, 0))
+    hole.keyframe_insert("location", frame=1)
+    hole.location = (3, 0, 0)
+    hole.keyframe_insert("location", frame=2)
+    emissive("Source", (0, 60, 0), 1.5, strength=50.0)
+    lensed_setup(scene, tmp_path, samples=2)
+    scene.gravlensx.map_dir = "//gravlensx_map"
+    scene.gravlensx.sky_radius = 80.0
+    scene.frame_start, scene.frame_end = 1, 2
+    scene.render.filepath = "//out/frame_"
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.frame_set(1)
+    farm = tmp_path / "farm"
+    farm.mkdir()
+    blend = farm / "shot.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    shutil.rmtree(farm / "gravlensx_map", ignore_errors=True)
+    script = textwrap.dedent(f"""
+        import bpy
+        bpy.ops.extensions.package_install_files(filepath={str(installed)!r}, repo="user_default",
+                                                 enable_on_install=True)
+        bpy.ops.wm.open_mainfile(filepath={str(blend)!r})
+        bpy.ops.render.render(animation=True)
+        from bl_ext.user_default.gravlensx.render import last_error
+        assert last_error() is None, last_error()
+        print("FARM OK")
+    """)
+    env = dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "profile"))
+    run = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=300,
+                         cwd=tmp_path)
+    assert run.returncode == 0 and "FARM OK" in run.stdout, (run.stdout[-2000:], run.stderr[-2000:])
+    assert len(os.listdir(farm / "gravlensx_map")) == 6
+    frames = []
+    for frame in (1, 2):
+        img = bpy.data.images.load(str(farm / "out" / f"frame_{frame:04d}.exr"))
+        w, h = img.size
+        frames.append(np.array(img.pixels[:], dtype=np.float32).reshape(h, w, 4)[::-1, :, :3])
+        bpy.data.images.remove(img)
+    for px in frames:
+        assert px.max() > 1.0 and (px.max(-1) < 1e-6).sum() > 10  # the source's images, the shadow
+    assert np.abs(frames[0] - frames[1]).mean() > 0.1 * frames[0].mean()
