@@ -230,8 +230,10 @@ def render_plan(scene: bpy.types.Scene, depsgraph=None, environment: bool = Fals
             from gravlensx import neural
         except ImportError as e:
             if s.method == "NEURAL":
-                raise ExportError("method: neural fields need torch and gravlensx-neural "
-                                  f"in Blender's Python ({e})") from None
+                from . import neural_setup
+
+                lack = neural_setup.missing_message() or f"neural fields cannot be loaded ({e})"
+                raise ExportError(f"method: {lack}") from None
             # AUTO without the neural package: classical below.
         else:
             if s.method == "NEURAL" or neural.cuda_available():

@@ -247,7 +247,9 @@ the fields folder; Esc cancels"""
         try:
             import gravlensx.neural  # noqa: F401
         except ImportError as e:
-            self.report({"ERROR"}, str(e))
+            from . import neural_setup
+
+            self.report({"ERROR"}, neural_setup.missing_message() or str(e))
             return None
         try:
             # The scene as it is now (its own values): what trace_frame and the
@@ -297,5 +299,55 @@ the fields folder; Esc cancels"""
         return {"FINISHED"}
 
 
+class GRAVLENSX_OT_install_torch(JobModal, bpy.types.Operator):
+    """Install torch==2.13.0 into Blender's Python (what the neural fields are built against); Esc cancels"""
+
+    bl_idname = "gravlensx.install_torch"
+    bl_label = "Install torch"
+    timer_interval = 0.25
+
+    index_url: bpy.props.StringProperty(name="Index URL", default="",
+                                        description="Package index to install from (empty: the Preferences' one)")
+
+    def _work(self, context):
+        from . import neural_setup, ui
+
+        url = self.index_url or ui.preferences(context).torch_index_url
+        return neural_setup.InstallWork(url)
+
+    def _finish(self, message: str, error: bool):
+        from .session import SESSION
+
+        SESSION.install_message = ("ERROR: " if error else "") + message
+        self.report({"ERROR" if error else "INFO"}, message)
+        return {"CANCELLED" if error else "FINISHED"}
+
+    def execute(self, context):
+        # Scripts and background mode: install in place.
+        try:
+            return self._finish(self._work(context).compute(), False)
+        except (OSError, RuntimeError) as e:
+            return self._finish(str(e), True)
+
+    def invoke(self, context, event):
+        from .session import SESSION
+
+        SESSION.install_message = None
+        return self.start_job(context, self._work(context))
+
+    def job_fraction(self, context, progress):
+        status = progress[0] if progress and isinstance(progress[0], dict) else None
+        if status is None:
+            return 0.0
+        context.workspace.status_text_set(f"GravLensX: installing torch — {status['phase']} (Esc cancels)")
+        return status["fraction"]
+
+    def job_finished(self, context, job):
+        context.workspace.status_text_set(None)
+        if job.error is not None:
+            return self._finish(str(job.error), True)
+        return self._finish(job.result, False)
+
+
 CLASSES = (GRAVLENSX_OT_black_hole_add, GRAVLENSX_OT_trace_background, GRAVLENSX_OT_render_lensed,
-           GRAVLENSX_OT_preview_toggle, GRAVLENSX_OT_train_fields)
+           GRAVLENSX_OT_preview_toggle, GRAVLENSX_OT_train_fields, GRAVLENSX_OT_install_torch)

@@ -39,6 +39,8 @@ class Session:
     progress_text: str | None = None
     progress_shown: str | None = None
     preview: PreviewState = field(default_factory=PreviewState)
+    # How the last Install torch ended (the Preferences show it).
+    install_message: str | None = None
     # The one jobs.TraceJob that may run at a time (kept across a reset while
     # its thread still runs, so a second job is still refused).
     job: Any = None

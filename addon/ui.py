@@ -27,6 +27,14 @@ class GRAVLENSX_PT_render(bpy.types.Panel):
         if s.method in {"AUTO", "NEURAL"}:
             box = col.box()
             box.label(text="Neural fields (sky centred on the world origin)", icon="NETWORK_DRIVE")
+            from . import neural_setup
+
+            lack = neural_setup.missing_message()
+            if lack is not None:
+                row = box.column()
+                row.alert = s.method == "NEURAL"
+                row.label(text=lack[0].upper() + lack[1:], icon="ERROR")
+                row.operator("gravlensx.install_torch", icon="IMPORT")
             box.prop(s, "neural_preset")
             box.prop(s, "fields_dir")
             box.operator("gravlensx.train_fields", icon="PLAY")
@@ -108,7 +116,36 @@ def menu_render(self, context):
     self.layout.operator("gravlensx.render_lensed", icon="RENDER_STILL")
 
 
-CLASSES = (GRAVLENSX_PT_render, GRAVLENSX_PT_object)
+class GRAVLENSX_AP_preferences(bpy.types.AddonPreferences):
+    bl_idname = __package__
+
+    torch_index_url: bpy.props.StringProperty(
+        name="torch Index URL", default="",
+        description="Where Install torch gets torch from: empty for the default (PyPI), "
+                    "e.g. https://download.pytorch.org/whl/cpu for the CPU-only build")
+
+    def draw(self, context):
+        from . import neural_setup
+        from .session import SESSION
+
+        col = self.layout.column()
+        col.label(text="Neural fields", icon="NETWORK_DRIVE")
+        lack = neural_setup.missing_message()
+        col.label(text="Ready: torch and gravlensx_neural found" if lack is None else lack[0].upper() + lack[1:],
+                  icon="CHECKMARK" if lack is None else "ERROR")
+        col.prop(self, "torch_index_url")
+        col.operator("gravlensx.install_torch", icon="IMPORT")
+        if SESSION.install_message:
+            box = col.box()
+            box.alert = SESSION.install_message.startswith("ERROR")
+            box.label(text=SESSION.install_message)
+
+
+def preferences(context) -> GRAVLENSX_AP_preferences:
+    return context.preferences.addons[__package__].preferences
+
+
+CLASSES = (GRAVLENSX_PT_render, GRAVLENSX_PT_object, GRAVLENSX_AP_preferences)
 
 # F12 in the Screen keymap (where Blender binds render.render): while GravLensX
 # is on, a still is traced with a progress bar and Esc before Blender renders

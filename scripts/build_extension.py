@@ -6,6 +6,11 @@ and packs it with Blender's own extension builder (bl_pkg/cli/blender_ext.py,
 shipped in the bpy package; it runs on plain Python).
 
     python scripts/build_extension.py [--wheel path/to/gravlensx-*.whl]
+                                      [--neural-wheel path/to/gravlensx_neural-*.whl]
+
+With --neural-wheel the zip also bundles the neural-fields module (built by
+scripts/build_neural.sh); torch itself is not bundled (GBs): the extension's
+Preferences install it into Blender's Python.
 """
 
 from __future__ import annotations
@@ -43,6 +48,7 @@ def blender_ext_script() -> Path:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--wheel", help="use this gravlensx wheel instead of building one")
+    parser.add_argument("--neural-wheel", help="also bundle this gravlensx_neural wheel (neural fields)")
     parser.add_argument("--out", default=str(ROOT / "dist"))
     args = parser.parse_args()
 
@@ -55,12 +61,20 @@ def main() -> int:
         subprocess.run([sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps", "-w", str(build / "built")], check=True)
         wheel = next((build / "built").glob("gravlensx-*.whl"))
     shutil.copy(wheel, build / "wheels" / wheel.name)
+    wheels = [wheel.name]
+    if args.neural_wheel:
+        neural = Path(args.neural_wheel)
+        if not neural.name.startswith("gravlensx_neural-") or neural.suffix != ".whl":
+            sys.exit(f"error: --neural-wheel must be a gravlensx_neural-*.whl, got {neural}")
+        shutil.copy(neural, build / "wheels" / neural.name)
+        wheels.append(neural.name)
     stage = build / "gravlensx"
     shutil.copytree(ROOT / "addon", stage, ignore=shutil.ignore_patterns("__pycache__", "wheels"))
     shutil.move(str(build / "wheels"), stage / "wheels")
     manifest = (stage / "blender_manifest.toml").read_text()
     plat = blender_platform()
-    manifest = re.sub(r"(?m)^wheels = \[\]$", f'wheels = ["./wheels/{wheel.name}"]\nplatforms = ["{plat}"]', manifest)
+    listed = ", ".join(f'"./wheels/{name}"' for name in wheels)
+    manifest = re.sub(r"(?m)^wheels = \[\]$", f"wheels = [{listed}]\nplatforms = [\"{plat}\"]", manifest)
     (stage / "blender_manifest.toml").write_text(manifest)
     version = re.search(r'(?m)^version = "([^"]+)"', manifest).group(1)
     out = Path(args.out)
