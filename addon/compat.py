@@ -15,6 +15,8 @@ these functions instead of reading ``bpy.app.version``.
   is 5.x only; before, the viewport preview is drawn sRGB-encoded.
 - Cycles custom cameras (camera type CUSTOM, an OSL camera shader) exist
   from 4.5 on: the Lensed Scene output needs them.
+- Path settings relative to the .blend ("//") are flagged
+  SUPPORTS_BLEND_RELATIVE from 4.5 on (4.2 has no such option).
 - The bpy module from the package registry ships Blender's bundled
   site-packages (OpenImageIO, oslquery) without putting it on sys.path.
 """
@@ -33,6 +35,19 @@ MINIMUM = (4, 2, 0)
 GROUP_COMPOSITOR = "compositing_node_group" in bpy.types.Scene.bl_rna.properties
 BEFORE_5 = tuple(bpy.app.version) < (5, 0, 0)
 HAS_CUSTOM_CAMERA = "CUSTOM" in bpy.types.Camera.bl_rna.properties["type"].enum_items.keys()
+
+
+def _path_options() -> set[str]:
+    try:
+        bpy.props.StringProperty(subtype="DIR_PATH", options={"SUPPORTS_BLEND_RELATIVE"})
+    except (TypeError, ValueError):
+        return set()
+    return {"SUPPORTS_BLEND_RELATIVE"}
+
+
+# Options of a folder setting that may start with "//" (the .blend's folder);
+# Blender 4.5+ warns about such paths unless the property says so.
+PATH_OPTIONS = _path_options()
 
 
 def unsupported() -> str | None:

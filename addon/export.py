@@ -19,7 +19,13 @@ OWN_IMAGE_PREFIX = "GravLensX "
 
 
 class ExportError(ValueError):
-    """A scene that cannot be traced, with a message for the UI."""
+    """A scene that cannot be traced: `field` names the setting at fault,
+    `message` says how (as gravlensx.SceneError); str() is "field: message"."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(f"{field}: {message}")
+        self.field = field
+        self.message = message
 
 
 def image_path(image: bpy.types.Image, what: str) -> str:
@@ -31,7 +37,7 @@ def image_path(image: bpy.types.Image, what: str) -> str:
         path = bpy.path.abspath(image.filepath, library=image.library)
         if os.path.isfile(path):
             return path
-        raise ExportError(f"{what}: image file '{path}' not found")
+        raise ExportError(what, f"image file '{path}' not found")
     pixels = linear_pixels(image, what)
     digest = hashlib.sha1(pixels.tobytes()).hexdigest()[:16]
     path = os.path.join(tempfile.gettempdir(), f"gravlensx_{bpy.path.clean_name(image.name)}_{digest}.exr")
@@ -48,7 +54,7 @@ def linear_pixels(image: bpy.types.Image, what: str) -> np.ndarray:
     (Non-Color) images hold linear ones."""
     w, h = image.size
     if w == 0 or h == 0 or image.channels == 0:
-        raise ExportError(f"{what}: image '{image.name}' has no pixels (is its file missing?)")
+        raise ExportError(what, f"image '{image.name}' has no pixels (is its file missing?)")
     flat = np.empty(w * h * image.channels, dtype=np.float32)
     image.pixels.foreach_get(flat)
     px = flat.reshape(h, w, image.channels)[::-1]
@@ -114,7 +120,7 @@ def camera(scene: bpy.types.Scene, depsgraph=None) -> dict[str, Any]:
     (focal length, sensor size and fit, shift, resolution and percentage,
     pixel aspect), looking along local −Z with +Y up."""
     if scene.camera is None or scene.camera.type != "CAMERA":
-        raise ExportError("camera: the scene has no camera")
+        raise ExportError("camera", "the scene has no camera")
     cam_obj = evaluated(scene.camera, depsgraph)
     data = cam_obj.data
     width, height = resolution(scene)
@@ -131,7 +137,7 @@ def camera(scene: bpy.types.Scene, depsgraph=None) -> dict[str, Any]:
     kind = lensed.user_camera_type(data)
     if kind == "PANO":
         if getattr(data, "panorama_type", "") != "EQUIRECTANGULAR":
-            raise ExportError("camera: of the panoramic cameras only Equirectangular is supported")
+            raise ExportError("camera", "of the panoramic cameras only Equirectangular is supported")
         # Blender's panoramic cameras look along local −Z too; ours maps the
         # image centre to local +X, so turn local +X onto −Z (and +Z onto +Y).
         to_blender = [[0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [-1.0, 0.0, 0.0]]
@@ -139,7 +145,7 @@ def camera(scene: bpy.types.Scene, depsgraph=None) -> dict[str, Any]:
         spec["type"] = "equirectangular"
         return spec
     if kind != "PERSP":
-        raise ExportError(f"camera: {kind.lower()} cameras are not supported (use perspective or equirectangular)")
+        raise ExportError("camera", f"{kind.lower()} cameras are not supported (use perspective or equirectangular)")
     aspect = scene.render.pixel_aspect_x / scene.render.pixel_aspect_y
     shown_w, shown_h = width * aspect, height
     fit = data.sensor_fit
@@ -183,16 +189,13 @@ def scene_to_dict(scene: bpy.types.Scene, depsgraph=None, environment: bool = Fa
     return {"black_holes": black_holes(scene, depsgraph), "sky": sky(scene, centre), "camera": cam}
 
 
-PRESET_NAMES = {"FAST": "fast", "PAPER": "paper", "TEST": "test"}
-
-
 def fields_dir(scene: bpy.types.Scene) -> str:
     """The fields folder as an absolute path ('//' is the .blend's folder)."""
     import os
 
     d = scene.gravlensx.fields_dir or "//gravlensx_fields"
     if d.startswith("//") and not bpy.data.filepath:
-        raise ExportError("fields folder: save the .blend first, so the fields can be stored beside it")
+        raise ExportError("fields folder", "save the .blend first, so the fields can be stored beside it")
     return os.path.normpath(bpy.path.abspath(d))
 
 
@@ -202,18 +205,36 @@ def fields_path(scene: bpy.types.Scene, desc: dict[str, Any]) -> str:
 
     from gravlensx import neural
 
-    key = neural.spacetime_hash(desc, PRESET_NAMES[scene.gravlensx.neural_preset])
+    key = neural.spacetime_hash(desc, neural_preset(scene))
     return os.path.join(fields_dir(scene), key[:24] + neural.FILE_SUFFIX)
 
 
-def _has_fields_files(scene: bpy.types.Scene) -> bool:
+def neural_preset(scene: bpy.types.Scene) -> str:
+    """The core's name of the scene's Fields Preset (one of gravlensx.neural.PRESETS)."""
+    from gravlensx import neural
+
+    name = scene.gravlensx.neural_preset.lower()
+    if name not in neural.PRESETS:
+        raise ExportError("neural preset", f"{name!r} is none of the presets {', '.join(neural.PRESETS)}")
+    return name
+
+
+def _fields_folder_has_files(scene: bpy.types.Scene) -> bool:
+    """Anything in the fields folder (cheap: AUTO imports torch only then)."""
     import os
 
     try:
         d = fields_dir(scene)
     except ExportError:
         return False
-    return os.path.isdir(d) and any(n.endswith(".glxfields") for n in os.listdir(d))
+    return os.path.isdir(d) and bool(os.listdir(d))
+
+
+def _has_fields_files(scene: bpy.types.Scene, neural) -> bool:
+    import os
+
+    d = fields_dir(scene)
+    return any(n.endswith(neural.FILE_SUFFIX) for n in os.listdir(d))
 
 
 def render_plan(scene: bpy.types.Scene, depsgraph=None, environment: bool = False,
@@ -224,7 +245,7 @@ def render_plan(scene: bpy.types.Scene, depsgraph=None, environment: bool = Fals
     import os
 
     s = scene.gravlensx
-    wants_neural = s.method == "NEURAL" or (s.method == "AUTO" and _has_fields_files(scene))
+    wants_neural = s.method == "NEURAL" or (s.method == "AUTO" and _fields_folder_has_files(scene))
     if wants_neural:
         try:
             from gravlensx import neural
@@ -233,17 +254,17 @@ def render_plan(scene: bpy.types.Scene, depsgraph=None, environment: bool = Fals
                 from . import neural_setup
 
                 lack = neural_setup.missing_message() or f"neural fields cannot be loaded ({e})"
-                raise ExportError(f"method: {lack}") from None
+                raise ExportError("method", lack) from None
             # AUTO without the neural package: classical below.
         else:
-            if s.method == "NEURAL" or neural.cuda_available():
+            if s.method == "NEURAL" or (_has_fields_files(scene, neural) and neural.cuda_available()):
                 desc = scene_to_dict(scene, depsgraph, environment=environment,
                                      environment_height=environment_height, sky_at_origin=True)
                 path = fields_path(scene, desc)
                 if os.path.exists(path):
                     return desc, {"method": "neural", "fields": path, "tolerance": s.tolerance}
                 if s.method == "NEURAL":
-                    raise ExportError("method: no trained fields for this frame's spacetime "
+                    raise ExportError("method", "no trained fields for this frame's spacetime "
                                       f"({os.path.basename(path)} in {os.path.dirname(path)}): press Train Fields")
     desc = scene_to_dict(scene, depsgraph, environment=environment, environment_height=environment_height)
     return desc, classical_settings(scene)
@@ -252,8 +273,10 @@ def render_plan(scene: bpy.types.Scene, depsgraph=None, environment: bool = Fals
 def classical_settings(scene: bpy.types.Scene) -> dict[str, Any]:
     """Render arguments of the scene's method when no fields are used."""
     s = scene.gravlensx
-    method = {"AUTO": "adaptive", "ADAPTIVE": "adaptive", "RK4": "rk4", "EULER": "euler",
-              "NEURAL": "adaptive"}[s.method]
+    from gravlensx import _core
+
+    # The classical methods are the core's (METHODS); Auto and Neural fall back to adaptive.
+    method = s.method.lower() if s.method.lower() in _core.METHODS else "adaptive"
     settings: dict[str, Any] = {"method": method}
     if method == "adaptive":
         settings["tolerance"] = s.tolerance

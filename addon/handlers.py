@@ -12,9 +12,19 @@ from collections.abc import Iterator
 from .session import SESSION
 
 
-def report(message: str) -> None:
-    SESSION.last_error = message
-    print(f"GravLensX: {message}")
+def report(what: str, error: BaseException) -> None:
+    """Record `error` from `what` (the panel's heading): a scene error
+    (gravlensx.SceneError, export.ExportError) with its field and message as
+    they are, anything else with its type."""
+    field = getattr(error, "field", None)
+    text = getattr(error, "message", None)
+    if isinstance(error, ValueError) and isinstance(field, str) and isinstance(text, str):
+        heading = f"{what}: {field}" if field else what
+    else:
+        heading, text = what, message(error)
+    SESSION.last_error = f"{heading}: {text}"
+    SESSION.last_error_lines = (heading, text)
+    print(f"GravLensX: {SESSION.last_error}")
 
 
 def message(e: BaseException) -> str:
@@ -24,8 +34,8 @@ def message(e: BaseException) -> str:
 
 @contextlib.contextmanager
 def guarded(what: str) -> Iterator[None]:
-    """Run a callback's body; an error in it is reported as `what: message`."""
+    """Run a callback's body; an error in it is reported as `what: field: message`."""
     try:
         yield
     except Exception as e:
-        report(f"{what}: {message(e)}")
+        report(what, e)

@@ -40,13 +40,14 @@ SUFFIXES = ("ray", "position", "disk")
 
 
 def unsupported(scene: bpy.types.Scene) -> str | None:
-    """Why this Blender or scene cannot render a Lensed Scene, or None."""
+    """Why this Blender or scene cannot render a Lensed Scene (the Output
+    setting's message), or None."""
     if not compat.HAS_CUSTOM_CAMERA:
         have = ".".join(map(str, bpy.app.version[:2]))
-        return (f"output: Lensed Scene needs Blender 4.5 or later (Cycles custom cameras); this is {have}. "
+        return (f"Lensed Scene needs Blender 4.5 or later (Cycles custom cameras); this is {have}. "
                 "Use Output Image or Environment")
     if scene.render.engine != "CYCLES":
-        return "output: Lensed Scene renders with Cycles (set the render engine to Cycles)"
+        return "Lensed Scene renders with Cycles (set the render engine to Cycles)"
     return None
 
 
@@ -80,7 +81,7 @@ def ensure_camera(data: bpy.types.Camera) -> None:
     if data.custom_shader != text or not data.custom_bytecode:
         data.custom_shader = text  # compiles it, and makes its parameters
     if "ray_map" not in data.cycles_custom:
-        raise export.ExportError("output: the Lensed Scene camera shader did not compile (see the console)")
+        raise export.ExportError("output", "the Lensed Scene camera shader did not compile (see the console)")
 
 
 NEAR_PREFIX = "GravLensX Near "
@@ -280,10 +281,10 @@ def read_exr(path: str) -> np.ndarray:
 
     oiio = exr.openimageio()
     if oiio is None:
-        raise export.ExportError(f"output: cannot read the lensing map {path} (no OpenImageIO)")
+        raise export.ExportError("output", f"cannot read the lensing map {path} (no OpenImageIO)")
     inp = oiio.ImageInput.open(path)
     if inp is None:
-        raise export.ExportError(f"output: cannot read the lensing map {path}")
+        raise export.ExportError("output", f"cannot read the lensing map {path}")
     try:
         return np.asarray(inp.read_image("float"), dtype=np.float32)
     finally:

@@ -209,7 +209,7 @@ class TrainWork:
         from . import export
 
         self.desc = export.scene_to_dict(scene, depsgraph, sky_at_origin=True)
-        self.preset = export.PRESET_NAMES[scene.gravlensx.neural_preset]
+        self.preset = export.neural_preset(scene)
         self.path = export.fields_path(scene, self.desc)
 
     def compute(self, progress=None):

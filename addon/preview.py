@@ -25,7 +25,7 @@ def camera_from_matrices(view_matrix: Matrix, projection_matrix: Matrix, width: 
     field of view, off-centre shift and pixel aspect from the projection."""
     p = projection_matrix
     if abs(p[3][3]) > 1e-9:
-        raise export.ExportError("view: orthographic views have no lensed preview; switch to perspective")
+        raise export.ExportError("view", "orthographic views have no lensed preview; switch to perspective")
     inv = view_matrix.inverted()
     half_w, half_h = 1.0 / p[0][0], 1.0 / p[1][1]
     # At depth −1 the view's centre sits at (p02·half_w, p12·half_h) on the image plane.

@@ -4,6 +4,8 @@ All animatable; limits keep values physical (|spin| ≤ 1, mass > 0)."""
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
+from . import compat
+
 
 class GRAVLENSX_PG_object(bpy.types.PropertyGroup):
     is_black_hole: BoolProperty(name="Black Hole", description="This object is a black hole", default=False)
@@ -67,6 +69,7 @@ class GRAVLENSX_PG_scene(bpy.types.PropertyGroup):
                                   "(Blender 4.5+; objects beyond the lensing sphere are lensed)"),
     ], default="IMAGE", update=_wiring_changed)
     map_dir: StringProperty(name="Map Folder", subtype="DIR_PATH", default="//gravlensx_map",
+                            options=compat.PATH_OPTIONS,
                             description="Lensed Scene: where each frame's lensing map is written "
                                         "(relative to the .blend, so a render farm finds it)")
     map_scale: IntProperty(name="Map Detail", description="Lensed Scene: lensing-map samples per pixel along each axis",
@@ -78,6 +81,7 @@ class GRAVLENSX_PG_scene(bpy.types.PropertyGroup):
     neural_preset: EnumProperty(name="Fields Preset", items=PRESETS, default="FAST",
                                 description="Size and training effort of the neural fields")
     fields_dir: StringProperty(name="Fields Folder", subtype="DIR_PATH", default="//gravlensx_fields",
+                               options=compat.PATH_OPTIONS,
                                description="Where trained fields are saved and looked up "
                                            "(relative to the .blend, so a render farm finds them)")
     environment_height: IntProperty(name="Environment Height",

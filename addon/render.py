@@ -320,7 +320,7 @@ class Frame:
         self.environment = s.output == "ENVIRONMENT"
         self.lensed = s.output == "SCENE"
         if self.lensed and (why := lensed.unsupported(scene)) is not None:
-            raise export.ExportError(why)
+            raise export.ExportError("output", why)
         height = s.environment_height if self.environment else None
         self.desc, self.settings = export.render_plan(scene, depsgraph, environment=self.environment,
                                                       environment_height=height)
@@ -450,6 +450,11 @@ def last_error() -> str | None:
     return SESSION.last_error
 
 
+def last_error_lines() -> tuple[str, str] | None:
+    """The last failure as (what and its field, the message), for the panel."""
+    return SESSION.last_error_lines if SESSION.last_error else None
+
+
 # A frame of an F12 or animation render is traced in Blender's render thread,
 # which must not touch the UI; the main thread's event loop keeps running, and
 # a timer there shows the latest progress (or the last error) in the status bar.
@@ -514,7 +519,7 @@ def trace_for_render(scene: bpy.types.Scene, depsgraph=None) -> None:
         SESSION.last_error = None
     except Exception as e:
         SESSION.last_key = None
-        handlers.report(f"frame {frame_no} not traced: {handlers.message(e)}")
+        handlers.report(f"frame {frame_no} not traced", e)
         with handlers.guarded(f"frame {frame_no} not traced"):
             mark_failed(scene)
     finally:

@@ -33,6 +33,7 @@ class Session:
     last_key: str | None = None
     last_stats: dict | None = None
     last_error: str | None = None
+    last_error_lines: tuple[str, str] | None = None  # (what: field, message)
     # True between render_init and render_complete/cancel.
     rendering: bool = False
     # The render thread's progress line, and what the status bar shows now.

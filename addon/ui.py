@@ -49,12 +49,13 @@ class GRAVLENSX_PT_render(bpy.types.Panel):
                      depress=preview.running())
         from . import render
 
-        error = render.last_error()
-        if error:
+        lines = render.last_error_lines()
+        if lines:
             box = self.layout.box()
             box.alert = True
-            for i, line in enumerate(error.split(": ", 1)):
-                box.label(text=line, icon="ERROR" if i == 0 else "NONE")
+            heading, text = lines
+            box.label(text=heading, icon="ERROR")
+            box.label(text=text)
 
 
 def draw_lensed_scene(col, scene) -> None:
@@ -66,7 +67,7 @@ def draw_lensed_scene(col, scene) -> None:
     box = col.box()
     if why is not None:
         box.alert = True
-        box.label(text=why.split(": ", 1)[1], icon="ERROR")
+        box.label(text=why, icon="ERROR")
         return
     box.prop(s, "map_scale")
     box.prop(s, "map_dir")

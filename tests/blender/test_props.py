@@ -22,3 +22,11 @@ def test_properties_survive_save_and_reload(scene, tmp_path):
     assert h.gravlensx.disk_enabled and h.gravlensx.disk_outer_radius == pytest.approx(22.0)
     sc = bpy.context.scene.gravlensx
     assert sc.tolerance == pytest.approx(1e-7) and sc.units_per_mass == pytest.approx(0.5) and sc.method == "RK4"
+
+
+def test_the_classical_method_ids_are_the_cores_methods(installed):
+    from bl_ext.user_default.gravlensx import props
+
+    import gravlensx._core as core
+
+    assert {item[0].lower() for item in props.METHODS} - {"auto", "neural"} == set(core.METHODS)
