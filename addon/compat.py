@@ -16,7 +16,8 @@ these functions instead of reading ``bpy.app.version``.
 - Cycles custom cameras (camera type CUSTOM, an OSL camera shader) exist
   from 4.5 on: the Lensed Scene output needs them.
 - Path settings relative to the .blend ("//") are flagged
-  SUPPORTS_BLEND_RELATIVE from 4.5 on (4.2 has no such option).
+  PATH_SUPPORTS_BLEND_RELATIVE where Blender has the option (4.5 warns
+  without it).
 - The bpy module from the package registry ships Blender's bundled
   site-packages (OpenImageIO, oslquery) without putting it on sys.path.
 """
@@ -38,11 +39,16 @@ HAS_CUSTOM_CAMERA = "CUSTOM" in bpy.types.Camera.bl_rna.properties["type"].enum_
 
 
 def _path_options() -> set[str]:
+    """Register a throwaway property with the option: a bad option only fails there."""
+    option = "PATH_SUPPORTS_BLEND_RELATIVE"
+    probe = type("GRAVLENSX_PG_probe", (bpy.types.PropertyGroup,),
+                 {"__annotations__": {"path": bpy.props.StringProperty(subtype="DIR_PATH", options={option})}})
     try:
-        bpy.props.StringProperty(subtype="DIR_PATH", options={"SUPPORTS_BLEND_RELATIVE"})
+        bpy.utils.register_class(probe)
     except (TypeError, ValueError):
         return set()
-    return {"SUPPORTS_BLEND_RELATIVE"}
+    bpy.utils.unregister_class(probe)
+    return {option}
 
 
 # Options of a folder setting that may start with "//" (the .blend's folder);

@@ -109,6 +109,6 @@ def test_cli_docstring_and_readme_list_every_subcommand_and_flag():
 
 
 def test_constants_come_from_the_core():
-    assert gravlensx.PASSES[0] == "combined" and len(gravlensx.PASSES) == 8
+    assert gravlensx.PASSES[0] == "combined" and len(gravlensx.PASSES) == 9 and "position" in gravlensx.PASSES
     assert gravlensx._core.METHODS == ("adaptive", "rk4", "euler")
     assert 0 < gravlensx.DEFAULT_TOLERANCE < 1e-3
