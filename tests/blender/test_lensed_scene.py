@@ -420,3 +420,39 @@ def test_a_saved_file_renders_its_animation_on_a_farm_node_with_no_extra_steps(s
     for px in frames:
         assert px.max() > 1.0 and (px.max(-1) < 1e-6).sum() > 10  # the source's images, the shadow
     assert np.abs(frames[0] - frames[1]).mean() > 0.1 * frames[0].mean()
+
+
+@needs_custom_camera
+def test_a_disk_dims_what_lies_behind_it_and_adds_its_emission(scene, tmp_path):
+    """Through a disk the camera ray's throughput is the transmittance and the
+    compositor adds the disk's emission: each pixel is disk + (1 − alpha)·World,
+    the core's own passes for the same camera."""
+    import gravlensx
+
+    scene.render.resolution_x, scene.render.resolution_y = 64, 48
+    look_along_y(scene.camera, (0, -40, 6))
+    world_colour(scene, (0.5, 0.5, 0.5))
+    hole = add_hole((0, 0, 0))
+    hole.gravlensx.disk_enabled = True
+    hole.gravlensx.disk_outer_radius = 12.0
+    lensed_setup(scene, tmp_path, samples=16)
+    scene.gravlensx.sky_radius = 80.0
+    px = render_pixels(scene, tmp_path / "disk.exr")[..., :3]
+    desc, settings = addon().export.render_plan(scene)
+    core = gravlensx.render(desc, passes=["disk", "alpha", "status"], **settings)
+    expected = core["disk"] + (1 - core["alpha"]) * 0.5 * (core["status"] == 0)
+    # Compare where the core's pixel and its neighbours agree (Cycles averages
+    # over the pixel, the core samples its centre).
+    smooth = np.ones(expected.shape[:2], bool)
+    for axis in (0, 1):
+        for shift in (-1, 1):
+            smooth &= (np.abs(np.roll(expected, shift, axis=axis) - expected) < 0.02 + 0.1 * expected).all(-1)
+    alpha = core["alpha"][..., 0]
+    on_disk = smooth & (alpha > 0.05)
+    assert on_disk.sum() > 100, on_disk.sum()
+    partial = on_disk & (alpha < 0.95) & (core["status"][..., 0] == 0)
+    assert partial.sum() > 10, partial.sum()  # the World seen through the disk, dimmed
+    for where in (on_disk, partial):
+        diff = np.abs(px - expected)[where]
+        print(f"disk pixels: median |Lensed Scene − core| {np.median(diff):.4f}, 95% {np.quantile(diff, 0.95):.4f}")
+        assert np.median(diff) < 0.01 and np.quantile(diff, 0.95) < 0.05
