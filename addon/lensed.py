@@ -144,6 +144,32 @@ def _mirror(source: bpy.types.Collection, target: bpy.types.Collection) -> None:
             target.objects.unlink(obj)
 
 
+# Object types that render nothing a camera ray could hit.
+INVISIBLE_TYPES = {"EMPTY", "CAMERA", "LIGHT_PROBE", "SPEAKER", "ARMATURE", "LATTICE"}
+
+
+def inside(scene: bpy.types.Scene, depsgraph=None) -> bool:
+    """Whether anything renderable lies (partly) inside the lensing sphere:
+    its world bounding box comes within the radius of the camera."""
+    from mathutils import Vector
+
+    radius = sphere_radius_units(scene)
+    centre = export.evaluated(scene.camera, depsgraph).matrix_world.translation
+    for original in scene.objects:
+        if original.type in INVISIBLE_TYPES or original.hide_render:
+            continue
+        if original.type == "LIGHT" and original.data.type == "SUN":  # at infinity, never seen
+            continue
+        obj = export.evaluated(original, depsgraph)
+        corners = [obj.matrix_world @ Vector(c) for c in obj.bound_box]
+        lo = Vector([min(c[i] for c in corners) for i in range(3)])
+        hi = Vector([max(c[i] for c in corners) for i in range(3)])
+        nearest = Vector([min(max(centre[i], lo[i]), hi[i]) for i in range(3)])
+        if (nearest - centre).length < radius:
+            return True
+    return False
+
+
 def remove_near_scene(scene: bpy.types.Scene) -> None:
     for near in [s for s in bpy.data.scenes if s.get(NEAR_KEY) == scene.name]:
         cam = near.camera

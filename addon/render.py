@@ -73,17 +73,21 @@ def write_pixels(img: bpy.types.Image, pixels: np.ndarray) -> None:
     img.update()
 
 
-def ensure_compositor(scene: bpy.types.Scene, on_top: bool = False) -> bpy.types.Node:
+def ensure_compositor(scene: bpy.types.Scene, on_top: bool = False, depsgraph=None) -> bpy.types.Node:
     """Composite the scene's render (or the user's own compositing) alpha-over
     the lensed background, or (`on_top`: Lensed Scene) our image over the
-    render (alpha 0: added); returns the Image node that shows our image."""
+    render (alpha 0: added), with the near scene's render in front where
+    something lies inside the lensing sphere (at `depsgraph`'s frame);
+    returns the Image node that shows our image."""
     ensure = _ensure_group_compositor if compat.GROUP_COMPOSITOR else _ensure_scene_compositor
     tree = ensure(scene, on_top)
     if _is_on_top(tree) != on_top:  # the other arrangement: wire it afresh
         restore_compositor(scene)
         tree = ensure(scene, on_top)
-    if on_top and scene.camera is not None and scene.camera.type == "CAMERA":
+    if on_top and scene.camera is not None and scene.camera.type == "CAMERA" and lensed.inside(scene, depsgraph):
         _ensure_near_nodes(tree, lensed.near_scene(scene))
+    else:
+        _remove_near_nodes(tree)  # nothing inside: no second render
     return tree.nodes[BACKGROUND_NODE]
 
 
@@ -186,9 +190,7 @@ def _ensure_scene_compositor(scene: bpy.types.Scene, on_top: bool) -> bpy.types.
     return tree
 
 
-def _remove_ours(tree: bpy.types.NodeTree) -> None:
-    """Take our nodes out of a tree, linking what our Alpha Over composited
-    over the background to where the Alpha Over went."""
+def _remove_near_nodes(tree: bpy.types.NodeTree) -> None:
     near_over = tree.nodes.get(NEAR_OVER_NODE)
     if near_over is not None:
         back, _front = compat.alpha_over_inputs(near_over)
@@ -199,6 +201,12 @@ def _remove_ours(tree: bpy.types.NodeTree) -> None:
             tree.links.new(source, target)
     if NEAR_LAYERS_NODE in tree.nodes:
         tree.nodes.remove(tree.nodes[NEAR_LAYERS_NODE])
+
+
+def _remove_ours(tree: bpy.types.NodeTree) -> None:
+    """Take our nodes out of a tree, linking what our Alpha Over composited
+    over the background to where the Alpha Over went."""
+    _remove_near_nodes(tree)
     over = _over_node(tree)
     if over is not None:
         back, front = compat.alpha_over_inputs(over)
@@ -342,7 +350,7 @@ class Frame:
         """Lensed Scene: render through this frame's map (written, or found on disk)."""
         assert self.map is not None
         sync(scene)
-        ensure_compositor(scene, on_top=True).image = self.map.use(scene, self.depsgraph)
+        ensure_compositor(scene, True, self.depsgraph).image = self.map.use(scene, self.depsgraph)
         SESSION.last_key = self.key
 
     def compute(self, progress=None):

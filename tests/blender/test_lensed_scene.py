@@ -310,7 +310,6 @@ def test_switching_off_restores_the_users_camera_and_compositor(scene, tmp_path)
     assert cam.type == "PANO" and cam.custom_shader is None
     scene.gravlensx.output = "SCENE"
     assert cam.type == "CUSTOM"
-    assert "GravLensX Near Scene" in bpy.data.scenes
     scene.gravlensx.enabled = False
     assert cam.type == "PANO" and cam.panorama_type == "EQUIRECTANGULAR"
     tree = compositor(scene)
@@ -342,6 +341,12 @@ def test_an_object_inside_the_lensing_sphere_stays_visible_in_front(scene, tmp_p
     assert (ring[~green[20:45, 20:45]] < 1e-6).sum() > 100
     assert abs(np.median(px[..., :3]) - 0.5) < 1e-3
     assert near.name in bpy.data.scenes["GravLensX Near Scene"].objects
+    assert "GravLensX Near Layers" in compositor(scene).nodes
+    # Moved beyond the sphere, it is lensed, and no second render is made.
+    near.location = (0, 70, 0)
+    far = render_pixels(scene, tmp_path / "far.exr")
+    assert "GravLensX Near Layers" not in compositor(scene).nodes
+    assert far[30:35, 30:35, :3].max() == 0.0  # behind the hole now: the shadow is black
 
 
 def test_lensed_scene_says_what_it_needs(scene, tmp_path):
