@@ -255,7 +255,7 @@ class LensMap:
         ray[..., 3] = trans
         pos = np.zeros((h, w, 4), np.float32)
         pos[..., :3] = np.where(escaped[..., None], position.reshape(h, w, 3), 0.0)
-        pos[..., 3] = escaped
+        pos[..., 3] = smooth_cells(escaped, trans, ray[..., :3])
         # Disk emission at the frame's resolution (the mean of each map block),
         # alpha 0: the compositor adds it over the render.
         fw, fh = self.frame_size
@@ -290,6 +290,24 @@ class LensMap:
         img = render.result_image(DISK_IMAGE, w, h)
         render.write_pixels(img, self.disk if self.disk is not None else read_exr(self.paths["disk"]))
         return img
+
+
+def smooth_cells(escaped: np.ndarray, trans: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """1 at (y, x) where the cell between samples (y, x) and (y + 1, x + 1)
+    may be blended: all four escaped through the same transmittance (no
+    shadow or disk edge) with directions within ~25° (no fold of the map)."""
+    h, w = escaped.shape
+    out = np.zeros((h, w), np.float32)
+    if h < 2 or w < 2:
+        return out
+    corners = [(slice(0, -1), slice(0, -1)), (slice(0, -1), slice(1, None)),
+               (slice(1, None), slice(0, -1)), (slice(1, None), slice(1, None))]
+    ok = np.ones((h - 1, w - 1), bool)
+    t0, d0 = trans[corners[0]], direction[corners[0]]
+    for c in corners:
+        ok &= escaped[c] & (np.abs(trans[c] - t0) <= 1e-3) & ((direction[c] * d0).sum(-1) >= 0.9)
+    out[:-1, :-1] = ok
+    return out
 
 
 def blank(scene: bpy.types.Scene) -> None:
