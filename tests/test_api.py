@@ -39,6 +39,7 @@ def test_render_returns_every_pass_with_its_shape_and_dtype():
         "disk": 3,
         "alpha": 1,
         "direction": 3,
+        "position": 3,
         "steps": 1,
         "evaluations": 1,
         "status": 1,
