@@ -426,10 +426,10 @@ def trace_frame(scene: bpy.types.Scene, depsgraph=None, progress=None) -> dict |
     from . import jobs
 
     frame = Frame(scene, depsgraph)
+    if frame.unchanged():
+        return None
     if frame.map is not None and frame.map.on_disk():  # traced before (this session or another, or a farm node)
         frame.use_map(scene)
-        return None
-    if frame.unchanged():
         return None
     running = jobs.running()
     if running is not None:
