@@ -130,6 +130,8 @@ class GRAVLENSX_OT_trace_background(JobModal, bpy.types.Operator):
         except ValueError as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
+        if not frame.unchanged() and frame.map is not None and frame.map.on_disk():
+            frame.use_map(context.scene)  # Lensed Scene: this frame's map was traced before
         if frame.unchanged():
             if self.render_after:
                 bpy.ops.render.render("INVOKE_DEFAULT")

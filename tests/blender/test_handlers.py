@@ -110,3 +110,18 @@ def test_a_failed_frame_is_marked_magenta_and_the_next_good_one_clears_the_messa
     monkeypatch.undo()
     render.on_render_pre(scene)
     assert render.last_error() is None and render.status_line() is None
+
+
+def test_the_panel_shows_a_scene_errors_field_and_message_as_recorded(scene):
+    """SceneError and ExportError reach the panel as (what: field, message),
+    read from the exception, not split out of its text."""
+    import gravlensx
+    from bl_ext.user_default.gravlensx import export, handlers, render
+
+    handlers.report("frame 3 not traced", gravlensx.SceneError("black_holes[0].mass", "must be > 0: got -1"))
+    assert render.last_error_lines() == ("frame 3 not traced: black_holes[0].mass", "must be > 0: got -1")
+    assert render.last_error() == "frame 3 not traced: black_holes[0].mass: must be > 0: got -1"
+    handlers.report("render", export.ExportError("camera", "the scene has no camera"))
+    assert render.last_error_lines() == ("render: camera", "the scene has no camera")
+    handlers.report("render", RuntimeError("a: b"))
+    assert render.last_error_lines() == ("render", "RuntimeError: a: b")

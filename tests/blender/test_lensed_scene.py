@@ -461,3 +461,34 @@ def test_a_disk_dims_what_lies_behind_it_and_adds_its_emission(scene, tmp_path):
         diff = np.abs(px - expected)[where]
         print(f"disk pixels: median |Lensed Scene − core| {np.median(diff):.4f}, 95% {np.quantile(diff, 0.95):.4f}")
         assert np.median(diff) < 0.01 and np.quantile(diff, 0.95) < 0.05
+
+
+@needs_custom_camera
+def test_a_finer_map_gives_the_same_ring(scene, tmp_path):
+    """Map Detail 2: four map samples per pixel, the same ring radius."""
+    scene.gravlensx.map_scale = 2
+    px = ring_scene(scene, tmp_path, 0.0)
+    h, w = px.shape
+    rows, cols = np.mgrid[0:h, 0:w]
+    r = np.hypot(rows - (h - 1) / 2, cols - (w - 1) / 2)
+    weights = px * (px > 0.1 * px.max())
+    radius = (r * weights).sum() / weights.sum()
+    expected = focal_px(scene) * math.tan(max(predicted_image_angles((0, 60, 0), -60.0, 80.0)))
+    assert abs(radius - expected) < 1.0, (radius, expected)
+    assert scene.camera.data.cycles_custom["width"] == 2 * w and scene.camera.data.cycles_custom["height"] == 2 * h
+
+
+@needs_custom_camera
+def test_render_lensed_image_prepares_and_renders_the_lensed_scene(scene, tmp_path):
+    look_along_y(scene.camera, (0, -30, 0))
+    add_hole((0, 0, 0))
+    lensed_setup(scene, tmp_path, samples=1)
+    assert bpy.ops.gravlensx.render_lensed() == {"FINISHED"}
+    params = scene.camera.data.cycles_custom
+    assert os.path.isfile(params["ray_map"]) and os.path.isfile(params["position_map"])
+    assert params["width"] == 64 and params["height"] == 48
+    assert tuple(bpy.data.images["GravLensX Disk Emission"].size) == (64, 48)
+    before = params["ray_map"]
+    add_hole((6, 0, 0)).gravlensx.mass = 0.5  # what lenses changed: a new map
+    assert bpy.ops.gravlensx.render_lensed() == {"FINISHED"}
+    assert params["ray_map"] != before and os.path.isfile(before)
