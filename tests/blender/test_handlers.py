@@ -115,8 +115,9 @@ def test_a_failed_frame_is_marked_magenta_and_the_next_good_one_clears_the_messa
 def test_the_panel_shows_a_scene_errors_field_and_message_as_recorded(scene):
     """SceneError and ExportError reach the panel as (what: field, message),
     read from the exception, not split out of its text."""
-    import gravlensx
     from bl_ext.user_default.gravlensx import export, handlers, render
+
+    import gravlensx
 
     handlers.report("frame 3 not traced", gravlensx.SceneError("black_holes[0].mass", "must be > 0: got -1"))
     assert render.last_error_lines() == ("frame 3 not traced: black_holes[0].mass", "must be > 0: got -1")
