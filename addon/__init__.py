@@ -1,13 +1,16 @@
 """GravLensX for Blender: black holes as objects, lensed backgrounds composited
-under the scene's own render, for stills, animations and render farms.
+under the scene's own render, or the scene itself rendered through the holes
+(Lensed Scene), for stills, animations and render farms.
 
 Modules, each with its own CLASSES: props (settings on objects and scenes),
-operators (add a black hole, trace in the background), ui (panels and menu),
-render (handlers, compositor wiring, the lensed background), jobs (traces
-off the main thread), overlay and preview (viewport drawing), export (bpy →
-scene dict), session (the add-on's state, reset when a file is opened),
-handlers (how callbacks report errors), compat (what differs between Blender
-versions).
+operators (add a black hole, trace in the background, install torch), ui
+(panels, menu, preferences), render (handlers, compositor wiring, the lensed
+background), lensed (Output Lensed Scene: the lensing map, the custom camera
+lens_camera.osl, the near scene), neural_setup (what neural fields need, and
+installing torch), jobs (work off the main thread), overlay and preview
+(viewport drawing), export (bpy → scene dict), session (the add-on's state,
+reset when a file is opened), handlers (how callbacks report errors), compat
+(what differs between Blender versions).
 """
 
 import atexit
