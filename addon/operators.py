@@ -101,14 +101,14 @@ class JobModal:
         raise NotImplementedError
 
 
-class GRAVLENSX_OT_trace_background(JobModal, bpy.types.Operator):
-    """Trace the lensed background of the current frame in the background, with progress (Esc cancels)"""
+class TraceFrame(JobModal):
+    """Trace the current frame (a job with progress when interactive), then
+    render it when `render_after`. Shared by two operators that do not
+    subclass each other: Blender binds a registered operator's callbacks to
+    its class, and registering a subclass of it rebinds them."""
 
-    bl_idname = "gravlensx.trace_background"
-    bl_label = "Trace Lensed Background"
-
-    render_after: bpy.props.BoolProperty(name="Render After", default=False,
-                                         description="Render the image (F12) once the background is traced")
+    if TYPE_CHECKING:
+        render_after: bool  # each operator declares it as a property
 
     def execute(self, context):
         # Without an event loop (scripts, background mode) trace in place.
@@ -159,7 +159,17 @@ class GRAVLENSX_OT_trace_background(JobModal, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class GRAVLENSX_OT_render_lensed(GRAVLENSX_OT_trace_background):
+class GRAVLENSX_OT_trace_background(TraceFrame, bpy.types.Operator):
+    """Trace the lensed background of the current frame in the background, with progress (Esc cancels)"""
+
+    bl_idname = "gravlensx.trace_background"
+    bl_label = "Trace Lensed Background"
+
+    render_after: bpy.props.BoolProperty(name="Render After", default=False,
+                                         description="Render the image (F12) once the background is traced")
+
+
+class GRAVLENSX_OT_render_lensed(TraceFrame, bpy.types.Operator):
     """Trace the lensed background with a progress bar (Esc cancels), then render the image"""
 
     bl_idname = "gravlensx.render_lensed"

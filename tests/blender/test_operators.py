@@ -60,3 +60,15 @@ def test_f12_traces_first_when_enabled_and_is_blenders_own_when_off(scene):
 def test_preview_toggle_refuses_background_mode_with_a_message(scene):
     with pytest.raises(RuntimeError, match="background mode"):
         bpy.ops.gravlensx.preview_toggle()
+
+
+def test_trace_lensed_background_traces_from_a_script(scene):
+    """The operator's own execute runs (Render Lensed Image shares it without
+    subclassing it, which would rebind its callbacks)."""
+    from bl_ext.user_default.gravlensx.session import SESSION
+
+    look_along_y(scene.camera, (0, -30, 0))
+    add_hole((0, 0, 0))
+    scene.gravlensx.enabled = True
+    assert bpy.ops.gravlensx.trace_background() == {"FINISHED"}
+    assert SESSION.last_stats is not None and SESSION.last_stats["rays"] == 64 * 48
