@@ -4,7 +4,8 @@ frame's camera and holes, write it into an image, and composite the scene's
 own render over it through the compositor, keeping whatever compositing the
 user already has (compat.py says how each Blender version composites). A
 frame whose holes, camera and settings did not change reuses the previous
-result."""
+result. Output Lensed Scene (lensed.py) traces a lensing map instead, which a
+custom camera follows, and adds the disks' emission over the render."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ import bpy
 import numpy as np
 from bpy.app.handlers import persistent
 
-from . import compat, export, handlers
+from . import compat, export, handlers, lensed
 from .session import SESSION
 
 IMAGE_NAME = export.OWN_IMAGE_PREFIX + "Background"
@@ -29,6 +30,9 @@ ENV_IMAGE_NAME = export.OWN_IMAGE_PREFIX + "Environment"
 GROUP_NAME = "GravLensX Composite"
 BACKGROUND_NODE = "GravLensX Background"
 OVER_NODE = "GravLensX Alpha Over"
+# Lensed Scene: the near scene's render (inside the lensing sphere) over the rest.
+NEAR_LAYERS_NODE = "GravLensX Near Layers"
+NEAR_OVER_NODE = "GravLensX Near Over"
 ENV_NODE = "GravLensX Environment"
 # What the add-on changed and puts back when the background is switched off
 # (custom properties, so they survive saving the .blend).
@@ -69,26 +73,66 @@ def write_pixels(img: bpy.types.Image, pixels: np.ndarray) -> None:
     img.update()
 
 
-def ensure_compositor(scene: bpy.types.Scene) -> bpy.types.Node:
+def ensure_compositor(scene: bpy.types.Scene, on_top: bool = False, depsgraph=None) -> bpy.types.Node:
     """Composite the scene's render (or the user's own compositing) alpha-over
-    the lensed background; returns the Image node that shows the background."""
-    if compat.GROUP_COMPOSITOR:
-        tree = _ensure_group_compositor(scene)
+    the lensed background, or (`on_top`: Lensed Scene) our image over the
+    render (alpha 0: added), with the near scene's render in front where
+    something lies inside the lensing sphere (at `depsgraph`'s frame);
+    returns the Image node that shows our image."""
+    ensure = _ensure_group_compositor if compat.GROUP_COMPOSITOR else _ensure_scene_compositor
+    tree = ensure(scene, on_top)
+    if _is_on_top(tree) != on_top:  # the other arrangement: wire it afresh
+        restore_compositor(scene)
+        tree = ensure(scene, on_top)
+    if on_top and scene.camera is not None and scene.camera.type == "CAMERA" and lensed.inside(scene, depsgraph):
+        _ensure_near_nodes(tree, lensed.near_scene(scene))
     else:
-        tree = _ensure_scene_compositor(scene)
+        _remove_near_nodes(tree)  # nothing inside: no second render
     return tree.nodes[BACKGROUND_NODE]
 
 
+def _ensure_near_nodes(tree: bpy.types.NodeTree, near: bpy.types.Scene) -> None:
+    """Our Alpha Over ── Near Over ── where it went
+       near scene's Render Layers ─┘ (in front)"""
+    layers = tree.nodes.get(NEAR_LAYERS_NODE)
+    if layers is None:
+        over = _over_node(tree)
+        assert over is not None
+        layers = tree.nodes.new("CompositorNodeRLayers")
+        layers.name = NEAR_LAYERS_NODE
+        near_over = tree.nodes.new("CompositorNodeAlphaOver")
+        near_over.name = NEAR_OVER_NODE
+        targets = [link.to_socket for link in over.outputs["Image"].links]
+        back, front = compat.alpha_over_inputs(near_over)
+        tree.links.new(over.outputs["Image"], back)
+        for target in targets:
+            tree.links.new(near_over.outputs["Image"], target)
+        x, y = over.location
+        layers.location, near_over.location = (x, y - 350), (x + 220, y)
+        tree.links.new(layers.outputs["Image"], front)
+    if layers.scene != near:
+        layers.scene = near
+
+
+def _is_on_top(tree: bpy.types.NodeTree) -> bool:
+    over = _over_node(tree)
+    return over is not None and any(link.from_node.name == BACKGROUND_NODE
+                                    for link in compat.alpha_over_inputs(over)[1].links)
+
+
 def _background_nodes(tree: bpy.types.NodeTree, scene: bpy.types.Scene, foreground: bpy.types.NodeSocket,
-                      output: bpy.types.NodeSocket) -> None:
+                      output: bpy.types.NodeSocket, on_top: bool = False) -> None:
     """background image ─┐
-       foreground ───── Alpha Over ── output"""
+       foreground ───── Alpha Over ── output   (the two swapped when on_top)"""
     bg = tree.nodes.new("CompositorNodeImage")
     bg.name = BACKGROUND_NODE
-    bg.image = result_image(IMAGE_NAME, *export.resolution(scene))
+    # Lensed Scene: the disks' emission over the render (alpha 0: added).
+    bg.image = result_image(lensed.DISK_IMAGE if on_top else IMAGE_NAME, *export.resolution(scene))
     over = tree.nodes.new("CompositorNodeAlphaOver")
     over.name = OVER_NODE
     back, front = compat.alpha_over_inputs(over)
+    if on_top:
+        back, front = front, back
     tree.links.new(bg.outputs["Image"], back)
     tree.links.new(foreground, front)
     tree.links.new(over.outputs["Image"], output)
@@ -96,7 +140,7 @@ def _background_nodes(tree: bpy.types.NodeTree, scene: bpy.types.Scene, foregrou
     bg.location, over.location = (x - 500, y - 250), (x - 250, y)
 
 
-def _ensure_group_compositor(scene: bpy.types.Scene) -> bpy.types.NodeTree:
+def _ensure_group_compositor(scene: bpy.types.Scene, on_top: bool) -> bpy.types.NodeTree:
     """5.x: our own compositor group, the user's group (if any) inside it."""
     tree = compat.compositor_group(scene)
     if tree is not None and (tree.name.startswith(GROUP_NAME) or BACKGROUND_NODE in tree.nodes):
@@ -116,12 +160,12 @@ def _ensure_group_compositor(scene: bpy.types.Scene) -> bpy.types.NodeTree:
         fg = group.outputs[0]
     out = ng.nodes.new("NodeGroupOutput")
     out.location = (800, 0)
-    _background_nodes(ng, scene, fg, out.inputs["Image"])
+    _background_nodes(ng, scene, fg, out.inputs["Image"], on_top)
     compat.set_compositor_group(scene, ng)
     return ng
 
 
-def _ensure_scene_compositor(scene: bpy.types.Scene) -> bpy.types.NodeTree:
+def _ensure_scene_compositor(scene: bpy.types.Scene, on_top: bool) -> bpy.types.NodeTree:
     """Before 5.0: our nodes inserted in the scene's own tree, between what
     feeds its Composite node and that node."""
     if USE_NODES_KEY not in scene:
@@ -142,17 +186,32 @@ def _ensure_scene_compositor(scene: bpy.types.Scene) -> bpy.types.NodeTree:
     else:
         layers = next((n for n in tree.nodes if n.type == "R_LAYERS"), None) or tree.nodes.new("CompositorNodeRLayers")
         fg = layers.outputs["Image"]
-    _background_nodes(tree, scene, fg, image_in)
+    _background_nodes(tree, scene, fg, image_in, on_top)
     return tree
+
+
+def _remove_near_nodes(tree: bpy.types.NodeTree) -> None:
+    near_over = tree.nodes.get(NEAR_OVER_NODE)
+    if near_over is not None:
+        back, _front = compat.alpha_over_inputs(near_over)
+        source = back.links[0].from_socket if back.is_linked else None
+        targets = [link.to_socket for link in near_over.outputs["Image"].links]
+        tree.nodes.remove(near_over)
+        for target in targets if source is not None else ():
+            tree.links.new(source, target)
+    if NEAR_LAYERS_NODE in tree.nodes:
+        tree.nodes.remove(tree.nodes[NEAR_LAYERS_NODE])
 
 
 def _remove_ours(tree: bpy.types.NodeTree) -> None:
     """Take our nodes out of a tree, linking what our Alpha Over composited
     over the background to where the Alpha Over went."""
+    _remove_near_nodes(tree)
     over = _over_node(tree)
     if over is not None:
-        _back, front = compat.alpha_over_inputs(over)
-        source = front.links[0].from_socket if front.is_linked else None
+        back, front = compat.alpha_over_inputs(over)
+        render_in = back if _is_on_top(tree) else front
+        source = render_in.links[0].from_socket if render_in.is_linked else None
         targets = [link.to_socket for link in over.outputs["Image"].links]
         tree.nodes.remove(over)
         for target in targets if source is not None else ():
@@ -189,19 +248,28 @@ def restore_compositor(scene: bpy.types.Scene) -> None:
 def sync(scene: bpy.types.Scene) -> None:
     """Set the scene up for its GravLensX settings, whatever they were before:
     enabled with Output Image, the compositor wired and the film transparent;
-    otherwise the user's compositing and film transparency, and (unless the
-    output is Environment) the user's World background."""
+    with Output Lensed Scene (where this Blender has custom cameras), the
+    camera lensing and the disks' emission added in the compositor;
+    otherwise the user's compositing, film transparency and cameras, and
+    (unless the output is Environment) the user's World background."""
     s = scene.gravlensx
-    if s.enabled and s.output == "IMAGE":
-        if FILM_KEY not in scene:
-            scene[FILM_KEY] = scene.render.film_transparent
-        ensure_compositor(scene)
-        scene.render.film_transparent = True
+    image = s.enabled and s.output == "IMAGE"
+    lensing = s.enabled and s.output == "SCENE" and lensed.unsupported(scene) is None
+    if image or lensing:
+        ensure_compositor(scene, on_top=lensing)
     else:
         restore_compositor(scene)
-        if FILM_KEY in scene:
-            scene.render.film_transparent = bool(scene[FILM_KEY])
-            del scene[FILM_KEY]
+    if image:
+        if FILM_KEY not in scene:
+            scene[FILM_KEY] = scene.render.film_transparent
+        scene.render.film_transparent = True
+    elif FILM_KEY in scene:
+        scene.render.film_transparent = bool(scene[FILM_KEY])
+        del scene[FILM_KEY]
+    if lensing and scene.camera is not None and scene.camera.type == "CAMERA":
+        lensed.ensure_camera(scene.camera.data)
+    elif not lensing:
+        lensed.restore(scene)
     if not (s.enabled and s.output == "ENVIRONMENT"):
         restore_world_environment(scene)
 
@@ -256,28 +324,52 @@ class Frame:
     """What one frame needs traced, read from bpy on the main thread."""
 
     def __init__(self, scene: bpy.types.Scene, depsgraph=None):
-        self.environment = scene.gravlensx.output == "ENVIRONMENT"
-        height = scene.gravlensx.environment_height if self.environment else None
+        s = scene.gravlensx
+        self.environment = s.output == "ENVIRONMENT"
+        self.lensed = s.output == "SCENE"
+        if self.lensed and (why := lensed.unsupported(scene)) is not None:
+            raise export.ExportError("output", why)
+        height = s.environment_height if self.environment else None
         self.desc, self.settings = export.render_plan(scene, depsgraph, environment=self.environment,
                                                       environment_height=height)
-        self.key = json.dumps([self.desc, self.settings, self.environment], sort_keys=True)
+        lens = [s.map_scale, s.units_per_mass] if self.lensed else None
+        self.key = json.dumps([self.desc, self.settings, self.environment, lens], sort_keys=True)
+        self.map = lensed.LensMap(scene, depsgraph, self.desc, self.key) if self.lensed else None
+        self.depsgraph = depsgraph
 
     @property
     def image_name(self) -> str:
         return ENV_IMAGE_NAME if self.environment else IMAGE_NAME
 
     def unchanged(self) -> bool:
+        if self.map is not None:
+            return self.key == SESSION.last_key and self.map.on_disk()
         return self.key == SESSION.last_key and bpy.data.images.get(self.image_name) is not None
+
+    def use_map(self, scene: bpy.types.Scene) -> None:
+        """Lensed Scene: render through this frame's map (written, or found on disk)."""
+        assert self.map is not None
+        sync(scene)
+        ensure_compositor(scene, True, self.depsgraph).image = self.map.use(scene, self.depsgraph)
+        SESSION.last_key = self.key
 
     def compute(self, progress=None):
         """Trace (any thread: touches no bpy data). Raises gravlensx.Cancelled."""
         import gravlensx
 
-        passes = ["combined"] if self.environment else ["combined", *PASS_IMAGES]
+        if self.lensed:
+            passes = list(lensed.PASSES)
+        else:
+            passes = ["combined"] if self.environment else ["combined", *PASS_IMAGES]
         return gravlensx.render(self.desc, passes=passes, progress=progress, **self.settings)
 
     def apply(self, scene: bpy.types.Scene, result) -> dict:
         """Write a finished result into Blender (main thread only)."""
+        if self.map is not None:
+            self.map.write(result)
+            self.use_map(scene)
+            SESSION.last_stats = result.stats
+            return result.stats
         cam = self.desc["camera"]
         img = result_image(self.image_name, cam["width"], cam["height"])
         write_pixels(img, result["combined"])
@@ -336,6 +428,9 @@ def trace_frame(scene: bpy.types.Scene, depsgraph=None, progress=None) -> dict |
     frame = Frame(scene, depsgraph)
     if frame.unchanged():
         return None
+    if frame.map is not None and frame.map.on_disk():  # traced before (this session or another, or a farm node)
+        frame.use_map(scene)
+        return None
     running = jobs.running()
     if running is not None:
         running.wait()
@@ -361,6 +456,11 @@ def on_render_end(scene, *_args):
 def last_error() -> str | None:
     """The message of the last thing that failed (for the UI)."""
     return SESSION.last_error
+
+
+def last_error_lines() -> tuple[str, str] | None:
+    """The last failure as (what and its field, the message), for the panel."""
+    return SESSION.last_error_lines if SESSION.last_error else None
 
 
 # A frame of an F12 or animation render is traced in Blender's render thread,
@@ -391,7 +491,11 @@ def show_progress() -> float:
 
 
 def mark_failed(scene: bpy.types.Scene) -> None:
-    """A frame that could not be traced shows magenta, never a stale background."""
+    """A frame that could not be traced shows magenta, never a stale
+    background (Lensed Scene: no lensed rays, black)."""
+    if scene.gravlensx.output == "SCENE":
+        lensed.blank(scene)
+        return
     w, h = export.resolution(scene)
     img = result_image(IMAGE_NAME, w, h)
     write_pixels(img, np.broadcast_to(np.array(ERROR_COLOUR, np.float32), (h, w, 4)))
@@ -423,7 +527,7 @@ def trace_for_render(scene: bpy.types.Scene, depsgraph=None) -> None:
         SESSION.last_error = None
     except Exception as e:
         SESSION.last_key = None
-        handlers.report(f"frame {frame_no} not traced: {handlers.message(e)}")
+        handlers.report(f"frame {frame_no} not traced", e)
         with handlers.guarded(f"frame {frame_no} not traced"):
             mark_failed(scene)
     finally:

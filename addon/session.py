@@ -33,12 +33,15 @@ class Session:
     last_key: str | None = None
     last_stats: dict | None = None
     last_error: str | None = None
+    last_error_lines: tuple[str, str] | None = None  # (what: field, message)
     # True between render_init and render_complete/cancel.
     rendering: bool = False
     # The render thread's progress line, and what the status bar shows now.
     progress_text: str | None = None
     progress_shown: str | None = None
     preview: PreviewState = field(default_factory=PreviewState)
+    # How the last Install torch ended (the Preferences show it).
+    install_message: str | None = None
     # The one jobs.TraceJob that may run at a time (kept across a reset while
     # its thread still runs, so a second job is still refused).
     job: Any = None

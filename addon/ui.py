@@ -19,12 +19,22 @@ class GRAVLENSX_PT_render(bpy.types.Panel):
         col.prop(s, "output")
         if s.output == "ENVIRONMENT":
             col.prop(s, "environment_height")
+        if s.output == "SCENE":
+            draw_lensed_scene(col, context.scene)
         col.prop(s, "method")
         if s.method in {"AUTO", "ADAPTIVE", "NEURAL"}:
             col.prop(s, "tolerance")
         if s.method in {"AUTO", "NEURAL"}:
             box = col.box()
             box.label(text="Neural fields (sky centred on the world origin)", icon="NETWORK_DRIVE")
+            from . import neural_setup
+
+            lack = neural_setup.missing_message()
+            if lack is not None:
+                row = box.column()
+                row.alert = s.method == "NEURAL"
+                row.label(text=lack[0].upper() + lack[1:], icon="ERROR")
+                row.operator("gravlensx.install_torch", icon="IMPORT")
             box.prop(s, "neural_preset")
             box.prop(s, "fields_dir")
             box.operator("gravlensx.train_fields", icon="PLAY")
@@ -39,12 +49,36 @@ class GRAVLENSX_PT_render(bpy.types.Panel):
                      depress=preview.running())
         from . import render
 
-        error = render.last_error()
-        if error:
+        lines = render.last_error_lines()
+        if lines:
             box = self.layout.box()
             box.alert = True
-            for i, line in enumerate(error.split(": ", 1)):
-                box.label(text=line, icon="ERROR" if i == 0 else "NONE")
+            heading, text = lines
+            box.label(text=heading, icon="ERROR")
+            box.label(text=text)
+
+
+def draw_lensed_scene(col, scene) -> None:
+    """Output Lensed Scene: its settings and what it does and does not lens."""
+    from . import lensed
+
+    s = scene.gravlensx
+    why = lensed.unsupported(scene)
+    box = col.box()
+    if why is not None:
+        box.alert = True
+        box.label(text=why, icon="ERROR")
+        return
+    box.prop(s, "map_scale")
+    box.prop(s, "map_dir")
+    radius = lensed.sphere_radius_units(scene)
+    for i, line in enumerate((
+        f"Lensed beyond the lensing sphere: {radius:g} BU around the camera (Sky Radius)",
+        "Objects inside the sphere are composited unlensed",
+        "Only camera rays are lensed; light reaches surfaces straight",
+        "Custom cameras run on CPU and OptiX devices; no depth of field",
+    )):
+        box.label(text=line, icon="INFO" if i == 0 else "BLANK1")
 
 
 class GRAVLENSX_PT_object(bpy.types.Panel):
@@ -83,7 +117,36 @@ def menu_render(self, context):
     self.layout.operator("gravlensx.render_lensed", icon="RENDER_STILL")
 
 
-CLASSES = (GRAVLENSX_PT_render, GRAVLENSX_PT_object)
+class GRAVLENSX_AP_preferences(bpy.types.AddonPreferences):
+    bl_idname = __package__
+
+    torch_index_url: bpy.props.StringProperty(
+        name="torch Index URL", default="",
+        description="Where Install torch gets torch from: empty for the default (PyPI), "
+                    "e.g. https://download.pytorch.org/whl/cpu for the CPU-only build")
+
+    def draw(self, context):
+        from . import neural_setup
+        from .session import SESSION
+
+        col = self.layout.column()
+        col.label(text="Neural fields", icon="NETWORK_DRIVE")
+        lack = neural_setup.missing_message()
+        col.label(text="Ready: torch and gravlensx_neural found" if lack is None else lack[0].upper() + lack[1:],
+                  icon="CHECKMARK" if lack is None else "ERROR")
+        col.prop(self, "torch_index_url")
+        col.operator("gravlensx.install_torch", icon="IMPORT")
+        if SESSION.install_message:
+            box = col.box()
+            box.alert = SESSION.install_message.startswith("ERROR")
+            box.label(text=SESSION.install_message)
+
+
+def preferences(context) -> GRAVLENSX_AP_preferences:
+    return context.preferences.addons[__package__].preferences
+
+
+CLASSES = (GRAVLENSX_PT_render, GRAVLENSX_PT_object, GRAVLENSX_AP_preferences)
 
 # F12 in the Screen keymap (where Blender binds render.render): while GravLensX
 # is on, a still is traced with a progress bar and Esc before Blender renders
