@@ -13,9 +13,10 @@ rm -rf build/wheel
 wheel=$(ls build/wheel/gravlensx-*.whl)
 .venv/bin/pip install --quiet --force-reinstall --no-deps "$wheel"
 .venv/bin/pip install --quiet "$wheel[test]" "bpy==5.0.1"
-zip=$(.venv/bin/python scripts/build_extension.py --wheel "$wheel" | tail -n 1)
 # Neural fields: torch==2.13.0 and the gravlensx_neural module built against it.
-bash scripts/build_neural.sh .venv
+neural_wheel=$(bash scripts/build_neural.sh .venv | tail -n 1)
+# The extension zip as it ships: both wheels (torch is installed from its Preferences).
+zip=$(.venv/bin/python scripts/build_extension.py --wheel "$wheel" --neural-wheel "$neural_wheel" | tail -n 1)
 # Linters: rustfmt, clippy -D warnings (all crates), ruff, mypy.
 bash scripts/lint.sh .venv
 cargo test --release -p gravlensx-core
