@@ -2,20 +2,35 @@
 //! scene file, as the CLI renders it:
 //!
 //!   cargo run --release -p gravlensx-core --example render_speed -- \
-//!       examples/two_black_holes.json 320 180 [adaptive|euler|rk4]
+//!       examples/two_black_holes.json 320 180 [adaptive|euler|rk4] \
+//!       [--tolerance T] [--scalar] [--save FILE] [--reference FILE] [--repeat N]
 //!
 //! Prints rays/s and evaluations per ray, and a checksum of the combined
-//! image so two builds can be compared.
+//! image so two builds can be compared. `--scalar` traces one ray at a time
+//! instead of four in lockstep; `--save` writes the combined pass's RGB as raw
+//! little-endian f32, and `--reference` reads such a file (a converged
+//! render) and prints the PSNR against it (RGB clipped to [0, 1], peak 1, as
+//! `gravlensx bench` computes it). `--repeat N` renders N times and reports
+//! the fastest.
 
 use gravlensx_core::render::Progress;
 use gravlensx_core::{parse_camera, parse_scene, render, Method, Pass, RenderOptions, TraceSettings};
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let path = args.get(1).map_or("examples/two_black_holes.json", |s| s.as_str());
-    let width: u64 = args.get(2).map_or(320, |s| s.parse().expect("width"));
-    let height: u64 = args.get(3).map_or(180, |s| s.parse().expect("height"));
-    let method = Method::parse(args.get(4).map_or("adaptive", |s| s.as_str())).expect("method");
+    let flag = |name: &str| args.iter().position(|a| a == name).map(|i| args[i + 1].clone());
+    let valued = ["--tolerance", "--save", "--reference", "--repeat"];
+    let positional: Vec<&String> = args
+        .iter()
+        .enumerate()
+        .skip(1)
+        .filter(|(i, a)| !a.starts_with("--") && !valued.contains(&args[i - 1].as_str()))
+        .map(|(_, a)| a)
+        .collect();
+    let path = positional.first().map_or("examples/two_black_holes.json", |s| s.as_str());
+    let width: u64 = positional.get(1).map_or(320, |s| s.parse().expect("width"));
+    let height: u64 = positional.get(2).map_or(180, |s| s.parse().expect("height"));
+    let method = Method::parse(positional.get(3).map_or("adaptive", |s| s.as_str())).expect("method");
     let text = std::fs::read_to_string(path).expect("scene file");
     let mut json: serde_json::Value = serde_json::from_str(&text).expect("scene JSON");
     json["camera"]["width"] = width.into();
@@ -23,21 +38,52 @@ fn main() {
     let base = std::path::Path::new(path).parent();
     let scene = parse_scene(&json.to_string(), base).expect("scene");
     let camera = parse_camera(&json["camera"].to_string()).expect("camera");
-    let opts = RenderOptions::full(TraceSettings::new(method), Pass::ALL.to_vec(), 1);
-    let t0 = std::time::Instant::now();
-    let (images, stats) = render(&scene, &camera, &opts, &Progress::default()).expect("render");
-    let secs = t0.elapsed().as_secs_f64();
+    let mut trace = TraceSettings::new(method);
+    if let Some(t) = flag("--tolerance") {
+        trace.tolerance = t.parse().expect("tolerance");
+    }
+    trace.lockstep = !args.iter().any(|a| a == "--scalar");
+    let opts = RenderOptions::full(trace, Pass::ALL.to_vec(), 1);
+    let repeat: usize = flag("--repeat").map_or(1, |s| s.parse().expect("repeat"));
+    let mut best = f64::INFINITY;
+    let mut out = None;
+    for _ in 0..repeat {
+        let t0 = std::time::Instant::now();
+        let r = render(&scene, &camera, &opts, &Progress::default()).expect("render");
+        best = best.min(t0.elapsed().as_secs_f64());
+        out = Some(r);
+    }
+    let (images, stats) = out.expect("one render");
     let combined = &images.iter().find(|(p, _)| *p == Pass::Combined).expect("combined pass").1;
     let checksum: f64 = combined.data.iter().map(|&v| v as f64).sum();
+    let rgb: Vec<f32> = combined.data.chunks(combined.channels).flat_map(|px| px[..3].to_vec()).collect();
+    if let Some(file) = flag("--save") {
+        std::fs::write(&file, rgb.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>()).expect("save");
+    }
+    let psnr = flag("--reference").map(|file| {
+        let bytes = std::fs::read(&file).expect("reference file");
+        let reference: Vec<f32> = bytes.chunks(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+        assert_eq!(reference.len(), rgb.len(), "reference size");
+        let mse = rgb.iter().zip(&reference).map(|(&a, &b)| ((a.clamp(0.0, 1.0) - b.clamp(0.0, 1.0)) as f64).powi(2)).sum::<f64>()
+            / rgb.len() as f64;
+        if mse == 0.0 {
+            f64::INFINITY
+        } else {
+            -10.0 * mse.log10()
+        }
+    });
     println!(
-        "{} {}x{} {}: {:.3} s, {:.0} rays/s, {:.1} evaluations/ray, combined sum {:.6}",
+        "{} {}x{} {} tol {:e}{}: {:.3} s, {:.0} rays/s, {:.1} evaluations/ray, combined sum {:.6}{}",
         path,
         width,
         height,
         method.name(),
-        secs,
-        stats.rays as f64 / secs,
+        trace.tolerance,
+        if trace.lockstep { "" } else { " scalar" },
+        best,
+        stats.rays as f64 / best,
         stats.evaluations as f64 / stats.rays as f64,
-        checksum
+        checksum,
+        psnr.map_or(String::new(), |p| format!(", PSNR {p:.2} dB"))
     );
 }

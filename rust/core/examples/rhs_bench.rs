@@ -6,69 +6,22 @@
 //!
 //!   cargo run --release -p gravlensx-core --example rhs_bench [-- --quick]
 //!
-//! It uses only APIs that exist since the first release of the RHS, so the same
+//! Outside the `BEGIN lockstep` … `END lockstep` blocks it uses only APIs that
+//! exist since the first release of the RHS: drop those blocks and the same
 //! file runs on older checkouts for comparisons.
 
 use std::hint::black_box;
 use std::time::Instant;
 
-use glam::DVec3;
 use gravlensx_core::geodesic::{ray_start, PathLengthRhs};
 use gravlensx_core::integrator::dopri5::Dopri5;
 use gravlensx_core::integrator::{Rhs, Y};
-use gravlensx_core::spacetime::{KerrHole, Spacetime};
+use gravlensx_core::spacetime::Spacetime;
 use gravlensx_core::{parse_camera, parse_scene, Method, TraceSettings, Tracer};
 
-/// Deterministic uniform numbers in [0, 1).
-struct Lcg(u64);
-impl Lcg {
-    fn next(&mut self) -> f64 {
-        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        (self.0 >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn unit(&mut self) -> DVec3 {
-        loop {
-            let v = DVec3::new(self.next(), self.next(), self.next()) * 2.0 - 1.0;
-            let n = v.length();
-            if n > 0.1 && n < 1.0 {
-                return v / n;
-            }
-        }
-    }
-}
-
-/// (position, mass, spin parameter) of the scenes: the paper's two- and three-hole
-/// scenes, one hole, and eight on a ring of radius 40.
-fn layout(n: usize) -> Vec<(DVec3, f64, f64)> {
-    match n {
-        1 => vec![(DVec3::ZERO, 1.0, 0.9)],
-        2 => vec![(DVec3::new(-30.0, 0.0, 0.0), 1.0, 1.0), (DVec3::new(30.0, 0.0, 0.0), 0.5, -0.5)],
-        3 => vec![
-            (DVec3::new(30.0, 17.32, 0.0), 1.0, 1.0),
-            (DVec3::new(-30.0, 17.32, 0.0), 1.0, -1.0),
-            (DVec3::new(0.0, -34.64, 0.0), 1.0, 1.0),
-        ],
-        _ => (0..n)
-            .map(|k| {
-                let phi = k as f64 * std::f64::consts::TAU / n as f64;
-                let m = 0.5 + 0.5 * (k % 2) as f64;
-                (40.0 * DVec3::new(phi.cos(), phi.sin(), 0.0), m, if k % 3 == 0 { -0.9 * m } else { 0.9 * m })
-            })
-            .collect(),
-    }
-}
-
-fn spacetime(n: usize, tilted: bool) -> Spacetime {
-    let holes = layout(n)
-        .into_iter()
-        .enumerate()
-        .map(|(k, (pos, m, a))| {
-            let axis = if tilted { DVec3::new(0.3 + 0.1 * k as f64, -0.4, 1.0).normalize() } else { DVec3::Z };
-            KerrHole::new(pos, m, axis * a, 1.6 * m)
-        })
-        .collect();
-    Spacetime::new(holes)
-}
+#[path = "../tests/common/scenes.rs"]
+mod scenes;
+use scenes::{scene as spacetime, Lcg};
 
 /// Ray states (p_t, y) at 3–60 M from a random hole, random directions.
 fn states(st: &Spacetime, count: usize, rng: &mut Lcg) -> Vec<(f64, Y)> {
@@ -134,6 +87,45 @@ fn time_step(st: &Spacetime, set: &[(f64, Y)], reps: usize) -> (f64, f64) {
     });
     (secs * 1e9 / steps as f64, evals as f64 / steps as f64)
 }
+
+// BEGIN lockstep
+/// ns per evaluation inside one Dormand–Prince attempt (h = 0.05 M, six
+/// evaluations and the stage sums), one ray at a time and four in lockstep.
+fn time_lockstep(st: &Spacetime, set: &[(f64, Y)], reps: usize) -> (f64, f64) {
+    use gravlensx_core::integrator::dopri5::attempt;
+    use gravlensx_core::integrator::lockstep::attempt4;
+    use gravlensx_core::lanes::F4;
+    if !PathLengthRhs::lockstep(st) {
+        return (f64::NAN, f64::NAN);
+    }
+    let k1: Vec<Y> = set.iter().map(|(p_t, y)| PathLengthRhs { spacetime: st, p_t: *p_t }.eval(y)).collect();
+    let one = best_time(7, || {
+        for _ in 0..reps {
+            for ((p_t, y), k) in set.iter().zip(&k1) {
+                let rhs = PathLengthRhs { spacetime: st, p_t: *p_t };
+                black_box(attempt(&rhs, black_box(y), k, 0.05, 1e-6, 1e-13).err);
+            }
+        }
+    });
+    let lanes = |v: &[Y]| -> [F4; 6] { std::array::from_fn(|c| F4(std::array::from_fn(|l| v[l][c]))) };
+    let groups: Vec<(F4, [F4; 6], [F4; 6])> = (0..set.len() / 4)
+        .map(|g| {
+            let ys: Vec<Y> = set[4 * g..4 * g + 4].iter().map(|s| s.1).collect();
+            (F4(std::array::from_fn(|l| set[4 * g + l].0)), lanes(&ys), lanes(&k1[4 * g..4 * g + 4]))
+        })
+        .collect();
+    let four = best_time(7, || {
+        for _ in 0..reps {
+            for (p_t, y, k) in &groups {
+                let rhs = PathLengthRhs { spacetime: st, p_t: *p_t };
+                black_box(attempt4(&rhs, black_box(y), k, F4([0.05; 4]), 1e-6, F4([1e-13; 4])).err);
+            }
+        }
+    });
+    let evals = (reps * set.len() * 6) as f64;
+    (one * 1e9 / evals, four * 1e9 / evals)
+}
+// END lockstep
 
 /// Peak double-precision FLOP/s of one core: 4-wide FMA (AVX2) on 10
 /// independent accumulators, 2 FLOP per lane, and the scalar mul+add peak
@@ -210,7 +202,13 @@ fn trace_overhead(quick: bool) {
     let planes: Vec<_> = scene.disks.iter().map(|d| d.plane.clone()).collect();
     // States visited by these rays, to time the RHS where the rays spend their evaluations.
     let st = &scene.spacetime;
-    let tracer = |disks| Tracer::new(st, &scene.sky, disks, TraceSettings::new(Method::Adaptive));
+    let tracer = |disks| Tracer {
+        spacetime: st,
+        sky_center: scene.sky.center,
+        sky_radius: scene.sky.radius,
+        disks,
+        settings: TraceSettings::new(Method::Adaptive),
+    };
     let mut visited: Vec<(f64, Y)> = Vec::new();
     for (k, d) in rays.iter().enumerate().step_by(8) {
         let mut n = 0;
@@ -244,6 +242,19 @@ fn trace_overhead(quick: bool) {
             steps as f64 / rays.len() as f64,
             100.0 * per_ray * ns_eval / ns_ray
         );
+        // BEGIN lockstep
+        let origins: Vec<_> = rays.iter().map(|&d| (camera.position, d)).collect();
+        let secs4 = best_time(5, || {
+            black_box(t.trace_rays(&origins, &mut |_, c| {
+                black_box(c);
+            }));
+        });
+        println!(
+            "trace {label:10}: {:9.0} ns/ray four rays in lockstep, {:.2}x the one-ray trace",
+            secs4 * 1e9 / rays.len() as f64,
+            secs / secs4
+        );
+        // END lockstep
     }
 }
 
@@ -279,6 +290,10 @@ fn main() {
             let (ns_step, evals) = time_step(&st, &set, step_reps);
             let spin = if tilted { "tilted" } else { "along z" };
             println!("{n:5} | {spin:7} | {ns_eval:7.1} | {ns_step:7.1} | {evals:.2}");
+            // BEGIN lockstep
+            let (one, four) = time_lockstep(&st, &set, step_reps);
+            println!("      |  one Dormand–Prince attempt (6 evaluations) per ray: {:7.1} ns/eval one ray, {:7.1} ns/eval four in lockstep ({:.2}x)", one, four, one / four);
+            // END lockstep
         }
     }
     trace_overhead(quick);

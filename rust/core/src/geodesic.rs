@@ -3,11 +3,12 @@
 
 use glam::DVec3;
 
-use crate::integrator::{Rhs, Y};
-use crate::metric::{Lu4, Metric4};
+use crate::integrator::{LaneRhs, Rhs, Y};
+use crate::lanes::{Real, F4, LANES, V3};
+use crate::metric::{Lu4, Metric4, WOODBURY_MAX_HOLES};
 // The metric algebra lives in `metric`; these keep `geodesic::` paths working.
 pub use crate::metric::{lower, null_momentum, past_directed_vt};
-use crate::spacetime::{PhaseDerivative, Spacetime};
+use crate::spacetime::{Phase, Spacetime};
 
 /// A ray ready to integrate: the constant p_t and the phase-space state.
 #[derive(Clone, Copy, Debug)]
@@ -80,31 +81,78 @@ pub fn ray_with_impact_parameter(st: &Spacetime, b: f64, distance: f64) -> (DVec
 
 /// The ray ODE in Euclidean path length τ: dx/dτ = v/|v|, dp/dτ = (dp/dλ)/|v|.
 /// Path length makes the step size a geometric quantity (in M) everywhere.
-pub struct PathLengthRhs<'a> {
+/// `T = F4` evaluates four rays in lockstep (at most three holes, no
+/// reference formulation: see `PathLengthRhs::lockstep`).
+pub struct PathLengthRhs<'a, T = f64> {
     pub spacetime: &'a Spacetime,
-    pub p_t: f64,
+    pub p_t: T,
+}
+
+/// dy/dτ from the Hamiltonian right-hand side, and the energy α|v^t|.
+#[inline(always)]
+fn path_length<T: Real>(d: &Phase<T>) -> ([T; 6], T) {
+    let speed = (d.v[1] * d.v[1] + d.v[2] * d.v[2] + d.v[3] * d.v[3]).sqrt();
+    let inv = T::splat(1.0) / speed;
+    ([d.v[1] * inv, d.v[2] * inv, d.v[3] * inv, d.dp.x * inv, d.dp.y * inv, d.dp.z * inv], d.lapse * d.v[0].abs())
 }
 
 impl PathLengthRhs<'_> {
-    #[inline]
-    fn derivative(&self, y: &Y, with_lapse: bool) -> (Y, PhaseDerivative) {
+    #[inline(always)]
+    fn derivative(&self, y: &Y, with_lapse: bool) -> (Y, f64) {
         let x = DVec3::new(y[0], y[1], y[2]);
         let d = self.spacetime.phase_derivative(x, [self.p_t, y[3], y[4], y[5]], with_lapse);
-        let speed = (d.v[1] * d.v[1] + d.v[2] * d.v[2] + d.v[3] * d.v[3]).sqrt();
-        let inv = 1.0 / speed;
-        ([d.v[1] * inv, d.v[2] * inv, d.v[3] * inv, d.dp.x * inv, d.dp.y * inv, d.dp.z * inv], d)
+        path_length(&Phase { v: d.v, dp: V3::from_glam(d.dp), lapse: d.lapse })
     }
 }
 
 impl Rhs for PathLengthRhs<'_> {
     #[inline]
     fn eval_with_energy(&self, y: &Y) -> (Y, f64) {
-        let (dy, d) = self.derivative(y, true);
-        (dy, d.lapse * d.v[0].abs())
+        self.derivative(y, true)
     }
     #[inline]
     fn eval(&self, y: &Y) -> Y {
         self.derivative(y, false).0
+    }
+}
+
+impl<'a> PathLengthRhs<'a, F4> {
+    /// Whether four rays of `spacetime` can be evaluated in lockstep.
+    pub fn lockstep(spacetime: &'a Spacetime) -> bool {
+        !spacetime.force_general_inverse && (1..=WOODBURY_MAX_HOLES).contains(&spacetime.holes.len())
+    }
+}
+
+impl LaneRhs<F4> for PathLengthRhs<'_, F4> {
+    #[inline(always)]
+    fn eval_lanes(&self, y: &[F4; 6], with_energy: bool) -> ([F4; 6], F4) {
+        let st = self.spacetime;
+        let x = V3::new(y[0], y[1], y[2]);
+        let p = [self.p_t, y[3], y[4], y[5]];
+        let (mut d, ok) = match st.holes.len() {
+            1 => st.phase_n::<F4, 1>(x, p, with_energy),
+            2 => st.phase_n::<F4, 2>(x, p, with_energy),
+            _ => st.phase_n::<F4, 3>(x, p, with_energy),
+        };
+        if !F4::all(ok) {
+            scalar_lanes(st, &mut d, x, p, ok, with_energy);
+        }
+        path_length(&d)
+    }
+}
+
+/// Lanes where Woodbury's small system is ill-conditioned: the scalar path
+/// (its LU) replaces them. Rare, so kept out of the lockstep code.
+#[cold]
+#[inline(never)]
+fn scalar_lanes(st: &Spacetime, d: &mut Phase<F4>, x: V3<F4>, p: [F4; 4], ok: [bool; LANES], with_energy: bool) {
+    for i in (0..LANES).filter(|&i| !ok[i]) {
+        let di = st.phase(x.lane(i), [p[0].0[i], p[1].0[i], p[2].0[i], p[3].0[i]], with_energy);
+        for c in 0..4 {
+            d.v[c].0[i] = di.v[c];
+        }
+        (d.dp.x.0[i], d.dp.y.0[i], d.dp.z.0[i]) = (di.dp.x, di.dp.y, di.dp.z);
+        d.lapse.0[i] = di.lapse;
     }
 }
 

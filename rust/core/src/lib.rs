@@ -6,6 +6,7 @@
 //! - [`spacetime`]: the holes, their analytic derivatives, the Hamiltonian force;
 //! - [`geodesic`]: initial data from a pixel direction, the ray ODE, invariants;
 //! - [`integrator`]: Euler (the paper's baseline), RK4, Dormand–Prince 5(4);
+//! - [`lanes`]: one ray or four in lockstep, for code written once for both;
 //! - [`trace`]: one ray from camera to sky, capture or failure, with events;
 //! - [`camera`], [`sky`], [`disk`], [`texture`]: what rays start from and hit;
 //! - [`scene`]: the JSON scene contract and its validation;
@@ -27,6 +28,7 @@ pub mod film;
 pub mod geodesic;
 pub mod image_io;
 pub mod integrator;
+pub mod lanes;
 pub mod metric;
 pub mod render;
 pub mod sampler;

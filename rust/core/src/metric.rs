@@ -17,6 +17,8 @@
 
 use glam::{DMat3, DVec3};
 
+use crate::lanes::{Real, V3};
+
 /// The metric g_{μν} as a 4×4 array (index 0 = t).
 pub type Metric4 = [[f64; 4]; 4];
 
@@ -125,77 +127,99 @@ pub const WOODBURY_MIN_PIVOT: f64 = 1e-4;
 
 /// v^μ = g^{μν} p_ν by Woodbury for g = η + Σ_k f_k l_k l_kᵀ, and with
 /// `want_gtt` also g^{tt} (NaN otherwise). `f` and `l` (spatial parts, l_t = 1)
-/// hold at most `WOODBURY_MAX_HOLES` entries.
+/// hold at most `WOODBURY_MAX_HOLES` entries. None where a pivot check of
+/// `woodbury` fails.
+pub fn kerr_schild_raise(f: &[f64], l: &[DVec3], p: [f64; 4], want_gtt: bool) -> Option<([f64; 4], f64)> {
+    fn solve<const N: usize>(f: &[f64], l: &[DVec3], p: [f64; 4]) -> ([f64; 4], f64, bool) {
+        woodbury::<f64, N>(std::array::from_fn(|k| f[k]), std::array::from_fn(|k| V3::from_glam(l[k])), p)
+    }
+    assert!(f.len() == l.len() && f.len() <= WOODBURY_MAX_HOLES);
+    let (v, gtt, ok) = match f.len() {
+        0 => return Some(([-p[0], p[1], p[2], p[3]], -1.0)),
+        1 => solve::<1>(f, l, p),
+        2 => solve::<2>(f, l, p),
+        _ => solve::<3>(f, l, p),
+    };
+    ok.then_some((v, if want_gtt { gtt } else { f64::NAN }))
+}
+
+/// Woodbury for N holes, for one ray or several in lockstep: (v, g^{tt}, ok).
 ///
 /// With M = I + F Lᵀ η L (M_jj = 1 because l_j is null, M_jk = f_j (l_j·l_k − 1))
 /// and y = M⁻¹ F Lᵀ η p, v = η p − η L y, i.e. v^t = −p_t + Σ y_k and
 /// v^i = p_i − Σ y_k l_k^i. For g^{tt} take p = e_t: Lᵀ η e_t = −1.
-/// None where a pivot falls below `WOODBURY_MIN_PIVOT`: det g = −det M, so
-/// that happens only near points where g itself degenerates (inside horizons),
-/// and a backward-stable 4×4 LU is the right tool there.
+/// `ok` is false where a pivot falls below `WOODBURY_MIN_PIVOT` times its
+/// row's largest entry: det g = −det M, so that happens only near points where
+/// g itself degenerates (inside horizons), and a backward-stable 4×4 LU is the
+/// right tool there. Partial pivoting swaps a row up as soon as it beats the
+/// pivot candidate (the same pivot as taking the row maximum first).
 #[inline(always)]
-pub fn kerr_schild_raise(f: &[f64], l: &[DVec3], p: [f64; 4], want_gtt: bool) -> Option<([f64; 4], f64)> {
-    const N: usize = WOODBURY_MAX_HOLES;
-    let n = f.len();
-    debug_assert!(n == l.len() && n <= N);
+pub fn woodbury<T: Real, const N: usize>(f: [T; N], l: [V3<T>; N], p: [T; 4]) -> ([T; 4], T, T::Mask) {
+    let one = T::splat(1.0);
     // Two right-hand sides: F Lᵀ η p and F Lᵀ η e_t.
-    let mut m = [[0.0; N]; N];
-    let mut b = [[0.0; 2]; N];
-    let ps = DVec3::new(p[1], p[2], p[3]);
-    for j in 0..n {
-        for k in 0..n {
-            m[j][k] = if j == k { 1.0 } else { f[j] * (l[j].dot(l[k]) - 1.0) };
+    let ps = V3::new(p[1], p[2], p[3]);
+    let mut m = [[one; N]; N];
+    let mut b = [[one; 2]; N];
+    let mut scale = [one; N];
+    for j in 0..N {
+        for k in 0..N {
+            if j != k {
+                m[j][k] = f[j] * (l[j].dot(l[k]) - one);
+                scale[j] = scale[j].max(m[j][k].abs());
+            }
         }
         b[j] = [f[j] * (l[j].dot(ps) - p[0]), -f[j]];
     }
-    // Gaussian elimination with partial pivoting, pivots checked against the
-    // row scale (the largest entry, ≥ 1 from the unit diagonal).
-    let mut scale = [0.0; N];
-    for j in 0..n {
-        scale[j] = m[j][..n].iter().fold(0.0f64, |s, x| s.max(x.abs()));
-    }
-    for c in 0..n {
-        let mut piv = c;
-        for i in c + 1..n {
-            if m[i][c].abs() > m[piv][c].abs() {
-                piv = i;
+    let mut ok = T::ge(one, T::splat(0.0));
+    let mut inv_d = [one; N];
+    for c in 0..N {
+        for i in c + 1..N {
+            let swap = m[i][c].abs().gt(m[c][c].abs());
+            for k in 0..N {
+                let (u, w) = (m[c][k], m[i][k]);
+                m[c][k] = T::select(swap, w, u);
+                m[i][k] = T::select(swap, u, w);
             }
+            for k in 0..2 {
+                let (u, w) = (b[c][k], b[i][k]);
+                b[c][k] = T::select(swap, w, u);
+                b[i][k] = T::select(swap, u, w);
+            }
+            let (u, w) = (scale[c], scale[i]);
+            scale[c] = T::select(swap, w, u);
+            scale[i] = T::select(swap, u, w);
         }
-        m.swap(c, piv);
-        b.swap(c, piv);
-        scale.swap(c, piv);
         let d = m[c][c];
-        if !(d.abs() >= WOODBURY_MIN_PIVOT * scale[c]) {
-            return None;
-        }
-        for i in c + 1..n {
-            let q = m[i][c] / d;
-            for k in c + 1..n {
-                m[i][k] -= q * m[c][k];
+        ok = T::and(ok, d.abs().ge(T::splat(WOODBURY_MIN_PIVOT) * scale[c]));
+        inv_d[c] = one / d;
+        for i in c + 1..N {
+            let q = m[i][c] * inv_d[c];
+            for k in c + 1..N {
+                m[i][k] = m[i][k] - q * m[c][k];
             }
-            b[i][0] -= q * b[c][0];
-            b[i][1] -= q * b[c][1];
+            b[i][0] = b[i][0] - q * b[c][0];
+            b[i][1] = b[i][1] - q * b[c][1];
         }
     }
-    let mut y = [[0.0; 2]; N];
-    for i in (0..n).rev() {
+    let mut y = [[one; 2]; N];
+    for i in (0..N).rev() {
         let mut s = b[i];
-        for k in i + 1..n {
-            s[0] -= m[i][k] * y[k][0];
-            s[1] -= m[i][k] * y[k][1];
+        for k in i + 1..N {
+            s[0] = s[0] - m[i][k] * y[k][0];
+            s[1] = s[1] - m[i][k] * y[k][1];
         }
-        y[i] = [s[0] / m[i][i], s[1] / m[i][i]];
+        y[i] = [s[0] * inv_d[i], s[1] * inv_d[i]];
     }
     let mut v = [-p[0], p[1], p[2], p[3]];
-    let mut gtt = -1.0;
-    for k in 0..n {
-        v[0] += y[k][0];
-        v[1] -= y[k][0] * l[k].x;
-        v[2] -= y[k][0] * l[k].y;
-        v[3] -= y[k][0] * l[k].z;
-        gtt += y[k][1];
+    let mut gtt = -one;
+    for k in 0..N {
+        v[0] = v[0] + y[k][0];
+        v[1] = v[1] - y[k][0] * l[k].x;
+        v[2] = v[2] - y[k][0] * l[k].y;
+        v[3] = v[3] - y[k][0] * l[k].z;
+        gtt = gtt + y[k][1];
     }
-    Some((v, if want_gtt { gtt } else { f64::NAN }))
+    (v, gtt, ok)
 }
 
 /// LU factorisation with partial pivoting of a 4×4 matrix.

@@ -110,46 +110,56 @@ impl<'a> ClassicalShader<'a> {
 
     /// Trace and shade one camera ray.
     pub fn shade(&self, dir: DVec3) -> RaySample {
-        let mut comp = Compositor::default();
-        let end = self.tracer().trace(self.origin, dir, &mut |c| self.shading.add_crossing(&mut comp, c));
-        self.shading.finish(&comp, end.status, end.position, end.direction, end.steps, end.evaluations)
+        self.shade_rays(&[dir]).remove(0)
     }
 
     /// Trace one camera ray's geometry, with every disk-plane crossing.
     pub fn record(&self, dir: DVec3) -> RayRecord {
-        let mut hits = Vec::new();
-        let tracer = self.tracer();
-        let end = tracer.trace_plane_crossings(self.origin, dir, &mut |c| {
-            let plane = &self.planes[c.disk];
-            let (u, v) = plane.plane_coords(c.position);
-            let r = (u * u + v * v).sqrt();
-            if r >= HIT_INNER * plane.inner && r <= HIT_OUTER * plane.outer {
-                hits.push(PlaneHit { disk: c.disk as u32, uv: [u, v], redshift: self.shading.crossing_redshift(c) });
-            }
-        });
-        // Only a captured ray's shadow needs naming; the map compares it for those alone.
-        let hole = if end.status == RayStatus::Captured { self.shading.scene.spacetime.nearest_hole(end.position).1 as u32 } else { 0 };
-        RayRecord {
-            status: end.status,
-            exit_point: end.position,
-            direction: end.direction,
-            hole,
-            hits,
-            steps: end.steps,
-            evaluations: end.evaluations,
-        }
+        self.lens_records(&[dir]).remove(0)
+    }
+
+    fn rays(&self, dirs: &[DVec3]) -> Vec<(DVec3, DVec3)> {
+        dirs.iter().map(|&d| (self.origin, d)).collect()
     }
 }
 
 impl RayShader for ClassicalShader<'_> {
+    /// The rays traced together (`Tracer::trace_rays`: in lockstep where it can).
     fn shade_rays(&self, dirs: &[DVec3]) -> Vec<RaySample> {
-        dirs.iter().map(|&d| self.shade(d)).collect()
+        let mut comps = vec![Compositor::default(); dirs.len()];
+        let ends = self.tracer().trace_rays(&self.rays(dirs), &mut |i, c| self.shading.add_crossing(&mut comps[i], c));
+        ends.iter()
+            .zip(&comps)
+            .map(|(end, comp)| self.shading.finish(comp, end.status, end.position, end.direction, end.steps, end.evaluations))
+            .collect()
     }
 }
 
 impl LensShader for ClassicalShader<'_> {
     fn lens_records(&self, dirs: &[DVec3]) -> Vec<RayRecord> {
-        dirs.iter().map(|&d| self.record(d)).collect()
+        let mut hits: Vec<Vec<PlaneHit>> = vec![Vec::new(); dirs.len()];
+        let ends = self.tracer().trace_rays_plane_crossings(&self.rays(dirs), &mut |i, c| {
+            let plane = &self.planes[c.disk];
+            let (u, v) = plane.plane_coords(c.position);
+            let r = (u * u + v * v).sqrt();
+            if r >= HIT_INNER * plane.inner && r <= HIT_OUTER * plane.outer {
+                hits[i].push(PlaneHit { disk: c.disk as u32, uv: [u, v], redshift: self.shading.crossing_redshift(c) });
+            }
+        });
+        let st = &self.shading.scene.spacetime;
+        ends.iter()
+            .zip(hits)
+            .map(|(end, hits)| RayRecord {
+                status: end.status,
+                exit_point: end.position,
+                direction: end.direction,
+                // Only a captured ray's shadow needs naming; the map compares it for those alone.
+                hole: if end.status == RayStatus::Captured { st.nearest_hole(end.position).1 as u32 } else { 0 },
+                hits,
+                steps: end.steps,
+                evaluations: end.evaluations,
+            })
+            .collect()
     }
     fn shading(&self) -> &Shading<'_> {
         &self.shading

@@ -14,7 +14,8 @@
 
 use glam::{DMat3, DVec3};
 
-use crate::metric::{kerr_schild_raise, metric_from_parts, WOODBURY_MAX_HOLES};
+use crate::lanes::{Real, V3};
+use crate::metric::{metric_from_parts, woodbury};
 pub use crate::metric::{metric_from_terms, HoleTerm, Lu4, Metric4};
 
 /// One black hole, as the spacetime sees it.
@@ -114,6 +115,32 @@ impl KerrHole {
         }
     }
 
+    /// `to_local` for one ray or several.
+    #[inline(always)]
+    pub(crate) fn local_point<T: Real>(&self, x: V3<T>) -> V3<T> {
+        self.local_vec(x - V3::splat3(self.position))
+    }
+
+    /// `vec_to_local` for one ray or several.
+    #[inline(always)]
+    pub(crate) fn local_vec<T: Real>(&self, v: V3<T>) -> V3<T> {
+        if self.axis_aligned {
+            v
+        } else {
+            v.rotate_back(&self.frame)
+        }
+    }
+
+    /// `vec_to_world` for one ray or several.
+    #[inline(always)]
+    pub(crate) fn world_vec<T: Real>(&self, v: V3<T>) -> V3<T> {
+        if self.axis_aligned {
+            v
+        } else {
+            v.rotate(&self.frame)
+        }
+    }
+
     /// This hole's term f l⊗l and its spatial derivatives, in world coordinates.
     #[inline]
     pub fn term(&self, x: DVec3) -> HoleTerm {
@@ -146,22 +173,19 @@ pub fn frame_with_z(z: DVec3) -> DMat3 {
 /// r² of the Kerr–Schild radius at `p` (hole frame) for spin² `a2`:
 /// κ + √(κ² + a² z²), κ = (ρ² − a²)/2.
 #[inline(always)]
-fn kerr_schild_r2(a2: f64, p: DVec3) -> f64 {
+fn kerr_schild_r2<T: Real>(a2: T, p: V3<T>) -> T {
     let rho2 = p.x * p.x + p.y * p.y + p.z * p.z;
-    let kappa = 0.5 * (rho2 - a2);
-    if kappa >= 0.0 {
-        kappa + (kappa * kappa + a2 * p.z * p.z).sqrt()
-    } else {
-        // Inside the ring's disc: the same root, written without cancellation.
-        a2 * p.z * p.z / ((kappa * kappa + a2 * p.z * p.z).sqrt() - kappa)
-    }
+    let kappa = T::splat(0.5) * (rho2 - a2);
+    let root = (kappa * kappa + a2 * p.z * p.z).sqrt();
+    // Inside the ring's disc (κ < 0): the same root, written without cancellation.
+    T::choose(kappa.ge(T::splat(0.0)), || kappa + root, || a2 * p.z * p.z / (root - kappa))
 }
 
 #[inline]
 pub fn kerr_term_local(m: f64, a: f64, p: DVec3) -> HoleTerm {
     let (x, y, z) = (p.x, p.y, p.z);
     let a2 = a * a;
-    let r2 = kerr_schild_r2(a2, p);
+    let r2 = kerr_schild_r2(a2, V3::from_glam(p));
     let r = r2.sqrt();
     let r3 = r2 * r;
     let z2 = z * z;
@@ -193,92 +217,100 @@ pub fn kerr_term_local(m: f64, a: f64, p: DVec3) -> HoleTerm {
 
 /// What one hole's force and Christoffel terms share at a point: the
 /// Kerr–Schild radius and its reciprocals, f and l, in the hole's own frame
-/// (l also in world coordinates). Built once per hole and evaluation.
+/// (l also in world coordinates). Built once per hole and evaluation, for one
+/// ray (`f64`) or several in lockstep.
 #[derive(Clone, Copy, Debug, Default)]
-struct HoleCore {
+struct HoleCore<T> {
     /// Position relative to the hole, in its frame.
-    p: DVec3,
-    a: f64,
-    r: f64,
-    inv_r: f64,
-    inv_q: f64,
+    p: V3<T>,
+    a: T,
+    r: T,
+    r2: T,
+    inv_r: T,
+    inv_q: T,
     /// s = r² + a² and 1/s.
-    s: f64,
-    inv_s: f64,
-    f: f64,
+    s: T,
+    inv_s: T,
+    f: T,
     /// 2 m r² / Q², so that ∂f = (2 m r²/Q²)(3a²z² − r⁴) ∂r − (2a² f z/Q) ẑ needs no division.
-    f_over_rq: f64,
-    l_local: DVec3,
-    l: DVec3,
+    f_over_rq: T,
+    l_local: V3<T>,
+    l: V3<T>,
 }
 
-impl HoleCore {
+impl<T: Real> HoleCore<T> {
     /// r, f and l of a hole of mass `m` and spin `a` at `p` (its frame), as in
-    /// `kerr_term_local` (same operations, so f and l agree to the last bit).
+    /// `kerr_term_local`: two square roots and three divisions.
     #[inline(always)]
-    fn new(m: f64, a: f64, p: DVec3) -> Self {
+    fn new(m: f64, a: f64, p: V3<T>) -> Self {
         let (x, y, z) = (p.x, p.y, p.z);
+        let (m, a) = (T::splat(m), T::splat(a));
         let a2 = a * a;
         let r2 = kerr_schild_r2(a2, p);
         let r = r2.sqrt();
         let r3 = r2 * r;
         let q = r2 * r2 + a2 * z * z;
-        let inv_q = 1.0 / q;
-        let f = 2.0 * m * r3 * inv_q;
+        let one = T::splat(1.0);
+        let inv_q = one / q;
+        let two_m = T::splat(2.0) * m;
+        let f = two_m * r3 * inv_q;
         let s = r2 + a2;
-        let inv_s = 1.0 / s;
-        let l_local = DVec3::new((r * x + a * y) * inv_s, (r * y - a * x) * inv_s, z / r);
-        let f_over_rq = 2.0 * m * r2 * inv_q * inv_q;
-        HoleCore { p, a, r, inv_r: 1.0 / r, inv_q, s, inv_s, f, f_over_rq, l_local, l: l_local }
+        let inv_s = one / s;
+        let inv_r = one / r;
+        let l_local = V3::new((r * x + a * y) * inv_s, (r * y - a * x) * inv_s, z * inv_r);
+        let f_over_rq = two_m * r2 * inv_q * inv_q;
+        HoleCore { p, a, r, r2, inv_r, inv_q, s, inv_s, f, f_over_rq, l_local, l: l_local }
     }
 
     /// ∂r (local): (r³x, r³y, r z s)/Q.
     #[inline(always)]
-    fn grad_r(&self) -> DVec3 {
-        let r3q = self.r * self.r * self.r * self.inv_q;
-        DVec3::new(r3q * self.p.x, r3q * self.p.y, self.r * self.p.z * self.s * self.inv_q)
+    fn grad_r(&self) -> V3<T> {
+        let r3q = self.r2 * self.r * self.inv_q;
+        V3::new(r3q * self.p.x, r3q * self.p.y, self.r * self.p.z * self.s * self.inv_q)
     }
 
     /// ∂f = αf ∂r + βf ẑ: (αf, βf).
     #[inline(always)]
-    fn grad_f_coefficients(&self) -> (f64, f64) {
+    fn grad_f_coefficients(&self) -> (T, T) {
         let (a2, z) = (self.a * self.a, self.p.z);
-        let r4 = self.r * self.r * self.r * self.r;
-        (self.f_over_rq * (3.0 * a2 * z * z - r4), -2.0 * a2 * self.f * z * self.inv_q)
+        let r4 = self.r2 * self.r2;
+        (self.f_over_rq * (T::splat(3.0) * a2 * z * z - r4), T::splat(-2.0) * a2 * self.f * z * self.inv_q)
     }
 
     /// ∂_i (l·u) at fixed u (local), without the Jacobian of l:
     /// with A = x u_x + y u_y and N/s = l_x u_x + l_y u_y,
     /// ∂(l·u) = [(A − 2 r N/s)/s − z u_z/r²] ∂r + ((r u_x − a u_y)/s, (r u_y + a u_x)/s, u_z/r).
     #[inline(always)]
-    fn grad_l_dot(&self, u: DVec3, dr: DVec3) -> DVec3 {
+    fn grad_l_dot(&self, u: V3<T>, dr: V3<T>) -> V3<T> {
         let (p, l, r, a) = (self.p, self.l_local, self.r, self.a);
         let n_over_s = l.x * u.x + l.y * u.y;
         let big_a = p.x * u.x + p.y * u.y;
-        let alpha = (big_a - 2.0 * r * n_over_s) * self.inv_s - l.z * u.z * self.inv_r;
-        alpha * dr + DVec3::new((r * u.x - a * u.y) * self.inv_s, (r * u.y + a * u.x) * self.inv_s, u.z * self.inv_r)
+        let alpha = (big_a - T::splat(2.0) * r * n_over_s) * self.inv_s - l.z * u.z * self.inv_r;
+        dr.scale(alpha) + V3::new((r * u.x - a * u.y) * self.inv_s, (r * u.y + a * u.x) * self.inv_s, u.z * self.inv_r)
     }
 
     /// This hole's share of dp_i/dλ = ½ ∂_i g_{αβ} v^α v^β in its frame, for
     /// v = (vt, u): with s = l_μ v^μ, ½ s² ∂f + f s ∂(l·u).
     #[inline(always)]
-    fn force(&self, vt: f64, u: DVec3) -> DVec3 {
+    fn force(&self, vt: T, u: V3<T>) -> V3<T> {
         let sk = vt + self.l_local.dot(u);
         let dr = self.grad_r();
         let (af, bf) = self.grad_f_coefficients();
-        let c1 = 0.5 * sk * sk;
+        let c1 = T::splat(0.5) * sk * sk;
         let c2 = self.f * sk;
-        let mut out = (c1 * af) * dr + c2 * self.grad_l_dot(u, dr);
-        out.z += c1 * bf;
+        let mut out = dr.scale(c1 * af) + self.grad_l_dot(u, dr).scale(c2);
+        out.z = out.z + c1 * bf;
         out
     }
+}
 
+impl HoleCore<f64> {
     /// This hole's share of w_ν = ∂_α g_{νβ} v^α v^β − ½ ∂_ν g_{αβ} v^α v^β
     /// (t component, spatial part in its frame). With s = l·v, D = (u·∂):
     /// w_t = D f s + f D s',  w_i = (D f s + f D s') l_i + f s D l_i − ½ s² ∂_i f − f s ∂_i(l·u),
     /// D s' = (D l)·u; D l from D r = ∂r·u, D n_x = D r x + r u_x + a u_y, D s = 2 r D r.
     #[inline(always)]
-    fn christoffel_w(&self, vt: f64, u: DVec3) -> (f64, DVec3) {
+    fn christoffel_w(&self, vt: f64, u: V3<f64>) -> (f64, V3<f64>) {
         let (p, l, r, a) = (self.p, self.l_local, self.r, self.a);
         let sk = vt + l.dot(u);
         let dr = self.grad_r();
@@ -286,17 +318,25 @@ impl HoleCore {
         let d_r = dr.dot(u);
         let d_f = af * d_r + bf * u.z;
         let two_r_dr = 2.0 * r * d_r;
-        let d_l = DVec3::new(
+        let d_l = V3::new(
             (d_r * p.x + r * u.x + a * u.y - two_r_dr * l.x) * self.inv_s,
             (d_r * p.y + r * u.y - a * u.x - two_r_dr * l.y) * self.inv_s,
             (u.z - l.z * d_r) * self.inv_r,
         );
         let w_t = d_f * sk + self.f * d_l.dot(u);
-        let mut grad_f = af * dr;
+        let mut grad_f = dr.scale(af);
         grad_f.z += bf;
-        let w = w_t * l + self.f * sk * d_l - 0.5 * sk * sk * grad_f - self.f * sk * self.grad_l_dot(u, dr);
+        let w = l.scale(w_t) + d_l.scale(self.f * sk) - grad_f.scale(0.5 * sk * sk) - self.grad_l_dot(u, dr).scale(self.f * sk);
         (w_t, w)
     }
+}
+
+/// The right-hand side's values for one ray or several: v^μ, dp_i/dλ, lapse.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Phase<T> {
+    pub v: [T; 4],
+    pub dp: V3<T>,
+    pub lapse: T,
 }
 
 /// The metric and the per-hole quantities at one point: what the Euler
@@ -304,7 +344,7 @@ impl HoleCore {
 pub struct LocalGeometry<'a> {
     pub metric: Metric4,
     holes: &'a [KerrHole],
-    cores: SmallList<HoleCore>,
+    cores: SmallList<HoleCore<f64>>,
     general: bool,
 }
 
@@ -313,11 +353,11 @@ impl LocalGeometry<'_> {
     /// geodesic equation), from g a = −w with
     /// w_ν = ∂_α g_{νβ} v^α v^β − ½ ∂_ν g_{αβ} v^α v^β.
     pub fn christoffel_acceleration(&self, v: [f64; 4]) -> [f64; 4] {
-        let vs = DVec3::new(v[1], v[2], v[3]);
+        let vs = V3::new(v[1], v[2], v[3]);
         let mut w = [0.0; 4];
         for (h, c) in self.holes.iter().zip(self.cores.as_slice()) {
-            let (wt, wi) = c.christoffel_w(v[0], h.vec_to_local(vs));
-            let wi = h.vec_to_world(wi);
+            let (wt, wi) = c.christoffel_w(v[0], h.local_vec(vs));
+            let wi = h.world_vec(wi);
             w[0] += wt;
             w[1] += wi.x;
             w[2] += wi.y;
@@ -328,33 +368,40 @@ impl LocalGeometry<'_> {
     }
 }
 
+/// Exact Kerr–Schild inverse of one hole: g^{μν} p_ν with
+/// g^{μν} = η^{μν} − f l^μ l^ν, l^μ = (−1, l), and g^{tt} = −1 − f.
+#[inline(always)]
+fn raise_one<T: Real>(f: T, l: V3<T>, p: [T; 4]) -> ([T; 4], T) {
+    let lp = -p[0] + l.x * p[1] + l.y * p[2] + l.z * p[3];
+    let c = f * lp;
+    ([-p[0] + c, p[1] - c * l.x, p[2] - c * l.y, p[3] - c * l.z], -T::splat(1.0) - f)
+}
+
 /// g^{μν} p_ν (and g^{tt} when `want_gtt`) from the hole cores: closed form for
 /// one hole, Woodbury up to `WOODBURY_MAX_HOLES`, else (or where the small
 /// system is ill-conditioned, or `general`) the 4×4 LU of the metric.
 #[inline(always)]
-fn raise(cs: &[HoleCore], metric: &dyn Fn() -> Metric4, p: [f64; 4], want_gtt: bool, general: bool) -> ([f64; 4], f64) {
+fn raise(cs: &[HoleCore<f64>], metric: &dyn Fn() -> Metric4, p: [f64; 4], want_gtt: bool, general: bool) -> ([f64; 4], f64) {
     if !general {
-        if cs.len() == 1 {
-            // Exact Kerr–Schild inverse: g^{μν} = η^{μν} − f l^μ l^ν, l^μ = (−1, l).
-            let (f, l) = (cs[0].f, cs[0].l);
-            let lp = -p[0] + l.x * p[1] + l.y * p[2] + l.z * p[3];
-            let c = f * lp;
-            return ([-p[0] + c, p[1] - c * l.x, p[2] - c * l.y, p[3] - c * l.z], -1.0 - f);
-        }
-        if cs.len() <= WOODBURY_MAX_HOLES {
-            let mut f = [0.0; WOODBURY_MAX_HOLES];
-            let mut l = [DVec3::ZERO; WOODBURY_MAX_HOLES];
-            for (k, c) in cs.iter().enumerate() {
-                f[k] = c.f;
-                l[k] = c.l;
-            }
-            if let Some(out) = kerr_schild_raise(&f[..cs.len()], &l[..cs.len()], p, want_gtt) {
-                return out;
-            }
+        let woodbury_n = |n: usize| match n {
+            1 => Some(raise_one(cs[0].f, cs[0].l, p)),
+            2 => woodbury_cores::<f64, 2>(cs.try_into().unwrap(), p),
+            3 => woodbury_cores::<f64, 3>(cs.try_into().unwrap(), p),
+            _ => None,
+        };
+        if let Some((v, gtt)) = woodbury_n(cs.len()) {
+            return (v, if want_gtt { gtt } else { f64::NAN });
         }
     }
     let lu = Lu4::new(&metric());
     (lu.solve(p), if want_gtt { lu.solve([1.0, 0.0, 0.0, 0.0])[0] } else { f64::NAN })
+}
+
+/// `woodbury` on N scalar cores, None where its pivot check fails.
+#[inline(always)]
+fn woodbury_cores<T: Real<Mask = bool>, const N: usize>(cs: &[HoleCore<T>; N], p: [T; 4]) -> Option<([T; 4], T)> {
+    let (v, gtt, ok) = woodbury::<T, N>(std::array::from_fn(|k| cs[k].f), std::array::from_fn(|k| cs[k].l), p);
+    ok.then_some((v, gtt))
 }
 
 /// The superposed spacetime.
@@ -395,74 +442,122 @@ impl Spacetime {
 
     /// Per-hole cores at `x`.
     #[inline(always)]
-    fn cores(&self, x: DVec3) -> SmallList<HoleCore> {
+    fn cores(&self, x: DVec3) -> SmallList<HoleCore<f64>> {
         let mut list = SmallList::default();
         for k in 0..self.holes.len() {
-            list.push(self.core(k, x));
+            list.push(self.core(k, V3::from_glam(x)));
         }
         list
     }
 
     /// g_{μν} at `x`.
     pub fn metric(&self, x: DVec3) -> Metric4 {
-        metric_from_parts(self.cores(x).as_slice().iter().map(|c| (c.f, c.l)))
+        metric_from_parts(self.cores(x).as_slice().iter().map(|c| (c.f, c.l.glam())))
     }
 
     /// The metric and per-hole quantities at `x`, for the Euler baseline.
     #[inline(always)]
     pub fn local_geometry(&self, x: DVec3) -> LocalGeometry<'_> {
         let cores = self.cores(x);
-        let metric = metric_from_parts(cores.as_slice().iter().map(|c| (c.f, c.l)));
+        let metric = metric_from_parts(cores.as_slice().iter().map(|c| (c.f, c.l.glam())));
         LocalGeometry { metric, holes: &self.holes, cores, general: self.force_general_inverse }
     }
 
-    /// Hole `k`'s core at `x`.
+    /// Hole `k`'s core at `x`, for one ray or several.
     #[inline(always)]
-    fn core(&self, k: usize, x: DVec3) -> HoleCore {
+    fn core<T: Real>(&self, k: usize, x: V3<T>) -> HoleCore<T> {
         let h = &self.holes[k];
-        let mut c = HoleCore::new(h.mass, h.a, h.to_local(x));
-        c.l = h.vec_to_world(c.l_local);
+        let mut c = HoleCore::new(h.mass, h.a, h.local_point(x));
+        c.l = h.world_vec(c.l_local);
         c
     }
 
     /// g^{μν} p_ν, dp_i/dλ and (`with_lapse`) the lapse at (x, p), p = (p_t, p_x, p_y, p_z).
     ///
     /// Each hole's r, f and l are computed once (`HoleCore`), the velocity is
-    /// raised by `raise`, and each hole's force uses the contracted gradient
-    /// ∂(l·v) instead of the Jacobian of l. The cores live in an array of the
-    /// exact hole count for up to three holes, so the loops unroll.
+    /// raised by the closed form (one hole), Woodbury (two, three) or the
+    /// 4×4 LU, and each hole's force uses the contracted gradient ∂(l·v)
+    /// instead of the Jacobian of l. Up to three holes the cores live in an
+    /// array of the exact count, so the loops unroll.
     #[inline]
     pub fn phase_derivative(&self, x: DVec3, p: [f64; 4], with_lapse: bool) -> PhaseDerivative {
         if self.force_general_inverse {
             return self.phase_derivative_reference(x, p, with_lapse);
         }
-        let n = self.holes.len();
-        match n {
-            1 => self.phase_from_cores(&[self.core(0, x)], p, with_lapse),
-            2 => self.phase_from_cores(&[self.core(0, x), self.core(1, x)], p, with_lapse),
-            3 => self.phase_from_cores(&[self.core(0, x), self.core(1, x), self.core(2, x)], p, with_lapse),
-            4..=8 => {
-                let cs: [HoleCore; 8] = std::array::from_fn(|k| if k < n { self.core(k, x) } else { HoleCore::default() });
-                self.phase_from_cores(&cs[..n], p, with_lapse)
-            }
-            _ => {
-                let cs: Vec<HoleCore> = (0..n).map(|k| self.core(k, x)).collect();
-                self.phase_from_cores(&cs, p, with_lapse)
-            }
+        let d = self.phase(V3::from_glam(x), p, with_lapse);
+        PhaseDerivative { v: d.v, dp: d.dp.glam(), lapse: d.lapse }
+    }
+
+    /// `phase_derivative` on the lane type, no reference formulation.
+    #[inline(always)]
+    pub(crate) fn phase(&self, x: V3<f64>, p: [f64; 4], with_lapse: bool) -> Phase<f64> {
+        let (d, ok) = match self.holes.len() {
+            1 => self.phase_n::<f64, 1>(x, p, with_lapse),
+            2 => self.phase_n::<f64, 2>(x, p, with_lapse),
+            3 => self.phase_n::<f64, 3>(x, p, with_lapse),
+            _ => (self.phase_lu(x, p, with_lapse), true),
+        };
+        if ok {
+            d
+        } else {
+            self.phase_lu(x, p, with_lapse)
         }
     }
 
+    /// The right-hand side for N ≤ 3 holes (closed form or Woodbury), for one
+    /// ray or several in lockstep, and where the Woodbury pivot check held.
     #[inline(always)]
-    fn phase_from_cores(&self, cs: &[HoleCore], p: [f64; 4], with_lapse: bool) -> PhaseDerivative {
-        let metric = || metric_from_parts(cs.iter().map(|c| (c.f, c.l)));
-        let (v, gtt_inv) = raise(cs, &metric, p, with_lapse, false);
-        let vs = DVec3::new(v[1], v[2], v[3]);
-        let mut dp = DVec3::ZERO;
-        for (h, c) in self.holes.iter().zip(cs) {
-            dp += h.vec_to_world(c.force(v[0], h.vec_to_local(vs)));
+    pub(crate) fn phase_n<T: Real, const N: usize>(&self, x: V3<T>, p: [T; 4], with_lapse: bool) -> (Phase<T>, T::Mask) {
+        // Loops, not `array::from_fn`: its closures are separate functions that
+        // a caller compiled for AVX2 would not inline.
+        let mut cs = [HoleCore::default(); N];
+        let mut f = [T::default(); N];
+        let mut l = [V3::default(); N];
+        for k in 0..N {
+            cs[k] = self.core(k, x);
+            f[k] = cs[k].f;
+            l[k] = cs[k].l;
         }
-        let lapse = if with_lapse && gtt_inv < 0.0 { 1.0 / (-gtt_inv).sqrt() } else { f64::NAN };
-        PhaseDerivative { v, dp, lapse }
+        let (v, gtt, ok) = if N == 1 {
+            let (v, gtt) = raise_one(f[0], l[0], p);
+            (v, gtt, T::ge(T::splat(1.0), T::splat(0.0)))
+        } else {
+            woodbury::<T, N>(f, l, p)
+        };
+        (self.phase_from_cores(&cs, v, gtt, with_lapse), ok)
+    }
+
+    /// The right-hand side with the 4×4 LU of the metric (four holes or more,
+    /// and where Woodbury's small system is ill-conditioned).
+    fn phase_lu(&self, x: V3<f64>, p: [f64; 4], with_lapse: bool) -> Phase<f64> {
+        let n = self.holes.len();
+        let eval = |cs: &[HoleCore<f64>]| {
+            let g = metric_from_parts(cs.iter().map(|c| (c.f, c.l.glam())));
+            let lu = Lu4::new(&g);
+            let gtt = if with_lapse { lu.solve([1.0, 0.0, 0.0, 0.0])[0] } else { f64::NAN };
+            self.phase_from_cores(cs, lu.solve(p), gtt, with_lapse)
+        };
+        if n <= 8 {
+            let cs: [HoleCore<f64>; 8] = std::array::from_fn(|k| if k < n { self.core(k, x) } else { HoleCore::default() });
+            eval(&cs[..n])
+        } else {
+            let cs: Vec<HoleCore<f64>> = (0..n).map(|k| self.core(k, x)).collect();
+            eval(&cs)
+        }
+    }
+
+    /// dp from the velocity v = g^{μν} p_ν, and the lapse from g^{tt}.
+    #[inline(always)]
+    fn phase_from_cores<T: Real>(&self, cs: &[HoleCore<T>], v: [T; 4], gtt_inv: T, with_lapse: bool) -> Phase<T> {
+        let vs = V3::new(v[1], v[2], v[3]);
+        let zero = T::splat(0.0);
+        let mut dp = V3::new(zero, zero, zero);
+        for (h, c) in self.holes.iter().zip(cs) {
+            dp = dp + h.world_vec(c.force(v[0], h.local_vec(vs)));
+        }
+        let nan = T::splat(f64::NAN);
+        let lapse = if with_lapse { T::choose(gtt_inv.lt(zero), || T::splat(1.0) / (-gtt_inv).sqrt(), || nan) } else { nan };
+        Phase { v, dp, lapse }
     }
 
     /// `phase_derivative` in the reference formulation: the Jacobian of l per
@@ -508,12 +603,12 @@ impl Spacetime {
     pub fn nearest_hole(&self, x: DVec3) -> (f64, usize) {
         let mut best = (f64::INFINITY, 0);
         for (i, h) in self.holes.iter().enumerate() {
-            let d = (x - h.position).length();
-            if d < best.0 {
-                best = (d, i);
+            let d2 = (x - h.position).length_squared();
+            if d2 < best.0 {
+                best = (d2, i);
             }
         }
-        best
+        (best.0.sqrt(), best.1)
     }
 }
 

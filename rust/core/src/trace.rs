@@ -12,10 +12,12 @@ use glam::DVec3;
 
 use crate::disk::DiskPlane;
 use crate::geodesic::{self, PathLengthRhs};
-use crate::integrator::dopri5::{Dopri5, StepFailure};
+use crate::integrator::dopri5::{attempt, Attempt, Dopri5, StepFailure, Trial, Verdict};
 use crate::integrator::euler::euler_step;
+use crate::integrator::lockstep::attempt4;
 use crate::integrator::rk4::Rk4;
-use crate::integrator::{finite, Rhs, Step};
+use crate::integrator::{finite, Rhs, Step, Y};
+use crate::lanes::{F4, LANES};
 use crate::spacetime::Spacetime;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -55,6 +57,9 @@ pub struct TraceSettings {
     pub max_steps: u32,
     /// Growth of the normal-observer photon energy at which a ray counts as captured.
     pub energy_limit: f64,
+    /// Step adaptive rays four at a time where the spacetime allows it
+    /// (`Tracer::trace_rays`); the ends are the same either way.
+    pub lockstep: bool,
 }
 
 pub const DEFAULT_TOLERANCE: f64 = 1e-6;
@@ -66,7 +71,7 @@ impl TraceSettings {
             Method::Rk4 => (0.1, 200_000),
             Method::Adaptive => (0.0, 50_000),
         };
-        TraceSettings { method, step, tolerance: DEFAULT_TOLERANCE, max_steps, energy_limit: 1e4 }
+        TraceSettings { method, step, tolerance: DEFAULT_TOLERANCE, max_steps, energy_limit: 1e4, lockstep: true }
     }
 }
 
@@ -228,70 +233,232 @@ impl<'a> Tracer<'a> {
         on_crossing: &mut dyn FnMut(&DiskCrossing),
         on_step: &mut dyn FnMut(f64, &Step),
     ) -> RayEnd {
-        let rhs = PathLengthRhs { spacetime: self.spacetime, p_t: start.p_t };
-        let slots = Slots::Momentum(start.p_t);
-        let (_, e0) = rhs.eval_with_energy(&start.y);
-        let mut evals = 1u32;
-        let mut y = start.y;
-        let x0 = DVec3::new(y[0], y[1], y[2]);
-        let (d0, _) = self.spacetime.nearest_hole(x0);
-        let mut rk4 = Rk4::new(self.settings.step);
-        let mut dopri = Dopri5::new(self.settings.tolerance, (0.01 * d0).clamp(1e-3, 1.0));
-        let mut steps = 0u32;
-        let mut tau = 0.0;
-        let at = |y: &[f64; 6]| DVec3::new(y[0], y[1], y[2]);
-        while steps < self.settings.max_steps {
-            let x = DVec3::new(y[0], y[1], y[2]);
-            // Never step more than half the distance to the nearest hole: events
-            // (capture spheres, disks) cannot be jumped over, and far rays still
-            // take steps that grow with their distance.
-            let d_nearest = self.spacetime.nearest_hole(x).0;
-            let h_max = 0.5 * d_nearest;
-            // Round-off of coordinates this far out, measured from the nearest
-            // hole so the error norm is invariant under rigid motions.
-            let x_floor = if d_nearest.is_finite() { 1e-14 * d_nearest } else { 1e-14 * x.length() };
-            let step = match self.settings.method {
-                Method::Rk4 => {
-                    let (s, n) = rk4.step(&rhs, &y, h_max);
-                    evals += n;
-                    s
-                }
-                _ => match dopri.step(&rhs, &y, h_max, x_floor) {
-                    Ok((s, n)) => {
-                        evals += n;
-                        s
-                    }
-                    Err((why, n)) => {
-                        let f = match why {
-                            StepFailure::NonFinite => Failure::NonFinite,
-                            StepFailure::StepTooSmall => Failure::StepUnderflow,
-                        };
-                        return RayEnd::failed(f, at(&y), steps, evals + n, tau);
-                    }
-                },
-            };
-            steps += 1;
-            on_step(start.p_t, &step);
-            if !finite(&step.y1) || !step.energy1.is_finite() {
-                return RayEnd::failed(Failure::NonFinite, at(&y), steps, evals, tau);
-            }
-            if let Some((status, theta)) = self.events(&step, slots, which, on_crossing) {
-                let ye = step.at(theta);
-                let path = tau + theta * step.h;
-                return if status == RayStatus::Sky {
-                    let dy = rhs.eval(&ye);
-                    RayEnd::sky(at(&ye), DVec3::new(dy[0], dy[1], dy[2]).normalize(), steps, evals + 1, path)
-                } else {
-                    RayEnd::captured(at(&ye), steps, evals, path)
-                };
-            }
-            tau += step.h;
-            if step.energy1 > self.settings.energy_limit * e0 {
-                return RayEnd::captured(at(&step.y1), steps, evals, tau);
-            }
-            y = step.y1;
+        let mut run = self.start_run(start);
+        if let Some(end) = self.begin_step(&mut run) {
+            return end;
         }
-        RayEnd::failed(Failure::StepBudget, at(&y), steps, evals, tau)
+        loop {
+            let end = match (self.settings.method, &run.trial) {
+                (Method::Adaptive, Some(t)) => {
+                    let a = attempt(&run.rhs, &t.y0, &t.k1, t.h, self.settings.tolerance, t.x_floor);
+                    self.judge_attempt(&mut run, &a, which, on_crossing, on_step)
+                }
+                _ => {
+                    let (s, n) = run.rk4.step(&run.rhs, &run.y, run.h_max);
+                    run.evals += n;
+                    self.finish_step(&mut run, &s, which, on_crossing, on_step).or_else(|| self.begin_step(&mut run))
+                }
+            };
+            if let Some(end) = end {
+                return end;
+            }
+        }
+    }
+
+    /// A ray's integration state from its start: the first evaluation gives
+    /// the camera energy and is the first stage of the first step (FSAL).
+    fn start_run(&self, start: geodesic::RayStart) -> RayRun<'a> {
+        let rhs = PathLengthRhs { spacetime: self.spacetime, p_t: start.p_t };
+        let (k0, e0) = rhs.eval_with_energy(&start.y);
+        let (d0, _) = self.spacetime.nearest_hole(DVec3::new(start.y[0], start.y[1], start.y[2]));
+        let mut dopri = Dopri5::new(self.settings.tolerance, (0.01 * d0).clamp(1e-3, 1.0));
+        dopri.seed(k0, e0);
+        let mut rk4 = Rk4::new(self.settings.step);
+        rk4.seed(k0, e0);
+        RayRun { rhs, e0, y: start.y, dopri, rk4, trial: None, h_max: 0.0, steps: 0, evals: 1, tau: 0.0 }
+    }
+
+    /// Set up the next step of `run` (its bound, and for the adaptive method
+    /// its trial), or end the ray if it cannot take one.
+    fn begin_step(&self, run: &mut RayRun<'a>) -> Option<RayEnd> {
+        let y = run.y;
+        let x = DVec3::new(y[0], y[1], y[2]);
+        if run.steps >= self.settings.max_steps {
+            return Some(RayEnd::failed(Failure::StepBudget, x, run.steps, run.evals, run.tau));
+        }
+        // Never step more than half the distance to the nearest hole: events
+        // (capture spheres, disks) cannot be jumped over, and far rays still
+        // take steps that grow with their distance.
+        let d_nearest = self.spacetime.nearest_hole(x).0;
+        run.h_max = 0.5 * d_nearest;
+        if self.settings.method != Method::Adaptive {
+            return None;
+        }
+        // Round-off of coordinates this far out, measured from the nearest
+        // hole so the error norm is invariant under rigid motions.
+        let x_floor = if d_nearest.is_finite() { 1e-14 * d_nearest } else { 1e-14 * x.length() };
+        match run.dopri.begin(&run.rhs, &y, run.h_max, x_floor) {
+            Ok(t) => {
+                run.trial = Some(t);
+                None
+            }
+            Err((why, n)) => Some(RayEnd::failed(step_failure(why), x, run.steps, run.evals + n, run.tau)),
+        }
+    }
+
+    /// Judge an attempt of `run`'s trial: on acceptance the step's events,
+    /// then the next step; on failure the ray's end.
+    fn judge_attempt(
+        &self,
+        run: &mut RayRun<'a>,
+        a: &Attempt<f64>,
+        which: Crossings,
+        on_crossing: &mut dyn FnMut(&DiskCrossing),
+        on_step: &mut dyn FnMut(f64, &Step),
+    ) -> Option<RayEnd> {
+        let t = run.trial.as_mut().expect("a trial under way");
+        match run.dopri.judge(t, a) {
+            Verdict::Retry => None,
+            Verdict::Fail(why, n) => {
+                let x = DVec3::new(run.y[0], run.y[1], run.y[2]);
+                Some(RayEnd::failed(step_failure(why), x, run.steps, run.evals + n, run.tau))
+            }
+            Verdict::Accept(step, n) => {
+                run.evals += n;
+                run.trial = None;
+                self.finish_step(run, &step, which, on_crossing, on_step).or_else(|| self.begin_step(run))
+            }
+        }
+    }
+
+    /// After an accepted step: its events, the energy cut-off, and the state.
+    fn finish_step(
+        &self,
+        run: &mut RayRun<'a>,
+        step: &Step,
+        which: Crossings,
+        on_crossing: &mut dyn FnMut(&DiskCrossing),
+        on_step: &mut dyn FnMut(f64, &Step),
+    ) -> Option<RayEnd> {
+        let at = |y: &[f64; 6]| DVec3::new(y[0], y[1], y[2]);
+        let p_t = run.rhs.p_t;
+        run.steps += 1;
+        on_step(p_t, step);
+        if !finite(&step.y1) || !step.energy1.is_finite() {
+            return Some(RayEnd::failed(Failure::NonFinite, at(&run.y), run.steps, run.evals, run.tau));
+        }
+        if let Some((status, theta)) = self.events(step, Slots::Momentum(p_t), which, on_crossing) {
+            let ye = step.at(theta);
+            let path = run.tau + theta * step.h;
+            return Some(if status == RayStatus::Sky {
+                let dy = run.rhs.eval(&ye);
+                RayEnd::sky(at(&ye), DVec3::new(dy[0], dy[1], dy[2]).normalize(), run.steps, run.evals + 1, path)
+            } else {
+                RayEnd::captured(at(&ye), run.steps, run.evals, path)
+            });
+        }
+        run.tau += step.h;
+        if step.energy1 > self.settings.energy_limit * run.e0 {
+            return Some(RayEnd::captured(at(&step.y1), run.steps, run.evals, run.tau));
+        }
+        run.y = step.y1;
+        None
+    }
+
+    /// Whether `trace_rays` steps rays in lockstep with these settings.
+    pub fn lockstep(&self) -> bool {
+        self.settings.lockstep && self.settings.method == Method::Adaptive && PathLengthRhs::lockstep(self.spacetime)
+    }
+
+    /// Trace many rays (origin, direction), as `trace` does one by one (the
+    /// same ends, bit for bit); `on_crossing` sees each ray's index and its
+    /// crossings in order along it. With `lockstep()`, four rays at a time:
+    /// each lane has its own step size and accept/reject, and a lane whose
+    /// ray ends takes the next ray.
+    pub fn trace_rays(&self, rays: &[(DVec3, DVec3)], on_crossing: &mut dyn FnMut(usize, &DiskCrossing)) -> Vec<RayEnd> {
+        self.trace_rays_inner(rays, Crossings::InAnnulus, on_crossing)
+    }
+
+    /// `trace_rays` with every crossing of a disk's plane (`trace_plane_crossings`).
+    pub fn trace_rays_plane_crossings(&self, rays: &[(DVec3, DVec3)], on_crossing: &mut dyn FnMut(usize, &DiskCrossing)) -> Vec<RayEnd> {
+        self.trace_rays_inner(rays, Crossings::AllOfPlane, on_crossing)
+    }
+
+    fn trace_rays_inner(
+        &self,
+        rays: &[(DVec3, DVec3)],
+        which: Crossings,
+        on_crossing: &mut dyn FnMut(usize, &DiskCrossing),
+    ) -> Vec<RayEnd> {
+        if !self.lockstep() {
+            let none = &mut |_: f64, _: &Step| {};
+            return rays.iter().enumerate().map(|(i, &(o, d))| self.trace_inner(o, d, which, &mut |c| on_crossing(i, c), none)).collect();
+        }
+        let mut ends: Vec<Option<RayEnd>> = vec![None; rays.len()];
+        let mut lanes: [Option<(usize, RayRun<'a>)>; LANES] = Default::default();
+        let mut next = 0;
+        // The next ray that can take a step, into `lane`; rays that end at once are done.
+        let mut refill = |lane: &mut Option<(usize, RayRun<'a>)>, ends: &mut Vec<Option<RayEnd>>| {
+            *lane = None;
+            while next < rays.len() {
+                let (i, (o, d)) = (next, rays[next]);
+                next += 1;
+                match self.start_ray(o, d) {
+                    Ok(run) => {
+                        *lane = Some((i, run));
+                        return;
+                    }
+                    Err(end) => ends[i] = Some(end),
+                }
+            }
+        };
+        for lane in lanes.iter_mut() {
+            refill(lane, &mut ends);
+        }
+        let none = &mut |_: f64, _: &Step| {};
+        let tol = self.settings.tolerance;
+        loop {
+            let active: [bool; LANES] = std::array::from_fn(|l| lanes[l].is_some());
+            let Some(first) = (0..LANES).find(|&l| active[l]) else { break };
+            if active.iter().filter(|&&a| a).count() == 1 {
+                let (i, run) = lanes[first].as_mut().expect("active");
+                let i = *i;
+                let t = run.trial.as_ref().expect("a trial under way");
+                let a = attempt(&run.rhs, &t.y0, &t.k1, t.h, tol, t.x_floor);
+                if let Some(end) = self.judge_attempt(run, &a, which, &mut |c| on_crossing(i, c), none) {
+                    ends[i] = Some(end);
+                    refill(&mut lanes[first], &mut ends);
+                }
+                continue;
+            }
+            // Idle lanes repeat an active lane's trial; their results are dropped.
+            let (mut y0, mut k1) = ([F4::default(); 6], [F4::default(); 6]);
+            let (mut h, mut x_floor, mut p_t) = (F4::default(), F4::default(), F4::default());
+            for l in 0..LANES {
+                let run = &lanes[if active[l] { l } else { first }].as_ref().expect("active").1;
+                let t = run.trial.as_ref().expect("a trial under way");
+                for c in 0..6 {
+                    y0[c].0[l] = t.y0[c];
+                    k1[c].0[l] = t.k1[c];
+                }
+                (h.0[l], x_floor.0[l], p_t.0[l]) = (t.h, t.x_floor, run.rhs.p_t);
+            }
+            let a = attempt4(&PathLengthRhs { spacetime: self.spacetime, p_t }, &y0, &k1, h, tol, x_floor);
+            for l in (0..LANES).filter(|&l| active[l]) {
+                let (i, run) = lanes[l].as_mut().expect("active");
+                let i = *i;
+                if let Some(end) = self.judge_attempt(run, &a.lane(l), which, &mut |c| on_crossing(i, c), none) {
+                    ends[i] = Some(end);
+                    refill(&mut lanes[l], &mut ends);
+                }
+            }
+        }
+        ends.into_iter().map(|e| e.expect("every ray ends")).collect()
+    }
+
+    /// A ray's run, ready for its first attempt, or its end if it has none.
+    fn start_ray(&self, origin: DVec3, dir: DVec3) -> Result<RayRun<'a>, RayEnd> {
+        if !(dir.length_squared() > 0.0) || !origin.is_finite() || !dir.is_finite() {
+            return Err(RayEnd::failed(Failure::InvalidRay, origin, 0, 0, 0.0));
+        }
+        let Some(start) = geodesic::ray_start(self.spacetime, origin, dir) else {
+            return Err(RayEnd::failed(Failure::NoNullDirection, origin, 0, 0, 0.0));
+        };
+        let mut run = self.start_run(start);
+        match self.begin_step(&mut run) {
+            Some(end) => Err(end),
+            None => Ok(run),
+        }
     }
 
     /// The paper's Euler loop with its own capture rules: the capture sphere,
@@ -385,7 +552,7 @@ impl<'a> Tracer<'a> {
         let x1 = DVec3::new(step.y1[0], step.y1[1], step.y1[2]);
         let mut stop: Option<(RayStatus, f64)> = None;
         for h in &self.spacetime.holes {
-            if h.capture_radius > 0.0 && (x1 - h.position).length() < h.capture_radius {
+            if h.capture_radius > 0.0 && (x1 - h.position).length_squared() < h.capture_radius * h.capture_radius {
                 let c = h.position;
                 let r = h.capture_radius;
                 let theta = find_root(|t| (step.position_at(t) - c).length() - r);
@@ -450,6 +617,30 @@ impl<'a> Tracer<'a> {
     }
 }
 
+/// One ray under way in the RK4 or adaptive tracer.
+struct RayRun<'a> {
+    rhs: PathLengthRhs<'a>,
+    /// Normal-observer energy at the camera.
+    e0: f64,
+    y: Y,
+    dopri: Dopri5,
+    rk4: Rk4,
+    /// The adaptive step under way.
+    trial: Option<Trial>,
+    /// Bound on the next step.
+    h_max: f64,
+    steps: u32,
+    evals: u32,
+    tau: f64,
+}
+
+fn step_failure(why: StepFailure) -> Failure {
+    match why {
+        StepFailure::NonFinite => Failure::NonFinite,
+        StepFailure::StepTooSmall => Failure::StepUnderflow,
+    }
+}
+
 /// Root of g on [0, 1] given g(0) and g(1) of opposite signs (Illinois method,
 /// bracketing, so it always converges). Located to ~1e-13 of the step.
 pub fn find_root(g: impl Fn(f64) -> f64) -> f64 {
@@ -498,6 +689,16 @@ pub fn map_rays<T: Send>(
     cancel: &std::sync::atomic::AtomicBool,
     f: impl Fn(DVec3, DVec3) -> T + Sync,
 ) -> Option<Vec<T>> {
+    map_ray_chunks(rays, done, cancel, |chunk| chunk.iter().map(|&(o, d)| f(o, d)).collect())
+}
+
+/// `map_rays` with `f` taking a whole chunk (one result per ray, in order).
+pub fn map_ray_chunks<T: Send>(
+    rays: &[(DVec3, DVec3)],
+    done: &std::sync::atomic::AtomicUsize,
+    cancel: &std::sync::atomic::AtomicBool,
+    f: impl Fn(&[(DVec3, DVec3)]) -> Vec<T> + Sync,
+) -> Option<Vec<T>> {
     use rayon::prelude::*;
     use std::sync::atomic::Ordering;
     let chunks: Vec<Option<Vec<T>>> = rays
@@ -506,7 +707,7 @@ pub fn map_rays<T: Send>(
             if cancel.load(Ordering::Relaxed) {
                 return None;
             }
-            let out: Vec<T> = chunk.iter().map(|&(o, d)| f(o, d)).collect();
+            let out = f(chunk);
             done.fetch_add(chunk.len(), Ordering::Relaxed);
             Some(out)
         })
@@ -517,12 +718,13 @@ pub fn map_rays<T: Send>(
     chunks.into_iter().collect::<Option<Vec<_>>>().map(|v| v.into_iter().flatten().collect())
 }
 
-/// Trace many rays in parallel (no disks shaded).
+/// Trace many rays in parallel (no disks shaded), in lockstep where the
+/// tracer can (`Tracer::trace_rays`).
 pub fn trace_batch(
     tracer: &Tracer,
     rays: &[(DVec3, DVec3)],
     done: &std::sync::atomic::AtomicUsize,
     cancel: &std::sync::atomic::AtomicBool,
 ) -> Option<Vec<RayEnd>> {
-    map_rays(rays, done, cancel, |o, d| tracer.trace(o, d, &mut |_| {}))
+    map_ray_chunks(rays, done, cancel, |chunk| tracer.trace_rays(chunk, &mut |_, _| {}))
 }

@@ -8,51 +8,10 @@ use gravlensx_core::geodesic::{self, ray_start};
 use gravlensx_core::metric::{kerr_schild_raise, lower, null_momentum, past_directed_vt, Lu4};
 use gravlensx_core::spacetime::{KerrHole, Spacetime};
 
-struct Lcg(u64);
-impl Lcg {
-    fn next(&mut self) -> f64 {
-        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        (self.0 >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn unit(&mut self) -> DVec3 {
-        loop {
-            let v = DVec3::new(self.next(), self.next(), self.next()) * 2.0 - 1.0;
-            let n = v.length();
-            if n > 0.1 && n < 1.0 {
-                return v / n;
-            }
-        }
-    }
+mod common {
+    pub mod scenes;
 }
-
-/// 1, 2 (the paper's), 3 (the paper's triangle) and 8 holes (a ring of radius 40).
-fn scene(n: usize, tilted: bool) -> Spacetime {
-    let layout: Vec<(DVec3, f64, f64)> = match n {
-        1 => vec![(DVec3::new(0.5, -0.3, 0.2), 1.0, 0.9)],
-        2 => vec![(DVec3::new(-30.0, 0.0, 0.0), 1.0, 1.0), (DVec3::new(30.0, 0.0, 0.0), 0.5, -0.5)],
-        3 => vec![
-            (DVec3::new(30.0, 17.32, 0.0), 1.0, 1.0),
-            (DVec3::new(-30.0, 17.32, 0.0), 1.0, -1.0),
-            (DVec3::new(0.0, -34.64, 0.0), 1.0, 1.0),
-        ],
-        _ => (0..n)
-            .map(|k| {
-                let phi = k as f64 * std::f64::consts::TAU / n as f64;
-                let m = 0.5 + 0.5 * (k % 2) as f64;
-                (40.0 * DVec3::new(phi.cos(), phi.sin(), 0.0), m, if k % 3 == 0 { -0.9 * m } else { 0.7 * m })
-            })
-            .collect(),
-    };
-    let holes = layout
-        .into_iter()
-        .enumerate()
-        .map(|(k, (pos, m, a))| {
-            let axis = if tilted { DVec3::new(0.3 + 0.2 * k as f64, -0.5, 1.0 - 0.1 * k as f64).normalize() } else { DVec3::Z };
-            KerrHole::new(pos, m, axis * a, 1.6 * m)
-        })
-        .collect();
-    Spacetime::new(holes)
-}
+use common::scenes::{scene, Lcg};
 
 fn reference(st: &Spacetime) -> Spacetime {
     let mut r = st.clone();
@@ -213,6 +172,23 @@ fn woodbury_falls_back_to_lu_where_its_system_is_ill_conditioned() {
         }
     }
     let x = found.expect("bisection reached no point where the Woodbury pivot check fails");
+    // Four rays in lockstep, one of them at x: that lane takes the scalar
+    // path's LU, the others Woodbury, and each equals its scalar evaluation.
+    {
+        use gravlensx_core::geodesic::PathLengthRhs;
+        use gravlensx_core::integrator::{LaneRhs, Rhs};
+        use gravlensx_core::lanes::F4;
+        let pts = [line(0.5 * hi + 2.0), x, line(0.3 * lo), x + DVec3::new(0.0, 0.0, 5.0)];
+        let y: Vec<[f64; 6]> = pts.iter().map(|q| [q.x, q.y, q.z, p[1], p[2], p[3]]).collect();
+        let y4: [F4; 6] = std::array::from_fn(|c| F4(std::array::from_fn(|l| y[l][c])));
+        let (d4, e4) = PathLengthRhs { spacetime: &st, p_t: F4([p[0]; 4]) }.eval_lanes(&y4, true);
+        for l in 0..4 {
+            let (d, e) = PathLengthRhs { spacetime: &st, p_t: p[0] }.eval_with_energy(&y[l]);
+            let dl: [f64; 6] = std::array::from_fn(|c| d4[c].0[l]);
+            assert_eq!(dl, d, "lane {l}");
+            assert!(e4.0[l] == e || (e.is_nan() && e4.0[l].is_nan()), "lane {l}: energy {} vs {e}", e4.0[l]);
+        }
+    }
     // There the regrouped RHS takes the 4×4 LU: exactly the reference velocity,
     // with a backward error at round-off though g is nearly singular.
     let g = st.metric(x);
@@ -229,4 +205,67 @@ fn woodbury_falls_back_to_lu_where_its_system_is_ill_conditioned() {
     let (ta, tb) = (st.holes[0].term(x_ok), st.holes[1].term(x_ok));
     let (vw, _) = kerr_schild_raise(&[ta.f, tb.f], &[ta.l, tb.l], p, false).expect("well-conditioned point");
     assert!(rel(&vw, &Lu4::new(&st.metric(x_ok)).solve(p)) < 1e-13);
+}
+
+/// The paper's scenes and the single Kerr hole, rays across the camera's
+/// frame with the disks' planes: `Tracer::trace_rays` (four rays in lockstep,
+/// lanes refilled as rays end) ends every ray where the scalar tracer does,
+/// with the same exit direction to 1e-12 rad and the same crossings.
+#[test]
+fn lockstep_rays_end_as_the_scalar_tracer_ends_them() {
+    use gravlensx_core::trace::{DiskCrossing, RayStatus, TraceSettings, Tracer};
+    use gravlensx_core::{parse_camera, parse_scene, Method};
+    let scenes = [
+        include_str!("../../../examples/two_black_holes.json"),
+        include_str!("../../../examples/three_black_holes.json"),
+        include_str!("../../../examples/single_kerr.json"),
+    ];
+    for json in scenes {
+        let scene = parse_scene(json, None).expect("scene");
+        let value: serde_json::Value = serde_json::from_str(json).expect("json");
+        let camera = parse_camera(&value["camera"].to_string()).expect("camera");
+        let planes: Vec<_> = scene.disks.iter().map(|d| d.plane.clone()).collect();
+        let settings = TraceSettings::new(Method::Adaptive);
+        let tracer = Tracer::new(&scene.spacetime, &scene.sky, &planes, settings);
+        assert!(tracer.lockstep(), "{} holes should step in lockstep", scene.spacetime.holes.len());
+        let (nx, ny) = (26, 15);
+        let rays: Vec<(DVec3, DVec3)> = (0..nx * ny)
+            .map(|k| (camera.position, camera.direction((k % nx) as f64 / (nx - 1) as f64, (k / nx) as f64 / (ny - 1) as f64)))
+            .collect();
+        type Hit = (usize, [f64; 3], [f64; 4]);
+        let hit = |c: &DiskCrossing| (c.disk, c.position.to_array(), c.momentum);
+        let mut lock_hits: Vec<Vec<Hit>> = vec![Vec::new(); rays.len()];
+        let lock = tracer.trace_rays(&rays, &mut |i, c| lock_hits[i].push(hit(c)));
+        let (mut worst, mut identical, mut statuses) = (0.0f64, 0, [0; 3]);
+        for (i, &(o, d)) in rays.iter().enumerate() {
+            let mut hits = Vec::new();
+            let end = tracer.trace(o, d, &mut |c| hits.push(hit(c)));
+            let l = &lock[i];
+            assert_eq!((end.status, end.failure, end.steps, end.evaluations), (l.status, l.failure, l.steps, l.evaluations), "ray {i}");
+            assert_eq!(hits.len(), lock_hits[i].len(), "ray {i}: crossings");
+            statuses[end.status as usize] += 1;
+            if end.status == RayStatus::Sky {
+                let angle = end.direction.angle_between(l.direction);
+                worst = worst.max(angle);
+            }
+            if end.position == l.position && end.direction == l.direction && hits == lock_hits[i] {
+                identical += 1;
+            }
+        }
+        eprintln!(
+            "{} holes: {statuses:?} sky/captured/failed, worst exit angle {worst:e} rad, {identical}/{} bit-identical",
+            scene.spacetime.holes.len(),
+            rays.len()
+        );
+        assert!(statuses[0] > 50 && statuses[2] == 0);
+        assert!(worst <= 1e-12, "exit directions differ by {worst:e} rad");
+        // The lensing map's variant (every plane crossing) pairs up the same way.
+        let mut n_lock = vec![0usize; rays.len()];
+        let ends = tracer.trace_rays_plane_crossings(&rays[..40], &mut |i, _| n_lock[i] += 1);
+        for (i, &(o, d)) in rays[..40].iter().enumerate() {
+            let mut n = 0;
+            let end = tracer.trace_plane_crossings(o, d, &mut |_| n += 1);
+            assert_eq!((end.status, end.position, n), (ends[i].status, ends[i].position, n_lock[i]), "ray {i}");
+        }
+    }
 }

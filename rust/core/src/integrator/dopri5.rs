@@ -2,7 +2,8 @@
 //! (Hairer, Nørsett & Wanner, "Solving ODEs I", code DOPRI5). FSAL: six new
 //! evaluations per accepted step.
 
-use super::{finite, Interp, Rhs, Step, Y};
+use super::{finite, Interp, LaneRhs, Rhs, Step, Y};
+use crate::lanes::{exp_small, ln_pos, Real, F4};
 
 const A21: f64 = 1.0 / 5.0;
 const A31: f64 = 3.0 / 40.0;
@@ -47,8 +48,8 @@ pub struct Dopri5 {
     pub h: f64,
     /// F(y) at the current state (first stage, FSAL).
     f0: Option<(Y, f64)>,
-    /// Previous accepted error norm, for the PI controller.
-    err_prev: f64,
+    /// ln of the previous accepted error norm, for the PI controller.
+    ln_err_prev: f64,
 }
 
 /// Why an adaptive step failed.
@@ -58,17 +59,114 @@ pub enum StepFailure {
     StepTooSmall,
 }
 
+/// A step under way: its start, first stage and the size to try next.
+#[derive(Clone, Copy, Debug)]
+pub struct Trial {
+    pub y0: Y,
+    pub k1: Y,
+    pub h: f64,
+    /// Added to the position tolerance (see `Dopri5::step`).
+    pub x_floor: f64,
+    pnorm0: f64,
+    /// Evaluations spent on this step so far.
+    pub evals: u32,
+}
+
+/// The stages of one attempt of a step, for one ray or several in lockstep.
+#[derive(Clone, Copy, Debug)]
+pub struct Attempt<T> {
+    pub y1: [T; 6],
+    /// k1 … k7 (k7 = F(y1), the next step's first stage).
+    pub k: [[T; 6]; 7],
+    /// Normal-observer photon energy at y1.
+    pub e7: T,
+    /// Weighted RMS error estimate (≤ 1: accept).
+    pub err: T,
+}
+
+impl Attempt<F4> {
+    /// Lane `i` as a one-ray attempt.
+    #[inline(always)]
+    pub fn lane(&self, i: usize) -> Attempt<f64> {
+        let six = |v: &[F4; 6]| {
+            let mut out = [0.0; 6];
+            for c in 0..6 {
+                out[c] = v[c].0[i];
+            }
+            out
+        };
+        let mut k = [[0.0; 6]; 7];
+        for s in 0..7 {
+            k[s] = six(&self.k[s]);
+        }
+        Attempt { y1: six(&self.y1), k, e7: self.e7.0[i], err: self.err.0[i] }
+    }
+}
+
+/// One attempted step of size `h` from `y0` with first stage `k1`: six
+/// evaluations and the error estimate. The same operations for one ray or
+/// several, so a lane of the batched path reproduces the scalar step.
+#[inline(always)]
+pub fn attempt<T: Real, R: LaneRhs<T>>(rhs: &R, y0: &[T; 6], k1: &[T; 6], h: T, tol: f64, x_floor: T) -> Attempt<T> {
+    let c = T::splat;
+    // Loops, not `array::from_fn`: its closures are separate functions that
+    // a caller compiled for AVX2 would not inline.
+    let stage = |ks: &[(&[T; 6], f64)]| -> [T; 6] {
+        let mut out = *y0;
+        for i in 0..6 {
+            let mut acc = c(ks[0].1) * ks[0].0[i];
+            for (k, a) in &ks[1..] {
+                acc = acc + c(*a) * k[i];
+            }
+            out[i] = y0[i] + h * acc;
+        }
+        out
+    };
+    let k2 = rhs.eval_lanes(&stage(&[(k1, A21)]), false).0;
+    let k3 = rhs.eval_lanes(&stage(&[(k1, A31), (&k2, A32)]), false).0;
+    let k4 = rhs.eval_lanes(&stage(&[(k1, A41), (&k2, A42), (&k3, A43)]), false).0;
+    let k5 = rhs.eval_lanes(&stage(&[(k1, A51), (&k2, A52), (&k3, A53), (&k4, A54)]), false).0;
+    let k6 = rhs.eval_lanes(&stage(&[(k1, A61), (&k2, A62), (&k3, A63), (&k4, A64), (&k5, A65)]), false).0;
+    let y1 = stage(&[(k1, A71), (&k3, A73), (&k4, A74), (&k5, A75), (&k6, A76)]);
+    let (k7, e7) = rhs.eval_lanes(&y1, true);
+    // Error estimate y1 − ŷ1, weighted.
+    let norm = |y: &[T; 6]| (y[3] * y[3] + y[4] * y[4] + y[5] * y[5]).sqrt();
+    let inv_p = c(1.0) / (c(tol) * norm(y0).max(norm(&y1)));
+    let inv_x = c(1.0) / (c(tol) + x_floor);
+    let mut err2 = c(0.0);
+    for i in 0..6 {
+        let e = h * (c(E1) * k1[i] + c(E3) * k3[i] + c(E4) * k4[i] + c(E5) * k5[i] + c(E6) * k6[i] + c(E7) * k7[i]);
+        let w = e * if i < 3 { inv_x } else { inv_p };
+        err2 = err2 + w * w;
+    }
+    let err = (err2 * c(1.0 / 6.0)).sqrt();
+    Attempt { y1, k: [*k1, k2, k3, k4, k5, k6, k7], e7, err }
+}
+
+/// What became of an attempt.
+pub enum Verdict {
+    /// The step, and the evaluations it took.
+    Accept(Step, u32),
+    /// Try again with the trial's new (smaller) h.
+    Retry,
+    Fail(StepFailure, u32),
+}
+
 impl Dopri5 {
     pub fn new(tol: f64, h0: f64) -> Self {
-        Dopri5 { tol, h: h0, f0: None, err_prev: 1e-4 }
+        Dopri5 { tol, h: h0, f0: None, ln_err_prev: ERR_PREV_MIN.ln() }
     }
 
-    /// Take one accepted step no longer than `h_max`; returns it and the
-    /// evaluations spent. `x_floor` is added to the position tolerance: the
-    /// caller's estimate of coordinate round-off, so rays far out (skies of
-    /// 1e15 M) keep growing their steps.
-    pub fn step(&mut self, rhs: &impl Rhs, y0: &Y, h_max: f64, x_floor: f64) -> Result<(Step, u32), (StepFailure, u32)> {
-        let mut evals = 0u32;
+    /// Use `k`, with energy `e`, as F at the state the next step starts from
+    /// (the caller has evaluated it already).
+    pub fn seed(&mut self, k: Y, e: f64) {
+        self.f0 = Some((k, e));
+    }
+
+    /// Start a step from `y0` no longer than `h_max` (see `step`).
+    #[inline]
+    pub fn begin(&mut self, rhs: &impl Rhs, y0: &Y, h_max: f64, x_floor: f64) -> Result<Trial, (StepFailure, u32)> {
+        let mut evals = 0;
         let k1 = match self.f0 {
             Some((k, _)) => k,
             None => {
@@ -77,77 +175,79 @@ impl Dopri5 {
             }
         };
         let pnorm0 = (y0[3] * y0[3] + y0[4] * y0[4] + y0[5] * y0[5]).sqrt();
-        let mut h = self.h.min(h_max);
-        loop {
-            if !(h > 1e-14 * (1.0 + pnorm0.recip().min(1.0))) {
-                return Err((StepFailure::StepTooSmall, evals));
-            }
-            let mut y = *y0;
-            for i in 0..6 {
-                y[i] = y0[i] + h * A21 * k1[i];
-            }
-            let k2 = rhs.eval(&y);
-            for i in 0..6 {
-                y[i] = y0[i] + h * (A31 * k1[i] + A32 * k2[i]);
-            }
-            let k3 = rhs.eval(&y);
-            for i in 0..6 {
-                y[i] = y0[i] + h * (A41 * k1[i] + A42 * k2[i] + A43 * k3[i]);
-            }
-            let k4 = rhs.eval(&y);
-            for i in 0..6 {
-                y[i] = y0[i] + h * (A51 * k1[i] + A52 * k2[i] + A53 * k3[i] + A54 * k4[i]);
-            }
-            let k5 = rhs.eval(&y);
-            for i in 0..6 {
-                y[i] = y0[i] + h * (A61 * k1[i] + A62 * k2[i] + A63 * k3[i] + A64 * k4[i] + A65 * k5[i]);
-            }
-            let k6 = rhs.eval(&y);
-            let mut y1 = *y0;
-            for i in 0..6 {
-                y1[i] = y0[i] + h * (A71 * k1[i] + A73 * k3[i] + A74 * k4[i] + A75 * k5[i] + A76 * k6[i]);
-            }
-            let (k7, e7) = rhs.eval_with_energy(&y1);
-            evals += 6;
-
-            // Error estimate y1 − ŷ1, weighted.
-            let pnorm1 = (y1[3] * y1[3] + y1[4] * y1[4] + y1[5] * y1[5]).sqrt();
-            let pscale = self.tol * pnorm0.max(pnorm1);
-            let xscale = self.tol + x_floor;
-            let mut err2 = 0.0;
-            for i in 0..6 {
-                let e = h * (E1 * k1[i] + E3 * k3[i] + E4 * k4[i] + E5 * k5[i] + E6 * k6[i] + E7 * k7[i]);
-                let sc = if i < 3 { xscale } else { pscale };
-                err2 += (e / sc) * (e / sc);
-            }
-            let err = (err2 / 6.0).sqrt();
-            if !err.is_finite() || !finite(&y1) {
-                // Shrink hard and retry; a genuinely singular state fails on step size.
-                h *= 0.1;
-                if evals > 600 {
-                    return Err((StepFailure::NonFinite, evals));
-                }
-                continue;
-            }
-            if err <= 1.0 {
-                // PI step-size control (Gustafsson), exponents as in DOPRI5.
-                let fac = 0.9 * err.max(1e-10).powf(-0.7 / 5.0) * self.err_prev.powf(0.4 / 5.0);
-                self.err_prev = err.max(1e-4);
-                self.h = h * fac.clamp(0.2, 5.0);
-                self.f0 = Some((k7, e7));
-                let mut r3 = [0.0; 6];
-                let mut r4 = [0.0; 6];
-                let mut r5 = [0.0; 6];
-                for i in 0..6 {
-                    let r2 = y1[i] - y0[i];
-                    r3[i] = h * k1[i] - r2;
-                    r4[i] = r2 - h * k7[i] - r3[i];
-                    r5[i] = h * (D1 * k1[i] + D3 * k3[i] + D4 * k4[i] + D5 * k5[i] + D6 * k6[i] + D7 * k7[i]);
-                }
-                let step = Step { y0: *y0, y1, h, energy1: e7, interp: Interp::Dopri { r3, r4, r5 } };
-                return Ok((step, evals));
-            }
-            h *= (0.9 * err.powf(-0.2)).clamp(0.1, 0.9);
+        let t = Trial { y0: *y0, k1, h: self.h.min(h_max), x_floor, pnorm0, evals };
+        if t.too_small() {
+            return Err((StepFailure::StepTooSmall, evals));
         }
+        Ok(t)
+    }
+
+    /// Accept `a` (an attempt of `t`), or shrink `t.h` for another, or give up.
+    #[inline]
+    pub fn judge(&mut self, t: &mut Trial, a: &Attempt<f64>) -> Verdict {
+        t.evals += 6;
+        let (err, y0, y1, h) = (a.err, &t.y0, &a.y1, t.h);
+        if !err.is_finite() || !finite(y1) {
+            // Shrink hard and retry; a genuinely singular state fails on step size.
+            t.h *= 0.1;
+            if t.evals > 600 {
+                return Verdict::Fail(StepFailure::NonFinite, t.evals);
+            }
+            return if t.too_small() { Verdict::Fail(StepFailure::StepTooSmall, t.evals) } else { Verdict::Retry };
+        }
+        if err <= 1.0 {
+            // PI step-size control (Gustafsson), exponents as in DOPRI5:
+            // 0.9 err^(−0.7/5) err_prev^(0.4/5), from logarithms (err_prev's is kept).
+            let ln_err = ln_pos(err.max(1e-10));
+            let fac = 0.9 * exp_small(-0.14 * ln_err + 0.08 * self.ln_err_prev);
+            self.ln_err_prev = ln_err.max(ERR_PREV_MIN.ln());
+            self.h = h * fac.clamp(0.2, 5.0);
+            let [k1, _, k3, k4, k5, k6, k7] = &a.k;
+            self.f0 = Some((*k7, a.e7));
+            let mut r3 = [0.0; 6];
+            let mut r4 = [0.0; 6];
+            let mut r5 = [0.0; 6];
+            for i in 0..6 {
+                let r2 = y1[i] - y0[i];
+                r3[i] = h * k1[i] - r2;
+                r4[i] = r2 - h * k7[i] - r3[i];
+                r5[i] = h * (D1 * k1[i] + D3 * k3[i] + D4 * k4[i] + D5 * k5[i] + D6 * k6[i] + D7 * k7[i]);
+            }
+            let step = Step { y0: *y0, y1: *y1, h, energy1: a.e7, interp: Interp::Dopri { r3, r4, r5 } };
+            return Verdict::Accept(step, t.evals);
+        }
+        t.h *= (0.9 * exp_small(-0.2 * ln_pos(err))).clamp(0.1, 0.9);
+        if t.too_small() {
+            Verdict::Fail(StepFailure::StepTooSmall, t.evals)
+        } else {
+            Verdict::Retry
+        }
+    }
+
+    /// Take one accepted step no longer than `h_max`; returns it and the
+    /// evaluations spent. `x_floor` is added to the position tolerance: the
+    /// caller's estimate of coordinate round-off, so rays far out (skies of
+    /// 1e15 M) keep growing their steps.
+    pub fn step<R: Rhs>(&mut self, rhs: &R, y0: &Y, h_max: f64, x_floor: f64) -> Result<(Step, u32), (StepFailure, u32)> {
+        let mut t = self.begin(rhs, y0, h_max, x_floor)?;
+        loop {
+            let a = attempt(rhs, &t.y0, &t.k1, t.h, self.tol, t.x_floor);
+            match self.judge(&mut t, &a) {
+                Verdict::Accept(step, n) => return Ok((step, n)),
+                Verdict::Retry => {}
+                Verdict::Fail(f, n) => return Err((f, n)),
+            }
+        }
+    }
+}
+
+/// Smallest previous error the controller remembers.
+const ERR_PREV_MIN: f64 = 1e-4;
+
+impl Trial {
+    /// The step size has collapsed below round-off.
+    #[inline]
+    fn too_small(&self) -> bool {
+        !(self.h > 1e-14 * (1.0 + self.pnorm0.recip().min(1.0)))
     }
 }

@@ -8,6 +8,7 @@
 
 pub mod dopri5;
 pub mod euler;
+pub mod lockstep;
 pub mod rk4;
 
 /// Phase-space state: position (0..3) and spatial covariant momentum (3..6).
@@ -20,6 +21,23 @@ pub trait Rhs {
     /// dy/dτ alone: what the inner stages of a step need.
     fn eval(&self, y: &Y) -> Y {
         self.eval_with_energy(y).0
+    }
+}
+
+/// The right-hand side for one ray (`T = f64`) or several in lockstep.
+pub trait LaneRhs<T> {
+    /// dy/dτ, and with `with_energy` the normal-observer energy (NaN otherwise).
+    fn eval_lanes(&self, y: &[T; 6], with_energy: bool) -> ([T; 6], T);
+}
+
+impl<R: Rhs> LaneRhs<f64> for R {
+    #[inline(always)]
+    fn eval_lanes(&self, y: &Y, with_energy: bool) -> (Y, f64) {
+        if with_energy {
+            self.eval_with_energy(y)
+        } else {
+            (self.eval(y), f64::NAN)
+        }
     }
 }
 

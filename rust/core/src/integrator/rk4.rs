@@ -13,6 +13,11 @@ impl Rk4 {
         Rk4 { h, f0: None }
     }
 
+    /// Use `k`, with energy `e`, as F at the state the next step starts from.
+    pub fn seed(&mut self, k: Y, e: f64) {
+        self.f0 = Some((k, e));
+    }
+
     /// One step of length min(h, h_max); returns the step and the evaluations spent.
     pub fn step(&mut self, rhs: &impl Rhs, y0: &Y, h_max: f64) -> (Step, u32) {
         let h = self.h.min(h_max);
