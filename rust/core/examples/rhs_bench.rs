@@ -95,9 +95,6 @@ fn time_lockstep(st: &Spacetime, set: &[(f64, Y)], reps: usize) -> (f64, f64) {
     use gravlensx_core::integrator::dopri5::attempt;
     use gravlensx_core::integrator::lockstep::attempt4;
     use gravlensx_core::lanes::F4;
-    if !PathLengthRhs::lockstep(st) {
-        return (f64::NAN, f64::NAN);
-    }
     let k1: Vec<Y> = set.iter().map(|(p_t, y)| PathLengthRhs { spacetime: st, p_t: *p_t }.eval(y)).collect();
     let one = best_time(7, || {
         for _ in 0..reps {
@@ -291,8 +288,10 @@ fn main() {
             let spin = if tilted { "tilted" } else { "along z" };
             println!("{n:5} | {spin:7} | {ns_eval:7.1} | {ns_step:7.1} | {evals:.2}");
             // BEGIN lockstep
-            let (one, four) = time_lockstep(&st, &set, step_reps);
-            println!("      |  one Dormand–Prince attempt (6 evaluations) per ray: {:7.1} ns/eval one ray, {:7.1} ns/eval four in lockstep ({:.2}x)", one, four, one / four);
+            if PathLengthRhs::lockstep(&st) {
+                let (one, four) = time_lockstep(&st, &set, step_reps);
+                println!("      |  one Dormand–Prince attempt (6 evaluations) per ray: {one:7.1} ns/eval one ray, {four:7.1} ns/eval four in lockstep ({:.2}x)", one / four);
+            }
             // END lockstep
         }
     }

@@ -182,8 +182,8 @@ fn woodbury_falls_back_to_lu_where_its_system_is_ill_conditioned() {
         let y: Vec<[f64; 6]> = pts.iter().map(|q| [q.x, q.y, q.z, p[1], p[2], p[3]]).collect();
         let y4: [F4; 6] = std::array::from_fn(|c| F4(std::array::from_fn(|l| y[l][c])));
         let (d4, e4) = PathLengthRhs { spacetime: &st, p_t: F4([p[0]; 4]) }.eval_lanes(&y4, true);
-        for l in 0..4 {
-            let (d, e) = PathLengthRhs { spacetime: &st, p_t: p[0] }.eval_with_energy(&y[l]);
+        for (l, yl) in y.iter().enumerate() {
+            let (d, e) = PathLengthRhs { spacetime: &st, p_t: p[0] }.eval_with_energy(yl);
             let dl: [f64; 6] = std::array::from_fn(|c| d4[c].0[l]);
             assert_eq!(dl, d, "lane {l}");
             assert!(e4.0[l] == e || (e.is_nan() && e4.0[l].is_nan()), "lane {l}: energy {} vs {e}", e4.0[l]);

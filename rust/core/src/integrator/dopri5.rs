@@ -143,7 +143,9 @@ pub fn attempt<T: Real, R: LaneRhs<T>>(rhs: &R, y0: &[T; 6], k1: &[T; 6], h: T, 
     Attempt { y1, k: [*k1, k2, k3, k4, k5, k6, k7], e7, err }
 }
 
-/// What became of an attempt.
+/// What became of an attempt. (Returned by value once per attempt: boxing
+/// the step would allocate on every step.)
+#[allow(clippy::large_enum_variant)]
 pub enum Verdict {
     /// The step, and the evaluations it took.
     Accept(Step, u32),
