@@ -3,9 +3,10 @@
 //!
 //!   cargo run --release -p gravlensx-core --example render_speed -- \
 //!       examples/two_black_holes.json 320 180 [adaptive|euler|rk4] \
-//!       [--tolerance T] [--scalar] [--save FILE] [--reference FILE] [--repeat N]
+//!       [--tolerance T] [--scalar] [--map] [--save FILE] [--reference FILE] [--repeat N]
 //!
-//! Prints rays/s and evaluations per ray, and a checksum of the combined
+//! Prints rays/s and evaluations per ray (`--map`: the default lensing map
+//! instead of every ray), and a checksum of the combined
 //! image so two builds can be compared. `--scalar` traces one ray at a time
 //! instead of four in lockstep; `--save` writes the combined pass's RGB as raw
 //! little-endian f32, and `--reference` reads such a file (a converged
@@ -14,7 +15,7 @@
 //! the fastest.
 
 use gravlensx_core::render::Progress;
-use gravlensx_core::{parse_camera, parse_scene, render, Method, Pass, RenderOptions, TraceSettings};
+use gravlensx_core::{parse_camera, parse_scene, render, MapSettings, Method, Pass, RenderOptions, Sampling, TraceSettings};
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -43,7 +44,10 @@ fn main() {
         trace.tolerance = t.parse().expect("tolerance");
     }
     trace.lockstep = !args.iter().any(|a| a == "--scalar");
-    let opts = RenderOptions::full(trace, Pass::ALL.to_vec(), 1);
+    let mut opts = RenderOptions::full(trace, Pass::ALL.to_vec(), 1);
+    if args.iter().any(|a| a == "--map") {
+        opts.sampling = Sampling::Map(MapSettings::default());
+    }
     let repeat: usize = flag("--repeat").map_or(1, |s| s.parse().expect("repeat"));
     let mut best = f64::INFINITY;
     let mut out = None;
@@ -79,7 +83,7 @@ fn main() {
         height,
         method.name(),
         trace.tolerance,
-        if trace.lockstep { "" } else { " scalar" },
+        format!("{}{}", if trace.lockstep { "" } else { " scalar" }, if matches!(opts.sampling, Sampling::Map(_)) { " map" } else { "" }),
         best,
         stats.rays as f64 / best,
         stats.evaluations as f64 / stats.rays as f64,
