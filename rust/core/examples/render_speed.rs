@@ -77,13 +77,14 @@ fn main() {
         }
     });
     println!(
-        "{} {}x{} {} tol {:e}{}: {:.3} s, {:.0} rays/s, {:.1} evaluations/ray, combined sum {:.6}{}",
+        "{} {}x{} {} tol {:e}{}{}: {:.3} s, {:.0} rays/s, {:.1} evaluations/ray, combined sum {:.6}{}",
         path,
         width,
         height,
         method.name(),
         trace.tolerance,
-        format!("{}{}", if trace.lockstep { "" } else { " scalar" }, if matches!(opts.sampling, Sampling::Map(_)) { " map" } else { "" }),
+        if trace.lockstep { "" } else { " scalar" },
+        if matches!(opts.sampling, Sampling::Map(_)) { " map" } else { "" },
         best,
         stats.rays as f64 / best,
         stats.evaluations as f64 / stats.rays as f64,
