@@ -73,12 +73,19 @@ pub fn render_bands_with(
         .step_by(band_rows)
         .map(|b| (b..(b + band_rows).min(h)).step_by(group_rows).map(|r| r..(r + group_rows).min(b + band_rows).min(h)).collect())
         .collect();
-    stream(&film, &bands, progress, sink, |rows| {
-        let len = rows.len();
-        let out = full_rows(shader, &grid, rows, &film);
-        progress.rows_done.fetch_add(len, std::sync::atomic::Ordering::Relaxed);
-        Some(out)
-    })
+    stream(
+        &film,
+        &bands,
+        progress,
+        sink,
+        |_| Some(()),
+        |rows, _| {
+            let len = rows.len();
+            let out = full_rows(shader, &grid, rows, &film);
+            progress.rows_done.fetch_add(len, std::sync::atomic::Ordering::Relaxed);
+            Some(out)
+        },
+    )
 }
 
 /// Lensing-map sampling with a shader that serves it: bands one coarse cell
@@ -101,25 +108,28 @@ pub fn render_map_bands(
     let per_group = (BAND_PIXELS / (w * cell)).max(4 * rayon::current_num_threads()).max(1);
     let cells: Vec<Rows> = (0..h).step_by(cell).map(|r| r..(r + cell).min(h)).collect();
     let groups: Vec<Vec<Rows>> = cells.chunks(per_group).map(|g| g.to_vec()).collect();
-    stream(&film, &groups, progress, sink, |rows| map_band.run(rows, progress))
+    stream(&film, &groups, progress, sink, |bands| map_band.trace_edges(bands, progress), |rows, edges| map_band.run(rows, edges, progress))
 }
 
 type Rows = std::ops::Range<usize>;
 
-/// Shade each group's row ranges in parallel (`work` gives their samples in
-/// pixel order, None when cancelled), then develop the group as one band
-/// and hand it to `sink`, groups in order from the top.
-fn stream(
+/// Shade each group's row ranges in parallel (`prepare` runs first, once
+/// per group, for what its ranges share; `work` gives a range's samples in
+/// pixel order; either gives None when cancelled), then develop the group
+/// as one band and hand it to `sink`, groups in order from the top.
+fn stream<S: Sync>(
     film: &Film,
     groups: &[Vec<Rows>],
     progress: &Progress,
     sink: &mut dyn FnMut(usize, &Band),
-    work: impl Fn(Rows) -> Option<Vec<RaySample>> + Sync,
+    prepare: impl Fn(&[Rows]) -> Option<S>,
+    work: impl Fn(Rows, &S) -> Option<Vec<RaySample>> + Sync,
 ) -> Result<RenderStats, Cancelled> {
     let t0 = std::time::Instant::now();
     for group in groups {
+        let shared = prepare(group).ok_or(Cancelled)?;
         let done: Vec<Option<Vec<RaySample>>> =
-            group.par_iter().map(|rows| if progress.cancelled() { None } else { work(rows.clone()) }).collect();
+            group.par_iter().map(|rows| if progress.cancelled() { None } else { work(rows.clone(), &shared) }).collect();
         if progress.cancelled() || done.iter().any(|r| r.is_none()) {
             return Err(Cancelled);
         }

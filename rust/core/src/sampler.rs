@@ -24,10 +24,19 @@
 //!   per sample at full resolution. Failed rays (status 2) never pass a cell,
 //!   so every failure is a traced ray.
 //!
+//! The map also knows each sample's footprint on the sky: the differences
+//! of its exit point to its neighbours' (traced or interpolated), the map's
+//! Jacobian at one sample's spacing. A sky texture is filtered over it
+//! (anisotropic trilinear, [`crate::texture::Texture::sample_footprint`]),
+//! so sky detail finer than a pixel averages out instead of aliasing. The
+//! full sampler point-samples the sky (it is the reference, bit for bit the
+//! per-ray trace).
+//!
 //! The image is processed in bands one coarse cell high, in parallel; a band
 //! asks the shader for all the rays of one refinement level at once.
 
 use glam::DVec3;
+use rayon::prelude::*;
 
 use crate::camera::Camera;
 use crate::film::{Film, Progress};
@@ -61,11 +70,21 @@ pub struct MapSettings {
     pub redshift_tolerance: f64,
     /// Spacing of the coarse lattice in pixels (≥ 2).
     pub cell: usize,
+    /// Filter the sky texture over each sample's footprint on the sky (its
+    /// exit point's differences to the neighbouring samples), instead of
+    /// point sampling it.
+    pub filter_sky: bool,
 }
 
 impl Default for MapSettings {
     fn default() -> Self {
-        MapSettings { tolerance: DEFAULT_MAP_TOLERANCE, disk_tolerance: DEFAULT_DISK_TOLERANCE, redshift_tolerance: 1e-3, cell: 16 }
+        MapSettings {
+            tolerance: DEFAULT_MAP_TOLERANCE,
+            disk_tolerance: DEFAULT_DISK_TOLERANCE,
+            redshift_tolerance: 1e-3,
+            cell: 16,
+            filter_sky: true,
+        }
     }
 }
 
@@ -183,6 +202,35 @@ fn same_class(a: &RayRecord, b: &RayRecord) -> bool {
         && a.hits.iter().zip(&b.hits).all(|(x, y)| x.disk == y.disk)
 }
 
+/// A sample's footprint along one image axis: the change of its unit exit
+/// vector `e` to the next sample, from the neighbours ahead and behind that
+/// reached the sky, the smaller of the two (a neighbour across a fold of
+/// the map is not this sample's footprint); zero with neither.
+fn difference(e: DVec3, ahead: Option<DVec3>, behind: Option<DVec3>) -> DVec3 {
+    match (ahead.map(|a| a - e), behind.map(|b| e - b)) {
+        (Some(a), Some(b)) => {
+            if a.length_squared() <= b.length_squared() {
+                a
+            } else {
+                b
+            }
+        }
+        (Some(d), None) | (None, Some(d)) => d,
+        (None, None) => DVec3::ZERO,
+    }
+}
+
+/// The rays on the edge rows of a group of bands, traced once for both
+/// bands that share each row ([`MapBand::trace_edges`]).
+pub struct BandEdges {
+    /// Sample rows, in order.
+    rows: Vec<usize>,
+    /// Sample columns traced on each row.
+    cols: Vec<usize>,
+    /// `rows.len() × cols.len()` records, row by row.
+    records: Vec<RayRecord>,
+}
+
 /// The lensing map of one band of pixel rows.
 pub struct MapBand<'a> {
     pub shader: &'a dyn LensShader,
@@ -192,25 +240,85 @@ pub struct MapBand<'a> {
 }
 
 impl MapBand<'_> {
-    /// Trace and interpolate pixel rows `rows` (at most `cell` of them);
-    /// samples in pixel order, or None when cancelled.
-    pub fn run(&self, rows: std::ops::Range<usize>, progress: &Progress) -> Option<Vec<RaySample>> {
-        let (gw, gh) = (self.grid.width(), self.grid.height());
+    /// The first and last sample rows of the band of pixel rows `rows`:
+    /// a band's last row is the next band's first.
+    fn span(&self, rows: &std::ops::Range<usize>) -> (usize, usize) {
         let n = self.grid.n;
-        let j_lo = rows.start * n;
-        let j_hi = if rows.end == self.grid.camera.height { gh - 1 } else { rows.end * n };
-        let stride = self.settings.cell.max(2) * n;
+        let j_hi = if rows.end == self.grid.camera.height { self.grid.height() - 1 } else { rows.end * n };
+        (rows.start * n, j_hi)
+    }
+
+    /// The coarse cells' columns: the lattice's sample columns.
+    fn lattice(&self) -> Vec<(usize, usize)> {
+        let gw = self.grid.width();
+        let stride = self.settings.cell.max(2) * self.grid.n;
         let mut xs: Vec<usize> = (0..gw.saturating_sub(1)).step_by(stride).collect();
         xs.push(gw - 1);
         if xs.len() == 1 {
             xs.push(gw - 1);
         }
-        let mut active: Vec<Cell> = xs.windows(2).map(|w| Cell { i0: w[0], i1: w[1], j0: j_lo, j1: j_hi }).collect();
+        xs.windows(2).map(|w| (w[0], w[1])).collect()
+    }
+
+    /// The sample columns every band traces first on its first and last
+    /// rows: the lattice and its cells' edge midpoints.
+    fn edge_columns(&self) -> Vec<usize> {
+        let mut cols: Vec<usize> = Vec::new();
+        for (i0, i1) in self.lattice() {
+            let (xn, nx) = nodes_1d(i0, i1);
+            for &i in &xn[..nx] {
+                if cols.last() != Some(&i) {
+                    cols.push(i);
+                }
+            }
+        }
+        cols
+    }
+
+    /// Trace the rays that the bands of `bands` (consecutive row ranges)
+    /// share: their first rows' [`MapBand::edge_columns`] and the last
+    /// band's last row, each once (in parallel), instead of once by each
+    /// band on either side. Hand the result to [`MapBand::run`] of each band.
+    pub fn trace_edges(&self, bands: &[std::ops::Range<usize>], progress: &Progress) -> Option<BandEdges> {
+        let cols = self.edge_columns();
+        let mut rows: Vec<usize> = bands.iter().map(|r| self.span(r).0).collect();
+        rows.extend(bands.last().map(|r| self.span(r).1));
+        rows.dedup();
+        let want: Vec<DVec3> = rows.iter().flat_map(|&j| cols.iter().map(move |&i| self.grid.direction(i, j))).collect();
+        let chunk = cols.len().max(1);
+        let recs: Vec<Option<Vec<RayRecord>>> = want
+            .par_chunks(chunk)
+            .map(|dirs| if progress.cancelled() { None } else { Some(self.shader.lens_records(dirs)) })
+            .collect();
+        let mut records = Vec::with_capacity(want.len());
+        for r in recs {
+            records.extend(r?);
+        }
+        for r in &records {
+            self.film.count_traced(r.steps as u64, r.evaluations as u64);
+        }
+        Some(BandEdges { rows, cols, records })
+    }
+
+    /// Trace and interpolate pixel rows `rows` (at most `cell` of them),
+    /// with their edge rows from [`MapBand::trace_edges`]; samples in pixel
+    /// order, or None when cancelled.
+    pub fn run(&self, rows: std::ops::Range<usize>, edges: &BandEdges, progress: &Progress) -> Option<Vec<RaySample>> {
+        let (gw, gh) = (self.grid.width(), self.grid.height());
+        let (j_lo, j_hi) = self.span(&rows);
+        let mut active: Vec<Cell> = self.lattice().into_iter().map(|(i0, i1)| Cell { i0, i1, j0: j_lo, j1: j_hi }).collect();
 
         let band_rows = j_hi - j_lo + 1;
         let mut slots: Vec<Option<RayRecord>> = vec![None; band_rows * gw];
         let at = |i: usize, j: usize| (j - j_lo) * gw + i;
         let mut traced = vec![false; band_rows * gw];
+        for j in [j_lo, j_hi] {
+            let k = edges.rows.iter().position(|&r| r == j).expect("trace_edges covers every band's edge rows");
+            for (&i, rec) in edges.cols.iter().zip(&edges.records[k * edges.cols.len()..]) {
+                traced[at(i, j)] = true;
+                slots[at(i, j)] = Some(rec.clone());
+            }
+        }
         while !active.is_empty() {
             if progress.cancelled() {
                 return None;
@@ -251,9 +359,25 @@ impl MapBand<'_> {
             active = next;
         }
         let shading = self.shader.shading();
+        let footprints = self.settings.filter_sky && shading.need_sky && shading.scene.sky.texture.is_some();
+        let exits: Vec<Option<DVec3>> = if footprints {
+            let center = shading.scene.sky.center;
+            slots.iter().map(|r| r.as_ref().filter(|r| r.status == RayStatus::Sky).map(|r| (r.exit_point - center).normalize_or_zero())).collect()
+        } else {
+            Vec::new()
+        };
         let out = self.grid.pixel_order(rows.clone()).map(|(i, j)| {
             let rec = slots[at(i, j)].as_ref().expect("the map covers every sample of its band");
-            shading.shade_record(rec)
+            let footprint = match exits.get(at(i, j)) {
+                Some(&Some(e)) => {
+                    let exit = |i: usize, j: usize| exits[at(i, j)];
+                    let dx = difference(e, (i + 1 < gw).then(|| exit(i + 1, j)).flatten(), (i > 0).then(|| exit(i - 1, j)).flatten());
+                    let dy = difference(e, (j < j_hi).then(|| exit(i, j + 1)).flatten(), (j > j_lo).then(|| exit(i, j - 1)).flatten());
+                    Some([dx, dy])
+                }
+                _ => None,
+            };
+            shading.shade_record(rec, footprint)
         });
         let out: Vec<RaySample> = out.collect();
         progress.rows_done.fetch_add(rows.len(), std::sync::atomic::Ordering::Relaxed);

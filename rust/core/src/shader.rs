@@ -71,8 +71,9 @@ pub trait LensShader: RayShader {
 }
 
 impl Shading<'_> {
-    /// The sample of a ray with geometry `rec` (traced or interpolated).
-    pub fn shade_record(&self, rec: &RayRecord) -> RaySample {
+    /// The sample of a ray with geometry `rec` (traced or interpolated),
+    /// the sky filtered over `footprint` when given ([`Shading::finish_footprint`]).
+    pub fn shade_record(&self, rec: &RayRecord, footprint: Option<[DVec3; 2]>) -> RaySample {
         let mut comp = Compositor::default();
         if self.need_disk {
             for h in &rec.hits {
@@ -83,7 +84,7 @@ impl Shading<'_> {
                 }
             }
         }
-        self.finish(&comp, rec.status, rec.exit_point, rec.direction, rec.steps, rec.evaluations)
+        self.finish_footprint(&comp, rec.status, rec.exit_point, rec.direction, rec.steps, rec.evaluations, footprint)
     }
 }
 

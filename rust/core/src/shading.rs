@@ -77,8 +77,29 @@ impl<'a> Shading<'a> {
     /// The sample of a ray that ended with `status` at `position` (the exit
     /// point for the sky) travelling along `direction`, after its crossings.
     pub fn finish(&self, comp: &Compositor, status: RayStatus, position: DVec3, direction: DVec3, steps: u32, evals: u32) -> RaySample {
+        self.finish_footprint(comp, status, position, direction, steps, evals, None)
+    }
+
+    /// [`Shading::finish`] with the sky filtered over the sample's footprint
+    /// (the exit point's changes to the next samples along x and y, as unit
+    /// vectors from the sky's centre; see [`crate::sky::Sky::radiance_footprint`]).
+    #[allow(clippy::too_many_arguments)]
+    pub fn finish_footprint(
+        &self,
+        comp: &Compositor,
+        status: RayStatus,
+        position: DVec3,
+        direction: DVec3,
+        steps: u32,
+        evals: u32,
+        footprint: Option<[DVec3; 2]>,
+    ) -> RaySample {
         let escaped = status == RayStatus::Sky;
-        let sky = if escaped && self.need_sky { self.scene.sky.radiance(position) } else { [0.0; 3] };
+        let sky = match footprint {
+            _ if !escaped || !self.need_sky => [0.0; 3],
+            Some([dx, dy]) => self.scene.sky.radiance_footprint(position, dx, dy),
+            None => self.scene.sky.radiance(position),
+        };
         let t = comp.transmittance;
         let mut s = RaySample {
             sky,

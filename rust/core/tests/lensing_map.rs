@@ -202,3 +202,52 @@ fn twelve_disks_on_one_plane_are_all_composited() {
     assert!(expected > 1e-6 && expected < 0.9, "the twelve disks hide part of the sky ({expected})");
     assert!((t12 - expected).abs() < 1e-4, "twelve disks transmit {t12}, the product of each alone is {expected}");
 }
+
+/// Root-mean-square difference of the RGB of two `combined` images.
+fn rms(a: &Image, b: &Image) -> f64 {
+    let (mut se, mut n) = (0.0, 0usize);
+    for (k, (x, y)) in a.data.iter().zip(&b.data).enumerate() {
+        if k % 4 != 3 {
+            se += ((x - y) as f64).powi(2);
+            n += 1;
+        }
+    }
+    (se / n as f64).sqrt()
+}
+
+#[test]
+fn a_one_pixel_checker_sky_does_not_alias() {
+    // A Schwarzschild hole before an equirectangular checker of black and
+    // white texels 1/3° wide: one texel per pixel at the image's scale
+    // (30° over 90 rows), far less where the hole magnifies the sky. The
+    // reference is the full trace 16× supersampled (samples = 4).
+    let mut s = scene(
+        r#"{"black_holes": [{"position": [0, 0, 0], "mass": 1, "capture_radius": 1.5}], "sky": {"radius": 200},
+            "camera": {"position": [0, -40, 0], "look_at": [0, 0, 0], "up": [0, 0, 1], "vfov_deg": 30, "width": 160, "height": 90}}"#,
+    );
+    let (tw, th) = (1080, 540);
+    let texels = (0..tw * th).map(|k| if (k % tw + k / tw) % 2 == 0 { [1.0f32; 3] } else { [0.0; 3] }).collect();
+    s.sky.texture = Some(gravlensx_core::texture::Texture::new(tw, th, texels));
+    let base = s.camera.clone().unwrap();
+    let frame = |shift_px: f64| {
+        Camera::pinhole_vfov(base.position, base.rotation, 30f64.to_radians(), base.width, base.height, (shift_px / base.width as f64, 0.0))
+    };
+    let opts = |samples, sampling| RenderOptions { trace: TraceSettings::new(Method::Adaptive), passes: vec![Pass::Combined], samples, sampling };
+    let render_at = |shift_px: f64, samples, sampling| render(&s, &frame(shift_px), &opts(samples, sampling), &Progress::default()).unwrap().0;
+    let reference = render_at(0.0, 4, Sampling::Full);
+    let filtered = Sampling::Map(MapSettings { tolerance: 1e-3, ..Default::default() });
+    let point = Sampling::Map(MapSettings { tolerance: 1e-3, filter_sky: false, ..Default::default() });
+    let (f0, p0) = (render_at(0.0, 1, filtered), render_at(0.0, 1, point));
+    let (e_filtered, e_point) = (rms(&reference[0].1, &f0[0].1), rms(&reference[0].1, &p0[0].1));
+    // Flicker: the same map render after the camera pans by half a pixel.
+    let (f1, p1) = (render_at(0.5, 1, filtered), render_at(0.5, 1, point));
+    let (flicker_filtered, flicker_point) = (rms(&f0[0].1, &f1[0].1), rms(&p0[0].1, &p1[0].1));
+    eprintln!(
+        "checker sky: rms error against 16× supersampled full {e_point:.4} point-sampled, {e_filtered:.4} filtered; \
+         half-pixel pan flicker {flicker_point:.4} point-sampled, {flicker_filtered:.4} filtered"
+    );
+    // Measured: 0.145 → 0.040 against the reference, flicker 0.243 → 0.066.
+    assert!(e_point > 0.1, "the point-sampled checker aliases ({e_point:.4})");
+    assert!(e_filtered < 0.4 * e_point, "filtered error {e_filtered:.4} against point-sampled {e_point:.4}");
+    assert!(flicker_filtered < 0.4 * flicker_point, "flicker {flicker_filtered:.4} filtered, {flicker_point:.4} point-sampled");
+}
