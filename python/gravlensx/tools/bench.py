@@ -26,6 +26,10 @@ from .report import machine
 
 PASSES = ["combined", "direction", "status", "evaluations"]
 REFERENCE_TOLERANCE = 1e-11
+#: The bar a (map tolerance, integrator tolerance) pair must meet against the reference.
+PAIR_BAR_DB = 50.0
+PAIR_MAP_TOLERANCES = [3e-3, 1e-2, 3e-2]
+PAIR_TOLERANCES = [1e-6, 1e-5, 1e-4, 1e-3]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -49,6 +53,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=float,
         default=REFERENCE_TOLERANCE,
         help=f"adaptive tolerance of the full reference render (default {REFERENCE_TOLERANCE:g})",
+    )
+    p.add_argument(
+        "--pairs",
+        action="store_true",
+        help="instead: the lensing map at pairs of (map tolerance, integrator tolerance), fastest pair meeting "
+        f"the bar (≥ {PAIR_BAR_DB:g} dB, no status differences) marked; writes map_tolerance.md",
     )
     p.add_argument("--plot", action="store_true", help="also draw time against error (PNG, Pareto front marked)")
     p.add_argument("--replot", action="store_true", help="only redraw the plot from the folder's JSON")
@@ -152,6 +162,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
     scene = load_scene(args.scene)
     scene["camera"]["width"], scene["camera"]["height"] = args.width, args.height
+    if args.pairs:
+        return run_pairs(args, scene, name)
     slow = not args.no_slow
     ref_tol = args.reference_tolerance
     print(f"# {name}, {args.width}x{args.height}, 1 ray per pixel; {machine()}")
@@ -273,4 +285,106 @@ def run(args: argparse.Namespace) -> int:
         md += [f"![time against error](./{stem}.png)", ""]
     (out_dir / f"{stem}.md").write_text("\n".join(md))
     print(f"wrote {out_dir / (stem + '.md')} and .json" + (" and .png" if args.plot else ""))
+    return 0
+
+
+def run_pairs(args: argparse.Namespace, scene: dict[str, Any], name: str) -> int:
+    """The lensing map at every (map tolerance, integrator tolerance) pair of
+    PAIR_MAP_TOLERANCES × PAIR_TOLERANCES against a full reference, each
+    timed in this process beside the full trace and the default pair."""
+    ref_tol = args.reference_tolerance
+    print(f"# {name}, {args.width}x{args.height}, map tolerance pairs; {machine()}")
+    ref = render(scene, method="adaptive", tolerance=ref_tol, passes=PASSES, sampling="full")
+    print(f"reference: adaptive tol={ref_tol:g} full, {ref.stats['seconds']:.1f} s")
+    pixel_rad = 2 * math.tan(math.radians(scene["camera"].get("vfov_deg", 60)) / 2) / args.height
+    runs: list[tuple[str, dict[str, Any]]] = [
+        (f"full, tol={DEFAULT_TOLERANCE:g}", {"sampling": "full", "tolerance": DEFAULT_TOLERANCE})
+    ]
+    runs += [
+        (f"map {m:g}, tol={t:g}", {"sampling": "map", "map_tolerance": m, "tolerance": t})
+        for m in PAIR_MAP_TOLERANCES
+        for t in PAIR_TOLERANCES
+    ]
+    rows = []
+    for label, kw in runs:
+        t0 = time.perf_counter()
+        out = render(scene, method="adaptive", passes=PASSES, **kw)
+        wall = time.perf_counter() - t0
+        ang = exit_angles(out, ref)
+        row = {
+            "setting": label,
+            **kw,
+            "seconds": wall,
+            "traced_share": out.stats["traced"] / out.stats["rays"],
+            "evaluations_per_ray": out.stats["evaluations"] / max(out.stats["traced"], 1),
+            "p999_exit_error_px": float(np.quantile(ang, 0.999)) / pixel_rad if ang.size else 0.0,
+            "max_exit_error_px": float(ang.max()) / pixel_rad if ang.size else 0.0,
+            "status_differences": int(np.sum(out["status"][..., 0] != ref["status"][..., 0])),
+            "psnr_db": psnr(out["combined"], ref["combined"]),
+        }
+        row["meets_bar"] = row["psnr_db"] >= PAIR_BAR_DB and row["status_differences"] == 0
+        rows.append(row)
+        print(
+            f"{label:<24} {wall:8.2f} s {100 * row['traced_share']:5.1f}% {row['evaluations_per_ray']:5.0f} ev/ray "
+            f"p99.9 {row['p999_exit_error_px']:.4f} px max {row['max_exit_error_px']:.3f} px "
+            f"status diff {row['status_differences']} {row['psnr_db']:6.2f} dB"
+        )
+    full = rows[0]
+    default = next(
+        r for r in rows if r.get("map_tolerance") == DEFAULT_MAP_TOLERANCE and r["tolerance"] == DEFAULT_TOLERANCE
+    )
+    passing = [r for r in rows[1:] if r["meets_bar"]]
+    best = min(passing, key=lambda r: r["seconds"]) if passing else None
+    verdict = (
+        f"fastest pair meeting the bar: {best['setting']} ({best['seconds']:.2f} s, {best['psnr_db']:.1f} dB, "
+        f"{full['seconds'] / best['seconds']:.1f}× the full trace, {default['seconds'] / best['seconds']:.2f}× "
+        f"the default pair)"
+        if best
+        else "no pair meets the bar"
+    )
+    print(verdict)
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "scene": name,
+        "width": args.width,
+        "height": args.height,
+        "machine": machine(),
+        "reference_tolerance": ref_tol,
+        "reference_seconds": ref.stats["seconds"],
+        "bar_db": PAIR_BAR_DB,
+        "rows": rows,
+        "verdict": verdict,
+        "date": time.strftime("%Y-%m-%d"),
+    }
+    (out_dir / "map_tolerance.json").write_text(json.dumps(meta, indent=2))
+    md = [
+        f"# Lensing map: map tolerance against integrator tolerance, {name}, {args.width}×{args.height}",
+        "",
+        f"Machine: {meta['machine']}. Date: {meta['date']}. Command: `gravlensx bench --pairs --scene "
+        f"examples/{name}.json --width {args.width} --height {args.height}"
+        + (f" --reference-tolerance {ref_tol:g}" if ref_tol != REFERENCE_TOLERANCE else "")
+        + "`.",
+        "",
+        f"Reference: adaptive, tolerance {ref_tol:g}, every ray traced ({ref.stats['seconds']:.1f} s). Each row "
+        "renders disk + sky with the lensing map at a map tolerance (exit direction, radians) and the adaptive "
+        "integrator's tolerance, all in this process. Bar: PSNR of `combined` (clipped to [0, 1]) "
+        f"≥ {PAIR_BAR_DB:g} dB and no pixel whose ray status differs from the reference's. Exit errors in pixels "
+        f"({pixel_rad:.2e} rad at the centre), over pixels where both rays reached the sky.",
+        "",
+        "| setting | time (s) | traced | evaluations/traced ray | p99.9 (px) | max (px) | status diff (px) "
+        "| PSNR (dB) | meets bar | speed-up vs full |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|:---:|---:|",
+    ]
+    for r in rows:
+        mark = "**" if r is best else ""
+        md.append(
+            f"| {mark}{r['setting']}{mark} | {r['seconds']:.2f} | {100 * r['traced_share']:.1f} % | "
+            f"{r['evaluations_per_ray']:.0f} | {r['p999_exit_error_px']:.4f} | {r['max_exit_error_px']:.3f} | "
+            f"{r['status_differences']} | {r['psnr_db']:.2f} | {'yes' if r['meets_bar'] else 'no'} | "
+            f"{full['seconds'] / r['seconds']:.1f} |"
+        )
+    md += ["", verdict, ""]
+    (out_dir / "map_tolerance.md").write_text("\n".join(md))
+    print(f"wrote {out_dir / 'map_tolerance.md'} and .json")
     return 0

@@ -39,6 +39,7 @@ use glam::DVec3;
 use rayon::prelude::*;
 
 use crate::camera::Camera;
+use crate::disk::DiskPlane;
 use crate::film::{Film, Progress};
 use crate::shader::{LensShader, RayRecord, RayShader};
 use crate::shading::RaySample;
@@ -200,6 +201,12 @@ fn same_class(a: &RayRecord, b: &RayRecord) -> bool {
         && (a.status != RayStatus::Captured || a.hole == b.hole)
         && a.hits.len() == b.hits.len()
         && a.hits.iter().zip(&b.hits).all(|(x, y)| x.disk == y.disk)
+}
+
+/// How far the in-plane point `uv` lies outside the annulus of `plane`, M (0 on it).
+fn off_annulus(plane: &DiskPlane, uv: [f64; 2]) -> f64 {
+    let r = (uv[0] * uv[0] + uv[1] * uv[1]).sqrt();
+    (plane.inner - r).max(r - plane.outer).max(0.0)
 }
 
 /// A sample's footprint along one image axis: the change of its unit exit
@@ -417,9 +424,17 @@ impl MapBand<'_> {
         let (xn, nx) = c.xnodes();
         let (yn, ny) = c.ynodes();
         let first = corners[0];
-        if !corners.iter().all(|r| same_class(first, r)) {
+        let nodes = || yn[..ny].iter().flat_map(|&j| xn[..nx].iter().map(move |&i| get(i, j)));
+        if !nodes().all(|r| same_class(first, r)) {
             return false;
         }
+        // How far each hit stays off its disk's annulus over the cell's nodes
+        // (0 where one of them is on it): a hit that stays off only has to
+        // stay off, so its error may be up to half that, and its redshift is
+        // never seen.
+        let disks = &self.shader.shading().scene.disks;
+        let margin: Vec<f64> =
+            (0..first.hits.len()).map(|k| nodes().map(|r| off_annulus(&disks[r.hits[k].disk as usize].plane, r.hits[k].uv)).fold(f64::INFINITY, f64::min)).collect();
         let escaped = first.status == RayStatus::Sky;
         let corner_at = [(c.i0, c.j0), (c.i1, c.j0), (c.i0, c.j1), (c.i1, c.j1)];
         let res: Vec<(DVec3, DVec3)> = (0..4).map(|k| self.residual(corners[k], corner_at[k].0, corner_at[k].1)).collect();
@@ -430,9 +445,6 @@ impl MapBand<'_> {
                     continue;
                 }
                 let r = get(i, j);
-                if !same_class(first, r) {
-                    return false;
-                }
                 let tx = if c.i1 > c.i0 { (i - c.i0) as f64 / (c.i1 - c.i0) as f64 } else { 0.0 };
                 let ty = if c.j1 > c.j0 { (j - c.j0) as f64 / (c.j1 - c.j0) as f64 } else { 0.0 };
                 let w = [(1.0 - tx) * (1.0 - ty), tx * (1.0 - ty), (1.0 - tx) * ty, tx * ty];
@@ -449,9 +461,10 @@ impl MapBand<'_> {
                 for (k, hit) in r.hits.iter().enumerate() {
                     let uv = blend(&|q| DVec3::new(q.hits[k].uv[0], q.hits[k].uv[1], q.hits[k].redshift));
                     let du = ((uv.x - hit.uv[0]).powi(2) + (uv.y - hit.uv[1]).powi(2)).sqrt();
-                    if du > self.settings.disk_tolerance
-                        || (uv.z - hit.redshift).abs() > self.settings.redshift_tolerance * hit.redshift.abs()
-                    {
+                    if du > self.settings.disk_tolerance.max(0.5 * margin[k]) {
+                        return false;
+                    }
+                    if margin[k] == 0.0 && (uv.z - hit.redshift).abs() > self.settings.redshift_tolerance * hit.redshift.abs() {
                         return false;
                     }
                 }

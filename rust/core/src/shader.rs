@@ -29,12 +29,14 @@ pub trait RayShader: Sync {
 /// a disk's centre are recorded, inside its annulus or not: the map
 /// interpolates their in-plane points and decides per sample whether the
 /// point lies on the annulus, so a disk's edges are as sharp as traced ones
-/// without refining along them. Crossings farther out or deeper in cannot
-/// reach the annulus between neighbouring rays; recording them would only
-/// make rays that graze the plane far away, or wind into a hole, look
-/// different from their neighbours.
-pub const HIT_INNER: f64 = 0.5;
-pub const HIT_OUTER: f64 = 2.0;
+/// without refining along them. Crossings farther out or deeper in are not
+/// recorded: where a ray's crossing leaves this window its class differs
+/// from its neighbours', so the map refines there, away from the annulus.
+/// A wider window only moves those boundaries out to where rays that graze
+/// the plane far away, or wind into a hole, cross it a varying number of
+/// times (measured: 12 % more rays traced for 0.5–2.0 on the two-hole scene).
+pub const HIT_INNER: f64 = 0.8;
+pub const HIT_OUTER: f64 = 1.5;
 
 /// One crossing of a disk's plane near its annulus.
 #[derive(Clone, Copy, Debug)]
