@@ -293,10 +293,8 @@ impl MapBand<'_> {
         rows.dedup();
         let want: Vec<DVec3> = rows.iter().flat_map(|&j| cols.iter().map(move |&i| self.grid.direction(i, j))).collect();
         let chunk = cols.len().max(1);
-        let recs: Vec<Option<Vec<RayRecord>>> = want
-            .par_chunks(chunk)
-            .map(|dirs| if progress.cancelled() { None } else { Some(self.shader.lens_records(dirs)) })
-            .collect();
+        let recs: Vec<Option<Vec<RayRecord>>> =
+            want.par_chunks(chunk).map(|dirs| if progress.cancelled() { None } else { Some(self.shader.lens_records(dirs)) }).collect();
         let mut records = Vec::with_capacity(want.len());
         for r in recs {
             records.extend(r?);
@@ -369,7 +367,10 @@ impl MapBand<'_> {
         let footprints = self.settings.filter_sky && shading.need_sky && shading.scene.sky.texture.is_some();
         let exits: Vec<Option<DVec3>> = if footprints {
             let center = shading.scene.sky.center;
-            slots.iter().map(|r| r.as_ref().filter(|r| r.status == RayStatus::Sky).map(|r| (r.exit_point - center).normalize_or_zero())).collect()
+            slots
+                .iter()
+                .map(|r| r.as_ref().filter(|r| r.status == RayStatus::Sky).map(|r| (r.exit_point - center).normalize_or_zero()))
+                .collect()
         } else {
             Vec::new()
         };
@@ -433,8 +434,9 @@ impl MapBand<'_> {
         // stay off, so its error may be up to half that, and its redshift is
         // never seen.
         let disks = &self.shader.shading().scene.disks;
-        let margin: Vec<f64> =
-            (0..first.hits.len()).map(|k| nodes().map(|r| off_annulus(&disks[r.hits[k].disk as usize].plane, r.hits[k].uv)).fold(f64::INFINITY, f64::min)).collect();
+        let margin: Vec<f64> = (0..first.hits.len())
+            .map(|k| nodes().map(|r| off_annulus(&disks[r.hits[k].disk as usize].plane, r.hits[k].uv)).fold(f64::INFINITY, f64::min))
+            .collect();
         let escaped = first.status == RayStatus::Sky;
         let corner_at = [(c.i0, c.j0), (c.i1, c.j0), (c.i0, c.j1), (c.i1, c.j1)];
         let res: Vec<(DVec3, DVec3)> = (0..4).map(|k| self.residual(corners[k], corner_at[k].0, corner_at[k].1)).collect();

@@ -232,8 +232,10 @@ fn a_one_pixel_checker_sky_does_not_alias() {
     let frame = |shift_px: f64| {
         Camera::pinhole_vfov(base.position, base.rotation, 30f64.to_radians(), base.width, base.height, (shift_px / base.width as f64, 0.0))
     };
-    let opts = |samples, sampling| RenderOptions { trace: TraceSettings::new(Method::Adaptive), passes: vec![Pass::Combined], samples, sampling };
-    let render_at = |shift_px: f64, samples, sampling| render(&s, &frame(shift_px), &opts(samples, sampling), &Progress::default()).unwrap().0;
+    let opts =
+        |samples, sampling| RenderOptions { trace: TraceSettings::new(Method::Adaptive), passes: vec![Pass::Combined], samples, sampling };
+    let render_at =
+        |shift_px: f64, samples, sampling| render(&s, &frame(shift_px), &opts(samples, sampling), &Progress::default()).unwrap().0;
     let reference = render_at(0.0, 4, Sampling::Full);
     let filtered = Sampling::Map(MapSettings { tolerance: 1e-3, ..Default::default() });
     let point = Sampling::Map(MapSettings { tolerance: 1e-3, filter_sky: false, ..Default::default() });
