@@ -17,6 +17,14 @@ from . import compat, export, handlers, jobs
 from .session import SESSION
 
 PREVIEW_WIDTH = 480  # pixels across; the height follows the view's aspect (the lensing map keeps it interactive)
+# A preview's accuracy (benchmarks/map_tolerance.md has the render's): the
+# adaptive integrator's tolerance floor, the map's exit-direction (rad) and
+# disk-hit (M) tolerances. Measured at 480x270 on the two-hole scene: 0.58x
+# the derivative evaluations of the render's defaults, 54 dB against the
+# converged trace (the render's defaults: 58 dB).
+PREVIEW_TOLERANCE = 1e-4
+PREVIEW_MAP_TOLERANCE = 3e-2
+PREVIEW_DISK_TOLERANCE = 0.5
 
 
 def camera_from_matrices(view_matrix: Matrix, projection_matrix: Matrix, width: int, height: int, units: float) -> dict:
@@ -68,7 +76,8 @@ def view_frame(scene, region, rv3d) -> PreviewFrame:
     # The preview is always classical: a neural field needs its fixed sky and a trained spacetime.
     settings = export.classical_settings(scene)
     if settings["method"] == "adaptive":
-        settings["tolerance"] = max(settings["tolerance"], 1e-5)  # a preview needs less accuracy
+        settings["tolerance"] = max(settings["tolerance"], PREVIEW_TOLERANCE)
+    settings.update(map_tolerance=PREVIEW_MAP_TOLERANCE, disk_tolerance=PREVIEW_DISK_TOLERANCE)
     return PreviewFrame(desc, settings)
 
 

@@ -60,6 +60,21 @@ def test_bench_writes_table_json_and_plot(tmp_path):
     assert "| setting |" in (tmp_path / "two_black_holes_16x9.md").read_text()
 
 
+def test_bench_pairs_marks_the_fastest_pair_that_meets_the_bar(tmp_path):
+    args = ["--width", "24", "--height", "14", "--pairs", "--reference-tolerance", "1e-7", "--out", str(tmp_path)]
+    run = subprocess.run([sys.executable, "-m", "gravlensx", "bench", *args], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    meta = json.loads((tmp_path / "map_tolerance.json").read_text())
+    rows = meta["rows"]
+    assert rows[0]["sampling"] == "full" and len(rows) == 13
+    for r in rows:
+        assert r["meets_bar"] == (r["psnr_db"] >= meta["bar_db"] and r["status_differences"] == 0)
+    passing = [r for r in rows[1:] if r["meets_bar"]]
+    best = min(passing, key=lambda r: r["seconds"])
+    assert best["setting"] in meta["verdict"]
+    assert f"| **{best['setting']}** |" in (tmp_path / "map_tolerance.md").read_text()
+
+
 def test_stress_command_prints_and_writes_its_table(tmp_path):
     # The fast subset itself runs in `cargo test` (rust/core/tests/components.rs); here one
     # cheap case checks the command's table, summary and files.

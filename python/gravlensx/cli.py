@@ -13,7 +13,8 @@
 ``gravlensx bench``: time against error for every classical method and the lensing map:
   ``--scene`` (default the two-hole example), ``--width``, ``--height``,
   ``--out`` (folder), ``--quick``, ``--no-slow`` (no Euler, RK4 or tolerance
-  sweep), ``--reference-tolerance``, ``--plot``, ``--replot``.
+  sweep), ``--reference-tolerance``, ``--pairs`` (instead: the map at pairs
+  of map and integrator tolerance, to map_tolerance.md), ``--plot``, ``--replot``.
 
 ``gravlensx bench-neural``: neural fields against the classical tracer:
   ``--scenes``, ``--examples``, ``--preset``, ``--device``, ``--width``,

@@ -7,6 +7,9 @@ lensing map (sampling "map") at several map tolerances, in one process,
 against a converged full reference render; prints and writes a table
 (Markdown and JSON) with the machine described. ``--no-slow`` leaves out
 Euler, RK4 and the tolerance sweep, for production sizes such as 1920×1080.
+``--pairs`` instead renders the lensing map at pairs of (map tolerance,
+integrator tolerance) and marks the fastest pair that meets the bar
+(``map_tolerance.md``).
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ REFERENCE_TOLERANCE = 1e-11
 PAIR_BAR_DB = 50.0
 PAIR_MAP_TOLERANCES = [3e-3, 1e-2, 3e-2]
 PAIR_TOLERANCES = [1e-6, 1e-5, 1e-4, 1e-3]
+PAIR_ROUNDS = 2
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -142,7 +146,7 @@ def settings(quick: bool, slow: bool = True) -> list[tuple[str, dict[str, Any]]]
         s += [(f"rk4 h={h}", {"method": "rk4", "step": h, **full}) for h in rk4]
     tols = [DEFAULT_TOLERANCE] if quick or not slow else [1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8]
     s += [(f"adaptive tol={t:g} full", {"method": "adaptive", "tolerance": t, **full}) for t in tols]
-    maps = [DEFAULT_MAP_TOLERANCE] if quick else [1e-3, 3e-3, DEFAULT_MAP_TOLERANCE, 3e-2]
+    maps = [DEFAULT_MAP_TOLERANCE] if quick else sorted({1e-3, 3e-3, 1e-2, 3e-2, DEFAULT_MAP_TOLERANCE})
     s += [
         (
             f"map tol={m:g}" + (" (default)" if m == DEFAULT_MAP_TOLERANCE else ""),
@@ -305,16 +309,24 @@ def run_pairs(args: argparse.Namespace, scene: dict[str, Any], name: str) -> int
         for m in PAIR_MAP_TOLERANCES
         for t in PAIR_TOLERANCES
     ]
+    # Rounds over every setting, each timed as its fastest round, so a load
+    # change on a shared machine does not favour the settings run last.
+    walls: dict[str, float] = {}
+    outs: dict[str, Any] = {}
+    for _ in range(PAIR_ROUNDS):
+        for label, kw in runs:
+            t0 = time.perf_counter()
+            outs[label] = render(scene, method="adaptive", passes=PASSES, **kw)
+            walls[label] = min(walls.get(label, math.inf), time.perf_counter() - t0)
     rows = []
     for label, kw in runs:
-        t0 = time.perf_counter()
-        out = render(scene, method="adaptive", passes=PASSES, **kw)
-        wall = time.perf_counter() - t0
+        out, wall = outs[label], walls[label]
         ang = exit_angles(out, ref)
         row = {
             "setting": label,
             **kw,
             "seconds": wall,
+            "evaluations": out.stats["evaluations"],
             "traced_share": out.stats["traced"] / out.stats["rays"],
             "evaluations_per_ray": out.stats["evaluations"] / max(out.stats["traced"], 1),
             "p999_exit_error_px": float(np.quantile(ang, 0.999)) / pixel_rad if ang.size else 0.0,
@@ -325,7 +337,8 @@ def run_pairs(args: argparse.Namespace, scene: dict[str, Any], name: str) -> int
         row["meets_bar"] = row["psnr_db"] >= PAIR_BAR_DB and row["status_differences"] == 0
         rows.append(row)
         print(
-            f"{label:<24} {wall:8.2f} s {100 * row['traced_share']:5.1f}% {row['evaluations_per_ray']:5.0f} ev/ray "
+            f"{label:<24} {wall:8.2f} s {100 * row['traced_share']:5.1f}% {row['evaluations'] / 1e6:6.1f} M ev "
+            f"{row['evaluations_per_ray']:5.0f} ev/ray "
             f"p99.9 {row['p999_exit_error_px']:.4f} px max {row['max_exit_error_px']:.3f} px "
             f"status diff {row['status_differences']} {row['psnr_db']:6.2f} dB"
         )
@@ -368,19 +381,22 @@ def run_pairs(args: argparse.Namespace, scene: dict[str, Any], name: str) -> int
         "",
         f"Reference: adaptive, tolerance {ref_tol:g}, every ray traced ({ref.stats['seconds']:.1f} s). Each row "
         "renders disk + sky with the lensing map at a map tolerance (exit direction, radians) and the adaptive "
-        "integrator's tolerance, all in this process. Bar: PSNR of `combined` (clipped to [0, 1]) "
+        f"integrator's tolerance, all in this process, in {PAIR_ROUNDS} rounds over every row; the time is a "
+        "row's fastest round. 'evaluations' (derivative evaluations, all rays) is the work, free of the "
+        "machine's load. Bar: PSNR of `combined` (clipped to [0, 1]) "
         f"≥ {PAIR_BAR_DB:g} dB and no pixel whose ray status differs from the reference's. Exit errors in pixels "
         f"({pixel_rad:.2e} rad at the centre), over pixels where both rays reached the sky.",
         "",
-        "| setting | time (s) | traced | evaluations/traced ray | p99.9 (px) | max (px) | status diff (px) "
-        "| PSNR (dB) | meets bar | speed-up vs full |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|:---:|---:|",
+        "| setting | time (s) | traced | evaluations (10⁶) | evaluations/traced ray | p99.9 (px) | max (px) "
+        "| status diff (px) | PSNR (dB) | meets bar | speed-up vs full |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|:---:|---:|",
     ]
     for r in rows:
         mark = "**" if r is best else ""
         md.append(
             f"| {mark}{r['setting']}{mark} | {r['seconds']:.2f} | {100 * r['traced_share']:.1f} % | "
-            f"{r['evaluations_per_ray']:.0f} | {r['p999_exit_error_px']:.4f} | {r['max_exit_error_px']:.3f} | "
+            f"{r['evaluations'] / 1e6:.1f} | {r['evaluations_per_ray']:.0f} | "
+            f"{r['p999_exit_error_px']:.4f} | {r['max_exit_error_px']:.3f} | "
             f"{r['status_differences']} | {r['psnr_db']:.2f} | {'yes' if r['meets_bar'] else 'no'} | "
             f"{full['seconds'] / r['seconds']:.1f} |"
         )

@@ -54,8 +54,10 @@ pub enum Sampling {
     Map(MapSettings),
 }
 
-/// Default largest exit-direction error of an interpolated sample, radians.
-pub const DEFAULT_MAP_TOLERANCE: f64 = 1e-2;
+/// Default largest exit-direction error of an interpolated sample, radians:
+/// the fastest with the integrator's default tolerance that keeps ≥ 50 dB and
+/// every ray status of the converged trace (benchmarks/map_tolerance.md).
+pub const DEFAULT_MAP_TOLERANCE: f64 = 3e-2;
 /// Default largest error of an interpolated disk hit, M in the disk's plane.
 pub const DEFAULT_DISK_TOLERANCE: f64 = 5e-2;
 
@@ -209,21 +211,22 @@ fn off_annulus(plane: &DiskPlane, uv: [f64; 2]) -> f64 {
     (plane.inner - r).max(r - plane.outer).max(0.0)
 }
 
-/// A sample's footprint along one image axis: the change of its unit exit
-/// vector `e` to the next sample, from the neighbours ahead and behind that
-/// reached the sky, the smaller of the two (a neighbour across a fold of
-/// the map is not this sample's footprint); zero with neither.
-fn difference(e: DVec3, ahead: Option<DVec3>, behind: Option<DVec3>) -> DVec3 {
-    match (ahead.map(|a| a - e), behind.map(|b| e - b)) {
+/// A sample's footprint along one image axis: the step of unit exit
+/// vectors between it (`e`) and its neighbour ahead or behind that reached
+/// the sky, the shorter of the two (a neighbour across a fold of the map is
+/// not this sample's footprint); no step with neither.
+fn difference(e: DVec3, ahead: Option<DVec3>, behind: Option<DVec3>) -> [DVec3; 2] {
+    match (ahead, behind) {
         (Some(a), Some(b)) => {
-            if a.length_squared() <= b.length_squared() {
-                a
+            if (a - e).length_squared() <= (e - b).length_squared() {
+                [e, a]
             } else {
-                b
+                [b, e]
             }
         }
-        (Some(d), None) | (None, Some(d)) => d,
-        (None, None) => DVec3::ZERO,
+        (Some(a), None) => [e, a],
+        (None, Some(b)) => [b, e],
+        (None, None) => [e, e],
     }
 }
 

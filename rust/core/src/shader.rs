@@ -75,7 +75,7 @@ pub trait LensShader: RayShader {
 impl Shading<'_> {
     /// The sample of a ray with geometry `rec` (traced or interpolated),
     /// the sky filtered over `footprint` when given ([`Shading::finish_footprint`]).
-    pub fn shade_record(&self, rec: &RayRecord, footprint: Option<[DVec3; 2]>) -> RaySample {
+    pub fn shade_record(&self, rec: &RayRecord, footprint: Option<crate::sky::Footprint>) -> RaySample {
         let mut comp = Compositor::default();
         if self.need_disk {
             for h in &rec.hits {

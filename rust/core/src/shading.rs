@@ -9,6 +9,7 @@ use crate::camera::Camera;
 use crate::disk::{keplerian_redshift, Compositor};
 use crate::film::Pass;
 use crate::scene::Scene;
+use crate::sky::Footprint;
 use crate::trace::{DiskCrossing, RayStatus};
 
 /// What one camera ray contributes to the film.
@@ -81,8 +82,7 @@ impl<'a> Shading<'a> {
     }
 
     /// [`Shading::finish`] with the sky filtered over the sample's footprint
-    /// (the exit point's changes to the next samples along x and y, as unit
-    /// vectors from the sky's centre; see [`crate::sky::Sky::radiance_footprint`]).
+    /// ([`Footprint`], see [`crate::sky::Sky::radiance_footprint`]).
     #[allow(clippy::too_many_arguments)]
     pub fn finish_footprint(
         &self,
@@ -92,12 +92,12 @@ impl<'a> Shading<'a> {
         direction: DVec3,
         steps: u32,
         evals: u32,
-        footprint: Option<[DVec3; 2]>,
+        footprint: Option<Footprint>,
     ) -> RaySample {
         let escaped = status == RayStatus::Sky;
         let sky = match footprint {
             _ if !escaped || !self.need_sky => [0.0; 3],
-            Some([dx, dy]) => self.scene.sky.radiance_footprint(position, dx, dy),
+            Some(f) => self.scene.sky.radiance_footprint(position, f),
             None => self.scene.sky.radiance(position),
         };
         let t = comp.transmittance;

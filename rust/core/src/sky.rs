@@ -45,29 +45,32 @@ impl Sky {
         [c[0] * self.brightness, c[1] * self.brightness, c[2] * self.brightness]
     }
 
-    /// Radiance averaged over a sample's footprint on the sky: `dx`, `dy`
-    /// are the changes of the unit exit vector (from the sky's centre) to
-    /// the next sample along the image's x and y. A texture is filtered
-    /// over it ([`Texture::sample_footprint`]); the procedural sky, whose
-    /// detail is many pixels wide at any usual field of view, is point sampled.
-    pub fn radiance_footprint(&self, exit: DVec3, dx: DVec3, dy: DVec3) -> [f32; 3] {
+    /// Radiance averaged over a sample's footprint on the sky. A texture is
+    /// filtered over it ([`Texture::sample_footprint`]); the procedural sky,
+    /// whose detail is many pixels wide at any usual field of view, is point
+    /// sampled.
+    pub fn radiance_footprint(&self, exit: DVec3, footprint: Footprint) -> [f32; 3] {
         let Some(t) = &self.texture else { return self.radiance(exit) };
         let d = (exit - self.center).normalize_or(DVec3::Z);
         let (u, v) = direction_to_equirect(d);
-        let (du_dx, du_dy) = (equirect_differential(d, dx), equirect_differential(d, dy));
+        let [du_dx, du_dy] = footprint.map(|[a, b]| equirect_step(a, b));
         let c = t.sample_footprint(u, v, du_dx, du_dy, Wrap::Repeat);
         [c[0] * self.brightness, c[1] * self.brightness, c[2] * self.brightness]
     }
 }
 
-/// The change of (u, v) for a small change `dd` of the unit direction `d`
-/// (the differential of [`direction_to_equirect`]), each at most the whole
-/// texture, so a footprint at a pole stays finite.
-pub fn equirect_differential(d: DVec3, dd: DVec3) -> [f64; 2] {
-    let rho2 = (d.x * d.x + d.y * d.y).max(1e-12);
-    let du = -(d.x * dd.y - d.y * dd.x) / (TAU * rho2);
-    let dv = -dd.z / (PI * rho2.sqrt());
-    [du.clamp(-1.0, 1.0), dv.clamp(-1.0, 1.0)]
+/// A sample's footprint on the sky: for the image's x and y, a step
+/// (from, to) between the unit exit vectors (from the sky's centre) of
+/// neighbouring samples, one of them the sample's own.
+pub type Footprint = [[DVec3; 2]; 2];
+
+/// The step in (u, v) between the unit directions `a` and `b`, u wrapped the
+/// shorter way round: differences of (u, v) rather than the mapping's
+/// derivative, so steps near a pole stay exact.
+fn equirect_step(a: DVec3, b: DVec3) -> [f64; 2] {
+    let ((ua, va), (ub, vb)) = (direction_to_equirect(a), direction_to_equirect(b));
+    let du = ub - ua;
+    [du - du.round(), vb - va]
 }
 
 /// A night-sky celestial grid: a soft checkerboard of 24 × 12 cells in two

@@ -120,7 +120,8 @@ impl Texture {
     /// the next along the image's x and y) around (u, v). Up to
     /// [`MAX_ANISOTROPY`] trilinear probes along the longer axis, each on
     /// the mip level whose texels match the shorter one (or the longer one
-    /// over the probe count). A footprint under a texel is the bilinear lookup.
+    /// over the probe count). A footprint up to a texel long is the bilinear
+    /// lookup, so a texture seen at its own resolution comes back unchanged.
     pub fn sample_footprint(&self, u: f64, v: f64, du_dx: [f64; 2], du_dy: [f64; 2], wrap: Wrap) -> [f32; 3] {
         let (w, h) = (self.width as f64, self.height as f64);
         let len = |d: [f64; 2]| ((d[0] * w).powi(2) + (d[1] * h).powi(2)).sqrt();
@@ -129,7 +130,9 @@ impl Texture {
         if !(major > 1.0) || !major.is_finite() {
             return self.sample(u, v, wrap);
         }
-        let probes = ((major / minor.max(1e-12)).ceil() as usize).clamp(1, MAX_ANISOTROPY);
+        // Each probe's lookup covers at least a texel, so a footprint under a
+        // texel across needs no more probes than its length in texels.
+        let probes = ((major / minor.max(1.0)).round() as usize).clamp(1, MAX_ANISOTROPY);
         let lod = (major / probes as f64).max(minor).max(1.0).log2().min((self.levels() - 1) as f64);
         let (k0, t) = (lod.floor() as usize, (lod - lod.floor()) as f32);
         let k1 = (k0 + 1).min(self.levels() - 1);

@@ -248,7 +248,7 @@ fn a_one_pixel_checker_sky_does_not_alias() {
         "checker sky: rms error against 16× supersampled full {e_point:.4} point-sampled, {e_filtered:.4} filtered; \
          half-pixel pan flicker {flicker_point:.4} point-sampled, {flicker_filtered:.4} filtered"
     );
-    // Measured: 0.145 → 0.040 against the reference, flicker 0.243 → 0.066.
+    // Measured: 0.145 → 0.046 against the reference, flicker 0.243 → 0.074.
     assert!(e_point > 0.1, "the point-sampled checker aliases ({e_point:.4})");
     assert!(e_filtered < 0.4 * e_point, "filtered error {e_filtered:.4} against point-sampled {e_point:.4}");
     assert!(flicker_filtered < 0.4 * flicker_point, "flicker {flicker_filtered:.4} filtered, {flicker_point:.4} point-sampled");
