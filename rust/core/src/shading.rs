@@ -9,6 +9,7 @@ use crate::camera::Camera;
 use crate::disk::{keplerian_redshift, Compositor};
 use crate::film::Pass;
 use crate::scene::Scene;
+use crate::sky::Footprint;
 use crate::trace::{DiskCrossing, RayStatus};
 
 /// What one camera ray contributes to the film.
@@ -79,8 +80,28 @@ impl<'a> Shading<'a> {
     /// The sample of a ray that ended with `status` at `position` (the exit
     /// point for the sky) travelling along `direction`, after its crossings.
     pub fn finish(&self, comp: &Compositor, status: RayStatus, position: DVec3, direction: DVec3, steps: u32, evals: u32) -> RaySample {
+        self.finish_footprint(comp, status, position, direction, steps, evals, None)
+    }
+
+    /// [`Shading::finish`] with the sky filtered over the sample's footprint
+    /// ([`Footprint`], see [`crate::sky::Sky::radiance_footprint`]).
+    #[allow(clippy::too_many_arguments)]
+    pub fn finish_footprint(
+        &self,
+        comp: &Compositor,
+        status: RayStatus,
+        position: DVec3,
+        direction: DVec3,
+        steps: u32,
+        evals: u32,
+        footprint: Option<Footprint>,
+    ) -> RaySample {
         let escaped = status == RayStatus::Sky;
-        let sky = if escaped && self.need_sky { self.scene.sky.radiance(position) } else { [0.0; 3] };
+        let sky = match footprint {
+            _ if !escaped || !self.need_sky => [0.0; 3],
+            Some(f) => self.scene.sky.radiance_footprint(position, f),
+            None => self.scene.sky.radiance(position),
+        };
         let t = comp.transmittance;
         let mut s = RaySample {
             sky,

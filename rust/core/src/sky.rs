@@ -44,6 +44,33 @@ impl Sky {
         };
         [c[0] * self.brightness, c[1] * self.brightness, c[2] * self.brightness]
     }
+
+    /// Radiance averaged over a sample's footprint on the sky. A texture is
+    /// filtered over it ([`Texture::sample_footprint`]); the procedural sky,
+    /// whose detail is many pixels wide at any usual field of view, is point
+    /// sampled.
+    pub fn radiance_footprint(&self, exit: DVec3, footprint: Footprint) -> [f32; 3] {
+        let Some(t) = &self.texture else { return self.radiance(exit) };
+        let d = (exit - self.center).normalize_or(DVec3::Z);
+        let (u, v) = direction_to_equirect(d);
+        let [du_dx, du_dy] = footprint.map(|[a, b]| equirect_step(a, b));
+        let c = t.sample_footprint(u, v, du_dx, du_dy, Wrap::Repeat);
+        [c[0] * self.brightness, c[1] * self.brightness, c[2] * self.brightness]
+    }
+}
+
+/// A sample's footprint on the sky: for the image's x and y, a step
+/// (from, to) between the unit exit vectors (from the sky's centre) of
+/// neighbouring samples, one of them the sample's own.
+pub type Footprint = [[DVec3; 2]; 2];
+
+/// The step in (u, v) between the unit directions `a` and `b`, u wrapped the
+/// shorter way round: differences of (u, v) rather than the mapping's
+/// derivative, so steps near a pole stay exact.
+fn equirect_step(a: DVec3, b: DVec3) -> [f64; 2] {
+    let ((ua, va), (ub, vb)) = (direction_to_equirect(a), direction_to_equirect(b));
+    let du = ub - ua;
+    [du - du.round(), vb - va]
 }
 
 /// A night-sky celestial grid: a soft checkerboard of 24 × 12 cells in two
