@@ -54,10 +54,12 @@ pub enum Sampling {
     Map(MapSettings),
 }
 
-/// Default largest exit-direction error of an interpolated sample, radians:
-/// the fastest with the integrator's default tolerance that keeps ≥ 50 dB and
-/// every ray status of the converged trace (benchmarks/map_tolerance.md).
-pub const DEFAULT_MAP_TOLERANCE: f64 = 3e-2;
+/// Default largest exit-direction error of an interpolated sample, radians.
+/// With the integrator's default tolerance, 10⁻² and 3·10⁻² both keep ≥ 50 dB
+/// and every ray status of the converged trace; their costs differ by the
+/// machine's noise (2–5 % in evaluations), and 10⁻² is 1.7 dB (960×540) to
+/// 7.4 dB (1920×1080) more accurate (benchmarks/map_tolerance.md).
+pub const DEFAULT_MAP_TOLERANCE: f64 = 1e-2;
 /// Default largest error of an interpolated disk hit, M in the disk's plane.
 pub const DEFAULT_DISK_TOLERANCE: f64 = 5e-2;
 
