@@ -54,8 +54,9 @@ def small(scene, w=64, h=36):
 def test_test_preset_reaches_its_stated_psnr_and_fallback_never_hurts(scene, fields):
     cam = small(scene)
     ref = gravlensx.render(scene, cam, passes=["combined", "status"], sampling="full")
-    plain = gravlensx.render(scene, cam, method="neural", fields=fields, fallback=False, passes=["combined", "status"])
-    fixed = gravlensx.render(scene, cam, method="neural", fields=fields, passes=["combined", "status"])
+    kw: dict[str, Any] = dict(method="neural", fields=fields, passes=["combined", "status"], sampling="full")
+    plain = gravlensx.render(scene, cam, fallback=False, **kw)
+    fixed = gravlensx.render(scene, cam, **kw)
     p_plain, p_fixed = psnr(plain["combined"], ref["combined"]), psnr(fixed["combined"], ref["combined"])
     # Stated in the README: the test preset alone ≥ 13 dB; with fallback ≥ 20 dB.
     assert p_plain >= 13.0, p_plain
@@ -64,8 +65,14 @@ def test_test_preset_reaches_its_stated_psnr_and_fallback_never_hurts(scene, fie
     assert st["method"] == "neural" and 0 < st["flagged"] < st["rays"]
     assert (
         st["flagged"]
-        == st["flagged_conservation"] + st["flagged_speed"] + st["flagged_critical"] + st["flagged_budget"]
+        == st["flagged_conservation"]
+        + st["flagged_speed"]
+        + st["flagged_critical"]
+        + st["flagged_budget"]
+        + st["flagged_flow"]
+        + st["flagged_spot"]
     )
+    assert 0 < st["spot_checks"] < st["traced"]
     # Flagged pixels are exactly the classical ones; the rest are neural.
     same_as_ref = np.all(fixed["combined"] == ref["combined"], axis=-1)
     same_as_plain = np.all(fixed["combined"] == plain["combined"], axis=-1)
@@ -76,6 +83,21 @@ def test_test_preset_reaches_its_stated_psnr_and_fallback_never_hurts(scene, fie
     # before the straight last stretch) or bouncing between the balls after
     # an exit found a hair outside the sky sphere (5 % with the fast preset).
     assert np.mean(plain["status"] == 2) < 0.01
+
+
+def test_neural_renders_through_the_lensing_map(scene, fields):
+    cam = small(scene, 160, 90)
+    for fallback in (False, True):
+        kw: dict[str, Any] = dict(method="neural", fields=fields, passes=["combined"], fallback=fallback)
+        full = gravlensx.render(scene, cam, sampling="full", **kw)
+        mapped = gravlensx.render(scene, cam, **kw)
+        assert mapped.stats["traced"] < 0.5 * mapped.stats["rays"], mapped.stats
+        assert mapped.stats["network_samples"] < 0.5 * full.stats["network_samples"]
+        assert 0 < mapped.stats["flagged"] < mapped.stats["traced"]
+        assert psnr(mapped["combined"], full["combined"]) > 25.0, fallback
+        for key in ("network_seconds", "march_seconds", "fallback_seconds", "spot_seconds"):
+            assert mapped.stats[key] >= 0.0
+        assert (mapped.stats["fallback_seconds"] > 0) == fallback
 
 
 def test_every_pass_and_the_panorama_camera_render(scene, fields):
@@ -174,7 +196,11 @@ def test_bad_training_arguments_name_the_field(scene, kwargs, field):
 def test_constants_come_from_the_neural_crate():
     assert gn.PRESETS == ("paper", "fast", "test")
     assert gn.FILE_SUFFIX == ".glxfields"
-    assert tuple(gn.trust_defaults()) == gn.TRUST_KEYS == ("invariant_tolerance", "speed_tolerance", "critical_band")
+    assert (
+        tuple(gn.trust_defaults())
+        == gn.TRUST_KEYS
+        == ("invariant_tolerance", "speed_tolerance", "critical_band", "flow_tolerance", "spot_tolerance")
+    )
     assert all(v > 0 for v in gn.trust_defaults().values())
 
 
@@ -200,7 +226,7 @@ def test_trust_thresholds_trade_flagged_rays_for_quality_and_bad_ones_are_named(
             passes=["combined"],
             trust={k: v * scale for k, v in defaults.items()},
         )
-        runs[scale] = (out.stats["flagged"] / out.stats["rays"], psnr(out["combined"], ref["combined"]))
+        runs[scale] = (out.stats["flagged"] / out.stats["traced"], psnr(out["combined"], ref["combined"]))
     # Stricter thresholds flag more rays, and the classical fallback then makes the image closer.
     assert runs[0.25][0] > runs[1.0][0] > runs[4.0][0], runs
     assert runs[0.25][1] >= runs[4.0][1], runs
@@ -213,8 +239,10 @@ def test_trust_thresholds_trade_flagged_rays_for_quality_and_bad_ones_are_named(
         passes=["combined"],
         trust={"invariant_tolerance": 0.0, "speed_tolerance": 0.0},
     )
-    assert everything.stats["flagged"] == everything.stats["rays"]
-    assert np.array_equal(everything["combined"], ref["combined"])
+    # Under the map every traced ray is then classical: the classical map render.
+    assert everything.stats["flagged"] == everything.stats["traced"]
+    classical_map = gravlensx.render(scene, cam, passes=["combined"])
+    assert np.array_equal(everything["combined"], classical_map["combined"])
     bad: list[tuple[dict[str, Any], str]] = [
         ({"invariant": 1.0}, "trust.invariant"),
         ({"speed_tolerance": -1.0}, "trust.speed_tolerance"),

@@ -157,8 +157,8 @@ def render(
     or ``disk_tolerance`` (disk hit point, M in the disk's plane), or change
     status or the disks they cross; the rest is interpolated. "full" traces
     every ray. ``stats["traced"]`` counts the rays integrated, ``stats["rays"]``
-    the samples (pixels × samples²). Neural renders trace every sample for
-    now: the lensing map serves the classical tracer.
+    the samples (pixels × samples²). Neural renders use the map too (their
+    flagged rays are traced classically before the map compares them).
     progress(done_rows, total_rows) is called from this thread about ten
     times a second; returning False cancels (raises Cancelled), as does Ctrl-C.
     The GIL is released while rendering.
@@ -183,6 +183,9 @@ def render(
             tolerance=tolerance,
             trust=trust,
             progress=progress,
+            sampling=sampling,
+            map_tolerance=map_tolerance,
+            disk_tolerance=disk_tolerance,
         )
     for name, value in (("fields", fields), ("trust", trust)):
         if value is not None:

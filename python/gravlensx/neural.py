@@ -6,7 +6,8 @@ classical render never does. Fields are keyed by a hash of the spacetime
 (holes, sky sphere, region setup, preset), so moving the camera or rendering
 another frame never retrains, and changing a hole does. Every neural ray gets
 a trust verdict (conservation of its Kerr constants across a near field, unit
-speed of the predicted path, distance from the shadow's critical curve);
+speed of the predicted path, distance from the shadow's critical curve, and
+flow consistency: the network restarted mid-segment must reach the same exit);
 with ``fallback=True`` (default) flagged rays are traced classically.
 
     fields = gravlensx.neural.train(scene, preset="fast")
@@ -65,7 +66,8 @@ def cuda_available() -> bool:
 
 #: The trust checks' thresholds (rust/neural/src/trust.rs): the largest change
 #: of ξ or √η across a near field (M), the largest |speed − 1| of a predicted
-#: path, and the band about the critical curve flagged as unresolvable.
+#: path, the band about the critical curve flagged as unresolvable, and the
+#: largest flow-consistency drift of a segment's exit (radians on the sky).
 TRUST_KEYS: tuple[str, ...] = _native.TRUST_KEYS
 
 
@@ -142,10 +144,17 @@ class Fields:
         batch_rays: int = 16384,
         trust: Mapping[str, float] | None = None,
         progress: Callable[[int, int], Any] | None = None,
+        sampling: str = "map",
+        map_tolerance: float | None = None,
+        disk_tolerance: float | None = None,
     ) -> RenderResult:
         """Render with the fields (see ``gravlensx.render(method="neural")``).
         ``trust`` overrides the checks' thresholds (keys of ``TRUST_KEYS``, defaults ``trust_defaults()``):
-        smaller values flag (and, with fallback, trace classically) more rays."""
+        smaller values flag (and, with fallback, trace classically) more rays.
+        ``sampling="map"`` (default) marches only the rays the lensing map traces
+        (flagged ones among them are traced classically before the map compares
+        them); ``"full"`` marches every sample. ``stats["traced"]`` counts the
+        marched rays, of which ``stats["flagged"]`` were flagged."""
         text, base = _to_json(scene, "scene")
         cam = None if camera is None else _to_json(camera, "camera")[0]
         try:
@@ -160,6 +169,9 @@ class Fields:
                 batch_rays=batch_rays,
                 trust=None if trust is None else dict(trust),
                 progress=progress,
+                sampling=sampling,
+                map_tolerance=map_tolerance,
+                disk_tolerance=disk_tolerance,
             )
         except _native.Cancelled as e:
             raise Cancelled(str(e)) from None

@@ -42,6 +42,9 @@ class NativeFields:
         batch_rays: int = 16384,
         trust: dict[str, float] | None = None,
         progress: Callable[[int, int], Any] | None = None,
+        sampling: str = "map",
+        map_tolerance: float | None = None,
+        disk_tolerance: float | None = None,
     ) -> tuple[dict[str, npt.NDArray[np.float32]], RenderStats]: ...
 
 def train(

@@ -53,6 +53,7 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
     ref = render(scene, cam, tolerance=1e-10, passes=passes, sampling="full")
     print(f"[{name}] adaptive (default tol) and euler dτ 0.01 (paper baseline) …", flush=True)
     adaptive = render(scene, cam, passes=passes, sampling="full")
+    adaptive_map = render(scene, cam, passes=passes)
     euler = render(scene, cam, method="euler", step=0.01, passes=passes, sampling="full")
     fields_path = Path(args.fields_dir) / f"{name}.{args.preset}{neural.FILE_SUFFIX}"
     fields = None
@@ -78,9 +79,14 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
         fields.save(fields_path)
     rec = fields.record
     runs = {}
-    for label, fb in (("neural", False), ("neural + fallback", True)):
+    for label, fb, sampling in (
+        ("neural", False, "full"),
+        ("neural + fallback", True, "full"),
+        ("neural, map", False, "map"),
+        ("neural + fallback, map", True, "map"),
+    ):
         t = time.perf_counter()
-        out = render(scene, cam, method="neural", fields=fields, fallback=fb, passes=passes)
+        out = render(scene, cam, method="neural", fields=fields, fallback=fb, passes=passes, sampling=sampling)
         out.stats["seconds"] = time.perf_counter() - t
         runs[label] = out
     # Calibration: the trust thresholds scaled together, flagged share against
@@ -93,13 +99,15 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
             out = runs["neural + fallback"]
         else:
             t = time.perf_counter()
-            out = render(scene, cam, method="neural", fields=fields, fallback=True, passes=passes, trust=trust)
+            out = render(
+                scene, cam, method="neural", fields=fields, fallback=True, passes=passes, trust=trust, sampling="full"
+            )
             out.stats["seconds"] = time.perf_counter() - t
         calibration.append(
             {
                 "scale": scale,
                 "trust": trust,
-                "flagged_share": out.stats["flagged"] / out.stats["rays"],
+                "flagged_share": out.stats["flagged"] / out.stats["traced"],
                 "psnr": {col: psnr(out[p], ref[p]) for col, p in COLUMNS.items()},
                 "seconds": out.stats["seconds"],
             }
@@ -109,7 +117,11 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
             f"{calibration[-1]['psnr']['disk + sky']:.2f} dB",
             flush=True,
         )
-    timings = {"adaptive": adaptive.stats["seconds"], "euler dτ=0.01": euler.stats["seconds"]}
+    timings = {
+        "adaptive": adaptive.stats["seconds"],
+        "adaptive, map": adaptive_map.stats["seconds"],
+        "euler dτ=0.01": euler.stats["seconds"],
+    }
     timings.update({k: v.stats["seconds"] for k, v in runs.items()})
     flops = sum(r["train_flops"] for r in rec["regions"])
     paper_flops = PAPER_GPU_HOURS[name] * 3600 * RTX3090_PEAK_FLOPS
@@ -122,7 +134,15 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
         "train_flops": flops,
         "paper_gpu_hours": PAPER_GPU_HOURS[name],
         "paper_flops_at_peak": paper_flops,
-        "flagged_share": runs["neural + fallback"].stats["flagged"] / runs["neural + fallback"].stats["rays"],
+        "flagged_share": runs["neural + fallback"].stats["flagged"] / runs["neural + fallback"].stats["traced"],
+        # Where the neural renders' time goes (seconds summed over threads).
+        "breakdown": {
+            k: {
+                s: v.stats[s]
+                for s in ("traced", "network_samples", "network_seconds", "march_seconds", "fallback_seconds")
+            }
+            for k, v in runs.items()
+        },
         "flagged": {k: v for k, v in runs["neural"].stats.items() if k.startswith("flagged")},
         "regions": [
             {k: r[k] for k in ("region", "position_rms", "velocity_rms", "data_seconds", "train_seconds")}
@@ -203,17 +223,26 @@ def write_markdown(results: list[dict], path: Path) -> None:
                 + " | ".join(f"{v:.2f}" for v in c["psnr"].values())
                 + f" | {c['seconds']:.1f} |"
             )
+        names = list(r["timings"])
         lines += [
             "",
-            "Render time at this resolution (s):",
+            "Render time at this resolution (s; adaptive and neural trace every sample unless marked map):",
             "",
-            "| adaptive | euler dτ=0.01 | neural | neural + fallback |",
-            "|---|---|---|---|",
-            "| "
-            + " | ".join(f"{r['timings'][k]:.2f}" for k in ("adaptive", "euler dτ=0.01", "neural", "neural + fallback"))
-            + " |",
+            "| " + " | ".join(names) + " |",
+            "|" + "---|" * len(names),
+            "| " + " | ".join(f"{r['timings'][k]:.2f}" for k in names) + " |",
             "",
+            "Where the neural renders' time goes (seconds summed over both threads):",
+            "",
+            "| render | rays marched | network samples | network s | march s (network included) | fallback s |",
+            "|---|---|---|---|---|---|",
         ]
+        for k, b in r["breakdown"].items():
+            lines.append(
+                f"| {k} | {b['traced']} | {b['network_samples']:,} | {b['network_seconds']:.2f} "
+                f"| {b['march_seconds']:.2f} | {b['fallback_seconds']:.2f} |"
+            )
+        lines.append("")
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 

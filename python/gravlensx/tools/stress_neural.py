@@ -146,7 +146,7 @@ def run_case(name: str, scene: dict, size: tuple[int, int], note: str, cache: di
         "rays": int(alone.stats["rays"]),
         "failed": int(np.sum(alone["status"] == 2)),
         "non_finite": int(sum(np.sum(~np.isfinite(r["combined"])) for r in (alone, fixed))),
-        "flagged_share": alone.stats["flagged"] / max(alone.stats["rays"], 1),
+        "flagged_share": alone.stats["flagged"] / max(alone.stats["traced"], 1),
         "psnr_alone": p_alone,
         "psnr_fallback": p_fixed,
         "worse": int(p_fixed < p_alone - 1e-9),

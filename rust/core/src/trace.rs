@@ -498,16 +498,30 @@ pub fn map_rays<T: Send>(
     cancel: &std::sync::atomic::AtomicBool,
     f: impl Fn(DVec3, DVec3) -> T + Sync,
 ) -> Option<Vec<T>> {
+    map_indexed(rays.len(), done, cancel, |i| f(rays[i].0, rays[i].1))
+}
+
+/// `map_rays` for rays known by their index 0..n (made by `f` itself, as
+/// training data draws each ray from its own seeded stream).
+pub fn map_indexed<T: Send>(
+    n: usize,
+    done: &std::sync::atomic::AtomicUsize,
+    cancel: &std::sync::atomic::AtomicBool,
+    f: impl Fn(usize) -> T + Sync,
+) -> Option<Vec<T>> {
     use rayon::prelude::*;
     use std::sync::atomic::Ordering;
-    let chunks: Vec<Option<Vec<T>>> = rays
-        .par_chunks(256)
-        .map(|chunk| {
+    const CHUNK: usize = 256;
+    let chunks: Vec<Option<Vec<T>>> = (0..n.div_ceil(CHUNK))
+        .into_par_iter()
+        .map(|c| {
             if cancel.load(Ordering::Relaxed) {
                 return None;
             }
-            let out: Vec<T> = chunk.iter().map(|&(o, d)| f(o, d)).collect();
-            done.fetch_add(chunk.len(), Ordering::Relaxed);
+            let ids = c * CHUNK..((c + 1) * CHUNK).min(n);
+            let len = ids.len();
+            let out: Vec<T> = ids.map(&f).collect();
+            done.fetch_add(len, Ordering::Relaxed);
             Some(out)
         })
         .collect();

@@ -7,13 +7,12 @@
 //! x(τ) and the finite-difference chord (x(τ + ε) − x(τ))/ε the renderer
 //! uses, so training and rendering measure velocity the same way.
 
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize};
 
 use glam::DVec3;
 use gravlensx_core::scene::Scene;
 use gravlensx_core::spacetime::Spacetime;
 use gravlensx_core::trace::{Method, RayStatus, TraceSettings, Tracer};
-use rayon::prelude::*;
 
 use crate::config::{FieldConfig, Generator};
 use crate::layout::{Layout, Region};
@@ -202,23 +201,9 @@ pub fn generate(
         let start = vec![p.x as f32, p.y as f32, p.z as f32, d.x as f32, d.y as f32, d.z as f32];
         Some((start, tv, xv, vv))
     };
-    let out: Vec<Option<Vec<_>>> = (0..rays)
-        .collect::<Vec<_>>()
-        .par_chunks(64)
-        .map(|chunk| {
-            if cancel.load(Ordering::Relaxed) {
-                return None;
-            }
-            let v: Vec<_> = chunk.iter().filter_map(|&i| one(i)).collect();
-            done.fetch_add(chunk.len(), Ordering::Relaxed);
-            Some(v)
-        })
-        .collect();
-    if cancel.load(Ordering::Relaxed) {
-        return None;
-    }
+    let out = gravlensx_core::trace::map_indexed(rays, done, cancel, one)?;
     let mut data = RegionData { samples: s, ..Default::default() };
-    for (start, t, x, v) in out.into_iter().flatten().flatten() {
+    for (start, t, x, v) in out.into_iter().flatten() {
         data.starts.extend(start);
         data.taus.extend(t);
         data.positions.extend(x);

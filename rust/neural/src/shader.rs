@@ -15,14 +15,26 @@
 //!    the next segment. Crossings are composited in order, as classically.
 //!
 //! Trust checks (see `trust`) flag rays; with fallback they are traced classically.
+//! Each segment end is also checked for flow consistency: the network is
+//! restarted from its own mid-segment state and must reach the same exit
+//! (the check that sees an error of the deflection within the ray's plane).
+//!
+//! The shader serves both samplers: `shade_rays` (every sample) and
+//! `lens_records` (the lensing map). Under the map only the rays the map
+//! traces are marched and checked; a flagged one is replaced by its classical
+//! record before the map compares or interpolates anything, so the map's
+//! refinement test sees the classical geometry there, and a cell that mixes
+//! neural and classical nodes is interpolated only where they agree within
+//! the map's tolerance.
 
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Instant;
 
 use glam::DVec3;
 use gravlensx_core::camera::Camera;
-use gravlensx_core::disk::Compositor;
-use gravlensx_core::render::{ClassicalShader, Pass, RaySample, RayShader};
+use gravlensx_core::render::{ClassicalShader, Pass, RaySample, RayShader, Shading};
 use gravlensx_core::scene::Scene;
+use gravlensx_core::shader::{LensShader, PlaneHit, RayRecord, HIT_INNER, HIT_OUTER};
 use gravlensx_core::trace::{DiskCrossing, RayStatus, TraceSettings};
 
 use crate::fields::Fields;
@@ -33,6 +45,9 @@ use crate::trust::{self, TrustSettings};
 /// the sky is finished as a straight line: there the bending is of order
 /// M/R per unit length, far below the far network's position error.
 const SKY_SNAP: f64 = 0.01;
+
+/// One trusted ray in this many is spot-checked classically (with fallback).
+pub const SPOT_EVERY: usize = 16;
 
 #[derive(Clone, Copy, Debug)]
 pub struct NeuralOptions {
@@ -54,7 +69,19 @@ pub struct NeuralCounts {
     pub flagged_speed: AtomicU64,
     pub flagged_critical: AtomicU64,
     pub flagged_budget: AtomicU64,
+    pub flagged_flow: AtomicU64,
+    pub flagged_spot: AtomicU64,
+    /// Rays traced classically as spot checks.
+    pub spot_checks: AtomicU64,
     pub network_samples: AtomicU64,
+    /// Nanoseconds in network evaluations (summed over threads).
+    pub network_ns: AtomicU64,
+    /// Nanoseconds tracing flagged rays classically (summed over threads).
+    pub fallback_ns: AtomicU64,
+    /// Nanoseconds in spot checks (summed over threads).
+    pub spot_ns: AtomicU64,
+    /// Nanoseconds in `march` overall, network included (summed over threads).
+    pub march_ns: AtomicU64,
 }
 
 pub struct NeuralShader<'a> {
@@ -66,19 +93,25 @@ pub struct NeuralShader<'a> {
     pub counts: NeuralCounts,
 }
 
-#[derive(Clone, Copy, PartialEq, Eq)]
-enum Flag {
+/// Why a ray was not trusted (the first check it failed).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Flag {
     Conservation,
     Speed,
     Critical,
     Budget,
+    Flow,
+    Spot,
 }
 
 struct Ray {
     p: DVec3,
     d: DVec3,
     region: Region,
-    comp: Compositor,
+    /// Disk-plane crossings near the annuli, in order along the ray.
+    hits: Vec<PlaneHit>,
+    /// The hole whose near field captured the ray.
+    hole: u32,
     segments: u32,
     evals: u32,
     flag: Option<Flag>,
@@ -87,14 +120,16 @@ struct Ray {
     /// The near ball the current far segment started from (not re-entered).
     came_from: Option<usize>,
     done: Option<(RayStatus, DVec3, DVec3)>,
+    /// Largest flow-consistency drift of its segments (radians on the sky).
+    flow: f64,
 }
 
 /// What the fine pass found on one ray.
 struct Fine {
     /// τ of the exit, where the ray left the region.
     exit_tau: Option<f64>,
-    /// (τ, crossing), in order along the ray, none past the exit.
-    crossings: Vec<(f64, DiskCrossing)>,
+    /// (τ, plane hit), in order along the ray, none past the exit.
+    crossings: Vec<(f64, PlaneHit)>,
     /// Network samples spent on this ray.
     evals: u32,
 }
@@ -147,7 +182,9 @@ impl<'a> NeuralShader<'a> {
         let starts: Vec<[f32; 6]> =
             rows.iter().map(|(p, d)| [p.x as f32, p.y as f32, p.z as f32, d.x as f32, d.y as f32, d.z as f32]).collect();
         let t: Vec<f32> = taus.iter().map(|&v| v as f32).collect();
+        let t0 = Instant::now();
         let out = self.fields.positions(region, &starts, &t, k);
+        self.counts.network_ns.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
         self.counts.network_samples.fetch_add(taus.len() as u64, Ordering::Relaxed);
         if out.len() != 3 * taus.len() {
             return vec![DVec3::NAN; taus.len()];
@@ -268,30 +305,32 @@ impl<'a> NeuralShader<'a> {
             .collect()
     }
 
-    /// Where fine samples `x` at `t` cross disk `di` inside its annulus: (τ, crossing).
-    fn crossing(&self, di: usize, t: &[f64], x: &[DVec3]) -> Option<(f64, DiskCrossing)> {
+    /// Where fine samples `x` at `t` cross disk `di` within the map's
+    /// recording range about its annulus (`HIT_INNER`..`HIT_OUTER`): (τ, hit).
+    fn crossing(&self, di: usize, t: &[f64], x: &[DVec3]) -> Option<(f64, PlaneHit)> {
         let plane = &self.classical.planes[di];
         let i = (1..x.len()).find(|&i| (plane.height(x[i - 1]) < 0.0) != (plane.height(x[i]) < 0.0))?;
         let (h0, h1) = (plane.height(x[i - 1]), plane.height(x[i]));
         let w = (h0 / (h0 - h1)).clamp(0.0, 1.0);
         let tc = t[i - 1] + (t[i] - t[i - 1]) * w;
         let xc = x[i - 1].lerp(x[i], w);
-        if !plane.in_annulus(xc) {
+        let (u, v) = plane.plane_coords(xc);
+        let r = (u * u + v * v).sqrt();
+        if !(HIT_INNER * plane.inner..=HIT_OUTER * plane.outer).contains(&r) {
             return None;
         }
         let dir = (x[i] - x[i - 1]).normalize_or_zero();
         let g = self.scene.spacetime.metric(xc);
         let momentum = gravlensx_core::metric::null_momentum(&g, dir)?;
-        Some((tc, DiskCrossing { disk: di, position: xc, momentum }))
+        let redshift = self.classical.shading.crossing_redshift(&DiskCrossing { disk: di, position: xc, momentum });
+        Some((tc, PlaneHit { disk: di as u32, uv: [u, v], redshift }))
     }
 
     /// Composite a ray's crossings and decide how its segment ends: captured,
     /// out of the budget, or (returned) the τ at which to read its next state.
     fn settle(&self, ray: &mut Ray, region: Region, c: &Coarse, f: Fine) -> Option<f64> {
         ray.evals += self.fields.config.coarse_samples.max(2) as u32 + f.evals;
-        for (_, cr) in &f.crossings {
-            self.classical.shading.add_crossing(&mut ray.comp, cr);
-        }
+        ray.hits.extend(f.crossings.iter().map(|&(_, h)| h));
         if c.captured {
             // A capture must agree with the constants the ray entered with:
             // a ray whose radial potential turns it back cannot fall in.
@@ -300,6 +339,9 @@ impl<'a> NeuralShader<'a> {
                 if !trust::may_be_captured(hole, entry) {
                     ray.flag = ray.flag.or(Some(Flag::Conservation));
                 }
+            }
+            if let Region::Near(k) = region {
+                ray.hole = self.fields.layout.near[k].hole as u32;
             }
             ray.done = Some((RayStatus::Captured, ray.p, DVec3::ZERO));
             None
@@ -311,6 +353,9 @@ impl<'a> NeuralShader<'a> {
             // Neither out nor captured within the longest near segment:
             // trapped for the network; the classical tracer decides.
             ray.flag = ray.flag.or(Some(Flag::Budget));
+            if let Region::Near(k) = region {
+                ray.hole = self.fields.layout.near[k].hole as u32;
+            }
             ray.done = Some((RayStatus::Captured, ray.p, DVec3::ZERO));
             None
         }
@@ -319,17 +364,37 @@ impl<'a> NeuralShader<'a> {
     /// Step 4: the state (position, finite-difference direction) at each
     /// segment end `(row, τ)` starts the ray's next segment, after the trust
     /// checks of the exit; a far segment may end the ray at the sky.
+    ///
+    /// Flow consistency: the network is also read at τ/2 and restarted from
+    /// that state for the remaining τ/2; a field that is a true flow reaches
+    /// the same exit. The disagreement, as an angle on the sky (direction
+    /// angle plus position offset over the sky radius), is kept per ray.
     fn advance(&self, rays: &mut [Ray], ids: &[usize], region: Region, rows: &[(DVec3, DVec3)], ends: &[(usize, f64)]) {
         let cfg = &self.fields.config;
         let layout = &self.fields.layout;
+        let fd = cfg.fd_step;
         let srows: Vec<(DVec3, DVec3)> = ends.iter().map(|&(j, _)| rows[j]).collect();
-        let staus: Vec<f64> = ends.iter().flat_map(|&(_, t)| [t, t + cfg.fd_step]).collect();
-        let sx = self.eval(region, &srows, &staus, 2);
+        let staus: Vec<f64> = ends.iter().flat_map(|&(_, t)| [t, t + fd, 0.5 * t, 0.5 * t + fd]).collect();
+        let sx = self.eval(region, &srows, &staus, 4);
+        // The restarts, from the mid states (a non-finite one restarts from
+        // the start and is flagged by the speed check below anyway).
+        let mids: Vec<(DVec3, DVec3)> = (0..ends.len())
+            .map(|n| {
+                let (xm, vm) = (sx[4 * n + 2], (sx[4 * n + 3] - sx[4 * n + 2]) / fd);
+                if xm.is_finite() && vm.is_finite() && vm.length() > 0.0 {
+                    (xm, vm.normalize())
+                } else {
+                    srows[n]
+                }
+            })
+            .collect();
+        let rtaus: Vec<f64> = ends.iter().flat_map(|&(_, t)| [t - 0.5 * t, t - 0.5 * t + fd]).collect();
+        let rx = self.eval(region, &mids, &rtaus, 2);
         for (n, &(j, _)) in ends.iter().enumerate() {
             let ray = &mut rays[ids[j]];
-            ray.evals += 2;
-            let (x0, x1) = (sx[2 * n], sx[2 * n + 1]);
-            let v = (x1 - x0) / cfg.fd_step;
+            ray.evals += 6;
+            let (x0, x1) = (sx[4 * n], sx[4 * n + 1]);
+            let v = (x1 - x0) / fd;
             if !(x0.is_finite() && v.is_finite()) || v.length() == 0.0 {
                 ray.flag = ray.flag.or(Some(Flag::Speed));
                 ray.done = Some((RayStatus::Failed, ray.p, DVec3::ZERO));
@@ -337,6 +402,12 @@ impl<'a> NeuralShader<'a> {
             }
             if (v.length() - 1.0).abs() > self.opts.trust.speed_tolerance {
                 ray.flag = ray.flag.or(Some(Flag::Speed));
+            }
+            let (y0, y1) = (rx[2 * n], rx[2 * n + 1]);
+            let w = (y1 - y0).normalize_or_zero();
+            let drift = v.normalize().angle_between(w) + (y0 - x0).length() / layout.sky_radius;
+            if std::env::var("GLX_FLOW_FAR").is_ok() || matches!(region, Region::Near(_)) {
+                ray.flow = ray.flow.max(if drift.is_finite() { drift } else { f64::INFINITY });
             }
             let (p, d) = (x0, v.normalize());
             if let Region::Near(k) = region {
@@ -385,6 +456,7 @@ impl<'a> NeuralShader<'a> {
     }
 
     fn march(&self, dirs: &[DVec3]) -> Vec<Ray> {
+        let t0 = Instant::now();
         let start_region = self.fields.layout.region_of(self.classical.origin);
         let mut rays: Vec<Ray> = dirs
             .iter()
@@ -392,13 +464,15 @@ impl<'a> NeuralShader<'a> {
                 p: self.classical.origin,
                 d: d.normalize(),
                 region: Region::Far,
-                comp: Compositor::default(),
+                hits: Vec::new(),
+                hole: 0,
                 segments: 0,
                 evals: 0,
                 flag: None,
                 entry: None,
                 came_from: None,
                 done: None,
+                flow: 0.0,
             })
             .collect();
         if let Region::Near(k) = start_region {
@@ -426,38 +500,119 @@ impl<'a> NeuralShader<'a> {
                 r.done = Some((RayStatus::Failed, r.p, DVec3::ZERO));
             }
         }
+        self.counts.march_ns.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
         rays
+    }
+
+    /// The neural record of a marched ray.
+    fn record_of(&self, ray: Ray) -> RayRecord {
+        let (status, exit_point, direction) = ray.done.unwrap_or((RayStatus::Failed, ray.p, DVec3::ZERO));
+        RayRecord { status, exit_point, direction, hole: ray.hole, hits: ray.hits, steps: ray.segments, evaluations: ray.evals }
+    }
+
+    /// March the rays along `dirs` with the fields alone: each one's neural
+    /// record, the first check it failed (none: trusted), and its largest
+    /// flow-consistency drift (radians on the sky). Nothing is counted.
+    pub fn trace(&self, dirs: &[DVec3]) -> Vec<(RayRecord, Option<Flag>, f64)> {
+        let mut out = Vec::with_capacity(dirs.len());
+        for chunk in dirs.chunks(self.opts.batch_rays.max(1)) {
+            for ray in self.march(chunk) {
+                let flag = ray.flag.or((ray.flow > self.opts.trust.flow_tolerance).then_some(Flag::Flow));
+                let flow = ray.flow;
+                out.push((self.record_of(ray), flag, flow));
+            }
+        }
+        out
+    }
+
+    /// Classical spot checks: every `SPOT_EVERY`-th ray the other checks
+    /// trusted is traced classically; where its exit is off by more than
+    /// `spot_tolerance` (or its status differs), it and every trusted ray of
+    /// the batch within the spot spacing of it (the angle to the nearest
+    /// other spot) are flagged `Spot`. Errors of the fields are smooth across
+    /// the picture, so a measured one marks a neighbourhood; this sees what
+    /// the fields get wrong consistently, which no self-check can.
+    /// Returns the number of spots traced.
+    pub fn spot_check(&self, dirs: &[DVec3], traced: &mut [(RayRecord, Option<Flag>, f64)]) -> usize {
+        let tol = self.opts.trust.spot_tolerance;
+        let spots: Vec<usize> = (0..traced.len()).filter(|&i| traced[i].1.is_none()).step_by(SPOT_EVERY).collect();
+        let sky = self.scene.sky.center;
+        let bad: Vec<usize> = spots
+            .iter()
+            .copied()
+            .filter(|&i| {
+                let c = self.classical.record(dirs[i]);
+                let n = &traced[i].0;
+                let err = match (n.status, c.status) {
+                    (RayStatus::Sky, RayStatus::Sky) => (n.exit_point - sky).angle_between(c.exit_point - sky),
+                    (a, b) if a == b && a == RayStatus::Captured => 0.0,
+                    _ => f64::INFINITY,
+                };
+                !(err <= tol)
+            })
+            .collect();
+        for &s in &bad {
+            let spacing = spots.iter().filter(|&&o| o != s).map(|&o| dirs[o].angle_between(dirs[s])).fold(f64::INFINITY, f64::min);
+            for (i, t) in traced.iter_mut().enumerate() {
+                if t.1.is_none() && (i == s || dirs[i].angle_between(dirs[s]) <= spacing) {
+                    t.1 = Some(Flag::Spot);
+                }
+            }
+        }
+        spots.len()
+    }
+
+    /// Records for `dirs` with the counts kept; `classical` makes what a
+    /// flagged ray becomes under fallback (spot checks run only then).
+    fn serve<T>(&self, dirs: &[DVec3], neural: impl Fn(RayRecord) -> T, classical: impl Fn(DVec3) -> T) -> Vec<T> {
+        let mut traced = self.trace(dirs);
+        if self.opts.fallback && self.opts.trust.spot_tolerance.is_finite() {
+            let t0 = Instant::now();
+            let n = self.spot_check(dirs, &mut traced);
+            self.counts.spot_checks.fetch_add(n as u64, Ordering::Relaxed);
+            self.counts.spot_ns.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        }
+        let mut out = Vec::with_capacity(dirs.len());
+        for ((rec, flag, _), &dir) in traced.into_iter().zip(dirs) {
+            self.counts.rays.fetch_add(1, Ordering::Relaxed);
+            if let Some(f) = flag {
+                self.counts.flagged.fetch_add(1, Ordering::Relaxed);
+                let slot = match f {
+                    Flag::Conservation => &self.counts.flagged_conservation,
+                    Flag::Speed => &self.counts.flagged_speed,
+                    Flag::Critical => &self.counts.flagged_critical,
+                    Flag::Budget => &self.counts.flagged_budget,
+                    Flag::Flow => &self.counts.flagged_flow,
+                    Flag::Spot => &self.counts.flagged_spot,
+                };
+                slot.fetch_add(1, Ordering::Relaxed);
+                if self.opts.fallback {
+                    let t0 = Instant::now();
+                    out.push(classical(dir));
+                    self.counts.fallback_ns.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
+                    continue;
+                }
+            }
+            out.push(neural(rec));
+        }
+        out
     }
 }
 
 impl RayShader for NeuralShader<'_> {
     fn shade_rays(&self, dirs: &[DVec3]) -> Vec<RaySample> {
-        let mut out = Vec::with_capacity(dirs.len());
-        for chunk in dirs.chunks(self.opts.batch_rays.max(1)) {
-            let rays = self.march(chunk);
-            for (ray, &dir) in rays.iter().zip(chunk) {
-                self.counts.rays.fetch_add(1, Ordering::Relaxed);
-                if let Some(f) = ray.flag {
-                    self.counts.flagged.fetch_add(1, Ordering::Relaxed);
-                    let slot = match f {
-                        Flag::Conservation => &self.counts.flagged_conservation,
-                        Flag::Speed => &self.counts.flagged_speed,
-                        Flag::Critical => &self.counts.flagged_critical,
-                        Flag::Budget => &self.counts.flagged_budget,
-                    };
-                    slot.fetch_add(1, Ordering::Relaxed);
-                    if self.opts.fallback {
-                        out.push(self.classical.shade(dir));
-                        continue;
-                    }
-                }
-                let (status, pos, d) = ray.done.unwrap_or((RayStatus::Failed, ray.p, DVec3::ZERO));
-                out.push(self.classical.shading.finish(&ray.comp, status, pos, d, ray.segments, ray.evals));
-            }
-        }
-        out
+        self.serve(dirs, |rec| self.classical.shading.shade_record(&rec), |dir| self.classical.shade(dir))
     }
     fn preferred_batch(&self) -> usize {
         self.opts.batch_rays
+    }
+}
+
+impl LensShader for NeuralShader<'_> {
+    fn lens_records(&self, dirs: &[DVec3]) -> Vec<RayRecord> {
+        self.serve(dirs, |rec| rec, |dir| self.classical.record(dir))
+    }
+    fn shading(&self) -> &Shading<'_> {
+        &self.classical.shading
     }
 }

@@ -11,10 +11,16 @@
 //!   without bound with the entry; no smooth network resolves them; and a
 //!   predicted capture must be one the entry constants allow.
 //!
-//! Blind spot: an error in the deflection angle within the ray's plane
-//! keeps ξ and η (the exit impact parameter is unchanged), so it passes the
-//! conservation check. Near fields in the hole frame make most of their
-//! errors of that kind.
+//! - flow consistency (applied by the shader): a network restarted from its
+//!   own mid-segment state must reach the exit it predicted in one go. An
+//!   error in the deflection angle within the ray's plane keeps ξ and η (the
+//!   exit impact parameter is unchanged), so the conservation check cannot
+//!   see it, and near fields in the hole frame make most of their errors of
+//!   that kind; two predictions of the same exit from different inputs
+//!   disagree about it. Errors the network makes the same way from both
+//!   inputs stay unseen;
+//! - spot checks (with fallback, by the shader): a sample of the trusted rays
+//!   traced classically; a spot whose exit is off flags its neighbours.
 //!
 //! A ray failing any check is traced classically (the fallback), so a
 //! rendered pixel with fallback is the classical pixel or the trusted neural one.
@@ -32,20 +38,25 @@ pub struct TrustSettings {
     pub speed_tolerance: f64,
     /// Rays whose radial potential minimum is within this of zero are near-critical.
     pub critical_band: f64,
+    /// Largest flow-consistency drift of a segment's exit, radians on the sky.
+    pub flow_tolerance: f64,
+    /// Largest exit error of a classical spot check, radians on the sky
+    /// (infinite: no spot checks).
+    pub spot_tolerance: f64,
 }
 
 impl Default for TrustSettings {
     fn default() -> Self {
-        TrustSettings { invariant_tolerance: 0.25, speed_tolerance: 0.03, critical_band: 0.03 }
+        TrustSettings { invariant_tolerance: 0.25, speed_tolerance: 0.03, critical_band: 0.03, flow_tolerance: 0.02, spot_tolerance: 0.01 }
     }
 }
 
 impl TrustSettings {
     /// The thresholds' names, as Python and the add-on spell them, in `values()` order.
-    pub const KEYS: [&'static str; 3] = ["invariant_tolerance", "speed_tolerance", "critical_band"];
+    pub const KEYS: [&'static str; 5] = ["invariant_tolerance", "speed_tolerance", "critical_band", "flow_tolerance", "spot_tolerance"];
 
-    pub fn values(&self) -> [f64; 3] {
-        [self.invariant_tolerance, self.speed_tolerance, self.critical_band]
+    pub fn values(&self) -> [f64; 5] {
+        [self.invariant_tolerance, self.speed_tolerance, self.critical_band, self.flow_tolerance, self.spot_tolerance]
     }
 
     /// These settings with some thresholds replaced by name; an unknown name
@@ -57,10 +68,13 @@ impl TrustSettings {
                 "invariant_tolerance" => &mut self.invariant_tolerance,
                 "speed_tolerance" => &mut self.speed_tolerance,
                 "critical_band" => &mut self.critical_band,
+                "flow_tolerance" => &mut self.flow_tolerance,
+                "spot_tolerance" => &mut self.spot_tolerance,
                 _ => return Err(InputError::new(field, format!("unknown threshold; known: {}", Self::KEYS.join(", ")))),
             };
-            if !(v.is_finite() && *v >= 0.0) {
-                return Err(InputError::new(field, format!("must be a finite number ≥ 0, got {v}")));
+            // Infinite turns a check off (spot checks; the others never flag then).
+            if !(*v >= 0.0) {
+                return Err(InputError::new(field, format!("must be a number ≥ 0 (inf: off), got {v}")));
             }
             *slot = *v;
         }

@@ -6,12 +6,15 @@ use std::sync::OnceLock;
 
 use glam::DVec3;
 use gravlensx_core::camera::Camera;
-use gravlensx_core::render::{render_with, ClassicalShader, Image, Pass, Progress};
+use gravlensx_core::render::{render_map_with, render_with, ClassicalShader, Image, Pass, Progress};
+use gravlensx_core::sampler::MapSettings;
 use gravlensx_core::scene::{parse_scene, Scene};
+use gravlensx_core::shader::{LensShader, RayRecord};
+use gravlensx_core::trace::RayStatus;
 use gravlensx_core::trace::{Method, TraceSettings};
 use gravlensx_neural::config::{FieldConfig, Preset};
 use gravlensx_neural::fields::{spacetime_hash, Fields, FieldsError};
-use gravlensx_neural::shader::{NeuralOptions, NeuralShader};
+use gravlensx_neural::shader::{Flag, NeuralOptions, NeuralShader};
 use gravlensx_neural::train::Monitor;
 use gravlensx_neural::trust::TrustSettings;
 use tch::Device;
@@ -331,7 +334,7 @@ fn trust_thresholds_are_set_by_name_and_bad_ones_are_refused_naming_the_key() {
     let d = TrustSettings::default();
     assert_eq!(TrustSettings::KEYS.len(), d.values().len());
     let t = d.with(&[("speed_tolerance".into(), 0.5), ("critical_band".into(), 0.0)]).unwrap();
-    assert_eq!(t.values(), [d.invariant_tolerance, 0.5, 0.0]);
+    assert_eq!(t.values(), [d.invariant_tolerance, 0.5, 0.0, d.flow_tolerance, d.spot_tolerance]);
     for (name, v, field) in [
         ("speed", 0.1, "trust.speed"),
         ("critical_band", -1.0, "trust.critical_band"),
@@ -361,4 +364,107 @@ fn shared_fields_give_every_thread_the_serial_answer() {
         let worst = run.iter().zip(&serial).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
         assert!(worst <= 1e-5, "a concurrent call differs by {worst}");
     }
+}
+
+fn samples(sh: &NeuralShader) -> u64 {
+    sh.counts.network_samples.load(std::sync::atomic::Ordering::Relaxed)
+}
+
+#[test]
+fn map_neural_render_matches_the_full_one_with_far_fewer_network_samples() {
+    let scene = two_holes();
+    let cam = camera(&scene, 192, 108);
+    let f = fields();
+    for fallback in [false, true] {
+        let full = NeuralShader::new(f, &scene, &cam, &[Pass::Combined], options(fallback));
+        let a = render_with(&full, &cam, &[Pass::Combined], 1, &Progress::default()).unwrap().0.remove(0).1;
+        let map = NeuralShader::new(f, &scene, &cam, &[Pass::Combined], options(fallback));
+        let b = render_map_with(&map, &cam, &[Pass::Combined], 1, MapSettings::default(), &Progress::default()).unwrap().0.remove(0).1;
+        let (na, nb) = (samples(&full), samples(&map));
+        let p = psnr(&a, &b);
+        eprintln!("fallback {fallback}: map vs full {p:.2} dB, network samples {nb} vs {na} ({:.3})", nb as f64 / na as f64);
+        assert!(p > 25.0, "map against full neural, fallback {fallback}: {p:.2} dB");
+        assert!((nb as f64) < 0.5 * na as f64, "map used {nb} network samples, full {na}");
+    }
+}
+
+fn same_record(a: &RayRecord, b: &RayRecord) -> bool {
+    a.status == b.status && a.exit_point == b.exit_point && a.direction == b.direction && a.hits.len() == b.hits.len()
+}
+
+#[test]
+fn under_the_map_a_flagged_ray_is_its_classical_record_and_a_trusted_one_its_neural_record() {
+    // What the map compares and interpolates: with fallback, each traced
+    // ray's record is the classical one exactly when a check flags it.
+    let scene = two_holes();
+    let cam = camera(&scene, 48, 27);
+    let f = fields();
+    let sh = NeuralShader::new(f, &scene, &cam, &[Pass::Combined], options(true));
+    let classical = ClassicalShader::new(&scene, &cam, &[Pass::Combined], TraceSettings::new(Method::Adaptive));
+    let dirs: Vec<DVec3> = (0..27).flat_map(|r| (0..48).map(move |c| (c, r))).map(|(c, r)| cam.pixel_direction(c, r)).collect();
+    let traced = sh.trace(&dirs);
+    let recs = sh.lens_records(&dirs);
+    let flagged = traced.iter().filter(|t| t.1.is_some()).count();
+    assert!(flagged > 0 && flagged < dirs.len(), "{flagged} of {} flagged", dirs.len());
+    for ((t, r), &d) in traced.iter().zip(&recs).zip(&dirs) {
+        let expect = if t.1.is_some() { classical.record(d) } else { t.0.clone() };
+        assert!(same_record(r, &expect), "flag {:?}: {:?} vs {:?}", t.1, r.exit_point, expect.exit_point);
+    }
+    assert_eq!(sh.counts.flagged.load(std::sync::atomic::Ordering::Relaxed) as usize, flagged);
+}
+
+/// Angle between two rays' exits on the sky (where the sky is looked up);
+/// π when their status differs, 0 when both are captured.
+fn exit_error(scene: &Scene, a: &RayRecord, b: &RayRecord) -> f64 {
+    match (a.status, b.status) {
+        (RayStatus::Sky, RayStatus::Sky) => {
+            let c = scene.sky.center;
+            (a.exit_point - c).angle_between(b.exit_point - c)
+        }
+        (RayStatus::Captured, RayStatus::Captured) => 0.0,
+        _ => std::f64::consts::PI,
+    }
+}
+
+#[test]
+fn flow_and_spot_checks_cut_the_unflagged_rays_whose_exit_is_a_pixel_off() {
+    // The conservation check keeps ξ and η and cannot see an error of the
+    // deflection within the ray's plane, nor any far-field error; the flow
+    // and spot checks must. Measured on a 96×54 view of the two-hole scene
+    // against the classical exits (the full sampler's batches).
+    let scene = two_holes();
+    let (w, h) = (96, 54);
+    let cam = camera(&scene, w, h);
+    let pixel = 60f64.to_radians() / h as f64;
+    let f = fields();
+    let sh = NeuralShader::new(f, &scene, &cam, &[Pass::Combined], options(true));
+    let classical = ClassicalShader::new(&scene, &cam, &[Pass::Combined], TraceSettings::new(Method::Adaptive));
+    let dirs: Vec<DVec3> = (0..h).flat_map(|r| (0..w).map(move |c| (c, r))).map(|(c, r)| cam.pixel_direction(c, r)).collect();
+    let traced = sh.trace(&dirs);
+    let errors: Vec<f64> = traced.iter().zip(&dirs).map(|(t, &d)| exit_error(&scene, &t.0, &classical.record(d))).collect();
+    let share = |flags: &[Option<Flag>]| {
+        let kept: Vec<f64> = flags.iter().zip(&errors).filter(|(f, _)| f.is_none()).map(|(_, &e)| e).collect();
+        let bad = kept.iter().filter(|&&e| e > pixel).count();
+        (bad as f64 / kept.len().max(1) as f64, 1.0 - kept.len() as f64 / flags.len() as f64)
+    };
+    let before: Vec<Option<Flag>> = traced.iter().map(|t| t.1.filter(|&f| f != Flag::Flow)).collect();
+    let flow: Vec<Option<Flag>> = traced.iter().map(|t| t.1).collect();
+    let mut spotted = traced.clone();
+    for (chunk, d) in spotted.chunks_mut(4096).zip(dirs.chunks(4096)) {
+        sh.spot_check(d, chunk);
+    }
+    let after: Vec<Option<Flag>> = spotted.iter().map(|t| t.1).collect();
+    let (b, fb) = share(&before);
+    let (m, fm) = share(&flow);
+    let (a, fa) = share(&after);
+    eprintln!(
+        "unflagged rays off by > 1 pixel: {:.1} % ({:.1} % flagged) before, {:.1} % ({:.1} %) with the flow check, {:.1} % ({:.1} %) with spot checks too",
+        100.0 * b,
+        100.0 * fb,
+        100.0 * m,
+        100.0 * fm,
+        100.0 * a,
+        100.0 * fa
+    );
+    assert!(a < 0.7 * b, "{b:.3} → {a:.3}");
 }

@@ -11,7 +11,8 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyTuple};
 
 use _core::bridge::{self, input_error, load_scene, scene_error};
-use gravlensx_core::render::{render_with, Progress};
+use gravlensx_core::render::{render_map_with, render_with, Progress};
+use gravlensx_core::sampler::Sampling;
 use gravlensx_neural::config::{FieldConfig, Preset};
 use gravlensx_neural::fields::{parse_device, spacetime_hash as hash_of, Fields, FieldsError, FILE_SUFFIX};
 use gravlensx_neural::shader::{NeuralOptions, NeuralShader};
@@ -100,9 +101,10 @@ impl NativeFields {
         let scene = load_scene(scene_json, base_dir)?;
         self.inner.check_scene(&scene).map_err(py_err)
     }
-    /// Render with the fields: (passes dict, stats dict) like `_core.render`,
-    /// stats also count flagged rays.
-    #[pyo3(signature = (scene_json, base_dir=None, camera_json=None, passes=None, samples=1, fallback=true, tolerance=None, batch_rays=16384, trust=None, progress=None))]
+    /// Render with the fields: (passes dict, stats dict) like `_core.render`
+    /// (sampling "map" or "full" as there), stats also count flagged rays
+    /// and the seconds spent in the network, the march and the fallback.
+    #[pyo3(signature = (scene_json, base_dir=None, camera_json=None, passes=None, samples=1, fallback=true, tolerance=None, batch_rays=16384, trust=None, progress=None, sampling="map", map_tolerance=None, disk_tolerance=None))]
     #[allow(clippy::too_many_arguments)]
     fn render<'py>(
         &self,
@@ -117,12 +119,16 @@ impl NativeFields {
         batch_rays: i64,
         trust: Option<Bound<'py, PyDict>>,
         progress: Option<Py<PyAny>>,
+        sampling: &str,
+        map_tolerance: Option<f64>,
+        disk_tolerance: Option<f64>,
     ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>)> {
         let scene = load_scene(scene_json, base_dir)?;
         self.inner.check_scene(&scene).map_err(py_err)?;
         let camera = bridge::scene_camera(&scene, camera_json)?;
         let passes = bridge::parse_passes(passes)?;
         bridge::check_samples(samples)?;
+        let sampling = bridge::sampling(sampling, map_tolerance, disk_tolerance)?;
         if !(1..=1 << 22).contains(&batch_rays) {
             return Err(scene_error("batch_rays", format!("must be between 1 and 4194304, got {batch_rays}")));
         }
@@ -135,8 +141,9 @@ impl NativeFields {
         let opts = NeuralOptions { fallback, trust, classical, batch_rays: batch_rays as usize };
         let shader = NeuralShader::new(&self.inner, &scene, &camera, &passes, opts);
         let prog = Progress::default();
-        let out = bridge::run_with_progress(py, progress, camera.height, &prog.rows_done, &prog.cancel, || {
-            render_with(&shader, &camera, &passes, samples as u32, &prog)
+        let out = bridge::run_with_progress(py, progress, camera.height, &prog.rows_done, &prog.cancel, || match sampling {
+            Sampling::Full => render_with(&shader, &camera, &passes, samples as u32, &prog),
+            Sampling::Map(map) => render_map_with(&shader, &camera, &passes, samples as u32, map, &prog),
         })?;
         let (images, stats) = out.map_err(|_| Cancelled::new_err("render cancelled"))?;
         let (dict, st) = bridge::render_output(py, images, &stats)?;
@@ -149,7 +156,15 @@ impl NativeFields {
         st.set_item("flagged_speed", get(&c.flagged_speed))?;
         st.set_item("flagged_critical", get(&c.flagged_critical))?;
         st.set_item("flagged_budget", get(&c.flagged_budget))?;
+        st.set_item("flagged_flow", get(&c.flagged_flow))?;
+        st.set_item("flagged_spot", get(&c.flagged_spot))?;
+        st.set_item("spot_checks", get(&c.spot_checks))?;
         st.set_item("network_samples", get(&c.network_samples))?;
+        // Summed over threads, so they may exceed the wall-clock time.
+        st.set_item("network_seconds", get(&c.network_ns) as f64 * 1e-9)?;
+        st.set_item("march_seconds", get(&c.march_ns) as f64 * 1e-9)?;
+        st.set_item("fallback_seconds", get(&c.fallback_ns) as f64 * 1e-9)?;
+        st.set_item("spot_seconds", get(&c.spot_ns) as f64 * 1e-9)?;
         Ok((dict, st))
     }
 }
