@@ -367,8 +367,9 @@ impl<'a> NeuralShader<'a> {
     ///
     /// Flow consistency: the network is also read at τ/2 and restarted from
     /// that state for the remaining τ/2; a field that is a true flow reaches
-    /// the same exit. The disagreement, as an angle on the sky (direction
-    /// angle plus position offset over the sky radius), is kept per ray.
+    /// the same exit. The disagreement of a near segment, as an angle on the
+    /// sky (direction angle plus position offset over the sky radius), is
+    /// kept per ray.
     fn advance(&self, rays: &mut [Ray], ids: &[usize], region: Region, rows: &[(DVec3, DVec3)], ends: &[(usize, f64)]) {
         let cfg = &self.fields.config;
         let layout = &self.fields.layout;
@@ -406,7 +407,9 @@ impl<'a> NeuralShader<'a> {
             let (y0, y1) = (rx[2 * n], rx[2 * n + 1]);
             let w = (y1 - y0).normalize_or_zero();
             let drift = v.normalize().angle_between(w) + (y0 - x0).length() / layout.sky_radius;
-            if std::env::var("GLX_FLOW_FAR").is_ok() || matches!(region, Region::Near(_)) {
+            // Near fields only: there the in-plane errors are; a far segment's
+            // drift did not track its error (measured: it flagged the better rays).
+            if matches!(region, Region::Near(_)) {
                 ray.flow = ray.flow.max(if drift.is_finite() { drift } else { f64::INFINITY });
             }
             let (p, d) = (x0, v.normalize());
@@ -527,9 +530,9 @@ impl<'a> NeuralShader<'a> {
 
     /// Classical spot checks: every `SPOT_EVERY`-th ray the other checks
     /// trusted is traced classically; where its exit is off by more than
-    /// `spot_tolerance` (or its status differs), it and every trusted ray of
-    /// the batch within the spot spacing of it (the angle to the nearest
-    /// other spot) are flagged `Spot`. Errors of the fields are smooth across
+    /// `spot_tolerance` (or its status differs), it and the `SPOT_EVERY`
+    /// trusted rays of the batch nearest to it (by camera direction) are
+    /// flagged `Spot`. Errors of the fields are smooth across
     /// the picture, so a measured one marks a neighbourhood; this sees what
     /// the fields get wrong consistently, which no self-check can.
     /// Returns the number of spots traced.
@@ -548,16 +551,23 @@ impl<'a> NeuralShader<'a> {
                     (a, b) if a == b && a == RayStatus::Captured => 0.0,
                     _ => f64::INFINITY,
                 };
-                !(err <= tol)
+                // NaN counts as off.
+                err.is_nan() || err > tol
             })
             .collect();
+        // A spot stands for its SPOT_EVERY nearest trusted rays (by camera
+        // direction); a bad one flags them all.
+        let trusted: Vec<usize> = (0..traced.len()).filter(|&i| traced[i].1.is_none()).collect();
         for &s in &bad {
-            let spacing = spots.iter().filter(|&&o| o != s).map(|&o| dirs[o].angle_between(dirs[s])).fold(f64::INFINITY, f64::min);
-            for (i, t) in traced.iter_mut().enumerate() {
-                if t.1.is_none() && (i == s || dirs[i].angle_between(dirs[s]) <= spacing) {
-                    t.1 = Some(Flag::Spot);
-                }
+            let mut near: Vec<(f64, usize)> = trusted.iter().map(|&i| (dirs[i].angle_between(dirs[s]), i)).collect();
+            let k = SPOT_EVERY.min(near.len());
+            if k < near.len() {
+                near.select_nth_unstable_by(k, |a, b| a.0.total_cmp(&b.0));
             }
+            for &(_, i) in &near[..k] {
+                traced[i].1 = Some(Flag::Spot);
+            }
+            traced[s].1 = Some(Flag::Spot);
         }
         spots.len()
     }

@@ -73,7 +73,7 @@ impl TrustSettings {
                 _ => return Err(InputError::new(field, format!("unknown threshold; known: {}", Self::KEYS.join(", ")))),
             };
             // Infinite turns a check off (spot checks; the others never flag then).
-            if !(*v >= 0.0) {
+            if v.is_nan() || *v < 0.0 {
                 return Err(InputError::new(field, format!("must be a number ≥ 0 (inf: off), got {v}")));
             }
             *slot = *v;
