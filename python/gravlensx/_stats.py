@@ -11,7 +11,9 @@ class RenderStats(TypedDict):
     integrator ``steps`` and derivative ``evaluations`` summed over traced rays, the
     most steps one ray took, wall-clock ``seconds`` and the ``method``.
     Neural renders add whether ``fallback`` was on, the rays the trust checks
-    flagged (in all and per check) and the network samples evaluated."""
+    flagged (in all and per check), the spot checks traced, the network
+    samples evaluated and the seconds (summed over threads) in the network,
+    the march, the fallback and the spot checks."""
 
     rays: int
     escaped: int
@@ -35,4 +37,11 @@ class RenderStats(TypedDict):
     flagged_speed: NotRequired[int]
     flagged_critical: NotRequired[int]
     flagged_budget: NotRequired[int]
+    flagged_flow: NotRequired[int]
+    flagged_spot: NotRequired[int]
+    spot_checks: NotRequired[int]
     network_samples: NotRequired[int]
+    network_seconds: NotRequired[float]
+    march_seconds: NotRequired[float]
+    fallback_seconds: NotRequired[float]
+    spot_seconds: NotRequired[float]
