@@ -15,7 +15,7 @@
 //!    the next segment. Crossings are composited in order, as classically.
 //!
 //! Trust checks (see `trust`) flag rays; with fallback they are traced classically.
-//! Each segment end is also checked for flow consistency: the network is
+//! Each near segment's end is also checked for flow consistency: the network is
 //! restarted from its own mid-segment state and must reach the same exit
 //! (the check that sees an error of the deflection within the ray's plane).
 //!
@@ -378,7 +378,7 @@ impl<'a> NeuralShader<'a> {
         let staus: Vec<f64> = ends.iter().flat_map(|&(_, t)| [t, t + fd, 0.5 * t, 0.5 * t + fd]).collect();
         let sx = self.eval(region, &srows, &staus, 4);
         // The restarts, from the mid states (a non-finite one restarts from
-        // the start and is flagged by the speed check below anyway).
+        // the start instead, which ends short of the exit: a large drift).
         let mids: Vec<(DVec3, DVec3)> = (0..ends.len())
             .map(|n| {
                 let (xm, vm) = (sx[4 * n + 2], (sx[4 * n + 3] - sx[4 * n + 2]) / fd);
