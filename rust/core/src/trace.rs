@@ -699,16 +699,41 @@ pub fn map_ray_chunks<T: Send>(
     cancel: &std::sync::atomic::AtomicBool,
     f: impl Fn(&[(DVec3, DVec3)]) -> Vec<T> + Sync,
 ) -> Option<Vec<T>> {
+    map_index_chunks(rays.len(), done, cancel, |ids| f(&rays[ids]))
+}
+
+/// `map_rays` for rays known by their index 0..n (made by `f` itself, as
+/// training data draws each ray from its own seeded stream).
+pub fn map_indexed<T: Send>(
+    n: usize,
+    done: &std::sync::atomic::AtomicUsize,
+    cancel: &std::sync::atomic::AtomicBool,
+    f: impl Fn(usize) -> T + Sync,
+) -> Option<Vec<T>> {
+    map_index_chunks(n, done, cancel, |ids| ids.map(&f).collect())
+}
+
+/// The chunked, cancellable parallel loop behind the `map_*` functions: `f`
+/// gets a range of indices and returns one result per index, in order.
+fn map_index_chunks<T: Send>(
+    n: usize,
+    done: &std::sync::atomic::AtomicUsize,
+    cancel: &std::sync::atomic::AtomicBool,
+    f: impl Fn(std::ops::Range<usize>) -> Vec<T> + Sync,
+) -> Option<Vec<T>> {
     use rayon::prelude::*;
     use std::sync::atomic::Ordering;
-    let chunks: Vec<Option<Vec<T>>> = rays
-        .par_chunks(256)
-        .map(|chunk| {
+    const CHUNK: usize = 256;
+    let chunks: Vec<Option<Vec<T>>> = (0..n.div_ceil(CHUNK))
+        .into_par_iter()
+        .map(|c| {
             if cancel.load(Ordering::Relaxed) {
                 return None;
             }
-            let out = f(chunk);
-            done.fetch_add(chunk.len(), Ordering::Relaxed);
+            let ids = c * CHUNK..((c + 1) * CHUNK).min(n);
+            let len = ids.len();
+            let out = f(ids);
+            done.fetch_add(len, Ordering::Relaxed);
             Some(out)
         })
         .collect();
