@@ -611,7 +611,7 @@ impl<'a> NeuralShader<'a> {
 
 impl RayShader for NeuralShader<'_> {
     fn shade_rays(&self, dirs: &[DVec3]) -> Vec<RaySample> {
-        self.serve(dirs, |rec| self.classical.shading.shade_record(&rec), |dir| self.classical.shade(dir))
+        self.serve(dirs, |rec| self.classical.shading.shade_record(&rec, None), |dir| self.classical.shade(dir))
     }
     fn preferred_batch(&self) -> usize {
         self.opts.batch_rays
