@@ -247,14 +247,19 @@ def render_plan(scene: bpy.types.Scene, depsgraph=None, environment: bool = Fals
     s = scene.gravlensx
     wants_neural = s.method == "NEURAL" or (s.method == "AUTO" and _fields_folder_has_files(scene))
     if wants_neural:
+        from . import neural_setup
+
+        # Say what is missing before anything loads libtorch; AUTO then traces classically.
+        lack = neural_setup.missing_message()
+        if lack and s.method == "NEURAL":
+            raise ExportError("method", lack)
         try:
+            if lack:
+                raise ImportError(lack)
             from gravlensx import neural
         except ImportError as e:
             if s.method == "NEURAL":
-                from . import neural_setup
-
-                lack = neural_setup.missing_message() or f"neural fields cannot be loaded ({e})"
-                raise ExportError("method", lack) from None
+                raise ExportError("method", f"neural fields cannot be loaded ({e})") from None
             # AUTO without the neural package: classical below.
         else:
             if s.method == "NEURAL" or (_has_fields_files(scene, neural) and neural.cuda_available()):

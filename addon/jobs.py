@@ -43,7 +43,14 @@ class TraceJob:
             return not self._cancel.is_set()
 
         try:
-            self._events.put(("done", self.frame.compute(on_progress)))
+            result = self.frame.compute(on_progress)
+            if self._cancel.is_set():
+                # Asked to stop before the work could see it (a short trace
+                # ends before its first progress call): the result is dropped.
+                import gravlensx
+
+                raise gravlensx.Cancelled("cancelled")
+            self._events.put(("done", result))
         except BaseException as e:  # Cancelled, or an error to report on the main thread
             self._events.put(("error", e))
 

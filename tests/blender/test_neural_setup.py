@@ -5,6 +5,7 @@ never downloaded here)."""
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import subprocess
 import sys
@@ -59,14 +60,19 @@ def test_the_zip_bundles_the_neural_wheel_when_given_and_builds_without(installe
     bundled = next((tmp_path / "with").glob("*.zip"))
     script = (f"import bpy\nbpy.ops.extensions.package_install_files(filepath={str(bundled)!r}, "
               "repo='user_default', enable_on_install=True)\n"
+              "import os, sys\n"
               "from bl_ext.user_default.gravlensx import neural_setup\n"
-              "import gravlensx_neural\nassert gravlensx_neural.STUB\n"
+              "site = neural_setup.target_dir()\n"
+              "assert os.path.isfile(os.path.join(site, 'gravlensx_neural', '__init__.py')), site\n"
+              "assert os.path.realpath(site) in map(os.path.realpath, sys.path), sys.path\n"
               "print('MISSING', neural_setup.missing())\n")
     env = dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "profile"))
     run = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-2000:]
     missing = next(line for line in run.stdout.splitlines() if line.startswith("MISSING"))
-    assert "gravlensx_neural" not in missing and "torch==2.13.0" in missing
+    # torch is not bundled: missing exactly where this Python has none.
+    has_torch = importlib.util.find_spec("torch") is not None
+    assert "gravlensx_neural" not in missing and ("torch==2.13.0" in missing) != has_torch
     with build_zip(tmp_path, installed, None) as z:
         manifest = z.read("blender_manifest.toml").decode()
         assert "gravlensx_neural" not in manifest and "./wheels/gravlensx-" in manifest
@@ -79,10 +85,11 @@ def test_a_bad_neural_wheel_name_is_refused(installed, tmp_path):
     assert "gravlensx_neural-*.whl" in e.value.stderr
 
 
-def test_what_is_missing_is_said_before_render_time(scene):
+def test_what_is_missing_is_said_before_render_time(scene, monkeypatch):
     setup = setup_module_of_addon()
+    # As in a Blender whose Python has no torch (this test's Python may have it).
+    monkeypatch.setattr(setup, "_installed_torch", lambda: None)
     lack = setup.missing()
-    assert lack, "this test runs where torch is not installed"
     assert any(m.startswith("torch==2.13.0") for m in lack)
     message = setup.missing_message()
     assert "torch==2.13.0" in message and "Install torch" in message
