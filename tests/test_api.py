@@ -202,6 +202,22 @@ def test_progress_reports_and_false_cancels():
     assert all(d <= t for d, t in seen)
     with pytest.raises(gravlensx.Cancelled):
         gravlensx.render(scene, method="euler", passes=["combined"], progress=lambda d, t: False)
+    # Work too short for a poll while it runs still sees the cancel: the
+    # callback is asked once before the work starts.
+    scene["camera"].update(width=4, height=3)
+    for call in (
+        lambda p: gravlensx.render(scene, passes=["combined"], progress=p),
+        lambda p: gravlensx.trace_rays(scene, [[0, 60, 5]], [[0, -1, 0]], progress=p),
+    ):
+        asked: list[tuple[int, int]] = []
+
+        def refuse(done: int, total: int, asked: list[tuple[int, int]] = asked) -> bool:
+            asked.append((done, total))
+            return False
+
+        with pytest.raises(gravlensx.Cancelled):
+            call(refuse)
+        assert asked[0][0] == 0
 
 
 def test_an_exception_in_the_progress_callback_cancels_and_propagates():

@@ -157,6 +157,31 @@ def settings(quick: bool, slow: bool = True) -> list[tuple[str, dict[str, Any]]]
     return s
 
 
+def run_record(
+    name: str,
+    args: argparse.Namespace,
+    ref_tol: float,
+    ref: Any,
+    rows: list[dict[str, Any]],
+    verdict: str,
+    **extra: Any,
+) -> dict[str, Any]:
+    """What a benchmark run writes to its JSON: the scene, size, machine,
+    reference, rows and verdict (plus `extra`), dated."""
+    return {
+        "scene": name,
+        "width": args.width,
+        "height": args.height,
+        "machine": machine(),
+        "reference_tolerance": ref_tol,
+        "reference_seconds": ref.stats["seconds"],
+        **extra,
+        "rows": rows,
+        "verdict": verdict,
+        "date": time.strftime("%Y-%m-%d"),
+    }
+
+
 def run(args: argparse.Namespace) -> int:
     name = Path(args.scene).stem
     if args.replot:
@@ -234,18 +259,7 @@ def run(args: argparse.Namespace) -> int:
     print(verdict)
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
-    meta = {
-        "scene": name,
-        "width": args.width,
-        "height": args.height,
-        "machine": machine(),
-        "reference_tolerance": ref_tol,
-        "reference_seconds": ref.stats["seconds"],
-        "reference_self_error_rad": ref_self[0],
-        "rows": rows,
-        "verdict": verdict,
-        "date": time.strftime("%Y-%m-%d"),
-    }
+    meta = run_record(name, args, ref_tol, ref, rows, verdict, reference_self_error_rad=ref_self[0])
     stem = name if (args.width, args.height) == (320, 180) else f"{name}_{args.width}x{args.height}"
     (out_dir / f"{stem}.json").write_text(json.dumps(meta, indent=2))
     md = [
@@ -358,18 +372,7 @@ def run_pairs(args: argparse.Namespace, scene: dict[str, Any], name: str) -> int
     print(verdict)
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
-    meta = {
-        "scene": name,
-        "width": args.width,
-        "height": args.height,
-        "machine": machine(),
-        "reference_tolerance": ref_tol,
-        "reference_seconds": ref.stats["seconds"],
-        "bar_db": PAIR_BAR_DB,
-        "rows": rows,
-        "verdict": verdict,
-        "date": time.strftime("%Y-%m-%d"),
-    }
+    meta = run_record(name, args, ref_tol, ref, rows, verdict, bar_db=PAIR_BAR_DB)
     (out_dir / "map_tolerance.json").write_text(json.dumps(meta, indent=2))
     md = [
         f"# Lensing map: map tolerance against integrator tolerance, {name}, {args.width}×{args.height}",

@@ -195,40 +195,45 @@ pub fn run_polling<T: Send>(
 ) -> PyResult<T> {
     let mut callback_error: Option<PyErr> = None;
     let mut last: Option<String> = None;
+    // One poll: Ctrl-C, and the callback when there is news; False or an
+    // exception from it cancels the work.
+    let mut poll = |py: Python<'_>| {
+        if let Err(e) = py.check_signals() {
+            cancel.store(true, Ordering::Relaxed);
+            callback_error.get_or_insert(e);
+        }
+        let (Some(cb), true) = (progress, callback_error.is_none()) else { return };
+        let call = args(py).and_then(|a| {
+            let Some(a) = a else { return Ok(None) };
+            // Only call when something changed since the last call.
+            let key = a.repr().map(|r| r.to_string()).unwrap_or_default();
+            if last.as_deref() == Some(key.as_str()) {
+                return Ok(None);
+            }
+            last = Some(key);
+            cb.call1(py, a).map(Some)
+        });
+        match call {
+            Ok(Some(r)) => {
+                if r.bind(py).is(&*pyo3::types::PyBool::new(py, false)) {
+                    cancel.store(true, Ordering::Relaxed);
+                }
+            }
+            Ok(None) => {}
+            Err(e) => {
+                cancel.store(true, Ordering::Relaxed);
+                callback_error = Some(e);
+            }
+        }
+    };
+    // Once before the work starts, so a cancel is seen however short the work.
+    poll(py);
     let result = py.detach(|| {
         std::thread::scope(|scope| {
             let handle = scope.spawn(work);
             while !handle.is_finished() {
                 std::thread::sleep(Duration::from_millis(50));
-                Python::attach(|py| {
-                    if let Err(e) = py.check_signals() {
-                        cancel.store(true, Ordering::Relaxed);
-                        callback_error.get_or_insert(e);
-                    }
-                    let (Some(cb), true) = (progress, callback_error.is_none()) else { return };
-                    let call = args(py).and_then(|a| {
-                        let Some(a) = a else { return Ok(None) };
-                        // Only call when something changed since the last call.
-                        let key = a.repr().map(|r| r.to_string()).unwrap_or_default();
-                        if last.as_deref() == Some(key.as_str()) {
-                            return Ok(None);
-                        }
-                        last = Some(key);
-                        cb.call1(py, a).map(Some)
-                    });
-                    match call {
-                        Ok(Some(r)) => {
-                            if r.bind(py).is(&*pyo3::types::PyBool::new(py, false)) {
-                                cancel.store(true, Ordering::Relaxed);
-                            }
-                        }
-                        Ok(None) => {}
-                        Err(e) => {
-                            cancel.store(true, Ordering::Relaxed);
-                            callback_error = Some(e);
-                        }
-                    }
-                });
+                Python::attach(&mut poll);
             }
             handle.join()
         })
