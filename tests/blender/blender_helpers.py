@@ -52,3 +52,29 @@ def compositor(scene):
     if hasattr(scene, "compositing_node_group"):
         return scene.compositing_node_group
     return scene.node_tree if scene.use_nodes else None
+
+
+def uv_world(scene, tmp_path: Path) -> None:
+    """A World whose equirectangular texture encodes its (u, v) in red and
+    green, so each rendered pixel tells which sky direction it saw."""
+    from bl_ext.user_default.gravlensx import compat
+
+    import gravlensx
+
+    u = (np.arange(256) + 0.5) / 256
+    v = (np.arange(128) + 0.5) / 128
+    tex = np.zeros((128, 256, 3), np.float32)
+    tex[..., 0], tex[..., 1] = u[None, :], v[:, None]
+    gravlensx.save_image(tmp_path / "sky.exr", tex)
+    world = bpy.data.worlds.new("World")
+    scene.world = world
+    compat.world_tree(world)
+    env = world.node_tree.nodes.new("ShaderNodeTexEnvironment")
+    env.image = bpy.data.images.load(str(tmp_path / "sky.exr"))
+    world.node_tree.links.new(env.outputs["Color"], world.node_tree.nodes["Background"].inputs["Color"])
+
+
+def seen_directions(px: np.ndarray) -> np.ndarray:
+    """The unit sky directions a uv_world render's pixels saw."""
+    phi, theta = (0.5 - px[..., 0]) * 2 * np.pi, px[..., 1] * np.pi
+    return np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)], -1)

@@ -34,7 +34,7 @@ except ImportError:  # pragma: no cover - depends on the environment
 def extension_zip(tmp_path_factory) -> Path:
     given = os.environ.get("GRAVLENSX_EXTENSION_ZIP")
     if given:
-        return Path(given)
+        return Path(given).resolve()  # subprocesses run elsewhere
     out = tmp_path_factory.mktemp("dist")
     run = subprocess.run([sys.executable, str(ROOT / "scripts" / "build_extension.py"), "--out", str(out)],
                          capture_output=True, text=True, check=True)

@@ -11,7 +11,16 @@ import os
 import bpy
 import numpy as np
 import pytest
-from blender_helpers import add_hole, compositor, look_along_y, projected_pixel, render_pixels, shadow_stats
+from blender_helpers import (
+    add_hole,
+    compositor,
+    look_along_y,
+    projected_pixel,
+    render_pixels,
+    seen_directions,
+    shadow_stats,
+    uv_world,
+)
 
 from analytic import critical_coordinate_angle
 
@@ -165,29 +174,6 @@ def test_an_off_axis_sphere_has_two_images_on_opposite_sides(scene, tmp_path):
     assert abs(found[0][0]) > abs(found[1][0])
 
 
-def uv_world(scene, tmp_path):
-    """A World whose equirectangular texture encodes its (u, v) in red and
-    green, so each pixel tells which sky direction it saw."""
-    import gravlensx
-
-    u = (np.arange(256) + 0.5) / 256
-    v = (np.arange(128) + 0.5) / 128
-    tex = np.zeros((128, 256, 3), np.float32)
-    tex[..., 0], tex[..., 1] = u[None, :], v[:, None]
-    gravlensx.save_image(tmp_path / "sky.exr", tex)
-    world = bpy.data.worlds.new("World")
-    scene.world = world
-    addon().compat.world_tree(world)
-    env = world.node_tree.nodes.new("ShaderNodeTexEnvironment")
-    env.image = bpy.data.images.load(str(tmp_path / "sky.exr"))
-    world.node_tree.links.new(env.outputs["Color"], world.node_tree.nodes["Background"].inputs["Color"])
-
-
-def seen_directions(px):
-    phi, theta = (0.5 - px[..., 0]) * 2 * np.pi, px[..., 1] * np.pi
-    return np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)], -1)
-
-
 @needs_custom_camera
 def test_the_worlds_sky_through_a_far_lensing_sphere_matches_the_image_output(scene, tmp_path):
     uv_world(scene, tmp_path)
@@ -253,9 +239,10 @@ def test_the_shadow_renders_black_with_the_analytic_radius(scene, tmp_path):
     assert abs(np.median(px[..., :3]) - 0.5) < 1e-3
 
 
-@needs_custom_camera
-def test_a_two_frame_animation_writes_two_different_frames_and_reuses_maps(scene, tmp_path):
-    scene.render.resolution_x, scene.render.resolution_y = 64, 48
+def moving_hole_animation(scene, tmp_path, size, samples):
+    """Frames 1–2: a hole moving from x = −3 to 3 in front of an emissive
+    sphere behind it, seen through Lensed Scene."""
+    scene.render.resolution_x, scene.render.resolution_y = size
     look_along_y(scene.camera, (0, -60, 0))
     world_colour(scene, (0.05, 0.05, 0.05))
     hole = add_hole((-3, 0, 0))
@@ -263,9 +250,15 @@ def test_a_two_frame_animation_writes_two_different_frames_and_reuses_maps(scene
     hole.location = (3, 0, 0)
     hole.keyframe_insert("location", frame=2)
     emissive("Source", (0, 60, 0), 1.5, strength=50.0)
-    lensed_setup(scene, tmp_path, samples=4)
+    lensed_setup(scene, tmp_path, samples=samples)
     scene.gravlensx.sky_radius = 80.0
     scene.frame_start, scene.frame_end = 1, 2
+    return hole
+
+
+@needs_custom_camera
+def test_a_two_frame_animation_writes_two_different_frames_and_reuses_maps(scene, tmp_path):
+    hole = moving_hole_animation(scene, tmp_path, (64, 48), samples=4)
     scene.render.filepath = str(tmp_path / "frame_")
     scene.render.image_settings.file_format = "OPEN_EXR"
     scene.frame_set(1)  # as a farm opens the file
@@ -381,18 +374,8 @@ def test_a_saved_file_renders_its_animation_on_a_farm_node_with_no_extra_steps(s
     import sys
     import textwrap
 
-    scene.render.resolution_x, scene.render.resolution_y = 48, 36
-    look_along_y(scene.camera, (0, -60, 0))
-    world_colour(scene, (0.05, 0.05, 0.05))
-    hole = add_hole((-3, 0, 0))
-    hole.keyframe_insert("location", frame=1)
-    hole.location = (3, 0, 0)
-    hole.keyframe_insert("location", frame=2)
-    emissive("Source", (0, 60, 0), 1.5, strength=50.0)
-    lensed_setup(scene, tmp_path, samples=2)
+    moving_hole_animation(scene, tmp_path, (48, 36), samples=2)
     scene.gravlensx.map_dir = "//gravlensx_map"
-    scene.gravlensx.sky_radius = 80.0
-    scene.frame_start, scene.frame_end = 1, 2
     scene.render.filepath = "//out/frame_"
     scene.render.image_settings.file_format = "OPEN_EXR"
     scene.frame_set(1)

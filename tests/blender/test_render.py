@@ -9,7 +9,15 @@ import math
 import bpy
 import numpy as np
 import pytest
-from blender_helpers import add_hole, look_along_y, projected_pixel, render_pixels, shadow_stats
+from blender_helpers import (
+    add_hole,
+    look_along_y,
+    projected_pixel,
+    render_pixels,
+    seen_directions,
+    shadow_stats,
+    uv_world,
+)
 
 from analytic import critical_coordinate_angle
 
@@ -260,21 +268,7 @@ def test_panoramic_camera_sees_the_sky_as_cycles_does(scene, tmp_path):
     show the same directions as Cycles' own render of the World texture. The
     texture encodes its (u, v) in red and green, so each pixel tells which sky
     direction it saw."""
-    import gravlensx
-
-    u = (np.arange(256) + 0.5) / 256
-    v = (np.arange(128) + 0.5) / 128
-    tex = np.zeros((128, 256, 3), np.float32)
-    tex[..., 0], tex[..., 1] = u[None, :], v[:, None]
-    gravlensx.save_image(tmp_path / "sky.exr", tex)
-    from bl_ext.user_default.gravlensx import compat
-
-    world = bpy.data.worlds.new("World")
-    scene.world = world
-    compat.world_tree(world)
-    env = world.node_tree.nodes.new("ShaderNodeTexEnvironment")
-    env.image = bpy.data.images.load(str(tmp_path / "sky.exr"))
-    world.node_tree.links.new(env.outputs["Color"], world.node_tree.nodes["Background"].inputs["Color"])
+    uv_world(scene, tmp_path)
     cam = scene.camera
     cam.data.type = "PANO"
     cam.data.panorama_type = "EQUIRECTANGULAR"
@@ -287,11 +281,7 @@ def test_panoramic_camera_sees_the_sky_as_cycles_does(scene, tmp_path):
     scene.gravlensx.enabled = True
     ours = render_pixels(scene, tmp_path / "ours.exr")
 
-    def seen(px):
-        phi, theta = (0.5 - px[..., 0]) * 2 * np.pi, px[..., 1] * np.pi
-        return np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)], -1), px[..., 0]
-
-    (da, ua), (db, ub) = seen(cycles), seen(ours)
+    (da, ua), (db, ub) = (seen_directions(cycles), cycles[..., 0]), (seen_directions(ours), ours[..., 0])
     away_from_seam = (ua > 0.05) & (ua < 0.95) & (ub > 0.05) & (ub < 0.95)
     angle = np.degrees(np.arccos(np.clip((da * db).sum(-1), -1, 1)))[away_from_seam]
     pixel = 360 / 128
