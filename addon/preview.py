@@ -63,9 +63,10 @@ class PreviewFrame:
 
 
 def encode_srgb(linear: np.ndarray) -> np.ndarray:
-    """Linear Rec.709 → sRGB-encoded values in [0, 1]."""
-    x = np.clip(linear, 0.0, 1.0)
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055).astype(np.float32)
+    """Linear Rec.709 → sRGB-encoded values in [0, 1] (the core's transfer function)."""
+    from gravlensx import _core
+
+    return _core.linear_to_srgb(np.ascontiguousarray(linear, dtype=np.float32))
 
 
 def view_frame(scene, region, rv3d) -> PreviewFrame:
