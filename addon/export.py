@@ -253,9 +253,9 @@ def render_plan(scene: bpy.types.Scene, depsgraph=None, environment: bool = Fals
         lack = neural_setup.missing_message()
         if lack and s.method == "NEURAL":
             raise ExportError("method", lack)
+        wants_neural = lack is None
+    if wants_neural:
         try:
-            if lack:
-                raise ImportError(lack)
             from gravlensx import neural
         except ImportError as e:
             if s.method == "NEURAL":
