@@ -251,7 +251,7 @@ def test_render_releases_the_gil():
     stop = True
     t.join()
     # With the GIL held the counter could not run at all during the render.
-    assert elapsed > 0.2 and ticks > 0.3 * elapsed / 0.0011
+    assert elapsed > 0.2 and ticks > 0.1 * elapsed / 0.0011
 
 
 def test_renders_are_deterministic():

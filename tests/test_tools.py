@@ -51,9 +51,11 @@ def test_bench_writes_table_json_and_plot(tmp_path):
     default = next(r for r in meta["rows"] if "(default)" in r["setting"])
     assert default["psnr_db"] > 40
     # Among the rows that trace every ray, the default integrator sits on the
-    # time-against-PSNR Pareto front (at 16×9 the lensing map has nothing to skip).
+    # work-against-PSNR Pareto front (at 16×9 the lensing map has nothing to skip).
+    # Work is derivative evaluations per ray: at this size the wall-clock times are
+    # a few milliseconds each and their order is noise on a shared machine.
     full = [r for r in meta["rows"] if r["sampling"] == "full"]
-    front = pareto_front([(r["seconds"], r["psnr_db"]) for r in full])
+    front = pareto_front([(r["evaluations_per_ray"], r["psnr_db"]) for r in full])
     assert any(full[i]["setting"].startswith("adaptive tol=1e-06") for i in front)
     assert default["traced_share"] <= 1.0
     assert (tmp_path / "two_black_holes_16x9.png").stat().st_size > 10_000
