@@ -7,7 +7,7 @@ import os
 import bpy
 import numpy as np
 import pytest
-from blender_helpers import add_hole
+from blender_helpers import add_hole, uv_world
 from mathutils import Vector
 
 
@@ -37,6 +37,9 @@ def test_train_fields_then_render_with_them(scene, tmp_path):
         neural = pytest.importorskip("gravlensx.neural", exc_type=ImportError)  # no torch here
     from bl_ext.user_default.gravlensx import render
     a, _ = _two_hole_scene(scene)
+    # A sky whose colour names its direction: a wrong neural exit shows up as a
+    # wrong colour (a uniform World would hide every sky error).
+    uv_world(scene, tmp_path)
     bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "holes.blend"))
     s = scene.gravlensx
     s.enabled = True
@@ -51,7 +54,7 @@ def test_train_fields_then_render_with_them(scene, tmp_path):
     fields = neural.load(files[0])
     assert fields.config["preset"] == "test" and fields.complete
     stats = render.trace_frame(scene)
-    assert stats["method"] == "neural" and 0 < stats["flagged"] < stats["rays"]
+    assert stats["method"] == "neural" and 0 < stats["flagged"]
     neural_px = np.array(bpy.data.images[render.IMAGE_NAME].pixels[:]).reshape(36, 64, 4)[::-1]
     # The classical render of the same frame with the same (origin-centred) sky.
     from bl_ext.user_default.gravlensx import export
@@ -60,7 +63,10 @@ def test_train_fields_then_render_with_them(scene, tmp_path):
 
     classical_px = gravlensx.render(export.scene_to_dict(scene, sky_at_origin=True), passes=["combined"])["combined"]
     mse = np.mean((np.clip(neural_px[..., :3], 0, 1) - np.clip(classical_px[..., :3], 0, 1)) ** 2)
-    assert 10 * np.log10(1 / mse) > 20.0  # the test preset with fallback (tests/test_neural.py states the same)
+    # Some rays were the network's (the rest flagged and traced classically), and
+    # the picture holds up; with the uv sky a wrong neural exit is a wrong colour.
+    assert stats["flagged"] < stats["traced"]
+    assert 10 * np.log10(1 / max(mse, 1e-12)) > 20.0  # the test preset with fallback (as tests/test_neural.py)
     # Moving the camera keeps the fields; changing a hole needs new ones.
     s.method = "NEURAL"
     scene.camera.location.x += 3.0
