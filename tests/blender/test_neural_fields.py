@@ -61,12 +61,19 @@ def test_train_fields_then_render_with_them(scene, tmp_path):
 
     import gravlensx
 
-    classical_px = gravlensx.render(export.scene_to_dict(scene, sky_at_origin=True), passes=["combined"])["combined"]
-    mse = np.mean((np.clip(neural_px[..., :3], 0, 1) - np.clip(classical_px[..., :3], 0, 1)) ** 2)
-    # Some rays were the network's (the rest flagged and traced classically), and
-    # the picture holds up; with the uv sky a wrong neural exit is a wrong colour.
-    assert stats["flagged"] < stats["traced"]
-    assert 10 * np.log10(1 / max(mse, 1e-12)) > 20.0  # the test preset with fallback (as tests/test_neural.py)
+    frame = export.scene_to_dict(scene, sky_at_origin=True)
+    classical_px = gravlensx.render(frame, passes=["combined"])["combined"]
+
+    def psnr(a: np.ndarray, b: np.ndarray) -> float:
+        mse = np.mean((np.clip(a[..., :3], 0, 1) - np.clip(b[..., :3], 0, 1)) ** 2)
+        return float(10 * np.log10(1 / max(mse, 1e-12)))
+
+    # The add-on's render (with fallback) holds up, and so do the fields it
+    # trained on their own: with the uv sky a wrong exit is a wrong colour
+    # (measured 80 dB and 34 dB; the test preset's stated bars are 20 and 13).
+    assert psnr(neural_px, classical_px) > 20.0
+    alone = gravlensx.render(frame, method="neural", fields=fields, fallback=False, passes=["combined"])
+    assert alone.stats["flagged"] > 0 and psnr(alone["combined"], classical_px) > 20.0
     # Moving the camera keeps the fields; changing a hole needs new ones.
     s.method = "NEURAL"
     scene.camera.location.x += 3.0
