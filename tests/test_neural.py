@@ -201,7 +201,7 @@ def test_constants_come_from_the_neural_crate():
     assert (
         tuple(gn.trust_defaults())
         == gn.TRUST_KEYS
-        == ("invariant_tolerance", "speed_tolerance", "critical_band", "flow_tolerance", "spot_tolerance")
+        == ("invariant_tolerance", "speed_tolerance", "critical_band", "flow_tolerance", "spot_tolerance", "spot_spacing")
     )
     assert all(v > 0 for v in gn.trust_defaults().values())
 
@@ -226,7 +226,8 @@ def test_trust_thresholds_trade_flagged_rays_for_quality_and_bad_ones_are_named(
             method="neural",
             fields=fields,
             passes=["combined"],
-            trust={k: v * scale for k, v in defaults.items()},
+            # The spot tile size sets the spot checks' density, not a tolerance: kept.
+            trust={k: v if k == "spot_spacing" else v * scale for k, v in defaults.items()},
         )
         runs[scale] = (out.stats["flagged"] / out.stats["traced"], psnr(out["combined"], ref["combined"]))
     # Stricter thresholds flag more rays, and the classical fallback then makes the image closer.
@@ -250,6 +251,7 @@ def test_trust_thresholds_trade_flagged_rays_for_quality_and_bad_ones_are_named(
         ({"speed_tolerance": -1.0}, "trust.speed_tolerance"),
         ({"critical_band": "wide"}, "trust.critical_band"),
         ({"critical_band": float("nan")}, "trust.critical_band"),
+        ({"spot_spacing": 0.5}, "trust.spot_spacing"),
     ]
     for trust, field in bad:
         with pytest.raises(gravlensx.SceneError, match=re.escape(field)) as info:

@@ -30,6 +30,9 @@ PAPER_PSNR_VS_EULER = {
 }
 # Scales of the trust thresholds in the calibration table (1 = the defaults).
 TRUST_SCALES = (0.25, 0.5, 1.0, 2.0, 4.0)
+# Settings the calibration keeps at their defaults: the spot checks' tile
+# size sets their density (cost), not a tolerance.
+TRUST_FIXED = ("spot_spacing",)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -89,12 +92,12 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
         out = render(scene, cam, method="neural", fields=fields, fallback=fb, passes=passes, sampling=sampling)
         out.stats["seconds"] = time.perf_counter() - t
         runs[label] = out
-    # Calibration: the trust thresholds scaled together, flagged share against
-    # the quality that fallback then gives (and its time).
+    # Calibration: the trust thresholds scaled together (the spot tile size
+    # kept), flagged share against the quality that fallback then gives (and its time).
     calibration: list[dict[str, Any]] = []
     defaults = neural.trust_defaults()
     for scale in TRUST_SCALES:
-        trust = {k: v * scale for k, v in defaults.items()}
+        trust = {k: v if k in TRUST_FIXED else v * scale for k, v in defaults.items()}
         if scale == 1.0:  # the defaults: the fallback render above
             out = runs["neural + fallback"]
         else:
@@ -212,7 +215,8 @@ def write_markdown(results: list[dict], path: Path) -> None:
                 lines.append("| paper (PSNR only) | " + " | ".join(f"{v:.2f}" for v in p.values()) + " |")
             lines.append("")
         lines += [
-            "Trust calibration (all thresholds scaled together; PSNR against the reference, with fallback):",
+            "Trust calibration (all thresholds scaled together, the spot tile size kept; PSNR against the "
+            "reference, with fallback):",
             "",
             "| thresholds | flagged | disk + sky | sky only | disk only | render s |",
             "|---|---|---|---|---|---|",

@@ -46,9 +46,6 @@ use crate::trust::{self, TrustSettings};
 /// M/R per unit length, far below the far network's position error.
 const SKY_SNAP: f64 = 0.01;
 
-/// One trusted ray in this many is spot-checked classically (with fallback).
-pub const SPOT_EVERY: usize = 16;
-
 #[derive(Clone, Copy, Debug)]
 pub struct NeuralOptions {
     /// Trace flagged rays classically.
@@ -87,6 +84,8 @@ pub struct NeuralCounts {
 pub struct NeuralShader<'a> {
     fields: &'a Fields,
     scene: &'a Scene,
+    /// The view, for the spot checks' image tiles and pixel sizes.
+    camera: Camera,
     /// The fallback; its shading and disk planes are this shader's too.
     classical: ClassicalShader<'a>,
     opts: NeuralOptions,
@@ -149,6 +148,7 @@ impl<'a> NeuralShader<'a> {
         NeuralShader {
             fields,
             scene,
+            camera: camera.clone(),
             classical: ClassicalShader::new(scene, camera, passes, opts.classical),
             opts,
             counts: NeuralCounts::default(),
@@ -528,46 +528,59 @@ impl<'a> NeuralShader<'a> {
         out
     }
 
-    /// Classical spot checks: every `SPOT_EVERY`-th ray the other checks
-    /// trusted is traced classically; where its exit is off by more than
-    /// `spot_tolerance` (or its status differs), it and the `SPOT_EVERY`
-    /// trusted rays of the batch nearest to it (by camera direction) are
-    /// flagged `Spot`. Errors of the fields are smooth across
-    /// the picture, so a measured one marks a neighbourhood; this sees what
-    /// the fields get wrong consistently, which no self-check can.
-    /// Returns the number of spots traced.
+    /// Classical spot checks by image tile (see `trust`): in each tile of
+    /// `spot_spacing` pixels, the trusted ray nearest its centre is traced
+    /// classically and its exit error measured in pixels of the view; a
+    /// trusted ray is flagged `Spot` unless the spots of the four tiles
+    /// around it are all within `spot_tolerance`. Errors of the fields are
+    /// smooth across the picture but at edges, where neighbouring spots
+    /// disagree; this sees what the fields get wrong consistently, which no
+    /// self-check can. Returns the number of spots traced.
     pub fn spot_check(&self, dirs: &[DVec3], traced: &mut [(RayRecord, Option<Flag>, f64)]) -> usize {
-        let tol = self.opts.trust.spot_tolerance;
-        let spots: Vec<usize> = (0..traced.len()).filter(|&i| traced[i].1.is_none()).step_by(SPOT_EVERY).collect();
-        let sky = self.scene.sky.center;
-        let bad: Vec<usize> = spots
-            .iter()
-            .copied()
-            .filter(|&i| {
-                let c = self.classical.record(dirs[i]);
-                let n = &traced[i].0;
-                let err = match (n.status, c.status) {
-                    (RayStatus::Sky, RayStatus::Sky) => (n.exit_point - sky).angle_between(c.exit_point - sky),
-                    (a, b) if a == b && a == RayStatus::Captured => 0.0,
-                    _ => f64::INFINITY,
-                };
-                // NaN counts as off.
-                err.is_nan() || err > tol
-            })
-            .collect();
-        // A spot stands for its SPOT_EVERY nearest trusted rays (by camera
-        // direction); a bad one flags them all.
-        let trusted: Vec<usize> = (0..traced.len()).filter(|&i| traced[i].1.is_none()).collect();
-        for &s in &bad {
-            let mut near: Vec<(f64, usize)> = trusted.iter().map(|&i| (dirs[i].angle_between(dirs[s]), i)).collect();
-            let k = SPOT_EVERY.min(near.len());
-            if k < near.len() {
-                near.select_nth_unstable_by(k, |a, b| a.0.total_cmp(&b.0));
+        self.spot_check_with(dirs, traced, |spots| self.classical.lens_records(&spots.iter().map(|&i| dirs[i]).collect::<Vec<_>>()))
+    }
+
+    /// `spot_check` with the classical records of the spots (indices into
+    /// `dirs`) from `classical`, one call for all of a batch's spots.
+    pub fn spot_check_with(
+        &self,
+        dirs: &[DVec3],
+        traced: &mut [(RayRecord, Option<Flag>, f64)],
+        classical: impl FnOnce(&[usize]) -> Vec<RayRecord>,
+    ) -> usize {
+        let t = &self.opts.trust;
+        let cam = &self.camera;
+        let mut placed: Vec<(usize, (f64, f64))> = Vec::new();
+        for (i, (tr, &d)) in traced.iter_mut().zip(dirs).enumerate() {
+            if tr.1.is_none() {
+                match trust::image_point(cam, d) {
+                    Some(q) => placed.push((i, q)),
+                    // Nowhere in the view: no spot can vouch for it.
+                    None => tr.1 = Some(Flag::Spot),
+                }
             }
-            for &(_, i) in &near[..k] {
+        }
+        let pts: Vec<(f64, f64)> = placed.iter().map(|p| p.1).collect();
+        let spacing = trust::batch_spacing(&pts, t.spot_spacing);
+        let spots: Vec<(trust::Tile, usize)> = trust::tile_spots(&placed, spacing).into_iter().collect();
+        let records = classical(&spots.iter().map(|&(_, i)| i).collect::<Vec<_>>());
+        let origin = self.classical.origin;
+        let points: std::collections::HashMap<usize, (f64, f64)> = placed.iter().copied().collect();
+        let bad: std::collections::HashSet<trust::Tile> = spots
+            .iter()
+            .zip(&records)
+            .filter(|((_, i), c)| {
+                let (x, y) = points[i];
+                let err = trust::spot_error(self.scene, origin, trust::pixel_angle(cam, x, y), &traced[*i].0, c);
+                // NaN counts as off.
+                !(err <= t.spot_tolerance)
+            })
+            .map(|((tile, _), _)| *tile)
+            .collect();
+        for &(i, (x, y)) in &placed {
+            if trust::bracketing_tiles(x, y, spacing).iter().any(|tile| bad.contains(tile)) {
                 traced[i].1 = Some(Flag::Spot);
             }
-            traced[s].1 = Some(Flag::Spot);
         }
         spots.len()
     }

@@ -19,15 +19,25 @@
 //!   that kind; two predictions of the same exit from different inputs
 //!   disagree about it. Errors the network makes the same way from both
 //!   inputs stay unseen;
-//! - spot checks (with fallback, by the shader): a sample of the trusted rays
-//!   traced classically; a spot whose exit is off flags its neighbours.
+//! - spot checks (with fallback, by the shader): the trusted rays of each
+//!   tile of the image (`spot_spacing` pixels on a side) are represented by
+//!   the one nearest its centre, traced classically; its exit error on the
+//!   sky and on the disks, measured in pixels of the view, is the tile's. A
+//!   ray is trusted only if the spots of the tiles around it (the four whose
+//!   centres bracket it) are within `spot_tolerance` pixels: errors of the
+//!   fields are smooth across the image except at shadow, ring and disk
+//!   edges, and there neighbouring spots disagree with the network.
 //!
 //! A ray failing any check is traced classically (the fallback), so a
 //! rendered pixel with fallback is the classical pixel or the trusted neural one.
 
 use glam::DVec3;
+use gravlensx_core::camera::{Camera, Projection};
 use gravlensx_core::geodesic;
-use gravlensx_core::scene::InputError;
+use gravlensx_core::scene::{InputError, Scene};
+use gravlensx_core::shader::RayRecord;
+use gravlensx_core::sky::direction_to_equirect;
+use gravlensx_core::trace::RayStatus;
 use gravlensx_core::spacetime::{KerrHole, Spacetime};
 
 #[derive(Clone, Copy, Debug)]
@@ -40,23 +50,34 @@ pub struct TrustSettings {
     pub critical_band: f64,
     /// Largest flow-consistency drift of a segment's exit, radians on the sky.
     pub flow_tolerance: f64,
-    /// Largest exit error of a classical spot check, radians on the sky
+    /// Largest exit error of a classical spot check, in pixels of the view
     /// (infinite: no spot checks).
     pub spot_tolerance: f64,
+    /// Side of a spot check's image tile, in pixels of the view (≥ 1; one
+    /// spot per tile).
+    pub spot_spacing: f64,
 }
 
 impl Default for TrustSettings {
     fn default() -> Self {
-        TrustSettings { invariant_tolerance: 0.25, speed_tolerance: 0.03, critical_band: 0.03, flow_tolerance: 0.02, spot_tolerance: 0.01 }
+        TrustSettings {
+            invariant_tolerance: 0.25,
+            speed_tolerance: 0.03,
+            critical_band: 0.03,
+            flow_tolerance: 0.02,
+            spot_tolerance: 1.0,
+            spot_spacing: 4.0,
+        }
     }
 }
 
 impl TrustSettings {
     /// The thresholds' names, as Python and the add-on spell them, in `values()` order.
-    pub const KEYS: [&'static str; 5] = ["invariant_tolerance", "speed_tolerance", "critical_band", "flow_tolerance", "spot_tolerance"];
+    pub const KEYS: [&'static str; 6] =
+        ["invariant_tolerance", "speed_tolerance", "critical_band", "flow_tolerance", "spot_tolerance", "spot_spacing"];
 
-    pub fn values(&self) -> [f64; 5] {
-        [self.invariant_tolerance, self.speed_tolerance, self.critical_band, self.flow_tolerance, self.spot_tolerance]
+    pub fn values(&self) -> [f64; 6] {
+        [self.invariant_tolerance, self.speed_tolerance, self.critical_band, self.flow_tolerance, self.spot_tolerance, self.spot_spacing]
     }
 
     /// These settings with some thresholds replaced by name; an unknown name
@@ -70,6 +91,12 @@ impl TrustSettings {
                 "critical_band" => &mut self.critical_band,
                 "flow_tolerance" => &mut self.flow_tolerance,
                 "spot_tolerance" => &mut self.spot_tolerance,
+                "spot_spacing" => {
+                    if !(v.is_finite() && *v >= 1.0) {
+                        return Err(InputError::new(field, format!("must be a finite number of pixels ≥ 1, got {v}")));
+                    }
+                    &mut self.spot_spacing
+                }
                 _ => return Err(InputError::new(field, format!("unknown threshold; known: {}", Self::KEYS.join(", ")))),
             };
             // Infinite turns a check off (spot checks; the others never flag then).
@@ -107,4 +134,122 @@ pub fn near_critical(hole: &KerrHole, c: (f64, f64), band: f64) -> bool {
 /// near-critical band is flagged by `near_critical` anyway).
 pub fn may_be_captured(hole: &KerrHole, c: (f64, f64)) -> bool {
     geodesic::critical_curve_distance(hole.mass, hole.a, c.0, c.1) >= 0.0
+}
+
+/// Where the camera sees the direction `d`: (column, row) in pixels of the
+/// view, fractional, pixel centres at +0.5 (the inverse of
+/// `Camera::direction`); None behind a pinhole.
+pub fn image_point(cam: &Camera, d: DVec3) -> Option<(f64, f64)> {
+    let l = cam.rotation.transpose() * d;
+    let (fx, fy) = match cam.projection {
+        Projection::Pinhole { half_width, half_height, shift_x, shift_y } => {
+            if l.z >= 0.0 {
+                return None;
+            }
+            let span = 2.0 * half_width.max(half_height);
+            let (x, y) = (l.x / -l.z - shift_x * span, l.y / -l.z - shift_y * span);
+            (0.5 * (x / half_width + 1.0), 0.5 * (1.0 - y / half_height))
+        }
+        Projection::Equirectangular => direction_to_equirect(l.normalize_or_zero()),
+    };
+    (fx.is_finite() && fy.is_finite()).then_some((fx * cam.width as f64, fy * cam.height as f64))
+}
+
+/// The angle a pixel of the view subtends at the image point (x, y) (the
+/// larger of its two sides, radians).
+pub fn pixel_angle(cam: &Camera, x: f64, y: f64) -> f64 {
+    let (w, h) = (cam.width as f64, cam.height as f64);
+    let a = cam.direction(x / w, y / h);
+    a.angle_between(cam.direction((x + 1.0) / w, y / h)).max(a.angle_between(cam.direction(x / w, (y + 1.0) / h)))
+}
+
+/// A neural record's error against the classical one, in pixels of a view
+/// whose pixel subtends `pixel` radians: the sky exit's angle about the
+/// sky's centre, and each disk hit's offset in its plane over a pixel's
+/// footprint at the disk's distance from `origin`. Infinite where the
+/// status differs, either failed, or they cross the disks' annuli
+/// differently; zero where both are captured.
+pub fn spot_error(scene: &Scene, origin: DVec3, pixel: f64, neural: &RayRecord, classical: &RayRecord) -> f64 {
+    let sky = match (neural.status, classical.status) {
+        (RayStatus::Sky, RayStatus::Sky) => {
+            let c = scene.sky.center;
+            (neural.exit_point - c).angle_between(classical.exit_point - c) / pixel
+        }
+        (RayStatus::Captured, RayStatus::Captured) => 0.0,
+        _ => return f64::INFINITY,
+    };
+    let on_annulus = |r: &RayRecord| -> Vec<(u32, [f64; 2])> {
+        r.hits
+            .iter()
+            .filter(|h| {
+                let p = &scene.disks[h.disk as usize].plane;
+                let r2 = h.uv[0] * h.uv[0] + h.uv[1] * h.uv[1];
+                (p.inner * p.inner..=p.outer * p.outer).contains(&r2)
+            })
+            .map(|h| (h.disk, h.uv))
+            .collect()
+    };
+    let (a, b) = (on_annulus(neural), on_annulus(classical));
+    if a.len() != b.len() {
+        return f64::INFINITY;
+    }
+    let mut worst = sky;
+    for ((da, ua), (db, ub)) in a.iter().zip(&b) {
+        if da != db {
+            return f64::INFINITY;
+        }
+        let footprint = pixel * (scene.disks[*da as usize].plane.center - origin).length();
+        worst = worst.max((ua[0] - ub[0]).hypot(ua[1] - ub[1]) / footprint);
+    }
+    if worst.is_nan() {
+        f64::INFINITY
+    } else {
+        worst
+    }
+}
+
+/// A tile of the spot-check lattice: (column, row) of tiles.
+pub type Tile = (i64, i64);
+
+/// The tile side for a batch: `spacing` pixels where the batch covers its
+/// part of the image densely, wider where its rays are sparser (the lensing
+/// map's lattice), so that a tile holds about `spacing`² rays either way.
+pub fn batch_spacing(points: &[(f64, f64)], spacing: f64) -> f64 {
+    if points.is_empty() {
+        return spacing;
+    }
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for &(x, y) in points {
+        (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+    }
+    let per_ray = (x1 - x0 + 1.0) * (y1 - y0 + 1.0) / points.len() as f64;
+    spacing * per_ray.max(1.0).sqrt()
+}
+
+/// The tile holding the image point (x, y).
+pub fn tile_of(x: f64, y: f64, spacing: f64) -> Tile {
+    ((x / spacing).floor() as i64, (y / spacing).floor() as i64)
+}
+
+/// The spot of each tile: of the points `(index, image point)`, the one
+/// nearest the tile's centre.
+pub fn tile_spots(points: &[(usize, (f64, f64))], spacing: f64) -> std::collections::HashMap<Tile, usize> {
+    let mut best: std::collections::HashMap<Tile, (f64, usize)> = std::collections::HashMap::new();
+    for &(i, (x, y)) in points {
+        let t = tile_of(x, y, spacing);
+        let c = ((t.0 as f64 + 0.5) * spacing, (t.1 as f64 + 0.5) * spacing);
+        let d = (x - c.0).powi(2) + (y - c.1).powi(2);
+        let e = best.entry(t).or_insert((f64::INFINITY, i));
+        if d < e.0 {
+            *e = (d, i);
+        }
+    }
+    best.into_iter().map(|(t, (_, i))| (t, i)).collect()
+}
+
+/// The tiles whose spots vouch for a ray at (x, y): the 2×2 whose centres
+/// bracket it (its own among them).
+pub fn bracketing_tiles(x: f64, y: f64, spacing: f64) -> [Tile; 4] {
+    let (i, j) = ((x / spacing - 0.5).floor() as i64, (y / spacing - 0.5).floor() as i64);
+    [(i, j), (i + 1, j), (i, j + 1), (i + 1, j + 1)]
 }

@@ -44,8 +44,14 @@ fn fields() -> &'static Fields {
     })
 }
 
+/// Spot tolerance of the tests (px): the test preset is a few pixels off
+/// nearly everywhere at their sizes, and at the default (1 px) the spot
+/// checks flag every ray, which leaves nothing neural to test.
+const TEST_SPOT_TOLERANCE: f64 = 3.0;
+
 fn options(fallback: bool) -> NeuralOptions {
-    NeuralOptions { fallback, trust: TrustSettings::default(), classical: TraceSettings::new(Method::Adaptive), batch_rays: 4096 }
+    let trust = TrustSettings { spot_tolerance: TEST_SPOT_TOLERANCE, ..TrustSettings::default() };
+    NeuralOptions { fallback, trust, classical: TraceSettings::new(Method::Adaptive), batch_rays: 4096 }
 }
 
 fn classical(scene: &Scene, cam: &Camera) -> Image {
@@ -336,11 +342,14 @@ fn trust_thresholds_are_set_by_name_and_bad_ones_are_refused_naming_the_key() {
     let d = TrustSettings::default();
     assert_eq!(TrustSettings::KEYS.len(), d.values().len());
     let t = d.with(&[("speed_tolerance".into(), 0.5), ("critical_band".into(), 0.0)]).unwrap();
-    assert_eq!(t.values(), [d.invariant_tolerance, 0.5, 0.0, d.flow_tolerance, d.spot_tolerance]);
+    assert_eq!(t.values(), [d.invariant_tolerance, 0.5, 0.0, d.flow_tolerance, d.spot_tolerance, d.spot_spacing]);
+    assert_eq!(d.with(&[("spot_spacing".into(), 2.5)]).unwrap().spot_spacing, 2.5);
     for (name, v, field) in [
         ("speed", 0.1, "trust.speed"),
         ("critical_band", -1.0, "trust.critical_band"),
         ("invariant_tolerance", f64::NAN, "trust.invariant_tolerance"),
+        ("spot_spacing", 0.5, "trust.spot_spacing"),
+        ("spot_spacing", f64::INFINITY, "trust.spot_spacing"),
     ] {
         let e = d.with(&[(name.to_string(), v)]).unwrap_err();
         assert_eq!(e.field, field, "{e}");
@@ -429,58 +438,98 @@ fn exit_error(scene: &Scene, a: &RayRecord, b: &RayRecord) -> f64 {
     }
 }
 
+/// The spot checks before image tiles, as the baseline: every 16th trusted
+/// ray of a batch, off by more than `tol` radians on the sky (or of another
+/// status), flags its 16 nearest trusted rays by camera direction.
+fn spot_check_by_direction(scene: &Scene, dirs: &[DVec3], traced: &mut [(RayRecord, Option<Flag>, f64)], classical: &[RayRecord], tol: f64) {
+    let ids: Vec<usize> = (0..traced.len()).filter(|&i| traced[i].1.is_none()).collect();
+    for &s in ids.iter().step_by(16) {
+        if exit_error(scene, &traced[s].0, &classical[s]) <= tol {
+            continue;
+        }
+        let mut near: Vec<(f64, usize)> = ids.iter().map(|&i| (dirs[i].angle_between(dirs[s]), i)).collect();
+        near.sort_by(|a, b| a.0.total_cmp(&b.0));
+        for &(_, i) in near.iter().take(16) {
+            traced[i].1 = Some(Flag::Spot);
+        }
+        traced[s].1 = Some(Flag::Spot);
+    }
+}
+
 #[test]
-fn flow_and_spot_checks_cut_the_unflagged_rays_whose_exit_is_a_pixel_off() {
+fn image_tile_spot_checks_leave_fewer_unflagged_rays_a_pixel_off_than_the_old_checks() {
     // The conservation check keeps ξ and η and cannot see an error of the
-    // deflection within the ray's plane, nor any far-field error; the flow
-    // and spot checks must. Measured on a 96×54 view of the two-hole scene
-    // against the classical exits (the full sampler's batches).
+    // deflection within the ray's plane, nor any far-field error; the spot
+    // checks must. Measured on a 96×54 view of the two-hole scene against
+    // the classical exits, in the full sampler's batches (4096 rays), both
+    // kinds of spot check at the same tolerance (3 px: the test preset is a
+    // few pixels off nearly everywhere; the fast preset's numbers at 1 px
+    // are in the README).
     let scene = two_holes();
     let (w, h) = (96, 54);
     let cam = camera(&scene, w, h);
     let pixel = 60f64.to_radians() / h as f64;
     let f = fields();
-    let sh = NeuralShader::new(f, &scene, &cam, &[Pass::Combined], options(true));
     let classical = ClassicalShader::new(&scene, &cam, &[Pass::Combined], TraceSettings::new(Method::Adaptive));
     let dirs: Vec<DVec3> = (0..h).flat_map(|r| (0..w).map(move |c| (c, r))).map(|(c, r)| cam.pixel_direction(c, r)).collect();
-    let traced = sh.trace(&dirs);
-    let errors: Vec<f64> = traced.iter().zip(&dirs).map(|(t, &d)| exit_error(&scene, &t.0, &classical.record(d))).collect();
-    let share = |flags: &[Option<Flag>], px: f64| {
-        let kept: Vec<f64> = flags.iter().zip(&errors).filter(|(f, _)| f.is_none()).map(|(_, &e)| e).collect();
+    let records: Vec<RayRecord> = dirs.iter().map(|&d| classical.record(d)).collect();
+    // Old: flow 0.02 rad, one spot in 16 by direction.
+    let mut old_opts = options(true);
+    old_opts.trust.flow_tolerance = 0.02;
+    let mut old = NeuralShader::new(f, &scene, &cam, &[Pass::Combined], old_opts).trace(&dirs);
+    for (k, (chunk, d)) in old.chunks_mut(4096).zip(dirs.chunks(4096)).enumerate() {
+        spot_check_by_direction(&scene, d, chunk, &records[k * 4096..k * 4096 + d.len()], TEST_SPOT_TOLERANCE * pixel);
+    }
+    // New: image tiles, the other defaults.
+    let sh = NeuralShader::new(f, &scene, &cam, &[Pass::Combined], options(true));
+    let mut new = sh.trace(&dirs);
+    let unchecked = new.clone();
+    let mut spots = 0;
+    for (chunk, d) in new.chunks_mut(4096).zip(dirs.chunks(4096)) {
+        spots += sh.spot_check(d, chunk);
+    }
+    let errors: Vec<f64> = unchecked.iter().zip(&records).map(|(t, r)| exit_error(&scene, &t.0, r)).collect();
+    let share = |t: &[(RayRecord, Option<Flag>, f64)], px: f64| {
+        let kept: Vec<f64> = t.iter().zip(&errors).filter(|(t, _)| t.1.is_none()).map(|(_, &e)| e).collect();
         let bad = kept.iter().filter(|&&e| e > px * pixel).count();
-        (bad as f64 / kept.len().max(1) as f64, 1.0 - kept.len() as f64 / flags.len() as f64)
+        (bad as f64 / kept.len().max(1) as f64, 1.0 - kept.len() as f64 / t.len() as f64)
     };
-    let before: Vec<Option<Flag>> = traced.iter().map(|t| t.1.filter(|&f| f != Flag::Flow)).collect();
-    let flow: Vec<Option<Flag>> = traced.iter().map(|t| t.1).collect();
-    // Spot checks at the tolerance asserted below (3 px).
-    let mut opts = options(true);
-    opts.trust.spot_tolerance = 3.0 * pixel;
-    let spot = NeuralShader::new(f, &scene, &cam, &[Pass::Combined], opts);
-    let mut spotted = traced.clone();
-    for (chunk, d) in spotted.chunks_mut(4096).zip(dirs.chunks(4096)) {
-        spot.spot_check(d, chunk);
-    }
-    let after: Vec<Option<Flag>> = spotted.iter().map(|t| t.1).collect();
-    let mut at3 = (0.0, 0.0);
     for px in [1.0, 3.0] {
-        let (b, fb) = share(&before, px);
-        let (m, fm) = share(&flow, px);
-        let (a, fa) = share(&after, px);
+        let (u, fu) = share(&unchecked, px);
+        let (o, fo) = share(&old, px);
+        let (n, fnew) = share(&new, px);
         eprintln!(
-            "unflagged rays off by > {px} px: {:.1} % ({:.1} % flagged) before, {:.1} % ({:.1} %) with the flow check, {:.1} % ({:.1} %) with spot checks too",
-            100.0 * b,
-            100.0 * fb,
-            100.0 * m,
-            100.0 * fm,
-            100.0 * a,
-            100.0 * fa
+            "unflagged rays off by > {px} px: {:.1} % ({:.1} % flagged) without spot checks, {:.1} % ({:.1} %) with the old checks, {:.1} % ({:.1} %) with image tiles ({spots} spots)",
+            100.0 * u,
+            100.0 * fu,
+            100.0 * o,
+            100.0 * fo,
+            100.0 * n,
+            100.0 * fnew
         );
-        if px == 3.0 {
-            at3 = (b, a);
-        }
     }
-    // The test preset is a few pixels off nearly everywhere (1 px is out of
-    // its reach; the fast preset's numbers are in the README): asserted at 3 px.
-    let (b, a) = at3;
-    assert!(a < 0.7 * b, "{b:.3} → {a:.3}");
+    let ((u, _), (o, _), (n, fnew)) = (share(&unchecked, 3.0), share(&old, 3.0), share(&new, 3.0));
+    assert!(n < 0.5 * o && n < u, "> 3 px unflagged: {u:.3} without spots, {o:.3} old, {n:.3} new");
+    assert!(fnew < 0.97, "flagged {fnew:.3}");
+}
+
+#[test]
+fn image_points_invert_the_camera_and_pixel_angles_are_the_views() {
+    use gravlensx_neural::trust::{bracketing_tiles, image_point, pixel_angle, tile_of};
+    let scene = two_holes();
+    let cam = camera(&scene, 320, 180);
+    let mut worst: f64 = 0.0;
+    for (c, r) in [(0, 0), (319, 179), (160, 90), (17, 123)] {
+        let (x, y) = image_point(&cam, cam.pixel_direction(c, r)).unwrap();
+        worst = worst.max((x - (c as f64 + 0.5)).abs()).max((y - (r as f64 + 0.5)).abs());
+        // The ray's own tile is one of the four that vouch for it.
+        assert!(bracketing_tiles(x, y, 4.0).contains(&tile_of(x, y, 4.0)));
+    }
+    assert!(worst < 1e-9, "image point off by {worst} px");
+    assert!(image_point(&cam, -cam.pixel_direction(160, 90)).is_none());
+    // At the centre a pixel subtends 2·tan(30°)/180 rad; in a corner cos²
+    // of the corner's angle of that.
+    let centre = pixel_angle(&cam, 160.0, 90.0);
+    assert!((centre / (2.0 * 30f64.to_radians().tan() / 180.0) - 1.0).abs() < 1e-3, "{centre}");
+    assert!(pixel_angle(&cam, 0.0, 0.0) < 0.8 * centre);
 }
