@@ -92,18 +92,18 @@ fn main() {
     // What each check flags (first failed; the flow check at the default).
     let d = TrustSettings::default();
     let base: Vec<Option<Flag>> = traced.iter().map(|t| t.1.or((t.2 > d.flow_tolerance).then_some(Flag::Flow))).collect();
-    let spotted = spot(&fields, &scene, &cam, &passes, d, &dirs, &traced, &base, &records, w);
+    let spotted: Vec<Option<Flag>> = spot(&fields, &scene, &cam, &passes, d, &dirs, &traced, &base, &records, w, false).0.iter().map(|t| t.1).collect();
     println!("\nper check, defaults (spot tolerance {} px, spacing {} px, flow {} rad):", d.spot_tolerance, d.spot_spacing, d.flow_tolerance);
     println!("| check | flagged | of them > 1 px off |");
     println!("|---|---|---|");
     let wrong = errors.iter().filter(|&&e| e > pixel).count();
     for f in [Flag::Conservation, Flag::Speed, Flag::Critical, Flag::Budget, Flag::Flow, Flag::Spot] {
-        let hit: Vec<usize> = (0..dirs.len()).filter(|&i| spotted.0[i] == Some(f)).collect();
+        let hit: Vec<usize> = (0..dirs.len()).filter(|&i| spotted[i] == Some(f)).collect();
         let caught = hit.iter().filter(|&&i| errors[i] > pixel).count();
         println!("| {f:?} | {:.1} % | {caught} of {wrong} |", 100.0 * hit.len() as f64 / dirs.len() as f64);
     }
-    let left = (0..dirs.len()).filter(|&i| spotted.0[i].is_none() && errors[i] > pixel).count();
-    println!("| none (kept) | {:.1} % | {left} of {wrong} |", 100.0 * spotted.0.iter().filter(|f| f.is_none()).count() as f64 / dirs.len() as f64);
+    let left = (0..dirs.len()).filter(|&i| spotted[i].is_none() && errors[i] > pixel).count();
+    println!("| none (kept) | {:.1} % | {left} of {wrong} |", 100.0 * spotted.iter().filter(|f| f.is_none()).count() as f64 / dirs.len() as f64);
 
     println!("\n| checks | spots | flagged | unflagged > 1 px | > 3 px | > 10 px | PSNR disk + sky / sky / disk (dB) |");
     println!("|---|---|---|---|---|---|---|");
@@ -113,12 +113,33 @@ fn main() {
     let old_flags = old_spot_check(&scene, &dirs, &traced, &flows(0.02), &records, 16, 0.01, w);
     m.print("old (flow 0.02 rad, spots 1 in 16 by direction, 0.01 rad)", &old_flags, dirs.len() / 16);
     m.print("no flow, no spots", &flows(f64::INFINITY), 0);
-    for flow in [f64::INFINITY, 0.02, 0.05] {
-        for spacing in [4.0, 3.0, 2.0] {
-            for tol in [0.5, 1.0, 2.0] {
-                let s = TrustSettings { flow_tolerance: flow, spot_spacing: spacing, spot_tolerance: tol, ..d };
-                let (flags, n) = spot(&fields, &scene, &cam, &passes, s, &dirs, &traced, &flows(flow), &records, w);
-                m.print(&format!("flow {flow} rad, tiles {spacing} px, spot tol {tol} px"), &flags, n);
+    let row = |label: &str, s: TrustSettings, traced: &[Traced], correct: bool| {
+        let flags: Vec<Option<Flag>> = traced.iter().map(|t| t.1.or((t.2 > s.flow_tolerance).then_some(Flag::Flow))).collect();
+        let (t, n) = spot(&fields, &scene, &cam, &passes, s, &dirs, traced, &flags, &records, w, correct);
+        let flags: Vec<Option<Flag>> = t.iter().map(|t| t.1).collect();
+        // The delivered exits (corrected ones too): errors and colours again.
+        let errors: Vec<f64> = t.iter().zip(&records).map(|(t, r)| exit_error(&scene, &t.0, r)).collect();
+        let neural: Vec<RaySample> = t.iter().map(|t| classical.shading.shade_record(&t.0, None)).collect();
+        Measure { errors: &errors, neural: &neural, ..m }.print(label, &flags, n);
+    };
+    row("defaults, uncorrected", d, &traced, false);
+    row("defaults", d, &traced, true);
+    for inv in [0.25, 0.5, 1.0, f64::INFINITY] {
+        let retraced: Vec<Traced>;
+        let tr = if inv == d.invariant_tolerance {
+            &traced
+        } else {
+            let s = TrustSettings { invariant_tolerance: inv, flow_tolerance: f64::INFINITY, ..d };
+            let sh = NeuralShader::new(&fields, &scene, &cam, &passes, opts(s));
+            retraced = dirs.par_chunks(1024).flat_map_iter(|d| sh.trace(d)).collect();
+            &retraced
+        };
+        for flow in [f64::INFINITY, 0.02, 0.05] {
+            for spacing in [4.0, 3.0] {
+                for tol in [0.5, 1.0, 2.0] {
+                    let s = TrustSettings { invariant_tolerance: inv, flow_tolerance: flow, spot_spacing: spacing, spot_tolerance: tol, ..d };
+                    row(&format!("invariant {inv}, flow {flow} rad, tiles {spacing} px, spot tol {tol} px"), s, tr, true);
+                }
             }
         }
     }
@@ -138,7 +159,8 @@ fn spot(
     flags: &[Option<Flag>],
     records: &[RayRecord],
     w: usize,
-) -> (Vec<Option<Flag>>, usize) {
+    correct: bool,
+) -> (Vec<Traced>, usize) {
     let sh = NeuralShader::new(
         fields,
         scene,
@@ -151,9 +173,9 @@ fn spot(
     let mut n = 0;
     for (k, chunk) in t.chunks_mut(rows).enumerate() {
         let off = k * rows;
-        n += sh.spot_check_with(&dirs[off..off + chunk.len()], chunk, |ids| ids.iter().map(|&i| records[off + i].clone()).collect());
+        n += sh.spot_check_with(&dirs[off..off + chunk.len()], chunk, |ids| ids.iter().map(|&i| records[off + i].clone()).collect(), correct);
     }
-    (t.into_iter().map(|x| x.1).collect(), n)
+    (t, n)
 }
 
 /// The old spot checks, for the before row: every `every`-th trusted ray
@@ -201,6 +223,7 @@ fn exit_error(scene: &Scene, a: &RayRecord, b: &RayRecord) -> f64 {
     }
 }
 
+#[derive(Clone, Copy)]
 struct Measure<'a> {
     errors: &'a [f64],
     pixel: f64,

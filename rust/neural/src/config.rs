@@ -175,11 +175,10 @@ impl FieldConfig {
                 fine_samples: 8,
                 tolerance: 1e-6,
                 validation_share: 0.1,
-                // World axes: at this size the hole frame's errors are mostly
-                // in the ray's plane, where they keep the Kerr constants and
-                // pass the conservation check (stress with fallback: camera in
-                // a near field 27.5 → 14.3 dB); not solved yet.
-                hole_frame: false,
+                // The hole frame, as in `fast`: its errors within the ray's
+                // plane keep the Kerr constants, and the spot checks (in
+                // pixels, by image tile) see them.
+                hole_frame: true,
                 critical_share: 0.0,
                 ..FieldConfig::preset(Preset::Fast)
             },

@@ -46,6 +46,12 @@ use crate::trust::{self, TrustSettings};
 /// M/R per unit length, far below the far network's position error.
 const SKY_SNAP: f64 = 0.01;
 
+/// Whether trusted rays' sky exits are corrected by their spots' measured errors.
+pub const SPOT_CORRECT: bool = true;
+/// With correction, the largest sky-exit error a spot may have, in units of
+/// `spot_tolerance` (the error is corrected; its spread must be within the tolerance).
+pub const SPOT_CORRECTION_LIMIT: f64 = 8.0;
+
 #[derive(Clone, Copy, Debug)]
 pub struct NeuralOptions {
     /// Trace flagged rays classically.
@@ -537,7 +543,7 @@ impl<'a> NeuralShader<'a> {
     /// disagree; this sees what the fields get wrong consistently, which no
     /// self-check can. Returns the number of spots traced.
     pub fn spot_check(&self, dirs: &[DVec3], traced: &mut [(RayRecord, Option<Flag>, f64)]) -> usize {
-        self.spot_check_with(dirs, traced, |spots| self.classical.lens_records(&spots.iter().map(|&i| dirs[i]).collect::<Vec<_>>()))
+        self.spot_check_with(dirs, traced, |spots| self.classical.lens_records(&spots.iter().map(|&i| dirs[i]).collect::<Vec<_>>()), SPOT_CORRECT)
     }
 
     /// `spot_check` with the classical records of the spots (indices into
@@ -547,6 +553,7 @@ impl<'a> NeuralShader<'a> {
         dirs: &[DVec3],
         traced: &mut [(RayRecord, Option<Flag>, f64)],
         classical: impl FnOnce(&[usize]) -> Vec<RayRecord>,
+        correct: bool,
     ) -> usize {
         let t = &self.opts.trust;
         let cam = &self.camera;
@@ -566,19 +573,46 @@ impl<'a> NeuralShader<'a> {
         let records = classical(&spots.iter().map(|&(_, i)| i).collect::<Vec<_>>());
         let origin = self.classical.origin;
         let points: std::collections::HashMap<usize, (f64, f64)> = placed.iter().copied().collect();
-        let bad: std::collections::HashSet<trust::Tile> = spots
+        let sky = self.scene.sky.center;
+        // Per spot's tile: what the classical ray sees, and None where the
+        // spot is off, else the rotation of its sky exit (zero if captured),
+        // in pixels.
+        type Verdict = ((RayStatus, Vec<u32>), Option<DVec3>);
+        let limit = if correct { SPOT_CORRECTION_LIMIT } else { 1.0 } * t.spot_tolerance;
+        let verdict: std::collections::HashMap<trust::Tile, Verdict> = spots
             .iter()
             .zip(&records)
-            .filter(|((_, i), c)| {
-                let (x, y) = points[i];
-                let err = trust::spot_error(self.scene, origin, trust::pixel_angle(cam, x, y), &traced[*i].0, c);
-                // NaN counts as off.
-                !(err <= t.spot_tolerance)
+            .map(|(&(tile, i), c)| {
+                let (x, y) = points[&i];
+                let n = &traced[i].0;
+                let pixel = trust::pixel_angle(cam, x, y);
+                let (sky_err, disk_err) = trust::spot_error(self.scene, origin, pixel, n, c);
+                let ok = sky_err <= limit && disk_err <= t.spot_tolerance;
+                (tile, (trust::signature(self.scene, c), ok.then(|| trust::exit_rotation(sky, n, c).unwrap_or(DVec3::ZERO) / pixel)))
             })
-            .map(|((tile, _), _)| *tile)
             .collect();
         for &(i, (x, y)) in &placed {
-            if trust::bracketing_tiles(x, y, spacing).iter().any(|tile| bad.contains(tile)) {
+            let tiles = trust::bracketing_tiles(x, y, spacing);
+            let seen = trust::signature(self.scene, &traced[i].0);
+            let around: Vec<(&Verdict, f64)> =
+                tiles.iter().zip(trust::bracketing_weights(x, y, spacing)).filter_map(|(tile, w)| verdict.get(tile).map(|v| (v, w))).collect();
+            // Flagged where a spot around it is off, or sees another status or
+            // other disks than the ray (an edge passes between them).
+            let mut off = around.iter().any(|((sig, r), _)| r.is_none() || *sig != seen);
+            if !off && correct {
+                // Corrected by the spots' interpolated sky-exit error, which
+                // must then agree among them within the tolerance.
+                let rs: Vec<(DVec3, f64)> = around.iter().map(|((_, r), w)| (r.unwrap_or_default(), *w)).collect();
+                let spread = rs.iter().flat_map(|a| rs.iter().map(move |b| (a.0 - b.0).length())).fold(0.0, f64::max);
+                off = !(spread <= t.spot_tolerance);
+                let wsum: f64 = rs.iter().map(|r| r.1).sum();
+                if !off && wsum > 0.0 && traced[i].0.status == RayStatus::Sky {
+                    let (px, py) = points.get(&i).copied().unwrap_or((x, y));
+                    let r = rs.iter().map(|(r, w)| *r * *w).sum::<DVec3>() / wsum * trust::pixel_angle(cam, px, py);
+                    trust::rotate_exit(&mut traced[i].0, sky, r);
+                }
+            }
+            if off {
                 traced[i].1 = Some(Flag::Spot);
             }
         }

@@ -164,48 +164,59 @@ pub fn pixel_angle(cam: &Camera, x: f64, y: f64) -> f64 {
 }
 
 /// A neural record's error against the classical one, in pixels of a view
-/// whose pixel subtends `pixel` radians: the sky exit's angle about the
-/// sky's centre, and each disk hit's offset in its plane over a pixel's
-/// footprint at the disk's distance from `origin`. Infinite where the
+/// whose pixel subtends `pixel` radians: (the sky exit's angle about the
+/// sky's centre, the largest disk hit's offset in its plane over a pixel's
+/// footprint at the disk's distance from `origin`). Both infinite where the
 /// status differs, either failed, or they cross the disks' annuli
-/// differently; zero where both are captured.
-pub fn spot_error(scene: &Scene, origin: DVec3, pixel: f64, neural: &RayRecord, classical: &RayRecord) -> f64 {
+/// differently (or NaN); the sky's zero where both are captured.
+pub fn spot_error(scene: &Scene, origin: DVec3, pixel: f64, neural: &RayRecord, classical: &RayRecord) -> (f64, f64) {
+    const OFF: (f64, f64) = (f64::INFINITY, f64::INFINITY);
     let sky = match (neural.status, classical.status) {
         (RayStatus::Sky, RayStatus::Sky) => {
             let c = scene.sky.center;
             (neural.exit_point - c).angle_between(classical.exit_point - c) / pixel
         }
         (RayStatus::Captured, RayStatus::Captured) => 0.0,
-        _ => return f64::INFINITY,
+        _ => return OFF,
     };
-    let on_annulus = |r: &RayRecord| -> Vec<(u32, [f64; 2])> {
-        r.hits
-            .iter()
-            .filter(|h| {
-                let p = &scene.disks[h.disk as usize].plane;
-                let r2 = h.uv[0] * h.uv[0] + h.uv[1] * h.uv[1];
-                (p.inner * p.inner..=p.outer * p.outer).contains(&r2)
-            })
-            .map(|h| (h.disk, h.uv))
-            .collect()
-    };
-    let (a, b) = (on_annulus(neural), on_annulus(classical));
+    let (a, b) = (annulus_hits(scene, neural), annulus_hits(scene, classical));
     if a.len() != b.len() {
-        return f64::INFINITY;
+        return OFF;
     }
-    let mut worst = sky;
+    let mut disk: f64 = 0.0;
     for ((da, ua), (db, ub)) in a.iter().zip(&b) {
         if da != db {
-            return f64::INFINITY;
+            return OFF;
         }
         let footprint = pixel * (scene.disks[*da as usize].plane.center - origin).length();
-        worst = worst.max((ua[0] - ub[0]).hypot(ua[1] - ub[1]) / footprint);
+        disk = disk.max((ua[0] - ub[0]).hypot(ua[1] - ub[1]) / footprint);
     }
-    if worst.is_nan() {
-        f64::INFINITY
+    if sky.is_nan() || disk.is_nan() {
+        OFF
     } else {
-        worst
+        (sky, disk)
     }
+}
+
+/// The crossings of a record that land on a disk's annulus (the ones that
+/// shine): (disk, in-plane coordinates), in order along the ray.
+pub fn annulus_hits(scene: &Scene, rec: &RayRecord) -> Vec<(u32, [f64; 2])> {
+    rec.hits
+        .iter()
+        .filter(|h| {
+            let p = &scene.disks[h.disk as usize].plane;
+            let r2 = h.uv[0] * h.uv[0] + h.uv[1] * h.uv[1];
+            (p.inner * p.inner..=p.outer * p.outer).contains(&r2)
+        })
+        .map(|h| (h.disk, h.uv))
+        .collect()
+}
+
+/// What a ray sees, coarsely: its status and the disks whose annuli it
+/// crosses, in order. Rays whose spots see otherwise lie across a shadow's
+/// or a disk's edge from them.
+pub fn signature(scene: &Scene, rec: &RayRecord) -> (RayStatus, Vec<u32>) {
+    (rec.status, annulus_hits(scene, rec).into_iter().map(|h| h.0).collect())
 }
 
 /// A tile of the spot-check lattice: (column, row) of tiles.
@@ -252,4 +263,30 @@ pub fn tile_spots(points: &[(usize, (f64, f64))], spacing: f64) -> std::collecti
 pub fn bracketing_tiles(x: f64, y: f64, spacing: f64) -> [Tile; 4] {
     let (i, j) = ((x / spacing - 0.5).floor() as i64, (y / spacing - 0.5).floor() as i64);
     [(i, j), (i + 1, j), (i, j + 1), (i + 1, j + 1)]
+}
+
+/// The rotation (axis times angle) about the sky's centre that takes a
+/// neural sky exit to the classical one; None unless both reached the sky.
+pub fn exit_rotation(sky_center: DVec3, neural: &RayRecord, classical: &RayRecord) -> Option<DVec3> {
+    if neural.status != RayStatus::Sky || classical.status != RayStatus::Sky {
+        return None;
+    }
+    let (a, b) = ((neural.exit_point - sky_center).normalize_or_zero(), (classical.exit_point - sky_center).normalize_or_zero());
+    let axis = a.cross(b);
+    let r = axis.normalize_or_zero() * a.angle_between(b);
+    r.is_finite().then_some(r)
+}
+
+/// Bilinear weights of the four `bracketing_tiles` of (x, y), in their order.
+pub fn bracketing_weights(x: f64, y: f64, spacing: f64) -> [f64; 4] {
+    let (u, v) = (x / spacing - 0.5, y / spacing - 0.5);
+    let (u, v) = (u - u.floor(), v - v.floor());
+    [(1.0 - u) * (1.0 - v), u * (1.0 - v), (1.0 - u) * v, u * v]
+}
+
+/// A sky exit turned by the rotation `r` (axis times angle) about the sky's centre.
+pub fn rotate_exit(rec: &mut RayRecord, sky_center: DVec3, r: DVec3) {
+    let q = glam::DQuat::from_scaled_axis(r);
+    rec.exit_point = sky_center + q * (rec.exit_point - sky_center);
+    rec.direction = q * rec.direction;
 }
