@@ -53,8 +53,9 @@ def small(scene, w=64, h=36):
 
 def test_test_preset_reaches_its_stated_psnr_and_fallback_never_hurts(scene, fields):
     cam = small(scene)
-    ref = gravlensx.render(scene, cam, passes=["combined", "status"], sampling="full")
-    kw: dict[str, Any] = dict(method="neural", fields=fields, passes=["combined", "status"], sampling="full")
+    passes = ["combined", "status", "direction"]
+    ref = gravlensx.render(scene, cam, passes=passes, sampling="full")
+    kw: dict[str, Any] = dict(method="neural", fields=fields, passes=passes, sampling="full")
     plain = gravlensx.render(scene, cam, fallback=False, **kw)
     fixed = gravlensx.render(scene, cam, **kw)
     p_plain, p_fixed = psnr(plain["combined"], ref["combined"]), psnr(fixed["combined"], ref["combined"])
@@ -73,10 +74,18 @@ def test_test_preset_reaches_its_stated_psnr_and_fallback_never_hurts(scene, fie
         + st["flagged_spot"]
     )
     assert 0 < st["spot_checks"] < st["traced"]
-    # Flagged pixels are exactly the classical ones; the rest are neural.
+    # Flagged pixels are exactly the classical ones; the rest are neural, or
+    # neural sky exits turned by their spots' measured error (at most
+    # SPOT_CORRECTION_LIMIT = 8 spot tolerances, in pixels of this view).
     same_as_ref = np.all(fixed["combined"] == ref["combined"], axis=-1)
     same_as_plain = np.all(fixed["combined"] == plain["combined"], axis=-1)
-    assert np.all(same_as_ref | same_as_plain)
+    sky = (fixed["status"][..., 0] == 0) & (plain["status"][..., 0] == 0)
+    a, b = fixed["direction"].astype(np.float64), plain["direction"].astype(np.float64)
+    turn = 2 * np.arcsin(np.clip(np.linalg.norm(a - b, axis=-1) / 2, 0, 1))
+    pixel = 2 * np.tan(np.radians(cam["vfov_deg"]) / 2) / cam["height"]  # the largest: the centre's
+    corrected = sky & (turn <= 8 * gn.trust_defaults()["spot_tolerance"] * pixel * 1.01)
+    assert np.all(same_as_ref | same_as_plain | corrected)
+    assert np.mean(corrected & ~same_as_plain) > 0
     assert np.isfinite(fixed["combined"]).all() and np.isfinite(plain["combined"]).all()
     assert set(np.unique(plain["status"])) <= {0.0, 1.0, 2.0}
     # Far-field rays reach the sky instead of creeping towards it (36 % failed

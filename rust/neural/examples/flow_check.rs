@@ -21,7 +21,7 @@ use gravlensx_core::scene::{parse_scene, Scene};
 use gravlensx_core::shader::{LensShader, RayRecord};
 use gravlensx_core::trace::{Method, RayStatus, TraceSettings};
 use gravlensx_neural::config::{FieldConfig, Preset};
-use gravlensx_neural::shader::{Flag, NeuralOptions, NeuralShader};
+use gravlensx_neural::shader::{Flag, NeuralOptions, NeuralShader, SPOT_CORRECT};
 use gravlensx_neural::train::Monitor;
 use gravlensx_neural::trust::TrustSettings;
 use gravlensx_neural::Fields;
@@ -92,7 +92,8 @@ fn main() {
     // What each check flags (first failed; the flow check at the default).
     let d = TrustSettings::default();
     let base: Vec<Option<Flag>> = traced.iter().map(|t| t.1.or((t.2 > d.flow_tolerance).then_some(Flag::Flow))).collect();
-    let spotted: Vec<Option<Flag>> = spot(&fields, &scene, &cam, &passes, d, &dirs, &traced, &base, &records, w, false).0.iter().map(|t| t.1).collect();
+    let (delivered, _) = spot(&fields, &scene, &cam, &passes, d, &dirs, &traced, &base, &records, w, SPOT_CORRECT);
+    let spotted: Vec<Option<Flag>> = delivered.iter().map(|t| t.1).collect();
     println!("\nper check, defaults (spot tolerance {} px, spacing {} px, flow {} rad):", d.spot_tolerance, d.spot_spacing, d.flow_tolerance);
     println!("| check | flagged | of them > 1 px off |");
     println!("|---|---|---|");
@@ -102,8 +103,8 @@ fn main() {
         let caught = hit.iter().filter(|&&i| errors[i] > pixel).count();
         println!("| {f:?} | {:.1} % | {caught} of {wrong} |", 100.0 * hit.len() as f64 / dirs.len() as f64);
     }
-    let left = (0..dirs.len()).filter(|&i| spotted[i].is_none() && errors[i] > pixel).count();
-    println!("| none (kept) | {:.1} % | {left} of {wrong} |", 100.0 * spotted.iter().filter(|f| f.is_none()).count() as f64 / dirs.len() as f64);
+    let left = (0..dirs.len()).filter(|&i| spotted[i].is_none() && exit_error(&scene, &delivered[i].0, &records[i]) > pixel).count();
+    println!("| none (kept; delivered exits) | {:.1} % | {left} of {wrong} |", 100.0 * spotted.iter().filter(|f| f.is_none()).count() as f64 / dirs.len() as f64);
 
     println!("\n| checks | spots | flagged | unflagged > 1 px | > 3 px | > 10 px | PSNR disk + sky / sky / disk (dB) |");
     println!("|---|---|---|---|---|---|---|");
