@@ -94,7 +94,10 @@ fn main() {
     let base: Vec<Option<Flag>> = traced.iter().map(|t| t.1.or((t.2 > d.flow_tolerance).then_some(Flag::Flow))).collect();
     let (delivered, _) = spot(&fields, &scene, &cam, &passes, d, &dirs, &traced, &base, &records, w, SPOT_CORRECT);
     let spotted: Vec<Option<Flag>> = delivered.iter().map(|t| t.1).collect();
-    println!("\nper check, defaults (spot tolerance {} px, spacing {} px, flow {} rad):", d.spot_tolerance, d.spot_spacing, d.flow_tolerance);
+    println!(
+        "\nper check, defaults (spot tolerance {} px, spacing {} px, flow {} rad):",
+        d.spot_tolerance, d.spot_spacing, d.flow_tolerance
+    );
     println!("| check | flagged | of them > 1 px off |");
     println!("|---|---|---|");
     let wrong = errors.iter().filter(|&&e| e > pixel).count();
@@ -104,7 +107,10 @@ fn main() {
         println!("| {f:?} | {:.1} % | {caught} of {wrong} |", 100.0 * hit.len() as f64 / dirs.len() as f64);
     }
     let left = (0..dirs.len()).filter(|&i| spotted[i].is_none() && exit_error(&scene, &delivered[i].0, &records[i]) > pixel).count();
-    println!("| none (kept; delivered exits) | {:.1} % | {left} of {wrong} |", 100.0 * spotted.iter().filter(|f| f.is_none()).count() as f64 / dirs.len() as f64);
+    println!(
+        "| none (kept; delivered exits) | {:.1} % | {left} of {wrong} |",
+        100.0 * spotted.iter().filter(|f| f.is_none()).count() as f64 / dirs.len() as f64
+    );
 
     println!("\n| checks | spots | flagged | unflagged > 1 px | > 3 px | > 10 px | PSNR disk + sky / sky / disk (dB) |");
     println!("|---|---|---|---|---|---|---|");
@@ -138,7 +144,8 @@ fn main() {
         for flow in [f64::INFINITY, 0.02, 0.05] {
             for spacing in [4.0, 3.0] {
                 for tol in [0.5, 1.0, 2.0] {
-                    let s = TrustSettings { invariant_tolerance: inv, flow_tolerance: flow, spot_spacing: spacing, spot_tolerance: tol, ..d };
+                    let s =
+                        TrustSettings { invariant_tolerance: inv, flow_tolerance: flow, spot_spacing: spacing, spot_tolerance: tol, ..d };
                     row(&format!("invariant {inv}, flow {flow} rad, tiles {spacing} px, spot tol {tol} px"), s, tr, true);
                 }
             }
@@ -174,7 +181,12 @@ fn spot(
     let mut n = 0;
     for (k, chunk) in t.chunks_mut(rows).enumerate() {
         let off = k * rows;
-        n += sh.spot_check_with(&dirs[off..off + chunk.len()], chunk, |ids| ids.iter().map(|&i| records[off + i].clone()).collect(), correct);
+        n += sh.spot_check_with(
+            &dirs[off..off + chunk.len()],
+            chunk,
+            |ids| ids.iter().map(|&i| records[off + i].clone()).collect(),
+            correct,
+        );
     }
     (t, n)
 }
@@ -242,10 +254,10 @@ impl Measure<'_> {
             .iter()
             .map(|col| {
                 let mut se = 0.0;
-                for i in 0..classical.len() {
-                    let (a, b) = (col(if classical[i] { &self.fallback[i] } else { &self.neural[i] }), col(&self.reference[i]));
-                    for c in 0..3 {
-                        let d = a[c].clamp(0.0, 1.0) as f64 - b[c].clamp(0.0, 1.0) as f64;
+                for (i, &fb) in classical.iter().enumerate() {
+                    let (a, b) = (col(if fb { &self.fallback[i] } else { &self.neural[i] }), col(&self.reference[i]));
+                    for (x, y) in a.iter().zip(b) {
+                        let d = x.clamp(0.0, 1.0) as f64 - y.clamp(0.0, 1.0) as f64;
                         se += d * d;
                     }
                 }

@@ -543,7 +543,12 @@ impl<'a> NeuralShader<'a> {
     /// disagree; this sees what the fields get wrong consistently, which no
     /// self-check can. Returns the number of spots traced.
     pub fn spot_check(&self, dirs: &[DVec3], traced: &mut [(RayRecord, Option<Flag>, f64)]) -> usize {
-        self.spot_check_with(dirs, traced, |spots| self.classical.lens_records(&spots.iter().map(|&i| dirs[i]).collect::<Vec<_>>()), SPOT_CORRECT)
+        self.spot_check_with(
+            dirs,
+            traced,
+            |spots| self.classical.lens_records(&spots.iter().map(|&i| dirs[i]).collect::<Vec<_>>()),
+            SPOT_CORRECT,
+        )
     }
 
     /// `spot_check` with the classical records of the spots (indices into
@@ -594,8 +599,11 @@ impl<'a> NeuralShader<'a> {
         for &(i, (x, y)) in &placed {
             let tiles = trust::bracketing_tiles(x, y, spacing);
             let seen = trust::signature(self.scene, &traced[i].0);
-            let around: Vec<(&Verdict, f64)> =
-                tiles.iter().zip(trust::bracketing_weights(x, y, spacing)).filter_map(|(tile, w)| verdict.get(tile).map(|v| (v, w))).collect();
+            let around: Vec<(&Verdict, f64)> = tiles
+                .iter()
+                .zip(trust::bracketing_weights(x, y, spacing))
+                .filter_map(|(tile, w)| verdict.get(tile).map(|v| (v, w)))
+                .collect();
             // Flagged where a spot around it is off, or sees another status or
             // other disks than the ray (an edge passes between them).
             let mut off = around.iter().any(|((sig, r), _)| r.is_none() || *sig != seen);
@@ -604,11 +612,11 @@ impl<'a> NeuralShader<'a> {
                 // must then agree among them within the tolerance.
                 let rs: Vec<(DVec3, f64)> = around.iter().map(|((_, r), w)| (r.unwrap_or_default(), *w)).collect();
                 let spread = rs.iter().flat_map(|a| rs.iter().map(move |b| (a.0 - b.0).length())).fold(0.0, f64::max);
-                off = !(spread <= t.spot_tolerance);
+                // (The rotations are finite: `exit_rotation`.)
+                off = spread > t.spot_tolerance;
                 let wsum: f64 = rs.iter().map(|r| r.1).sum();
                 if !off && wsum > 0.0 && traced[i].0.status == RayStatus::Sky {
-                    let (px, py) = points.get(&i).copied().unwrap_or((x, y));
-                    let r = rs.iter().map(|(r, w)| *r * *w).sum::<DVec3>() / wsum * trust::pixel_angle(cam, px, py);
+                    let r = rs.iter().map(|(r, w)| *r * *w).sum::<DVec3>() / wsum * trust::pixel_angle(cam, x, y);
                     trust::rotate_exit(&mut traced[i].0, sky, r);
                 }
             }

@@ -37,8 +37,8 @@ use gravlensx_core::geodesic;
 use gravlensx_core::scene::{InputError, Scene};
 use gravlensx_core::shader::RayRecord;
 use gravlensx_core::sky::direction_to_equirect;
-use gravlensx_core::trace::RayStatus;
 use gravlensx_core::spacetime::{KerrHole, Spacetime};
+use gravlensx_core::trace::RayStatus;
 
 #[derive(Clone, Copy, Debug)]
 pub struct TrustSettings {

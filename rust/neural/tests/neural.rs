@@ -460,7 +460,13 @@ fn exit_error(scene: &Scene, a: &RayRecord, b: &RayRecord) -> f64 {
 /// The spot checks before image tiles, as the baseline: every 16th trusted
 /// ray of a batch, off by more than `tol` radians on the sky (or of another
 /// status), flags its 16 nearest trusted rays by camera direction.
-fn spot_check_by_direction(scene: &Scene, dirs: &[DVec3], traced: &mut [(RayRecord, Option<Flag>, f64)], classical: &[RayRecord], tol: f64) {
+fn spot_check_by_direction(
+    scene: &Scene,
+    dirs: &[DVec3],
+    traced: &mut [(RayRecord, Option<Flag>, f64)],
+    classical: &[RayRecord],
+    tol: f64,
+) {
     let ids: Vec<usize> = (0..traced.len()).filter(|&i| traced[i].1.is_none()).collect();
     for &s in ids.iter().step_by(16) {
         if exit_error(scene, &traced[s].0, &classical[s]) <= tol {
