@@ -210,7 +210,14 @@ def test_constants_come_from_the_neural_crate():
     assert (
         tuple(gn.trust_defaults())
         == gn.TRUST_KEYS
-        == ("invariant_tolerance", "speed_tolerance", "critical_band", "flow_tolerance", "spot_tolerance", "spot_spacing")
+        == (
+            "invariant_tolerance",
+            "speed_tolerance",
+            "critical_band",
+            "flow_tolerance",
+            "spot_tolerance",
+            "spot_spacing",
+        )
     )
     assert all(v > 0 for v in gn.trust_defaults().values())
 
