@@ -536,12 +536,17 @@ impl<'a> NeuralShader<'a> {
 
     /// Classical spot checks by image tile (see `trust`): in each tile of
     /// `spot_spacing` pixels, the trusted ray nearest its centre is traced
-    /// classically and its exit error measured in pixels of the view; a
+    /// classically and its exit error measured in pixels of the view. A
     /// trusted ray is flagged `Spot` unless the spots of the four tiles
-    /// around it are all within `spot_tolerance`. Errors of the fields are
-    /// smooth across the picture but at edges, where neighbouring spots
-    /// disagree; this sees what the fields get wrong consistently, which no
-    /// self-check can. Returns the number of spots traced.
+    /// around it see what it sees (status, disks crossed), their disk hits
+    /// are within `spot_tolerance` and (with `SPOT_CORRECT`) their sky-exit
+    /// errors, each up to `SPOT_CORRECTION_LIMIT` tolerances, agree within
+    /// it; its sky exit is then turned by their interpolated error (a
+    /// control variate). Without correction each spot's sky error must be
+    /// within the tolerance itself. Errors of the fields are smooth across
+    /// the picture but at edges, where neighbouring spots disagree; this
+    /// sees what the fields get wrong consistently, which no self-check can.
+    /// Returns the number of spots traced.
     pub fn spot_check(&self, dirs: &[DVec3], traced: &mut [(RayRecord, Option<Flag>, f64)]) -> usize {
         self.spot_check_with(
             dirs,

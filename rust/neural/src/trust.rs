@@ -22,11 +22,13 @@
 //! - spot checks (with fallback, by the shader): the trusted rays of each
 //!   tile of the image (`spot_spacing` pixels on a side) are represented by
 //!   the one nearest its centre, traced classically; its exit error on the
-//!   sky and on the disks, measured in pixels of the view, is the tile's. A
-//!   ray is trusted only if the spots of the tiles around it (the four whose
-//!   centres bracket it) are within `spot_tolerance` pixels: errors of the
-//!   fields are smooth across the image except at shadow, ring and disk
-//!   edges, and there neighbouring spots disagree with the network.
+//!   sky and on the disks is measured in pixels of the view. A ray is
+//!   trusted only if the spots of the tiles around it (the four whose
+//!   centres bracket it) see what it sees (status, disks crossed) and their
+//!   errors agree within `spot_tolerance` pixels; its sky exit is then
+//!   corrected by their interpolated error. Errors of the fields are smooth
+//!   across the image except at shadow, ring and disk edges, and there
+//!   neighbouring spots disagree with the network or with each other.
 //!
 //! A ray failing any check is traced classically (the fallback), so a
 //! rendered pixel with fallback is the classical pixel or the trusted neural one.
@@ -50,7 +52,8 @@ pub struct TrustSettings {
     pub critical_band: f64,
     /// Largest flow-consistency drift of a segment's exit, radians on the sky.
     pub flow_tolerance: f64,
-    /// Largest exit error of a classical spot check, in pixels of the view
+    /// Largest disagreement of neighbouring spot checks' sky-exit errors,
+    /// and largest disk-hit error of a spot, in pixels of the view
     /// (infinite: no spot checks).
     pub spot_tolerance: f64,
     /// Side of a spot check's image tile, in pixels of the view (≥ 1; one
