@@ -131,7 +131,7 @@ fn main() {
     };
     row("defaults, uncorrected", d, &traced, false);
     row("defaults", d, &traced, true);
-    for inv in [0.25, 0.5, 1.0, f64::INFINITY] {
+    for inv in [d.invariant_tolerance, f64::INFINITY] {
         let retraced: Vec<Traced>;
         let tr = if inv == d.invariant_tolerance {
             &traced
@@ -141,7 +141,7 @@ fn main() {
             retraced = dirs.par_chunks(1024).flat_map_iter(|d| sh.trace(d)).collect();
             &retraced
         };
-        for flow in [f64::INFINITY, 0.02, 0.05] {
+        for flow in [f64::INFINITY, d.flow_tolerance, 0.05] {
             for spacing in [4.0, 3.0] {
                 for tol in [0.5, 1.0, 2.0] {
                     let s =
