@@ -46,8 +46,11 @@ use crate::trust::{self, TrustSettings};
 /// M/R per unit length, far below the far network's position error.
 const SKY_SNAP: f64 = 0.01;
 
-/// One trusted ray in this many is spot-checked classically (with fallback).
-pub const SPOT_EVERY: usize = 16;
+/// Whether trusted rays' sky exits are corrected by their spots' measured errors.
+pub const SPOT_CORRECT: bool = true;
+/// With correction, the largest sky-exit error a spot may have, in units of
+/// `spot_tolerance` (the error is corrected; its spread must be within the tolerance).
+pub const SPOT_CORRECTION_LIMIT: f64 = 8.0;
 
 #[derive(Clone, Copy, Debug)]
 pub struct NeuralOptions {
@@ -87,6 +90,8 @@ pub struct NeuralCounts {
 pub struct NeuralShader<'a> {
     fields: &'a Fields,
     scene: &'a Scene,
+    /// The view, for the spot checks' image tiles and pixel sizes.
+    camera: Camera,
     /// The fallback; its shading and disk planes are this shader's too.
     classical: ClassicalShader<'a>,
     opts: NeuralOptions,
@@ -149,6 +154,7 @@ impl<'a> NeuralShader<'a> {
         NeuralShader {
             fields,
             scene,
+            camera: camera.clone(),
             classical: ClassicalShader::new(scene, camera, passes, opts.classical),
             opts,
             counts: NeuralCounts::default(),
@@ -528,46 +534,100 @@ impl<'a> NeuralShader<'a> {
         out
     }
 
-    /// Classical spot checks: every `SPOT_EVERY`-th ray the other checks
-    /// trusted is traced classically; where its exit is off by more than
-    /// `spot_tolerance` (or its status differs), it and the `SPOT_EVERY`
-    /// trusted rays of the batch nearest to it (by camera direction) are
-    /// flagged `Spot`. Errors of the fields are smooth across
-    /// the picture, so a measured one marks a neighbourhood; this sees what
-    /// the fields get wrong consistently, which no self-check can.
+    /// Classical spot checks by image tile (see `trust`): in each tile of
+    /// `spot_spacing` pixels, the trusted ray nearest its centre is traced
+    /// classically and its exit error measured in pixels of the view. A
+    /// trusted ray is flagged `Spot` unless the spots of the four tiles
+    /// around it see what it sees (status, disks crossed), their disk hits
+    /// are within `spot_tolerance` and (with `SPOT_CORRECT`) their sky-exit
+    /// errors, each up to `SPOT_CORRECTION_LIMIT` tolerances, agree within
+    /// it; its sky exit is then turned by their interpolated error (a
+    /// control variate). Without correction each spot's sky error must be
+    /// within the tolerance itself. Errors of the fields are smooth across
+    /// the picture but at edges, where neighbouring spots disagree; this
+    /// sees what the fields get wrong consistently, which no self-check can.
     /// Returns the number of spots traced.
     pub fn spot_check(&self, dirs: &[DVec3], traced: &mut [(RayRecord, Option<Flag>, f64)]) -> usize {
-        let tol = self.opts.trust.spot_tolerance;
-        let spots: Vec<usize> = (0..traced.len()).filter(|&i| traced[i].1.is_none()).step_by(SPOT_EVERY).collect();
+        self.spot_check_with(
+            dirs,
+            traced,
+            |spots| self.classical.lens_records(&spots.iter().map(|&i| dirs[i]).collect::<Vec<_>>()),
+            SPOT_CORRECT,
+        )
+    }
+
+    /// `spot_check` with the classical records of the spots (indices into
+    /// `dirs`) from `classical`, one call for all of a batch's spots.
+    pub fn spot_check_with(
+        &self,
+        dirs: &[DVec3],
+        traced: &mut [(RayRecord, Option<Flag>, f64)],
+        classical: impl FnOnce(&[usize]) -> Vec<RayRecord>,
+        correct: bool,
+    ) -> usize {
+        let t = &self.opts.trust;
+        let cam = &self.camera;
+        let mut placed: Vec<(usize, (f64, f64))> = Vec::new();
+        for (i, (tr, &d)) in traced.iter_mut().zip(dirs).enumerate() {
+            if tr.1.is_none() {
+                match trust::image_point(cam, d) {
+                    Some(q) => placed.push((i, q)),
+                    // Nowhere in the view: no spot can vouch for it.
+                    None => tr.1 = Some(Flag::Spot),
+                }
+            }
+        }
+        let pts: Vec<(f64, f64)> = placed.iter().map(|p| p.1).collect();
+        let spacing = trust::batch_spacing(&pts, t.spot_spacing);
+        let spots: Vec<(trust::Tile, usize)> = trust::tile_spots(&placed, spacing).into_iter().collect();
+        let records = classical(&spots.iter().map(|&(_, i)| i).collect::<Vec<_>>());
+        let origin = self.classical.origin;
+        let points: std::collections::HashMap<usize, (f64, f64)> = placed.iter().copied().collect();
         let sky = self.scene.sky.center;
-        let bad: Vec<usize> = spots
+        // Per spot's tile: what the classical ray sees, and None where the
+        // spot is off, else the rotation of its sky exit (zero if captured),
+        // in pixels.
+        type Verdict = ((RayStatus, Vec<u32>), Option<DVec3>);
+        let limit = if correct { SPOT_CORRECTION_LIMIT } else { 1.0 } * t.spot_tolerance;
+        let verdict: std::collections::HashMap<trust::Tile, Verdict> = spots
             .iter()
-            .copied()
-            .filter(|&i| {
-                let c = self.classical.record(dirs[i]);
+            .zip(&records)
+            .map(|(&(tile, i), c)| {
+                let (x, y) = points[&i];
                 let n = &traced[i].0;
-                let err = match (n.status, c.status) {
-                    (RayStatus::Sky, RayStatus::Sky) => (n.exit_point - sky).angle_between(c.exit_point - sky),
-                    (a, b) if a == b && a == RayStatus::Captured => 0.0,
-                    _ => f64::INFINITY,
-                };
-                // NaN counts as off.
-                err.is_nan() || err > tol
+                let pixel = trust::pixel_angle(cam, x, y);
+                let (sky_err, disk_err) = trust::spot_error(self.scene, origin, pixel, n, c);
+                let ok = sky_err <= limit && disk_err <= t.spot_tolerance;
+                (tile, (trust::signature(self.scene, c), ok.then(|| trust::exit_rotation(sky, n, c).unwrap_or(DVec3::ZERO) / pixel)))
             })
             .collect();
-        // A spot stands for its SPOT_EVERY nearest trusted rays (by camera
-        // direction); a bad one flags them all.
-        let trusted: Vec<usize> = (0..traced.len()).filter(|&i| traced[i].1.is_none()).collect();
-        for &s in &bad {
-            let mut near: Vec<(f64, usize)> = trusted.iter().map(|&i| (dirs[i].angle_between(dirs[s]), i)).collect();
-            let k = SPOT_EVERY.min(near.len());
-            if k < near.len() {
-                near.select_nth_unstable_by(k, |a, b| a.0.total_cmp(&b.0));
+        for &(i, (x, y)) in &placed {
+            let tiles = trust::bracketing_tiles(x, y, spacing);
+            let seen = trust::signature(self.scene, &traced[i].0);
+            let around: Vec<(&Verdict, f64)> = tiles
+                .iter()
+                .zip(trust::bracketing_weights(x, y, spacing))
+                .filter_map(|(tile, w)| verdict.get(tile).map(|v| (v, w)))
+                .collect();
+            // Flagged where a spot around it is off, or sees another status or
+            // other disks than the ray (an edge passes between them).
+            let mut off = around.iter().any(|((sig, r), _)| r.is_none() || *sig != seen);
+            if !off && correct {
+                // Corrected by the spots' interpolated sky-exit error, which
+                // must then agree among them within the tolerance.
+                let rs: Vec<(DVec3, f64)> = around.iter().map(|((_, r), w)| (r.unwrap_or_default(), *w)).collect();
+                let spread = rs.iter().flat_map(|a| rs.iter().map(move |b| (a.0 - b.0).length())).fold(0.0, f64::max);
+                // (The rotations are finite: `exit_rotation`.)
+                off = spread > t.spot_tolerance;
+                let wsum: f64 = rs.iter().map(|r| r.1).sum();
+                if !off && wsum > 0.0 && traced[i].0.status == RayStatus::Sky {
+                    let r = rs.iter().map(|(r, w)| *r * *w).sum::<DVec3>() / wsum * trust::pixel_angle(cam, x, y);
+                    trust::rotate_exit(&mut traced[i].0, sky, r);
+                }
             }
-            for &(_, i) in &near[..k] {
+            if off {
                 traced[i].1 = Some(Flag::Spot);
             }
-            traced[s].1 = Some(Flag::Spot);
         }
         spots.len()
     }
