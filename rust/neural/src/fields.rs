@@ -8,8 +8,8 @@
 //! damaged, truncated or foreign file is refused with a message saying which.
 
 use std::path::Path;
-use std::sync::atomic::AtomicUsize;
-use std::sync::{Mutex, MutexGuard};
+use std::sync::atomic::{AtomicU8, AtomicUsize, Ordering};
+use std::sync::{Mutex, MutexGuard, OnceLock};
 use std::time::Instant;
 
 use gravlensx_core::scene::{InputError, Scene};
@@ -20,6 +20,7 @@ use tch::{Device, Kind, Tensor};
 use crate::config::FieldConfig;
 use crate::data;
 use crate::layout::{Layout, Region};
+use crate::infer::HostNet;
 use crate::network::FieldNet;
 use crate::train::{train_region, Monitor, RegionReport};
 
@@ -57,6 +58,13 @@ impl From<tch::TchError> for FieldsError {
     }
 }
 
+/// Nanoseconds of one network call: waiting for the lock, and in the network.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct NetworkTime {
+    pub wait_ns: u64,
+    pub busy_ns: u64,
+}
+
 /// Training record kept with the weights.
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct Record {
@@ -78,11 +86,25 @@ pub struct Fields {
     /// One network call at a time: libtorch parallelises inside a call, and
     /// this lock is what makes sharing a `&Fields` across threads sound.
     network: Mutex<()>,
+    /// The networks for plain-Rust inference (`infer`), made from the
+    /// weights on first use; calls through them take no lock.
+    host: OnceLock<Vec<(Region, HostNet)>>,
+    backend: AtomicU8,
+}
+
+/// Which code evaluates the networks when rendering.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Backend {
+    /// tch (libtorch), on the fields' device, one call at a time.
+    Torch,
+    /// Plain Rust on the CPU (`infer`); the default for fields on the CPU.
+    Host,
 }
 
 // Safety: tensors are not Sync because libtorch gives no guarantee for
 // concurrent use of one tensor. Through a shared `&Fields` the networks are
-// only reached by `positions` and `tensors`, both under `network`; training
+// only reached by `positions` and `tensors`, both under `network` (the host
+// networks are plain data, made from the tensors under it); training
 // and loading need `&mut self` or own the value. So no two threads ever touch
 // a tensor at once.
 unsafe impl Sync for Fields {}
@@ -197,7 +219,8 @@ impl Fields {
                 (r, FieldNet::new(ncfg, config.frequencies, config.dropout, norm, &prior, frame, device))
             })
             .collect();
-        Fields { config, layout, hash, record: Record::default(), nets, network: Mutex::new(()) }
+        let backend = AtomicU8::new(if device == Device::Cpu { Backend::Host as u8 } else { Backend::Torch as u8 });
+        Fields { config, layout, hash, record: Record::default(), nets, network: Mutex::new(()), host: OnceLock::new(), backend }
     }
 
     /// Train fields for `scene`: data per region from the core, then each
@@ -247,6 +270,8 @@ impl Fields {
                 break;
             }
         }
+        // Host networks are made from the trained weights, never the initial ones.
+        fields.host = OnceLock::new();
         fields.record.seconds = t0.elapsed().as_secs_f64();
         fields.record.complete = !monitor.cancelled() && fields.record.regions.iter().all(|r| r.completed);
         monitor.set(|s| {
@@ -404,10 +429,54 @@ impl Fields {
     /// 3 values per τ, row by row (see `FieldNet::positions`); empty if the
     /// layout has no such region.
     pub fn positions(&self, r: Region, starts: &[[f32; 6]], taus: &[f32], k: usize) -> Vec<f32> {
-        let _one_at_a_time = self.lock();
-        match self.nets.iter().find(|(q, _)| *q == r) {
-            Some((_, net)) => net.positions(starts, taus, k),
-            None => Vec::new(),
+        self.positions_timed(r, starts, taus, k).0
+    }
+
+    /// `positions`, with the time spent waiting for the network lock and in the network.
+    pub fn positions_timed(&self, r: Region, starts: &[[f32; 6]], taus: &[f32], k: usize) -> (Vec<f32>, NetworkTime) {
+        let t0 = Instant::now();
+        if self.backend() == Backend::Host {
+            let nets = self.host.get_or_init(|| {
+                let _one_at_a_time = self.lock();
+                self.nets.iter().map(|(q, n)| (*q, n.host())).collect()
+            });
+            let t1 = Instant::now();
+            let out = nets.iter().find(|(q, _)| *q == r).map_or_else(Vec::new, |(_, n)| n.positions(starts, taus, k));
+            return (out, NetworkTime { wait_ns: (t1 - t0).as_nanos() as u64, busy_ns: t1.elapsed().as_nanos() as u64 });
         }
+        let _one_at_a_time = self.lock();
+        let t1 = Instant::now();
+        let out = match self.net(r) {
+            Some(net) => net.positions(starts, taus, k),
+            None => Vec::new(),
+        };
+        let time = NetworkTime { wait_ns: (t1 - t0).as_nanos() as u64, busy_ns: t1.elapsed().as_nanos() as u64 };
+        (out, time)
+    }
+
+    pub fn backend(&self) -> Backend {
+        if self.backend.load(Ordering::Relaxed) == Backend::Host as u8 {
+            Backend::Host
+        } else {
+            Backend::Torch
+        }
+    }
+
+    /// Pick the code that evaluates the networks (Host only runs on the CPU:
+    /// asked for fields on another device, it stays Torch).
+    pub fn set_backend(&self, b: Backend) {
+        let on_cpu = self.nets.first().is_none_or(|(_, n)| n.vs.device() == Device::Cpu);
+        let b = if on_cpu { b } else { Backend::Torch };
+        self.backend.store(b as u8, Ordering::Relaxed);
+    }
+
+    fn net(&self, r: Region) -> Option<&FieldNet> {
+        self.nets.iter().find(|(q, _)| *q == r).map(|(_, n)| n)
+    }
+
+    /// Floating-point operations of region `r`'s layers for `rows` rays and
+    /// `samples` samples in all (2 per multiply–add; 0 for no such region).
+    pub fn flop(&self, r: Region, rows: usize, samples: usize) -> f64 {
+        self.net(r).map_or(0.0, |n| 2.0 * (rows as f64 * n.macs_per_ray() + samples as f64 * n.macs_per_sample()))
     }
 }

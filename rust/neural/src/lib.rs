@@ -26,6 +26,7 @@
 pub mod config;
 pub mod data;
 pub mod fields;
+pub mod infer;
 pub mod layout;
 pub mod network;
 pub mod rng;

@@ -28,6 +28,7 @@ use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
 use crate::config::NetConfig;
+use crate::infer::{Dense, HostNet};
 
 pub struct FieldNet {
     pub vs: nn::VarStore,
@@ -42,6 +43,9 @@ pub struct FieldNet {
     tau_scale: f32,
     prior: Option<WeakField>,
     frame: Option<HoleFrame>,
+    /// What `prior` and `frame` were made from, for `host`.
+    prior_masses: Vec<([f64; 3], f64, f64)>,
+    frame_axes: Option<([f64; 3], [f64; 3])>,
 }
 
 /// A near field's hole frame: the hole's spin over its mass and the unit
@@ -189,6 +193,8 @@ impl FieldNet {
             tau_scale: ts as f32,
             prior: WeakField::new(prior, device),
             frame: frame.map(|(s, p)| HoleFrame::new(s, p, device)),
+            prior_masses: if prior.iter().all(|m| m.1 == 0.0) { Vec::new() } else { prior.to_vec() },
+            frame_axes: frame,
         }
     }
 
@@ -267,6 +273,36 @@ impl FieldNet {
         let t = Tensor::from_slice(taus).view([starts.len() as i64, k as i64]).to_device(dev);
         let x = tch::no_grad(|| self.forward(&s.narrow(1, 0, 3), &s.narrow(1, 3, 3), &t, false));
         Vec::<f32>::try_from(x.to_device(Device::Cpu).to_kind(Kind::Float).view([-1])).unwrap_or_default()
+    }
+
+    /// The same function for plain-Rust inference on the CPU, with the
+    /// current weights.
+    pub fn host(&self) -> HostNet {
+        let data = |t: &Tensor| Vec::<f32>::try_from(t.detach().to_device(Device::Cpu).to_kind(Kind::Float).contiguous().view([-1])).unwrap_or_default();
+        let dense = |l: &nn::Linear| {
+            let s = l.ws.size();
+            let b = l.bs.as_ref().map_or_else(|| vec![0.0; s[0] as usize], data);
+            Dense { w: data(&l.ws), b, inputs: s[1] as usize, outputs: s[0] as usize }
+        };
+        let v3 = |v: [f64; 3]| v.map(|x| x as f32);
+        HostNet {
+            first: dense(&self.first),
+            tau_weight: data(&self.tau_weight),
+            blocks: self.blocks.iter().map(|(a, b)| (dense(a), dense(b))).collect(),
+            out: dense(&self.out),
+            frequencies: self.frequencies,
+            center: self.center,
+            scale: self.scale,
+            tau_scale: self.tau_scale,
+            prior: self.prior_masses.iter().map(|m| (v3(m.0), m.1 as f32, (m.2 * m.2) as f32)).collect(),
+            frame: self.frame_axes.map(|(s, p)| (v3(s), v3(p))),
+        }
+    }
+
+    /// Multiply–adds of the per-ray first layer (the encoded (p, d) to the width).
+    pub fn macs_per_ray(&self) -> f64 {
+        let s = self.first.ws.size();
+        (s[0] * s[1]) as f64
     }
 
     /// Multiply–adds per sample of one forward pass (the per-ray first layer

@@ -74,8 +74,16 @@ pub struct NeuralCounts {
     /// Rays traced classically as spot checks.
     pub spot_checks: AtomicU64,
     pub network_samples: AtomicU64,
-    /// Nanoseconds in network evaluations (summed over threads).
+    /// Network calls, and the rays (p, d) they were given (the per-ray first layer runs once per row).
+    pub network_calls: AtomicU64,
+    pub network_rows: AtomicU64,
+    /// Floating-point operations of the networks' layers (2 per multiply–add).
+    pub network_flop: AtomicU64,
+    /// Nanoseconds in network evaluations, waiting for the network lock
+    /// excluded (summed over threads).
     pub network_ns: AtomicU64,
+    /// Nanoseconds waiting for the network lock (summed over threads).
+    pub network_wait_ns: AtomicU64,
     /// Nanoseconds tracing flagged rays classically (summed over threads).
     pub fallback_ns: AtomicU64,
     /// Nanoseconds in spot checks (summed over threads).
@@ -182,10 +190,14 @@ impl<'a> NeuralShader<'a> {
         let starts: Vec<[f32; 6]> =
             rows.iter().map(|(p, d)| [p.x as f32, p.y as f32, p.z as f32, d.x as f32, d.y as f32, d.z as f32]).collect();
         let t: Vec<f32> = taus.iter().map(|&v| v as f32).collect();
-        let t0 = Instant::now();
-        let out = self.fields.positions(region, &starts, &t, k);
-        self.counts.network_ns.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
-        self.counts.network_samples.fetch_add(taus.len() as u64, Ordering::Relaxed);
+        let (out, run) = self.fields.positions_timed(region, &starts, &t, k);
+        let c = &self.counts;
+        c.network_ns.fetch_add(run.busy_ns, Ordering::Relaxed);
+        c.network_wait_ns.fetch_add(run.wait_ns, Ordering::Relaxed);
+        c.network_samples.fetch_add(taus.len() as u64, Ordering::Relaxed);
+        c.network_calls.fetch_add(1, Ordering::Relaxed);
+        c.network_rows.fetch_add(rows.len() as u64, Ordering::Relaxed);
+        c.network_flop.fetch_add(self.fields.flop(region, rows.len(), taus.len()) as u64, Ordering::Relaxed);
         if out.len() != 3 * taus.len() {
             return vec![DVec3::NAN; taus.len()];
         }

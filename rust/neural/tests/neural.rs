@@ -416,6 +416,79 @@ fn under_the_map_a_flagged_ray_is_its_classical_record_and_a_trusted_one_its_neu
     assert_eq!(sh.counts.flagged.load(std::sync::atomic::Ordering::Relaxed) as usize, flagged);
 }
 
+#[test]
+fn full_sampling_with_fallback_shades_a_flagged_ray_as_the_classical_tracer_bit_for_bit() {
+    // The fallback traces the flagged rays of a batch together (in lockstep);
+    // each sample must be the one tracing that ray alone gives.
+    let scene = two_holes();
+    let cam = camera(&scene, 48, 27);
+    let f = fields();
+    let sh = NeuralShader::new(f, &scene, &cam, &[Pass::Combined], options(true));
+    let classical = ClassicalShader::new(&scene, &cam, &[Pass::Combined], TraceSettings::new(Method::Adaptive));
+    let dirs: Vec<DVec3> = (0..27).flat_map(|r| (0..48).map(move |c| (c, r))).map(|(c, r)| cam.pixel_direction(c, r)).collect();
+    let mut traced = sh.trace(&dirs);
+    sh.spot_check(&dirs, &mut traced);
+    let samples = sh.shade_rays(&dirs);
+    let mut flagged = 0;
+    for ((t, s), &d) in traced.iter().zip(&samples).zip(&dirs) {
+        let expect = match t.1 {
+            Some(_) => {
+                flagged += 1;
+                classical.shade(d)
+            }
+            None => classical.shading.shade_record(&t.0, None),
+        };
+        assert_eq!((s.rgb, s.status, s.position), (expect.rgb, expect.status, expect.position), "flag {:?}", t.1);
+    }
+    assert!(flagged > 0 && flagged < dirs.len(), "{flagged} of {} flagged", dirs.len());
+}
+
+#[test]
+fn host_inference_matches_tch_on_every_region() {
+    // The plain-Rust CPU path computes the network's function: every region
+    // (near fields in world axes and in the hole frame, the far field with
+    // its weak-field prior), against tch, to f32 rounding of the positions.
+    use gravlensx_neural::fields::Backend;
+    let scene = two_holes();
+    let mut cfg = FieldConfig::preset(Preset::Test);
+    cfg.near.rays = 64;
+    cfg.far.rays = 64;
+    cfg.near.epochs = 1;
+    cfg.far.epochs = 1;
+    let mut checked = 0;
+    for frame in [false, true] {
+        cfg.hole_frame = frame;
+        let f = Fields::train(&scene, cfg.clone(), Device::Cpu, &Monitor::default()).unwrap();
+        for region in f.layout.regions() {
+            let c = match region {
+                gravlensx_neural::layout::Region::Near(k) => f.layout.center(k),
+                gravlensx_neural::layout::Region::Far => DVec3::ZERO,
+            };
+            let starts: Vec<[f32; 6]> = (0..300)
+                .map(|i| {
+                    let a = i as f64 * 0.37;
+                    let p = c + DVec3::new(12.0 * a.cos(), 9.0 * (1.3 * a).sin(), 4.0 * (0.7 * a).cos());
+                    let d = DVec3::new((0.5 * a).sin(), -(0.9 * a).cos(), 0.3).normalize();
+                    // Every tenth ray along the radial, where the frame takes its fixed axis.
+                    let d = if i % 10 == 0 { (c - p).normalize() } else { d };
+                    [p.x as f32, p.y as f32, p.z as f32, d.x as f32, d.y as f32, d.z as f32]
+                })
+                .collect();
+            let taus: Vec<f32> = (0..300 * 7).map(|i| 0.5 + (i % 7) as f32 * 4.1).collect();
+            f.set_backend(Backend::Torch);
+            let torch = f.positions(region, &starts, &taus, 7);
+            f.set_backend(Backend::Host);
+            let host = f.positions(region, &starts, &taus, 7);
+            assert_eq!(torch.len(), host.len());
+            let worst = torch.iter().zip(&host).map(|(a, b)| ((a - b).abs() / a.abs().max(1.0)) as f64).fold(0.0, f64::max);
+            eprintln!("frame {frame}, {region:?}: largest relative difference {worst:.2e}");
+            assert!(worst < 1e-5, "frame {frame}, {region:?}: host differs from tch by {worst:e}");
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, 6);
+}
+
 /// Angle between two rays' exits on the sky (where the sky is looked up);
 /// π when their status differs, 0 when both are captured.
 fn exit_error(scene: &Scene, a: &RayRecord, b: &RayRecord) -> f64 {
