@@ -552,11 +552,12 @@ impl<'a> NeuralShader<'a> {
         let tol = self.opts.trust.spot_tolerance;
         let spots: Vec<usize> = (0..traced.len()).filter(|&i| traced[i].1.is_none()).step_by(SPOT_EVERY).collect();
         let sky = self.scene.sky.center;
+        let spot_dirs: Vec<DVec3> = spots.iter().map(|&i| dirs[i]).collect();
+        let truth = if spots.is_empty() { Vec::new() } else { self.classical.lens_records(&spot_dirs) };
         let bad: Vec<usize> = spots
             .iter()
-            .copied()
-            .filter(|&i| {
-                let c = self.classical.record(dirs[i]);
+            .zip(&truth)
+            .filter(|&(&i, c)| {
                 let n = &traced[i].0;
                 let err = match (n.status, c.status) {
                     (RayStatus::Sky, RayStatus::Sky) => (n.exit_point - sky).angle_between(c.exit_point - sky),
@@ -566,6 +567,7 @@ impl<'a> NeuralShader<'a> {
                 // NaN counts as off.
                 err.is_nan() || err > tol
             })
+            .map(|(&i, _)| i)
             .collect();
         // A spot stands for its SPOT_EVERY nearest trusted rays (by camera
         // direction); a bad one flags them all.
@@ -584,9 +586,10 @@ impl<'a> NeuralShader<'a> {
         spots.len()
     }
 
-    /// Records for `dirs` with the counts kept; `classical` makes what a
-    /// flagged ray becomes under fallback (spot checks run only then).
-    fn serve<T>(&self, dirs: &[DVec3], neural: impl Fn(RayRecord) -> T, classical: impl Fn(DVec3) -> T) -> Vec<T> {
+    /// Records for `dirs` with the counts kept; `classical` makes what the
+    /// flagged rays become under fallback, all in one call (the tracer steps
+    /// them in lockstep); spot checks run only with fallback.
+    fn serve<T>(&self, dirs: &[DVec3], neural: impl Fn(RayRecord) -> T, classical: impl Fn(&[DVec3]) -> Vec<T>) -> Vec<T> {
         let mut traced = self.trace(dirs);
         if self.opts.fallback && self.opts.trust.spot_tolerance.is_finite() {
             let t0 = Instant::now();
@@ -594,36 +597,41 @@ impl<'a> NeuralShader<'a> {
             self.counts.spot_checks.fetch_add(n as u64, Ordering::Relaxed);
             self.counts.spot_ns.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
         }
-        let mut out = Vec::with_capacity(dirs.len());
-        for ((rec, flag, _), &dir) in traced.into_iter().zip(dirs) {
-            self.counts.rays.fetch_add(1, Ordering::Relaxed);
-            if let Some(f) = flag {
-                self.counts.flagged.fetch_add(1, Ordering::Relaxed);
-                let slot = match f {
-                    Flag::Conservation => &self.counts.flagged_conservation,
-                    Flag::Speed => &self.counts.flagged_speed,
-                    Flag::Critical => &self.counts.flagged_critical,
-                    Flag::Budget => &self.counts.flagged_budget,
-                    Flag::Flow => &self.counts.flagged_flow,
-                    Flag::Spot => &self.counts.flagged_spot,
-                };
-                slot.fetch_add(1, Ordering::Relaxed);
-                if self.opts.fallback {
-                    let t0 = Instant::now();
-                    out.push(classical(dir));
-                    self.counts.fallback_ns.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
-                    continue;
-                }
-            }
-            out.push(neural(rec));
+        self.counts.rays.fetch_add(dirs.len() as u64, Ordering::Relaxed);
+        for f in traced.iter().filter_map(|t| t.1) {
+            self.counts.flagged.fetch_add(1, Ordering::Relaxed);
+            let slot = match f {
+                Flag::Conservation => &self.counts.flagged_conservation,
+                Flag::Speed => &self.counts.flagged_speed,
+                Flag::Critical => &self.counts.flagged_critical,
+                Flag::Budget => &self.counts.flagged_budget,
+                Flag::Flow => &self.counts.flagged_flow,
+                Flag::Spot => &self.counts.flagged_spot,
+            };
+            slot.fetch_add(1, Ordering::Relaxed);
         }
-        out
+        let mut replaced = Vec::new().into_iter();
+        if self.opts.fallback {
+            let t0 = Instant::now();
+            let flagged: Vec<DVec3> = traced.iter().zip(dirs).filter(|(t, _)| t.1.is_some()).map(|(_, &d)| d).collect();
+            if !flagged.is_empty() {
+                replaced = classical(&flagged).into_iter();
+            }
+            self.counts.fallback_ns.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        }
+        traced
+            .into_iter()
+            .map(|(rec, flag, _)| match (flag, self.opts.fallback) {
+                (Some(_), true) => replaced.next().unwrap_or_else(|| neural(rec)),
+                _ => neural(rec),
+            })
+            .collect()
     }
 }
 
 impl RayShader for NeuralShader<'_> {
     fn shade_rays(&self, dirs: &[DVec3]) -> Vec<RaySample> {
-        self.serve(dirs, |rec| self.classical.shading.shade_record(&rec, None), |dir| self.classical.shade(dir))
+        self.serve(dirs, |rec| self.classical.shading.shade_record(&rec, None), |d| self.classical.shade_rays(d))
     }
     fn preferred_batch(&self) -> usize {
         self.opts.batch_rays
@@ -632,7 +640,7 @@ impl RayShader for NeuralShader<'_> {
 
 impl LensShader for NeuralShader<'_> {
     fn lens_records(&self, dirs: &[DVec3]) -> Vec<RayRecord> {
-        self.serve(dirs, |rec| rec, |dir| self.classical.record(dir))
+        self.serve(dirs, |rec| rec, |d| self.classical.lens_records(d))
     }
     fn shading(&self) -> &Shading<'_> {
         &self.classical.shading

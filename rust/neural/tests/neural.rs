@@ -9,7 +9,7 @@ use gravlensx_core::camera::Camera;
 use gravlensx_core::render::{render_map_with, render_with, ClassicalShader, Image, Pass, Progress};
 use gravlensx_core::sampler::MapSettings;
 use gravlensx_core::scene::{parse_scene, Scene};
-use gravlensx_core::shader::{LensShader, RayRecord};
+use gravlensx_core::shader::{LensShader, RayRecord, RayShader};
 use gravlensx_core::trace::RayStatus;
 use gravlensx_core::trace::{Method, TraceSettings};
 use gravlensx_neural::config::{FieldConfig, Preset};
@@ -480,9 +480,17 @@ fn host_inference_matches_tch_on_every_region() {
             f.set_backend(Backend::Host);
             let host = f.positions(region, &starts, &taus, 7);
             assert_eq!(torch.len(), host.len());
-            let worst = torch.iter().zip(&host).map(|(a, b)| ((a - b).abs() / a.abs().max(1.0)) as f64).fold(0.0, f64::max);
-            eprintln!("frame {frame}, {region:?}: largest relative difference {worst:.2e}");
-            assert!(worst < 1e-5, "frame {frame}, {region:?}: host differs from tch by {worst:e}");
+            // Relative to the ray's scale |p| + τ: x = p + τ (d + bend) is f32
+            // rounding of terms that size, whatever the sum is.
+            let worst = (0..torch.len())
+                .map(|i| {
+                    let (s, t) = (&starts[i / 3 / 7], taus[i / 3]);
+                    let size = (s[0] * s[0] + s[1] * s[1] + s[2] * s[2]).sqrt() + t;
+                    ((torch[i] - host[i]).abs() / size.max(1.0)) as f64
+                })
+                .fold(0.0, f64::max);
+            eprintln!("frame {frame}, {region:?}: largest difference {worst:.2e} of |p| + τ");
+            assert!(worst < 1e-5, "frame {frame}, {region:?}: host differs from tch by {worst:e} of |p| + τ");
             checked += 1;
         }
     }
