@@ -24,6 +24,7 @@ use gravlensx_neural::shader::{NeuralCounts, NeuralOptions, NeuralShader};
 use gravlensx_neural::train::Monitor;
 use gravlensx_neural::trust::TrustSettings;
 use gravlensx_neural::fields::Backend;
+use gravlensx_neural::layout::Region;
 use gravlensx_neural::Fields;
 use tch::{Device, Kind, Tensor};
 
@@ -135,6 +136,36 @@ fn main() {
     let shaped1 = matmul_rate(65536, cfg.near.width as i64, cfg.near.width as i64);
     tch::set_num_threads(threads.1);
 
+    // One network call of a coarse pass's shape alone, per backend and region.
+    let mut calls = Vec::new();
+    for region in fields.layout.regions() {
+        let c = match region {
+            Region::Near(k) => fields.layout.center(k),
+            Region::Far => glam::DVec3::ZERO,
+        };
+        let n = 4096;
+        let k = cfg.coarse_samples;
+        let starts: Vec<[f32; 6]> = (0..n)
+            .map(|i| {
+                let a = i as f64 * 0.37;
+                let p = c + glam::DVec3::new(12.0 * a.cos(), 9.0 * (1.3 * a).sin(), 4.0 * (0.7 * a).cos());
+                let d = glam::DVec3::new((0.5 * a).sin(), -(0.9 * a).cos(), 0.3).normalize();
+                [p.x as f32, p.y as f32, p.z as f32, d.x as f32, d.y as f32, d.z as f32]
+            })
+            .collect();
+        let taus: Vec<f32> = (0..n * k).map(|i| 0.5 + (i % k) as f32 * 2.0).collect();
+        for &b in &backends {
+            fields.set_backend(b);
+            let _ = fields.positions(region, &starts, &taus, k);
+            let t = Instant::now();
+            for _ in 0..3 {
+                let _ = fields.positions(region, &starts, &taus, k);
+            }
+            let secs = t.elapsed().as_secs_f64() / 3.0;
+            calls.push((region, b, n, k, secs, fields.flop(region, n, n * k) / secs * 1e-9));
+        }
+    }
+
     let mut rows: Vec<Row> = Vec::new();
     for rep in 0..reps {
         let mut run = |label: &str, f: &dyn Fn() -> (Image, u64, Option<Counts>)| {
@@ -183,6 +214,13 @@ fn main() {
         threads.1,
         w0 = cfg.near.width
     );
+    println!("One network call alone ({} rays × {} samples, the coarse pass's shape; one caller):\n", calls.first().map_or(0, |c| c.2), cfg.coarse_samples);
+    println!("| region | backend | ms / call | µs / sample | GFLOP/s |");
+    println!("|---|---|---|---|---|");
+    for (region, b, n, k, secs, rate) in &calls {
+        println!("| {region:?} | {b:?} | {:.1} | {:.3} | {rate:.1} |", secs * 1e3, secs / (n * k) as f64 * 1e6);
+    }
+    println!();
     println!("| render | wall s | × adaptive full | rays marched | flagged | spots | network samples / ray | rows / call | network s | lock wait s | march − network s | fallback s | spot s | MFLOP / ray | network GFLOP/s | FLOP bound s |");
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in &rows {

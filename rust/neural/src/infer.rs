@@ -243,44 +243,67 @@ impl HostNet {
         softplus_into(&h, &mut a);
         let mut bend = vec![0f32; m * 3];
         self.out.apply(&a, &mut bend, m);
-        for (j, (x, b)) in o.chunks_exact_mut(3).zip(bend.chunks_exact(3)).enumerate() {
-            let s = &starts[j / k];
+        let mut lines = Vec::with_capacity(self.prior.len());
+        for (i, (xs, bs)) in o.chunks_mut(3 * k).zip(bend.chunks(3 * k)).enumerate() {
+            let s = &starts[i];
             let (p, d) = ([s[0], s[1], s[2]], [s[3], s[4], s[5]]);
-            // Bending predicted in the hole frame, back to world axes.
-            let b: V3 = match axes[j / k] {
-                Some(e) => std::array::from_fn(|c| b[0] * e[0][c] + b[1] * e[1][c] + b[2] * e[2][c]),
-                None => [b[0], b[1], b[2]],
-            };
-            let t = taus[j];
-            for c in 0..3 {
-                x[c] = p[c] + (d[c] + b[c]) * t;
-            }
-            if !self.prior.is_empty() {
-                let wf = self.weak_field(p, d, t);
+            lines.clear();
+            lines.extend(self.prior.iter().map(|&h| Line::new(p, d, h)));
+            for (q, (x, b)) in xs.chunks_exact_mut(3).zip(bs.chunks_exact(3)).enumerate() {
+                // Bending predicted in the hole frame, back to world axes.
+                let b: V3 = match &axes[i] {
+                    Some(e) => std::array::from_fn(|c| b[0] * e[0][c] + b[1] * e[1][c] + b[2] * e[2][c]),
+                    None => [b[0], b[1], b[2]],
+                };
+                let t = taus[i * k + q];
                 for c in 0..3 {
-                    x[c] += wf[c];
+                    x[c] = p[c] + (d[c] + b[c]) * t;
+                }
+                if !lines.is_empty() {
+                    let mut w = [0f32; 3];
+                    for l in &lines {
+                        let g = l.g(t);
+                        for c in 0..3 {
+                            w[c] += g * l.pull[c];
+                        }
+                    }
+                    for c in 0..3 {
+                        x[c] += w[c];
+                    }
                 }
             }
         }
     }
+}
 
-    /// The weak-field prior w(p, d, τ) (see `network::WeakField`).
-    fn weak_field(&self, p: V3, d: V3, tau: f32) -> V3 {
-        let mut w = [0f32; 3];
-        for &(c, mass, b_min2) in &self.prior {
-            let rel = sub(p, c);
-            let sigma0 = dot(rel, d);
-            let b = sub(rel, scaled(d, sigma0));
-            let b2 = dot(b, b).max(b_min2);
-            let r0 = (b2 + sigma0 * sigma0).sqrt();
-            let r1 = (b2 + (tau + sigma0) * (tau + sigma0)).sqrt();
-            let slope = sigma0 * (b2 * 3.0 + sigma0 * sigma0 * 2.0) / (b2 * (r0 * r0 * r0));
-            let g = 1.0 / r1 - 1.0 / r0 - (r1 - r0) * (2.0 / b2) + tau * slope;
-            for i in 0..3 {
-                w[i] += g * (b[i] * mass);
-            }
-        }
-        w
+/// One hole's weak-field bending along one ray's straight line
+/// (`network::WeakField`), its per-ray parts computed once.
+struct Line {
+    sigma0: f32,
+    b2: f32,
+    inv_r0: f32,
+    two_over_b2: f32,
+    r0: f32,
+    slope: f32,
+    /// b · m.
+    pull: V3,
+}
+
+impl Line {
+    fn new(p: V3, d: V3, (c, mass, b_min2): ([f32; 3], f32, f32)) -> Line {
+        let rel = sub(p, c);
+        let sigma0 = dot(rel, d);
+        let b = sub(rel, scaled(d, sigma0));
+        let b2 = dot(b, b).max(b_min2);
+        let r0 = (b2 + sigma0 * sigma0).sqrt();
+        let slope = sigma0 * (b2 * 3.0 + sigma0 * sigma0 * 2.0) / (b2 * (r0 * r0 * r0));
+        Line { sigma0, b2, inv_r0: 1.0 / r0, two_over_b2: 1.0 / b2 * 2.0, r0, slope, pull: scaled(b, mass) }
+    }
+
+    /// The bending's factor g(τ): w = Σ g · b m.
+    fn g(&self, tau: f32) -> f32 {
+        let r1 = (self.b2 + (tau + self.sigma0) * (tau + self.sigma0)).sqrt();
+        1.0 / r1 - self.inv_r0 - (r1 - self.r0) * self.two_over_b2 + tau * self.slope
     }
 }
 
