@@ -20,11 +20,11 @@ use gravlensx_core::sampler::MapSettings;
 use gravlensx_core::scene::parse_scene;
 use gravlensx_core::trace::{Method, TraceSettings};
 use gravlensx_neural::config::{FieldConfig, Preset};
+use gravlensx_neural::fields::Backend;
+use gravlensx_neural::layout::Region;
 use gravlensx_neural::shader::{NeuralCounts, NeuralOptions, NeuralShader};
 use gravlensx_neural::train::Monitor;
 use gravlensx_neural::trust::TrustSettings;
-use gravlensx_neural::fields::Backend;
-use gravlensx_neural::layout::Region;
 use gravlensx_neural::Fields;
 use tch::{Device, Kind, Tensor};
 
@@ -188,7 +188,9 @@ fn main() {
             let (mut im, st) = render_map_with(&classical, &cam, &PASSES, 1, map, &prog).expect("render");
             (im.remove(0).1, st.traced, None)
         });
-        for (backend, fallback, sampling) in backends.iter().flat_map(|&b| [(b, false, "full"), (b, true, "full"), (b, false, "map"), (b, true, "map")]) {
+        for (backend, fallback, sampling) in
+            backends.iter().flat_map(|&b| [(b, false, "full"), (b, true, "full"), (b, false, "map"), (b, true, "map")])
+        {
             let name = if backend == Backend::Host { "host" } else { "tch" };
             let label = format!("neural {sampling}{} ({name})", if fallback { " + fallback" } else { "" });
             fields.set_backend(backend);
@@ -207,14 +209,27 @@ fn main() {
     }
 
     let full = rows[0].wall;
-    println!("{w}×{h}, {} passes, fields preset `{}` (near {}×{} blocks, far {}×{}, {} frequencies), best of {reps}", PASSES.len(), cfg.preset, cfg.near.width, cfg.near.blocks, cfg.far.width, cfg.far.blocks, cfg.frequencies);
+    println!(
+        "{w}×{h}, {} passes, fields preset `{}` (near {}×{} blocks, far {}×{}, {} frequencies), best of {reps}",
+        PASSES.len(),
+        cfg.preset,
+        cfg.near.width,
+        cfg.near.blocks,
+        cfg.far.width,
+        cfg.far.blocks,
+        cfg.frequencies
+    );
     println!("threads: rayon {}, tch {}", threads.0, threads.1);
     println!(
         "f32 matmul (tch, {} threads): 2048³ {big:.1} GFLOP/s; 65536×{w0}·{w0}×{w0} (a hidden layer's shape) {shaped:.1} GFLOP/s, {shaped1:.1} on 1 thread\n",
         threads.1,
         w0 = cfg.near.width
     );
-    println!("One network call alone ({} rays × {} samples, the coarse pass's shape; one caller):\n", calls.first().map_or(0, |c| c.2), cfg.coarse_samples);
+    println!(
+        "One network call alone ({} rays × {} samples, the coarse pass's shape; one caller):\n",
+        calls.first().map_or(0, |c| c.2),
+        cfg.coarse_samples
+    );
     println!("| region | backend | ms / call | µs / sample | GFLOP/s |");
     println!("|---|---|---|---|---|");
     for (region, b, n, k, secs, rate) in &calls {

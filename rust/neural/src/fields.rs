@@ -19,8 +19,8 @@ use tch::{Device, Kind, Tensor};
 
 use crate::config::FieldConfig;
 use crate::data;
-use crate::layout::{Layout, Region};
 use crate::infer::HostNet;
+use crate::layout::{Layout, Region};
 use crate::network::FieldNet;
 use crate::train::{train_region, Monitor, RegionReport};
 

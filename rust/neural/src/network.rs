@@ -278,7 +278,9 @@ impl FieldNet {
     /// The same function for plain-Rust inference on the CPU, with the
     /// current weights.
     pub fn host(&self) -> HostNet {
-        let data = |t: &Tensor| Vec::<f32>::try_from(t.detach().to_device(Device::Cpu).to_kind(Kind::Float).contiguous().view([-1])).unwrap_or_default();
+        let data = |t: &Tensor| {
+            Vec::<f32>::try_from(t.detach().to_device(Device::Cpu).to_kind(Kind::Float).contiguous().view([-1])).unwrap_or_default()
+        };
         let dense = |l: &nn::Linear| {
             let s = l.ws.size();
             let b = l.bs.as_ref().map_or_else(|| vec![0.0; s[0] as usize], data);
