@@ -9,7 +9,7 @@
 //! each render's combined pass is written there as raw little-endian f32
 //! (to compare two builds' images bit for bit).
 //!
-//!   cargo run --release -p gravlensx-neural --example speed -- SCENE.json (FIELDS.glxfields | PRESET) [W H] [REPS]
+//!   cargo run --release -p gravlensx-neural --example speed -- SCENE.json (FIELDS.glxfields | PRESET[:sized]) [W H] [REPS]
 
 use std::sync::atomic::Ordering;
 use std::time::Instant;
@@ -100,10 +100,20 @@ fn main() {
     }
     let scene_path = std::path::Path::new(&args[1]);
     let scene = parse_scene(&std::fs::read_to_string(scene_path).expect("scene file"), scene_path.parent()).expect("scene");
-    let fields = match Preset::parse(&args[2]) {
+    // PRESET:sized trains a preset's networks on 64 rays for one epoch: their
+    // sizes, for timing the network alone, not their accuracy.
+    let (preset, sized) = args[2].split_once(':').map_or((args[2].as_str(), false), |(p, s)| (p, s == "sized"));
+    let fields = match Preset::parse(preset) {
         Some(p) => {
             let t = Instant::now();
-            let f = Fields::train(&scene, FieldConfig::preset(p), Device::Cpu, &Monitor::default()).expect("training");
+            let mut cfg = FieldConfig::preset(p);
+            if sized {
+                for n in [&mut cfg.near, &mut cfg.far] {
+                    n.rays = 64;
+                    n.epochs = 1;
+                }
+            }
+            let f = Fields::train(&scene, cfg, Device::Cpu, &Monitor::default()).expect("training");
             eprintln!("trained {} in {:.1} s", args[2], t.elapsed().as_secs_f64());
             f
         }
@@ -135,6 +145,45 @@ fn main() {
     tch::set_num_threads(1);
     let shaped1 = matmul_rate(65536, cfg.near.width as i64, cfg.near.width as i64);
     tch::set_num_threads(threads.1);
+
+    // The host path's kernels on one thread: a block's hidden layer and its softplus.
+    let (bm, bw) = (256usize, cfg.near.width);
+    let (xa, wa) = (vec![0.5f32; bm * bw], vec![0.01f32; bw * bw]);
+    let mut ya = vec![0f32; bm * bw];
+    let t = Instant::now();
+    let mut reps_k = 0;
+    while t.elapsed().as_secs_f64() < 0.3 {
+        // Safety: the slices hold bm × bw, bw × bw and bm × bw values.
+        unsafe {
+            matrixmultiply::sgemm(
+                bm,
+                bw,
+                bw,
+                1.0,
+                xa.as_ptr(),
+                bw as isize,
+                1,
+                wa.as_ptr(),
+                1,
+                bw as isize,
+                1.0,
+                ya.as_mut_ptr(),
+                bw as isize,
+                1,
+            );
+        }
+        reps_k += 1;
+    }
+    let sgemm_rate = 2.0 * (bm * bw * bw * reps_k) as f64 / t.elapsed().as_secs_f64() * 1e-9;
+    let src: Vec<f32> = (0..bm * bw).map(|i| (i % 97) as f32 * 0.1 - 5.0).collect();
+    let t = Instant::now();
+    let mut reps_s = 0;
+    while t.elapsed().as_secs_f64() < 0.3 {
+        ya.copy_from_slice(&src);
+        gravlensx_neural::infer::softplus_all(&mut ya);
+        reps_s += 1;
+    }
+    let softplus_ns = t.elapsed().as_secs_f64() / (reps_s * bm * bw) as f64 * 1e9;
 
     // One network call of a coarse pass's shape alone, per backend and region.
     let mut calls = Vec::new();
@@ -225,6 +274,7 @@ fn main() {
         threads.1,
         w0 = cfg.near.width
     );
+    println!("Host kernels, 1 thread: sgemm (matrixmultiply) {bm}×{bw}·{bw}×{bw} {sgemm_rate:.1} GFLOP/s; softplus {softplus_ns:.2} ns per element\n");
     println!(
         "One network call alone ({} rays × {} samples, the coarse pass's shape; one caller):\n",
         calls.first().map_or(0, |c| c.2),

@@ -91,14 +91,17 @@ fn cross(a: V3, b: V3) -> V3 {
 /// softplus(x) = ln(1 + eˣ) = max(x, 0) + ln(1 + e^−|x|), branch-free so the
 /// loop vectorises: e^−|x| as Cephes' expf (2ⁿ·polynomial), ln(1 + u) for
 /// u ∈ (0, 1] as 2 atanh(u / (2 + u)), whose series in s = u/(2 + u) ≤ 1/3
-/// converges to 1e-9 in nine terms. NaN stays NaN.
+/// converges to 1e-9 in nine terms. Off by e^−40 beyond |x| = 40; NaN stays NaN.
 #[inline(always)]
 fn softplus(x: f32) -> f32 {
-    let a = -x.abs();
-    let a = if a < -87.0 { -87.0 } else { a };
-    // e^a = 2ⁿ e^r, n = round(a / ln 2) by the 1.5·2²³ trick (no SSE4.1 needed).
+    // Below −40, e^a stays clear of subnormals (slow on x86) for s² below.
+    let a = (-x.abs()).max(-40.0);
+    // e^a = 2ⁿ e^r, n = round(a / ln 2) by adding 1.5·2²³: the sum's low
+    // mantissa bits are n itself (integer operations only, so it vectorises).
     const MAGIC: f32 = 12_582_912.0;
-    let n = (a * std::f32::consts::LOG2_E + MAGIC) - MAGIC;
+    let t = a * std::f32::consts::LOG2_E + MAGIC;
+    let n = t - MAGIC;
+    let two_n = f32::from_bits((((t.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32) + 127) << 23) as u32);
     let r = a - n * 0.693_359_4 - n * -2.121_944_4e-4;
     let p = 1.987_569_1e-4;
     let p = p * r + 1.398_2e-3;
@@ -106,7 +109,7 @@ fn softplus(x: f32) -> f32 {
     let p = p * r + 4.166_579_6e-2;
     let p = p * r + 1.666_666_5e-1;
     let p = p * r + 5.000_000_1e-1;
-    let e = (p * r * r + r + 1.0) * f32::from_bits(((n as i32 + 127) << 23) as u32);
+    let e = (p * r * r + r + 1.0) * two_n;
     let s = e / (2.0 + e);
     let s2 = s * s;
     let mut q = 1.0 / 17.0;
@@ -121,8 +124,9 @@ fn softplus(x: f32) -> f32 {
     }
 }
 
+/// softplus of every element, in place.
 #[multiversion(targets("x86_64+avx+avx2+fma", "aarch64+neon"))]
-fn softplus_all(xs: &mut [f32]) {
+pub fn softplus_all(xs: &mut [f32]) {
     for x in xs {
         *x = softplus(*x);
     }
@@ -323,6 +327,6 @@ mod tests {
         assert!(worst < 1e-6, "softplus relative error {worst:e}");
         assert!(softplus(f32::NAN).is_nan());
         assert_eq!(softplus(200.0), 200.0);
-        assert!(softplus(-200.0) >= 0.0 && softplus(-200.0) < 1e-37);
+        assert!(softplus(-200.0) >= 0.0 && softplus(-200.0) < 1e-17);
     }
 }
