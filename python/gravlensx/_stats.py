@@ -41,7 +41,12 @@ class RenderStats(TypedDict):
     flagged_spot: NotRequired[int]
     spot_checks: NotRequired[int]
     network_samples: NotRequired[int]
+    network_calls: NotRequired[int]
+    #: Floating-point operations of the networks' layers.
+    network_flop: NotRequired[int]
     network_seconds: NotRequired[float]
+    #: Waiting for the network lock (tch backend only).
+    network_wait_seconds: NotRequired[float]
     march_seconds: NotRequired[float]
     fallback_seconds: NotRequired[float]
     spot_seconds: NotRequired[float]

@@ -122,13 +122,16 @@ fn main() {
     let w: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(320);
     let h: usize = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(180);
     let reps: usize = args.get(5).and_then(|s| s.parse().ok()).unwrap_or(1).max(1);
-    // Which network code to time: SPEED_BACKENDS=tch,host (default both).
-    let backends: Vec<Backend> = std::env::var("SPEED_BACKENDS")
+    // Which network code to time: SPEED_BACKENDS=tch,tch1,host (default
+    // tch,host; tch1 is tch with one intra-op thread).
+    let tch_threads = tch::get_num_threads();
+    let backends: Vec<(Backend, i32, &str)> = std::env::var("SPEED_BACKENDS")
         .unwrap_or_else(|_| "tch,host".into())
         .split(',')
         .filter_map(|s| match s.trim() {
-            "tch" => Some(Backend::Torch),
-            "host" => Some(Backend::Host),
+            "tch" => Some((Backend::Torch, tch_threads, "tch")),
+            "tch1" => Some((Backend::Torch, 1, "tch, 1 thread")),
+            "host" => Some((Backend::Host, tch_threads, "host")),
             _ => None,
         })
         .collect();
@@ -203,15 +206,16 @@ fn main() {
             })
             .collect();
         let taus: Vec<f32> = (0..n * k).map(|i| 0.5 + (i % k) as f32 * 2.0).collect();
-        for &b in &backends {
+        for &(b, threads, name) in &backends {
             fields.set_backend(b);
+            tch::set_num_threads(threads);
             let _ = fields.positions(region, &starts, &taus, k);
             let t = Instant::now();
             for _ in 0..3 {
                 let _ = fields.positions(region, &starts, &taus, k);
             }
             let secs = t.elapsed().as_secs_f64() / 3.0;
-            calls.push((region, b, n, k, secs, fields.flop(region, n, n * k) / secs * 1e-9));
+            calls.push((region, name, n, k, secs, fields.flop(region, n, n * k) / secs * 1e-9));
         }
     }
 
@@ -240,9 +244,10 @@ fn main() {
         for (backend, fallback, sampling) in
             backends.iter().flat_map(|&b| [(b, false, "full"), (b, true, "full"), (b, false, "map"), (b, true, "map")])
         {
-            let name = if backend == Backend::Host { "host" } else { "tch" };
+            let (backend, threads, name) = backend;
             let label = format!("neural {sampling}{} ({name})", if fallback { " + fallback" } else { "" });
             fields.set_backend(backend);
+            tch::set_num_threads(threads);
             run(&label, &|| {
                 let opts = NeuralOptions { fallback, trust: TrustSettings::default(), classical: adaptive, batch_rays: 16384 };
                 let sh = NeuralShader::new(&fields, &scene, &cam, &PASSES, opts);
@@ -283,7 +288,7 @@ fn main() {
     println!("| region | backend | ms / call | µs / sample | GFLOP/s |");
     println!("|---|---|---|---|---|");
     for (region, b, n, k, secs, rate) in &calls {
-        println!("| {region:?} | {b:?} | {:.1} | {:.3} | {rate:.1} |", secs * 1e3, secs / (n * k) as f64 * 1e6);
+        println!("| {region:?} | {b} | {:.1} | {:.3} | {rate:.1} |", secs * 1e3, secs / (n * k) as f64 * 1e6);
     }
     println!();
     println!("| render | wall s | × adaptive full | rays marched | flagged | spots | network samples / ray | rows / call | network s | lock wait s | march − network s | fallback s | spot s | MFLOP / ray | network GFLOP/s | FLOP bound s |");

@@ -160,8 +160,11 @@ impl NativeFields {
         st.set_item("flagged_spot", get(&c.flagged_spot))?;
         st.set_item("spot_checks", get(&c.spot_checks))?;
         st.set_item("network_samples", get(&c.network_samples))?;
+        st.set_item("network_calls", get(&c.network_calls))?;
+        st.set_item("network_flop", get(&c.network_flop))?;
         // Summed over threads, so they may exceed the wall-clock time.
         st.set_item("network_seconds", get(&c.network_ns) as f64 * 1e-9)?;
+        st.set_item("network_wait_seconds", get(&c.network_wait_ns) as f64 * 1e-9)?;
         st.set_item("march_seconds", get(&c.march_ns) as f64 * 1e-9)?;
         st.set_item("fallback_seconds", get(&c.fallback_ns) as f64 * 1e-9)?;
         st.set_item("spot_seconds", get(&c.spot_ns) as f64 * 1e-9)?;
