@@ -108,7 +108,7 @@ fn softplus(x: f32) -> f32 {
     let p = p * r + 8.333_452e-3;
     let p = p * r + 4.166_579_6e-2;
     let p = p * r + 1.666_666_5e-1;
-    let p = p * r + 5.000_000_1e-1;
+    let p = p * r + 0.5;
     let e = (p * r * r + r + 1.0) * two_n;
     let s = e / (2.0 + e);
     let s2 = s * s;
@@ -192,10 +192,9 @@ impl HostNet {
         };
         // Encoded as tch does: each group of scalars (all 9 in the frame; p,
         // then d, in world axes) as [x, sin 2⁰πx, cos 2⁰πx, sin 2¹πx, …].
-        let groups: &[std::ops::Range<usize>] = if axes.is_some() { &[0..9] } else { &[0..3, 3..6] };
+        let groups: &[&[f32]] = if axes.is_some() { &[&scalars] } else { &[&scalars[..3], &scalars[3..6]] };
         let mut at = 0;
-        for g in groups {
-            let xs = &scalars[g.clone()];
+        for &xs in groups {
             feats[at..at + xs.len()].copy_from_slice(xs);
             at += xs.len();
             for f in 0..self.frequencies {
@@ -267,12 +266,12 @@ impl HostNet {
                     let mut w = [0f32; 3];
                     for l in &lines {
                         let g = l.g(t);
-                        for c in 0..3 {
-                            w[c] += g * l.pull[c];
+                        for (wc, pc) in w.iter_mut().zip(l.pull) {
+                            *wc += g * pc;
                         }
                     }
-                    for c in 0..3 {
-                        x[c] += w[c];
+                    for (xc, wc) in x.iter_mut().zip(w) {
+                        *xc += wc;
                     }
                 }
             }
