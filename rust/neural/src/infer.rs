@@ -89,7 +89,7 @@ fn cross(a: V3, b: V3) -> V3 {
 }
 
 /// softplus(x) = ln(1 + eˣ) = max(x, 0) + ln(1 + e^−|x|), branch-free so the
-/// loop vectorises: e^−|x| as Cephes' expf (2ⁿ·polynomial), ln(1 + u) for
+/// loop vectorises (AVX-512 where there is one: 16 lanes): e^−|x| as Cephes' expf (2ⁿ·polynomial), ln(1 + u) for
 /// u ∈ (0, 1] as 2 atanh(u / (2 + u)), whose series in s = u/(2 + u) ≤ 1/3
 /// converges to 1e-9 in nine terms. Off by e^−40 beyond |x| = 40; NaN stays NaN.
 #[inline(always)]
@@ -125,7 +125,7 @@ fn softplus(x: f32) -> f32 {
 }
 
 /// softplus of every element, in place.
-#[multiversion(targets("x86_64+avx+avx2+fma", "aarch64+neon"))]
+#[multiversion(targets("x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx+avx2+fma", "x86_64+avx+avx2+fma", "aarch64+neon"))]
 pub fn softplus_all(xs: &mut [f32]) {
     for x in xs {
         *x = softplus(*x);
@@ -133,7 +133,7 @@ pub fn softplus_all(xs: &mut [f32]) {
 }
 
 /// `into` = softplus(`from`), element by element.
-#[multiversion(targets("x86_64+avx+avx2+fma", "aarch64+neon"))]
+#[multiversion(targets("x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx+avx2+fma", "x86_64+avx+avx2+fma", "aarch64+neon"))]
 fn softplus_into(from: &[f32], into: &mut [f32]) {
     for (y, &x) in into.iter_mut().zip(from) {
         *y = softplus(x);
