@@ -77,8 +77,16 @@ pub struct NeuralCounts {
     /// Rays traced classically as spot checks.
     pub spot_checks: AtomicU64,
     pub network_samples: AtomicU64,
-    /// Nanoseconds in network evaluations (summed over threads).
+    /// Network calls, and the rays (p, d) they were given (the per-ray first layer runs once per row).
+    pub network_calls: AtomicU64,
+    pub network_rows: AtomicU64,
+    /// Floating-point operations of the networks' layers (2 per multiply–add).
+    pub network_flop: AtomicU64,
+    /// Nanoseconds in network evaluations, waiting for the network lock
+    /// excluded (summed over threads).
     pub network_ns: AtomicU64,
+    /// Nanoseconds waiting for the network lock (summed over threads).
+    pub network_wait_ns: AtomicU64,
     /// Nanoseconds tracing flagged rays classically (summed over threads).
     pub fallback_ns: AtomicU64,
     /// Nanoseconds in spot checks (summed over threads).
@@ -188,10 +196,14 @@ impl<'a> NeuralShader<'a> {
         let starts: Vec<[f32; 6]> =
             rows.iter().map(|(p, d)| [p.x as f32, p.y as f32, p.z as f32, d.x as f32, d.y as f32, d.z as f32]).collect();
         let t: Vec<f32> = taus.iter().map(|&v| v as f32).collect();
-        let t0 = Instant::now();
-        let out = self.fields.positions(region, &starts, &t, k);
-        self.counts.network_ns.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
-        self.counts.network_samples.fetch_add(taus.len() as u64, Ordering::Relaxed);
+        let (out, run) = self.fields.positions_timed(region, &starts, &t, k);
+        let c = &self.counts;
+        c.network_ns.fetch_add(run.busy_ns, Ordering::Relaxed);
+        c.network_wait_ns.fetch_add(run.wait_ns, Ordering::Relaxed);
+        c.network_samples.fetch_add(taus.len() as u64, Ordering::Relaxed);
+        c.network_calls.fetch_add(1, Ordering::Relaxed);
+        c.network_rows.fetch_add(rows.len() as u64, Ordering::Relaxed);
+        c.network_flop.fetch_add(self.fields.flop(region, rows.len(), taus.len()) as u64, Ordering::Relaxed);
         if out.len() != 3 * taus.len() {
             return vec![DVec3::NAN; taus.len()];
         }
@@ -632,9 +644,10 @@ impl<'a> NeuralShader<'a> {
         spots.len()
     }
 
-    /// Records for `dirs` with the counts kept; `classical` makes what a
-    /// flagged ray becomes under fallback (spot checks run only then).
-    fn serve<T>(&self, dirs: &[DVec3], neural: impl Fn(RayRecord) -> T, classical: impl Fn(DVec3) -> T) -> Vec<T> {
+    /// Records for `dirs` with the counts kept; `classical` makes what the
+    /// flagged rays become under fallback, all in one call (the tracer steps
+    /// them in lockstep); spot checks run only with fallback.
+    fn serve<T>(&self, dirs: &[DVec3], neural: impl Fn(RayRecord) -> T, classical: impl Fn(&[DVec3]) -> Vec<T>) -> Vec<T> {
         let mut traced = self.trace(dirs);
         if self.opts.fallback && self.opts.trust.spot_tolerance.is_finite() {
             let t0 = Instant::now();
@@ -642,36 +655,41 @@ impl<'a> NeuralShader<'a> {
             self.counts.spot_checks.fetch_add(n as u64, Ordering::Relaxed);
             self.counts.spot_ns.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
         }
-        let mut out = Vec::with_capacity(dirs.len());
-        for ((rec, flag, _), &dir) in traced.into_iter().zip(dirs) {
-            self.counts.rays.fetch_add(1, Ordering::Relaxed);
-            if let Some(f) = flag {
-                self.counts.flagged.fetch_add(1, Ordering::Relaxed);
-                let slot = match f {
-                    Flag::Conservation => &self.counts.flagged_conservation,
-                    Flag::Speed => &self.counts.flagged_speed,
-                    Flag::Critical => &self.counts.flagged_critical,
-                    Flag::Budget => &self.counts.flagged_budget,
-                    Flag::Flow => &self.counts.flagged_flow,
-                    Flag::Spot => &self.counts.flagged_spot,
-                };
-                slot.fetch_add(1, Ordering::Relaxed);
-                if self.opts.fallback {
-                    let t0 = Instant::now();
-                    out.push(classical(dir));
-                    self.counts.fallback_ns.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
-                    continue;
-                }
-            }
-            out.push(neural(rec));
+        self.counts.rays.fetch_add(dirs.len() as u64, Ordering::Relaxed);
+        for f in traced.iter().filter_map(|t| t.1) {
+            self.counts.flagged.fetch_add(1, Ordering::Relaxed);
+            let slot = match f {
+                Flag::Conservation => &self.counts.flagged_conservation,
+                Flag::Speed => &self.counts.flagged_speed,
+                Flag::Critical => &self.counts.flagged_critical,
+                Flag::Budget => &self.counts.flagged_budget,
+                Flag::Flow => &self.counts.flagged_flow,
+                Flag::Spot => &self.counts.flagged_spot,
+            };
+            slot.fetch_add(1, Ordering::Relaxed);
         }
-        out
+        let mut replaced = Vec::new().into_iter();
+        if self.opts.fallback {
+            let t0 = Instant::now();
+            let flagged: Vec<DVec3> = traced.iter().zip(dirs).filter(|(t, _)| t.1.is_some()).map(|(_, &d)| d).collect();
+            if !flagged.is_empty() {
+                replaced = classical(&flagged).into_iter();
+            }
+            self.counts.fallback_ns.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        }
+        traced
+            .into_iter()
+            .map(|(rec, flag, _)| match (flag, self.opts.fallback) {
+                (Some(_), true) => replaced.next().unwrap_or_else(|| neural(rec)),
+                _ => neural(rec),
+            })
+            .collect()
     }
 }
 
 impl RayShader for NeuralShader<'_> {
     fn shade_rays(&self, dirs: &[DVec3]) -> Vec<RaySample> {
-        self.serve(dirs, |rec| self.classical.shading.shade_record(&rec, None), |dir| self.classical.shade(dir))
+        self.serve(dirs, |rec| self.classical.shading.shade_record(&rec, None), |d| self.classical.shade_rays(d))
     }
     fn preferred_batch(&self) -> usize {
         self.opts.batch_rays
@@ -680,7 +698,7 @@ impl RayShader for NeuralShader<'_> {
 
 impl LensShader for NeuralShader<'_> {
     fn lens_records(&self, dirs: &[DVec3]) -> Vec<RayRecord> {
-        self.serve(dirs, |rec| rec, |dir| self.classical.record(dir))
+        self.serve(dirs, |rec| rec, |d| self.classical.lens_records(d))
     }
     fn shading(&self) -> &Shading<'_> {
         &self.classical.shading
