@@ -46,8 +46,11 @@ use crate::trust::{self, TrustSettings};
 /// M/R per unit length, far below the far network's position error.
 const SKY_SNAP: f64 = 0.01;
 
-/// One trusted ray in this many is spot-checked classically (with fallback).
-pub const SPOT_EVERY: usize = 16;
+/// Whether trusted rays' sky exits are corrected by their spots' measured errors.
+pub const SPOT_CORRECT: bool = true;
+/// With correction, the largest sky-exit error a spot may have, in units of
+/// `spot_tolerance` (the error is corrected; its spread must be within the tolerance).
+pub const SPOT_CORRECTION_LIMIT: f64 = 8.0;
 
 #[derive(Clone, Copy, Debug)]
 pub struct NeuralOptions {
@@ -74,8 +77,16 @@ pub struct NeuralCounts {
     /// Rays traced classically as spot checks.
     pub spot_checks: AtomicU64,
     pub network_samples: AtomicU64,
-    /// Nanoseconds in network evaluations (summed over threads).
+    /// Network calls, and the rays (p, d) they were given (the per-ray first layer runs once per row).
+    pub network_calls: AtomicU64,
+    pub network_rows: AtomicU64,
+    /// Floating-point operations of the networks' layers (2 per multiply–add).
+    pub network_flop: AtomicU64,
+    /// Nanoseconds in network evaluations, waiting for the network lock
+    /// excluded (summed over threads).
     pub network_ns: AtomicU64,
+    /// Nanoseconds waiting for the network lock (summed over threads).
+    pub network_wait_ns: AtomicU64,
     /// Nanoseconds tracing flagged rays classically (summed over threads).
     pub fallback_ns: AtomicU64,
     /// Nanoseconds in spot checks (summed over threads).
@@ -87,6 +98,8 @@ pub struct NeuralCounts {
 pub struct NeuralShader<'a> {
     fields: &'a Fields,
     scene: &'a Scene,
+    /// The view, for the spot checks' image tiles and pixel sizes.
+    camera: Camera,
     /// The fallback; its shading and disk planes are this shader's too.
     classical: ClassicalShader<'a>,
     opts: NeuralOptions,
@@ -149,6 +162,7 @@ impl<'a> NeuralShader<'a> {
         NeuralShader {
             fields,
             scene,
+            camera: camera.clone(),
             classical: ClassicalShader::new(scene, camera, passes, opts.classical),
             opts,
             counts: NeuralCounts::default(),
@@ -182,10 +196,14 @@ impl<'a> NeuralShader<'a> {
         let starts: Vec<[f32; 6]> =
             rows.iter().map(|(p, d)| [p.x as f32, p.y as f32, p.z as f32, d.x as f32, d.y as f32, d.z as f32]).collect();
         let t: Vec<f32> = taus.iter().map(|&v| v as f32).collect();
-        let t0 = Instant::now();
-        let out = self.fields.positions(region, &starts, &t, k);
-        self.counts.network_ns.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
-        self.counts.network_samples.fetch_add(taus.len() as u64, Ordering::Relaxed);
+        let (out, run) = self.fields.positions_timed(region, &starts, &t, k);
+        let c = &self.counts;
+        c.network_ns.fetch_add(run.busy_ns, Ordering::Relaxed);
+        c.network_wait_ns.fetch_add(run.wait_ns, Ordering::Relaxed);
+        c.network_samples.fetch_add(taus.len() as u64, Ordering::Relaxed);
+        c.network_calls.fetch_add(1, Ordering::Relaxed);
+        c.network_rows.fetch_add(rows.len() as u64, Ordering::Relaxed);
+        c.network_flop.fetch_add(self.fields.flop(region, rows.len(), taus.len()) as u64, Ordering::Relaxed);
         if out.len() != 3 * taus.len() {
             return vec![DVec3::NAN; taus.len()];
         }
@@ -528,53 +546,108 @@ impl<'a> NeuralShader<'a> {
         out
     }
 
-    /// Classical spot checks: every `SPOT_EVERY`-th ray the other checks
-    /// trusted is traced classically; where its exit is off by more than
-    /// `spot_tolerance` (or its status differs), it and the `SPOT_EVERY`
-    /// trusted rays of the batch nearest to it (by camera direction) are
-    /// flagged `Spot`. Errors of the fields are smooth across
-    /// the picture, so a measured one marks a neighbourhood; this sees what
-    /// the fields get wrong consistently, which no self-check can.
+    /// Classical spot checks by image tile (see `trust`): in each tile of
+    /// `spot_spacing` pixels, the trusted ray nearest its centre is traced
+    /// classically and its exit error measured in pixels of the view. A
+    /// trusted ray is flagged `Spot` unless the spots of the four tiles
+    /// around it see what it sees (status, disks crossed), their disk hits
+    /// are within `spot_tolerance` and (with `SPOT_CORRECT`) their sky-exit
+    /// errors, each up to `SPOT_CORRECTION_LIMIT` tolerances, agree within
+    /// it; its sky exit is then turned by their interpolated error (a
+    /// control variate). Without correction each spot's sky error must be
+    /// within the tolerance itself. Errors of the fields are smooth across
+    /// the picture but at edges, where neighbouring spots disagree; this
+    /// sees what the fields get wrong consistently, which no self-check can.
     /// Returns the number of spots traced.
     pub fn spot_check(&self, dirs: &[DVec3], traced: &mut [(RayRecord, Option<Flag>, f64)]) -> usize {
-        let tol = self.opts.trust.spot_tolerance;
-        let spots: Vec<usize> = (0..traced.len()).filter(|&i| traced[i].1.is_none()).step_by(SPOT_EVERY).collect();
+        self.spot_check_with(
+            dirs,
+            traced,
+            |spots| self.classical.lens_records(&spots.iter().map(|&i| dirs[i]).collect::<Vec<_>>()),
+            SPOT_CORRECT,
+        )
+    }
+
+    /// `spot_check` with the classical records of the spots (indices into
+    /// `dirs`) from `classical`, one call for all of a batch's spots.
+    pub fn spot_check_with(
+        &self,
+        dirs: &[DVec3],
+        traced: &mut [(RayRecord, Option<Flag>, f64)],
+        classical: impl FnOnce(&[usize]) -> Vec<RayRecord>,
+        correct: bool,
+    ) -> usize {
+        let t = &self.opts.trust;
+        let cam = &self.camera;
+        let mut placed: Vec<(usize, (f64, f64))> = Vec::new();
+        for (i, (tr, &d)) in traced.iter_mut().zip(dirs).enumerate() {
+            if tr.1.is_none() {
+                match trust::image_point(cam, d) {
+                    Some(q) => placed.push((i, q)),
+                    // Nowhere in the view: no spot can vouch for it.
+                    None => tr.1 = Some(Flag::Spot),
+                }
+            }
+        }
+        let pts: Vec<(f64, f64)> = placed.iter().map(|p| p.1).collect();
+        let spacing = trust::batch_spacing(&pts, t.spot_spacing);
+        let spots: Vec<(trust::Tile, usize)> = trust::tile_spots(&placed, spacing).into_iter().collect();
+        let records = classical(&spots.iter().map(|&(_, i)| i).collect::<Vec<_>>());
+        let origin = self.classical.origin;
+        let points: std::collections::HashMap<usize, (f64, f64)> = placed.iter().copied().collect();
         let sky = self.scene.sky.center;
-        let bad: Vec<usize> = spots
+        // Per spot's tile: what the classical ray sees, and None where the
+        // spot is off, else the rotation of its sky exit (zero if captured),
+        // in pixels.
+        type Verdict = ((RayStatus, Vec<u32>), Option<DVec3>);
+        let limit = if correct { SPOT_CORRECTION_LIMIT } else { 1.0 } * t.spot_tolerance;
+        let verdict: std::collections::HashMap<trust::Tile, Verdict> = spots
             .iter()
-            .copied()
-            .filter(|&i| {
-                let c = self.classical.record(dirs[i]);
+            .zip(&records)
+            .map(|(&(tile, i), c)| {
+                let (x, y) = points[&i];
                 let n = &traced[i].0;
-                let err = match (n.status, c.status) {
-                    (RayStatus::Sky, RayStatus::Sky) => (n.exit_point - sky).angle_between(c.exit_point - sky),
-                    (a, b) if a == b && a == RayStatus::Captured => 0.0,
-                    _ => f64::INFINITY,
-                };
-                // NaN counts as off.
-                err.is_nan() || err > tol
+                let pixel = trust::pixel_angle(cam, x, y);
+                let (sky_err, disk_err) = trust::spot_error(self.scene, origin, pixel, n, c);
+                let ok = sky_err <= limit && disk_err <= t.spot_tolerance;
+                (tile, (trust::signature(self.scene, c), ok.then(|| trust::exit_rotation(sky, n, c).unwrap_or(DVec3::ZERO) / pixel)))
             })
             .collect();
-        // A spot stands for its SPOT_EVERY nearest trusted rays (by camera
-        // direction); a bad one flags them all.
-        let trusted: Vec<usize> = (0..traced.len()).filter(|&i| traced[i].1.is_none()).collect();
-        for &s in &bad {
-            let mut near: Vec<(f64, usize)> = trusted.iter().map(|&i| (dirs[i].angle_between(dirs[s]), i)).collect();
-            let k = SPOT_EVERY.min(near.len());
-            if k < near.len() {
-                near.select_nth_unstable_by(k, |a, b| a.0.total_cmp(&b.0));
+        for &(i, (x, y)) in &placed {
+            let tiles = trust::bracketing_tiles(x, y, spacing);
+            let seen = trust::signature(self.scene, &traced[i].0);
+            let around: Vec<(&Verdict, f64)> = tiles
+                .iter()
+                .zip(trust::bracketing_weights(x, y, spacing))
+                .filter_map(|(tile, w)| verdict.get(tile).map(|v| (v, w)))
+                .collect();
+            // Flagged where a spot around it is off, or sees another status or
+            // other disks than the ray (an edge passes between them).
+            let mut off = around.iter().any(|((sig, r), _)| r.is_none() || *sig != seen);
+            if !off && correct {
+                // Corrected by the spots' interpolated sky-exit error, which
+                // must then agree among them within the tolerance.
+                let rs: Vec<(DVec3, f64)> = around.iter().map(|((_, r), w)| (r.unwrap_or_default(), *w)).collect();
+                let spread = rs.iter().flat_map(|a| rs.iter().map(move |b| (a.0 - b.0).length())).fold(0.0, f64::max);
+                // (The rotations are finite: `exit_rotation`.)
+                off = spread > t.spot_tolerance;
+                let wsum: f64 = rs.iter().map(|r| r.1).sum();
+                if !off && wsum > 0.0 && traced[i].0.status == RayStatus::Sky {
+                    let r = rs.iter().map(|(r, w)| *r * *w).sum::<DVec3>() / wsum * trust::pixel_angle(cam, x, y);
+                    trust::rotate_exit(&mut traced[i].0, sky, r);
+                }
             }
-            for &(_, i) in &near[..k] {
+            if off {
                 traced[i].1 = Some(Flag::Spot);
             }
-            traced[s].1 = Some(Flag::Spot);
         }
         spots.len()
     }
 
-    /// Records for `dirs` with the counts kept; `classical` makes what a
-    /// flagged ray becomes under fallback (spot checks run only then).
-    fn serve<T>(&self, dirs: &[DVec3], neural: impl Fn(RayRecord) -> T, classical: impl Fn(DVec3) -> T) -> Vec<T> {
+    /// Records for `dirs` with the counts kept; `classical` makes what the
+    /// flagged rays become under fallback, all in one call (the tracer steps
+    /// them in lockstep); spot checks run only with fallback.
+    fn serve<T>(&self, dirs: &[DVec3], neural: impl Fn(RayRecord) -> T, classical: impl Fn(&[DVec3]) -> Vec<T>) -> Vec<T> {
         let mut traced = self.trace(dirs);
         if self.opts.fallback && self.opts.trust.spot_tolerance.is_finite() {
             let t0 = Instant::now();
@@ -582,36 +655,41 @@ impl<'a> NeuralShader<'a> {
             self.counts.spot_checks.fetch_add(n as u64, Ordering::Relaxed);
             self.counts.spot_ns.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
         }
-        let mut out = Vec::with_capacity(dirs.len());
-        for ((rec, flag, _), &dir) in traced.into_iter().zip(dirs) {
-            self.counts.rays.fetch_add(1, Ordering::Relaxed);
-            if let Some(f) = flag {
-                self.counts.flagged.fetch_add(1, Ordering::Relaxed);
-                let slot = match f {
-                    Flag::Conservation => &self.counts.flagged_conservation,
-                    Flag::Speed => &self.counts.flagged_speed,
-                    Flag::Critical => &self.counts.flagged_critical,
-                    Flag::Budget => &self.counts.flagged_budget,
-                    Flag::Flow => &self.counts.flagged_flow,
-                    Flag::Spot => &self.counts.flagged_spot,
-                };
-                slot.fetch_add(1, Ordering::Relaxed);
-                if self.opts.fallback {
-                    let t0 = Instant::now();
-                    out.push(classical(dir));
-                    self.counts.fallback_ns.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
-                    continue;
-                }
-            }
-            out.push(neural(rec));
+        self.counts.rays.fetch_add(dirs.len() as u64, Ordering::Relaxed);
+        for f in traced.iter().filter_map(|t| t.1) {
+            self.counts.flagged.fetch_add(1, Ordering::Relaxed);
+            let slot = match f {
+                Flag::Conservation => &self.counts.flagged_conservation,
+                Flag::Speed => &self.counts.flagged_speed,
+                Flag::Critical => &self.counts.flagged_critical,
+                Flag::Budget => &self.counts.flagged_budget,
+                Flag::Flow => &self.counts.flagged_flow,
+                Flag::Spot => &self.counts.flagged_spot,
+            };
+            slot.fetch_add(1, Ordering::Relaxed);
         }
-        out
+        let mut replaced = Vec::new().into_iter();
+        if self.opts.fallback {
+            let t0 = Instant::now();
+            let flagged: Vec<DVec3> = traced.iter().zip(dirs).filter(|(t, _)| t.1.is_some()).map(|(_, &d)| d).collect();
+            if !flagged.is_empty() {
+                replaced = classical(&flagged).into_iter();
+            }
+            self.counts.fallback_ns.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        }
+        traced
+            .into_iter()
+            .map(|(rec, flag, _)| match (flag, self.opts.fallback) {
+                (Some(_), true) => replaced.next().unwrap_or_else(|| neural(rec)),
+                _ => neural(rec),
+            })
+            .collect()
     }
 }
 
 impl RayShader for NeuralShader<'_> {
     fn shade_rays(&self, dirs: &[DVec3]) -> Vec<RaySample> {
-        self.serve(dirs, |rec| self.classical.shading.shade_record(&rec, None), |dir| self.classical.shade(dir))
+        self.serve(dirs, |rec| self.classical.shading.shade_record(&rec, None), |d| self.classical.shade_rays(d))
     }
     fn preferred_batch(&self) -> usize {
         self.opts.batch_rays
@@ -620,7 +698,7 @@ impl RayShader for NeuralShader<'_> {
 
 impl LensShader for NeuralShader<'_> {
     fn lens_records(&self, dirs: &[DVec3]) -> Vec<RayRecord> {
-        self.serve(dirs, |rec| rec, |dir| self.classical.record(dir))
+        self.serve(dirs, |rec| rec, |d| self.classical.lens_records(d))
     }
     fn shading(&self) -> &Shading<'_> {
         &self.classical.shading
