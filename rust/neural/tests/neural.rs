@@ -103,7 +103,7 @@ fn test_preset_renders_close_to_the_classical_image_and_fallback_only_helps() {
     // batches of rows (4096 rays: 43 rows of 96) make them.
     let sh = NeuralShader::new(f, &scene, &cam, &[Pass::Combined], options(true));
     let ch = ClassicalShader::new(&scene, &cam, &[Pass::Combined], TraceSettings::new(Method::Adaptive));
-    let dirs: Vec<DVec3> = (0..54).flat_map(|r| (0..96).map(move |c| (c, r))).map(|(c, r)| cam.pixel_direction(c, r)).collect();
+    let dirs = pixel_dirs(&cam);
     let (mut mixed, mut neural_pixels) = (0, 0);
     for (k, d) in dirs.chunks(43 * 96).enumerate() {
         let mut traced = sh.trace(d);
@@ -395,6 +395,18 @@ fn shared_fields_give_every_thread_the_serial_answer() {
     }
 }
 
+/// The directions of every pixel centre of the view, row by row.
+fn pixel_dirs(cam: &Camera) -> Vec<DVec3> {
+    (0..cam.height).flat_map(|r| (0..cam.width).map(move |c| (c, r))).map(|(c, r)| cam.pixel_direction(c, r)).collect()
+}
+
+/// The rays marched by the fields and put through every check, spot checks included.
+fn checked(sh: &NeuralShader, dirs: &[DVec3]) -> Vec<(RayRecord, Option<Flag>, f64)> {
+    let mut traced = sh.trace(dirs);
+    sh.spot_check(dirs, &mut traced);
+    traced
+}
+
 fn samples(sh: &NeuralShader) -> u64 {
     sh.counts.network_samples.load(std::sync::atomic::Ordering::Relaxed)
 }
@@ -431,9 +443,8 @@ fn under_the_map_a_flagged_ray_is_its_classical_record_and_a_trusted_one_its_neu
     let f = fields();
     let sh = NeuralShader::new(f, &scene, &cam, &[Pass::Combined], options(true));
     let classical = ClassicalShader::new(&scene, &cam, &[Pass::Combined], TraceSettings::new(Method::Adaptive));
-    let dirs: Vec<DVec3> = (0..27).flat_map(|r| (0..48).map(move |c| (c, r))).map(|(c, r)| cam.pixel_direction(c, r)).collect();
-    let mut traced = sh.trace(&dirs);
-    sh.spot_check(&dirs, &mut traced);
+    let dirs = pixel_dirs(&cam);
+    let traced = checked(&sh, &dirs);
     let recs = sh.lens_records(&dirs);
     let flagged = traced.iter().filter(|t| t.1.is_some()).count();
     assert!(flagged > 0 && flagged < dirs.len(), "{flagged} of {} flagged", dirs.len());
@@ -453,9 +464,8 @@ fn full_sampling_with_fallback_shades_a_flagged_ray_as_the_classical_tracer_bit_
     let f = fields();
     let sh = NeuralShader::new(f, &scene, &cam, &[Pass::Combined], options(true));
     let classical = ClassicalShader::new(&scene, &cam, &[Pass::Combined], TraceSettings::new(Method::Adaptive));
-    let dirs: Vec<DVec3> = (0..27).flat_map(|r| (0..48).map(move |c| (c, r))).map(|(c, r)| cam.pixel_direction(c, r)).collect();
-    let mut traced = sh.trace(&dirs);
-    sh.spot_check(&dirs, &mut traced);
+    let dirs = pixel_dirs(&cam);
+    let traced = checked(&sh, &dirs);
     let samples = sh.shade_rays(&dirs);
     let mut flagged = 0;
     for ((t, s), &d) in traced.iter().zip(&samples).zip(&dirs) {
@@ -577,7 +587,7 @@ fn image_tile_spot_checks_leave_fewer_unflagged_rays_a_pixel_off_than_the_old_ch
     let pixel = 60f64.to_radians() / h as f64;
     let f = fields();
     let classical = ClassicalShader::new(&scene, &cam, &[Pass::Combined], TraceSettings::new(Method::Adaptive));
-    let dirs: Vec<DVec3> = (0..h).flat_map(|r| (0..w).map(move |c| (c, r))).map(|(c, r)| cam.pixel_direction(c, r)).collect();
+    let dirs = pixel_dirs(&cam);
     let records: Vec<RayRecord> = dirs.iter().map(|&d| classical.record(d)).collect();
     // Old: flow 0.02 rad, one spot in 16 by direction.
     let mut old_opts = options(true);
