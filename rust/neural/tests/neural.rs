@@ -435,9 +435,11 @@ fn same_record(a: &RayRecord, b: &RayRecord) -> bool {
 }
 
 #[test]
-fn under_the_map_a_flagged_ray_is_its_classical_record_and_a_trusted_one_its_neural_record() {
-    // What the map compares and interpolates: with fallback, each traced
-    // ray's record is the classical one exactly when a check flags it.
+fn with_fallback_a_flagged_ray_is_the_classical_one_and_a_trusted_one_the_neural_one() {
+    // What the map compares and interpolates (records) and what full sampling
+    // shades (samples): with fallback, each ray is the classical one exactly
+    // when a check flags it. The fallback traces the flagged rays of a batch
+    // together (in lockstep); each must be what tracing that ray alone gives.
     let scene = two_holes();
     let cam = camera(&scene, 48, 27);
     let f = fields();
@@ -445,40 +447,19 @@ fn under_the_map_a_flagged_ray_is_its_classical_record_and_a_trusted_one_its_neu
     let classical = ClassicalShader::new(&scene, &cam, &[Pass::Combined], TraceSettings::new(Method::Adaptive));
     let dirs = pixel_dirs(&cam);
     let traced = checked(&sh, &dirs);
-    let recs = sh.lens_records(&dirs);
     let flagged = traced.iter().filter(|t| t.1.is_some()).count();
     assert!(flagged > 0 && flagged < dirs.len(), "{flagged} of {} flagged", dirs.len());
+    let recs = sh.lens_records(&dirs);
     for ((t, r), &d) in traced.iter().zip(&recs).zip(&dirs) {
         let expect = if t.1.is_some() { classical.record(d) } else { t.0.clone() };
         assert!(same_record(r, &expect), "flag {:?}: {:?} vs {:?}", t.1, r.exit_point, expect.exit_point);
     }
     assert_eq!(sh.counts.flagged.load(std::sync::atomic::Ordering::Relaxed) as usize, flagged);
-}
-
-#[test]
-fn full_sampling_with_fallback_shades_a_flagged_ray_as_the_classical_tracer_bit_for_bit() {
-    // The fallback traces the flagged rays of a batch together (in lockstep);
-    // each sample must be the one tracing that ray alone gives.
-    let scene = two_holes();
-    let cam = camera(&scene, 48, 27);
-    let f = fields();
-    let sh = NeuralShader::new(f, &scene, &cam, &[Pass::Combined], options(true));
-    let classical = ClassicalShader::new(&scene, &cam, &[Pass::Combined], TraceSettings::new(Method::Adaptive));
-    let dirs = pixel_dirs(&cam);
-    let traced = checked(&sh, &dirs);
     let samples = sh.shade_rays(&dirs);
-    let mut flagged = 0;
     for ((t, s), &d) in traced.iter().zip(&samples).zip(&dirs) {
-        let expect = match t.1 {
-            Some(_) => {
-                flagged += 1;
-                classical.shade(d)
-            }
-            None => classical.shading.shade_record(&t.0, None),
-        };
+        let expect = if t.1.is_some() { classical.shade(d) } else { classical.shading.shade_record(&t.0, None) };
         assert_eq!((s.rgb, s.status, s.position), (expect.rgb, expect.status, expect.position), "flag {:?}", t.1);
     }
-    assert!(flagged > 0 && flagged < dirs.len(), "{flagged} of {} flagged", dirs.len());
 }
 
 #[test]
