@@ -129,3 +129,23 @@ def test_constants_come_from_the_core():
     assert gravlensx.PASSES[0] == "combined" and len(gravlensx.PASSES) == 9 and "position" in gravlensx.PASSES
     assert gravlensx._core.METHODS == ("adaptive", "rk4", "euler")
     assert 0 < gravlensx.DEFAULT_TOLERANCE < 1e-3
+
+
+def test_bench_neural_without_flip_says_what_to_install_before_any_work(monkeypatch, capsys):
+    import importlib.util
+
+    from gravlensx.tools import bench_neural
+
+    real = importlib.util.find_spec
+
+    def find_spec(name, *rest):
+        return None if name == "flip_evaluator" else real(name, *rest)
+
+    def bench_scene(*_):
+        raise AssertionError("work started before the check")
+
+    monkeypatch.setattr(importlib.util, "find_spec", find_spec)
+    monkeypatch.setattr(bench_neural, "bench_scene", bench_scene)
+    args = cli.build_parser().parse_args(["bench-neural", "--scenes", "two_black_holes"])
+    assert bench_neural.run(args) == 2
+    assert "pip install 'gravlensx[bench]'" in capsys.readouterr().err

@@ -8,7 +8,9 @@ one process on the same machine."""
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -251,6 +253,14 @@ def write_markdown(results: list[dict], path: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # FLIP is computed last, after minutes of training and rendering: check first.
+    if importlib.util.find_spec("flip_evaluator") is None:
+        print(
+            "error: bench-neural needs the flip-evaluator package (NVIDIA FLIP): "
+            "pip install 'gravlensx[bench]' (or: pip install flip-evaluator)",
+            file=sys.stderr,
+        )
+        return 2
     from .. import SceneError, neural
 
     if args.preset not in neural.PRESETS:
