@@ -356,3 +356,30 @@ def test_neural_stress_fast_subset_has_no_nans_and_fallback_never_hurts(tmp_path
         assert r["non_finite"] == 0 and r["worse"] == 0, r
         assert r["psnr_fallback"] >= r["psnr_alone"] and r["psnr_fallback"] > 20.0, r
         assert r["failed"] <= 0.02 * r["rays"], r
+
+
+def test_bench_neural_writes_its_tables_on_the_test_preset(tmp_path):
+    # The whole command at a tiny size: training, every render, the metrics
+    # (FLIP included) and both calibration tables reach the report.
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "neural"
+    args = ["--scenes", "two_black_holes", "--preset", "test", "--width", "32", "--height", "18"]
+    args += ["--examples", str(EXAMPLES), "--out", str(out), "--fields-dir", str(tmp_path / "fields")]
+    run = subprocess.run([sys.executable, "-m", "gravlensx", "bench-neural", *args], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    (r,) = json.loads(out.with_suffix(".json").read_text())
+    assert r["scene"] == "two_black_holes" and r["preset"] == "test" and r["train_seconds"] > 0
+    assert 0 < r["flagged_share"] < 1
+    ref = r["vs_reference"]
+    # With fallback the flagged rays are the classical ones: never worse than the fields alone.
+    assert ref["neural + fallback"]["disk + sky"]["psnr"] >= ref["neural"]["disk + sky"]["psnr"]
+    assert all(0 <= c["flip"] <= 1 for c in ref["neural"].values())
+    assert [c["scale"] for c in r["calibration"]] == [0.25, 0.5, 1.0, 2.0, 4.0]
+    spot = r["spot_calibration"]
+    assert len(spot) == 5 and all(0 <= c["flagged_spot_share"] <= c["flagged_share"] <= 1 for c in spot)
+    md = out.with_suffix(".md").read_text()
+    assert "Trust calibration" in md and "spot checks at their defaults" in md
+    assert (tmp_path / "neural_two_black_holes.png").stat().st_size > 1000

@@ -35,6 +35,8 @@ TRUST_SCALES = (0.25, 0.5, 1.0, 2.0, 4.0)
 # Settings the calibration keeps at their defaults: the spot checks' tile
 # size sets their density (cost), not a tolerance.
 TRUST_FIXED = ("spot_spacing",)
+# The checks each ray makes of itself (the spot checks compare with the classical tracer).
+SELF_CHECKS = ("invariant_tolerance", "speed_tolerance", "critical_band", "flow_tolerance")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -46,6 +48,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--height", type=int, default=180)
     p.add_argument("--out", default="benchmarks/neural", help="output stem (.md, .json, _<scene>.png)")
     p.add_argument("--fields-dir", default="build/fields", help="where trained fields are kept and reused")
+
+
+def spot_trust_cases(defaults: dict[str, float]) -> list[tuple[str, dict[str, float]]]:
+    """Trust settings that scale the self-checks (or turn them off) and keep
+    or move the spot checks' tolerance (in pixels): (label, settings)."""
+    inf = float("inf")
+
+    def scaled(k: float) -> dict[str, float]:
+        return {**defaults, **{s: defaults[s] * k for s in SELF_CHECKS}}
+
+    off = {**defaults, "invariant_tolerance": inf, "speed_tolerance": inf, "flow_tolerance": inf, "critical_band": 0.0}
+    return [
+        ("self-checks ×2", scaled(2.0)),
+        ("self-checks ×4", scaled(4.0)),
+        ("self-checks off", off),
+        ("self-checks ×4, spot tolerance 0.5 px", {**scaled(4.0), "spot_tolerance": 0.5}),
+        ("self-checks ×4, spot tolerance 2 px", {**scaled(4.0), "spot_tolerance": 2.0}),
+    ]
 
 
 def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
@@ -122,6 +142,30 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
             f"{calibration[-1]['psnr']['disk + sky']:.2f} dB",
             flush=True,
         )
+    # The same trade with the spot checks kept at their defaults: which share
+    # of the flagging is the self-checks' (conservation, speed, critical
+    # band, flow), and what the spot checks alone hold up.
+    spot_calibration: list[dict[str, Any]] = []
+    for label, trust in spot_trust_cases(defaults):
+        t = time.perf_counter()
+        out = render(
+            scene, cam, method="neural", fields=fields, fallback=True, passes=passes, trust=trust, sampling="full"
+        )
+        spot_calibration.append(
+            {
+                "setting": label,
+                "trust": trust,
+                "flagged_share": out.stats["flagged"] / out.stats["traced"],
+                "flagged_spot_share": out.stats["flagged_spot"] / out.stats["traced"],
+                "psnr": {col: psnr(out[p], ref[p]) for col, p in COLUMNS.items()},
+                "seconds": time.perf_counter() - t,
+            }
+        )
+        print(
+            f"    {label}: {100 * spot_calibration[-1]['flagged_share']:.1f} % flagged, "
+            f"{spot_calibration[-1]['psnr']['disk + sky']:.2f} dB",
+            flush=True,
+        )
     timings = {
         "adaptive": adaptive.stats["seconds"],
         "adaptive, map": adaptive_map.stats["seconds"],
@@ -157,6 +201,7 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
         "vs_reference": {k: image_metrics(v, ref) for k, v in list(runs.items()) + [("euler dτ=0.01", euler)]},
         "vs_euler": {k: image_metrics(v, euler) for k, v in runs.items()},
         "calibration": calibration,
+        "spot_calibration": spot_calibration,
     }
     strip = np.concatenate(
         [ref["combined"][..., :3], runs["neural"]["combined"][..., :3], runs["neural + fallback"]["combined"][..., :3]],
@@ -229,6 +274,21 @@ def write_markdown(results: list[dict], path: Path) -> None:
                 + " | ".join(f"{v:.2f}" for v in c["psnr"].values())
                 + f" | {c['seconds']:.1f} |"
             )
+        if r.get("spot_calibration"):
+            lines += [
+                "",
+                "The same with the spot checks at their defaults (tolerance 1 px, tiles of 4 px) unless named; "
+                "*spot* is the share the spot checks flagged:",
+                "",
+                "| setting | flagged | spot | disk + sky | sky only | disk only | render s |",
+                "|---|---|---|---|---|---|---|",
+            ]
+            for c in r["spot_calibration"]:
+                lines.append(
+                    f"| {c['setting']} | {100 * c['flagged_share']:.1f} % | {100 * c['flagged_spot_share']:.1f} % | "
+                    + " | ".join(f"{v:.2f}" for v in c["psnr"].values())
+                    + f" | {c['seconds']:.1f} |"
+                )
         names = list(r["timings"])
         lines += [
             "",
