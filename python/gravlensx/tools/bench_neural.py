@@ -211,6 +211,12 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
     return result
 
 
+def _calibration_row(first: list[str], c: dict[str, Any]) -> str:
+    """A calibration table's row: its first cells, then PSNR per column and the render time."""
+    cells = [*first, *(f"{v:.2f}" for v in c["psnr"].values()), f"{c['seconds']:.1f}"]
+    return "| " + " | ".join(cells) + " |"
+
+
 def write_markdown(results: list[dict], path: Path) -> None:
     lines = [
         "# Neural fields against the classical tracer",
@@ -269,11 +275,7 @@ def write_markdown(results: list[dict], path: Path) -> None:
             "|---|---|---|---|---|---|",
         ]
         for c in r["calibration"]:
-            lines.append(
-                f"| ×{c['scale']:g} | {100 * c['flagged_share']:.1f} % | "
-                + " | ".join(f"{v:.2f}" for v in c["psnr"].values())
-                + f" | {c['seconds']:.1f} |"
-            )
+            lines.append(_calibration_row([f"×{c['scale']:g}", f"{100 * c['flagged_share']:.1f} %"], c))
         if r.get("spot_calibration"):
             lines += [
                 "",
@@ -284,11 +286,8 @@ def write_markdown(results: list[dict], path: Path) -> None:
                 "|---|---|---|---|---|---|---|",
             ]
             for c in r["spot_calibration"]:
-                lines.append(
-                    f"| {c['setting']} | {100 * c['flagged_share']:.1f} % | {100 * c['flagged_spot_share']:.1f} % | "
-                    + " | ".join(f"{v:.2f}" for v in c["psnr"].values())
-                    + f" | {c['seconds']:.1f} |"
-                )
+                shares = [f"{100 * c['flagged_share']:.1f} %", f"{100 * c['flagged_spot_share']:.1f} %"]
+                lines.append(_calibration_row([c["setting"], *shares], c))
         names = list(r["timings"])
         lines += [
             "",
