@@ -33,7 +33,13 @@ impl DiskPlane {
     #[inline]
     pub fn in_annulus(&self, x: DVec3) -> bool {
         let (u, v) = self.plane_coords(x);
-        let r2 = u * u + v * v;
+        self.annulus_contains([u, v])
+    }
+    /// Whether the in-plane point `uv` (see `plane_coords`) lies on the
+    /// annulus, its edges included.
+    #[inline]
+    pub fn annulus_contains(&self, uv: [f64; 2]) -> bool {
+        let r2 = uv[0] * uv[0] + uv[1] * uv[1];
         r2 >= self.inner * self.inner && r2 <= self.outer * self.outer
     }
 }

@@ -79,9 +79,7 @@ impl Shading<'_> {
         let mut comp = Compositor::default();
         if self.need_disk {
             for h in &rec.hits {
-                let plane = &self.scene.disks[h.disk as usize].plane;
-                let r2 = h.uv[0] * h.uv[0] + h.uv[1] * h.uv[1];
-                if r2 >= plane.inner * plane.inner && r2 <= plane.outer * plane.outer {
+                if self.scene.disks[h.disk as usize].plane.annulus_contains(h.uv) {
                     self.add_emission(&mut comp, h.disk as usize, h.uv[0], h.uv[1], h.redshift);
                 }
             }

@@ -204,15 +204,7 @@ pub fn spot_error(scene: &Scene, origin: DVec3, pixel: f64, neural: &RayRecord, 
 /// The crossings of a record that land on a disk's annulus (the ones that
 /// shine): (disk, in-plane coordinates), in order along the ray.
 pub fn annulus_hits(scene: &Scene, rec: &RayRecord) -> Vec<(u32, [f64; 2])> {
-    rec.hits
-        .iter()
-        .filter(|h| {
-            let p = &scene.disks[h.disk as usize].plane;
-            let r2 = h.uv[0] * h.uv[0] + h.uv[1] * h.uv[1];
-            (p.inner * p.inner..=p.outer * p.outer).contains(&r2)
-        })
-        .map(|h| (h.disk, h.uv))
-        .collect()
+    rec.hits.iter().filter(|h| scene.disks[h.disk as usize].plane.annulus_contains(h.uv)).map(|h| (h.disk, h.uv)).collect()
 }
 
 /// What a ray sees, coarsely: its status and the disks whose annuli it
