@@ -579,7 +579,7 @@ impl<'a> NeuralShader<'a> {
     ) -> usize {
         let t = &self.opts.trust;
         let cam = &self.camera;
-        let mut placed: Vec<(usize, (f64, f64))> = Vec::new();
+        let mut placed: Vec<trust::Placed> = Vec::new();
         for (i, (tr, &d)) in traced.iter_mut().zip(dirs).enumerate() {
             if tr.1.is_none() {
                 match trust::image_point(cam, d) {
@@ -591,10 +591,9 @@ impl<'a> NeuralShader<'a> {
         }
         let pts: Vec<(f64, f64)> = placed.iter().map(|p| p.1).collect();
         let spacing = trust::batch_spacing(&pts, t.spot_spacing);
-        let spots: Vec<(trust::Tile, usize)> = trust::tile_spots(&placed, spacing).into_iter().collect();
-        let records = classical(&spots.iter().map(|&(_, i)| i).collect::<Vec<_>>());
+        let spots: Vec<(trust::Tile, trust::Placed)> = trust::tile_spots(&placed, spacing).into_iter().collect();
+        let records = classical(&spots.iter().map(|&(_, (i, _))| i).collect::<Vec<_>>());
         let origin = self.classical.origin;
-        let points: std::collections::HashMap<usize, (f64, f64)> = placed.iter().copied().collect();
         let sky = self.scene.sky.center;
         // Per spot's tile: what the classical ray sees, and None where the
         // spot is off, else the rotation of its sky exit (zero if captured),
@@ -604,8 +603,7 @@ impl<'a> NeuralShader<'a> {
         let verdict: std::collections::HashMap<trust::Tile, Verdict> = spots
             .iter()
             .zip(&records)
-            .map(|(&(tile, i), c)| {
-                let (x, y) = points[&i];
+            .map(|(&(tile, (i, (x, y))), c)| {
                 let n = &traced[i].0;
                 let pixel = trust::pixel_angle(cam, x, y);
                 let (sky_err, disk_err) = trust::spot_error(self.scene, origin, pixel, n, c);

@@ -237,20 +237,22 @@ pub fn tile_of(x: f64, y: f64, spacing: f64) -> Tile {
     ((x / spacing).floor() as i64, (y / spacing).floor() as i64)
 }
 
-/// The spot of each tile: of the points `(index, image point)`, the one
-/// nearest the tile's centre.
-pub fn tile_spots(points: &[(usize, (f64, f64))], spacing: f64) -> std::collections::HashMap<Tile, usize> {
-    let mut best: std::collections::HashMap<Tile, (f64, usize)> = std::collections::HashMap::new();
+/// A ray placed in the view: its index in the batch and its image point.
+pub type Placed = (usize, (f64, f64));
+
+/// The spot of each tile: of the placed rays, the one nearest the tile's centre.
+pub fn tile_spots(points: &[Placed], spacing: f64) -> std::collections::HashMap<Tile, Placed> {
+    let mut best: std::collections::HashMap<Tile, (f64, Placed)> = std::collections::HashMap::new();
     for &(i, (x, y)) in points {
         let t = tile_of(x, y, spacing);
         let c = ((t.0 as f64 + 0.5) * spacing, (t.1 as f64 + 0.5) * spacing);
         let d = (x - c.0).powi(2) + (y - c.1).powi(2);
-        let e = best.entry(t).or_insert((f64::INFINITY, i));
+        let e = best.entry(t).or_insert((f64::INFINITY, (i, (x, y))));
         if d < e.0 {
-            *e = (d, i);
+            *e = (d, (i, (x, y)));
         }
     }
-    best.into_iter().map(|(t, (_, i))| (t, i)).collect()
+    best.into_iter().map(|(t, (_, spot))| (t, spot)).collect()
 }
 
 /// The tiles whose spots vouch for a ray at (x, y): the 2×2 whose centres
