@@ -5,6 +5,15 @@
 # (headless Blender 5.0.1, 4.5 LTS and 4.2 LTS), with the extension zip built here.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# A first run in a clone needs about 10 GB (torch, three bpy builds, two cargo
+# targets); stop at once with that said rather than fail mid-install.
+need_gb=10
+[ -d .venv ] && need_gb=2
+free_gb=$(($(df -Pk . | awk 'NR == 2 {print $4}') / 1000000))
+if [ "$free_gb" -lt "$need_gb" ]; then
+  echo "scripts/test.sh: $free_gb GB free in $PWD; the tests need about $need_gb GB" >&2
+  exit 1
+fi
 python3 -m venv .venv
 .venv/bin/pip install --upgrade --quiet pip
 # One release build of the wheel serves the Python tests and the extension.
