@@ -41,8 +41,11 @@ HAS_CUSTOM_CAMERA = "CUSTOM" in bpy.types.Camera.bl_rna.properties["type"].enum_
 def _path_options() -> set[str]:
     """Register a throwaway property with the option: a bad option only fails there."""
     option = "PATH_SUPPORTS_BLEND_RELATIVE"
-    probe = type("GRAVLENSX_PG_probe", (bpy.types.PropertyGroup,),
-                 {"__annotations__": {"path": bpy.props.StringProperty(subtype="DIR_PATH", options={option})}})
+    probe = type(
+        "GRAVLENSX_PG_probe",
+        (bpy.types.PropertyGroup,),
+        {"__annotations__": {"path": bpy.props.StringProperty(subtype="DIR_PATH", options={option})}},
+    )
     try:
         bpy.utils.register_class(probe)
     except (TypeError, ValueError):

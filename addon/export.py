@@ -98,8 +98,12 @@ def black_holes(scene: bpy.types.Scene, depsgraph=None) -> list[dict[str, Any]]:
         if p.capture_radius > 0:
             hole["capture_radius"] = p.capture_radius
         if p.disk_enabled:
-            disk: dict[str, Any] = {"outer_radius": p.disk_outer_radius, "brightness": p.disk_brightness,
-                                    "relativistic": p.disk_relativistic, "normal": list(axis)}
+            disk: dict[str, Any] = {
+                "outer_radius": p.disk_outer_radius,
+                "brightness": p.disk_brightness,
+                "relativistic": p.disk_relativistic,
+                "normal": list(axis),
+            }
             if p.disk_inner_radius > 0:
                 disk["inner_radius"] = p.disk_inner_radius
             if p.disk_texture is not None:
@@ -111,8 +115,10 @@ def black_holes(scene: bpy.types.Scene, depsgraph=None) -> list[dict[str, Any]]:
 
 def resolution(scene: bpy.types.Scene) -> tuple[int, int]:
     r = scene.render
-    return (max(1, round(r.resolution_x * r.resolution_percentage / 100)),
-            max(1, round(r.resolution_y * r.resolution_percentage / 100)))
+    return (
+        max(1, round(r.resolution_x * r.resolution_percentage / 100)),
+        max(1, round(r.resolution_y * r.resolution_percentage / 100)),
+    )
 
 
 def camera(scene: bpy.types.Scene, depsgraph=None) -> dict[str, Any]:
@@ -174,8 +180,13 @@ def sky(scene: bpy.types.Scene, camera_position: list[float]) -> dict[str, Any]:
     return spec
 
 
-def scene_to_dict(scene: bpy.types.Scene, depsgraph=None, environment: bool = False,
-                  environment_height: int | None = None, sky_at_origin: bool = False) -> dict[str, Any]:
+def scene_to_dict(
+    scene: bpy.types.Scene,
+    depsgraph=None,
+    environment: bool = False,
+    environment_height: int | None = None,
+    sky_at_origin: bool = False,
+) -> dict[str, Any]:
     """The whole core scene for the frame `depsgraph` was evaluated at (the
     current frame as the scene's objects have it when None). Neural fields
     need a sky that stays put (`sky_at_origin`): it is part of their spacetime."""
@@ -183,8 +194,13 @@ def scene_to_dict(scene: bpy.types.Scene, depsgraph=None, environment: bool = Fa
     if environment:
         # A world-aligned panorama from the camera position, for the World background.
         height = environment_height or max(128, cam["height"])
-        cam = {"type": "equirectangular", "position": cam["position"],
-               "rotation": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "width": 2 * height, "height": height}
+        cam = {
+            "type": "equirectangular",
+            "position": cam["position"],
+            "rotation": [[1, 0, 0], [0, 1, 0], [0, 0, 1]],
+            "width": 2 * height,
+            "height": height,
+        }
     centre = [0.0, 0.0, 0.0] if sky_at_origin else cam["position"]
     return {"black_holes": black_holes(scene, depsgraph), "sky": sky(scene, centre), "camera": cam}
 
@@ -237,8 +253,9 @@ def _has_fields_files(scene: bpy.types.Scene, neural) -> bool:
     return any(n.endswith(neural.FILE_SUFFIX) for n in os.listdir(d))
 
 
-def render_plan(scene: bpy.types.Scene, depsgraph=None, environment: bool = False,
-                environment_height: int | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
+def render_plan(
+    scene: bpy.types.Scene, depsgraph=None, environment: bool = False, environment_height: int | None = None
+) -> tuple[dict[str, Any], dict[str, Any]]:
     """(core scene, render keyword arguments) for this frame. NEURAL needs
     fields trained for this frame's spacetime; AUTO uses them when they exist
     and a GPU is there (on a CPU the adaptive tracer is faster), else adaptive."""
@@ -263,14 +280,18 @@ def render_plan(scene: bpy.types.Scene, depsgraph=None, environment: bool = Fals
             # AUTO without the neural package: classical below.
         else:
             if s.method == "NEURAL" or (_has_fields_files(scene, neural) and neural.cuda_available()):
-                desc = scene_to_dict(scene, depsgraph, environment=environment,
-                                     environment_height=environment_height, sky_at_origin=True)
+                desc = scene_to_dict(
+                    scene, depsgraph, environment=environment, environment_height=environment_height, sky_at_origin=True
+                )
                 path = fields_path(scene, desc)
                 if os.path.exists(path):
                     return desc, {"method": "neural", "fields": path, "tolerance": s.tolerance}
                 if s.method == "NEURAL":
-                    raise ExportError("method", "no trained fields for this frame's spacetime "
-                                      f"({os.path.basename(path)} in {os.path.dirname(path)}): press Train Fields")
+                    raise ExportError(
+                        "method",
+                        "no trained fields for this frame's spacetime "
+                        f"({os.path.basename(path)} in {os.path.dirname(path)}): press Train Fields",
+                    )
     desc = scene_to_dict(scene, depsgraph, environment=environment, environment_height=environment_height)
     return desc, classical_settings(scene)
 

@@ -44,8 +44,10 @@ def unsupported(scene: bpy.types.Scene) -> str | None:
     setting's message), or None."""
     if not compat.HAS_CUSTOM_CAMERA:
         have = ".".join(map(str, bpy.app.version[:2]))
-        return (f"Lensed Scene needs Blender 4.5 or later (Cycles custom cameras); this is {have}. "
-                "Use Output Image or Environment")
+        return (
+            f"Lensed Scene needs Blender 4.5 or later (Cycles custom cameras); this is {have}. "
+            "Use Output Image or Environment"
+        )
     if scene.render.engine != "CYCLES":
         return "Lensed Scene renders with Cycles (set the render engine to Cycles)"
     return None
@@ -87,9 +89,23 @@ def ensure_camera(data: bpy.types.Camera) -> None:
 NEAR_PREFIX = "GravLensX Near "
 NEAR_KEY = "gravlensx_near_of"  # on a near scene: the scene it renders the inside of
 # Camera settings the near camera copies from the user's camera.
-CAMERA_SETTINGS = ("lens", "lens_unit", "sensor_width", "sensor_height", "sensor_fit", "shift_x", "shift_y",
-                   "clip_start", "panorama_type", "fisheye_fov", "fisheye_lens", "latitude_min", "latitude_max",
-                   "longitude_min", "longitude_max")
+CAMERA_SETTINGS = (
+    "lens",
+    "lens_unit",
+    "sensor_width",
+    "sensor_height",
+    "sensor_fit",
+    "shift_x",
+    "shift_y",
+    "clip_start",
+    "panorama_type",
+    "fisheye_fov",
+    "fisheye_lens",
+    "latitude_min",
+    "latitude_max",
+    "longitude_min",
+    "longitude_max",
+)
 
 
 def near_scene(scene: bpy.types.Scene) -> bpy.types.Scene:
@@ -185,9 +201,16 @@ def restore(scene: bpy.types.Scene) -> None:
     """Put back every camera this mode changed (but those of scenes still
     lensing), and take the scene's near scene out."""
     remove_near_scene(scene)
-    in_use = {s.camera.data.name for s in bpy.data.scenes
-              if s != scene and s.camera is not None and s.camera.type == "CAMERA"
-              and getattr(s, "gravlensx", None) is not None and s.gravlensx.enabled and s.gravlensx.output == "SCENE"}
+    in_use = {
+        s.camera.data.name
+        for s in bpy.data.scenes
+        if s != scene
+        and s.camera is not None
+        and s.camera.type == "CAMERA"
+        and getattr(s, "gravlensx", None) is not None
+        and s.gravlensx.enabled
+        and s.gravlensx.output == "SCENE"
+    }
     for data in bpy.data.cameras:
         if USER_CAMERA_KEY not in data or data.name in in_use:
             continue
@@ -300,8 +323,12 @@ def smooth_cells(escaped: np.ndarray, trans: np.ndarray, direction: np.ndarray) 
     out = np.zeros((h, w), np.float32)
     if h < 2 or w < 2:
         return out
-    corners = [(slice(0, -1), slice(0, -1)), (slice(0, -1), slice(1, None)),
-               (slice(1, None), slice(0, -1)), (slice(1, None), slice(1, None))]
+    corners = [
+        (slice(0, -1), slice(0, -1)),
+        (slice(0, -1), slice(1, None)),
+        (slice(1, None), slice(0, -1)),
+        (slice(1, None), slice(1, None)),
+    ]
     ok = np.ones((h - 1, w - 1), bool)
     t0, d0 = trans[corners[0]], direction[corners[0]]
     for c in corners:

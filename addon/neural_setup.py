@@ -60,16 +60,36 @@ def target_dir() -> str:
 
 
 def pip_command(target: str, index_url: str = "") -> list[str]:
-    cmd = [sys.executable, "-m", "pip", "install", "--target", target, "--upgrade", "--no-input",
-           "--disable-pip-version-check", "--progress-bar", "off", "--retries", "1", "--timeout", "30"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "pip",
+        "install",
+        "--target",
+        target,
+        "--upgrade",
+        "--no-input",
+        "--disable-pip-version-check",
+        "--progress-bar",
+        "off",
+        "--retries",
+        "1",
+        "--timeout",
+        "30",
+    ]
     if index_url:
         cmd += ["--index-url", index_url]
     return [*cmd, TORCH_REQUIREMENT]
 
 
 # pip's progress, as the lines it prints: (prefix, fraction done once seen).
-PHASES = (("Looking in indexes", 0.02), ("Collecting", 0.05), ("Downloading", 0.1), ("Installing collected", 0.8),
-          ("Successfully installed", 1.0))
+PHASES = (
+    ("Looking in indexes", 0.02),
+    ("Collecting", 0.05),
+    ("Downloading", 0.1),
+    ("Installing collected", 0.8),
+    ("Successfully installed", 1.0),
+)
 
 
 class InstallError(RuntimeError):

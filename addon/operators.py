@@ -165,8 +165,9 @@ class GRAVLENSX_OT_trace_background(TraceFrame, bpy.types.Operator):
     bl_idname = "gravlensx.trace_background"
     bl_label = "Trace Lensed Background"
 
-    render_after: bpy.props.BoolProperty(name="Render After", default=False,
-                                         description="Render the image (F12) once the background is traced")
+    render_after: bpy.props.BoolProperty(
+        name="Render After", default=False, description="Render the image (F12) once the background is traced"
+    )
 
 
 class GRAVLENSX_OT_render_lensed(TraceFrame, bpy.types.Operator):
@@ -296,7 +297,8 @@ the fields folder; Esc cancels"""
             return 0.0
         context.workspace.status_text_set(
             f"GravLensX: {status['phase']} — {100 * status['fraction']:.0f}%, loss {status['loss']:.4g}, "
-            f"{status['rays_per_second']:,.0f} rays/s, ETA {status['eta_seconds']:.0f} s (Esc cancels)")
+            f"{status['rays_per_second']:,.0f} rays/s, ETA {status['eta_seconds']:.0f} s (Esc cancels)"
+        )
         return status["fraction"]
 
     def job_finished(self, context, job):
@@ -318,8 +320,9 @@ class GRAVLENSX_OT_install_torch(JobModal, bpy.types.Operator):
     bl_label = "Install torch"
     timer_interval = 0.25
 
-    index_url: bpy.props.StringProperty(name="Index URL", default="",
-                                        description="Package index to install from (empty: the Preferences' one)")
+    index_url: bpy.props.StringProperty(
+        name="Index URL", default="", description="Package index to install from (empty: the Preferences' one)"
+    )
 
     def _work(self, context):
         from . import neural_setup, ui
@@ -361,5 +364,11 @@ class GRAVLENSX_OT_install_torch(JobModal, bpy.types.Operator):
         return self._finish(job.result, False)
 
 
-CLASSES = (GRAVLENSX_OT_black_hole_add, GRAVLENSX_OT_trace_background, GRAVLENSX_OT_render_lensed,
-           GRAVLENSX_OT_preview_toggle, GRAVLENSX_OT_train_fields, GRAVLENSX_OT_install_torch)
+CLASSES = (
+    GRAVLENSX_OT_black_hole_add,
+    GRAVLENSX_OT_trace_background,
+    GRAVLENSX_OT_render_lensed,
+    GRAVLENSX_OT_preview_toggle,
+    GRAVLENSX_OT_train_fields,
+    GRAVLENSX_OT_install_torch,
+)

@@ -9,23 +9,39 @@ from . import compat
 
 class GRAVLENSX_PG_object(bpy.types.PropertyGroup):
     is_black_hole: BoolProperty(name="Black Hole", description="This object is a black hole", default=False)
-    mass: FloatProperty(name="Mass", description="Mass in units of M (see the scene's Units per M)",
-                        default=1.0, min=1e-6, soft_max=10.0)
-    spin: FloatProperty(name="Spin a/M", description="Spin about the object's local +Z, in units of the mass",
-                        default=0.0, min=-1.0, max=1.0)
-    capture_radius: FloatProperty(name="Capture Radius",
-                                  description="Rays closer than this (in M) end as captured; "
-                                              "0 = automatic (horizon test only)",
-                                  default=0.0, min=0.0, soft_max=10.0)
+    mass: FloatProperty(
+        name="Mass",
+        description="Mass in units of M (see the scene's Units per M)",
+        default=1.0,
+        min=1e-6,
+        soft_max=10.0,
+    )
+    spin: FloatProperty(
+        name="Spin a/M",
+        description="Spin about the object's local +Z, in units of the mass",
+        default=0.0,
+        min=-1.0,
+        max=1.0,
+    )
+    capture_radius: FloatProperty(
+        name="Capture Radius",
+        description="Rays closer than this (in M) end as captured; 0 = automatic (horizon test only)",
+        default=0.0,
+        min=0.0,
+        soft_max=10.0,
+    )
     disk_enabled: BoolProperty(name="Accretion Disk", default=False)
-    disk_inner_radius: FloatProperty(name="Inner Radius", description="In M; 0 = the prograde ISCO",
-                                     default=0.0, min=0.0, soft_max=50.0)
+    disk_inner_radius: FloatProperty(
+        name="Inner Radius", description="In M; 0 = the prograde ISCO", default=0.0, min=0.0, soft_max=50.0
+    )
     disk_outer_radius: FloatProperty(name="Outer Radius", description="In M", default=15.0, min=0.01, soft_max=200.0)
-    disk_texture: PointerProperty(name="Texture", type=bpy.types.Image,
-                                  description="Planar disk texture; none = procedural temperature profile")
+    disk_texture: PointerProperty(
+        name="Texture", type=bpy.types.Image, description="Planar disk texture; none = procedural temperature profile"
+    )
     disk_brightness: FloatProperty(name="Brightness", default=1.0, min=0.0, soft_max=10.0)
-    disk_relativistic: BoolProperty(name="Relativistic", description="Keplerian redshift and Doppler beaming",
-                                    default=False)
+    disk_relativistic: BoolProperty(
+        name="Relativistic", description="Keplerian redshift and Doppler beaming", default=False
+    )
 
 
 METHODS = [
@@ -50,43 +66,94 @@ def _wiring_changed(self, context):
 
 
 class GRAVLENSX_PG_scene(bpy.types.PropertyGroup):
-    enabled: BoolProperty(name="Lensed Background", description="Render the lensed background under the scene",
-                          default=False, update=_wiring_changed)
+    enabled: BoolProperty(
+        name="Lensed Background",
+        description="Render the lensed background under the scene",
+        default=False,
+        update=_wiring_changed,
+    )
     method: EnumProperty(name="Method", items=METHODS, default="AUTO")
-    tolerance: FloatProperty(name="Tolerance", description="Adaptive: position error per step, in M",
-                             default=1e-6, min=1e-12, max=1e-2, precision=8)
-    sky_radius: FloatProperty(name="Sky Radius", description="Radius of the sky sphere around the camera, in M",
-                              default=1000.0, min=1.0, soft_max=1e6)
-    sky_image: PointerProperty(name="Sky", type=bpy.types.Image,
-                               description="Equirectangular sky; none = the World's environment texture, "
-                                           "else a procedural grid")
-    units_per_mass: FloatProperty(name="Units per M", description="Blender units per mass unit M",
-                                  default=1.0, min=1e-6, soft_max=1000.0)
-    output: EnumProperty(name="Output", items=[
-        ("IMAGE", "Image", "Composite the lensed background under the render"),
-        ("ENVIRONMENT", "Environment", "A lensed equirectangular environment from the camera, as the World background"),
-        ("SCENE", "Lensed Scene", "Cycles renders the scene itself through the holes, with a custom camera "
-                                  "(Blender 4.5+; objects beyond the lensing sphere are lensed)"),
-    ], default="IMAGE", update=_wiring_changed)
-    map_dir: StringProperty(name="Map Folder", subtype="DIR_PATH", default="//gravlensx_map",
-                            options=compat.PATH_OPTIONS,
-                            description="Lensed Scene: where each frame's lensing map is written "
-                                        "(relative to the .blend, so a render farm finds it)")
-    map_scale: IntProperty(name="Map Detail", description="Lensed Scene: lensing-map samples per pixel along each axis",
-                           default=1, min=1, max=4)
-    save_passes: BoolProperty(name="Save Passes",
-                              description="Write the lensed passes (combined, sky, disk, alpha, direction) "
-                                          "as one multilayer EXR beside each rendered frame",
-                              default=False)
-    neural_preset: EnumProperty(name="Fields Preset", items=PRESETS, default="FAST",
-                                description="Size and training effort of the neural fields")
-    fields_dir: StringProperty(name="Fields Folder", subtype="DIR_PATH", default="//gravlensx_fields",
-                               options=compat.PATH_OPTIONS,
-                               description="Where trained fields are saved and looked up "
-                                           "(relative to the .blend, so a render farm finds them)")
-    environment_height: IntProperty(name="Environment Height",
-                                    description="Rows of the lensed environment (its width is twice that)",
-                                    default=1024, min=16, soft_max=8192)
+    tolerance: FloatProperty(
+        name="Tolerance",
+        description="Adaptive: position error per step, in M",
+        default=1e-6,
+        min=1e-12,
+        max=1e-2,
+        precision=8,
+    )
+    sky_radius: FloatProperty(
+        name="Sky Radius",
+        description="Radius of the sky sphere around the camera, in M",
+        default=1000.0,
+        min=1.0,
+        soft_max=1e6,
+    )
+    sky_image: PointerProperty(
+        name="Sky",
+        type=bpy.types.Image,
+        description="Equirectangular sky; none = the World's environment texture, else a procedural grid",
+    )
+    units_per_mass: FloatProperty(
+        name="Units per M", description="Blender units per mass unit M", default=1.0, min=1e-6, soft_max=1000.0
+    )
+    output: EnumProperty(
+        name="Output",
+        items=[
+            ("IMAGE", "Image", "Composite the lensed background under the render"),
+            (
+                "ENVIRONMENT",
+                "Environment",
+                "A lensed equirectangular environment from the camera, as the World background",
+            ),
+            (
+                "SCENE",
+                "Lensed Scene",
+                "Cycles renders the scene itself through the holes, with a custom camera "
+                "(Blender 4.5+; objects beyond the lensing sphere are lensed)",
+            ),
+        ],
+        default="IMAGE",
+        update=_wiring_changed,
+    )
+    map_dir: StringProperty(
+        name="Map Folder",
+        subtype="DIR_PATH",
+        default="//gravlensx_map",
+        options=compat.PATH_OPTIONS,
+        description="Lensed Scene: where each frame's lensing map is written "
+        "(relative to the .blend, so a render farm finds it)",
+    )
+    map_scale: IntProperty(
+        name="Map Detail",
+        description="Lensed Scene: lensing-map samples per pixel along each axis",
+        default=1,
+        min=1,
+        max=4,
+    )
+    save_passes: BoolProperty(
+        name="Save Passes",
+        description="Write the lensed passes (combined, sky, disk, alpha, direction) "
+        "as one multilayer EXR beside each rendered frame",
+        default=False,
+    )
+    neural_preset: EnumProperty(
+        name="Fields Preset", items=PRESETS, default="FAST", description="Size and training effort of the neural fields"
+    )
+    fields_dir: StringProperty(
+        name="Fields Folder",
+        subtype="DIR_PATH",
+        default="//gravlensx_fields",
+        options=compat.PATH_OPTIONS,
+        description="Where trained fields are saved and looked up "
+        "(relative to the .blend, so a render farm finds them)",
+    )
+    environment_height: IntProperty(
+        name="Environment Height",
+        description="Rows of the lensed environment (its width is twice that)",
+        default=1024,
+        min=16,
+        soft_max=8192,
+    )
 
 
 CLASSES = (GRAVLENSX_PG_object, GRAVLENSX_PG_scene)

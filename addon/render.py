@@ -93,7 +93,7 @@ def ensure_compositor(scene: bpy.types.Scene, on_top: bool = False, depsgraph=No
 
 def _ensure_near_nodes(tree: bpy.types.NodeTree, near: bpy.types.Scene) -> None:
     """Our Alpha Over ── Near Over ── where it went
-       near scene's Render Layers ─┘ (in front)"""
+    near scene's Render Layers ─┘ (in front)"""
     layers = tree.nodes.get(NEAR_LAYERS_NODE)
     if layers is None:
         over = _over_node(tree)
@@ -116,14 +116,20 @@ def _ensure_near_nodes(tree: bpy.types.NodeTree, near: bpy.types.Scene) -> None:
 
 def _is_on_top(tree: bpy.types.NodeTree) -> bool:
     over = _over_node(tree)
-    return over is not None and any(link.from_node.name == BACKGROUND_NODE
-                                    for link in compat.alpha_over_inputs(over)[1].links)
+    return over is not None and any(
+        link.from_node.name == BACKGROUND_NODE for link in compat.alpha_over_inputs(over)[1].links
+    )
 
 
-def _background_nodes(tree: bpy.types.NodeTree, scene: bpy.types.Scene, foreground: bpy.types.NodeSocket,
-                      output: bpy.types.NodeSocket, on_top: bool = False) -> None:
+def _background_nodes(
+    tree: bpy.types.NodeTree,
+    scene: bpy.types.Scene,
+    foreground: bpy.types.NodeSocket,
+    output: bpy.types.NodeSocket,
+    on_top: bool = False,
+) -> None:
     """background image ─┐
-       foreground ───── Alpha Over ── output   (the two swapped when on_top)"""
+    foreground ───── Alpha Over ── output   (the two swapped when on_top)"""
     bg = tree.nodes.new("CompositorNodeImage")
     bg.name = BACKGROUND_NODE
     # Lensed Scene: the disks' emission over the render (alpha 0: added).
@@ -150,8 +156,9 @@ def _ensure_group_compositor(scene: bpy.types.Scene, on_top: bool) -> bpy.types.
     ng.interface.new_socket(name="Image", in_out="OUTPUT", socket_type="NodeSocketColor")
     if user_tree is not None:
         ng[USER_TREE_KEY] = user_tree.name  # restored when the background is switched off
-    has_output = user_tree is not None and any(i.in_out == "OUTPUT" for i in user_tree.interface.items_tree
-                                               if i.item_type == "SOCKET")
+    has_output = user_tree is not None and any(
+        i.in_out == "OUTPUT" for i in user_tree.interface.items_tree if i.item_type == "SOCKET"
+    )
     if not has_output:
         fg = ng.nodes.new("CompositorNodeRLayers").outputs["Image"]
     else:
@@ -330,8 +337,9 @@ class Frame:
         if self.lensed and (why := lensed.unsupported(scene)) is not None:
             raise export.ExportError("output", why)
         height = s.environment_height if self.environment else None
-        self.desc, self.settings = export.render_plan(scene, depsgraph, environment=self.environment,
-                                                      environment_height=height)
+        self.desc, self.settings = export.render_plan(
+            scene, depsgraph, environment=self.environment, environment_height=height
+        )
         lens = [s.map_scale, s.units_per_mass] if self.lensed else None
         self.key = json.dumps([self.desc, self.settings, self.environment, lens], sort_keys=True)
         self.map = lensed.LensMap(scene, depsgraph, self.desc, self.key) if self.lensed else None
@@ -512,8 +520,9 @@ def trace_for_render(scene: bpy.types.Scene, depsgraph=None) -> None:
 
     def report(done: int, total: int) -> None:
         if total:
-            SESSION.progress_text = (f"GravLensX: tracing the lensed background of frame {frame_no}: "
-                                     f"{100 * done // total}%")
+            SESSION.progress_text = (
+                f"GravLensX: tracing the lensed background of frame {frame_no}: {100 * done // total}%"
+            )
         # Farm logs and the console see long traces advance.
         if total and done / total >= step["next"] and done < total:
             print(f"GravLensX: frame {frame_no}: {100 * done // total}% traced")
@@ -522,8 +531,10 @@ def trace_for_render(scene: bpy.types.Scene, depsgraph=None) -> None:
     try:
         stats = trace_frame(scene, depsgraph, progress=report)
         if stats is not None:
-            print(f"GravLensX: frame {frame_no}: {stats['rays']} rays in {stats['seconds']:.1f} s, "
-                  f"{stats['failed']} failed")
+            print(
+                f"GravLensX: frame {frame_no}: {stats['rays']} rays in {stats['seconds']:.1f} s, "
+                f"{stats['failed']} failed"
+            )
         SESSION.last_error = None
     except Exception as e:
         SESSION.last_key = None

@@ -45,8 +45,9 @@ class GRAVLENSX_PT_render(bpy.types.Panel):
         col.operator("gravlensx.trace_background", icon="RENDER_STILL")
         from . import preview
 
-        col.operator("gravlensx.preview_toggle", icon="HIDE_OFF" if preview.running() else "HIDE_ON",
-                     depress=preview.running())
+        col.operator(
+            "gravlensx.preview_toggle", icon="HIDE_OFF" if preview.running() else "HIDE_ON", depress=preview.running()
+        )
         from . import render
 
         lines = render.last_error_lines()
@@ -72,12 +73,14 @@ def draw_lensed_scene(col, scene) -> None:
     box.prop(s, "map_scale")
     box.prop(s, "map_dir")
     radius = lensed.sphere_radius_units(scene)
-    for i, line in enumerate((
-        f"Lensed beyond the lensing sphere: {radius:g} BU around the camera (Sky Radius)",
-        "Objects inside the sphere are composited unlensed",
-        "Only camera rays are lensed; light reaches surfaces straight",
-        "Custom cameras run on CPU and OptiX devices; no depth of field",
-    )):
+    for i, line in enumerate(
+        (
+            f"Lensed beyond the lensing sphere: {radius:g} BU around the camera (Sky Radius)",
+            "Objects inside the sphere are composited unlensed",
+            "Only camera rays are lensed; light reaches surfaces straight",
+            "Custom cameras run on CPU and OptiX devices; no depth of field",
+        )
+    ):
         box.label(text=line, icon="INFO" if i == 0 else "BLANK1")
 
 
@@ -121,9 +124,11 @@ class GRAVLENSX_AP_preferences(bpy.types.AddonPreferences):
     bl_idname = __package__
 
     torch_index_url: bpy.props.StringProperty(
-        name="torch Index URL", default="",
+        name="torch Index URL",
+        default="",
         description="Where Install torch gets torch from: empty for the default (PyPI), "
-                    "e.g. https://download.pytorch.org/whl/cpu for the CPU-only build")
+        "e.g. https://download.pytorch.org/whl/cpu for the CPU-only build",
+    )
 
     def draw(self, context):
         from . import neural_setup
@@ -132,8 +137,10 @@ class GRAVLENSX_AP_preferences(bpy.types.AddonPreferences):
         col = self.layout.column()
         col.label(text="Neural fields", icon="NETWORK_DRIVE")
         lack = neural_setup.missing_message()
-        col.label(text="Ready: torch and gravlensx_neural found" if lack is None else lack[0].upper() + lack[1:],
-                  icon="CHECKMARK" if lack is None else "ERROR")
+        col.label(
+            text="Ready: torch and gravlensx_neural found" if lack is None else lack[0].upper() + lack[1:],
+            icon="CHECKMARK" if lack is None else "ERROR",
+        )
         col.prop(self, "torch_index_url")
         col.operator("gravlensx.install_torch", icon="IMPORT")
         if SESSION.install_message:

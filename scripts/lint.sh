@@ -14,6 +14,6 @@ cargo clippy --release --all-targets -- -D warnings
 torch_lib=$("$venv/bin/python" -c "import os, torch; print(os.path.join(os.path.dirname(torch.__file__), 'lib'))")
 PATH="$PWD/$venv/bin:$PATH" LIBTORCH_USE_PYTORCH=1 LD_LIBRARY_PATH="$torch_lib" \
   cargo clippy --release --all-targets -p gravlensx-neural -p gravlensx-neural-py -- -D warnings
-"$venv/bin/ruff" check python addon tests
-"$venv/bin/ruff" format --check python tests/*.py rust/neural_py/gravlensx_neural.pyi
+"$venv/bin/ruff" check python addon tests scripts
+"$venv/bin/ruff" format --check python addon tests scripts rust/neural_py/gravlensx_neural.pyi
 "$venv/bin/mypy"

@@ -36,8 +36,12 @@ def extension_zip(tmp_path_factory) -> Path:
     if given:
         return Path(given).resolve()  # subprocesses run elsewhere
     out = tmp_path_factory.mktemp("dist")
-    run = subprocess.run([sys.executable, str(ROOT / "scripts" / "build_extension.py"), "--out", str(out)],
-                         capture_output=True, text=True, check=True)
+    run = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "build_extension.py"), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     return Path(run.stdout.strip().splitlines()[-1])
 
 

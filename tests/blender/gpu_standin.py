@@ -24,6 +24,7 @@ def documented_shaders() -> dict[str, tuple[set[str], set[str]]]:
     shaders = {}
     entry = r"``([A-Z0-9_]+)``\s*\n\s*:Attributes: ([^\n]*)\n\s*:Uniforms: ([^\n]*)"
     for name, attrs, uniforms in re.findall(entry, real_gpu.shader.__doc__):
+
         def names(text):
             return set() if text.strip() == "none" else {part.split()[-1] for part in text.split(",")}
 
@@ -82,7 +83,8 @@ class Recorder:
         class Batch:
             def __init__(self, shader, primitive, content, indices=None):
                 assert set(content) == shader.attributes, (
-                    f"{shader.name} takes {sorted(shader.attributes)}, got {sorted(content)}")
+                    f"{shader.name} takes {sorted(shader.attributes)}, got {sorted(content)}"
+                )
                 self.shader, self.primitive = shader, primitive
                 self.count = len(next(iter(content.values())))
                 assert all(len(v) == self.count for v in content.values())
@@ -123,15 +125,20 @@ class Recorder:
 
         gpu = self._module("gpu")
         gpu.shader = self._module("gpu.shader", from_builtin=Shader)
-        gpu.state = self._module("gpu.state", blend_set=lambda mode: rec.state.__setitem__("blend", mode),
-                                 viewport_get=lambda: rec.viewport)
+        gpu.state = self._module(
+            "gpu.state", blend_set=lambda mode: rec.state.__setitem__("blend", mode), viewport_get=lambda: rec.viewport
+        )
         gpu.types = self._module("gpu.types", GPUTexture=texture, Buffer=buffer)
         extras = types.ModuleType("gpu_extras")
         extras.batch = types.ModuleType("gpu_extras.batch")
         extras.batch.batch_for_shader = batch_for_shader
         extras.presets = types.ModuleType("gpu_extras.presets")
         extras.presets.draw_texture_2d = draw_texture_2d
-        for name, module in (("gpu", gpu), ("gpu_extras", extras), ("gpu_extras.batch", extras.batch),
-                             ("gpu_extras.presets", extras.presets)):
+        for name, module in (
+            ("gpu", gpu),
+            ("gpu_extras", extras),
+            ("gpu_extras.batch", extras.batch),
+            ("gpu_extras.presets", extras.presets),
+        ):
             monkeypatch.setitem(sys.modules, name, module)
         return self

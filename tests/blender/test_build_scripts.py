@@ -39,8 +39,14 @@ def test_build_neural_uses_the_given_venvs_python(tmp_path, how):
     log = tmp_path / "pip.log"
     arg = str(venv) if how == "absolute" else os.path.join("venvs", "blender-python")
     env = dict(os.environ, FAKE_LOG=str(log), GRAVLENSX_WHEEL_DIR=str(tmp_path / "wheels"))
-    run = subprocess.run(["bash", str(ROOT / "scripts" / "build_neural.sh"), arg], cwd=tmp_path, env=env,
-                         capture_output=True, text=True, timeout=60)
+    run = subprocess.run(
+        ["bash", str(ROOT / "scripts" / "build_neural.sh"), arg],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert run.returncode == 0, run.stderr
     # The wheel is built where torch is: the venv's own python comes first on PATH.
     assert Path(log.with_name("pip.log.python").read_text().strip()) == venv / "bin" / "python"
@@ -51,6 +57,10 @@ def test_build_neural_uses_the_given_venvs_python(tmp_path, how):
 
 
 def test_build_neural_refuses_a_folder_that_is_not_a_venv(tmp_path):
-    run = subprocess.run(["bash", str(ROOT / "scripts" / "build_neural.sh"), str(tmp_path / "nothing")],
-                         capture_output=True, text=True, timeout=60)
+    run = subprocess.run(
+        ["bash", str(ROOT / "scripts" / "build_neural.sh"), str(tmp_path / "nothing")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert run.returncode == 2 and "not a venv" in run.stderr

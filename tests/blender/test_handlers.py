@@ -76,8 +76,17 @@ def property_update(monkeypatch, scene):
     scene.gravlensx.enabled = True  # Blender would print an update callback's traceback
 
 
-CALLBACKS = [render_pre, frame_change_post, render_pre_marking, load_post, status_timer, preview_timer,
-             preview_draw, overlay_draw, property_update]
+CALLBACKS = [
+    render_pre,
+    frame_change_post,
+    render_pre_marking,
+    load_post,
+    status_timer,
+    preview_timer,
+    preview_draw,
+    overlay_draw,
+    property_update,
+]
 
 
 @pytest.mark.parametrize("callback", CALLBACKS, ids=[c.__name__ for c in CALLBACKS])

@@ -99,8 +99,10 @@ def predicted_image_angles(source, camera_y, sky_radius):
     continued straight from the lensing sphere as the custom camera does."""
     import gravlensx
 
-    scene = {"black_holes": [{"position": [0, 0, 0], "mass": 1.0}],
-             "sky": {"radius": sky_radius, "center": [0, camera_y, 0]}}
+    scene = {
+        "black_holes": [{"position": [0, 0, 0], "mass": 1.0}],
+        "sky": {"radius": sky_radius, "center": [0, camera_y, 0]},
+    }
     theta = np.linspace(-0.45, 0.45, 3601)
     dirs = np.stack([np.sin(theta), np.cos(theta), np.zeros_like(theta)], axis=1)
     out = gravlensx.trace_rays(scene, np.tile([0.0, camera_y, 0.0], (theta.size, 1)), dirs)
@@ -160,8 +162,7 @@ def test_an_off_axis_sphere_has_two_images_on_opposite_sides(scene, tmp_path):
         assert mask.sum() >= 2, f"no image on side {side}"
         weights = px * mask
         rows_idx = np.arange(h)[:, None]
-        found.append(((cols[None, :] * weights).sum() / weights.sum(),
-                      (rows_idx * weights).sum() / weights.sum()))
+        found.append(((cols[None, :] * weights).sum() / weights.sum(), (rows_idx * weights).sum() / weights.sum()))
     roots = predicted_image_angles((8, 60, 0), -60.0, 80.0)
     # The outermost root each side: the primary and secondary images (the
     # others hug the shadow's edge, far below a pixel in flux).
@@ -346,8 +347,11 @@ def test_lensed_scene_says_what_it_needs(scene, tmp_path):
     """Blender 4.5+ and Cycles; before 4.5 the mode gives a message (panel
     and render), never a crash."""
     gx = addon()
-    scene.render.engine = "BLENDER_EEVEE_NEXT" if "BLENDER_EEVEE_NEXT" in bpy.types.RenderSettings.bl_rna.properties[
-        "engine"].enum_items.keys() else "BLENDER_EEVEE"
+    scene.render.engine = (
+        "BLENDER_EEVEE_NEXT"
+        if "BLENDER_EEVEE_NEXT" in bpy.types.RenderSettings.bl_rna.properties["engine"].enum_items.keys()
+        else "BLENDER_EEVEE"
+    )
     why = gx.lensed.unsupported(scene)
     assert why is not None and ("Cycles" in why or "4.5" in why)
     scene.render.engine = "CYCLES"
@@ -395,8 +399,9 @@ def test_a_saved_file_renders_its_animation_on_a_farm_node_with_no_extra_steps(s
         print("FARM OK")
     """)
     env = dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "profile"))
-    run = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=300,
-                         cwd=tmp_path)
+    run = subprocess.run(
+        [sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=300, cwd=tmp_path
+    )
     assert run.returncode == 0 and "FARM OK" in run.stdout, (run.stdout[-2000:], run.stderr[-2000:])
     assert len(os.listdir(farm / "gravlensx_map")) == 6
     frames = []

@@ -36,6 +36,7 @@ def test_train_fields_then_render_with_them(scene, tmp_path):
     else:
         neural = pytest.importorskip("gravlensx.neural", exc_type=ImportError)  # no torch here
     from bl_ext.user_default.gravlensx import render
+
     a, _ = _two_hole_scene(scene)
     # A sky whose colour names its direction: a wrong neural exit shows up as a
     # wrong colour (a uniform World would hide every sky error).

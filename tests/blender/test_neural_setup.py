@@ -31,8 +31,9 @@ def fake_wheel(path: Path) -> Path:
     with zipfile.ZipFile(path, "w") as z:
         z.writestr("gravlensx_neural/__init__.py", "STUB = True\n")
         z.writestr(f"{dist}/METADATA", "Metadata-Version: 2.1\nName: gravlensx-neural\nVersion: 0.1.0\n")
-        z.writestr(f"{dist}/WHEEL",
-                   "Wheel-Version: 1.0\nRoot-Is-Purelib: false\nTag: cp311-abi3-manylinux_2_34_x86_64\n")
+        z.writestr(
+            f"{dist}/WHEEL", "Wheel-Version: 1.0\nRoot-Is-Purelib: false\nTag: cp311-abi3-manylinux_2_34_x86_64\n"
+        )
         z.writestr(f"{dist}/RECORD", "")
     return path
 
@@ -58,14 +59,16 @@ def test_the_zip_bundles_the_neural_wheel_when_given_and_builds_without(installe
         assert f"wheels/{neural.name}" in z.namelist()
     # Installed, Blender puts the bundled module on its Python's path.
     bundled = next((tmp_path / "with").glob("*.zip"))
-    script = (f"import bpy\nbpy.ops.extensions.package_install_files(filepath={str(bundled)!r}, "
-              "repo='user_default', enable_on_install=True)\n"
-              "import os, sys\n"
-              "from bl_ext.user_default.gravlensx import neural_setup\n"
-              "site = neural_setup.target_dir()\n"
-              "assert os.path.isfile(os.path.join(site, 'gravlensx_neural', '__init__.py')), site\n"
-              "assert os.path.realpath(site) in map(os.path.realpath, sys.path), sys.path\n"
-              "print('MISSING', neural_setup.missing())\n")
+    script = (
+        f"import bpy\nbpy.ops.extensions.package_install_files(filepath={str(bundled)!r}, "
+        "repo='user_default', enable_on_install=True)\n"
+        "import os, sys\n"
+        "from bl_ext.user_default.gravlensx import neural_setup\n"
+        "site = neural_setup.target_dir()\n"
+        "assert os.path.isfile(os.path.join(site, 'gravlensx_neural', '__init__.py')), site\n"
+        "assert os.path.realpath(site) in map(os.path.realpath, sys.path), sys.path\n"
+        "print('MISSING', neural_setup.missing())\n"
+    )
     env = dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "profile"))
     run = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-2000:]

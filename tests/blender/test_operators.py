@@ -18,8 +18,10 @@ def test_operator_creates_a_black_hole_sized_to_its_horizon(scene):
     assert tuple(obj.location) == pytest.approx((1, 2, 3))
 
 
-@pytest.mark.parametrize("kwargs,field", [({"mass": -1.0}, "mass"), ({"mass": 0.0}, "mass"),
-                                          ({"spin": 1.5}, "spin"), ({"spin": -1.01}, "spin")])
+@pytest.mark.parametrize(
+    "kwargs,field",
+    [({"mass": -1.0}, "mass"), ({"mass": 0.0}, "mass"), ({"spin": 1.5}, "spin"), ({"spin": -1.01}, "spin")],
+)
 def test_bad_values_are_refused_with_a_message(scene, kwargs, field):
     before = len(bpy.data.objects)
     with pytest.raises(RuntimeError, match=field):
@@ -35,8 +37,11 @@ def test_f12_traces_first_when_enabled_and_is_blenders_own_when_off(scene):
     from bl_ext.user_default.gravlensx import render
     from bl_ext.user_default.gravlensx.session import SESSION
 
-    items = [k for k in bpy.context.window_manager.keyconfigs.addon.keymaps["Screen"].keymap_items
-             if k.idname == "gravlensx.render_lensed"]
+    items = [
+        k
+        for k in bpy.context.window_manager.keyconfigs.addon.keymaps["Screen"].keymap_items
+        if k.idname == "gravlensx.render_lensed"
+    ]
     assert len(items) == 1 and (items[0].type, items[0].value) == ("F12", "PRESS")
     assert not bpy.ops.gravlensx.render_lensed.poll()
     look_along_y(scene.camera, (0, -30, 0))

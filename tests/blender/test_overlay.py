@@ -57,8 +57,12 @@ def test_overlay_draw_code_runs_against_the_gpu_api(scene, monkeypatch):
     hidden.hide_set(True)
     rec = Recorder(viewport=(0, 0, 800, 450)).install(monkeypatch)
     overlay.draw()
-    expected = [(kind, len(verts)) for obj in (with_disk, plain)
-                for kind, verts in overlay.hole_lines(obj, 1.0).items() if verts]
+    expected = [
+        (kind, len(verts))
+        for obj in (with_disk, plain)
+        for kind, verts in overlay.hole_lines(obj, 1.0).items()
+        if verts
+    ]
     assert [kind for kind, _ in expected].count("disk") == 1 and len(expected) == 7
     assert len(rec.draws) == len(expected)
     for (shader, primitive, count, uniforms), (kind, n) in zip(rec.draws, expected, strict=True):

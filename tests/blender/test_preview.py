@@ -25,8 +25,10 @@ def test_live_preview_traces_the_view_on_a_worker_and_draws_it(scene, monkeypatc
     bpy.context.view_layer.update()
     depsgraph = bpy.context.evaluated_depsgraph_get()
     region = SimpleNamespace(width=384, height=216)
-    rv3d = SimpleNamespace(view_matrix=scene.camera.matrix_world.inverted(),
-                           window_matrix=scene.camera.calc_matrix_camera(depsgraph, x=384, y=216))
+    rv3d = SimpleNamespace(
+        view_matrix=scene.camera.matrix_world.inverted(),
+        window_matrix=scene.camera.calc_matrix_camera(depsgraph, x=384, y=216),
+    )
     redraws = []
     area = SimpleNamespace(tag_redraw=lambda: redraws.append(1))
     monkeypatch.setattr(preview, "_find_view", lambda: (area, region, rv3d))

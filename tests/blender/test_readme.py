@@ -16,8 +16,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def readme_blender_script() -> str:
     text = (ROOT / "README.md").read_text()
-    section = text[text.index("## Blender"):]
-    section = section[:section.index("\n## ", 1)]
+    section = text[text.index("## Blender") :]
+    section = section[: section.index("\n## ", 1)]
     (script,) = re.findall(r"```python\n(.*?)```", section, re.S)
     return script
 
@@ -45,8 +45,14 @@ def test_the_readmes_blender_script_runs_on_a_fresh_profile(installed, tmp_path)
         print("README OK", hole.name, len(bpy.data.images["GravLensX Background"].pixels))
     """)
     env = dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "profile"))
-    run = subprocess.run([sys.executable, "-c", setup + script + check], env=env, capture_output=True, text=True,
-                         timeout=300, cwd=tmp_path)
+    run = subprocess.run(
+        [sys.executable, "-c", setup + script + check],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+    )
     assert run.returncode == 0 and "README OK" in run.stdout, (run.stdout[-2000:], run.stderr[-2000:])
     assert "Traceback" not in run.stderr, run.stderr[-2000:]
     assert (tmp_path / "readme.png").is_file()

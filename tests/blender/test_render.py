@@ -188,7 +188,8 @@ def test_passes_are_blender_images_and_saved_beside_the_render(scene, tmp_path):
         return np.array(img.pixels[:], dtype=np.float32).reshape(48, 64, 4), img.colorspace_settings.name
 
     (bg, cs_bg), (sky, cs_sky), (disk, _), (alpha, cs_alpha), (direction, cs_dir) = (
-        pixels(n) for n in ("Background", "Sky", "Disk", "Alpha", "Direction"))
+        pixels(n) for n in ("Background", "Sky", "Disk", "Alpha", "Direction")
+    )
     assert cs_bg == cs_sky == "Linear Rec.709" and cs_alpha == cs_dir == "Non-Color"
     # The compositing identity holds in the images Blender sees.
     recombined = disk[..., :3] + (1 - alpha[..., :1]) * sky[..., :3]
@@ -308,8 +309,10 @@ def test_render_thread_trace_progress_reaches_the_status_bar_timer(scene, monkey
 
     monkeypatch.setattr(render, "trace_frame", tracing)
     render.trace_for_render(scene)
-    assert seen == ["GravLensX: tracing the lensed background of frame 1: 25%",
-                    "GravLensX: tracing the lensed background of frame 1: 100%"]
+    assert seen == [
+        "GravLensX: tracing the lensed background of frame 1: 25%",
+        "GravLensX: tracing the lensed background of frame 1: 100%",
+    ]
     assert SESSION.progress_text is None  # cleared once the frame is traced
     monkeypatch.setattr(render, "set_status", shown.append)
     SESSION.progress_text, SESSION.progress_shown = "GravLensX: tracing the lensed background of frame 1: 50%", None
@@ -330,11 +333,15 @@ def _grey_world(scene):
     return world
 
 
-@pytest.mark.parametrize("steps", [
-    ["IMAGE", "ENVIRONMENT", "IMAGE", "OFF"],
-    ["ENVIRONMENT", "IMAGE", "ENVIRONMENT", "OFF"],
-    ["IMAGE", "OFF", "ENVIRONMENT", "OFF", "IMAGE"],
-], ids=lambda steps: "-".join(steps))
+@pytest.mark.parametrize(
+    "steps",
+    [
+        ["IMAGE", "ENVIRONMENT", "IMAGE", "OFF"],
+        ["ENVIRONMENT", "IMAGE", "ENVIRONMENT", "OFF"],
+        ["IMAGE", "OFF", "ENVIRONMENT", "OFF", "IMAGE"],
+    ],
+    ids=lambda steps: "-".join(steps),
+)
 def test_switching_outputs_in_any_order_renders_what_the_last_switch_asked_for(scene, tmp_path, steps):
     """Each step ticks Lensed Background (or sets Output while ticked) in the
     order a user might: the render after it has the lensed shadow in it for
