@@ -1,9 +1,11 @@
 """Render the README's Lensed Scene picture: an ordinary Blender object (a
 lit Suzanne) behind a Schwarzschild hole, rendered by Cycles through the
 extension's custom camera, so the hole lenses it into a ring; prints the
-lensing map's trace time and Cycles' render time.
+lensing map's trace time and Cycles' render time. With --plain, the same
+scene is then rendered again with the extension off (straight camera rays),
+in the same process, and the ratio of the two frame times is printed.
 
-    python scripts/lensed_scene_picture.py docs/lensed_scene.png [--threads N] [--size WxH] [--samples S]
+    python scripts/lensed_scene_picture.py docs/lensed_scene.png [--threads N] [--size WxH] [--samples S] [--plain]
 """
 
 from __future__ import annotations
@@ -85,6 +87,7 @@ def main() -> int:
     parser.add_argument("--size", default="480x270")
     parser.add_argument("--samples", type=int, default=32)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--plain", action="store_true", help="also time the plain perspective render")
     args = parser.parse_args(argv)
     width, height = map(int, args.size.split("x"))
     scene = build(width, height, args.samples, args.threads)
@@ -100,6 +103,13 @@ def main() -> int:
     print(f"{width}x{height}, {args.samples} samples, {args.threads} threads: map traced in {trace:.2f} s "
           f"({stats.get('traced', 0)} of {stats.get('rays', 0)} rays), frame in {total:.1f} s")
     print(Path(args.out).resolve())
+    if args.plain:
+        scene.gravlensx.enabled = False
+        scene.render.filepath = str(Path(args.out).with_suffix(".plain.png").resolve())
+        start = time.perf_counter()
+        bpy.ops.render.render(write_still=True)
+        plain = time.perf_counter() - start
+        print(f"plain perspective render of the same scene: {plain:.1f} s; Lensed Scene / plain = {total / plain:.2f}")
     return 0
 
 

@@ -273,6 +273,40 @@ def test_trust_thresholds_trade_flagged_rays_for_quality_and_bad_ones_are_named(
         with pytest.raises(gravlensx.SceneError, match=re.escape(field)) as info:
             gravlensx.render(scene, cam, method="neural", fields=fields, trust=trust)
         assert info.value.field == field
+
+
+def test_the_lean_trust_preset_flags_fewer_rays_and_overrides_apply_on_top(scene, fields):
+    assert gn.TRUST_PRESETS == ("strict", "lean")
+    assert gn.trust_defaults("strict") == gn.trust_defaults()
+    lean = gn.trust_defaults("lean")
+    strict = gn.trust_defaults()
+    # Lean drops the conservation check and widens the spot tolerance; the rest is strict's.
+    assert lean["invariant_tolerance"] == float("inf") and lean["spot_tolerance"] > strict["spot_tolerance"]
+    assert {k: v for k, v in lean.items() if k not in ("invariant_tolerance", "spot_tolerance")} == {
+        k: v for k, v in strict.items() if k not in ("invariant_tolerance", "spot_tolerance")
+    }
+    cam = small(scene)
+    ref = gravlensx.render(scene, cam, passes=["combined"], sampling="full")
+    kw: dict[str, Any] = dict(method="neural", fields=fields, passes=["combined"], sampling="full")
+    alone = gravlensx.render(scene, cam, fallback=False, **kw)
+    runs = {name: gravlensx.render(scene, cam, trust=name, **kw) for name in ("strict", "lean")}
+    share = {n: r.stats["flagged"] / r.stats["traced"] for n, r in runs.items()}
+    quality = {n: psnr(r["combined"], ref["combined"]) for n, r in runs.items()}
+    assert share["lean"] < share["strict"], share
+    # Fewer classical rays, still better than the fields alone.
+    assert quality["lean"] > psnr(alone["combined"], ref["combined"]) + 3, quality
+    # A mapping names the preset and replaces some of its thresholds: strict
+    # spot tolerance on top of lean flags at least what lean alone does.
+    mixed = gravlensx.render(scene, cam, trust={"spot_tolerance": strict["spot_tolerance"], "preset": "lean"}, **kw)
+    assert mixed.stats["flagged"] >= runs["lean"].stats["flagged"]
+    for trust, field in (("loose", "trust.preset"), ({"preset": 3}, "trust.preset")):
+        with pytest.raises(gravlensx.SceneError, match=re.escape(field)) as info:
+            gravlensx.render(scene, cam, trust=trust, **kw)
+        assert info.value.field == field
+    with pytest.raises(gravlensx.SceneError, match="trust.preset"):
+        gn.trust_defaults("loose")
+    with pytest.raises(TypeError, match="trust"):
+        gravlensx.render(scene, cam, trust=3, **kw)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="trust"):
         gravlensx.render(scene, cam, trust={"critical_band": 0.1})
 
@@ -382,4 +416,10 @@ def test_bench_neural_writes_its_tables_on_the_test_preset(tmp_path):
     assert len(spot) == 5 and all(0 <= c["flagged_spot_share"] <= c["flagged_share"] <= 1 for c in spot)
     md = out.with_suffix(".md").read_text()
     assert "Trust calibration" in md and "spot checks at their defaults" in md
+    # Both trust presets are rendered and their classical shares reported.
+    assert {"neural + fallback, lean", "neural + fallback, lean, map"} <= set(ref)
+    shares = r["classical_shares"]
+    assert set(shares) == {"strict", "lean"}
+    assert all(0 <= c["flagged"] <= 1 and 0 <= c["spot_checks"] <= 1 for c in shares.values())
+    assert "by trust preset" in md
     assert (tmp_path / "neural_two_black_holes.png").stat().st_size > 1000

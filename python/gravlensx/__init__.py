@@ -134,7 +134,7 @@ def render(
     progress: Progress | None = None,
     fields: Any = None,
     fallback: bool = True,
-    trust: Mapping[str, float] | None = None,
+    trust: str | Mapping[str, Any] | None = None,
 ) -> RenderResult:
     """Render ``scene`` through ``camera`` (default: the scene's own camera).
 
@@ -142,8 +142,9 @@ def render(
     paper's baseline); tolerance for adaptive, step for rk4/euler; "neural"
     renders with trained ``fields`` (a ``gravlensx.neural.Fields`` or a path
     to a saved one), tracing rays they cannot vouch for classically unless
-    ``fallback=False`` (stats then count the flagged rays); ``trust``
-    overrides the checks' thresholds (``gravlensx.neural.trust_defaults()``).
+    ``fallback=False`` (stats then count the flagged rays); ``trust`` names
+    the checks' preset ("strict", default, or "lean") or sets thresholds by
+    name (``gravlensx.neural.trust_defaults()``).
     passes: any of PASSES (default all); only what they need is computed.
     samples: rays per pixel along each axis (samples² per pixel).
     sampling: "map" (default) traces the lensing map: a coarse lattice of

@@ -71,9 +71,29 @@ def cuda_available() -> bool:
 TRUST_KEYS: tuple[str, ...] = _native.TRUST_KEYS
 
 
-def trust_defaults() -> dict[str, float]:
-    """The trust checks' default thresholds, by name."""
-    return _native.trust_defaults()
+#: Named trust settings: "strict" (default) trusts a ray only where its exit
+#: is within about a pixel of the classical one; "lean" drops the conservation
+#: check and lets spots disagree by 2 px, for fewer classically traced rays.
+TRUST_PRESETS: tuple[str, ...] = _native.TRUST_PRESETS
+
+#: A trust argument: a preset's name, or thresholds by name (with an optional
+#: "preset" key whose thresholds the others replace).
+TrustLike = str | Mapping[str, Any]
+
+
+def trust_defaults(preset: str = "strict") -> dict[str, float]:
+    """The trust checks' thresholds by name: the defaults, or a preset's."""
+    return _native.trust_defaults(preset)
+
+
+def _trust_mapping(trust: TrustLike | None) -> dict[str, Any] | None:
+    if trust is None:
+        return None
+    if isinstance(trust, str):
+        return {"preset": trust}
+    if not isinstance(trust, Mapping):
+        raise TypeError(f"trust: expected a preset name or a mapping of thresholds, got {type(trust).__name__}")
+    return dict(trust)
 
 
 def _overrides(overrides: Mapping[str, Any] | None) -> str | None:
@@ -142,15 +162,17 @@ class Fields:
         fallback: bool = True,
         tolerance: float | None = None,
         batch_rays: int = 16384,
-        trust: Mapping[str, float] | None = None,
+        trust: TrustLike | None = None,
         progress: Callable[[int, int], Any] | None = None,
         sampling: str = "map",
         map_tolerance: float | None = None,
         disk_tolerance: float | None = None,
     ) -> RenderResult:
         """Render with the fields (see ``gravlensx.render(method="neural")``).
-        ``trust`` overrides the checks' thresholds (keys of ``TRUST_KEYS``, defaults ``trust_defaults()``):
-        smaller values flag (and, with fallback, trace classically) more rays.
+        ``trust`` is a preset's name (``TRUST_PRESETS``; default "strict") or
+        thresholds by name (keys of ``TRUST_KEYS``, plus an optional "preset"
+        they override; ``trust_defaults(preset)`` lists them): smaller values
+        flag (and, with fallback, trace classically) more rays.
         ``sampling="map"`` (default) marches only the rays the lensing map traces
         (flagged ones among them are traced classically before the map compares
         them); ``"full"`` marches every sample. ``stats["traced"]`` counts the
@@ -167,7 +189,7 @@ class Fields:
                 fallback=fallback,
                 tolerance=tolerance,
                 batch_rays=batch_rays,
-                trust=None if trust is None else dict(trust),
+                trust=_trust_mapping(trust),
                 progress=progress,
                 sampling=sampling,
                 map_tolerance=map_tolerance,

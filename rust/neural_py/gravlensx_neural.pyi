@@ -19,6 +19,8 @@ PRESETS: tuple[str, ...]
 FILE_SUFFIX: str
 #: Names of the trust thresholds, in the order trust_defaults() lists them.
 TRUST_KEYS: tuple[str, ...]
+#: Names of the trust presets (trust={"preset": name}); the first is the default.
+TRUST_PRESETS: tuple[str, ...]
 
 class Cancelled(Exception): ...
 class FieldsFileError(ValueError): ...
@@ -40,7 +42,7 @@ class NativeFields:
         fallback: bool = True,
         tolerance: float | None = None,
         batch_rays: int = 16384,
-        trust: dict[str, float] | None = None,
+        trust: dict[str, Any] | None = None,
         progress: Callable[[int, int], Any] | None = None,
         sampling: str = "map",
         map_tolerance: float | None = None,
@@ -62,4 +64,4 @@ def spacetime_hash(
 ) -> str: ...
 def preset_config(preset: str, overrides: str | None = None) -> str: ...
 def cuda_available() -> bool: ...
-def trust_defaults() -> dict[str, float]: ...
+def trust_defaults(preset: str = "strict") -> dict[str, float]: ...

@@ -104,14 +104,19 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
         fields.save(fields_path)
     rec = fields.record
     runs = {}
-    for label, fb, sampling in (
-        ("neural", False, "full"),
-        ("neural + fallback", True, "full"),
-        ("neural, map", False, "map"),
-        ("neural + fallback, map", True, "map"),
+    for label, fb, sampling, trust in (
+        ("neural", False, "full", "strict"),
+        ("neural + fallback", True, "full", "strict"),
+        ("neural, map", False, "map", "strict"),
+        ("neural + fallback, map", True, "map", "strict"),
+        # The preset that traces fewer rays classically, for less accuracy.
+        ("neural + fallback, lean", True, "full", "lean"),
+        ("neural + fallback, lean, map", True, "map", "lean"),
     ):
         t = time.perf_counter()
-        out = render(scene, cam, method="neural", fields=fields, fallback=fb, passes=passes, sampling=sampling)
+        out = render(
+            scene, cam, method="neural", fields=fields, fallback=fb, passes=passes, sampling=sampling, trust=trust
+        )
         out.stats["seconds"] = time.perf_counter() - t
         runs[label] = out
     # Calibration: the trust thresholds scaled together (the spot tile size
@@ -184,6 +189,14 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
         "paper_gpu_hours": PAPER_GPU_HOURS[name],
         "paper_flops_at_peak": paper_flops,
         "flagged_share": runs["neural + fallback"].stats["flagged"] / runs["neural + fallback"].stats["traced"],
+        # Per trust preset (full sampling): flagged rays and spot checks, shares of the rays.
+        "classical_shares": {
+            preset: {
+                "flagged": runs[label].stats["flagged"] / runs[label].stats["traced"],
+                "spot_checks": runs[label].stats["spot_checks"] / runs[label].stats["traced"],
+            }
+            for preset, label in (("strict", "neural + fallback"), ("lean", "neural + fallback, lean"))
+        },
         # Where the neural renders' time goes (seconds summed over threads).
         "breakdown": {
             k: {
@@ -250,6 +263,12 @@ def write_markdown(results: list[dict], path: Path) -> None:
                 f"| {g['train_seconds']:.1f} |"
             )
         lines += ["", f"Flagged by the trust checks: {100 * r['flagged_share']:.1f} % of rays ({r['flagged']}).", ""]
+        if r.get("classical_shares"):
+            shares = "; ".join(
+                f"`{p}` {100 * c['flagged']:.1f} % flagged + {100 * c['spot_checks']:.1f} % spot checks"
+                for p, c in r["classical_shares"].items()
+            )
+            lines += [f"Rays traced classically with fallback, by trust preset (every sample marched): {shares}.", ""]
         for title, table, ref_name in (
             ("against the converged reference", r["vs_reference"], "reference"),
             ("against the Euler baseline (the paper's comparison)", r["vs_euler"], "euler"),

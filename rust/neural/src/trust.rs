@@ -75,6 +75,22 @@ impl Default for TrustSettings {
 }
 
 impl TrustSettings {
+    /// The named settings: `strict` (the default) keeps a pixel's exit within
+    /// about one pixel of the classical ray's wherever it trusts one; `lean`
+    /// trusts more rays for less accuracy (no conservation check, spots may
+    /// disagree by 2 px), for devices where a flagged ray costs more than
+    /// its network samples (benchmarks/neural.md compares the two).
+    pub const PRESETS: [&'static str; 2] = ["strict", "lean"];
+
+    /// The settings named `name` (one of `PRESETS`), refused as `trust.preset`.
+    pub fn preset(name: &str) -> Result<TrustSettings, InputError> {
+        match name {
+            "strict" => Ok(TrustSettings::default()),
+            "lean" => Ok(TrustSettings { invariant_tolerance: f64::INFINITY, spot_tolerance: 2.0, ..TrustSettings::default() }),
+            _ => Err(InputError::new("trust.preset", format!("unknown preset {name:?}; known: {}", Self::PRESETS.join(", ")))),
+        }
+    }
+
     /// The thresholds' names, as Python and the add-on spell them, in `values()` order.
     pub const KEYS: [&'static str; 6] =
         ["invariant_tolerance", "speed_tolerance", "critical_band", "flow_tolerance", "spot_tolerance", "spot_spacing"];

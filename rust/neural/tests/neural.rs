@@ -362,6 +362,10 @@ fn trust_thresholds_are_set_by_name_and_bad_ones_are_refused_naming_the_key() {
     let t = d.with(&[("speed_tolerance".into(), 0.5), ("critical_band".into(), 0.0)]).unwrap();
     assert_eq!(t.values(), [d.invariant_tolerance, 0.5, 0.0, d.flow_tolerance, d.spot_tolerance, d.spot_spacing]);
     assert_eq!(d.with(&[("spot_spacing".into(), 2.5)]).unwrap().spot_spacing, 2.5);
+    assert_eq!(TrustSettings::preset("strict").unwrap().values(), d.values());
+    let lean = TrustSettings::preset("lean").unwrap();
+    assert!(lean.invariant_tolerance.is_infinite() && lean.spot_tolerance > d.spot_tolerance, "{lean:?}");
+    assert_eq!(TrustSettings::preset("loose").unwrap_err().field, "trust.preset");
     for (name, v, field) in [
         ("speed", 0.1, "trust.speed"),
         ("critical_band", -1.0, "trust.critical_band"),

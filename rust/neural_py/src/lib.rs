@@ -136,7 +136,7 @@ impl NativeFields {
         let classical = bridge::settings("adaptive", tolerance, None, None)?;
         let trust = match trust {
             None => TrustSettings::default(),
-            Some(d) => TrustSettings::default().with(&trust_overrides(&d)?).map_err(input_error)?,
+            Some(d) => trust_settings(&d)?,
         };
         let opts = NeuralOptions { fallback, trust, classical, batch_rays: batch_rays as usize };
         let shader = NeuralShader::new(&self.inner, &scene, &camera, &passes, opts);
@@ -172,17 +172,28 @@ impl NativeFields {
     }
 }
 
-/// (name, value) pairs of a trust mapping; a value that is not a number is
-/// refused naming `trust.<name>` (range and names are `TrustSettings::with`'s).
-fn trust_overrides(d: &Bound<'_, PyDict>) -> PyResult<Vec<(String, f64)>> {
-    d.iter()
-        .map(|(k, v)| {
-            let name: String = k.extract().map_err(|_| scene_error("trust", format!("keys must be strings, got {k}")))?;
-            let value = if v.is_instance_of::<PyBool>() { None } else { v.extract::<f64>().ok() };
-            let value = value.ok_or_else(|| scene_error(format!("trust.{name}"), format!("must be a number, got {v}")))?;
-            Ok((name, value))
-        })
-        .collect()
+/// The settings of a trust mapping: its `preset` (a name of
+/// `TrustSettings::PRESETS`, default strict) with the other keys' thresholds
+/// replacing the preset's; a value that is not a number (or, for `preset`,
+/// not a string) is refused naming `trust.<name>` (range and names are
+/// `TrustSettings::with`'s).
+fn trust_settings(d: &Bound<'_, PyDict>) -> PyResult<TrustSettings> {
+    let mut base = TrustSettings::default();
+    let mut overrides = Vec::new();
+    for (k, v) in d.iter() {
+        let name: String = k.extract().map_err(|_| scene_error("trust", format!("keys must be strings, got {k}")))?;
+        if name == "preset" {
+            let preset: String = v
+                .extract()
+                .map_err(|_| scene_error("trust.preset", format!("must be one of {}, got {v}", TrustSettings::PRESETS.join(", "))))?;
+            base = TrustSettings::preset(&preset).map_err(input_error)?;
+            continue;
+        }
+        let value = if v.is_instance_of::<PyBool>() { None } else { v.extract::<f64>().ok() };
+        let value = value.ok_or_else(|| scene_error(format!("trust.{name}"), format!("must be a number, got {v}")))?;
+        overrides.push((name, value));
+    }
+    base.with(&overrides).map_err(input_error)
 }
 
 /// Train fields for a scene. progress(status: dict) is called about ten
@@ -261,11 +272,12 @@ fn cuda_available() -> bool {
     tch::Cuda::is_available()
 }
 
-/// The trust checks' default thresholds by name.
+/// The trust checks' thresholds by name, of the default settings or of a preset.
 #[pyfunction]
-fn trust_defaults(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
+#[pyo3(signature = (preset="strict"))]
+fn trust_defaults<'py>(py: Python<'py>, preset: &str) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
-    for (k, v) in TrustSettings::KEYS.iter().zip(TrustSettings::default().values()) {
+    for (k, v) in TrustSettings::KEYS.iter().zip(TrustSettings::preset(preset).map_err(input_error)?.values()) {
         d.set_item(k, v)?;
     }
     Ok(d)
@@ -287,5 +299,6 @@ fn neural_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("PRESETS", PyTuple::new(m.py(), Preset::NAMES)?)?;
     m.add("FILE_SUFFIX", FILE_SUFFIX)?;
     m.add("TRUST_KEYS", PyTuple::new(m.py(), TrustSettings::KEYS)?)?;
+    m.add("TRUST_PRESETS", PyTuple::new(m.py(), TrustSettings::PRESETS)?)?;
     Ok(())
 }
