@@ -225,6 +225,16 @@ def fields_path(scene: bpy.types.Scene, desc: dict[str, Any]) -> str:
     return os.path.join(fields_dir(scene), key[:24] + neural.FILE_SUFFIX)
 
 
+def neural_trust(scene: bpy.types.Scene) -> str:
+    """The core's name of the scene's Trust setting (one of gravlensx.neural.TRUST_PRESETS)."""
+    from gravlensx import neural
+
+    name = scene.gravlensx.neural_trust.lower()
+    if name not in neural.TRUST_PRESETS:
+        raise ExportError("trust", f"{name!r} is none of the presets {', '.join(neural.TRUST_PRESETS)}")
+    return name
+
+
 def neural_preset(scene: bpy.types.Scene) -> str:
     """The core's name of the scene's Fields Preset (one of gravlensx.neural.PRESETS)."""
     from gravlensx import neural
@@ -285,7 +295,12 @@ def render_plan(
                 )
                 path = fields_path(scene, desc)
                 if os.path.exists(path):
-                    return desc, {"method": "neural", "fields": path, "tolerance": s.tolerance}
+                    return desc, {
+                        "method": "neural",
+                        "fields": path,
+                        "tolerance": s.tolerance,
+                        "trust": neural_trust(scene),
+                    }
                 if s.method == "NEURAL":
                     raise ExportError(
                         "method",

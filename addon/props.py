@@ -58,6 +58,16 @@ PRESETS = [
     ("TEST", "Test", "Seconds; rough fields for trying the workflow"),
 ]
 
+TRUST = [
+    ("STRICT", "Strict", "Keep a neural pixel only where it is within about a pixel of the classical one"),
+    (
+        "LEAN",
+        "Lean",
+        "Trace fewer rays classically, for less accuracy (no conservation check, spots may disagree by 2 px): "
+        "for a GPU, where a classical ray costs more than its network samples",
+    ),
+]
+
 
 def _wiring_changed(self, context):
     from . import render
@@ -138,6 +148,12 @@ class GRAVLENSX_PG_scene(bpy.types.PropertyGroup):
     )
     neural_preset: EnumProperty(
         name="Fields Preset", items=PRESETS, default="FAST", description="Size and training effort of the neural fields"
+    )
+    neural_trust: EnumProperty(
+        name="Trust",
+        items=TRUST,
+        default="STRICT",
+        description="Which neural rays are kept and which are traced classically",
     )
     fields_dir: StringProperty(
         name="Fields Folder",

@@ -36,6 +36,7 @@ class GRAVLENSX_PT_render(bpy.types.Panel):
                 row.label(text=lack[0].upper() + lack[1:], icon="ERROR")
                 row.operator("gravlensx.install_torch", icon="IMPORT")
             box.prop(s, "neural_preset")
+            box.prop(s, "neural_trust")
             box.prop(s, "fields_dir")
             box.operator("gravlensx.train_fields", icon="PLAY")
         col.prop(s, "save_passes")

@@ -29,6 +29,12 @@ def _two_hole_scene(scene):
     return a, b
 
 
+def export_plan_trust(scene) -> str:
+    from bl_ext.user_default.gravlensx import export
+
+    return export.render_plan(scene)[1]["trust"]
+
+
 def test_train_fields_then_render_with_them(scene, tmp_path):
 
     if os.environ.get("GRAVLENSX_REQUIRE_NEURAL"):
@@ -57,6 +63,12 @@ def test_train_fields_then_render_with_them(scene, tmp_path):
     stats = render.trace_frame(scene)
     assert stats["method"] == "neural" and 0 < stats["flagged"]
     neural_px = np.array(bpy.data.images[render.IMAGE_NAME].pixels[:]).reshape(36, 64, 4)[::-1]
+    # Trust: Lean keeps more of the fields' rays (the render takes the core's preset).
+    s.neural_trust = "LEAN"
+    assert export_plan_trust(scene) == "lean"
+    lean = render.trace_frame(scene)
+    assert lean["flagged"] / lean["traced"] < stats["flagged"] / stats["traced"], (lean, stats)
+    s.neural_trust = "STRICT"
     # The classical render of the same frame with the same (origin-centred) sky.
     from bl_ext.user_default.gravlensx import export
 
