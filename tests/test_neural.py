@@ -418,8 +418,30 @@ def test_bench_neural_writes_its_tables_on_the_test_preset(tmp_path):
     assert "Trust calibration" in md and "spot checks at their defaults" in md
     # Both trust presets are rendered and their classical shares reported.
     assert {"neural + fallback, lean", "neural + fallback, lean, map"} <= set(ref)
+    assert {"neural, 6+4 samples", "neural + fallback, map, 6+4 samples"} <= set(ref)
     shares = r["classical_shares"]
     assert set(shares) == {"strict", "lean"}
     assert all(0 <= c["flagged"] <= 1 and 0 <= c["spot_checks"] <= 1 for c in shares.values())
     assert "by trust preset" in md
     assert (tmp_path / "neural_two_black_holes.png").stat().st_size > 1000
+
+
+def test_fewer_segment_samples_cost_fewer_network_samples_for_the_same_quality(scene, fields):
+    cam = small(scene)
+    ref = gravlensx.render(scene, cam, passes=["combined"], sampling="full")
+    kw: dict[str, Any] = dict(method="neural", fields=fields, passes=["combined"], sampling="full", fallback=False)
+    base = gravlensx.render(scene, cam, **kw)
+    fewer = gravlensx.render(scene, cam, segment_samples=(6, 4), **kw)
+    assert base.stats["segment_samples"] == (fields.config["coarse_samples"], fields.config["fine_samples"])
+    assert fewer.stats["segment_samples"] == (6, 4)
+    # The networks do not depend on the counts: the exits barely move (measured
+    # 35.5 dB between the two images, 18.6 dB to the classical one for both).
+    assert fewer.stats["network_samples"] < 0.7 * base.stats["network_samples"]
+    assert psnr(fewer["combined"], ref["combined"]) >= psnr(base["combined"], ref["combined"]) - 0.5
+    assert psnr(fewer["combined"], base["combined"]) > 25.0
+    for bad in ((1, 4), (6, 65), (6,), (6.5, 4), "6,4", (True, 4)):
+        with pytest.raises(gravlensx.SceneError, match="segment_samples") as info:
+            gravlensx.render(scene, cam, segment_samples=bad, **kw)  # type: ignore[arg-type]
+        assert info.value.field == "segment_samples"
+    with pytest.raises(gravlensx.SceneError, match="segment_samples"):
+        gravlensx.render(scene, cam, segment_samples=(6, 4))

@@ -135,6 +135,7 @@ def render(
     fields: Any = None,
     fallback: bool = True,
     trust: str | Mapping[str, Any] | None = None,
+    segment_samples: tuple[int, int] | None = None,
 ) -> RenderResult:
     """Render ``scene`` through ``camera`` (default: the scene's own camera).
 
@@ -144,7 +145,8 @@ def render(
     to a saved one), tracing rays they cannot vouch for classically unless
     ``fallback=False`` (stats then count the flagged rays); ``trust`` names
     the checks' preset ("strict", default, or "lean") or sets thresholds by
-    name (``gravlensx.neural.trust_defaults()``).
+    name (``gravlensx.neural.trust_defaults()``); ``segment_samples`` sets
+    the network samples per segment (see ``Fields.render``).
     passes: any of PASSES (default all); only what they need is computed.
     samples: rays per pixel along each axis (samples² per pixel).
     sampling: "map" (default) traces the lensing map: a coarse lattice of
@@ -182,8 +184,9 @@ def render(
             sampling=sampling,
             map_tolerance=map_tolerance,
             disk_tolerance=disk_tolerance,
+            segment_samples=segment_samples,
         )
-    for name, value in (("fields", fields), ("trust", trust)):
+    for name, value in (("fields", fields), ("trust", trust), ("segment_samples", segment_samples)):
         if value is not None:
             raise SceneError(name, f"only used with method='neural', not {method!r}")
     text, base = _to_json(scene, "scene")

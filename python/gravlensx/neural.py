@@ -33,7 +33,7 @@ except ImportError as e:  # pragma: no cover - depends on the installation
         f"(pip install torch==2.13.0, then build rust/neural_py; see the README): {e}"
     ) from e
 
-from . import RenderResult, SceneLike, _to_json
+from . import RenderResult, SceneError, SceneLike, _to_json
 from ._core import Cancelled
 
 __all__ = [
@@ -84,6 +84,16 @@ TrustLike = str | Mapping[str, Any]
 def trust_defaults(preset: str = "strict") -> dict[str, float]:
     """The trust checks' thresholds by name: the defaults, or a preset's."""
     return _native.trust_defaults(preset)
+
+
+def _pair(name: str, value: Any) -> tuple[int, int]:
+    try:
+        a, b = value
+        if isinstance(a, bool) or isinstance(b, bool) or a != int(a) or b != int(b):
+            raise ValueError
+        return int(a), int(b)
+    except (TypeError, ValueError):
+        raise SceneError(name, f"must be two whole numbers (coarse, fine), got {value!r}") from None
 
 
 def _trust_mapping(trust: TrustLike | None) -> dict[str, Any] | None:
@@ -167,6 +177,7 @@ class Fields:
         sampling: str = "map",
         map_tolerance: float | None = None,
         disk_tolerance: float | None = None,
+        segment_samples: tuple[int, int] | None = None,
     ) -> RenderResult:
         """Render with the fields (see ``gravlensx.render(method="neural")``).
         ``trust`` is a preset's name (``TRUST_PRESETS``; default "strict") or
@@ -176,7 +187,12 @@ class Fields:
         ``sampling="map"`` (default) marches only the rays the lensing map traces
         (flagged ones among them are traced classically before the map compares
         them); ``"full"`` marches every sample. ``stats["traced"]`` counts the
-        marched rays, of which ``stats["flagged"]`` were flagged."""
+        marched rays, of which ``stats["flagged"]`` were flagged.
+        ``segment_samples=(coarse, fine)`` sets the network samples per
+        segment (each 2–64; default the fields' configuration, in
+        ``stats["segment_samples"]``): the coarse ones find where a segment
+        leaves its region or crosses a disk, the fine ones place it; fewer cost
+        fewer evaluations (the networks do not depend on them)."""
         text, base = _to_json(scene, "scene")
         cam = None if camera is None else _to_json(camera, "camera")[0]
         try:
@@ -194,6 +210,7 @@ class Fields:
                 sampling=sampling,
                 map_tolerance=map_tolerance,
                 disk_tolerance=disk_tolerance,
+                segment_samples=None if segment_samples is None else _pair("segment_samples", segment_samples),
             )
         except _native.Cancelled as e:
             raise Cancelled(str(e)) from None

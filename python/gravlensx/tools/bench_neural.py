@@ -35,6 +35,9 @@ TRUST_SCALES = (0.25, 0.5, 1.0, 2.0, 4.0)
 # Settings the calibration keeps at their defaults: the spot checks' tile
 # size sets their density (cost), not a tolerance.
 TRUST_FIXED = ("spot_spacing",)
+# (coarse, fine) network samples per segment of the renders that use fewer
+# than the preset's (the fast preset's are 16 and 10).
+FEW_SEGMENT_SAMPLES = (6, 4)
 # The checks each ray makes of itself (the spot checks compare with the classical tracer).
 SELF_CHECKS = ("invariant_tolerance", "speed_tolerance", "critical_band", "flow_tolerance")
 
@@ -104,18 +107,31 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
         fields.save(fields_path)
     rec = fields.record
     runs = {}
-    for label, fb, sampling, trust in (
-        ("neural", False, "full", "strict"),
-        ("neural + fallback", True, "full", "strict"),
-        ("neural, map", False, "map", "strict"),
-        ("neural + fallback, map", True, "map", "strict"),
+    few = FEW_SEGMENT_SAMPLES
+    for label, fb, sampling, preset, segment_samples in (
+        ("neural", False, "full", "strict", None),
+        ("neural + fallback", True, "full", "strict", None),
+        ("neural, map", False, "map", "strict", None),
+        ("neural + fallback, map", True, "map", "strict", None),
         # The preset that traces fewer rays classically, for less accuracy.
-        ("neural + fallback, lean", True, "full", "lean"),
-        ("neural + fallback, lean, map", True, "map", "lean"),
+        ("neural + fallback, lean", True, "full", "lean", None),
+        ("neural + fallback, lean, map", True, "map", "lean", None),
+        # Fewer network samples per segment than the preset's.
+        (f"neural, {few[0]}+{few[1]} samples", False, "full", "strict", few),
+        (f"neural + fallback, map, {few[0]}+{few[1]} samples", True, "map", "strict", few),
+        (f"neural + fallback, lean, map, {few[0]}+{few[1]} samples", True, "map", "lean", few),
     ):
         t = time.perf_counter()
         out = render(
-            scene, cam, method="neural", fields=fields, fallback=fb, passes=passes, sampling=sampling, trust=trust
+            scene,
+            cam,
+            method="neural",
+            fields=fields,
+            fallback=fb,
+            passes=passes,
+            sampling=sampling,
+            trust=preset,
+            segment_samples=segment_samples,
         )
         out.stats["seconds"] = time.perf_counter() - t
         runs[label] = out
@@ -264,11 +280,14 @@ def write_markdown(results: list[dict], path: Path) -> None:
             )
         lines += ["", f"Flagged by the trust checks: {100 * r['flagged_share']:.1f} % of rays ({r['flagged']}).", ""]
         if r.get("classical_shares"):
-            shares = "; ".join(
+            by_preset = "; ".join(
                 f"`{p}` {100 * c['flagged']:.1f} % flagged + {100 * c['spot_checks']:.1f} % spot checks"
                 for p, c in r["classical_shares"].items()
             )
-            lines += [f"Rays traced classically with fallback, by trust preset (every sample marched): {shares}.", ""]
+            lines += [
+                f"Rays traced classically with fallback, by trust preset (every sample marched): {by_preset}.",
+                "",
+            ]
         for title, table, ref_name in (
             ("against the converged reference", r["vs_reference"], "reference"),
             ("against the Euler baseline (the paper's comparison)", r["vs_euler"], "euler"),

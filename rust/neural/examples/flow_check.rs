@@ -67,7 +67,8 @@ fn main() {
     let pixel = vfov / h as f64;
     let passes = [Pass::Combined, Pass::Sky, Pass::Disk];
     let adaptive = TraceSettings::new(Method::Adaptive);
-    let opts = |trust: TrustSettings| NeuralOptions { fallback: true, trust, classical: adaptive, batch_rays: BATCH };
+    let opts =
+        |trust: TrustSettings| NeuralOptions { fallback: true, trust, classical: adaptive, batch_rays: BATCH, segment_samples: None };
     let dirs: Vec<DVec3> = (0..h).flat_map(|r| (0..w).map(move |c| (c, r))).map(|(c, r)| cam.pixel_direction(c, r)).collect();
 
     let t = std::time::Instant::now();
@@ -174,7 +175,7 @@ fn spot(
         scene,
         cam,
         passes,
-        NeuralOptions { fallback: true, trust, classical: TraceSettings::new(Method::Adaptive), batch_rays: BATCH },
+        NeuralOptions { fallback: true, trust, classical: TraceSettings::new(Method::Adaptive), batch_rays: BATCH, segment_samples: None },
     );
     let mut t: Vec<Traced> = traced.iter().zip(flags).map(|(t, &f)| (t.0.clone(), f, t.2)).collect();
     let rows = BATCH.div_ceil(w) * w;

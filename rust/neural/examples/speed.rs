@@ -249,7 +249,13 @@ fn main() {
             fields.set_backend(backend);
             tch::set_num_threads(threads);
             run(&label, &|| {
-                let opts = NeuralOptions { fallback, trust: TrustSettings::default(), classical: adaptive, batch_rays: 16384 };
+                let opts = NeuralOptions {
+                    fallback,
+                    trust: TrustSettings::default(),
+                    classical: adaptive,
+                    batch_rays: 16384,
+                    segment_samples: None,
+                };
                 let sh = NeuralShader::new(&fields, &scene, &cam, &PASSES, opts);
                 let (mut im, st) = if sampling == "full" {
                     render_with(&sh, &cam, &PASSES, 1, &prog).expect("render")

@@ -61,6 +61,16 @@ pub struct NeuralOptions {
     pub classical: TraceSettings,
     /// Camera rays per batch of network evaluations.
     pub batch_rays: usize,
+    /// Coarse and fine network samples per segment (steps 1 and 3), in
+    /// place of the fields' configured counts (None). Render-time only: the
+    /// networks do not depend on them, and fewer cost fewer evaluations
+    /// (benchmarks/neural.md measures the trade).
+    pub segment_samples: Option<(usize, usize)>,
+}
+
+impl NeuralOptions {
+    /// The smallest and largest coarse or fine count a render may ask for.
+    pub const SEGMENT_SAMPLES: std::ops::RangeInclusive<usize> = 2..=64;
 }
 
 /// Counts over a render.
@@ -169,6 +179,13 @@ impl<'a> NeuralShader<'a> {
         }
     }
 
+    /// Coarse and fine samples per segment: the options' or the fields' own.
+    fn segment_samples(&self) -> (usize, usize) {
+        let cfg = &self.fields.config;
+        let (kc, kf) = self.opts.segment_samples.unwrap_or((cfg.coarse_samples, cfg.fine_samples));
+        (kc.max(2), kf.max(2))
+    }
+
     fn capture_radius(&self, k: usize) -> f64 {
         let h = &self.scene.spacetime.holes[self.fields.layout.near[k].hole];
         h.exclusion_radius() * 1.05
@@ -231,7 +248,7 @@ impl<'a> NeuralShader<'a> {
     fn coarse(&self, region: Region, rows: &[(DVec3, DVec3)], came_from: &[Option<usize>]) -> Vec<Coarse> {
         let cfg = &self.fields.config;
         let layout = &self.fields.layout;
-        let kc = cfg.coarse_samples.max(2);
+        let kc = self.segment_samples().0;
         let lengths = rows.iter().zip(came_from).map(|(&(p, d), &from)| match region {
             Region::Near(k) => cfg.near_tau_max * layout.near[k].radius,
             Region::Far => layout.far_jump(p, d, from) * 1.05 + 4.0 * layout.margin,
@@ -283,7 +300,7 @@ impl<'a> NeuralShader<'a> {
     /// Step 3: fine samples in every bracket locate each ray's exit and its
     /// disk crossings (sorted along the ray, those past the exit dropped).
     fn refine(&self, region: Region, rows: &[(DVec3, DVec3)], came_from: &[Option<usize>], coarse: &[Coarse]) -> Vec<Fine> {
-        let kf = self.fields.config.fine_samples.max(2);
+        let kf = self.segment_samples().1;
         let mut frows = Vec::new();
         let mut ftaus = Vec::new();
         for (j, c) in coarse.iter().enumerate() {
@@ -347,7 +364,7 @@ impl<'a> NeuralShader<'a> {
     /// Composite a ray's crossings and decide how its segment ends: captured,
     /// out of the budget, or (returned) the τ at which to read its next state.
     fn settle(&self, ray: &mut Ray, region: Region, c: &Coarse, f: Fine) -> Option<f64> {
-        ray.evals += self.fields.config.coarse_samples.max(2) as u32 + f.evals;
+        ray.evals += self.segment_samples().0 as u32 + f.evals;
         ray.hits.extend(f.crossings.iter().map(|&(_, h)| h));
         if c.captured {
             // A capture must agree with the constants the ray entered with:

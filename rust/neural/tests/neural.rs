@@ -51,7 +51,7 @@ const TEST_SPOT_TOLERANCE: f64 = 3.0;
 
 fn options(fallback: bool) -> NeuralOptions {
     let trust = TrustSettings { spot_tolerance: TEST_SPOT_TOLERANCE, ..TrustSettings::default() };
-    NeuralOptions { fallback, trust, classical: TraceSettings::new(Method::Adaptive), batch_rays: 4096 }
+    NeuralOptions { fallback, trust, classical: TraceSettings::new(Method::Adaptive), batch_rays: 4096, segment_samples: None }
 }
 
 fn classical(scene: &Scene, cam: &Camera) -> Image {

@@ -104,7 +104,7 @@ impl NativeFields {
     /// Render with the fields: (passes dict, stats dict) like `_core.render`
     /// (sampling "map" or "full" as there), stats also count flagged rays
     /// and the seconds spent in the network, the march and the fallback.
-    #[pyo3(signature = (scene_json, base_dir=None, camera_json=None, passes=None, samples=1, fallback=true, tolerance=None, batch_rays=16384, trust=None, progress=None, sampling="map", map_tolerance=None, disk_tolerance=None))]
+    #[pyo3(signature = (scene_json, base_dir=None, camera_json=None, passes=None, samples=1, fallback=true, tolerance=None, batch_rays=16384, trust=None, progress=None, sampling="map", map_tolerance=None, disk_tolerance=None, segment_samples=None))]
     #[allow(clippy::too_many_arguments)]
     fn render<'py>(
         &self,
@@ -122,9 +122,23 @@ impl NativeFields {
         sampling: &str,
         map_tolerance: Option<f64>,
         disk_tolerance: Option<f64>,
+        segment_samples: Option<(i64, i64)>,
     ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>)> {
         let scene = load_scene(scene_json, base_dir)?;
         self.inner.check_scene(&scene).map_err(py_err)?;
+        let range = NeuralOptions::SEGMENT_SAMPLES;
+        let segment_samples = match segment_samples {
+            None => None,
+            Some((c, f)) if [c, f].iter().all(|&n| n >= *range.start() as i64 && n <= *range.end() as i64) => {
+                Some((c as usize, f as usize))
+            }
+            Some((c, f)) => {
+                return Err(scene_error(
+                    "segment_samples",
+                    format!("(coarse, fine) must each be between {} and {}, got ({c}, {f})", range.start(), range.end()),
+                ))
+            }
+        };
         let camera = bridge::scene_camera(&scene, camera_json)?;
         let passes = bridge::parse_passes(passes)?;
         bridge::check_samples(samples)?;
@@ -138,7 +152,7 @@ impl NativeFields {
             None => TrustSettings::default(),
             Some(d) => trust_settings(&d)?,
         };
-        let opts = NeuralOptions { fallback, trust, classical, batch_rays: batch_rays as usize };
+        let opts = NeuralOptions { fallback, trust, classical, batch_rays: batch_rays as usize, segment_samples };
         let shader = NeuralShader::new(&self.inner, &scene, &camera, &passes, opts);
         let prog = Progress::default();
         let out = bridge::run_with_progress(py, progress, camera.height, &prog.rows_done, &prog.cancel, || match sampling {
@@ -159,6 +173,8 @@ impl NativeFields {
         st.set_item("flagged_flow", get(&c.flagged_flow))?;
         st.set_item("flagged_spot", get(&c.flagged_spot))?;
         st.set_item("spot_checks", get(&c.spot_checks))?;
+        let cfg = &self.inner.config;
+        st.set_item("segment_samples", segment_samples.unwrap_or((cfg.coarse_samples, cfg.fine_samples)))?;
         st.set_item("network_samples", get(&c.network_samples))?;
         st.set_item("network_calls", get(&c.network_calls))?;
         st.set_item("network_flop", get(&c.network_flop))?;
