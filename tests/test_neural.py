@@ -439,7 +439,7 @@ def test_fewer_segment_samples_cost_fewer_network_samples_for_the_same_quality(s
     assert fewer.stats["network_samples"] < 0.7 * base.stats["network_samples"]
     assert psnr(fewer["combined"], ref["combined"]) >= psnr(base["combined"], ref["combined"]) - 0.5
     assert psnr(fewer["combined"], base["combined"]) > 25.0
-    for bad in ((1, 4), (6, 65), (6,), (6.5, 4), "6,4", (True, 4)):
+    for bad in ((1, 4), (6, 65), (6,), (6.5, 4), "6,4", (True, 4), (float("inf"), 4), (float("nan"), 4), (10**30, 4)):
         with pytest.raises(gravlensx.SceneError, match="segment_samples") as info:
             gravlensx.render(scene, cam, segment_samples=bad, **kw)  # type: ignore[arg-type]
         assert info.value.field == "segment_samples"

@@ -87,12 +87,13 @@ def trust_defaults(preset: str = "strict") -> dict[str, float]:
 
 
 def _pair(name: str, value: Any) -> tuple[int, int]:
+    """Two whole numbers, or SceneError naming the field (the range is the core's to check)."""
     try:
         a, b = value
-        if isinstance(a, bool) or isinstance(b, bool) or a != int(a) or b != int(b):
+        if any(isinstance(v, bool) or v != int(v) or abs(int(v)) > 2**31 for v in (a, b)):
             raise ValueError
         return int(a), int(b)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise SceneError(name, f"must be two whole numbers (coarse, fine), got {value!r}") from None
 
 
