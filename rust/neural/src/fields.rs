@@ -113,13 +113,30 @@ unsafe impl Sync for Fields {}
 type HashedHole = ([f64; 3], f64, f64, [f64; 3], f64);
 
 /// What the spacetime hash covers: everything that changes the geodesics or
-/// the networks, nothing that does not (camera, disks, textures, frame).
+/// the networks, nothing that does not (camera, disks, textures, frame, and
+/// the configuration's render-time keys, `RENDER_ONLY`).
 #[derive(Serialize)]
 struct HashedSpacetime<'a> {
     format: u32,
     holes: Vec<HashedHole>,
     layout: &'a Layout,
-    config: &'a FieldConfig,
+    config: serde_json::Value,
+}
+
+/// Configuration keys that only the renderer reads (how densely a segment is
+/// sampled, how many segments a ray may take): fields trained with other
+/// values are the same networks, so the hash leaves them out.
+pub const RENDER_ONLY: [&str; 3] = ["coarse_samples", "fine_samples", "max_segments"];
+
+/// The configuration as the hash sees it: without `RENDER_ONLY`.
+fn trained_config(cfg: &FieldConfig) -> serde_json::Value {
+    let mut v = serde_json::to_value(cfg).unwrap_or_default();
+    if let Some(o) = v.as_object_mut() {
+        for k in RENDER_ONLY {
+            o.remove(k);
+        }
+    }
+    v
 }
 
 /// The key of the fields for `scene` trained with `cfg`: SHA-256 (hex) of the
@@ -131,9 +148,20 @@ pub fn spacetime_hash(scene: &Scene, cfg: &FieldConfig) -> Result<String, Fields
 }
 
 fn hash_of(scene: &Scene, layout: &Layout, cfg: &FieldConfig) -> String {
+    hash_with(scene, layout, trained_config(cfg))
+}
+
+/// The key of fields saved before the hash left out `RENDER_ONLY`: the
+/// whole configuration. Such fields are the same networks, so they are
+/// still accepted.
+fn legacy_hash_of(scene: &Scene, layout: &Layout, cfg: &FieldConfig) -> String {
+    hash_with(scene, layout, serde_json::to_value(cfg).unwrap_or_default())
+}
+
+fn hash_with(scene: &Scene, layout: &Layout, config: serde_json::Value) -> String {
     let holes =
         scene.spacetime.holes.iter().map(|h| (h.position.to_array(), h.mass, h.a, h.frame.z_axis.to_array(), h.capture_radius)).collect();
-    let key = HashedSpacetime { format: FORMAT_VERSION, holes, layout, config: cfg };
+    let key = HashedSpacetime { format: FORMAT_VERSION, holes, layout, config };
     let text = serde_json::to_string(&key).unwrap_or_default();
     hex(&Sha256::digest(text.as_bytes()))
 }
@@ -285,7 +313,7 @@ impl Fields {
     pub fn check_scene(&self, scene: &Scene) -> Result<(), FieldsError> {
         let layout = Layout::new(scene, &self.config).map_err(FieldsError::Invalid)?;
         let h = hash_of(scene, &layout, &self.config);
-        if h != self.hash {
+        if h != self.hash && legacy_hash_of(scene, &layout, &self.config) != self.hash {
             return Err(FieldsError::Mismatch(format!(
                 "fields: trained for another spacetime (fields {}…, scene {}…): the holes, the sky or the region setup differ",
                 short(&self.hash),
@@ -478,5 +506,29 @@ impl Fields {
     /// `samples` samples in all (2 per multiply–add; 0 for no such region).
     pub fn flop(&self, r: Region, rows: usize, samples: usize) -> f64 {
         self.net(r).map_or(0.0, |n| 2.0 * (rows as f64 * n.macs_per_ray() + samples as f64 * n.macs_per_sample()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Preset;
+
+    #[test]
+    fn fields_keyed_the_old_way_still_match_their_scene_and_no_other() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../examples/two_black_holes.json");
+        let text = std::fs::read_to_string(path).unwrap();
+        let scene = gravlensx_core::scene::parse_scene(&text, None).unwrap();
+        let other = gravlensx_core::scene::parse_scene(&text.replacen("\"mass\": 0.5", "\"mass\": 0.6", 1), None).unwrap();
+        let cfg = FieldConfig::preset(Preset::Test);
+        let layout = Layout::new(&scene, &cfg).unwrap();
+        let (new, old) = (hash_of(&scene, &layout, &cfg), legacy_hash_of(&scene, &layout, &cfg));
+        assert_ne!(new, old);
+        for hash in [new, old] {
+            let mut f = Fields::fresh(cfg.clone(), layout.clone(), hash, Device::Cpu);
+            f.record.complete = true;
+            f.check_scene(&scene).unwrap();
+            assert!(matches!(f.check_scene(&other), Err(FieldsError::Mismatch(_))));
+        }
     }
 }

@@ -148,6 +148,11 @@ fn the_hash_changes_exactly_when_the_spacetime_does() {
     assert_ne!(variant("\"radius\": 100", "\"radius\": 110"), h0);
     assert_ne!(spacetime_hash(&base, &FieldConfig::preset(Preset::Fast)).unwrap(), h0);
     assert_eq!(spacetime_hash(&base, &cfg).unwrap(), h0, "deterministic");
+    // Not what only the renderer reads: fields with other sample counts are the same networks.
+    let render_only = FieldConfig { coarse_samples: 30, fine_samples: 3, max_segments: 20, ..cfg.clone() };
+    assert_eq!(spacetime_hash(&base, &render_only).unwrap(), h0);
+    // What training reads is covered.
+    assert_ne!(spacetime_hash(&base, &FieldConfig { near_tau_max: 2.5, ..cfg.clone() }).unwrap(), h0);
 }
 
 #[test]
