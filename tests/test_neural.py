@@ -418,7 +418,7 @@ def test_bench_neural_writes_its_tables_on_the_test_preset(tmp_path):
     assert "Trust calibration" in md and "spot checks at their defaults" in md
     # Both trust presets are rendered and their classical shares reported.
     assert {"neural + fallback, lean", "neural + fallback, lean, map"} <= set(ref)
-    assert {"neural, 6+4 samples", "neural + fallback, map, 6+4 samples"} <= set(ref)
+    assert {"neural, 16+10 samples", "neural + fallback, map, 16+10 samples"} <= set(ref)
     shares = r["classical_shares"]
     assert set(shares) == {"strict", "lean"}
     assert all(0 <= c["flagged"] <= 1 and 0 <= c["spot_checks"] <= 1 for c in shares.values())

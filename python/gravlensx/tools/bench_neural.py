@@ -35,9 +35,9 @@ TRUST_SCALES = (0.25, 0.5, 1.0, 2.0, 4.0)
 # Settings the calibration keeps at their defaults: the spot checks' tile
 # size sets their density (cost), not a tolerance.
 TRUST_FIXED = ("spot_spacing",)
-# (coarse, fine) network samples per segment of the renders that use fewer
-# than the preset's (the fast preset's are 16 and 10).
-FEW_SEGMENT_SAMPLES = (6, 4)
+# (coarse, fine) network samples per segment of the renders that use more
+# than the preset's (the fast preset's are 6 and 4; it had these before).
+MANY_SEGMENT_SAMPLES = (16, 10)
 # The checks each ray makes of itself (the spot checks compare with the classical tracer).
 SELF_CHECKS = ("invariant_tolerance", "speed_tolerance", "critical_band", "flow_tolerance")
 
@@ -107,7 +107,7 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
         fields.save(fields_path)
     rec = fields.record
     runs = {}
-    few = FEW_SEGMENT_SAMPLES
+    many = MANY_SEGMENT_SAMPLES
     for label, fb, sampling, preset, segment_samples in (
         ("neural", False, "full", "strict", None),
         ("neural + fallback", True, "full", "strict", None),
@@ -116,10 +116,9 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
         # The preset that traces fewer rays classically, for less accuracy.
         ("neural + fallback, lean", True, "full", "lean", None),
         ("neural + fallback, lean, map", True, "map", "lean", None),
-        # Fewer network samples per segment than the preset's.
-        (f"neural, {few[0]}+{few[1]} samples", False, "full", "strict", few),
-        (f"neural + fallback, map, {few[0]}+{few[1]} samples", True, "map", "strict", few),
-        (f"neural + fallback, lean, map, {few[0]}+{few[1]} samples", True, "map", "lean", few),
+        # More network samples per segment than the preset's.
+        (f"neural, {many[0]}+{many[1]} samples", False, "full", "strict", many),
+        (f"neural + fallback, map, {many[0]}+{many[1]} samples", True, "map", "strict", many),
     ):
         t = time.perf_counter()
         out = render(
