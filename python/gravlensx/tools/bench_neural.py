@@ -35,8 +35,8 @@ TRUST_SCALES = (0.25, 0.5, 1.0, 2.0, 4.0)
 # Settings the calibration keeps at their defaults: the spot checks' tile
 # size sets their density (cost), not a tolerance.
 TRUST_FIXED = ("spot_spacing",)
-# (coarse, fine) network samples per segment of the renders that use more
-# than the preset's (the fast preset's are 6 and 4; it had these before).
+# (coarse, fine) network samples per segment of the comparison renders:
+# more than the fast preset's 6 and 4.
 MANY_SEGMENT_SAMPLES = (16, 10)
 # The checks each ray makes of itself (the spot checks compare with the classical tracer).
 SELF_CHECKS = ("invariant_tolerance", "speed_tolerance", "critical_band", "flow_tolerance")

@@ -150,9 +150,9 @@ impl FieldConfig {
                 near_run_out: 5.0,
                 far_run_in: 2.0,
                 near_tau_max: 2.25,
-                // Render-time only (training reads neither). Against 16 + 10:
-                // fields alone −0.08 dB (two holes) and −0.01 dB (three) for
-                // 33 instead of 70 network samples per ray (benchmarks/neural.md).
+                // Render-time only (training reads neither). 16 + 10 gain the
+                // fields alone 0.08 dB (two holes) and 0.01 dB (three) for 70
+                // instead of 33 network samples per ray (benchmarks/neural.md).
                 coarse_samples: 6,
                 fine_samples: 4,
                 max_segments: 14,
