@@ -225,24 +225,26 @@ def fields_path(scene: bpy.types.Scene, desc: dict[str, Any]) -> str:
     return os.path.join(fields_dir(scene), key[:24] + neural.FILE_SUFFIX)
 
 
+def _core_name(value: str, known: tuple[str, ...], field: str) -> str:
+    """An enum property's value as the core spells it (one of ``known``), or ExportError naming ``field``."""
+    name = value.lower()
+    if name not in known:
+        raise ExportError(field, f"{name!r} is none of the presets {', '.join(known)}")
+    return name
+
+
 def neural_trust(scene: bpy.types.Scene) -> str:
     """The core's name of the scene's Trust setting (one of gravlensx.neural.TRUST_PRESETS)."""
     from gravlensx import neural
 
-    name = scene.gravlensx.neural_trust.lower()
-    if name not in neural.TRUST_PRESETS:
-        raise ExportError("trust", f"{name!r} is none of the presets {', '.join(neural.TRUST_PRESETS)}")
-    return name
+    return _core_name(scene.gravlensx.neural_trust, neural.TRUST_PRESETS, "trust")
 
 
 def neural_preset(scene: bpy.types.Scene) -> str:
     """The core's name of the scene's Fields Preset (one of gravlensx.neural.PRESETS)."""
     from gravlensx import neural
 
-    name = scene.gravlensx.neural_preset.lower()
-    if name not in neural.PRESETS:
-        raise ExportError("neural preset", f"{name!r} is none of the presets {', '.join(neural.PRESETS)}")
-    return name
+    return _core_name(scene.gravlensx.neural_preset, neural.PRESETS, "neural preset")
 
 
 def _fields_folder_has_files(scene: bpy.types.Scene) -> bool:

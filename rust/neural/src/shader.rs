@@ -180,7 +180,7 @@ impl<'a> NeuralShader<'a> {
     }
 
     /// Coarse and fine samples per segment: the options' or the fields' own.
-    fn segment_samples(&self) -> (usize, usize) {
+    pub fn segment_samples(&self) -> (usize, usize) {
         let cfg = &self.fields.config;
         let (kc, kf) = self.opts.segment_samples.unwrap_or((cfg.coarse_samples, cfg.fine_samples));
         (kc.max(2), kf.max(2))

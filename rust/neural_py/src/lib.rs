@@ -173,8 +173,7 @@ impl NativeFields {
         st.set_item("flagged_flow", get(&c.flagged_flow))?;
         st.set_item("flagged_spot", get(&c.flagged_spot))?;
         st.set_item("spot_checks", get(&c.spot_checks))?;
-        let cfg = &self.inner.config;
-        st.set_item("segment_samples", segment_samples.unwrap_or((cfg.coarse_samples, cfg.fine_samples)))?;
+        st.set_item("segment_samples", shader.segment_samples())?;
         st.set_item("network_samples", get(&c.network_samples))?;
         st.set_item("network_calls", get(&c.network_calls))?;
         st.set_item("network_flop", get(&c.network_flop))?;
