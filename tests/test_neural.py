@@ -74,6 +74,9 @@ def test_test_preset_reaches_its_stated_psnr_and_fallback_never_hurts(scene, fie
         + st["flagged_spot"]
     )
     assert 0 < st["spot_checks"] < st["traced"]
+    # Under fallback a flagged ray's march stops at its flag (it is traced
+    # classically whatever its network record says).
+    assert st["network_samples"] < plain.stats["network_samples"]
     # Flagged pixels are exactly the classical ones; the rest are neural, or
     # neural sky exits turned by their spots' measured error (at most
     # SPOT_CORRECTION_LIMIT = 8 spot tolerances, in pixels of this view).

@@ -149,3 +149,29 @@ def test_bench_neural_without_flip_says_what_to_install_before_any_work(monkeypa
     args = cli.build_parser().parse_args(["bench-neural", "--scenes", "two_black_holes"])
     assert bench_neural.run(args) == 2
     assert "pip install 'gravlensx[bench]'" in capsys.readouterr().err
+
+
+def test_bench_neural_keeps_the_other_scenes_sections_with_their_own_provenance(monkeypatch, tmp_path):
+    # A rerun of one scene (three holes train for long) replaces that scene's
+    # section and keeps the others, each saying where and when it was measured.
+    from gravlensx.tools import bench_neural
+
+    old = json.loads((README.parent / "benchmarks" / "neural.json").read_text(encoding="utf-8"))
+    assert [r["scene"] for r in old] == ["two_black_holes", "three_black_holes"]
+    out = tmp_path / "neural"
+    out.with_suffix(".json").write_text(json.dumps(old), encoding="utf-8")
+    rerun = dict(old[0], measured={"machine": "test machine", "date": "2026-01-02", "commit": "abc1234"})
+    monkeypatch.setattr(bench_neural, "bench_scene", lambda name, args: dict(rerun, scene=name))
+    argv = ["bench-neural", "--scenes", "two_black_holes", "--out", str(out), "--keep-other-scenes"]
+    assert bench_neural.run(cli.build_parser().parse_args(argv)) == 0
+    new = json.loads(out.with_suffix(".json").read_text(encoding="utf-8"))
+    assert [r["scene"] for r in new] == ["two_black_holes", "three_black_holes"]
+    assert new[0]["measured"]["commit"] == "abc1234" and new[1] == old[1]
+    md = out.with_suffix(".md").read_text(encoding="utf-8")
+    assert "Measured on 2026-01-02 at commit abc1234, test machine." in md
+    assert f"Measured on {old[1]['measured']['date']} at commit {old[1]['measured']['commit']}" in md
+    # Without the flag only the scenes run are written.
+    assert bench_neural.run(cli.build_parser().parse_args(argv[:-1])) == 0
+    assert [r["scene"] for r in json.loads(out.with_suffix(".json").read_text(encoding="utf-8"))] == ["two_black_holes"]
+    # A fresh run names its own machine, date and commit.
+    assert set(bench_neural.provenance()) == {"machine", "date", "commit"}

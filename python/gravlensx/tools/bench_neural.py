@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -51,6 +52,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--height", type=int, default=180)
     p.add_argument("--out", default="benchmarks/neural", help="output stem (.md, .json, _<scene>.png)")
     p.add_argument("--fields-dir", default="build/fields", help="where trained fields are kept and reused")
+    p.add_argument(
+        "--keep-other-scenes",
+        action="store_true",
+        help="keep the sections of scenes not run from the existing <out>.json (each section names its own run)",
+    )
 
 
 def spot_trust_cases(defaults: dict[str, float]) -> list[tuple[str, dict[str, float]]]:
@@ -196,6 +202,7 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
     paper_flops = PAPER_GPU_HOURS[name] * 3600 * RTX3090_PEAK_FLOPS
     result = {
         "scene": name,
+        "measured": provenance(),
         "resolution": [args.width, args.height],
         "preset": args.preset,
         "device": rec["device"],
@@ -245,17 +252,29 @@ def _calibration_row(first: list[str], c: dict[str, Any]) -> str:
     return "| " + " | ".join(cells) + " |"
 
 
+def provenance() -> dict[str, str]:
+    """Where and when a scene's numbers were measured: machine, UTC date, commit."""
+    try:
+        head = subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True, text=True, timeout=10)
+        commit = head.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        commit = "unknown"
+    return {"machine": machine(), "date": time.strftime("%Y-%m-%d", time.gmtime()), "commit": commit}
+
+
 def write_markdown(results: list[dict], path: Path) -> None:
     lines = [
         "# Neural fields against the classical tracer",
         "",
-        "Written by `gravlensx bench-neural` (python/gravlensx/tools/bench_neural.py); every number below comes from",
-        f"one process on {machine()}.",
+        "Written by `gravlensx bench-neural` (python/gravlensx/tools/bench_neural.py); every number in a section",
+        "comes from one process, on the machine the section names.",
         "",
     ]
     for r in results:
         w, h = r["resolution"]
         lines += [f"## {r['scene']} ({w}×{h}, preset `{r['preset']}`, device {r['device']})", ""]
+        m = r.get("measured", {})
+        lines += [f"Measured on {m.get('date', '?')} at commit {m.get('commit', '?')}, {m.get('machine', '?')}.", ""]
         lines += [
             f"![reference | neural | neural + fallback](neural_{r['scene']}.png)",
             "",
@@ -361,8 +380,13 @@ def run(args: argparse.Namespace) -> int:
 
     if args.preset not in neural.PRESETS:
         raise SceneError("preset", f"must be one of {', '.join(neural.PRESETS)}, got {args.preset!r}")
-    results = [bench_scene(s, args) for s in args.scenes]
     out = Path(args.out)
+    old: list[dict] = []
+    if args.keep_other_scenes and out.with_suffix(".json").exists():
+        old = json.loads(out.with_suffix(".json").read_text(encoding="utf-8"))
+    fresh = {s: bench_scene(s, args) for s in args.scenes}
+    # The old sections in their order, the scenes run replacing theirs; new scenes last.
+    results = [fresh.pop(r["scene"], r) for r in old] + list(fresh.values())
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps(results, indent=1), encoding="utf-8")
     write_markdown(results, out.with_suffix(".md"))

@@ -14,7 +14,8 @@
 //! 4. the state at the exit (position, finite-difference direction) starts
 //!    the next segment. Crossings are composited in order, as classically.
 //!
-//! Trust checks (see `trust`) flag rays; with fallback they are traced classically.
+//! Trust checks (see `trust`) flag rays; with fallback they are traced
+//! classically, and a flagged ray's march stops at the flag.
 //! Each near segment's end is also checked for flow consistency: the network is
 //! restarted from its own mid-segment state and must reach the same exit
 //! (the check that sees an error of the deflection within the ray's plane).
@@ -404,32 +405,47 @@ impl<'a> NeuralShader<'a> {
     /// that state for the remaining τ/2; a field that is a true flow reaches
     /// the same exit. The disagreement of a near segment, as an angle on the
     /// sky (direction angle plus position offset over the sky radius), is
-    /// kept per ray.
+    /// kept per ray (unless the flow tolerance is infinite: the check off).
     fn advance(&self, rays: &mut [Ray], ids: &[usize], region: Region, rows: &[(DVec3, DVec3)], ends: &[(usize, f64)]) {
         let cfg = &self.fields.config;
         let layout = &self.fields.layout;
         let fd = cfg.fd_step;
         let srows: Vec<(DVec3, DVec3)> = ends.iter().map(|&(j, _)| rows[j]).collect();
-        let staus: Vec<f64> = ends.iter().flat_map(|&(_, t)| [t, t + fd, 0.5 * t, 0.5 * t + fd]).collect();
-        let sx = self.eval(region, &srows, &staus, 4);
+        // Near fields only: there the in-plane errors are; a far segment's
+        // drift did not track its error (measured: it flagged the better
+        // rays), so far segments skip the check and its four samples.
+        let check_flow = matches!(region, Region::Near(_)) && self.opts.trust.flow_tolerance.is_finite();
+        let per_end = if check_flow { 4 } else { 2 };
+        let mut staus = Vec::with_capacity(per_end * ends.len());
+        for &(_, t) in ends {
+            staus.extend_from_slice(&[t, t + fd]);
+            if check_flow {
+                staus.extend_from_slice(&[0.5 * t, 0.5 * t + fd]);
+            }
+        }
+        let sx = self.eval(region, &srows, &staus, per_end);
         // The restarts, from the mid states (a non-finite one restarts from
         // the start instead, which ends short of the exit: a large drift).
-        let mids: Vec<(DVec3, DVec3)> = (0..ends.len())
-            .map(|n| {
-                let (xm, vm) = (sx[4 * n + 2], (sx[4 * n + 3] - sx[4 * n + 2]) / fd);
-                if xm.is_finite() && vm.is_finite() && vm.length() > 0.0 {
-                    (xm, vm.normalize())
-                } else {
-                    srows[n]
-                }
-            })
-            .collect();
-        let rtaus: Vec<f64> = ends.iter().flat_map(|&(_, t)| [t - 0.5 * t, t - 0.5 * t + fd]).collect();
-        let rx = self.eval(region, &mids, &rtaus, 2);
+        let rx = if check_flow {
+            let mids: Vec<(DVec3, DVec3)> = (0..ends.len())
+                .map(|n| {
+                    let (xm, vm) = (sx[4 * n + 2], (sx[4 * n + 3] - sx[4 * n + 2]) / fd);
+                    if xm.is_finite() && vm.is_finite() && vm.length() > 0.0 {
+                        (xm, vm.normalize())
+                    } else {
+                        srows[n]
+                    }
+                })
+                .collect();
+            let rtaus: Vec<f64> = ends.iter().flat_map(|&(_, t)| [t - 0.5 * t, t - 0.5 * t + fd]).collect();
+            self.eval(region, &mids, &rtaus, 2)
+        } else {
+            Vec::new()
+        };
         for (n, &(j, _)) in ends.iter().enumerate() {
             let ray = &mut rays[ids[j]];
-            ray.evals += 6;
-            let (x0, x1) = (sx[4 * n], sx[4 * n + 1]);
+            ray.evals += if check_flow { 6 } else { 2 };
+            let (x0, x1) = (sx[per_end * n], sx[per_end * n + 1]);
             let v = (x1 - x0) / fd;
             if !(x0.is_finite() && v.is_finite()) || v.length() == 0.0 {
                 ray.flag = ray.flag.or(Some(Flag::Speed));
@@ -439,12 +455,10 @@ impl<'a> NeuralShader<'a> {
             if (v.length() - 1.0).abs() > self.opts.trust.speed_tolerance {
                 ray.flag = ray.flag.or(Some(Flag::Speed));
             }
-            let (y0, y1) = (rx[2 * n], rx[2 * n + 1]);
-            let w = (y1 - y0).normalize_or_zero();
-            let drift = v.normalize().angle_between(w) + (y0 - x0).length() / layout.sky_radius;
-            // Near fields only: there the in-plane errors are; a far segment's
-            // drift did not track its error (measured: it flagged the better rays).
-            if matches!(region, Region::Near(_)) {
+            if check_flow {
+                let (y0, y1) = (rx[2 * n], rx[2 * n + 1]);
+                let w = (y1 - y0).normalize_or_zero();
+                let drift = v.normalize().angle_between(w) + (y0 - x0).length() / layout.sky_radius;
                 ray.flow = ray.flow.max(if drift.is_finite() { drift } else { f64::INFINITY });
             }
             let (p, d) = (x0, v.normalize());
@@ -454,6 +468,9 @@ impl<'a> NeuralShader<'a> {
                 match (ray.entry, exit) {
                     (Some(a), Some(b)) if trust::constants_drift(hole, a, b) <= self.opts.trust.invariant_tolerance => {}
                     _ => ray.flag = ray.flag.or(Some(Flag::Conservation)),
+                }
+                if ray.flow > self.opts.trust.flow_tolerance {
+                    ray.flag = ray.flag.or(Some(Flag::Flow));
                 }
             }
             ray.p = p;
@@ -493,7 +510,10 @@ impl<'a> NeuralShader<'a> {
         }
     }
 
-    fn march(&self, dirs: &[DVec3]) -> Vec<Ray> {
+    /// March `dirs` to the end of each ray, or with `stop_flagged` only
+    /// until a check flags it (a ray traced classically under fallback
+    /// whatever its neural record says: more segments would only cost samples).
+    fn march(&self, dirs: &[DVec3], stop_flagged: bool) -> Vec<Ray> {
         let t0 = Instant::now();
         let start_region = self.fields.layout.region_of(self.classical.origin);
         let mut rays: Vec<Ray> = dirs
@@ -522,7 +542,8 @@ impl<'a> NeuralShader<'a> {
             let regions = self.fields.layout.regions();
             let mut any = false;
             for region in regions {
-                let ids: Vec<usize> = (0..rays.len()).filter(|&i| rays[i].done.is_none() && rays[i].region == region).collect();
+                let marching = |r: &Ray| r.done.is_none() && r.region == region && !(stop_flagged && r.flag.is_some());
+                let ids: Vec<usize> = (0..rays.len()).filter(|&i| marching(&rays[i])).collect();
                 if !ids.is_empty() {
                     any = true;
                     self.segment(&mut rays, &ids, region);
@@ -552,11 +573,15 @@ impl<'a> NeuralShader<'a> {
     /// record, the first check it failed (none: trusted), and its largest
     /// flow-consistency drift (radians on the sky). Nothing is counted.
     pub fn trace(&self, dirs: &[DVec3]) -> Vec<(RayRecord, Option<Flag>, f64)> {
+        self.trace_until(dirs, false)
+    }
+
+    /// `trace`, with `stop_flagged` as in `march` (a flagged ray's record is then partial).
+    fn trace_until(&self, dirs: &[DVec3], stop_flagged: bool) -> Vec<(RayRecord, Option<Flag>, f64)> {
         let mut out = Vec::with_capacity(dirs.len());
         for chunk in dirs.chunks(self.opts.batch_rays.max(1)) {
-            for ray in self.march(chunk) {
-                let flag = ray.flag.or((ray.flow > self.opts.trust.flow_tolerance).then_some(Flag::Flow));
-                let flow = ray.flow;
+            for ray in self.march(chunk, stop_flagged) {
+                let (flag, flow) = (ray.flag, ray.flow);
                 out.push((self.record_of(ray), flag, flow));
             }
         }
@@ -663,7 +688,8 @@ impl<'a> NeuralShader<'a> {
     /// flagged rays become under fallback, all in one call (the tracer steps
     /// them in lockstep); spot checks run only with fallback.
     fn serve<T>(&self, dirs: &[DVec3], neural: impl Fn(RayRecord) -> T, classical: impl Fn(&[DVec3]) -> Vec<T>) -> Vec<T> {
-        let mut traced = self.trace(dirs);
+        // Under fallback a flagged ray's neural record is replaced, so its march stops at the flag.
+        let mut traced = self.trace_until(dirs, self.opts.fallback);
         if self.opts.fallback && self.opts.trust.spot_tolerance.is_finite() {
             let t0 = Instant::now();
             let n = self.spot_check(dirs, &mut traced);

@@ -3,7 +3,12 @@
 //!
 //! - conservation: inside a near field the photon's constants about that
 //!   hole, ξ = L_z/E and Carter's η = Q/E², are conserved up to the other
-//!   holes' small pull; the predicted exit state must carry the entry's;
+//!   holes' small pull; the predicted exit state must carry the entry's.
+//!   The check flags; it does not turn the exit direction onto the entry's
+//!   constants: the networks' direction errors go with their exit-point
+//!   errors, and turning the direction alone lowered the fields-alone image
+//!   from 25.07 to 24.29 dB (two holes, `fast`; 24.42 turning only the
+//!   rays the check flags);
 //! - speed: τ is Euclidean path length, so the finite-difference velocity of
 //!   the predicted path must have unit length;
 //! - the critical curve: rays entering a near field close to the shadow's
