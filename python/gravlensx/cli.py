@@ -18,7 +18,7 @@
 
 ``gravlensx bench-neural``: neural fields against the classical tracer:
   ``--scenes``, ``--examples``, ``--preset``, ``--device``, ``--width``,
-  ``--height``, ``--out`` (output stem), ``--fields-dir``.
+  ``--height``, ``--out`` (output stem), ``--fields-dir``, ``--keep-other-scenes``.
 
 ``gravlensx stress``: the numerical stress suite:
   ``--fast``, ``--only TEXT``, ``--out FOLDER``, ``--neural`` (the neural
