@@ -405,7 +405,7 @@ impl<'a> NeuralShader<'a> {
     /// that state for the remaining τ/2; a field that is a true flow reaches
     /// the same exit. The disagreement of a near segment, as an angle on the
     /// sky (direction angle plus position offset over the sky radius), is
-    /// kept per ray (unless the flow tolerance is infinite: the check off).
+    /// kept per ray.
     fn advance(&self, rays: &mut [Ray], ids: &[usize], region: Region, rows: &[(DVec3, DVec3)], ends: &[(usize, f64)]) {
         let cfg = &self.fields.config;
         let layout = &self.fields.layout;
@@ -413,8 +413,9 @@ impl<'a> NeuralShader<'a> {
         let srows: Vec<(DVec3, DVec3)> = ends.iter().map(|&(j, _)| rows[j]).collect();
         // Near fields only: there the in-plane errors are; a far segment's
         // drift did not track its error (measured: it flagged the better
-        // rays), so far segments skip the check and its four samples.
-        let check_flow = matches!(region, Region::Near(_)) && self.opts.trust.flow_tolerance.is_finite();
+        // rays), so far segments skip the check and its four samples. The
+        // drift is measured whatever the tolerance: `trace` reports it.
+        let check_flow = matches!(region, Region::Near(_));
         let per_end = if check_flow { 4 } else { 2 };
         let mut staus = Vec::with_capacity(per_end * ends.len());
         for &(_, t) in ends {
@@ -429,7 +430,7 @@ impl<'a> NeuralShader<'a> {
         let rx = if check_flow {
             let mids: Vec<(DVec3, DVec3)> = (0..ends.len())
                 .map(|n| {
-                    let (xm, vm) = (sx[4 * n + 2], (sx[4 * n + 3] - sx[4 * n + 2]) / fd);
+                    let (xm, vm) = (sx[per_end * n + 2], (sx[per_end * n + 3] - sx[per_end * n + 2]) / fd);
                     if xm.is_finite() && vm.is_finite() && vm.length() > 0.0 {
                         (xm, vm.normalize())
                     } else {
