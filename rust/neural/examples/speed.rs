@@ -21,6 +21,7 @@ use gravlensx_core::scene::parse_scene;
 use gravlensx_core::trace::{Method, TraceSettings};
 use gravlensx_neural::config::{FieldConfig, Preset};
 use gravlensx_neural::fields::Backend;
+use gravlensx_neural::kernels::{softplus_all, Dense, Epilogue, Kernels};
 use gravlensx_neural::layout::Region;
 use gravlensx_neural::shader::{NeuralCounts, NeuralOptions, NeuralShader};
 use gravlensx_neural::train::Monitor;
@@ -149,44 +150,34 @@ fn main() {
     let shaped1 = matmul_rate(65536, cfg.near.width as i64, cfg.near.width as i64);
     tch::set_num_threads(threads.1);
 
-    // The host path's kernels on one thread: a block's hidden layer and its softplus.
+    // The host path's kernels on one thread, per kernel set: a block's
+    // hidden layer alone, with its softplus fused, and softplus alone.
     let (bm, bw) = (256usize, cfg.near.width);
-    let (xa, wa) = (vec![0.5f32; bm * bw], vec![0.01f32; bw * bw]);
-    let mut ya = vec![0f32; bm * bw];
-    let t = Instant::now();
-    let mut reps_k = 0;
-    while t.elapsed().as_secs_f64() < 0.3 {
-        // Safety: the slices hold bm × bw, bw × bw and bm × bw values.
-        unsafe {
-            matrixmultiply::sgemm(
-                bm,
-                bw,
-                bw,
-                1.0,
-                xa.as_ptr(),
-                bw as isize,
-                1,
-                wa.as_ptr(),
-                1,
-                bw as isize,
-                1.0,
-                ya.as_mut_ptr(),
-                bw as isize,
-                1,
-            );
+    let layer = Dense::new(vec![0.01f32; bw * bw], vec![0.0; bw], bw, bw);
+    let xa: Vec<f32> = (0..bm * layer.stride()).map(|i| (i % 97) as f32 * 0.1 - 5.0).collect();
+    let mut ya = vec![0f32; bm * layer.stride()];
+    let per_call = |f: &mut dyn FnMut()| {
+        let t = Instant::now();
+        let mut reps = 0;
+        while t.elapsed().as_secs_f64() < 0.3 {
+            f();
+            reps += 1;
         }
-        reps_k += 1;
-    }
-    let sgemm_rate = 2.0 * (bm * bw * bw * reps_k) as f64 / t.elapsed().as_secs_f64() * 1e-9;
-    let src: Vec<f32> = (0..bm * bw).map(|i| (i % 97) as f32 * 0.1 - 5.0).collect();
-    let t = Instant::now();
-    let mut reps_s = 0;
-    while t.elapsed().as_secs_f64() < 0.3 {
-        ya.copy_from_slice(&src);
-        gravlensx_neural::infer::softplus_all(&mut ya);
-        reps_s += 1;
-    }
-    let softplus_ns = t.elapsed().as_secs_f64() / (reps_s * bm * bw) as f64 * 1e9;
+        t.elapsed().as_secs_f64() / reps as f64
+    };
+    let layer_flop = 2.0 * (bm * bw * bw) as f64;
+    let kernel_rates: Vec<(Kernels, f64, f64, f64)> = Kernels::available()
+        .into_iter()
+        .map(|k| {
+            let linear = per_call(&mut || layer.apply(k, &xa, layer.stride(), &mut ya, bm, Epilogue::Linear));
+            let fused = per_call(&mut || layer.apply(k, &xa, layer.stride(), &mut ya, bm, Epilogue::Softplus));
+            let soft = per_call(&mut || {
+                ya.copy_from_slice(&xa);
+                softplus_all(k, &mut ya);
+            });
+            (k, layer_flop / linear * 1e-9, layer_flop / fused * 1e-9, soft / ya.len() as f64 * 1e9)
+        })
+        .collect();
 
     // One network call of a coarse pass's shape alone, per backend and region.
     let mut calls = Vec::new();
@@ -285,7 +276,13 @@ fn main() {
         threads.1,
         w0 = cfg.near.width
     );
-    println!("Host kernels, 1 thread: sgemm (matrixmultiply) {bm}×{bw}·{bw}×{bw} {sgemm_rate:.1} GFLOP/s; softplus {softplus_ns:.2} ns per element\n");
+    println!("Host kernels, 1 thread, a {bm}×{bw}·{bw}×{bw} layer (this process uses {:?}):\n", Kernels::detect());
+    println!("| kernels | layer GFLOP/s | layer + softplus GFLOP/s | softplus ns / element |");
+    println!("|---|---|---|---|");
+    for (k, linear, fused, soft) in &kernel_rates {
+        println!("| {k:?} | {linear:.1} | {fused:.1} | {soft:.2} |");
+    }
+    println!();
     println!(
         "One network call alone ({} rays × {} samples, the coarse pass's shape; one caller):\n",
         calls.first().map_or(0, |c| c.2),

@@ -5,54 +5,19 @@
 //! At rendering sizes a tch call spends most of its time outside the layers'
 //! multiply–adds: dozens of operations per call, each allocating a tensor
 //! the size of the batch and passing over memory once. Here a call walks its
-//! samples in blocks that stay in cache, runs each layer as one `sgemm`
-//! (matrixmultiply: AVX2/FMA kernels picked at run time), and needs no lock
+//! samples in blocks that stay in cache, runs each layer with its bias and
+//! activation in one pass (`kernels`: AVX-512 or AVX2 tiles picked at run
+//! time, matrixmultiply's sgemm elsewhere), and needs no lock
 //! (plain data is `Sync`), so the film's threads run their network calls side
 //! by side instead of one at a time.
 
-use matrixmultiply::sgemm;
-use multiversion::multiversion;
 use rayon::prelude::*;
+
+pub use crate::kernels::Dense;
+use crate::kernels::{softplus_all, Epilogue, Kernels};
 
 /// Samples per block: a block's hidden states (samples × width) stay in L2.
 const BLOCK_SAMPLES: usize = 256;
-
-/// One linear layer as tch stores it: weights [out, in] row-major, bias [out].
-pub struct Dense {
-    pub w: Vec<f32>,
-    pub b: Vec<f32>,
-    pub inputs: usize,
-    pub outputs: usize,
-}
-
-impl Dense {
-    /// `y` (n × outputs) = `x` (n × inputs) · wᵀ + b.
-    fn apply(&self, x: &[f32], y: &mut [f32], n: usize) {
-        for row in y.chunks_exact_mut(self.outputs) {
-            row.copy_from_slice(&self.b);
-        }
-        // Safety: the slices hold n × inputs, outputs × inputs and n × outputs
-        // values, laid out by the strides given.
-        unsafe {
-            sgemm(
-                n,
-                self.inputs,
-                self.outputs,
-                1.0,
-                x.as_ptr(),
-                self.inputs as isize,
-                1,
-                self.w.as_ptr(),
-                1,
-                self.inputs as isize,
-                1.0,
-                y.as_mut_ptr(),
-                self.outputs as isize,
-                1,
-            );
-        }
-    }
-}
 
 /// A field's network and the fixed parts of its function (see `network`).
 pub struct HostNet {
@@ -68,6 +33,8 @@ pub struct HostNet {
     pub prior: Vec<([f32; 3], f32, f32)>,
     /// Hole frame: (spin, pull) in world axes.
     pub frame: Option<([f32; 3], [f32; 3])>,
+    /// The layers' kernels (`Kernels::detect()`; the tests try each).
+    pub kernels: Kernels,
 }
 
 type V3 = [f32; 3];
@@ -86,58 +53,6 @@ fn scaled(a: V3, s: f32) -> V3 {
 
 fn cross(a: V3, b: V3) -> V3 {
     [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-}
-
-/// softplus(x) = ln(1 + eˣ) = max(x, 0) + ln(1 + e^−|x|), branch-free so the
-/// loop vectorises (AVX-512 where there is one: 16 lanes): e^−|x| as Cephes' expf (2ⁿ·polynomial), ln(1 + u) for
-/// u ∈ (0, 1] as 2 atanh(u / (2 + u)), whose series in s = u/(2 + u) ≤ 1/3
-/// converges to 1e-9 in nine terms. Off by e^−40 beyond |x| = 40; NaN stays NaN.
-#[inline(always)]
-fn softplus(x: f32) -> f32 {
-    // Below −40, e^a stays clear of subnormals (slow on x86) for s² below.
-    let a = (-x.abs()).max(-40.0);
-    // e^a = 2ⁿ e^r, n = round(a / ln 2) by adding 1.5·2²³: the sum's low
-    // mantissa bits are n itself (integer operations only, so it vectorises).
-    const MAGIC: f32 = 12_582_912.0;
-    let t = a * std::f32::consts::LOG2_E + MAGIC;
-    let n = t - MAGIC;
-    let two_n = f32::from_bits((((t.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32) + 127) << 23) as u32);
-    let r = a - n * 0.693_359_4 - n * -2.121_944_4e-4;
-    let p = 1.987_569_1e-4;
-    let p = p * r + 1.398_2e-3;
-    let p = p * r + 8.333_452e-3;
-    let p = p * r + 4.166_579_6e-2;
-    let p = p * r + 1.666_666_5e-1;
-    let p = p * r + 0.5;
-    let e = (p * r * r + r + 1.0) * two_n;
-    let s = e / (2.0 + e);
-    let s2 = s * s;
-    let mut q = 1.0 / 17.0;
-    for c in [1.0 / 15.0, 1.0 / 13.0, 1.0 / 11.0, 1.0 / 9.0, 1.0 / 7.0, 1.0 / 5.0, 1.0 / 3.0, 1.0] {
-        q = q * s2 + c;
-    }
-    let y = x.max(0.0) + 2.0 * s * q;
-    if x.is_nan() {
-        x
-    } else {
-        y
-    }
-}
-
-/// softplus of every element, in place.
-#[multiversion(targets("x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx+avx2+fma", "x86_64+avx+avx2+fma", "aarch64+neon"))]
-pub fn softplus_all(xs: &mut [f32]) {
-    for x in xs {
-        *x = softplus(*x);
-    }
-}
-
-/// `into` = softplus(`from`), element by element.
-#[multiversion(targets("x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx+avx2+fma", "x86_64+avx+avx2+fma", "aarch64+neon"))]
-fn softplus_into(from: &[f32], into: &mut [f32]) {
-    for (y, &x) in into.iter_mut().zip(from) {
-        *y = softplus(x);
-    }
 }
 
 impl HostNet {
@@ -222,37 +137,37 @@ impl HostNet {
         for (s, f) in starts.iter().zip(feats.chunks_exact_mut(enc)) {
             axes.push(self.features([s[0], s[1], s[2]], [s[3], s[4], s[5]], f));
         }
-        let mut h_ray = vec![0f32; n * w];
-        self.first.apply(&feats, &mut h_ray, n);
+        // Hidden rows are `ws` floats (the width padded for the SIMD tiles).
+        let kern = self.kernels;
+        let ws = self.first.stride();
+        let mut h_ray = vec![0f32; n * ws];
+        self.first.apply(kern, &feats, enc, &mut h_ray, n, Epilogue::Linear);
         // τ enters the first layer linearly: h = h_ray + (τ / τ_scale) w_τ.
-        let mut h = vec![0f32; m * w];
-        for (j, row) in h.chunks_exact_mut(w).enumerate() {
+        let mut h = vec![0f32; m * ws];
+        for (j, row) in h.chunks_exact_mut(ws).enumerate() {
             let t = taus[j] / self.tau_scale;
-            let base = &h_ray[(j / k) * w..(j / k + 1) * w];
+            let base = &h_ray[(j / k) * ws..(j / k) * ws + w];
             for ((y, &b), &tw) in row.iter_mut().zip(base).zip(&self.tau_weight) {
                 *y = b + t * tw;
             }
         }
-        let mut a = vec![0f32; m * w];
-        let mut y = vec![0f32; m * w];
+        let mut a = vec![0f32; m * ws];
         for (la, lb) in &self.blocks {
-            la.apply(&h, &mut a, m);
-            softplus_all(&mut a);
-            lb.apply(&a, &mut y, m);
-            for (hv, &yv) in h.iter_mut().zip(&y) {
-                *hv += yv;
-            }
+            la.apply(kern, &h, ws, &mut a, m, Epilogue::Softplus);
+            lb.apply(kern, &a, ws, &mut h, m, Epilogue::Accumulate);
         }
-        softplus_into(&h, &mut a);
-        let mut bend = vec![0f32; m * 3];
-        self.out.apply(&a, &mut bend, m);
+        a.copy_from_slice(&h);
+        softplus_all(kern, &mut a);
+        let bs = self.out.stride();
+        let mut bend = vec![0f32; m * bs];
+        self.out.apply(kern, &a, ws, &mut bend, m, Epilogue::Linear);
         let mut lines = Vec::with_capacity(self.prior.len());
-        for (i, (xs, bs)) in o.chunks_mut(3 * k).zip(bend.chunks(3 * k)).enumerate() {
+        for (i, (xs, bs)) in o.chunks_mut(3 * k).zip(bend.chunks(bs * k)).enumerate() {
             let s = &starts[i];
             let (p, d) = ([s[0], s[1], s[2]], [s[3], s[4], s[5]]);
             lines.clear();
             lines.extend(self.prior.iter().map(|&h| Line::new(p, d, h)));
-            for (q, (x, b)) in xs.chunks_exact_mut(3).zip(bs.chunks_exact(3)).enumerate() {
+            for (q, (x, b)) in xs.chunks_exact_mut(3).zip(bs.chunks_exact(self.out.stride())).enumerate() {
                 // Bending predicted in the hole frame, back to world axes.
                 let b: V3 = match &axes[i] {
                     Some(e) => std::array::from_fn(|c| b[0] * e[0][c] + b[1] * e[1][c] + b[2] * e[2][c]),
@@ -312,20 +227,64 @@ impl Line {
 
 #[cfg(test)]
 mod tests {
-    use super::softplus;
+    use super::*;
 
-    #[test]
-    fn softplus_matches_the_closed_form() {
-        let mut worst = 0f64;
-        for i in -4000..=4000 {
-            let x = i as f32 * 0.01;
-            let exact = (x as f64).exp().ln_1p();
-            let rel = (softplus(x) as f64 - exact).abs() / exact.max(1e-30);
-            worst = worst.max(rel);
+    fn filled(n: usize, seed: u32, scale: f32) -> Vec<f32> {
+        let mut s = seed;
+        (0..n)
+            .map(|_| {
+                s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                ((s >> 8) as f32 / (1u32 << 24) as f32 - 0.5) * 2.0 * scale
+            })
+            .collect()
+    }
+
+    fn net(width: usize, frame: bool) -> HostNet {
+        let frequencies = 3;
+        let enc = if frame { 9 } else { 6 } * (2 * frequencies + 1);
+        let dense =
+            |i: usize, o: usize, seed: u32| Dense::new(filled(i * o, seed, 1.0 / (i as f32).sqrt()), filled(o, seed + 1, 0.1), i, o);
+        HostNet {
+            first: dense(enc, width, 1),
+            tau_weight: filled(width, 3, 0.5),
+            blocks: (0..2).map(|b| (dense(width, width, 10 + 4 * b), dense(width, width, 12 + 4 * b))).collect(),
+            out: dense(width, 3, 30),
+            frequencies,
+            center: [1.0, -2.0, 0.5],
+            scale: 10.0,
+            tau_scale: 20.0,
+            prior: vec![([0.0, 0.0, 0.0], 1.0, 4.0)],
+            frame: frame.then_some(([0.0, 0.0, 1.0], [0.3, 0.1, 0.0])),
+            kernels: Kernels::Portable,
         }
-        assert!(worst < 1e-6, "softplus relative error {worst:e}");
-        assert!(softplus(f32::NAN).is_nan());
-        assert_eq!(softplus(200.0), 200.0);
-        assert!(softplus(-200.0) >= 0.0 && softplus(-200.0) < 1e-17);
+    }
+
+    /// The SIMD kernels give the sgemm path's positions (that path is matched
+    /// to tch in tests/neural.rs), through the padded hidden rows, in world
+    /// axes and in the hole frame, at widths that do not fill a vector.
+    #[test]
+    fn every_kernel_set_gives_the_same_positions() {
+        let k = 5;
+        let rays = 301;
+        let starts: Vec<[f32; 6]> = (0..rays)
+            .map(|i| {
+                let a = i as f32 * 0.37;
+                let d = [a.sin(), -(0.9 * a).cos(), 0.3];
+                let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                [12.0 * a.cos(), 9.0 * (1.3 * a).sin(), 4.0, d[0] / l, d[1] / l, d[2] / l]
+            })
+            .collect();
+        let taus: Vec<f32> = (0..rays * k).map(|i| 0.5 + (i % k) as f32 * 3.3).collect();
+        for (width, frame) in [(96, true), (40, false), (20, true)] {
+            let mut n = net(width, frame);
+            let want = n.positions(&starts, &taus, k);
+            assert_eq!(want.len(), 3 * taus.len());
+            for kernels in Kernels::available() {
+                n.kernels = kernels;
+                let got = n.positions(&starts, &taus, k);
+                let worst = got.iter().zip(&want).map(|(a, b)| (a - b).abs() / (1.0 + b.abs())).fold(0f32, f32::max);
+                assert!(worst < 1e-5, "{kernels:?}, width {width}, frame {frame}: difference {worst:e}");
+            }
+        }
     }
 }

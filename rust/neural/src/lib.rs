@@ -20,6 +20,7 @@
 //! - [`network`]: Fourier encoding + residual softplus MLP, the hole frame, the weak-field prior;
 //! - [`train`]: Adam with a one-cycle schedule, progress, cancel, best checkpoint;
 //! - [`fields`]: the trained set, its spacetime hash, its file format;
+//! - [`infer`], [`kernels`]: inference on the CPU without libtorch, and its SIMD layers;
 //! - [`trust`]: the per-ray checks that decide the classical fallback;
 //! - [`shader`]: the batched neural ray shader for the core's film.
 
@@ -27,6 +28,7 @@ pub mod config;
 pub mod data;
 pub mod fields;
 pub mod infer;
+pub mod kernels;
 pub mod layout;
 pub mod network;
 pub mod rng;

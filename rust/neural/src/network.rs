@@ -29,6 +29,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::config::NetConfig;
 use crate::infer::{Dense, HostNet};
+use crate::kernels::Kernels;
 
 pub struct FieldNet {
     pub vs: nn::VarStore,
@@ -284,7 +285,7 @@ impl FieldNet {
         let dense = |l: &nn::Linear| {
             let s = l.ws.size();
             let b = l.bs.as_ref().map_or_else(|| vec![0.0; s[0] as usize], data);
-            Dense { w: data(&l.ws), b, inputs: s[1] as usize, outputs: s[0] as usize }
+            Dense::new(data(&l.ws), b, s[1] as usize, s[0] as usize)
         };
         let v3 = |v: [f64; 3]| v.map(|x| x as f32);
         HostNet {
@@ -298,6 +299,7 @@ impl FieldNet {
             tau_scale: self.tau_scale,
             prior: self.prior_masses.iter().map(|m| (v3(m.0), m.1 as f32, (m.2 * m.2) as f32)).collect(),
             frame: self.frame_axes.map(|(s, p)| (v3(s), v3(p))),
+            kernels: Kernels::detect(),
         }
     }
 
