@@ -233,7 +233,9 @@ mod x86 {
     /// The vector operations the tiles need, for one register width.
     trait Lanes: Copy {
         const N: usize;
-        /// Output vectors per tile that fit the register file with 4 rows.
+        /// Rows per tile (4 or 6) and the most output vectors per tile: the
+        /// accumulators, a row of weights and a broadcast fit the register file.
+        const ROWS: usize;
         const MAX_VECTORS: usize;
         unsafe fn splat(v: f32) -> Self;
         unsafe fn load(p: *const f32) -> Self;
@@ -251,6 +253,7 @@ mod x86 {
     impl Lanes for Avx512 {
         const N: usize = 16;
         // 4 × 6 accumulators and 6 weight vectors of 32 registers.
+        const ROWS: usize = 4;
         const MAX_VECTORS: usize = 6;
         #[inline(always)]
         unsafe fn splat(v: f32) -> Self {
@@ -308,8 +311,10 @@ mod x86 {
 
     impl Lanes for Avx2 {
         const N: usize = 8;
-        // 4 × 3 accumulators, 3 weight vectors and a broadcast of 16 registers.
-        const MAX_VECTORS: usize = 3;
+        // 6 × 2 accumulators, 2 weight vectors and a broadcast of 16 registers
+        // (the shape of BLIS's Haswell kernel).
+        const ROWS: usize = 6;
+        const MAX_VECTORS: usize = 2;
         #[inline(always)]
         unsafe fn splat(v: f32) -> Self {
             Avx2(_mm256_set1_ps(v))
@@ -371,7 +376,7 @@ mod x86 {
         ws: usize,
     }
 
-    /// `R` rows × `V` vectors of outputs: accumulated over the inputs in
+    /// `R` rows × `V` vectors of outputs (`R` × `V` ≤ 24): accumulated over the inputs in
     /// registers, then the epilogue, then one store each.
     #[inline(always)]
     unsafe fn tile<L: Lanes, const R: usize, const V: usize>(o: Operands, col: usize, epilogue: Epilogue) {
@@ -449,9 +454,13 @@ mod x86 {
             ws,
         };
         let mut r = 0;
-        while r + 4 <= n {
-            rows::<L, 4>(at(r), epilogue);
-            r += 4;
+        while r + L::ROWS <= n {
+            if L::ROWS == 6 {
+                rows::<L, 6>(at(r), epilogue);
+            } else {
+                rows::<L, 4>(at(r), epilogue);
+            }
+            r += L::ROWS;
         }
         while r < n {
             rows::<L, 1>(at(r), epilogue);
