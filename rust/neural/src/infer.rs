@@ -228,16 +228,7 @@ impl Line {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn filled(n: usize, seed: u32, scale: f32) -> Vec<f32> {
-        let mut s = seed;
-        (0..n)
-            .map(|_| {
-                s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-                ((s >> 8) as f32 / (1u32 << 24) as f32 - 0.5) * 2.0 * scale
-            })
-            .collect()
-    }
+    use crate::kernels::filled;
 
     fn net(width: usize, frame: bool) -> HostNet {
         let frequencies = 3;

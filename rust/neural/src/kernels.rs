@@ -504,19 +504,21 @@ mod x86 {
     }
 }
 
+/// `n` values in [−scale, scale) from a linear congruential generator (test data).
+#[cfg(test)]
+pub(crate) fn filled(n: usize, seed: u32, scale: f32) -> Vec<f32> {
+    let mut s = seed;
+    (0..n)
+        .map(|_| {
+            s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            ((s >> 8) as f32 / (1u32 << 24) as f32 - 0.5) * 2.0 * scale
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn filled(n: usize, seed: u32, scale: f32) -> Vec<f32> {
-        let mut s = seed;
-        (0..n)
-            .map(|_| {
-                s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-                ((s >> 8) as f32 / (1u32 << 24) as f32 - 0.5) * 2.0 * scale
-            })
-            .collect()
-    }
 
     #[test]
     fn softplus_matches_the_closed_form() {
