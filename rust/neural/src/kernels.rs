@@ -45,18 +45,31 @@ impl Kernels {
 
     /// Every kernel set this CPU runs, fastest first (the tests compare them).
     pub fn available() -> Vec<Kernels> {
-        let mut k = Vec::new();
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                k.push(Kernels::Avx512);
-            }
-            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-                k.push(Kernels::Avx2);
-            }
+        [Kernels::Avx512, Kernels::Avx2, Kernels::Portable].into_iter().filter(|k| k.runs_here()).collect()
+    }
+
+    /// Whether this CPU has the instructions of these kernels (std caches
+    /// the CPU's answer: one atomic load).
+    pub fn runs_here(self) -> bool {
+        match self {
+            #[cfg(target_arch = "x86_64")]
+            Kernels::Avx512 => std::arch::is_x86_feature_detected!("avx512f"),
+            #[cfg(target_arch = "x86_64")]
+            Kernels::Avx2 => std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma"),
+            Kernels::Portable => true,
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => false,
         }
-        k.push(Kernels::Portable);
-        k
+    }
+
+    /// These kernels if this CPU runs them, else the portable ones (so a
+    /// caller that names kernels can never run instructions the CPU lacks).
+    fn or_portable(self) -> Kernels {
+        if self.runs_here() {
+            self
+        } else {
+            Kernels::Portable
+        }
     }
 }
 
@@ -110,9 +123,8 @@ impl Dense {
         if n == 0 || x_stride < self.inputs || x.len() < (n - 1) * x_stride + self.inputs || y.len() < n * ys {
             return;
         }
-        match kernels {
-            // Safety: the shapes were checked above and the CPU was checked
-            // for the features by `Kernels::available`.
+        match kernels.or_portable() {
+            // Safety: the shapes were checked above, and `or_portable` the CPU's features.
             #[cfg(target_arch = "x86_64")]
             Kernels::Avx512 => unsafe { x86::dense_avx512(self, x, x_stride, y, n, epilogue) },
             #[cfg(target_arch = "x86_64")]
@@ -169,8 +181,8 @@ impl Dense {
 
 /// softplus of every element of `xs`, in place.
 pub fn softplus_all(kernels: Kernels, xs: &mut [f32]) {
-    match kernels {
-        // Safety: the CPU was checked for the features by `Kernels::available`.
+    match kernels.or_portable() {
+        // Safety: `or_portable` checked the CPU's features.
         #[cfg(target_arch = "x86_64")]
         Kernels::Avx512 => unsafe { x86::softplus_avx512(xs) },
         #[cfg(target_arch = "x86_64")]
