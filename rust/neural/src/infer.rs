@@ -156,18 +156,18 @@ impl HostNet {
             la.apply(kern, &h, ws, &mut a, m, Epilogue::Softplus);
             lb.apply(kern, &a, ws, &mut h, m, Epilogue::Accumulate);
         }
-        a.copy_from_slice(&h);
-        softplus_all(kern, &mut a);
-        let bs = self.out.stride();
-        let mut bend = vec![0f32; m * bs];
-        self.out.apply(kern, &a, ws, &mut bend, m, Epilogue::Linear);
+        // The hidden state is not needed after the last layer: its softplus in place.
+        softplus_all(kern, &mut h);
+        let bend_stride = self.out.stride();
+        let mut bend = vec![0f32; m * bend_stride];
+        self.out.apply(kern, &h, ws, &mut bend, m, Epilogue::Linear);
         let mut lines = Vec::with_capacity(self.prior.len());
-        for (i, (xs, bs)) in o.chunks_mut(3 * k).zip(bend.chunks(bs * k)).enumerate() {
+        for (i, (xs, bs)) in o.chunks_mut(3 * k).zip(bend.chunks(bend_stride * k)).enumerate() {
             let s = &starts[i];
             let (p, d) = ([s[0], s[1], s[2]], [s[3], s[4], s[5]]);
             lines.clear();
             lines.extend(self.prior.iter().map(|&h| Line::new(p, d, h)));
-            for (q, (x, b)) in xs.chunks_exact_mut(3).zip(bs.chunks_exact(self.out.stride())).enumerate() {
+            for (q, (x, b)) in xs.chunks_exact_mut(3).zip(bs.chunks_exact(bend_stride)).enumerate() {
                 // Bending predicted in the hole frame, back to world axes.
                 let b: V3 = match &axes[i] {
                     Some(e) => std::array::from_fn(|c| b[0] * e[0][c] + b[1] * e[1][c] + b[2] * e[2][c]),

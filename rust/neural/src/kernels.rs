@@ -37,10 +37,7 @@ impl Kernels {
     /// The fastest kernels this CPU runs (detected once).
     pub fn detect() -> Kernels {
         static DETECTED: OnceLock<Kernels> = OnceLock::new();
-        *DETECTED.get_or_init(|| {
-            let all = Kernels::available();
-            all[0]
-        })
+        *DETECTED.get_or_init(|| Kernels::available()[0])
     }
 
     /// Every kernel set this CPU runs, fastest first (the tests compare them).
@@ -135,17 +132,18 @@ impl Dense {
 
     fn apply_portable(&self, x: &[f32], x_stride: usize, y: &mut [f32], n: usize, epilogue: Epilogue) {
         let ys = self.stride();
-        let mut tmp = Vec::new();
-        // sgemm adds into its output (β = 1): start from the bias, or from
+        let out = &mut y[..n * ys];
+        // sgemm adds into its output (β = 1): the bias goes in first, onto
         // the residual for `Accumulate`.
-        let out: &mut [f32] = if epilogue == Epilogue::Accumulate {
-            tmp.resize(n * ys, 0.0);
-            &mut tmp
-        } else {
-            &mut y[..n * ys]
-        };
         for row in out.chunks_exact_mut(ys) {
-            row[..self.outputs].copy_from_slice(&self.b);
+            let row = &mut row[..self.outputs];
+            if epilogue == Epilogue::Accumulate {
+                for (r, &b) in row.iter_mut().zip(&self.b) {
+                    *r += b;
+                }
+            } else {
+                row.copy_from_slice(&self.b);
+            }
         }
         // Safety: x holds n rows of x_stride ≥ inputs, w outputs × inputs,
         // out n rows of ys ≥ outputs (checked by `apply`).
@@ -167,14 +165,8 @@ impl Dense {
                 1,
             );
         }
-        match epilogue {
-            Epilogue::Linear => {}
-            Epilogue::Softplus => softplus_portable(out),
-            Epilogue::Accumulate => {
-                for (a, &b) in y.iter_mut().zip(&tmp) {
-                    *a += b;
-                }
-            }
+        if epilogue == Epilogue::Softplus {
+            softplus_portable(out);
         }
     }
 }
