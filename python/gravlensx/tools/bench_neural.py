@@ -59,6 +59,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
+# A region's row of the report; shared_with names the region whose network it uses.
+REGION_KEYS = ("region", "position_rms", "velocity_rms", "data_seconds", "train_seconds", "shared_with")
+
+
 def spot_trust_cases(defaults: dict[str, float]) -> list[tuple[str, dict[str, float]]]:
     """Trust settings that scale the self-checks (or turn them off) and keep
     or move the spot checks' tolerance (in pixels): (label, settings)."""
@@ -228,10 +232,7 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
             for k, v in runs.items()
         },
         "flagged": {k: v for k, v in runs["neural"].stats.items() if k.startswith("flagged")},
-        "regions": [
-            {k: r[k] for k in ("region", "position_rms", "velocity_rms", "data_seconds", "train_seconds")}
-            for r in rec["regions"]
-        ],
+        "regions": [{k: r.get(k) for k in REGION_KEYS} for r in rec["regions"]],
         "timings": timings,
         "vs_reference": {k: image_metrics(v, ref) for k, v in list(runs.items()) + [("euler dτ=0.01", euler)]},
         "vs_euler": {k: image_metrics(v, euler) for k, v in runs.items()},
@@ -292,9 +293,12 @@ def write_markdown(results: list[dict], path: Path) -> None:
         ]
         lines += ["| region | position RMS (M) | velocity RMS | data s | train s |", "|---|---|---|---|---|"]
         for g in r["regions"]:
+            # A region whose network another trained: its own rays' errors, no training of its own.
+            shared = g.get("shared_with")
+            train = f"(in {shared})" if shared else f"{g['train_seconds']:.1f}"
             lines.append(
                 f"| {g['region']} | {g['position_rms']:.3f} | {g['velocity_rms']:.4f} | {g['data_seconds']:.1f} "
-                f"| {g['train_seconds']:.1f} |"
+                f"| {train} |"
             )
         lines += ["", f"Flagged by the trust checks: {100 * r['flagged_share']:.1f} % of rays ({r['flagged']}).", ""]
         if r.get("classical_shares"):

@@ -90,6 +90,12 @@ pub struct FieldConfig {
     /// start coordinates (beyond the paper; files without the key had none).
     #[serde(default)]
     pub hole_frame: bool,
+    /// Holes alike to the near field (mass, spin magnitude, near radius, and
+    /// the other holes' pull: `Layout::alike`) share one near network,
+    /// trained on all their rays, each in its own hole frame; needs
+    /// `hole_frame` (beyond the paper; files without the key shared none).
+    #[serde(default)]
+    pub share_near: bool,
     pub generator: Generator,
     /// Tolerance of the adaptive generator.
     pub tolerance: f64,
@@ -128,6 +134,7 @@ impl FieldConfig {
                 max_segments: 14,
                 weak_field_prior: false,
                 hole_frame: false,
+                share_near: false,
                 generator: Generator::Adaptive,
                 tolerance: 1e-8,
                 boundary_share: 0.0,
@@ -158,6 +165,7 @@ impl FieldConfig {
                 max_segments: 14,
                 weak_field_prior: true,
                 hole_frame: true,
+                share_near: true,
                 generator: Generator::Adaptive,
                 tolerance: 1e-7,
                 boundary_share: 0.75,

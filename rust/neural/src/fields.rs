@@ -17,12 +17,12 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use tch::{Device, Kind, Tensor};
 
-use crate::config::FieldConfig;
+use crate::config::{FieldConfig, NetConfig};
 use crate::data;
 use crate::infer::HostNet;
 use crate::layout::{Layout, Region};
 use crate::network::FieldNet;
-use crate::train::{train_region, Monitor, RegionReport};
+use crate::train::{train_region, Monitor, RegionReport, TrainingSet};
 
 const MAGIC: &[u8; 16] = b"GRAVLENSXFIELDS1";
 /// The file name suffix of saved fields (Python, the CLI and the add-on use this one).
@@ -129,12 +129,24 @@ struct HashedSpacetime<'a> {
 pub const RENDER_ONLY: [&str; 3] = ["coarse_samples", "fine_samples", "max_segments"];
 
 /// The configuration as the hash sees it: without `RENDER_ONLY`.
-fn trained_config(cfg: &FieldConfig) -> serde_json::Value {
-    let mut v = serde_json::to_value(cfg).unwrap_or_default();
+fn trained_config(cfg: &FieldConfig, layout: &Layout) -> serde_json::Value {
+    let mut v = config_value(cfg, layout);
     if let Some(o) = v.as_object_mut() {
         for k in RENDER_ONLY {
             o.remove(k);
         }
+    }
+    v
+}
+
+/// The whole configuration, but for `share_near` where no two holes of the
+/// layout share a network: the networks are then the same either way, and
+/// fields saved before the key existed keep their hash.
+fn config_value(cfg: &FieldConfig, layout: &Layout) -> serde_json::Value {
+    let mut v = serde_json::to_value(cfg).unwrap_or_default();
+    let shares = layout.near_leaders(cfg.share_near && cfg.hole_frame).iter().enumerate().any(|(k, &j)| j != k);
+    if let (false, Some(o)) = (shares, v.as_object_mut()) {
+        o.remove("share_near");
     }
     v
 }
@@ -148,14 +160,14 @@ pub fn spacetime_hash(scene: &Scene, cfg: &FieldConfig) -> Result<String, Fields
 }
 
 fn hash_of(scene: &Scene, layout: &Layout, cfg: &FieldConfig) -> String {
-    hash_with(scene, layout, trained_config(cfg))
+    hash_with(scene, layout, trained_config(cfg, layout))
 }
 
 /// The key of fields saved before the hash left out `RENDER_ONLY`: the
 /// whole configuration. Such fields are the same networks, so they are
 /// still accepted.
 fn legacy_hash_of(scene: &Scene, layout: &Layout, cfg: &FieldConfig) -> String {
-    hash_with(scene, layout, serde_json::to_value(cfg).unwrap_or_default())
+    hash_with(scene, layout, config_value(cfg, layout))
 }
 
 fn hash_with(scene: &Scene, layout: &Layout, config: serde_json::Value) -> String {
@@ -261,38 +273,103 @@ impl Fields {
         fields.record.device = device_name(device);
         let t0 = Instant::now();
         let cfg = fields.config.clone();
-        // Progress weights: data generation and training, by ray count × epochs.
         let regions: Vec<Region> = fields.nets.iter().map(|(r, _)| *r).collect();
-        let work = |r: Region| {
+        let leaders = fields.layout.near_leaders(cfg.share_near && cfg.hole_frame);
+        // The regions a network is trained for: a near field's own hole and
+        // the holes sharing its network; none for those others.
+        let members = |r: Region| -> Vec<Region> {
+            match r {
+                Region::Near(k) if leaders[k] == k => (0..leaders.len()).filter(|&j| leaders[j] == k).map(Region::Near).collect(),
+                Region::Near(_) => Vec::new(),
+                Region::Far => vec![Region::Far],
+            }
+        };
+        // A shared network takes the optimiser steps of one: each of its m
+        // regions' rays for 1/m of the epochs (rounded up).
+        let schedule = |r: Region| {
             let n = if matches!(r, Region::Far) { &cfg.far } else { &cfg.near };
-            (n.rays as f64, n.rays as f64 * n.epochs as f64 * 0.05)
+            let m = members(r).len().max(1);
+            NetConfig { epochs: n.epochs.div_ceil(m), ..n.clone() }
+        };
+        // Progress weights: data generation and training, by ray count × epochs.
+        let work = |r: Region| {
+            let n = schedule(r);
+            let m = members(r).len() as f64;
+            (m * n.rays as f64, m * n.rays as f64 * n.epochs as f64 * 0.05)
         };
         let total: f64 = regions.iter().map(|&r| work(r).0 + work(r).1).sum();
         let mut at = 0.0;
+        // Reports of regions whose network an earlier one trained.
+        let mut shared_reports: Vec<(Region, RegionReport)> = Vec::new();
         for (i, &region) in regions.iter().enumerate() {
-            let ncfg = if matches!(region, Region::Far) { cfg.far.clone() } else { cfg.near.clone() };
+            if let Region::Near(k) = region {
+                if leaders[k] != k {
+                    let (first, rest) = fields.nets.split_at_mut(k);
+                    rest[0].1.vs.copy(&first[leaders[k]].1.vs)?;
+                    if let Some(p) = shared_reports.iter().position(|(r, _)| *r == region) {
+                        fields.record.regions.push(shared_reports.swap_remove(p).1);
+                    }
+                    continue;
+                }
+            }
+            let ncfg = schedule(region);
             let (gen_w, train_w) = work(region);
             let mut report = RegionReport { region: region_name(region), ..Default::default() };
-            monitor.set(|s| s.phase = format!("sampling rays for {}", region_name(region)));
-            let td = Instant::now();
-            let done = AtomicUsize::new(0);
-            let n_val = ((ncfg.rays as f64 * cfg.validation_share).ceil() as usize).max(16);
-            let train = data::generate(scene, &fields.layout, &cfg, region, ncfg.rays, 2 * i as u64, &done, &monitor.cancel);
-            let val = data::generate(scene, &fields.layout, &cfg, region, n_val, 2 * i as u64 + 1, &done, &monitor.cancel);
-            report.data_seconds = td.elapsed().as_secs_f64();
+            // Data per region (its own streams of the seed, as if unshared).
+            let mut sets = Vec::new();
+            for member in members(region) {
+                let j = regions.iter().position(|&r| r == member).unwrap_or(i);
+                monitor.set(|s| s.phase = format!("sampling rays for {}", region_name(member)));
+                let td = Instant::now();
+                let done = AtomicUsize::new(0);
+                let n_val = ((ncfg.rays as f64 * cfg.validation_share).ceil() as usize).max(16);
+                let train = data::generate(scene, &fields.layout, &cfg, member, ncfg.rays, 2 * j as u64, &done, &monitor.cancel);
+                let val = data::generate(scene, &fields.layout, &cfg, member, n_val, 2 * j as u64 + 1, &done, &monitor.cancel);
+                let seconds = td.elapsed().as_secs_f64();
+                match (train, val) {
+                    (Some(train), Some(val)) => sets.push((member, j, train, val, seconds)),
+                    _ => break,
+                }
+            }
+            report.data_seconds = sets.first().map_or(0.0, |s| s.4);
             at += gen_w;
-            let (Some(train), Some(val)) = (train, val) else {
+            if sets.len() < members(region).len() {
                 fields.record.regions.push(report);
                 break;
-            };
+            }
             monitor.set(|s| {
                 s.phase = format!("training {}", region_name(region));
                 s.fraction = at / total;
             });
+            let training: Vec<TrainingSet> =
+                sets.iter().map(|(_, j, train, val, _)| TrainingSet { train, val, place: fields.nets[*j].1.placement() }).collect();
             let net = &mut fields.nets[i].1;
             tch::manual_seed(region_seed(cfg.seed, i, 1));
-            train_region(net, &train, &val, &ncfg, &cfg, monitor, (at / total, train_w / total), &mut report)?;
+            let validation = train_region(net, &training, &ncfg, &cfg, monitor, (at / total, train_w / total), &mut report)?;
             at += train_w;
+            // Each region's report gives the network's error on its own rays.
+            for ((member, _, train, val, seconds), (vx, vv)) in sets.iter().zip(validation) {
+                if *member == region {
+                    if sets.len() > 1 {
+                        (report.position_rms, report.velocity_rms) = (vx.sqrt(), vv.sqrt());
+                        report.rays = train.rays;
+                        report.validation_rays = val.rays;
+                    }
+                    continue;
+                }
+                let shared = RegionReport {
+                    region: region_name(*member),
+                    rays: train.rays,
+                    validation_rays: val.rays,
+                    position_rms: vx.sqrt(),
+                    velocity_rms: vv.sqrt(),
+                    data_seconds: *seconds,
+                    completed: report.completed,
+                    shared_with: Some(region_name(region)),
+                    ..Default::default()
+                };
+                shared_reports.push((*member, shared));
+            }
             fields.record.regions.push(report);
             if monitor.cancelled() {
                 break;

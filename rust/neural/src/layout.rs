@@ -144,6 +144,11 @@ impl Layout {
     /// and the unit direction of the Newtonian pull of the other holes at
     /// its centre (zero for a lone hole).
     pub fn hole_frame(&self, k: usize) -> ([f64; 3], [f64; 3]) {
+        (self.near[k].spin, self.pull_of_others(k).normalize_or_zero().to_array())
+    }
+
+    /// The Newtonian pull of the other holes at hole k's centre (Σ m r/r³).
+    fn pull_of_others(&self, k: usize) -> DVec3 {
         let c = self.center(k);
         let mut pull = DVec3::ZERO;
         for (j, n) in self.near.iter().enumerate() {
@@ -152,7 +157,63 @@ impl Layout {
                 pull += r * (n.mass / r.length().powi(3));
             }
         }
-        (self.near[k].spin, pull.normalize_or_zero().to_array())
+        pull
+    }
+
+    /// How hole k sees each other hole: (mass, distance, and the cosines of
+    /// its direction with k's spin axis, with the others' pull and with
+    /// their cross product). These pin the neighbours down up to a rotation
+    /// that keeps the spin and the pull, and tell a neighbourhood from its
+    /// mirror image (whose spin would turn the other way).
+    fn neighbourhood(&self, k: usize) -> Vec<[f64; 5]> {
+        let s = v3(self.near[k].spin).normalize_or_zero();
+        let p = self.pull_of_others(k).normalize_or_zero();
+        let q = s.cross(p);
+        let c = self.center(k);
+        let others = self.near.iter().enumerate().filter(|&(j, _)| j != k);
+        others
+            .map(|(_, n)| {
+                let r = v3(n.center) - c;
+                let u = r.normalize_or_zero();
+                [n.mass, r.length(), s.dot(u), p.dot(u), q.dot(u)]
+            })
+            .collect()
+    }
+
+    /// Whether holes j and k look alike to a near field in its hole frame:
+    /// equal mass, spin magnitude and near radius (to 1e-6), and
+    /// neighbourhoods that a rotation taking j's spin and pull to k's takes
+    /// onto each other (masses to 1e-6, distances and angles to 1e-3: the
+    /// other holes bend rays inside a ball far less than the network errs,
+    /// so a triangle given to four digits still counts as equilateral). The
+    /// frame's inputs (radius, angle, spin and pull in the ray's frame) then
+    /// mean the same bending for both, up to the other holes' own spins,
+    /// which the rotation need not keep (their frame dragging falls off as
+    /// a/r²). The paper's triangle, spins 1, −1, 1, is one such case.
+    pub fn alike(&self, j: usize, k: usize) -> bool {
+        let (a, b) = (&self.near[j], &self.near[k]);
+        let rel = |x: f64, y: f64, tol: f64| (x - y).abs() <= tol * x.abs().max(y.abs());
+        if !(rel(a.mass, b.mass, 1e-6) && rel(a.radius, b.radius, 1e-6) && (v3(a.spin).length() - v3(b.spin).length()).abs() <= 1e-6) {
+            return false;
+        }
+        let same =
+            |x: &[f64; 5], y: &[f64; 5]| rel(x[0], y[0], 1e-6) && rel(x[1], y[1], 1e-3) && (2..5).all(|i| (x[i] - y[i]).abs() <= 1e-3);
+        let mut unmatched = self.neighbourhood(k);
+        for x in self.neighbourhood(j) {
+            match unmatched.iter().position(|y| same(&x, y)) {
+                Some(i) => {
+                    unmatched.swap_remove(i);
+                }
+                None => return false,
+            }
+        }
+        unmatched.is_empty()
+    }
+
+    /// Per near field, the first hole whose network it shares (itself if
+    /// none before it is `alike`). Without sharing, every hole its own.
+    pub fn near_leaders(&self, share: bool) -> Vec<usize> {
+        (0..self.near.len()).map(|k| if share { (0..k).find(|&j| self.alike(j, k)).unwrap_or(k) } else { k }).collect()
     }
 
     /// (centre, length scale, τ scale) that normalise a region's network inputs.

@@ -39,14 +39,28 @@ pub struct FieldNet {
     out: nn::Linear,
     frequencies: usize,
     dropout: f64,
-    center: [f32; 3],
+    place: Placement,
     scale: f32,
     tau_scale: f32,
     prior: Option<WeakField>,
-    frame: Option<HoleFrame>,
     /// What `prior` and `frame` were made from, for `host`.
     prior_masses: Vec<([f64; 3], f64, f64)>,
     frame_axes: Option<([f64; 3], [f64; 3])>,
+}
+
+/// Where a field measures its inputs from: the region's centre and, for a
+/// near field in its hole frame, that frame. Holes sharing one network
+/// (`FieldConfig::share_near`) each train it through their own placement.
+pub struct Placement {
+    center: [f32; 3],
+    frame: Option<HoleFrame>,
+}
+
+impl Clone for Placement {
+    fn clone(&self) -> Placement {
+        let frame = self.frame.as_ref().map(|f| HoleFrame { spin: f.spin.shallow_clone(), pull: f.pull.shallow_clone() });
+        Placement { center: self.center, frame }
+    }
 }
 
 /// A near field's hole frame: the hole's spin over its mass and the unit
@@ -189,11 +203,10 @@ impl FieldNet {
             out,
             frequencies,
             dropout,
-            center: c.as_vec3().to_array(),
+            place: Placement { center: c.as_vec3().to_array(), frame: frame.map(|(s, p)| HoleFrame::new(s, p, device)) },
             scale: s as f32,
             tau_scale: ts as f32,
             prior: WeakField::new(prior, device),
-            frame: frame.map(|(s, p)| HoleFrame::new(s, p, device)),
             prior_masses: if prior.iter().all(|m| m.1 == 0.0) { Vec::new() } else { prior.to_vec() },
             frame_axes: frame,
         }
@@ -224,12 +237,23 @@ impl FieldNet {
         self.prior.as_ref().map(|w| w.offset(p, d, taus))
     }
 
+    /// This network's own placement (for training it on another hole's rays
+    /// through `forward_learned_at`).
+    pub fn placement(&self) -> Placement {
+        self.place.clone()
+    }
+
     /// `forward` without the prior: the straight line plus the learned bending.
     pub fn forward_learned(&self, p: &Tensor, d: &Tensor, taus: &Tensor, train: bool) -> Tensor {
+        self.forward_learned_at(&self.place, p, d, taus, train)
+    }
+
+    /// `forward_learned` with the inputs measured from `place`.
+    pub fn forward_learned_at(&self, place: &Placement, p: &Tensor, d: &Tensor, taus: &Tensor, train: bool) -> Tensor {
         let dev = p.device();
-        let center = Tensor::from_slice(&self.center).to_device(dev).view([1, 3]);
+        let center = Tensor::from_slice(&place.center).to_device(dev).view([1, 3]);
         let pn = (p - &center) / self.scale as f64;
-        let (feats, axes) = match &self.frame {
+        let (feats, axes) = match &place.frame {
             Some(f) => {
                 let (inputs, axes) = f.inputs(&pn, d);
                 (self.encode(&inputs), Some(axes))
@@ -294,7 +318,7 @@ impl FieldNet {
             blocks: self.blocks.iter().map(|(a, b)| (dense(a), dense(b))).collect(),
             out: dense(&self.out),
             frequencies: self.frequencies,
-            center: self.center,
+            center: self.place.center,
             scale: self.scale,
             tau_scale: self.tau_scale,
             prior: self.prior_masses.iter().map(|m| (v3(m.0), m.1 as f32, (m.2 * m.2) as f32)).collect(),

@@ -12,7 +12,7 @@ use tch::{nn, Device, Kind, Tensor};
 
 use crate::config::{FieldConfig, NetConfig};
 use crate::data::RegionData;
-use crate::network::FieldNet;
+use crate::network::{FieldNet, Placement};
 
 /// Live state of a training run, read by the caller's progress reporter.
 #[derive(Clone, Debug, Default, Serialize)]
@@ -69,6 +69,19 @@ pub struct RegionReport {
     /// Times a diverging epoch was undone (best weights back, learning rate halved).
     #[serde(default)]
     pub rollbacks: usize,
+    /// The region whose network this one shares (`FieldConfig::share_near`;
+    /// trained there, on both regions' rays): its report holds the training,
+    /// this one the data and the validation on this region's own rays.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shared_with: Option<String>,
+}
+
+/// One region's rays for a network, and the placement its inputs are
+/// measured from; a shared network trains on several.
+pub struct TrainingSet<'a> {
+    pub train: &'a RegionData,
+    pub val: &'a RegionData,
+    pub place: Placement,
 }
 
 /// A region's data as device tensors.
@@ -78,12 +91,14 @@ pub struct DeviceData {
     positions: Tensor,
     velocities: Tensor,
     rays: i64,
+    place: Placement,
 }
 
 impl DeviceData {
-    /// The data on `device`, with `net`'s weak-field prior (if any) taken
-    /// off the targets, so training steps evaluate only the learned part.
-    pub fn new(d: &RegionData, net: &FieldNet, fd: f64, device: Device) -> DeviceData {
+    /// The data on `device`, seen from `place`, with `net`'s weak-field prior
+    /// (if any) taken off the targets, so training steps evaluate only the
+    /// learned part.
+    pub fn new(d: &RegionData, place: Placement, net: &FieldNet, fd: f64, device: Device) -> DeviceData {
         let (r, s) = (d.rays as i64, d.samples as i64);
         let data = DeviceData {
             starts: Tensor::from_slice(&d.starts).view([r, 6]).to_device(device),
@@ -91,6 +106,7 @@ impl DeviceData {
             positions: Tensor::from_slice(&d.positions).view([r, s, 3]).to_device(device),
             velocities: Tensor::from_slice(&d.velocities).view([r, s, 3]).to_device(device),
             rays: r,
+            place,
         };
         tch::no_grad(|| {
             let chunk = 4096i64;
@@ -121,7 +137,7 @@ fn losses(net: &FieldNet, data: &DeviceData, idx: &Tensor, fd: f64, train: bool)
     let taus = data.taus.index_select(0, idx);
     let s = taus.size()[1];
     let both = Tensor::cat(&[&taus, &(&taus + fd)], 1);
-    let x = net.forward_learned(&st.narrow(1, 0, 3), &st.narrow(1, 3, 3), &both, train);
+    let x = net.forward_learned_at(&data.place, &st.narrow(1, 0, 3), &st.narrow(1, 3, 3), &both, train);
     let x0 = x.narrow(1, 0, s);
     let v = (x.narrow(1, s, s) - &x0) / fd;
     let ex = (x0 - data.positions.index_select(0, idx)).square().mean(Kind::Float);
@@ -177,50 +193,79 @@ fn restore(net: &FieldNet, snap: &[(String, Tensor)]) {
     });
 }
 
-/// Train `net` in place. `progress_span` is the (start, length) of this
-/// region in the overall fraction reported to the monitor.
+/// Validation over several sets: the ray-weighted mean of their losses.
+fn validate_all(net: &FieldNet, sets: &[DeviceData], fd: f64) -> (f64, f64) {
+    let rays: i64 = sets.iter().map(|d| d.rays).sum();
+    let (mut sx, mut sv) = (0.0, 0.0);
+    for d in sets.iter().filter(|d| d.rays > 0) {
+        let (x, v) = validate(net, d, fd);
+        sx += x * d.rays as f64;
+        sv += v * d.rays as f64;
+    }
+    (sx / rays as f64, sv / rays as f64)
+}
+
+/// Train `net` in place on `sets` (one per region it serves). Each step
+/// takes its batch from one set, the sets' batches shuffled together.
+/// `progress_span` is the (start, length) of this network in the overall
+/// fraction reported to the monitor. Returns each set's validation (position
+/// MSE, velocity MSE) with the kept weights.
 #[allow(clippy::too_many_arguments)]
 pub fn train_region(
     net: &mut FieldNet,
-    train: &RegionData,
-    val: &RegionData,
+    sets: &[TrainingSet],
     ncfg: &NetConfig,
     cfg: &FieldConfig,
     monitor: &Monitor,
     progress_span: (f64, f64),
     report: &mut RegionReport,
-) -> Result<(), tch::TchError> {
+) -> Result<Vec<(f64, f64)>, tch::TchError> {
     let device = net.vs.device();
-    let data = DeviceData::new(train, net, cfg.fd_step, device);
-    let vdata = DeviceData::new(val, net, cfg.fd_step, device);
+    let data: Vec<DeviceData> = sets.iter().map(|s| DeviceData::new(s.train, s.place.clone(), net, cfg.fd_step, device)).collect();
+    let vdata: Vec<DeviceData> = sets.iter().map(|s| DeviceData::new(s.val, s.place.clone(), net, cfg.fd_step, device)).collect();
     let mut opt = nn::Adam::default().build(&net.vs, ncfg.learning_rate)?;
     // Halved at every rollback.
     let mut lr_scale = 1.0;
     let batch = ncfg.batch_rays.max(1) as i64;
-    let steps_per_epoch = ((data.rays + batch - 1) / batch).max(1) as usize;
+    // (set, first ray) of every batch of an epoch.
+    let batches: Vec<(usize, i64)> =
+        data.iter().enumerate().flat_map(|(i, d)| (0..(d.rays + batch - 1) / batch).map(move |b| (i, b * batch))).collect();
+    let steps_per_epoch = batches.len().max(1);
     let total = steps_per_epoch * ncfg.epochs;
     let t0 = Instant::now();
     let mut best: Option<(f64, Vec<(String, Tensor)>)> = None;
     let mut step = 0usize;
-    let samples_per_step = (batch * 2 * train.samples as i64) as f64;
+    let samples = sets.first().map_or(0, |s| s.train.samples);
+    let samples_per_step = (batch * 2 * samples as i64) as f64;
     let macs = net.macs_per_sample();
-    report.rays = train.rays;
-    report.validation_rays = val.rays;
+    report.rays = sets.iter().map(|s| s.train.rays).sum();
+    report.validation_rays = sets.iter().map(|s| s.val.rays).sum();
     report.completed = false;
     'epochs: for epoch in 0..ncfg.epochs {
-        let perm = Tensor::randperm(data.rays, (Kind::Int64, device));
+        let perms: Vec<Tensor> = data.iter().map(|d| Tensor::randperm(d.rays, (Kind::Int64, device))).collect();
+        // One set keeps its batches in order (its permutation already mixes the rays).
+        let order: Vec<usize> = if data.len() > 1 {
+            Vec::<i64>::try_from(Tensor::randperm(batches.len() as i64, (Kind::Int64, Device::Cpu)))
+                .unwrap_or_default()
+                .into_iter()
+                .map(|i| i as usize)
+                .collect()
+        } else {
+            (0..batches.len()).collect()
+        };
         let mut sum = 0.0;
         let mut count = 0usize;
-        for b in 0..steps_per_epoch as i64 {
+        for &o in &order {
             if monitor.cancelled() {
                 break 'epochs;
             }
-            let n = batch.min(data.rays - b * batch);
+            let (set, first) = batches[o];
+            let n = batch.min(data[set].rays - first);
             if n <= 0 {
-                break;
+                continue;
             }
-            let idx = perm.narrow(0, b * batch, n);
-            let (ex, ev) = losses(net, &data, &idx, cfg.fd_step, true);
+            let idx = perms[set].narrow(0, first, n);
+            let (ex, ev) = losses(net, &data[set], &idx, cfg.fd_step, true);
             let loss = ex + ev * cfg.velocity_weight;
             opt.set_lr(one_cycle(step, total, ncfg.learning_rate) * lr_scale);
             opt.zero_grad();
@@ -239,12 +284,12 @@ pub fn train_region(
                     s.fraction = progress_span.0 + progress_span.1 * f;
                     s.loss = l;
                     s.samples_per_second = report.samples_seen / el.max(1e-9);
-                    s.rays_per_second = s.samples_per_second / (2 * train.samples).max(1) as f64;
+                    s.rays_per_second = s.samples_per_second / (2 * samples).max(1) as f64;
                     s.eta_seconds = el / f.max(1e-9) * (1.0 - f);
                 });
             }
         }
-        let (vx, vv) = validate(net, &vdata, cfg.fd_step);
+        let (vx, vv) = validate_all(net, &vdata, cfg.fd_step);
         let vloss = vx + cfg.velocity_weight * vv;
         report.curve.push((epoch, sum / count.max(1) as f64, vloss));
         if best.as_ref().is_none_or(|(b, _)| vloss < *b || b.is_nan()) {
@@ -272,7 +317,7 @@ pub fn train_region(
     report.train_seconds += t0.elapsed().as_secs_f64();
     report.train_flops += report.samples_seen * macs * 2.0 * 3.0;
     report.completed = !monitor.cancelled();
-    Ok(())
+    Ok(vdata.iter().map(|d| validate(net, d, cfg.fd_step)).collect())
 }
 
 #[cfg(test)]
@@ -299,7 +344,7 @@ mod tests {
             velocities: (0..rays * samples * 3).map(|i| wave(i, 0.53)).collect(),
         };
         let idx = Tensor::arange(rays as i64, (Kind::Int64, Device::Cpu));
-        let (ex, ev) = losses(&net, &DeviceData::new(&data, &net, fd, Device::Cpu), &idx, fd, false);
+        let (ex, ev) = losses(&net, &DeviceData::new(&data, net.placement(), &net, fd, Device::Cpu), &idx, fd, false);
         // Directly: the full forward (with the prior) against the raw targets.
         let (r, s) = (rays as i64, samples as i64);
         let st = Tensor::from_slice(&data.starts).view([r, 6]);
