@@ -107,6 +107,13 @@ pub struct FieldConfig {
     /// curve (beyond the paper).
     #[serde(default)]
     pub critical_share: f64,
+    /// Share of far-field rays started anywhere in the far region but aimed
+    /// at the holes (at a point within 2.5 near radii of one), as a camera
+    /// looking at them sends its rays: long rays, which the other starts
+    /// (random directions, or leaving a near ball) seldom give (beyond the
+    /// paper; files without the key had none).
+    #[serde(default)]
+    pub far_aimed_share: f64,
     /// Share of held-out validation rays.
     pub validation_share: f64,
     pub seed: u64,
@@ -139,6 +146,7 @@ impl FieldConfig {
                 tolerance: 1e-8,
                 boundary_share: 0.0,
                 critical_share: 0.0,
+                far_aimed_share: 0.0,
                 validation_share: 0.01,
                 seed: 1,
             },
@@ -172,6 +180,7 @@ impl FieldConfig {
                 // Exit directions of near0's escaping boundary rays: 3.1° RMS
                 // without, 2.2° at 0.25, 1.6° at 0.5 (two holes; benchmarks/neural_regions.md).
                 critical_share: 0.5,
+                far_aimed_share: 0.4,
                 validation_share: 0.05,
                 seed: 1,
             },

@@ -111,6 +111,21 @@ pub fn start_of(layout: &Layout, cfg: &FieldConfig, region: Region, rng: &mut Rn
         }
         Region::Far => {
             let sky_c = DVec3::from_array(layout.sky_center);
+            let anywhere = |rng: &mut Rng| loop {
+                let p = sky_c + rng.unit_vector() * layout.sky_radius * rng.uniform().cbrt();
+                if layout.region_of(p) == Region::Far && layout.past_boundary(Region::Far, p, None) < 0.0 {
+                    return p;
+                }
+            };
+            if cfg.far_aimed_share > 0.0 && !layout.near.is_empty() && rng.uniform() < cfg.far_aimed_share {
+                // Aimed at a point near a hole, as camera rays are.
+                let k = (rng.uniform() * layout.near.len() as f64) as usize % layout.near.len();
+                let reach = 2.5 * layout.near[k].radius * rng.uniform().cbrt();
+                let target = layout.center(k) + rng.unit_vector() * reach;
+                let p = anywhere(rng);
+                let d = (target - p).normalize_or_zero();
+                return (p, if d == DVec3::ZERO { rng.unit_vector() } else { d });
+            }
             if rng.uniform() < 0.5 && !layout.near.is_empty() {
                 // Leaving a near ball: on its far-side boundary, heading out.
                 let k = (rng.uniform() * layout.near.len() as f64) as usize % layout.near.len();
@@ -122,12 +137,8 @@ pub fn start_of(layout: &Layout, cfg: &FieldConfig, region: Region, rng: &mut Rn
                 (layout.center(k) + n * (layout.near[k].radius + layout.margin), d)
             } else {
                 // Anywhere in the far region.
-                loop {
-                    let p = sky_c + rng.unit_vector() * layout.sky_radius * rng.uniform().cbrt();
-                    if layout.region_of(p) == Region::Far && layout.past_boundary(Region::Far, p, None) < 0.0 {
-                        return (p, rng.unit_vector());
-                    }
-                }
+                let p = anywhere(rng);
+                (p, rng.unit_vector())
             }
         }
     }

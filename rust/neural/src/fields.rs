@@ -139,14 +139,20 @@ fn trained_config(cfg: &FieldConfig, layout: &Layout) -> serde_json::Value {
     v
 }
 
-/// The whole configuration, but for `share_near` where no two holes of the
-/// layout share a network: the networks are then the same either way, and
-/// fields saved before the key existed keep their hash.
+/// The whole configuration, but for keys that change nothing here: no
+/// `share_near` where no two holes of the layout share a network, no
+/// `far_aimed_share` of 0. Fields saved before those keys existed keep
+/// their hash.
 fn config_value(cfg: &FieldConfig, layout: &Layout) -> serde_json::Value {
     let mut v = serde_json::to_value(cfg).unwrap_or_default();
     let shares = layout.near_leaders(cfg.share_near && cfg.hole_frame).iter().enumerate().any(|(k, &j)| j != k);
-    if let (false, Some(o)) = (shares, v.as_object_mut()) {
-        o.remove("share_near");
+    if let Some(o) = v.as_object_mut() {
+        if !shares {
+            o.remove("share_near");
+        }
+        if cfg.far_aimed_share == 0.0 {
+            o.remove("far_aimed_share");
+        }
     }
     v
 }

@@ -781,3 +781,42 @@ fn shared_near_networks_are_trained_once_and_saved_for_every_hole() {
     g.check_scene(&scene).unwrap();
     assert_eq!(g.positions(Region::Near(1), &moved, &taus, 3), xb);
 }
+
+#[test]
+fn aimed_far_rays_pass_the_holes_and_are_long() {
+    use gravlensx_neural::data::start_of;
+    use gravlensx_neural::layout::{Layout, Region};
+    use gravlensx_neural::rng::Rng;
+    let scene = three_holes();
+    let aimed = FieldConfig { far_aimed_share: 1.0, ..FieldConfig::preset(Preset::Fast) };
+    let plain = FieldConfig { far_aimed_share: 0.0, ..aimed.clone() };
+    let layout = Layout::new(&scene, &aimed).unwrap();
+    let capture: Vec<f64> = scene.spacetime.holes.iter().map(|h| h.exclusion_radius()).collect();
+    // Per start: does the straight half-line pass within 2.5 near radii of a
+    // hole, and how far does it run to the first region boundary?
+    let stats = |cfg: &FieldConfig| {
+        let (mut passing, mut length) = (0usize, 0.0f64);
+        for i in 0..2000u64 {
+            let (p, d) = start_of(&layout, cfg, Region::Far, &mut Rng::new(1, 99, i), &capture);
+            assert!(layout.region_of(p) == Region::Far || layout.past_boundary(Region::Far, p, None) > -1.0, "start {p}");
+            assert!((d.length() - 1.0).abs() < 1e-12);
+            let near = (0..layout.near.len()).any(|k| {
+                let c = layout.center(k) - p;
+                let s = c.dot(d);
+                (c - d * s.max(0.0)).length() <= 2.5 * layout.near[k].radius + 1e-9
+            });
+            passing += near as usize;
+            length += layout.far_jump(p, d, None);
+        }
+        (passing as f64 / 2000.0, length / 2000.0)
+    };
+    let ((share_aimed, len_aimed), (share_plain, len_plain)) = (stats(&aimed), stats(&plain));
+    eprintln!("aimed: {share_aimed:.3} pass a hole, {len_aimed:.1} M to the first boundary; plain: {share_plain:.3}, {len_plain:.1} M");
+    assert!(share_aimed > 0.999 && share_plain < 0.9, "aimed {share_aimed}, plain {share_plain}");
+    // The key at 0 is the fields of before it existed: the same hash.
+    let mut value = serde_json::to_value(&plain).unwrap();
+    value.as_object_mut().unwrap().remove("far_aimed_share");
+    let old: FieldConfig = serde_json::from_value(value).unwrap();
+    assert_eq!(spacetime_hash(&scene, &old).unwrap(), spacetime_hash(&scene, &plain).unwrap());
+    assert_ne!(spacetime_hash(&scene, &aimed).unwrap(), spacetime_hash(&scene, &plain).unwrap());
+}
