@@ -180,7 +180,7 @@ impl FieldConfig {
                 // Exit directions of near0's escaping boundary rays: 3.1° RMS
                 // without, 2.2° at 0.25, 1.6° at 0.5 (two holes; benchmarks/neural_regions.md).
                 critical_share: 0.5,
-                far_aimed_share: 0.4,
+                far_aimed_share: 0.6,
                 validation_share: 0.05,
                 seed: 1,
             },
