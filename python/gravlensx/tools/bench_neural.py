@@ -97,7 +97,8 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
     fields = None
     if fields_path.exists():
         fields = neural.load(fields_path, device=args.device)
-        if not fields.matches(scene):
+        # Kept fields serve only if trained for this scene with the preset as it is now.
+        if not fields.matches(scene) or fields.hash != neural.spacetime_hash(scene, args.preset):
             fields = None
     if fields is None:
         print(f"[{name}] training the {args.preset} preset …", flush=True)
