@@ -53,7 +53,7 @@ METHODS = [
 ]
 
 PRESETS = [
-    ("FAST", "Fast", "Minutes on a CPU (10 to 15 for two holes on 2 cores)"),
+    ("FAST", "Fast", "Minutes on a CPU (about 15 for two holes on 2 cores)"),
     ("PAPER", "Paper", "The paper's network sizes and sample counts: for a GPU, hours"),
     ("TEST", "Test", "Seconds; rough fields for trying the workflow"),
 ]
