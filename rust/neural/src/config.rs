@@ -91,7 +91,7 @@ pub struct FieldConfig {
     #[serde(default)]
     pub hole_frame: bool,
     /// Holes alike to the near field (mass, spin magnitude, near radius, and
-    /// the other holes' pull: `Layout::alike`) share one near network,
+    /// neighbourhoods alike up to a rotation: `Layout::alike`) share one near network,
     /// trained on all their rays, each in its own hole frame; needs
     /// `hole_frame` (beyond the paper; files without the key shared none).
     #[serde(default)]

@@ -193,16 +193,17 @@ fn restore(net: &FieldNet, snap: &[(String, Tensor)]) {
     });
 }
 
-/// Validation over several sets: the ray-weighted mean of their losses.
-fn validate_all(net: &FieldNet, sets: &[DeviceData], fd: f64) -> (f64, f64) {
+/// Validation over several sets: the ray-weighted mean of their losses,
+/// and each set's own.
+fn validate_all(net: &FieldNet, sets: &[DeviceData], fd: f64) -> ((f64, f64), Vec<(f64, f64)>) {
+    let each: Vec<(f64, f64)> = sets.iter().map(|d| validate(net, d, fd)).collect();
     let rays: i64 = sets.iter().map(|d| d.rays).sum();
     let (mut sx, mut sv) = (0.0, 0.0);
-    for d in sets.iter().filter(|d| d.rays > 0) {
-        let (x, v) = validate(net, d, fd);
+    for (d, (x, v)) in sets.iter().zip(&each).filter(|(d, _)| d.rays > 0) {
         sx += x * d.rays as f64;
         sv += v * d.rays as f64;
     }
-    (sx / rays as f64, sv / rays as f64)
+    ((sx / rays as f64, sv / rays as f64), each)
 }
 
 /// Train `net` in place on `sets` (one per region it serves). Each step
@@ -234,6 +235,8 @@ pub fn train_region(
     let total = steps_per_epoch * ncfg.epochs;
     let t0 = Instant::now();
     let mut best: Option<(f64, Vec<(String, Tensor)>)> = None;
+    // Each set's validation at the best epoch.
+    let mut best_each: Option<Vec<(f64, f64)>> = None;
     let mut step = 0usize;
     let samples = sets.first().map_or(0, |s| s.train.samples);
     let samples_per_step = (batch * 2 * samples as i64) as f64;
@@ -289,12 +292,13 @@ pub fn train_region(
                 });
             }
         }
-        let (vx, vv) = validate_all(net, &vdata, cfg.fd_step);
+        let ((vx, vv), each) = validate_all(net, &vdata, cfg.fd_step);
         let vloss = vx + cfg.velocity_weight * vv;
         report.curve.push((epoch, sum / count.max(1) as f64, vloss));
         if best.as_ref().is_none_or(|(b, _)| vloss < *b || b.is_nan()) {
             let snap = net.vs.variables().into_iter().map(|(k, t)| (k, t.detach().copy())).collect();
             best = Some((vloss, snap));
+            best_each = Some(each);
             report.position_rms = vx.sqrt();
             report.velocity_rms = vv.sqrt();
         } else if let Some((b, snap)) = &best {
@@ -317,7 +321,8 @@ pub fn train_region(
     report.train_seconds += t0.elapsed().as_secs_f64();
     report.train_flops += report.samples_seen * macs * 2.0 * 3.0;
     report.completed = !monitor.cancelled();
-    Ok(vdata.iter().map(|d| validate(net, d, cfg.fd_step)).collect())
+    // Cancelled before an epoch ended: the weights as they are.
+    Ok(best_each.unwrap_or_else(|| vdata.iter().map(|d| validate(net, d, cfg.fd_step)).collect()))
 }
 
 #[cfg(test)]
