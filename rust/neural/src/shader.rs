@@ -4,8 +4,10 @@
 //!
 //! Per segment (at most `max_segments` per ray; `segment` runs the steps,
 //! batched over every ray in one region):
-//! 1. coarse samples along τ (near: up to `near_tau_max`·radius; far: the
-//!    straight-line distance to the next near ball or the sky, plus slack);
+//! 1. coarse samples along τ (near: up to `near_tau_max`·radius, then as
+//!    many windows of that length again as a ray still inside needs, up to
+//!    `NEAR_WINDOWS`; far: the straight-line distance to the next near ball or
+//!    the sky, plus slack);
 //! 2. the first coarse sample past the region's boundary (or inside the
 //!    capture sphere) brackets the exit; every sign change of a disk's height
 //!    before it brackets a crossing;
@@ -46,6 +48,14 @@ use crate::trust::{self, TrustSettings};
 /// the sky is finished as a straight line: there the bending is of order
 /// M/R per unit length, far below the far network's position error.
 const SKY_SNAP: f64 = 0.01;
+
+/// Windows of `near_tau_max` radii a near segment is followed through, each
+/// read from the segment's own start: a ray winding about the photon orbits
+/// is still inside after the first, and near-field training rays run until
+/// they leave, however long that takes. A ray still inside after the last is
+/// trapped for the network. (Three holes, `fast`: one window left 2145 of the
+/// 320×180 view's escaping rays black; NEAR_WINDOWS 3 left 113.)
+pub const NEAR_WINDOWS: usize = 3;
 
 /// Whether trusted rays' sky exits are corrected by their spots' measured errors.
 pub const SPOT_CORRECT: bool = true;
@@ -166,6 +176,23 @@ struct Coarse {
     exit: Option<(f64, f64)>,
     captured: bool,
     disks: Vec<(usize, f64, f64)>,
+    /// The last sample, where every sample was finite and none out or captured
+    /// (where a next window starts).
+    inside: Option<DVec3>,
+    /// Windows sampled (near segments; 1 for far ones).
+    windows: usize,
+}
+
+impl Coarse {
+    /// This grid followed by the next window's (which starts at this one's last sample).
+    fn extend(&mut self, next: Coarse) {
+        self.taus.extend_from_slice(&next.taus[1..]);
+        self.exit = next.exit;
+        self.captured = next.captured;
+        self.disks.extend(next.disks);
+        self.inside = next.inside;
+        self.windows += next.windows;
+    }
 }
 
 impl<'a> NeuralShader<'a> {
@@ -245,48 +272,79 @@ impl<'a> NeuralShader<'a> {
     }
 
     /// Steps 1–2: coarse samples along each ray, and the brackets of its exit
-    /// and of its disk crossings.
+    /// and of its disk crossings; near rays still inside get further windows.
     fn coarse(&self, region: Region, rows: &[(DVec3, DVec3)], came_from: &[Option<usize>]) -> Vec<Coarse> {
         let cfg = &self.fields.config;
         let layout = &self.fields.layout;
         let kc = self.segment_samples().0;
-        let lengths = rows.iter().zip(came_from).map(|(&(p, d), &from)| match region {
-            Region::Near(k) => cfg.near_tau_max * layout.near[k].radius,
-            Region::Far => layout.far_jump(p, d, from) * 1.05 + 4.0 * layout.margin,
-        });
-        let taus: Vec<f64> = lengths.flat_map(|l| (1..=kc).map(move |i| l * i as f64 / kc as f64)).collect();
+        let lengths: Vec<f64> = rows
+            .iter()
+            .zip(came_from)
+            .map(|(&(p, d), &from)| match region {
+                Region::Near(k) => cfg.near_tau_max * layout.near[k].radius,
+                Region::Far => layout.far_jump(p, d, from) * 1.05 + 4.0 * layout.margin,
+            })
+            .collect();
+        let window = |w: usize, l: f64| (1..=kc).map(move |i| l * (w as f64 + i as f64 / kc as f64));
+        let taus: Vec<f64> = lengths.iter().flat_map(|&l| window(0, l)).collect();
         let xs = self.eval(region, rows, &taus, kc);
-        (0..rows.len())
-            .map(|j| self.brackets(region, rows[j].0, &taus[j * kc..(j + 1) * kc], &xs[j * kc..(j + 1) * kc], came_from[j]))
-            .collect()
+        let at = |j: usize| j * kc..(j + 1) * kc;
+        let mut out: Vec<Coarse> =
+            (0..rows.len()).map(|j| self.brackets(region, (0.0, rows[j].0), &taus[at(j)], &xs[at(j)], came_from[j])).collect();
+        if matches!(region, Region::Near(_)) {
+            for w in 1..NEAR_WINDOWS {
+                let pending: Vec<usize> = (0..rows.len()).filter(|&j| out[j].inside.is_some()).collect();
+                if pending.is_empty() {
+                    break;
+                }
+                let prows: Vec<(DVec3, DVec3)> = pending.iter().map(|&j| rows[j]).collect();
+                let taus: Vec<f64> = pending.iter().flat_map(|&j| window(w, lengths[j])).collect();
+                let xs = self.eval(region, &prows, &taus, kc);
+                for (n, &j) in pending.iter().enumerate() {
+                    let start = (*out[j].taus.last().unwrap_or(&0.0), out[j].inside.unwrap_or(rows[j].0));
+                    let next = self.brackets(region, start, &taus[at(n)], &xs[at(n)], came_from[j]);
+                    out[j].extend(next);
+                }
+            }
+        }
+        out
     }
 
-    /// Step 2 for one ray: `taus`, `xs` are its coarse samples after the start `p`.
-    fn brackets(&self, region: Region, p: DVec3, taus: &[f64], xs: &[DVec3], came_from: Option<usize>) -> Coarse {
+    /// Step 2 for one window of one ray: `taus`, `xs` are its coarse samples
+    /// after `start` = (τ, position) (the segment's start, or the last sample
+    /// of the window before).
+    fn brackets(&self, region: Region, start: (f64, DVec3), taus: &[f64], xs: &[DVec3], came_from: Option<usize>) -> Coarse {
         let kc = taus.len();
-        let mut grid = vec![0.0];
+        let mut grid = vec![start.0];
         grid.extend_from_slice(taus);
-        let mut pts = vec![p];
+        let mut pts = vec![start.1];
         pts.extend_from_slice(xs);
-        let mut c = Coarse { taus: grid, exit: None, captured: false, disks: Vec::new() };
+        let mut c = Coarse { taus: grid, exit: None, captured: false, disks: Vec::new(), inside: None, windows: 1 };
         let mut last = kc;
+        let mut ended = false;
         for (i, &x) in pts.iter().enumerate().skip(1) {
             if !x.is_finite() {
                 last = i - 1;
+                ended = true;
                 break;
             }
             if let Region::Near(k) = region {
                 if (x - self.fields.layout.center(k)).length() < self.capture_radius(k) {
                     c.captured = true;
                     last = i;
+                    ended = true;
                     break;
                 }
             }
             if self.left(region, x, came_from) > 0.0 {
                 c.exit = Some((c.taus[i - 1], c.taus[i]));
                 last = i;
+                ended = true;
                 break;
             }
+        }
+        if !ended {
+            c.inside = Some(pts[kc]);
         }
         for (di, plane) in self.classical.planes.iter().enumerate() {
             for i in 1..=last {
@@ -365,8 +423,14 @@ impl<'a> NeuralShader<'a> {
     /// Composite a ray's crossings and decide how its segment ends: captured,
     /// out of the budget, or (returned) the τ at which to read its next state.
     fn settle(&self, ray: &mut Ray, region: Region, c: &Coarse, f: Fine) -> Option<f64> {
-        ray.evals += self.segment_samples().0 as u32 + f.evals;
+        ray.evals += (c.taus.len() - 1) as u32 + f.evals;
         ray.hits.extend(f.crossings.iter().map(|&(_, h)| h));
+        if c.windows > 1 {
+            // Still inside after the first window: winding about the photon
+            // orbits, where no smooth network is accurate; the classical
+            // tracer decides under fallback, the fields alone follow it.
+            ray.flag = ray.flag.or(Some(Flag::Budget));
+        }
         if c.captured {
             // A capture must agree with the constants the ray entered with:
             // a ray whose radial potential turns it back cannot fall in.
@@ -386,8 +450,8 @@ impl<'a> NeuralShader<'a> {
         } else if matches!(region, Region::Far) {
             Some(*c.taus.last().unwrap_or(&0.0))
         } else {
-            // Neither out nor captured within the longest near segment:
-            // trapped for the network; the classical tracer decides.
+            // Neither out nor captured within `NEAR_WINDOWS` windows:
+            // trapped for the network (flagged above, as `windows` > 1).
             ray.flag = ray.flag.or(Some(Flag::Budget));
             if let Region::Near(k) = region {
                 ray.hole = self.fields.layout.near[k].hole as u32;

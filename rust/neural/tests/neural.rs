@@ -14,7 +14,7 @@ use gravlensx_core::trace::RayStatus;
 use gravlensx_core::trace::{Method, TraceSettings};
 use gravlensx_neural::config::{FieldConfig, Preset};
 use gravlensx_neural::fields::{spacetime_hash, Fields, FieldsError};
-use gravlensx_neural::shader::{Flag, NeuralOptions, NeuralShader};
+use gravlensx_neural::shader::{Flag, NeuralOptions, NeuralShader, NEAR_WINDOWS};
 use gravlensx_neural::train::Monitor;
 use gravlensx_neural::trust::TrustSettings;
 use tch::Device;
@@ -819,4 +819,37 @@ fn aimed_far_rays_pass_the_holes_and_are_long() {
     let old: FieldConfig = serde_json::from_value(value).unwrap();
     assert_eq!(spacetime_hash(&scene, &old).unwrap(), spacetime_hash(&scene, &plain).unwrap());
     assert_ne!(spacetime_hash(&scene, &aimed).unwrap(), spacetime_hash(&scene, &plain).unwrap());
+}
+
+/// Of the view's pixel rays: the share whose status the fields give as the
+/// classical tracer does, and how many each calls captured (fields, classical).
+fn status_agreement(f: &Fields, scene: &Scene, cam: &Camera) -> (f64, usize, usize) {
+    let dirs = pixel_dirs(cam);
+    let classical = ClassicalShader::new(scene, cam, &[Pass::Combined], TraceSettings::new(Method::Adaptive));
+    let truth: Vec<RayStatus> = dirs.iter().map(|&d| classical.record(d).status).collect();
+    let sh = NeuralShader::new(f, scene, cam, &[Pass::Combined], options(false));
+    let traced = sh.trace(&dirs);
+    let agree = traced.iter().zip(&truth).filter(|(t, &s)| t.0.status == s).count();
+    let count = |it: &mut dyn Iterator<Item = RayStatus>| it.filter(|&s| s == RayStatus::Captured).count();
+    (agree as f64 / dirs.len() as f64, count(&mut traced.iter().map(|t| t.0.status)), count(&mut truth.iter().copied()))
+}
+
+#[test]
+fn near_rays_still_inside_after_a_window_are_followed_not_called_captured() {
+    // Windows a third as long reach, all together, as far as one full window:
+    // the rays that wind about a hole longer than that are then called
+    // captured (trapped for the network), and the shadow grows. Followed
+    // through further full windows, they leave, and the shadow is the
+    // classical one's size.
+    let scene = two_holes();
+    let cam = camera(&scene, 64, 36);
+    let f = fields();
+    let (agree, captured, truth) = status_agreement(f, &scene, &cam);
+    let mut short = Fields::from_bytes(&f.to_bytes(), Device::Cpu).unwrap();
+    short.config.near_tau_max /= NEAR_WINDOWS as f64;
+    let (agree_short, captured_short, _) = status_agreement(&short, &scene, &cam);
+    eprintln!("classical: {truth} captured; fields: status agreement {agree:.3}, {captured} captured; one window's reach {agree_short:.3}, {captured_short}");
+    assert!(agree > 0.97 && agree > agree_short + 0.005, "{agree} vs {agree_short}");
+    assert!(captured.abs_diff(truth) * 10 <= truth, "{captured} captured, classically {truth}");
+    assert!(captured_short > captured + truth / 2, "{captured_short} vs {captured}");
 }
