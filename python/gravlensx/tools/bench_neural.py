@@ -207,7 +207,8 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
     paper_flops = PAPER_GPU_HOURS[name] * 3600 * RTX3090_PEAK_FLOPS
     result = {
         "scene": name,
-        "measured": provenance(),
+        # Taken before the first scene wrote its image, so every scene names the commit run.
+        "measured": getattr(args, "measured", None) or provenance(),
         "resolution": [args.width, args.height],
         "preset": args.preset,
         "device": rec["device"],
@@ -389,6 +390,7 @@ def run(args: argparse.Namespace) -> int:
     old: list[dict] = []
     if args.keep_other_scenes and out.with_suffix(".json").exists():
         old = json.loads(out.with_suffix(".json").read_text(encoding="utf-8"))
+    args.measured = provenance()
     fresh = {s: bench_scene(s, args) for s in args.scenes}
     # The old sections in their order, the scenes run replacing theirs; new scenes last.
     results = [fresh.pop(r["scene"], r) for r in old] + list(fresh.values())
