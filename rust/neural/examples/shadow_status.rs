@@ -1,7 +1,8 @@
 //! Why the fields' shadows differ from the classical ones: every pixel ray of a 320×180 view
 //! marched with the fields alone, its status against a converged classical trace, split by
-//! how the neural ray ended (captured by the capture sphere, or trapped: still inside a near
-//! ball at the segment's longest τ). NEAR_TAU_MAX (environment) overrides the fields' value.
+//! how the neural ray ended (captured by the capture sphere at once, or flagged `Budget`:
+//! it needed more than one window of `near_tau_max` radii, then fell in or stayed inside).
+//! NEAR_TAU_MAX (environment) overrides the fields' window length.
 //!
 //!   cargo run --release -p gravlensx-neural --example shadow_status -- SCENE.json FIELDS.glxfields
 use gravlensx_core::camera::Camera;
@@ -16,6 +17,10 @@ use rayon::prelude::*;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
+    if args.len() < 3 {
+        eprintln!("usage: shadow_status SCENE.json FIELDS.glxfields");
+        std::process::exit(2);
+    }
     let scene_path = std::path::Path::new(&args[1]);
     let scene = parse_scene(&std::fs::read_to_string(scene_path).unwrap(), scene_path.parent()).unwrap();
     let mut fields = Fields::load(std::path::Path::new(&args[2]), tch::Device::Cpu).unwrap();
@@ -35,8 +40,8 @@ fn main() {
     let mut counts = std::collections::BTreeMap::new();
     for ((rec, flag, _), t) in traced.iter().zip(&truth) {
         let how = match (rec.status, flag) {
-            (RayStatus::Captured, Some(Flag::Budget)) => "captured (trapped)",
-            (RayStatus::Captured, _) => "captured (sphere)",
+            (RayStatus::Captured, Some(Flag::Budget)) => "captured (wound)",
+            (RayStatus::Captured, _) => "captured (at once)",
             (RayStatus::Sky, _) => "sky",
             _ => "failed",
         };

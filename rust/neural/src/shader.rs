@@ -53,8 +53,8 @@ const SKY_SNAP: f64 = 0.01;
 /// read from the segment's own start: a ray winding about the photon orbits
 /// is still inside after the first, and near-field training rays run until
 /// they leave, however long that takes. A ray still inside after the last is
-/// trapped for the network. (Three holes, `fast`: one window left 2145 of the
-/// 320×180 view's escaping rays black; NEAR_WINDOWS 3 left 113.)
+/// trapped for the network. (Three holes, `fast`, 320×180: one window left
+/// 2145 of the view's escaping rays trapped, so black; three windows, 36.)
 pub const NEAR_WINDOWS: usize = 3;
 
 /// Whether trusted rays' sky exits are corrected by their spots' measured errors.
@@ -321,29 +321,26 @@ impl<'a> NeuralShader<'a> {
         pts.extend_from_slice(xs);
         let mut c = Coarse { taus: grid, exit: None, captured: false, disks: Vec::new(), inside: None, windows: 1 };
         let mut last = kc;
-        let mut ended = false;
         for (i, &x) in pts.iter().enumerate().skip(1) {
             if !x.is_finite() {
                 last = i - 1;
-                ended = true;
                 break;
             }
             if let Region::Near(k) = region {
                 if (x - self.fields.layout.center(k)).length() < self.capture_radius(k) {
                     c.captured = true;
                     last = i;
-                    ended = true;
                     break;
                 }
             }
             if self.left(region, x, came_from) > 0.0 {
                 c.exit = Some((c.taus[i - 1], c.taus[i]));
                 last = i;
-                ended = true;
                 break;
             }
         }
-        if !ended {
+        // Every sample finite, none out or captured: still inside.
+        if last == kc && !c.captured && c.exit.is_none() {
             c.inside = Some(pts[kc]);
         }
         for (di, plane) in self.classical.planes.iter().enumerate() {
@@ -450,8 +447,9 @@ impl<'a> NeuralShader<'a> {
         } else if matches!(region, Region::Far) {
             Some(*c.taus.last().unwrap_or(&0.0))
         } else {
-            // Neither out nor captured within `NEAR_WINDOWS` windows:
-            // trapped for the network (flagged above, as `windows` > 1).
+            // Neither out nor captured: still inside after `NEAR_WINDOWS`
+            // windows (trapped for the network), or its samples stopped
+            // being finite; the classical tracer decides.
             ray.flag = ray.flag.or(Some(Flag::Budget));
             if let Region::Near(k) = region {
                 ray.hole = self.fields.layout.near[k].hole as u32;
