@@ -248,8 +248,10 @@ def test_trust_thresholds_trade_flagged_rays_for_quality_and_bad_ones_are_named(
             # The spot tile size sets the spot checks' density, not a tolerance: kept.
             trust={k: v if k == "spot_spacing" else v * scale for k, v in defaults.items()},
         )
-        runs[scale] = (out.stats["flagged"] / out.stats["traced"], psnr(out["combined"], ref["combined"]))
-    # Stricter thresholds flag more rays, and the classical fallback then makes the image closer.
+        # Through the map, rays between flagged corners are traced classically without being marched.
+        classical = out.stats["flagged"] + out.stats["classical_direct"]
+        runs[scale] = (classical / out.stats["traced"], psnr(out["combined"], ref["combined"]))
+    # Stricter thresholds send more rays to the classical tracer, and the image comes closer.
     assert runs[0.25][0] > runs[1.0][0] > runs[4.0][0], runs
     assert runs[0.25][1] >= runs[4.0][1], runs
     # Zero tolerance for drift and speed flags every ray that crossed a near field or moved.
@@ -261,8 +263,10 @@ def test_trust_thresholds_trade_flagged_rays_for_quality_and_bad_ones_are_named(
         passes=["combined"],
         trust={"invariant_tolerance": 0.0, "speed_tolerance": 0.0},
     )
-    # Under the map every traced ray is then classical: the classical map render.
-    assert everything.stats["flagged"] == everything.stats["traced"]
+    # Under the map every traced ray is then classical: the classical map render. Only the
+    # rays of the map's edge rows are marched; the rest lie between flagged corners.
+    st = everything.stats
+    assert st["flagged"] + st["classical_direct"] == st["traced"] and st["classical_direct"] > 0.8 * st["traced"], st
     classical_map = gravlensx.render(scene, cam, passes=["combined"])
     assert np.array_equal(everything["combined"], classical_map["combined"])
     bad: list[tuple[dict[str, Any], str]] = [
@@ -426,6 +430,9 @@ def test_bench_neural_writes_its_tables_on_the_test_preset(tmp_path):
     assert set(shares) == {"strict", "lean"}
     assert all(0 <= c["flagged"] <= 1 and 0 <= c["spot_checks"] <= 1 for c in shares.values())
     assert "by trust preset" in md
+    # Under the map with fallback, rays between flagged corners are counted apart.
+    assert all(b["classical_direct"] == 0 for k, b in r["breakdown"].items() if "map" not in k or "fallback" not in k)
+    assert "at once (map)" in md
     assert (tmp_path / "neural_two_black_holes.png").stat().st_size > 1000
 
 

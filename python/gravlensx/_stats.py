@@ -40,6 +40,8 @@ class RenderStats(TypedDict):
     flagged_flow: NotRequired[int]
     flagged_spot: NotRequired[int]
     spot_checks: NotRequired[int]
+    #: Lensing-map rays traced classically without the network (their cell's corners all flagged).
+    classical_direct: NotRequired[int]
     #: (coarse, fine) network samples per segment of the render.
     segment_samples: NotRequired[tuple[int, int]]
     network_samples: NotRequired[int]

@@ -67,7 +67,11 @@ def test_train_fields_then_render_with_them(scene, tmp_path):
     s.neural_trust = "LEAN"
     assert export_plan_trust(scene) == "lean"
     lean = render.trace_frame(scene)
-    assert lean["flagged"] / lean["traced"] < stats["flagged"] / stats["traced"], (lean, stats)
+    # (Through the map, rays between flagged corners go to the tracer without being marched.)
+    def classical_share(st: dict) -> float:
+        return (st["flagged"] + st["classical_direct"]) / st["traced"]
+
+    assert classical_share(lean) < classical_share(stats), (lean, stats)
     s.neural_trust = "STRICT"
     # The classical render of the same frame with the same (origin-centred) sky.
     from bl_ext.user_default.gravlensx import export

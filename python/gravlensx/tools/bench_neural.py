@@ -229,7 +229,16 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
         "breakdown": {
             k: {
                 s: v.stats[s]
-                for s in ("traced", "network_samples", "network_seconds", "march_seconds", "fallback_seconds")
+                for s in (
+                    "traced",
+                    "flagged",
+                    "spot_checks",
+                    "classical_direct",
+                    "network_samples",
+                    "network_seconds",
+                    "march_seconds",
+                    "fallback_seconds",
+                )
             }
             for k, v in runs.items()
         },
@@ -361,12 +370,14 @@ def write_markdown(results: list[dict], path: Path) -> None:
             "",
             "Where the neural renders' time goes (seconds summed over both threads):",
             "",
-            "| render | rays marched | network samples | network s | march s (network included) | fallback s |",
-            "|---|---|---|---|---|---|",
+            "| render | rays traced | classical: flagged / spot checks / at once (map) | network samples "
+            "| network s | march s (network included) | fallback s |",
+            "|---|---|---|---|---|---|---|",
         ]
         for k, b in r["breakdown"].items():
+            classical = " / ".join(str(b.get(s, 0)) for s in ("flagged", "spot_checks", "classical_direct"))
             lines.append(
-                f"| {k} | {b['traced']} | {b['network_samples']:,} | {b['network_seconds']:.2f} "
+                f"| {k} | {b['traced']} | {classical} | {b['network_samples']:,} | {b['network_seconds']:.2f} "
                 f"| {b['march_seconds']:.2f} | {b['fallback_seconds']:.2f} |"
             )
         lines.append("")

@@ -33,7 +33,10 @@
 //! per-ray trace).
 //!
 //! The image is processed in bands one coarse cell high, in parallel; a band
-//! asks the shader for all the rays of one refinement level at once.
+//! asks the shader for all the rays of one refinement level at once, telling
+//! it which rays refine a cell whose corners all came from the shader's
+//! fallback ([`LensShader::lens_records_refining`]: the neural shader then
+//! traces them classically at once).
 
 use glam::DVec3;
 use rayon::prelude::*;
@@ -334,22 +337,27 @@ impl MapBand<'_> {
                 return None;
             }
             // Every node of every active cell that is not traced yet, once.
+            // With each, whether its cell's corners were all fallback records.
             let mut want: Vec<(usize, usize)> = Vec::new();
+            let mut fallback_around: Vec<bool> = Vec::new();
             for c in &active {
                 let (xn, nx) = c.xnodes();
                 let (yn, ny) = c.ynodes();
+                let corners = [(c.i0, c.j0), (c.i1, c.j0), (c.i0, c.j1), (c.i1, c.j1)];
+                let fallback = corners.iter().all(|&(i, j)| slots[at(i, j)].as_ref().is_some_and(|r| r.fallback));
                 for &j in &yn[..ny] {
                     for &i in &xn[..nx] {
                         if !traced[at(i, j)] {
                             traced[at(i, j)] = true;
                             want.push((i, j));
+                            fallback_around.push(fallback);
                         }
                     }
                 }
             }
             if !want.is_empty() {
                 let dirs: Vec<DVec3> = want.iter().map(|&(i, j)| self.grid.direction(i, j)).collect();
-                let recs = self.shader.lens_records(&dirs);
+                let recs = self.shader.lens_records_refining(&dirs, &fallback_around);
                 for (&(i, j), rec) in want.iter().zip(recs) {
                     self.film.count_traced(rec.steps as u64, rec.evaluations as u64);
                     slots[at(i, j)] = Some(rec);

@@ -62,12 +62,23 @@ pub struct RayRecord {
     pub hits: Vec<PlaneHit>,
     pub steps: u32,
     pub evaluations: u32,
+    /// Traced by a shader's classical fallback because its own method was
+    /// not trusted for this ray (the neural shader's flagged rays).
+    pub fallback: bool,
 }
 
 /// A shader that can serve the lensing map.
 pub trait LensShader: RayShader {
     /// The geometry of the rays along `dirs`.
     fn lens_records(&self, dirs: &[DVec3]) -> Vec<RayRecord>;
+    /// `lens_records` for rays that refine map cells: `fallback_around[k]`
+    /// says every corner of ray k's cell was a `fallback` record. A shader
+    /// with a fallback may trace those rays with it at once, instead of
+    /// spending its own method on rays it would most likely distrust too.
+    fn lens_records_refining(&self, dirs: &[DVec3], fallback_around: &[bool]) -> Vec<RayRecord> {
+        let _ = fallback_around;
+        self.lens_records(dirs)
+    }
     /// How records become colour.
     fn shading(&self) -> &Shading<'_>;
 }
@@ -159,6 +170,7 @@ impl LensShader for ClassicalShader<'_> {
                 hits,
                 steps: end.steps,
                 evaluations: end.evaluations,
+                fallback: false,
             })
             .collect()
     }

@@ -59,6 +59,7 @@ struct Counts {
     rays: u64,
     flagged: u64,
     spots: u64,
+    direct: u64,
     samples: u64,
     calls: u64,
     rows: u64,
@@ -77,6 +78,7 @@ fn counts(c: &NeuralCounts) -> Counts {
         rays: g(&c.rays),
         flagged: g(&c.flagged),
         spots: g(&c.spot_checks),
+        direct: g(&c.direct),
         samples: g(&c.network_samples),
         calls: g(&c.network_calls),
         rows: g(&c.network_rows),
@@ -294,19 +296,20 @@ fn main() {
         println!("| {region:?} | {b} | {:.1} | {:.3} | {rate:.1} |", secs * 1e3, secs / (n * k) as f64 * 1e6);
     }
     println!();
-    println!("| render | wall s | × adaptive full | rays marched | flagged | spots | network samples / ray | rows / call | network s | lock wait s | march − network s | fallback s | spot s | MFLOP / ray | network GFLOP/s | FLOP bound s |");
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("| render | wall s | × adaptive full | rays marched | flagged | spots | direct | network samples / ray | rows / call | network s | lock wait s | march − network s | fallback s | spot s | MFLOP / ray | network GFLOP/s | FLOP bound s |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in &rows {
         match &r.neural {
-            None => println!("| {} | {:.2} | {:.2} | {} | | | | | | | | | | | | |", r.label, r.wall, r.wall / full, r.traced),
+            None => println!("| {} | {:.2} | {:.2} | {} | | | | | | | | | | | | | |", r.label, r.wall, r.wall / full, r.traced),
             Some(n) => println!(
-                "| {} | {:.2} | {:.2} | {} | {:.1} % | {} | {:.1} | {:.0} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} | {:.2} |",
+                "| {} | {:.2} | {:.2} | {} | {:.1} % | {} | {} | {:.1} | {:.0} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} | {:.2} |",
                 r.label,
                 r.wall,
                 r.wall / full,
                 n.rays,
                 100.0 * n.flagged as f64 / n.rays.max(1) as f64,
                 n.spots,
+                n.direct,
                 n.samples as f64 / n.rays.max(1) as f64,
                 n.rows as f64 / n.calls.max(1) as f64,
                 n.network,

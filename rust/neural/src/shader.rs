@@ -28,7 +28,9 @@
 //! record before the map compares or interpolates anything, so the map's
 //! refinement test sees the classical geometry there, and a cell that mixes
 //! neural and classical nodes is interpolated only where they agree within
-//! the map's tolerance.
+//! the map's tolerance. A ray that refines a cell whose corners were all
+//! flagged is traced classically without the network (`direct`), so where
+//! the fields are not trusted the map is the classical map.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
@@ -97,6 +99,9 @@ pub struct NeuralCounts {
     pub flagged_spot: AtomicU64,
     /// Rays traced classically as spot checks.
     pub spot_checks: AtomicU64,
+    /// Rays of the lensing map traced classically without the network,
+    /// every corner of their cell flagged (`LensShader::lens_records_refining`).
+    pub direct: AtomicU64,
     pub network_samples: AtomicU64,
     /// Network calls, and the rays (p, d) they were given (the per-ray first layer runs once per row).
     pub network_calls: AtomicU64,
@@ -626,10 +631,26 @@ impl<'a> NeuralShader<'a> {
         rays
     }
 
+    /// The classical records of `dirs`, marked as the fallback's.
+    fn fallback_records(&self, dirs: &[DVec3]) -> Vec<RayRecord> {
+        let mut recs = self.classical.lens_records(dirs);
+        recs.iter_mut().for_each(|r| r.fallback = true);
+        recs
+    }
+
     /// The neural record of a marched ray.
     fn record_of(&self, ray: Ray) -> RayRecord {
         let (status, exit_point, direction) = ray.done.unwrap_or((RayStatus::Failed, ray.p, DVec3::ZERO));
-        RayRecord { status, exit_point, direction, hole: ray.hole, hits: ray.hits, steps: ray.segments, evaluations: ray.evals }
+        RayRecord {
+            status,
+            exit_point,
+            direction,
+            hole: ray.hole,
+            hits: ray.hits,
+            steps: ray.segments,
+            evaluations: ray.evals,
+            fallback: false,
+        }
     }
 
     /// March the rays along `dirs` with the fields alone: each one's neural
@@ -802,7 +823,38 @@ impl RayShader for NeuralShader<'_> {
 
 impl LensShader for NeuralShader<'_> {
     fn lens_records(&self, dirs: &[DVec3]) -> Vec<RayRecord> {
-        self.serve(dirs, |rec| rec, |d| self.classical.lens_records(d))
+        self.serve(dirs, |rec| rec, |d| self.fallback_records(d))
+    }
+    /// Under fallback, a ray between flagged corners goes to the classical
+    /// tracer at once: flagged regions are wide and smooth (a near field
+    /// that does not conserve the constants there), so the network would
+    /// most likely be distrusted again, and the map then refines them as
+    /// the classical map does. (Three holes, `fast`: 93 % of the map's rays
+    /// are flagged, and the network costs more per ray than the tracer.)
+    fn lens_records_refining(&self, dirs: &[DVec3], fallback_around: &[bool]) -> Vec<RayRecord> {
+        if !self.opts.fallback || !fallback_around.contains(&true) {
+            return self.lens_records(dirs);
+        }
+        let pick = |want: bool| -> Vec<DVec3> { dirs.iter().zip(fallback_around).filter(|(_, &f)| f == want).map(|(&d, _)| d).collect() };
+        let (direct, own) = (pick(true), pick(false));
+        let t0 = Instant::now();
+        let direct_recs = self.fallback_records(&direct);
+        self.counts.direct.fetch_add(direct.len() as u64, Ordering::Relaxed);
+        self.counts.fallback_ns.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        let own_recs = if own.is_empty() { Vec::new() } else { self.lens_records(&own) };
+        let (mut direct_recs, mut own_recs) = (direct_recs.into_iter(), own_recs.into_iter());
+        let failed = || RayRecord {
+            status: RayStatus::Failed,
+            exit_point: self.classical.origin,
+            direction: DVec3::ZERO,
+            hole: 0,
+            hits: Vec::new(),
+            steps: 0,
+            evaluations: 0,
+            fallback: true,
+        };
+        // (Each shader answers every ray; `failed` only keeps the count if one did not.)
+        fallback_around.iter().map(|&f| if f { direct_recs.next() } else { own_recs.next() }.unwrap_or_else(failed)).collect()
     }
     fn shading(&self) -> &Shading<'_> {
         &self.classical.shading

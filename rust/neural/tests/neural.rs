@@ -439,6 +439,37 @@ fn map_neural_render_matches_the_full_one_with_far_fewer_network_samples() {
     }
 }
 
+#[test]
+fn under_the_map_rays_between_flagged_corners_skip_the_network() {
+    // Every ray flagged (no speed is within a negative tolerance): the map's
+    // shared edge rows are marched and replaced by their classical records,
+    // every ray that refines a cell is traced classically at once, and the
+    // picture is the classical map's exactly.
+    let scene = two_holes();
+    let cam = camera(&scene, 96, 54);
+    let f = fields();
+    let mut opts = options(true);
+    opts.trust.speed_tolerance = -1.0;
+    let passes = [Pass::Combined];
+    let settings = MapSettings::default();
+    let sh = NeuralShader::new(f, &scene, &cam, &passes, opts);
+    let (mut neural, ns) = render_map_with(&sh, &cam, &passes, 1, settings, &Progress::default()).unwrap();
+    let cl = ClassicalShader::new(&scene, &cam, &passes, opts.classical);
+    let (mut classical, cs) = render_map_with(&cl, &cam, &passes, 1, settings, &Progress::default()).unwrap();
+    let (a, b) = (neural.remove(0).1, classical.remove(0).1);
+    assert!(a.data == b.data, "map + fallback, all flagged, differs from the classical map");
+    let load = |c: &std::sync::atomic::AtomicU64| c.load(std::sync::atomic::Ordering::Relaxed);
+    let (marched, direct) = (load(&sh.counts.rays), load(&sh.counts.direct));
+    eprintln!("marched {marched}, direct {direct}, classical map {}", cs.traced);
+    assert_eq!(load(&sh.counts.flagged), marched, "every marched ray is flagged");
+    assert_eq!(marched + direct, cs.traced, "the classical map's rays, each traced once");
+    assert_eq!(ns.traced, cs.traced);
+    // The edge rows: every 16 px, their lattice and midpoints (every 8 px).
+    let edge_rays = (54u64.div_ceil(16) + 1) * (96 / 8 + 1);
+    assert!(marched <= edge_rays, "{marched} rays marched by the network, {edge_rays} on the edge rows");
+    assert!(direct as f64 > 0.8 * cs.traced as f64, "{direct} of {} rays traced at once", cs.traced);
+}
+
 fn same_record(a: &RayRecord, b: &RayRecord) -> bool {
     a.status == b.status && a.exit_point == b.exit_point && a.direction == b.direction && a.hits.len() == b.hits.len()
 }

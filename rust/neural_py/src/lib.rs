@@ -173,6 +173,7 @@ impl NativeFields {
         st.set_item("flagged_flow", get(&c.flagged_flow))?;
         st.set_item("flagged_spot", get(&c.flagged_spot))?;
         st.set_item("spot_checks", get(&c.spot_checks))?;
+        st.set_item("classical_direct", get(&c.direct))?;
         st.set_item("segment_samples", shader.segment_samples())?;
         st.set_item("network_samples", get(&c.network_samples))?;
         st.set_item("network_calls", get(&c.network_calls))?;
