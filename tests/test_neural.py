@@ -432,7 +432,7 @@ def test_bench_neural_writes_its_tables_on_the_test_preset(tmp_path):
     assert "by trust preset" in md
     # Under the map with fallback, rays between flagged corners are counted apart.
     assert all(b["classical_direct"] == 0 for k, b in r["breakdown"].items() if "map" not in k or "fallback" not in k)
-    assert "at once (map)" in md
+    assert "flagged / spot checks / at once" in md
     assert (tmp_path / "neural_two_black_holes.png").stat().st_size > 1000
 
 

@@ -67,6 +67,7 @@ def test_train_fields_then_render_with_them(scene, tmp_path):
     s.neural_trust = "LEAN"
     assert export_plan_trust(scene) == "lean"
     lean = render.trace_frame(scene)
+
     # (Through the map, rays between flagged corners go to the tracer without being marched.)
     def classical_share(st: dict) -> float:
         return (st["flagged"] + st["classical_direct"]) / st["traced"]

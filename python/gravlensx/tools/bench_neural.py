@@ -368,9 +368,12 @@ def write_markdown(results: list[dict], path: Path) -> None:
             "|" + "---|" * len(names),
             "| " + " | ".join(f"{r['timings'][k]:.2f}" for k in names) + " |",
             "",
-            "Where the neural renders' time goes (seconds summed over both threads):",
+            "Where the neural renders' time goes (seconds summed over both threads). Rays traced: the "
+            "map's nodes or every sample; with fallback the flagged ones, the spot checks and (through the "
+            "map) the rays between flagged corners, *at once*, are traced classically, the last without "
+            "the network:",
             "",
-            "| render | rays traced | classical: flagged / spot checks / at once (map) | network samples "
+            "| render | rays traced | flagged / spot checks / at once | network samples "
             "| network s | march s (network included) | fallback s |",
             "|---|---|---|---|---|---|---|",
         ]
