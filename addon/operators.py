@@ -119,7 +119,7 @@ class TraceFrame(JobModal):
         except ValueError as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
-        self.report({"INFO"}, "unchanged" if stats is None else f"{stats['rays']} rays in {stats['seconds']:.1f} s")
+        self.report({"INFO"}, "unchanged" if stats is None else render.summary(stats))
         return {"FINISHED"}
 
     def invoke(self, context, event):
@@ -152,7 +152,9 @@ class TraceFrame(JobModal):
                 self.report({"ERROR"}, str(job.error))
             return {"CANCELLED"}
         job.frame.apply(context.scene, job.result)
-        self.report({"INFO"}, f"{job.result.stats['rays']} rays in {job.result.stats['seconds']:.1f} s")
+        from . import render
+
+        self.report({"INFO"}, render.summary(job.result.stats))
         if self.render_after:
             # The frame is unchanged now, so the render's own handler reuses it.
             bpy.ops.render.render("INVOKE_DEFAULT")

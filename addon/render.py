@@ -445,6 +445,18 @@ def trace_frame(scene: bpy.types.Scene, depsgraph=None, progress=None) -> dict |
     return frame.apply(scene, frame.compute(progress))
 
 
+def summary(stats: dict) -> str:
+    """One line for the status bar and the console: rays and time, and with
+    neural fields and fallback the share of the traced rays the classical
+    tracer took (flagged ones, and through the map the rays between them)."""
+    text = f"{stats['rays']} rays in {stats['seconds']:.1f} s"
+    if stats.get("method") == "neural" and stats.get("fallback"):
+        classical = stats.get("flagged", 0) + stats.get("classical_direct", 0)
+        traced = max(stats.get("traced", 0), 1)
+        text += f", {100 * classical / traced:.0f} % of {traced} traced rays classical (not trusted to the fields)"
+    return text
+
+
 # Blender calls render_pre before it evaluates an animation frame, then
 # frame_change_post with the render's evaluated depsgraph: a still is traced in
 # render_pre, every animation frame again (when it changed) in frame_change_post.
@@ -531,10 +543,7 @@ def trace_for_render(scene: bpy.types.Scene, depsgraph=None) -> None:
     try:
         stats = trace_frame(scene, depsgraph, progress=report)
         if stats is not None:
-            print(
-                f"GravLensX: frame {frame_no}: {stats['rays']} rays in {stats['seconds']:.1f} s, "
-                f"{stats['failed']} failed"
-            )
+            print(f"GravLensX: frame {frame_no}: {summary(stats)}, {stats['failed']} failed")
         SESSION.last_error = None
     except Exception as e:
         SESSION.last_key = None

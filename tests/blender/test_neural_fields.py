@@ -62,6 +62,10 @@ def test_train_fields_then_render_with_them(scene, tmp_path):
     assert fields.config["preset"] == "test" and fields.complete
     stats = render.trace_frame(scene)
     assert stats["method"] == "neural" and 0 < stats["flagged"]
+    # The status line says how much of the frame the classical tracer took.
+    share = 100 * (stats["flagged"] + stats["classical_direct"]) / stats["traced"]
+    assert f", {share:.0f} % of {stats['traced']} traced rays classical" in render.summary(stats)
+    assert "classical" not in render.summary({**stats, "method": "adaptive"})
     neural_px = np.array(bpy.data.images[render.IMAGE_NAME].pixels[:]).reshape(36, 64, 4)[::-1]
     # Trust: Lean keeps more of the fields' rays (the render takes the core's preset).
     s.neural_trust = "LEAN"
