@@ -165,6 +165,11 @@ impl Cell {
     fn ynodes(&self) -> ([usize; 3], usize) {
         nodes_1d(self.j0, self.j1)
     }
+    /// The corner samples, in the order of the bilinear weights
+    /// (i0, j0), (i1, j0), (i0, j1), (i1, j1).
+    fn corners(&self) -> [(usize, usize); 4] {
+        [(self.i0, self.j0), (self.i1, self.j0), (self.i0, self.j1), (self.i1, self.j1)]
+    }
     /// Every sample of the cell is a node.
     fn atomic(&self) -> bool {
         self.i1 - self.i0 <= 2 && self.j1 - self.j0 <= 2
@@ -343,8 +348,7 @@ impl MapBand<'_> {
             for c in &active {
                 let (xn, nx) = c.xnodes();
                 let (yn, ny) = c.ynodes();
-                let corners = [(c.i0, c.j0), (c.i1, c.j0), (c.i0, c.j1), (c.i1, c.j1)];
-                let fallback = corners.iter().all(|&(i, j)| slots[at(i, j)].as_ref().is_some_and(|r| r.fallback));
+                let fallback = c.corners().iter().all(|&(i, j)| slots[at(i, j)].as_ref().is_some_and(|r| r.fallback));
                 for &j in &yn[..ny] {
                     for &i in &xn[..nx] {
                         if !traced[at(i, j)] {
@@ -434,7 +438,8 @@ impl MapBand<'_> {
     /// within tolerance of the bilinear prediction from its corners.
     fn smooth(&self, c: &Cell, slots: &[Option<RayRecord>], at: &dyn Fn(usize, usize) -> usize) -> bool {
         let get = |i, j| slots[at(i, j)].as_ref().expect("nodes are traced before they are judged");
-        let corners = [get(c.i0, c.j0), get(c.i1, c.j0), get(c.i0, c.j1), get(c.i1, c.j1)];
+        let corner_at = c.corners();
+        let corners = corner_at.map(|(i, j)| get(i, j));
         let (xn, nx) = c.xnodes();
         let (yn, ny) = c.ynodes();
         let first = corners[0];
@@ -451,7 +456,6 @@ impl MapBand<'_> {
             .map(|k| nodes().map(|r| off_annulus(&disks[r.hits[k].disk as usize].plane, r.hits[k].uv)).fold(f64::INFINITY, f64::min))
             .collect();
         let escaped = first.status == RayStatus::Sky;
-        let corner_at = [(c.i0, c.j0), (c.i1, c.j0), (c.i0, c.j1), (c.i1, c.j1)];
         let res: Vec<(DVec3, DVec3)> = (0..4).map(|k| self.residual(corners[k], corner_at[k].0, corner_at[k].1)).collect();
         for &j in &yn[..ny] {
             for &i in &xn[..nx] {
