@@ -6,19 +6,14 @@
 //!   cargo run --release -p gravlensx-neural --example far_exit -- SCENE.json FIELDS.glxfields
 use glam::DVec3;
 use gravlensx_core::camera::Camera;
-use gravlensx_core::scene::parse_scene;
 use gravlensx_core::trace::{Method, RayStatus, TraceSettings, Tracer};
 use gravlensx_neural::layout::{ray_sphere_exit, Region};
 use gravlensx_neural::Fields;
 
+mod common;
+
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    if args.len() < 3 {
-        eprintln!("usage: far_exit SCENE.json FIELDS.glxfields");
-        std::process::exit(2);
-    }
-    let scene_path = std::path::Path::new(&args[1]);
-    let scene = parse_scene(&std::fs::read_to_string(scene_path).unwrap(), scene_path.parent()).unwrap();
+    let (args, scene) = common::args_and_scene("far_exit SCENE.json FIELDS.glxfields");
     let fields = Fields::load(std::path::Path::new(&args[2]), tch::Device::Cpu).unwrap();
     let c = scene.camera.clone().unwrap();
     let cam = Camera::pinhole_vfov(c.position, c.rotation, 60f64.to_radians(), 80, 45, (0.0, 0.0));

@@ -17,7 +17,7 @@
 use glam::DVec3;
 use gravlensx_core::camera::Camera;
 use gravlensx_core::render::{ClassicalShader, Pass, RaySample, RayShader};
-use gravlensx_core::scene::{parse_scene, Scene};
+use gravlensx_core::scene::Scene;
 use gravlensx_core::shader::{LensShader, RayRecord};
 use gravlensx_core::trace::{Method, RayStatus, TraceSettings};
 use gravlensx_neural::config::{FieldConfig, Preset};
@@ -27,18 +27,14 @@ use gravlensx_neural::trust::TrustSettings;
 use gravlensx_neural::Fields;
 use rayon::prelude::*;
 
+mod common;
+
 type Traced = (RayRecord, Option<Flag>, f64);
 
 const BATCH: usize = 16384;
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    if args.len() < 3 {
-        eprintln!("usage: flow_check SCENE.json (FIELDS.glxfields | PRESET [OUT]) [W H]");
-        std::process::exit(2);
-    }
-    let scene_path = std::path::Path::new(&args[1]);
-    let scene = parse_scene(&std::fs::read_to_string(scene_path).expect("scene file"), scene_path.parent()).expect("scene");
+    let (args, scene) = common::args_and_scene("flow_check SCENE.json (FIELDS.glxfields | PRESET [OUT]) [W H]");
     let mut rest = &args[3..];
     let fields = match Preset::parse(&args[2]) {
         Some(p) => {

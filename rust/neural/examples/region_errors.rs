@@ -12,21 +12,15 @@ use std::sync::atomic::{AtomicBool, AtomicUsize};
 
 use glam::DVec3;
 use gravlensx_core::geodesic;
-use gravlensx_core::scene::parse_scene;
 use gravlensx_neural::data;
 use gravlensx_neural::layout::Region;
 use gravlensx_neural::trust;
 use gravlensx_neural::Fields;
 
+mod common;
+
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    if args.len() < 3 {
-        eprintln!("usage: region_errors SCENE.json FIELDS.glxfields [RAYS]");
-        std::process::exit(2);
-    }
-    let scene_path = std::path::Path::new(&args[1]);
-    let json = std::fs::read_to_string(scene_path).expect("scene file");
-    let scene = parse_scene(&json, scene_path.parent()).expect("scene");
+    let (args, scene) = common::args_and_scene("region_errors SCENE.json FIELDS.glxfields [RAYS]");
     let fields = Fields::load(std::path::Path::new(&args[2]), tch::Device::Cpu).expect("fields");
     let rays: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(2000);
     // The rendering distribution of starts, whatever the fields were trained on.

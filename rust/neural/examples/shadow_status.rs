@@ -7,7 +7,6 @@
 //!   cargo run --release -p gravlensx-neural --example shadow_status -- SCENE.json FIELDS.glxfields
 use gravlensx_core::camera::Camera;
 use gravlensx_core::render::{ClassicalShader, Pass};
-use gravlensx_core::scene::parse_scene;
 use gravlensx_core::shader::LensShader;
 use gravlensx_core::trace::{Method, RayStatus, TraceSettings};
 use gravlensx_neural::shader::{Flag, NeuralOptions, NeuralShader};
@@ -15,14 +14,10 @@ use gravlensx_neural::trust::TrustSettings;
 use gravlensx_neural::Fields;
 use rayon::prelude::*;
 
+mod common;
+
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    if args.len() < 3 {
-        eprintln!("usage: shadow_status SCENE.json FIELDS.glxfields");
-        std::process::exit(2);
-    }
-    let scene_path = std::path::Path::new(&args[1]);
-    let scene = parse_scene(&std::fs::read_to_string(scene_path).unwrap(), scene_path.parent()).unwrap();
+    let (args, scene) = common::args_and_scene("shadow_status SCENE.json FIELDS.glxfields");
     let mut fields = Fields::load(std::path::Path::new(&args[2]), tch::Device::Cpu).unwrap();
     if let Some(v) = std::env::var("NEAR_TAU_MAX").ok().and_then(|s| s.parse().ok()) {
         fields.config.near_tau_max = v;

@@ -17,7 +17,6 @@ use std::time::Instant;
 use gravlensx_core::camera::Camera;
 use gravlensx_core::render::{render_map_with, render_with, ClassicalShader, Image, Pass, Progress};
 use gravlensx_core::sampler::MapSettings;
-use gravlensx_core::scene::parse_scene;
 use gravlensx_core::trace::{Method, TraceSettings};
 use gravlensx_neural::config::{FieldConfig, Preset};
 use gravlensx_neural::fields::Backend;
@@ -28,6 +27,8 @@ use gravlensx_neural::train::Monitor;
 use gravlensx_neural::trust::TrustSettings;
 use gravlensx_neural::Fields;
 use tch::{Device, Kind, Tensor};
+
+mod common;
 
 const PASSES: [Pass; 4] = [Pass::Combined, Pass::Sky, Pass::Disk, Pass::Status];
 
@@ -96,13 +97,7 @@ fn max_abs_diff(a: &Image, b: &Image) -> f64 {
 }
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    if args.len() < 3 {
-        eprintln!("usage: speed SCENE.json (FIELDS.glxfields | PRESET) [W H] [REPS]");
-        std::process::exit(2);
-    }
-    let scene_path = std::path::Path::new(&args[1]);
-    let scene = parse_scene(&std::fs::read_to_string(scene_path).expect("scene file"), scene_path.parent()).expect("scene");
+    let (args, scene) = common::args_and_scene("speed SCENE.json (FIELDS.glxfields | PRESET) [W H] [REPS]");
     // PRESET:sized trains a preset's networks on 64 rays for one epoch: their
     // sizes, for timing the network alone, not their accuracy.
     let (preset, sized) = args[2].split_once(':').map_or((args[2].as_str(), false), |(p, s)| (p, s == "sized"));
