@@ -8,6 +8,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::prior::PriorKind;
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Preset {
     Paper,
@@ -83,6 +85,10 @@ pub struct FieldConfig {
     /// (beyond the paper; files without the key had none).
     #[serde(default)]
     pub weak_field_prior: bool,
+    /// Which prior: the first-order closed form, or the spinless holes' rays
+    /// integrated (`prior`; files without the key had the first).
+    #[serde(default)]
+    pub weak_field_form: PriorKind,
     /// Near fields see a ray in its hole's own frame (radial axis, the ray's
     /// plane about the hole, the spin and the other holes' pull expressed
     /// there) and bend it in that frame: a lone hole's rays then differ only
@@ -140,6 +146,7 @@ impl FieldConfig {
                 fine_samples: 10,
                 max_segments: 14,
                 weak_field_prior: false,
+                weak_field_form: PriorKind::FirstOrder,
                 hole_frame: false,
                 share_near: false,
                 generator: Generator::Adaptive,
@@ -172,6 +179,7 @@ impl FieldConfig {
                 fine_samples: 4,
                 max_segments: 14,
                 weak_field_prior: true,
+                weak_field_form: PriorKind::Integrated,
                 hole_frame: true,
                 share_near: true,
                 generator: Generator::Adaptive,

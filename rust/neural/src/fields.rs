@@ -22,6 +22,7 @@ use crate::data;
 use crate::infer::HostNet;
 use crate::layout::{Layout, Region};
 use crate::network::FieldNet;
+use crate::prior::{Prior, PriorKind};
 use crate::train::{train_region, Monitor, RegionReport, TrainingSet};
 
 const MAGIC: &[u8; 16] = b"GRAVLENSXFIELDS1";
@@ -141,8 +142,8 @@ fn trained_config(cfg: &FieldConfig, layout: &Layout) -> serde_json::Value {
 
 /// The whole configuration, but for keys that change nothing here: no
 /// `share_near` where no two holes of the layout share a network, no
-/// `far_aimed_share` of 0. Fields saved before those keys existed keep
-/// their hash.
+/// `far_aimed_share` of 0, no `weak_field_form` of first order (or without
+/// a prior). Fields saved before those keys existed keep their hash.
 fn config_value(cfg: &FieldConfig, layout: &Layout) -> serde_json::Value {
     let mut v = serde_json::to_value(cfg).unwrap_or_default();
     let shares = layout.near_leaders(cfg.share_near && cfg.hole_frame).iter().enumerate().any(|(k, &j)| j != k);
@@ -152,6 +153,9 @@ fn config_value(cfg: &FieldConfig, layout: &Layout) -> serde_json::Value {
         }
         if cfg.far_aimed_share == 0.0 {
             o.remove("far_aimed_share");
+        }
+        if !cfg.weak_field_prior || cfg.weak_field_form == PriorKind::FirstOrder {
+            o.remove("weak_field_form");
         }
     }
     v
@@ -257,12 +261,16 @@ impl Fields {
                 tch::manual_seed(region_seed(config.seed, i, 0));
                 let ncfg = if matches!(r, Region::Far) { &config.far } else { &config.near };
                 let norm = layout.normalisation(r, config.far_run_in);
-                let prior = if config.weak_field_prior && r == Region::Far { layout.weak_field_masses() } else { Vec::new() };
+                let prior = if config.weak_field_prior && r == Region::Far {
+                    Prior::new(config.weak_field_form, &layout.weak_field_masses())
+                } else {
+                    None
+                };
                 let frame = match r {
                     Region::Near(k) if config.hole_frame => Some(layout.hole_frame(k)),
                     _ => None,
                 };
-                (r, FieldNet::new(ncfg, config.frequencies, config.dropout, norm, &prior, frame, device))
+                (r, FieldNet::new(ncfg, config.frequencies, config.dropout, norm, prior, frame, device))
             })
             .collect();
         let backend = AtomicU8::new(if device == Device::Cpu { Backend::Host as u8 } else { Backend::Torch as u8 });

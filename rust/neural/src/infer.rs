@@ -15,6 +15,7 @@ use rayon::prelude::*;
 
 pub use crate::kernels::Dense;
 use crate::kernels::{softplus_all, Epilogue, Kernels};
+use crate::prior::Prior;
 
 /// Samples per block: a block's hidden states (samples × width) stay in L2.
 const BLOCK_SAMPLES: usize = 256;
@@ -29,8 +30,8 @@ pub struct HostNet {
     pub center: [f32; 3],
     pub scale: f32,
     pub tau_scale: f32,
-    /// Weak-field prior: (centre, mass, b_min²) per hole; empty: none.
-    pub prior: Vec<([f32; 3], f32, f32)>,
+    /// The far field's weak-field prior (None: none).
+    pub prior: Option<Prior>,
     /// Hole frame: (spin, pull) in world axes.
     pub frame: Option<([f32; 3], [f32; 3])>,
     /// The layers' kernels (`Kernels::detect()`; the tests try each).
@@ -161,12 +162,13 @@ impl HostNet {
         let bend_stride = self.out.stride();
         let mut bend = vec![0f32; m * bend_stride];
         self.out.apply(kern, &h, ws, &mut bend, m, Epilogue::Linear);
-        let mut lines = Vec::with_capacity(self.prior.len());
+        let mut w = vec![0f32; 3 * k];
         for (i, (xs, bs)) in o.chunks_mut(3 * k).zip(bend.chunks(bend_stride * k)).enumerate() {
             let s = &starts[i];
             let (p, d) = ([s[0], s[1], s[2]], [s[3], s[4], s[5]]);
-            lines.clear();
-            lines.extend(self.prior.iter().map(|&h| Line::new(p, d, h)));
+            if let Some(prior) = &self.prior {
+                prior.ray_offsets(s, &taus[i * k..(i + 1) * k], &mut w);
+            }
             for (q, (x, b)) in xs.chunks_exact_mut(3).zip(bs.chunks_exact(bend_stride)).enumerate() {
                 // Bending predicted in the hole frame, back to world axes.
                 let b: V3 = match &axes[i] {
@@ -175,53 +177,10 @@ impl HostNet {
                 };
                 let t = taus[i * k + q];
                 for c in 0..3 {
-                    x[c] = p[c] + (d[c] + b[c]) * t;
-                }
-                if !lines.is_empty() {
-                    let mut w = [0f32; 3];
-                    for l in &lines {
-                        let g = l.g(t);
-                        for (wc, pc) in w.iter_mut().zip(l.pull) {
-                            *wc += g * pc;
-                        }
-                    }
-                    for (xc, wc) in x.iter_mut().zip(w) {
-                        *xc += wc;
-                    }
+                    x[c] = p[c] + (d[c] + b[c]) * t + w[3 * q + c];
                 }
             }
         }
-    }
-}
-
-/// One hole's weak-field bending along one ray's straight line
-/// (`network::WeakField`), its per-ray parts computed once.
-struct Line {
-    sigma0: f32,
-    b2: f32,
-    inv_r0: f32,
-    two_over_b2: f32,
-    r0: f32,
-    slope: f32,
-    /// b · m.
-    pull: V3,
-}
-
-impl Line {
-    fn new(p: V3, d: V3, (c, mass, b_min2): ([f32; 3], f32, f32)) -> Line {
-        let rel = sub(p, c);
-        let sigma0 = dot(rel, d);
-        let b = sub(rel, scaled(d, sigma0));
-        let b2 = dot(b, b).max(b_min2);
-        let r0 = (b2 + sigma0 * sigma0).sqrt();
-        let slope = sigma0 * (b2 * 3.0 + sigma0 * sigma0 * 2.0) / (b2 * (r0 * r0 * r0));
-        Line { sigma0, b2, inv_r0: 1.0 / r0, two_over_b2: 1.0 / b2 * 2.0, r0, slope, pull: scaled(b, mass) }
-    }
-
-    /// The bending's factor g(τ): w = Σ g · b m.
-    fn g(&self, tau: f32) -> f32 {
-        let r1 = (self.b2 + (tau + self.sigma0) * (tau + self.sigma0)).sqrt();
-        1.0 / r1 - self.inv_r0 - (r1 - self.r0) * self.two_over_b2 + tau * self.slope
     }
 }
 
@@ -229,6 +188,7 @@ impl Line {
 mod tests {
     use super::*;
     use crate::kernels::filled;
+    use crate::prior::PriorKind;
 
     fn net(width: usize, frame: bool) -> HostNet {
         let frequencies = 3;
@@ -244,7 +204,7 @@ mod tests {
             center: [1.0, -2.0, 0.5],
             scale: 10.0,
             tau_scale: 20.0,
-            prior: vec![([0.0, 0.0, 0.0], 1.0, 4.0)],
+            prior: Prior::new(PriorKind::Integrated, &[([0.0, 0.0, 0.0], 1.0, 4.0)]),
             frame: frame.then_some(([0.0, 0.0, 1.0], [0.3, 0.1, 0.0])),
             kernels: Kernels::Portable,
         }

@@ -9,15 +9,16 @@
 //! classical renderer. Beyond the paper: a near field sees each ray in its
 //! hole's own frame (so a lone hole's symmetry is built in), more near-field
 //! training rays are aimed at the photon orbits, the far network learns only
-//! what the closed-form first-order bending of each hole misses (a
-//! weak-field prior), every ray gets a trust verdict from physics checks, and
+//! what the holes' masses alone do not (a weak-field prior: first-order
+//! bending in closed form, or the spinless holes' rays integrated), every ray gets a trust verdict from physics checks, and
 //! untrusted rays are traced classically.
 //!
 //! Pieces, one concern each:
 //! - [`config`]: presets (paper, fast, test) and every knob of the method;
 //! - [`layout`]: the regions of a scene and where a ray leaves them;
 //! - [`data`]: training rays sampled per region, integrated by the core;
-//! - [`network`]: Fourier encoding + residual softplus MLP, the hole frame, the weak-field prior;
+//! - [`network`]: Fourier encoding + residual softplus MLP, the hole frame;
+//! - [`prior`]: the far field's weak-field prior;
 //! - [`train`]: Adam with a one-cycle schedule, progress, cancel, best checkpoint;
 //! - [`fields`]: the trained set, its spacetime hash, its file format;
 //! - [`infer`], [`kernels`]: inference on the CPU without libtorch, and its SIMD layers;
@@ -31,6 +32,7 @@ pub mod infer;
 pub mod kernels;
 pub mod layout;
 pub mod network;
+pub mod prior;
 pub mod rng;
 pub mod shader;
 pub mod train;

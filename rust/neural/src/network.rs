@@ -18,10 +18,9 @@
 //! stays in the (e1, e2) plane, so the network no longer has to learn the
 //! rotation symmetry from data.
 //!
-//! Beyond the paper, a far field may add a weak-field prior w(p, d, τ): the
-//! first-order bending of the straight line by each hole's mass, in closed
-//! form, x = p + τ d + w + τ · net. Far from the holes that is most of the
-//! bending (all but O(M/b)), so the network learns only the small remainder.
+//! Beyond the paper, a far field may add a weak-field prior w(p, d, τ) (see
+//! `prior`): what the holes' masses alone do to the ray, x = p + τ d + w +
+//! τ · net, so the network learns only the remainder.
 
 use glam::DVec3;
 use tch::nn::{self, Module};
@@ -30,6 +29,7 @@ use tch::{Device, Kind, Tensor};
 use crate::config::NetConfig;
 use crate::infer::{Dense, HostNet};
 use crate::kernels::Kernels;
+use crate::prior::Prior;
 
 pub struct FieldNet {
     pub vs: nn::VarStore,
@@ -42,9 +42,8 @@ pub struct FieldNet {
     place: Placement,
     scale: f32,
     tau_scale: f32,
-    prior: Option<WeakField>,
-    /// What `prior` and `frame` were made from, for `host`.
-    prior_masses: Vec<([f64; 3], f64, f64)>,
+    prior: Option<Prior>,
+    /// What `frame` was made from, for `host`.
     frame_axes: Option<([f64; 3], [f64; 3])>,
 }
 
@@ -106,59 +105,6 @@ impl HoleFrame {
     }
 }
 
-/// Point masses bending straight lines to first order in M/r, in the
-/// Kerr–Schild coordinates and Euclidean path length the fields use. Along
-/// p + s d, a mass m at c with closest-approach vector b (at s = −σ0,
-/// σ0 = (p − c)·d) and r(σ) = √(b² + σ²), σ = σ0 + s, the past-directed
-/// photon's momentum changes by ṗ⊥ = −m b (σ − r)(3σ − r)/r⁵ while its
-/// coordinate velocity is tilted by 2m (1 − σ/r) b/r² (ẋ = p − 2H(l·p) n);
-/// the two cancel while the traced ray approaches the hole, so all the
-/// bending comes after it. Integrated twice from s = 0 (where the velocity
-/// is d by definition):
-///   w(τ) = m b [1/r1 − 1/r0 − 2(r1 − r0)/b² + τ σ0 (3b² + 2σ0²)/(b² r0³)],
-/// r0 = r(σ0), r1 = r(σ0 + τ); over the whole line the deflection is 4m/b.
-/// b² is kept above b_min² so a line through a hole (which the far field
-/// never follows there) stays finite.
-struct WeakField {
-    centers: Tensor,
-    masses: Tensor,
-    b_min2: Tensor,
-}
-
-impl WeakField {
-    fn new(masses: &[([f64; 3], f64, f64)], device: Device) -> Option<WeakField> {
-        if masses.iter().all(|m| m.1 == 0.0) {
-            return None;
-        }
-        let c: Vec<f32> = masses.iter().flat_map(|m| m.0.map(|v| v as f32)).collect();
-        let n = masses.len() as i64;
-        Some(WeakField {
-            centers: Tensor::from_slice(&c).view([1, n, 3]).to_device(device),
-            masses: Tensor::from_slice(&masses.iter().map(|m| m.1 as f32).collect::<Vec<_>>()).view([1, n]).to_device(device),
-            b_min2: Tensor::from_slice(&masses.iter().map(|m| (m.2 * m.2) as f32).collect::<Vec<_>>()).view([1, n]).to_device(device),
-        })
-    }
-
-    /// w for rays p, d (R, 3) at taus (R, K): (R, K, 3).
-    fn offset(&self, p: &Tensor, d: &Tensor, taus: &Tensor) -> Tensor {
-        let dev = p.device();
-        let (centers, masses, b_min2) = (self.centers.to_device(dev), self.masses.to_device(dev), self.b_min2.to_device(dev));
-        let rel = p.unsqueeze(1) - centers; // (R, H, 3)
-        let d1 = d.unsqueeze(1);
-        let sigma0 = (&rel * &d1).sum_dim_intlist(-1, false, Kind::Float); // (R, H)
-        let b = &rel - sigma0.unsqueeze(-1) * &d1; // (R, H, 3)
-        let b2 = b.square().sum_dim_intlist(-1, false, Kind::Float).maximum(&b_min2); // (R, H)
-        let r0 = (&b2 + sigma0.square()).sqrt(); // (R, H)
-        let t = taus.unsqueeze(2); // (R, K, 1)
-        let r1 = (b2.unsqueeze(1) + (&t + sigma0.unsqueeze(1)).square()).sqrt(); // (R, K, H)
-        let slope = &sigma0 * (&b2 * 3.0 + sigma0.square() * 2.0) / (&b2 * r0.pow_tensor_scalar(3)); // (R, H)
-        let g = r1.reciprocal() - r0.reciprocal().unsqueeze(1) - (&r1 - r0.unsqueeze(1)) * (b2.reciprocal() * 2.0).unsqueeze(1)
-            + &t * slope.unsqueeze(1); // (R, K, H)
-        let pull = b * masses.unsqueeze(-1); // (R, H, 3)
-        g.matmul(&pull) // (R, K, 3)
-    }
-}
-
 fn xavier(fan_in: usize, fan_out: usize) -> nn::LinearConfig {
     nn::LinearConfig {
         ws_init: nn::Init::Randn { mean: 0.0, stdev: (2.0 / (fan_in + fan_out) as f64).sqrt() },
@@ -169,14 +115,14 @@ fn xavier(fan_in: usize, fan_out: usize) -> nn::LinearConfig {
 
 impl FieldNet {
     /// A freshly initialised network (Xavier-normal) on `device`; `prior`
-    /// lists the (centre, mass, b_min) of a weak-field prior (empty: none);
+    /// the far field's weak-field prior (None: none);
     /// `frame` the (spin, pull) of a near field's hole frame (None: world axes).
     pub fn new(
         cfg: &NetConfig,
         frequencies: usize,
         dropout: f64,
         norm: (DVec3, f64, f64),
-        prior: &[([f64; 3], f64, f64)],
+        prior: Option<Prior>,
         frame: Option<([f64; 3], [f64; 3])>,
         device: Device,
     ) -> FieldNet {
@@ -206,8 +152,7 @@ impl FieldNet {
             place: Placement { center: c.as_vec3().to_array(), frame: frame.map(|(s, p)| HoleFrame::new(s, p, device)) },
             scale: s as f32,
             tau_scale: ts as f32,
-            prior: WeakField::new(prior, device),
-            prior_masses: if prior.iter().all(|m| m.1 == 0.0) { Vec::new() } else { prior.to_vec() },
+            prior,
             frame_axes: frame,
         }
     }
@@ -233,8 +178,17 @@ impl FieldNet {
 
     /// The weak-field prior's share of `forward` (None without a prior).
     /// Training subtracts it from the targets once instead of in every step.
+    /// Computed on the host (`Prior::offsets`, the same numbers as `HostNet`).
     pub fn prior_offset(&self, p: &Tensor, d: &Tensor, taus: &Tensor) -> Option<Tensor> {
-        self.prior.as_ref().map(|w| w.offset(p, d, taus))
+        let prior = self.prior.as_ref()?;
+        let (r, k) = (taus.size()[0], taus.size()[1]);
+        let host = |t: &Tensor| Vec::<f32>::try_from(t.detach().to_device(Device::Cpu).to_kind(Kind::Float).contiguous().view([-1]));
+        let (Ok(starts), Ok(taus_host)) = (host(&Tensor::cat(&[p, d], 1)), host(taus)) else {
+            return None;
+        };
+        let starts: Vec<[f32; 6]> = starts.chunks_exact(6).map(|c| std::array::from_fn(|i| c[i])).collect();
+        let w = prior.offsets(&starts, &taus_host, k as usize);
+        Some(Tensor::from_slice(&w).view([r, k, 3]).to_device(p.device()))
     }
 
     /// This network's own placement (for training it on another hole's rays
@@ -321,7 +275,7 @@ impl FieldNet {
             center: self.place.center,
             scale: self.scale,
             tau_scale: self.tau_scale,
-            prior: self.prior_masses.iter().map(|m| (v3(m.0), m.1 as f32, (m.2 * m.2) as f32)).collect(),
+            prior: self.prior.clone(),
             frame: self.frame_axes.map(|(s, p)| (v3(s), v3(p))),
             kernels: Kernels::detect(),
         }

@@ -328,6 +328,7 @@ pub fn train_region(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::prior::{Prior, PriorKind};
     use glam::DVec3;
 
     /// Taking the prior off the targets once gives the losses of evaluating
@@ -337,7 +338,7 @@ mod tests {
         let cfg = NetConfig { width: 16, blocks: 1, rays: 0, epochs: 0, batch_rays: 0, learning_rate: 0.0 };
         let prior = [([5.0, 0.0, 0.0], 1.0, 4.0), ([-7.0, 2.0, 0.0], 0.5, 4.0)];
         tch::manual_seed(3);
-        let net = FieldNet::new(&cfg, 2, 0.0, (DVec3::ZERO, 50.0, 100.0), &prior, None, Device::Cpu);
+        let net = FieldNet::new(&cfg, 2, 0.0, (DVec3::ZERO, 50.0, 100.0), Prior::new(PriorKind::Integrated, &prior), None, Device::Cpu);
         let (rays, samples, fd) = (5usize, 4usize, 0.06);
         let wave = |i: usize, f: f32| ((i as f32) * f).sin();
         let data = RegionData {

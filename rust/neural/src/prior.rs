@@ -1,0 +1,260 @@
+//! The far field's weak-field prior: what the holes' masses alone do to a
+//! ray, in closed form or by a cheap integration, added to the network's
+//! output so that the network learns only what it misses (beyond the paper).
+//!
+//! Both kinds describe rays by their start (p, d), d the unit coordinate
+//! direction at p, and give the offset w(τ) = x(τ) − (p + τ d) at Euclidean
+//! path lengths τ in the Kerr–Schild coordinates the fields use.
+//!
+//! - [`PriorKind::FirstOrder`]: each hole bends the straight line to first
+//!   order in m/r (closed form, see `FirstOrderLine`). It misses the
+//!   second-order self-terms m²/b² and, with several holes, the coupling of
+//!   the superposed metric: camera rays of the three-hole scene that meet
+//!   no near ball leave the sky 2.7° off the exact spinless ray (median),
+//!   against 0.34° for one of those holes alone.
+//! - [`PriorKind::Integrated`]: the null geodesic of the scene's own
+//!   superposed Kerr–Schild metric with every spin set to zero (the core's
+//!   `Spacetime`, so every order of each hole's bending and of the holes'
+//!   coupling), integrated by RK4 in τ with steps of half the distance to
+//!   the nearest hole (0.5–32 M) and interpolated by cubic Hermite: about
+//!   ten steps per far segment, 0.006° median exit error against the exact
+//!   spinless ray (three holes). The network then learns what the spins
+//!   add (frame dragging and the Kerr shape of each hole's field).
+//!
+//! A ray that comes within a core radius (half the near radius, at least
+//! 8 m) of a hole, where the far field is never used, goes on along its
+//! tangent from there, so the prior stays finite and smooth enough for a
+//! line through a hole.
+
+use glam::DVec3;
+use gravlensx_core::geodesic::ray_start;
+use gravlensx_core::spacetime::{KerrHole, Spacetime};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Which prior a far field adds (`FieldConfig::prior`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum PriorKind {
+    /// First-order bending of the straight line by each hole.
+    #[default]
+    FirstOrder,
+    /// The spinless holes' geodesics, integrated.
+    Integrated,
+}
+
+/// One hole as the prior sees it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PointMass {
+    pub center: DVec3,
+    pub mass: f64,
+    /// The first-order form's smallest closest approach, and the integrated
+    /// form's core radius (there at least 8 m).
+    pub soft: f64,
+}
+
+/// The prior of one far field.
+#[derive(Clone, Debug)]
+pub struct Prior {
+    pub kind: PriorKind,
+    pub holes: Vec<PointMass>,
+    /// The holes without their spins (for the integrated form).
+    spinless: Option<Spacetime>,
+}
+
+/// Rays with fewer τs than this are offset one by one, without rayon.
+const PARALLEL_RAYS: usize = 64;
+
+impl Prior {
+    /// None when no hole has mass (a file written before the prior existed).
+    pub fn new(kind: PriorKind, holes: &[([f64; 3], f64, f64)]) -> Option<Prior> {
+        if holes.iter().all(|h| h.1 == 0.0) {
+            return None;
+        }
+        let holes: Vec<PointMass> = holes.iter().map(|&(c, mass, soft)| PointMass { center: DVec3::from_array(c), mass, soft }).collect();
+        let spinless = (kind == PriorKind::Integrated)
+            .then(|| Spacetime::new(holes.iter().map(|h| KerrHole::new(h.center, h.mass, DVec3::ZERO, 0.0)).collect()));
+        Some(Prior { kind, holes, spinless })
+    }
+
+    /// Offsets w (R·K·3, f32) of rays `starts` (p then d) at their K τs each.
+    pub fn offsets(&self, starts: &[[f32; 6]], taus: &[f32], k: usize) -> Vec<f32> {
+        let mut out = vec![0f32; starts.len() * k * 3];
+        let one = |(s, (t, o)): (&[f32; 6], (&[f32], &mut [f32]))| self.ray_offsets(s, t, o);
+        if starts.len() < PARALLEL_RAYS {
+            starts.iter().zip(taus.chunks(k).zip(out.chunks_mut(3 * k))).for_each(one);
+        } else {
+            starts.par_iter().zip(taus.par_chunks(k).zip(out.par_chunks_mut(3 * k))).for_each(one);
+        }
+        out
+    }
+
+    /// One ray's offsets at `taus` into `out` (3 per τ). A ray whose
+    /// integration fails (not met outside the softened cores) keeps the
+    /// straight line.
+    pub fn ray_offsets(&self, start: &[f32; 6], taus: &[f32], out: &mut [f32]) {
+        let p = DVec3::new(start[0] as f64, start[1] as f64, start[2] as f64);
+        let d = DVec3::new(start[3] as f64, start[4] as f64, start[5] as f64);
+        match self.kind {
+            PriorKind::FirstOrder => {
+                let lines: Vec<FirstOrderLine> = self.holes.iter().map(|h| FirstOrderLine::new(p, d, h)).collect();
+                for (&t, o) in taus.iter().zip(out.chunks_exact_mut(3)) {
+                    let w = lines.iter().fold(DVec3::ZERO, |w, l| w + l.pull * l.g(t as f64));
+                    o.copy_from_slice(&w.as_vec3().to_array());
+                }
+            }
+            PriorKind::Integrated => {
+                let (lo, hi) = taus.iter().fold((0f32, 0f32), |(lo, hi), &t| (lo.min(t), hi.max(t)));
+                let ahead = self.path(p, d, hi as f64);
+                let behind = if lo < 0.0 { self.path(p, d, lo as f64) } else { Some(Vec::new()) };
+                let (Some(ahead), Some(behind)) = (ahead, behind) else {
+                    out.fill(0.0);
+                    return;
+                };
+                for (&t, o) in taus.iter().zip(out.chunks_exact_mut(3)) {
+                    let t = t as f64;
+                    let x = if t >= 0.0 { interpolate(&ahead, t) } else { interpolate(&behind, t) };
+                    let w = x - (p + d * t);
+                    o.copy_from_slice(&(if w.is_finite() { w } else { DVec3::ZERO }).as_vec3().to_array());
+                }
+            }
+        }
+    }
+
+    /// Nodes (τ, x, dx/dτ) of the integrated ray from τ = 0 to `end` (either
+    /// sign), or None where the start admits no past-directed null ray or
+    /// the integration goes non-finite.
+    fn path(&self, p: DVec3, d: DVec3, end: f64) -> Option<Vec<Node>> {
+        let st = self.spinless.as_ref()?;
+        let start = ray_start(st, p, d)?;
+        let p_t = start.p_t;
+        let y0 = start.y;
+        let mut y = State { x: p, p: DVec3::new(y0[3], y0[4], y0[5]) };
+        let sign = if end < 0.0 { -1.0 } else { 1.0 };
+        let mut tau = 0.0;
+        let mut nodes = vec![Node { tau, x: p, u: d }];
+        // k1 of each step is the rate at the node before it (which also gives the node's u).
+        let mut k1 = rate(st, p_t, &y)?;
+        while tau * sign < end * sign {
+            let (nearest, core) = self
+                .holes
+                .iter()
+                .map(|h| ((y.x - h.center).length(), core_radius(h)))
+                .fold((f64::INFINITY, 0.0), |a, b| if b.0 - b.1 < a.0 - a.1 { b } else { a });
+            if nearest < core {
+                // Inside a core: on along the tangent (the last node's u).
+                let last = nodes[nodes.len() - 1];
+                nodes.push(Node { tau: end, x: last.x + last.u * (end - last.tau), u: last.u });
+                break;
+            }
+            let h = (0.5 * nearest).clamp(0.5, 32.0).min((end - tau) * sign) * sign;
+            let k2 = rate(st, p_t, &y.add(&k1, 0.5 * h))?;
+            let k3 = rate(st, p_t, &y.add(&k2, 0.5 * h))?;
+            let k4 = rate(st, p_t, &y.add(&k3, h))?;
+            y = State {
+                x: y.x + (k1.x + (k2.x + k3.x) * 2.0 + k4.x) * (h / 6.0),
+                p: y.p + (k1.p + (k2.p + k3.p) * 2.0 + k4.p) * (h / 6.0),
+            };
+            tau += h;
+            if !(y.x.is_finite() && y.p.is_finite()) {
+                return None;
+            }
+            k1 = rate(st, p_t, &y)?;
+            nodes.push(Node { tau, x: y.x, u: k1.x });
+        }
+        Some(nodes)
+    }
+}
+
+/// Where the integrated prior stops bending a ray that heads into hole h.
+fn core_radius(h: &PointMass) -> f64 {
+    h.soft.max(8.0 * h.mass)
+}
+
+/// dy/dτ of Hamilton's equations (the core's `phase_derivative`), τ the
+/// Euclidean length of dx: dy/dλ divided by |dx/dλ|.
+fn rate(st: &Spacetime, p_t: f64, y: &State) -> Option<State> {
+    let ph = st.phase_derivative(y.x, [p_t, y.p.x, y.p.y, y.p.z], false);
+    let xdot = DVec3::new(ph.v[1], ph.v[2], ph.v[3]);
+    let speed = xdot.length();
+    if !(speed > 1e-9 && ph.dp.is_finite()) {
+        return None;
+    }
+    Some(State { x: xdot / speed, p: ph.dp / speed })
+}
+
+/// Position and covariant spatial momentum.
+#[derive(Clone, Copy)]
+struct State {
+    x: DVec3,
+    p: DVec3,
+}
+
+impl State {
+    fn add(&self, k: &State, h: f64) -> State {
+        State { x: self.x + k.x * h, p: self.p + k.p * h }
+    }
+}
+
+#[derive(Clone, Copy)]
+struct Node {
+    tau: f64,
+    x: DVec3,
+    /// dx/dτ (a unit vector).
+    u: DVec3,
+}
+
+/// Cubic Hermite through the nodes (τ ordered away from 0, either sign).
+fn interpolate(nodes: &[Node], t: f64) -> DVec3 {
+    let last = nodes.len() - 1;
+    if last == 0 {
+        return nodes[0].x + nodes[0].u * (t - nodes[0].tau);
+    }
+    let i = nodes.partition_point(|n| n.tau.abs() < t.abs()).clamp(1, last);
+    let (a, b) = (&nodes[i - 1], &nodes[i]);
+    let h = b.tau - a.tau;
+    if h == 0.0 {
+        return a.x;
+    }
+    let s = (t - a.tau) / h;
+    let (s2, s3) = (s * s, s * s * s);
+    a.x * (2.0 * s3 - 3.0 * s2 + 1.0) + a.u * (h * (s3 - 2.0 * s2 + s)) + b.x * (-2.0 * s3 + 3.0 * s2) + b.u * (h * (s3 - s2))
+}
+
+/// One hole's first-order bending along one ray's straight line. Along
+/// p + s d, a mass m at c with closest-approach vector b (at s = −σ0,
+/// σ0 = (p − c)·d) and r(σ) = √(b² + σ²), σ = σ0 + s, the past-directed
+/// photon's momentum changes by ṗ⊥ = −m b (σ − r)(3σ − r)/r⁵ while its
+/// coordinate velocity is tilted by 2m (1 − σ/r) b/r² (ẋ = p − 2H(l·p) n);
+/// the two cancel while the traced ray approaches the hole, so all the
+/// bending comes after it. Integrated twice from s = 0 (where the velocity
+/// is d by definition):
+///   w(τ) = m b [1/r1 − 1/r0 − 2(r1 − r0)/b² + τ σ0 (3b² + 2σ0²)/(b² r0³)],
+/// r0 = r(σ0), r1 = r(σ0 + τ); over the whole line the deflection is 4m/b.
+/// b² is kept above `soft`² so a line through a hole stays finite.
+struct FirstOrderLine {
+    sigma0: f64,
+    b2: f64,
+    r0: f64,
+    slope: f64,
+    /// b · m.
+    pull: DVec3,
+}
+
+impl FirstOrderLine {
+    fn new(p: DVec3, d: DVec3, h: &PointMass) -> FirstOrderLine {
+        let rel = p - h.center;
+        let sigma0 = rel.dot(d);
+        let b = rel - d * sigma0;
+        let b2 = b.length_squared().max(h.soft * h.soft);
+        let r0 = (b2 + sigma0 * sigma0).sqrt();
+        let slope = sigma0 * (3.0 * b2 + 2.0 * sigma0 * sigma0) / (b2 * r0 * r0 * r0);
+        FirstOrderLine { sigma0, b2, r0, slope, pull: b * h.mass }
+    }
+
+    /// The bending's factor g(τ): w = Σ g · b m.
+    fn g(&self, tau: f64) -> f64 {
+        let r1 = (self.b2 + (tau + self.sigma0) * (tau + self.sigma0)).sqrt();
+        1.0 / r1 - 1.0 / self.r0 - (r1 - self.r0) * 2.0 / self.b2 + tau * self.slope
+    }
+}
