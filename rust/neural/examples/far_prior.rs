@@ -64,6 +64,38 @@ fn main() {
             e[e.len() * 9 / 10]
         );
     }
+    // Rays that meet a near ball: the position error where the exact ray
+    // reaches 18 M from a hole (where the far field's training rays end).
+    let mut ending = scene.spacetime.clone();
+    for h in ending.holes.iter_mut() {
+        h.capture_radius = 18.0;
+    }
+    let tracer = Tracer::to_sphere(&ending, sky_c, sky, &[], settings);
+    let mut entry = vec![Vec::new(); 2];
+    for row in 0..cam.height {
+        for col in 0..cam.width {
+            let (p, d) = (cam.position, cam.pixel_direction(col, row));
+            let end = tracer.trace(p, d, &mut |_| {});
+            if end.status != RayStatus::Captured {
+                continue;
+            }
+            for (prior, errs) in priors.iter().zip(&mut entry) {
+                let mut w = [0f32; 3];
+                prior.ray_offsets(&start(p, d), &[end.path_length as f32], &mut w);
+                let x = p + d * end.path_length + DVec3::new(w[0] as f64, w[1] as f64, w[2] as f64);
+                errs.push((x - end.position).length());
+            }
+        }
+    }
+    for (name, e) in ["first order", "integrated"].iter().zip(entry.iter_mut()) {
+        e.sort_by(f64::total_cmp);
+        println!(
+            "{name:>13}: {} rays into a near ball, position off at 18 M by median {:.4} M, 90th percentile {:.4} M",
+            e.len(),
+            e[e.len() / 2],
+            e[e.len() * 9 / 10]
+        );
+    }
     let starts: Vec<[f32; 6]> = (0..2000).map(|i| start(cam.position, cam.pixel_direction(i % 80, (i / 80) % 45))).collect();
     let taus: Vec<f32> = (0..10).map(|i| 16.0 * i as f32).collect();
     for prior in &priors {
