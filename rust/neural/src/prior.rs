@@ -15,16 +15,21 @@
 //! - [`PriorKind::Integrated`]: the null geodesic of the scene's own
 //!   superposed Kerr–Schild metric with every spin set to zero (the core's
 //!   `Spacetime`, so every order of each hole's bending and of the holes'
-//!   coupling), integrated by RK4 in τ with steps of half the distance to
+//!   coupling), integrated by RK4 in τ with steps of 0.4 of the distance to
 //!   the nearest hole (0.5–32 M) and interpolated by cubic Hermite: about
-//!   ten steps per far segment, 0.006° median exit error against the exact
-//!   spinless ray (three holes). The network then learns what the spins
-//!   add (frame dragging and the Kerr shape of each hole's field).
+//!   ten steps per far segment; against the exact spinless ray (three
+//!   holes, `examples/far_prior.rs`) 0.0025° median exit error, 0.005 M
+//!   where a ray reaches a near ball. Paths are cached by start, so a
+//!   segment's later samples reuse them. The network then learns what the
+//!   spins add (frame dragging and the Kerr shape of each hole's field).
 //!
 //! A ray that comes within a core radius (half the near radius, at least
 //! 8 m) of a hole, where the far field is never used, goes on along its
 //! tangent from there, so the prior stays finite and smooth enough for a
 //! line through a hole.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
 
 use glam::DVec3;
 use gravlensx_core::geodesic::ray_start;
@@ -54,12 +59,24 @@ pub struct PointMass {
 }
 
 /// The prior of one far field.
-#[derive(Clone, Debug)]
 pub struct Prior {
     pub kind: PriorKind,
     pub holes: Vec<PointMass>,
     /// The holes without their spins (for the integrated form).
     spinless: Option<Spacetime>,
+    cache: Mutex<PathCache>,
+}
+
+impl Clone for Prior {
+    fn clone(&self) -> Prior {
+        Prior { kind: self.kind, holes: self.holes.clone(), spinless: self.spinless.clone(), cache: Mutex::default() }
+    }
+}
+
+impl std::fmt::Debug for Prior {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Prior").field("kind", &self.kind).field("holes", &self.holes).finish()
+    }
 }
 
 /// Rays with fewer τs than this are offset one by one, without rayon.
@@ -74,7 +91,7 @@ impl Prior {
         let holes: Vec<PointMass> = holes.iter().map(|&(c, mass, soft)| PointMass { center: DVec3::from_array(c), mass, soft }).collect();
         let spinless = (kind == PriorKind::Integrated)
             .then(|| Spacetime::new(holes.iter().map(|h| KerrHole::new(h.center, h.mass, DVec3::ZERO, 0.0)).collect()));
-        Some(Prior { kind, holes, spinless })
+        Some(Prior { kind, holes, spinless, cache: Mutex::default() })
     }
 
     /// Offsets w (R·K·3, f32) of rays `starts` (p then d) at their K τs each.
@@ -105,15 +122,15 @@ impl Prior {
             }
             PriorKind::Integrated => {
                 let (lo, hi) = taus.iter().fold((0f32, 0f32), |(lo, hi), &t| (lo.min(t), hi.max(t)));
-                let ahead = self.path(p, d, hi as f64);
-                let behind = if lo < 0.0 { self.path(p, d, lo as f64) } else { Some(Vec::new()) };
+                let ahead = self.cached_path(start, p, d, hi as f64);
+                let behind = if lo < 0.0 { self.cached_path(start, p, d, lo as f64) } else { ahead.clone() };
                 let (Some(ahead), Some(behind)) = (ahead, behind) else {
                     out.fill(0.0);
                     return;
                 };
                 for (&t, o) in taus.iter().zip(out.chunks_exact_mut(3)) {
                     let t = t as f64;
-                    let x = if t >= 0.0 { interpolate(&ahead, t) } else { interpolate(&behind, t) };
+                    let x = if t >= 0.0 { ahead.at(t) } else { behind.at(t) };
                     let w = x - (p + d * t);
                     o.copy_from_slice(&(if w.is_finite() { w } else { DVec3::ZERO }).as_vec3().to_array());
                 }
@@ -121,10 +138,30 @@ impl Prior {
         }
     }
 
-    /// Nodes (τ, x, dx/dτ) of the integrated ray from τ = 0 to `end` (either
-    /// sign), or None where the start admits no past-directed null ray or
+    /// `path`, from the cache when it already reaches `end`: a segment's
+    /// coarse and fine samples, and the trust checks, come in separate
+    /// calls. Paths never shorten their last step to `end`, so a longer
+    /// path's nodes begin with a shorter one's, and a cached answer is the
+    /// same as a fresh one.
+    fn cached_path(&self, start: &[f32; 6], p: DVec3, d: DVec3, end: f64) -> Option<Arc<Path>> {
+        let key = (start.map(f32::to_bits), end < 0.0);
+        let covers = |path: &Arc<Path>| path.reach >= end.abs();
+        if let Ok(cache) = self.cache.lock() {
+            if let Some(hit) = cache.get(&key).filter(|path| covers(path)) {
+                return Some(hit);
+            }
+        }
+        let path = Arc::new(self.path(p, d, end)?);
+        if let Ok(mut cache) = self.cache.lock() {
+            cache.put(key, path.clone());
+        }
+        Some(path)
+    }
+
+    /// The integrated ray from τ = 0 to `end` (either sign) or a little
+    /// beyond, or None where the start admits no past-directed null ray or
     /// the integration goes non-finite.
-    fn path(&self, p: DVec3, d: DVec3, end: f64) -> Option<Vec<Node>> {
+    fn path(&self, p: DVec3, d: DVec3, end: f64) -> Option<Path> {
         let st = self.spinless.as_ref()?;
         let start = ray_start(st, p, d)?;
         let p_t = start.p_t;
@@ -142,12 +179,10 @@ impl Prior {
                 .map(|h| ((y.x - h.center).length(), core_radius(h)))
                 .fold((f64::INFINITY, 0.0), |a, b| if b.0 - b.1 < a.0 - a.1 { b } else { a });
             if nearest < core {
-                // Inside a core: on along the tangent (the last node's u).
-                let last = nodes[nodes.len() - 1];
-                nodes.push(Node { tau: end, x: last.x + last.u * (end - last.tau), u: last.u });
-                break;
+                // Inside a core: on along the tangent from the last node.
+                return Some(Path { nodes, reach: f64::INFINITY });
             }
-            let h = (0.5 * nearest).clamp(0.5, 32.0).min((end - tau) * sign) * sign;
+            let h = (0.4 * nearest).clamp(0.5, 32.0) * sign;
             let k2 = rate(st, p_t, &y.add(&k1, 0.5 * h))?;
             let k3 = rate(st, p_t, &y.add(&k2, 0.5 * h))?;
             let k4 = rate(st, p_t, &y.add(&k3, h))?;
@@ -162,7 +197,7 @@ impl Prior {
             k1 = rate(st, p_t, &y)?;
             nodes.push(Node { tau, x: y.x, u: k1.x });
         }
-        Some(nodes)
+        Some(Path { nodes, reach: tau.abs() })
     }
 }
 
@@ -204,21 +239,55 @@ struct Node {
     u: DVec3,
 }
 
-/// Cubic Hermite through the nodes (τ ordered away from 0, either sign).
-fn interpolate(nodes: &[Node], t: f64) -> DVec3 {
-    let last = nodes.len() - 1;
-    if last == 0 {
-        return nodes[0].x + nodes[0].u * (t - nodes[0].tau);
+/// An integrated ray: nodes (τ ordered away from 0, either sign), and how
+/// far (|τ|) they reach; beyond the last node a ray that went into a core
+/// goes straight on (reach ∞).
+struct Path {
+    nodes: Vec<Node>,
+    reach: f64,
+}
+
+impl Path {
+    /// The position at τ: cubic Hermite between the nodes around it.
+    fn at(&self, t: f64) -> DVec3 {
+        let nodes = &self.nodes;
+        let last = nodes.len() - 1;
+        let i = nodes.partition_point(|n| n.tau.abs() < t.abs());
+        if last == 0 || i > last {
+            let n = &nodes[last];
+            return n.x + n.u * (t - n.tau);
+        }
+        let (a, b) = (&nodes[i.max(1) - 1], &nodes[i.max(1)]);
+        let h = b.tau - a.tau;
+        let s = (t - a.tau) / h;
+        let (s2, s3) = (s * s, s * s * s);
+        a.x * (2.0 * s3 - 3.0 * s2 + 1.0) + a.u * (h * (s3 - 2.0 * s2 + s)) + b.x * (-2.0 * s3 + 3.0 * s2) + b.u * (h * (s3 - s2))
     }
-    let i = nodes.partition_point(|n| n.tau.abs() < t.abs()).clamp(1, last);
-    let (a, b) = (&nodes[i - 1], &nodes[i]);
-    let h = b.tau - a.tau;
-    if h == 0.0 {
-        return a.x;
+}
+
+/// Integrated paths by start (its f32 bits) and side of τ = 0, in two
+/// generations of up to `CACHE_PATHS` each: when the newer one fills, the
+/// older is dropped (a render's batch asks for its coarse, fine and check
+/// samples within a generation or two).
+#[derive(Default)]
+struct PathCache {
+    new: HashMap<([u32; 6], bool), Arc<Path>>,
+    old: HashMap<([u32; 6], bool), Arc<Path>>,
+}
+
+const CACHE_PATHS: usize = 16_384;
+
+impl PathCache {
+    fn get(&self, key: &([u32; 6], bool)) -> Option<Arc<Path>> {
+        self.new.get(key).or_else(|| self.old.get(key)).cloned()
     }
-    let s = (t - a.tau) / h;
-    let (s2, s3) = (s * s, s * s * s);
-    a.x * (2.0 * s3 - 3.0 * s2 + 1.0) + a.u * (h * (s3 - 2.0 * s2 + s)) + b.x * (-2.0 * s3 + 3.0 * s2) + b.u * (h * (s3 - s2))
+
+    fn put(&mut self, key: ([u32; 6], bool), path: Arc<Path>) {
+        if self.new.len() >= CACHE_PATHS {
+            self.old = std::mem::take(&mut self.new);
+        }
+        self.new.insert(key, path);
+    }
 }
 
 /// One hole's first-order bending along one ray's straight line. Along
@@ -256,5 +325,47 @@ impl FirstOrderLine {
     fn g(&self, tau: f64) -> f64 {
         let r1 = (self.b2 + (tau + self.sigma0) * (tau + self.sigma0)).sqrt();
         1.0 / r1 - 1.0 / self.r0 - (r1 - self.r0) * 2.0 / self.b2 + tau * self.slope
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn two_holes(kind: PriorKind) -> Prior {
+        Prior::new(kind, &[([30.0, 0.0, 0.0], 1.0, 10.0), ([-30.0, 0.0, 0.0], 0.5, 10.0)]).unwrap()
+    }
+
+    /// Offsets do not depend on what the cache held: short and long
+    /// requests in any order give a fresh prior's numbers, bit for bit.
+    #[test]
+    fn cached_paths_give_the_fresh_answer() {
+        let start = [0.0f32, 60.0, 5.0, 0.3, -0.95, -0.08];
+        let short = [0.0f32, 10.0, 37.5, 50.0];
+        let long = [30.0f32, 80.0, 120.0, 151.25];
+        let fresh = |taus: &[f32]| {
+            let mut o = vec![0f32; 3 * taus.len()];
+            two_holes(PriorKind::Integrated).ray_offsets(&start, taus, &mut o);
+            o
+        };
+        let prior = two_holes(PriorKind::Integrated);
+        for taus in [&short[..], &long[..], &short[..], &long[..]] {
+            let mut o = vec![0f32; 3 * taus.len()];
+            prior.ray_offsets(&start, taus, &mut o);
+            assert_eq!(o, fresh(taus), "taus {taus:?}");
+        }
+        assert!(fresh(&long)[9..].iter().any(|w| w.abs() > 0.1), "the ray is bent");
+    }
+
+    /// Both forms keep τ = 0 fixed and a line through a hole finite.
+    #[test]
+    fn offsets_are_zero_at_the_start_and_finite_through_a_hole() {
+        for kind in [PriorKind::FirstOrder, PriorKind::Integrated] {
+            let prior = two_holes(kind);
+            let mut o = [1f32; 9];
+            prior.ray_offsets(&[0.0, 0.0, 0.0, 1.0, 0.0, 0.0], &[0.0, 30.0, 90.0], &mut o);
+            assert!(o[..3].iter().all(|w| *w == 0.0), "{kind:?}: {o:?}");
+            assert!(o.iter().all(|w| w.is_finite()), "{kind:?}: {o:?}");
+        }
     }
 }
