@@ -37,7 +37,7 @@ use gravlensx_core::spacetime::{KerrHole, Spacetime};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-/// Which prior a far field adds (`FieldConfig::prior`).
+/// Which prior a far field adds (`FieldConfig::weak_field_form`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum PriorKind {
@@ -107,8 +107,8 @@ impl Prior {
     }
 
     /// One ray's offsets at `taus` into `out` (3 per τ). A ray whose
-    /// integration fails (not met outside the softened cores) keeps the
-    /// straight line.
+    /// integration fails (not seen outside the cores) or whose τs are not
+    /// finite keeps the straight line.
     pub fn ray_offsets(&self, start: &[f32; 6], taus: &[f32], out: &mut [f32]) {
         let p = DVec3::new(start[0] as f64, start[1] as f64, start[2] as f64);
         let d = DVec3::new(start[3] as f64, start[4] as f64, start[5] as f64);
@@ -162,6 +162,9 @@ impl Prior {
     /// beyond, or None where the start admits no past-directed null ray or
     /// the integration goes non-finite.
     fn path(&self, p: DVec3, d: DVec3, end: f64) -> Option<Path> {
+        if !end.is_finite() {
+            return None;
+        }
         let st = self.spinless.as_ref()?;
         let start = ray_start(st, p, d)?;
         let p_t = start.p_t;
@@ -182,7 +185,12 @@ impl Prior {
                 // Inside a core: on along the tangent from the last node.
                 return Some(Path { nodes, reach: f64::INFINITY });
             }
-            let h = (0.4 * nearest).clamp(0.5, 32.0) * sign;
+            if nodes.len() > MAX_STEPS {
+                return Some(Path { nodes, reach: f64::INFINITY });
+            }
+            // At most 32 M, or a fifth of the distance beyond 160 M, so a
+            // sky of 10⁶ M takes some fifty more steps, not thirty thousand.
+            let h = (0.4 * nearest).clamp(0.5, (0.2 * nearest).max(32.0)) * sign;
             let k2 = rate(st, p_t, &y.add(&k1, 0.5 * h))?;
             let k3 = rate(st, p_t, &y.add(&k2, 0.5 * h))?;
             let k4 = rate(st, p_t, &y.add(&k3, h))?;
@@ -277,6 +285,10 @@ struct PathCache {
 
 const CACHE_PATHS: usize = 16_384;
 
+/// Steps after which a path goes straight on (never reached in a sky of
+/// 10⁶ M; a guard for absurd inputs).
+const MAX_STEPS: usize = 4096;
+
 impl PathCache {
     fn get(&self, key: &([u32; 6], bool)) -> Option<Arc<Path>> {
         self.new.get(key).or_else(|| self.old.get(key)).cloned()
@@ -355,6 +367,19 @@ mod tests {
             assert_eq!(o, fresh(taus), "taus {taus:?}");
         }
         assert!(fresh(&long)[9..].iter().any(|w| w.abs() > 0.1), "the ray is bent");
+    }
+
+    /// A sky of 10⁶ M takes a few hundred steps, and a τ that is not
+    /// finite gives the straight line, not a hang.
+    #[test]
+    fn long_and_infinite_paths_end() {
+        let prior = two_holes(PriorKind::Integrated);
+        let start = [0.0f32, 60.0, 5.0, 0.3, -0.95, -0.08];
+        let path = prior.path(DVec3::new(0.0, 60.0, 5.0), DVec3::new(0.3, -0.95, -0.08).normalize(), 2e6).unwrap();
+        assert!(path.nodes.len() < 300 && path.reach >= 2e6, "{} steps", path.nodes.len());
+        let mut o = [1f32; 6];
+        prior.ray_offsets(&start, &[10.0, f32::INFINITY], &mut o);
+        assert_eq!(o, [0.0; 6]);
     }
 
     /// Both forms keep τ = 0 fixed and a line through a hole finite.
