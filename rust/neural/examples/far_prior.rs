@@ -56,13 +56,8 @@ fn main() {
         }
     }
     for (name, e) in ["straight line", "first order", "integrated"].iter().zip(errors.iter_mut()) {
-        e.sort_by(f64::total_cmp);
-        println!(
-            "{name:>13}: {} far-only rays, exit direction off by median {:.4}°, 90th percentile {:.4}°",
-            e.len(),
-            e[e.len() / 2],
-            e[e.len() * 9 / 10]
-        );
+        let (median, p90) = median_and_p90(e);
+        println!("{name:>13}: {} far-only rays, exit direction off by median {median:.4}°, 90th percentile {p90:.4}°", e.len());
     }
     // Rays that meet a near ball: the position error where the exact ray
     // reaches 18 M from a hole (where the far field's training rays end).
@@ -88,13 +83,8 @@ fn main() {
         }
     }
     for (name, e) in ["first order", "integrated"].iter().zip(entry.iter_mut()) {
-        e.sort_by(f64::total_cmp);
-        println!(
-            "{name:>13}: {} rays into a near ball, position off at 18 M by median {:.4} M, 90th percentile {:.4} M",
-            e.len(),
-            e[e.len() / 2],
-            e[e.len() * 9 / 10]
-        );
+        let (median, p90) = median_and_p90(e);
+        println!("{name:>13}: {} rays into a near ball, position off at 18 M by median {median:.4} M, 90th percentile {p90:.4} M", e.len());
     }
     let starts: Vec<[f32; 6]> = (0..2000).map(|i| start(cam.position, cam.pixel_direction(i % 80, (i / 80) % 45))).collect();
     let taus: Vec<f32> = (0..10).map(|i| 16.0 * i as f32).collect();
@@ -109,4 +99,11 @@ fn main() {
         let us = t.elapsed().as_secs_f64() * 1e6 / starts.len() as f64;
         println!("{:?}: {us:.2} µs per ray (checksum {sum:.3})", prior.kind);
     }
+}
+
+/// Median and 90th percentile (NaN for no values).
+fn median_and_p90(values: &mut [f64]) -> (f64, f64) {
+    values.sort_by(f64::total_cmp);
+    let at = |tenths: usize| values.get(values.len() * tenths / 10).copied().unwrap_or(f64::NAN);
+    (at(5), at(9))
 }

@@ -105,6 +105,11 @@ impl HoleFrame {
     }
 }
 
+/// A tensor's values on the host as f32, flattened (empty if they cannot be read).
+fn host_floats(t: &Tensor) -> Vec<f32> {
+    Vec::<f32>::try_from(t.detach().to_device(Device::Cpu).to_kind(Kind::Float).contiguous().view([-1])).unwrap_or_default()
+}
+
 fn xavier(fan_in: usize, fan_out: usize) -> nn::LinearConfig {
     nn::LinearConfig {
         ws_init: nn::Init::Randn { mean: 0.0, stdev: (2.0 / (fan_in + fan_out) as f64).sqrt() },
@@ -182,10 +187,10 @@ impl FieldNet {
     pub fn prior_offset(&self, p: &Tensor, d: &Tensor, taus: &Tensor) -> Option<Tensor> {
         let prior = self.prior.as_ref()?;
         let (r, k) = (taus.size()[0], taus.size()[1]);
-        let host = |t: &Tensor| Vec::<f32>::try_from(t.detach().to_device(Device::Cpu).to_kind(Kind::Float).contiguous().view([-1]));
-        let (Ok(starts), Ok(taus_host)) = (host(&Tensor::cat(&[p, d], 1)), host(taus)) else {
+        let (starts, taus_host) = (host_floats(&Tensor::cat(&[p, d], 1)), host_floats(taus));
+        if starts.len() != 6 * r as usize || taus_host.len() != (r * k) as usize {
             return None;
-        };
+        }
         let starts: Vec<[f32; 6]> = starts.chunks_exact(6).map(|c| std::array::from_fn(|i| c[i])).collect();
         let w = prior.offsets(&starts, &taus_host, k as usize);
         Some(Tensor::from_slice(&w).view([r, k, 3]).to_device(p.device()))
@@ -251,15 +256,13 @@ impl FieldNet {
         let s = Tensor::from_slice(&flat).view([starts.len() as i64, 6]).to_device(dev);
         let t = Tensor::from_slice(taus).view([starts.len() as i64, k as i64]).to_device(dev);
         let x = tch::no_grad(|| self.forward(&s.narrow(1, 0, 3), &s.narrow(1, 3, 3), &t, false));
-        Vec::<f32>::try_from(x.to_device(Device::Cpu).to_kind(Kind::Float).view([-1])).unwrap_or_default()
+        host_floats(&x)
     }
 
     /// The same function for plain-Rust inference on the CPU, with the
     /// current weights.
     pub fn host(&self) -> HostNet {
-        let data = |t: &Tensor| {
-            Vec::<f32>::try_from(t.detach().to_device(Device::Cpu).to_kind(Kind::Float).contiguous().view([-1])).unwrap_or_default()
-        };
+        let data = host_floats;
         let dense = |l: &nn::Linear| {
             let s = l.ws.size();
             let b = l.bs.as_ref().map_or_else(|| vec![0.0; s[0] as usize], data);
