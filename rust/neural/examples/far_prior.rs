@@ -6,8 +6,8 @@
 //!
 //!   cargo run --release -p gravlensx-neural --example far_prior -- SCENE.json with-spins|spinless
 //!
-//! `spinless` sets every spin to zero first: the integrated prior is then the
-//! exact ray, so what it leaves is its step error.
+//! `spinless` sets every spin to zero first: both integrated priors are then
+//! the exact ray, so what they leave is their step error.
 use glam::DVec3;
 use gravlensx_core::camera::Camera;
 use gravlensx_core::spacetime::{KerrHole, Spacetime};
@@ -31,9 +31,9 @@ fn main() {
     let settings = TraceSettings { tolerance: 1e-11, ..TraceSettings::new(Method::Adaptive) };
     let tracer = Tracer::to_sphere(&scene.spacetime, sky_c, sky, &[], settings);
     let masses = layout.weak_field_masses();
-    let priors = [PriorKind::FirstOrder, PriorKind::Integrated].map(|k| Prior::new(k, &masses).unwrap());
+    let priors = [PriorKind::FirstOrder, PriorKind::Integrated, PriorKind::IntegratedWithSpins].map(|k| Prior::new(k, &masses).unwrap());
     let start = |p: DVec3, d: DVec3| [p.x, p.y, p.z, d.x, d.y, d.z].map(|v| v as f32);
-    let mut errors = vec![Vec::new(); 3];
+    let mut errors = vec![Vec::new(); 4];
     for row in 0..cam.height {
         for col in 0..cam.width {
             let (p, d) = (cam.position, cam.pixel_direction(col, row));
@@ -55,7 +55,7 @@ fn main() {
             }
         }
     }
-    for (name, e) in ["straight line", "first order", "integrated"].iter().zip(errors.iter_mut()) {
+    for (name, e) in ["straight line", "first order", "integrated", "with spins"].iter().zip(errors.iter_mut()) {
         let (median, p90) = median_and_p90(e);
         println!("{name:>13}: {} far-only rays, exit direction off by median {median:.4}°, 90th percentile {p90:.4}°", e.len());
     }
@@ -66,7 +66,7 @@ fn main() {
         h.capture_radius = 18.0;
     }
     let tracer = Tracer::to_sphere(&ending, sky_c, sky, &[], settings);
-    let mut entry = vec![Vec::new(); 2];
+    let mut entry = vec![Vec::new(); 3];
     for row in 0..cam.height {
         for col in 0..cam.width {
             let (p, d) = (cam.position, cam.pixel_direction(col, row));
@@ -82,7 +82,7 @@ fn main() {
             }
         }
     }
-    for (name, e) in ["first order", "integrated"].iter().zip(entry.iter_mut()) {
+    for (name, e) in ["first order", "integrated", "with spins"].iter().zip(entry.iter_mut()) {
         let (median, p90) = median_and_p90(e);
         println!("{name:>13}: {} rays into a near ball, position off at 18 M by median {median:.4} M, 90th percentile {p90:.4} M", e.len());
     }

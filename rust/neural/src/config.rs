@@ -80,15 +80,22 @@ pub struct FieldConfig {
     pub coarse_samples: usize,
     pub fine_samples: usize,
     pub max_segments: usize,
-    /// Far field: add the first-order bending of the straight line by each
-    /// hole, in closed form, so the network learns only what it misses
+    /// Far field: add a prior for the holes' bending of the straight line
+    /// (`weak_field_form`), so the network learns only what it misses
     /// (beyond the paper; files without the key had none).
     #[serde(default)]
     pub weak_field_prior: bool,
-    /// Which prior: the first-order closed form, or the spinless holes' rays
-    /// integrated (`prior`; files without the key had the first).
+    /// Which prior: the first-order closed form, the spinless holes' rays
+    /// integrated, or the scene's own rays integrated outside the holes'
+    /// cores (`prior`; files without the key had the first).
     #[serde(default)]
     pub weak_field_form: PriorKind,
+    /// The near fields add the same prior (an integrated form bends a ray
+    /// until it comes within a core radius of a hole, half the near radius,
+    /// and sends it on straight from there), so they learn the strong field
+    /// inside the cores (files without the key had none).
+    #[serde(default)]
+    pub near_prior: bool,
     /// Near fields see a ray in its hole's own frame (radial axis, the ray's
     /// plane about the hole, the spin and the other holes' pull expressed
     /// there) and bend it in that frame: a lone hole's rays then differ only
@@ -147,6 +154,7 @@ impl FieldConfig {
                 max_segments: 14,
                 weak_field_prior: false,
                 weak_field_form: PriorKind::FirstOrder,
+                near_prior: false,
                 hole_frame: false,
                 share_near: false,
                 generator: Generator::Adaptive,
@@ -163,7 +171,10 @@ impl FieldConfig {
                 dropout: 0.0,
                 // Under 15 minutes for the two-hole scene on 2 CPU cores (24 epochs took 15.2; benchmarks/neural.md).
                 near: NetConfig { width: 96, blocks: 3, rays: 40_000, epochs: 20, batch_rays: 64, learning_rate: 2e-3 },
-                far: NetConfig { width: 96, blocks: 3, rays: 40_000, epochs: 20, batch_rays: 64, learning_rate: 2e-3 },
+                // With the prior of the scene's rays the far network learns
+                // only its step error (0.001 M RMS after 20 epochs, 4.7 min
+                // of 15.4 on two holes): 8 epochs.
+                far: NetConfig { width: 96, blocks: 3, rays: 40_000, epochs: 8, batch_rays: 64, learning_rate: 2e-3 },
                 samples_per_ray: 32,
                 velocity_weight: 100.0,
                 fd_step: 0.06,
@@ -179,7 +190,12 @@ impl FieldConfig {
                 fine_samples: 4,
                 max_segments: 14,
                 weak_field_prior: true,
-                weak_field_form: PriorKind::Integrated,
+                // The scene's own rays outside the cores: the three-hole
+                // sky of the fields alone 24.1 dB with the spinless prior on
+                // the far field, 24.5 on every field, 29.0 with spins (one
+                // run each; README, "A prior of the scene's own rays").
+                weak_field_form: PriorKind::IntegratedWithSpins,
+                near_prior: true,
                 hole_frame: true,
                 share_near: true,
                 generator: Generator::Adaptive,

@@ -23,7 +23,7 @@ use crate::infer::HostNet;
 use crate::layout::{Layout, Region};
 use crate::network::FieldNet;
 use crate::prior::{Prior, PriorKind};
-use crate::train::{train_region, Monitor, RegionReport, TrainingSet};
+use crate::train::{torch_rng, train_region, Monitor, RegionReport, TrainingSet};
 
 const MAGIC: &[u8; 16] = b"GRAVLENSXFIELDS1";
 /// The file name suffix of saved fields (Python, the CLI and the add-on use this one).
@@ -157,6 +157,9 @@ fn config_value(cfg: &FieldConfig, layout: &Layout) -> serde_json::Value {
         if !cfg.weak_field_prior || cfg.weak_field_form == PriorKind::FirstOrder {
             o.remove("weak_field_form");
         }
+        if !cfg.near_prior {
+            o.remove("near_prior");
+        }
     }
     v
 }
@@ -252,16 +255,17 @@ fn region_seed(seed: u64, i: usize, stage: u64) -> i64 {
 }
 
 impl Fields {
-    fn fresh(config: FieldConfig, layout: Layout, hash: String, device: Device) -> Fields {
+    /// Networks for `layout`: seeded random weights for training (`random`;
+    /// the caller holds `torch_rng`), or zeros for weights about to be loaded.
+    fn fresh(config: FieldConfig, layout: Layout, hash: String, device: Device, random: bool) -> Fields {
         let nets = layout
             .regions()
             .into_iter()
             .enumerate()
             .map(|(i, r)| {
-                tch::manual_seed(region_seed(config.seed, i, 0));
                 let ncfg = if matches!(r, Region::Far) { &config.far } else { &config.near };
                 let norm = layout.normalisation(r, config.far_run_in);
-                let prior = if config.weak_field_prior && r == Region::Far {
+                let prior = if config.weak_field_prior && (r == Region::Far || config.near_prior) {
                     Prior::new(config.weak_field_form, &layout.weak_field_masses())
                 } else {
                     None
@@ -270,7 +274,10 @@ impl Fields {
                     Region::Near(k) if config.hole_frame => Some(layout.hole_frame(k)),
                     _ => None,
                 };
-                (r, FieldNet::new(ncfg, config.frequencies, config.dropout, norm, prior, frame, device))
+                if random {
+                    tch::manual_seed(region_seed(config.seed, i, 0));
+                }
+                (r, FieldNet::new(ncfg, config.frequencies, config.dropout, norm, prior, frame, device, random))
             })
             .collect();
         let backend = AtomicU8::new(if device == Device::Cpu { Backend::Host as u8 } else { Backend::Torch as u8 });
@@ -283,7 +290,10 @@ impl Fields {
     pub fn train(scene: &Scene, config: FieldConfig, device: Device, monitor: &Monitor) -> Result<Fields, FieldsError> {
         let layout = Layout::new(scene, &config).map_err(FieldsError::Invalid)?;
         let hash = hash_of(scene, &layout, &config);
-        let mut fields = Fields::fresh(config, layout, hash, device);
+        let mut fields = {
+            let _rng = torch_rng();
+            Fields::fresh(config, layout, hash, device, true)
+        };
         fields.record.device = device_name(device);
         let t0 = Instant::now();
         let cfg = fields.config.clone();
@@ -358,8 +368,11 @@ impl Fields {
             let training: Vec<TrainingSet> =
                 sets.iter().map(|(_, j, train, val, _)| TrainingSet { train, val, place: fields.nets[*j].1.placement() }).collect();
             let net = &mut fields.nets[i].1;
-            tch::manual_seed(region_seed(cfg.seed, i, 1));
-            let validation = train_region(net, &training, &ncfg, &cfg, monitor, (at / total, train_w / total), &mut report)?;
+            let validation = {
+                let _rng = torch_rng();
+                tch::manual_seed(region_seed(cfg.seed, i, 1));
+                train_region(net, &training, &ncfg, &cfg, monitor, (at / total, train_w / total), &mut report)?
+            };
             at += train_w;
             // Each region's report gives the network's error on its own rays.
             for ((member, _, train, val, seconds), (vx, vv)) in sets.iter().zip(validation) {
@@ -509,7 +522,7 @@ impl Fields {
             return Err(corrupt("the spacetime hash is not 64 hexadecimal digits"));
         }
         let payload = &body[24 + hlen..];
-        let mut fields = Fields::fresh(config, layout, hash, device);
+        let mut fields = Fields::fresh(config, layout, hash, device, false);
         fields.record = record;
         let table = field("tensors")?;
         let table = table.as_array().ok_or_else(|| corrupt("tensor table is not a list"))?;
@@ -616,7 +629,7 @@ mod tests {
         let (new, old) = (hash_of(&scene, &layout, &cfg), legacy_hash_of(&scene, &layout, &cfg));
         assert_ne!(new, old);
         for hash in [new, old] {
-            let mut f = Fields::fresh(cfg.clone(), layout.clone(), hash, Device::Cpu);
+            let mut f = Fields::fresh(cfg.clone(), layout.clone(), hash, Device::Cpu, false);
             f.record.complete = true;
             f.check_scene(&scene).unwrap();
             assert!(matches!(f.check_scene(&other), Err(FieldsError::Mismatch(_))));

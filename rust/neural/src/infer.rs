@@ -30,7 +30,7 @@ pub struct HostNet {
     pub center: [f32; 3],
     pub scale: f32,
     pub tau_scale: f32,
-    /// The far field's weak-field prior (None: none).
+    /// The field's weak-field prior (None: none).
     pub prior: Option<Prior>,
     /// Hole frame: (spin, pull) in world axes.
     pub frame: Option<([f32; 3], [f32; 3])>,
@@ -188,7 +188,7 @@ impl HostNet {
 mod tests {
     use super::*;
     use crate::kernels::filled;
-    use crate::prior::PriorKind;
+    use crate::prior::{PointMass, PriorKind};
 
     fn net(width: usize, frame: bool) -> HostNet {
         let frequencies = 3;
@@ -204,7 +204,7 @@ mod tests {
             center: [1.0, -2.0, 0.5],
             scale: 10.0,
             tau_scale: 20.0,
-            prior: Prior::new(PriorKind::Integrated, &[([0.0, 0.0, 0.0], 1.0, 4.0)]),
+            prior: Prior::new(PriorKind::Integrated, &[PointMass::new([0.0, 0.0, 0.0], 1.0, 4.0)]),
             frame: frame.then_some(([0.0, 0.0, 1.0], [0.3, 0.1, 0.0])),
             kernels: Kernels::Portable,
         }

@@ -6,6 +6,7 @@ use gravlensx_core::scene::{InputError, Scene};
 use serde::{Deserialize, Serialize};
 
 use crate::config::FieldConfig;
+use crate::prior::PointMass;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Region {
@@ -132,12 +133,13 @@ impl Layout {
         best.max(0.0)
     }
 
-    /// The point masses of the far field's weak-field prior: (centre, mass,
-    /// smallest closest approach used) per hole. (A near-field prior of its
-    /// own hole was tried: its networks came out less accurate and took twice
-    /// as long to train; strong bending is the network's to learn.)
-    pub fn weak_field_masses(&self) -> Vec<([f64; 3], f64, f64)> {
-        self.near.iter().map(|n| (n.center, n.mass, 0.5 * n.radius)).collect()
+    /// The holes as the weak-field prior sees them: centre, mass, smallest
+    /// closest approach used (half the near radius) and spin vector. (A
+    /// near-field prior in first order was tried: its networks came out less
+    /// accurate and took twice as long to train, the closed form being wrong
+    /// where near fields work; the integrated forms are not, outside their cores.)
+    pub fn weak_field_masses(&self) -> Vec<PointMass> {
+        self.near.iter().map(|n| PointMass::new(n.center, n.mass, 0.5 * n.radius).spinning(n.spin.map(|s| s * n.mass))).collect()
     }
 
     /// What a near field's hole frame needs: the hole's spin over its mass,

@@ -18,9 +18,9 @@
 //! stays in the (e1, e2) plane, so the network no longer has to learn the
 //! rotation symmetry from data.
 //!
-//! Beyond the paper, a far field may add a weak-field prior w(p, d, τ) (see
-//! `prior`): what the holes' masses alone do to the ray, x = p + τ d + w +
-//! τ · net, so the network learns only the remainder.
+//! Beyond the paper, a field may add a prior w(p, d, τ) (see `prior`): the
+//! holes' bending of the ray outside their cores, x = p + τ d + w + τ · net,
+//! so the network learns only the remainder.
 
 use glam::DVec3;
 use tch::nn::{self, Module};
@@ -110,18 +110,29 @@ fn host_floats(t: &Tensor) -> Vec<f32> {
     Vec::<f32>::try_from(t.detach().to_device(Device::Cpu).to_kind(Kind::Float).contiguous().view([-1])).unwrap_or_default()
 }
 
-fn xavier(fan_in: usize, fan_out: usize) -> nn::LinearConfig {
-    nn::LinearConfig {
-        ws_init: nn::Init::Randn { mean: 0.0, stdev: (2.0 / (fan_in + fan_out) as f64).sqrt() },
-        bs_init: Some(nn::Init::Const(0.0)),
-        bias: true,
+/// Xavier-normal weights for a layer of `fan_in` → `fan_out`, or zeros
+/// where `random` is false (weights about to be loaded: no draws).
+fn xavier(fan_in: usize, fan_out: usize, random: bool) -> nn::LinearConfig {
+    nn::LinearConfig { ws_init: xavier_init(fan_in + fan_out, random), bs_init: Some(nn::Init::Const(0.0)), bias: true }
+}
+
+fn xavier_init(fans: usize, random: bool) -> nn::Init {
+    if random {
+        nn::Init::Randn { mean: 0.0, stdev: (2.0 / fans as f64).sqrt() }
+    } else {
+        nn::Init::Const(0.0)
     }
 }
 
 impl FieldNet {
     /// A freshly initialised network (Xavier-normal) on `device`; `prior`
-    /// the far field's weak-field prior (None: none);
+    /// the field's weak-field prior (None: none);
     /// `frame` the (spin, pull) of a near field's hole frame (None: world axes).
+    /// The weights are drawn from torch's generator: hold `train::torch_rng`
+    /// while seeding it and calling this, so no training beside it draws
+    /// in between. With `random` false every weight is zero and nothing is
+    /// drawn: for weights about to be loaded (no lock, no wait for a training).
+    #[allow(clippy::too_many_arguments)]
     pub fn new(
         cfg: &NetConfig,
         frequencies: usize,
@@ -130,21 +141,25 @@ impl FieldNet {
         prior: Option<Prior>,
         frame: Option<([f64; 3], [f64; 3])>,
         device: Device,
+        random: bool,
     ) -> FieldNet {
         let vs = nn::VarStore::new(device);
         let root = vs.root();
         let scalars = if frame.is_some() { 9 } else { 6 };
         let enc = scalars * (2 * frequencies + 1);
         let w = cfg.width;
-        let first = nn::linear(&root / "first", enc as i64, w as i64, xavier(enc + 1, w));
-        let tau_weight = root.var("tau_weight", &[1, w as i64], nn::Init::Randn { mean: 0.0, stdev: (2.0 / (enc + 1 + w) as f64).sqrt() });
+        let first = nn::linear(&root / "first", enc as i64, w as i64, xavier(enc + 1, w, random));
+        let tau_weight = root.var("tau_weight", &[1, w as i64], xavier_init(enc + 1 + w, random));
         let blocks = (0..cfg.blocks)
             .map(|i| {
                 let b = &root / format!("block{i}");
-                (nn::linear(&b / "a", w as i64, w as i64, xavier(w, w)), nn::linear(&b / "b", w as i64, w as i64, xavier(w, w)))
+                (
+                    nn::linear(&b / "a", w as i64, w as i64, xavier(w, w, random)),
+                    nn::linear(&b / "b", w as i64, w as i64, xavier(w, w, random)),
+                )
             })
             .collect();
-        let out = nn::linear(&root / "out", w as i64, 3, xavier(w, 3));
+        let out = nn::linear(&root / "out", w as i64, 3, xavier(w, 3, random));
         let (c, s, ts) = norm;
         FieldNet {
             vs,

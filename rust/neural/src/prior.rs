@@ -1,17 +1,18 @@
-//! The far field's weak-field prior: what the holes' masses alone do to a
-//! ray, in closed form or by a cheap integration, added to the network's
-//! output so that the network learns only what it misses (beyond the paper).
+//! The fields' weak-field prior: what the holes do to a ray where their
+//! field is weak, in closed form or by a cheap integration, added to the
+//! network's output so that the network learns only what it misses (beyond
+//! the paper).
 //!
-//! Both kinds describe rays by their start (p, d), d the unit coordinate
-//! direction at p, and give the offset w(τ) = x(τ) − (p + τ d) at Euclidean
+//! Every kind describes rays by their start (p, d), d the unit coordinate
+//! direction at p, and gives the offset w(τ) = x(τ) − (p + τ d) at Euclidean
 //! path lengths τ in the Kerr–Schild coordinates the fields use.
 //!
 //! - [`PriorKind::FirstOrder`]: each hole bends the straight line to first
 //!   order in m/r (closed form, see `FirstOrderLine`). It misses the
 //!   second-order self-terms m²/b² and, with several holes, the coupling of
 //!   the superposed metric: camera rays of the three-hole scene that meet
-//!   no near ball leave the sky 2.7° off the exact spinless ray (median),
-//!   against 0.34° for one of those holes alone.
+//!   no near ball leave the sky 3.3° off the exact ray (median; 2.7° off the
+//!   exact spinless one), against 0.34° for one of those holes alone.
 //! - [`PriorKind::Integrated`]: the null geodesic of the scene's own
 //!   superposed Kerr–Schild metric with every spin set to zero (the core's
 //!   `Spacetime`, so every order of each hole's bending and of the holes'
@@ -19,14 +20,20 @@
 //!   the nearest hole (0.5–32 M) and interpolated by cubic Hermite: about
 //!   ten steps per far segment; against the exact spinless ray (three
 //!   holes, `examples/far_prior.rs`) 0.0025° median exit error, 0.005 M
-//!   where a ray reaches a near ball. Paths are cached by start, so a
-//!   segment's later samples reuse them. The network then learns what the
-//!   spins add (frame dragging and the Kerr shape of each hole's field).
+//!   where a ray reaches a near ball. It leaves the spins' share (frame
+//!   dragging, the Kerr shape of each field): 0.65° against the exact ray.
+//! - [`PriorKind::IntegratedWithSpins`]: the same integration of the
+//!   scene's metric, spins included, at the same cost (9 µs per camera ray
+//!   to 144 M on one core): 0.0025° against the exact ray. Outside the cores
+//!   a network then learns only the steps' error; inside them (the strong
+//!   field, the photon orbits) all the bending, as without a prior.
 //!
 //! A ray that comes within a core radius (half the near radius, at least
-//! 8 m) of a hole, where the far field is never used, goes on along its
-//! tangent from there, so the prior stays finite and smooth enough for a
-//! line through a hole.
+//! 8 m) of a hole goes on along its tangent from there, so the prior stays
+//! finite and smooth for a line through a hole, and a near field (which
+//! may add the prior too, `FieldConfig::near_prior`) is left the part
+//! where coarse steps would not do. Paths are cached by start, so a
+//! segment's later samples reuse them.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -37,7 +44,7 @@ use gravlensx_core::spacetime::{KerrHole, Spacetime};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-/// Which prior a far field adds (`FieldConfig::weak_field_form`).
+/// Which prior a field adds (`FieldConfig::weak_field_form`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum PriorKind {
@@ -46,6 +53,10 @@ pub enum PriorKind {
     FirstOrder,
     /// The spinless holes' geodesics, integrated.
     Integrated,
+    /// The scene's own geodesics, spins included, integrated the same way
+    /// (outside the cores the network then learns only the integration's
+    /// error).
+    IntegratedWithSpins,
 }
 
 /// One hole as the prior sees it.
@@ -54,22 +65,37 @@ pub struct PointMass {
     pub center: DVec3,
     pub mass: f64,
     /// The first-order form's smallest closest approach, and the integrated
-    /// form's core radius (there at least 8 m).
+    /// forms' core radius (there at least 8 m).
     pub soft: f64,
+    /// The spin vector (a along the axis, in M; only `IntegratedWithSpins` reads it).
+    pub spin: DVec3,
 }
 
-/// The prior of one far field.
+impl PointMass {
+    /// A hole at `center` of `mass`, `soft` as above, no spin.
+    pub fn new(center: [f64; 3], mass: f64, soft: f64) -> PointMass {
+        PointMass { center: DVec3::from_array(center), mass, soft, spin: DVec3::ZERO }
+    }
+
+    /// The same hole spinning with spin vector `spin` (a along the axis).
+    pub fn spinning(self, spin: [f64; 3]) -> PointMass {
+        PointMass { spin: DVec3::from_array(spin), ..self }
+    }
+}
+
+/// The prior of one field.
 pub struct Prior {
     pub kind: PriorKind,
     pub holes: Vec<PointMass>,
-    /// The holes without their spins (for the integrated form).
-    spinless: Option<Spacetime>,
+    /// The metric the integrated forms follow (the holes without their
+    /// spins, or with them).
+    metric: Option<Spacetime>,
     cache: Mutex<PathCache>,
 }
 
 impl Clone for Prior {
     fn clone(&self) -> Prior {
-        Prior { kind: self.kind, holes: self.holes.clone(), spinless: self.spinless.clone(), cache: Mutex::default() }
+        Prior { kind: self.kind, holes: self.holes.clone(), metric: self.metric.clone(), cache: Mutex::default() }
     }
 }
 
@@ -84,14 +110,14 @@ const PARALLEL_RAYS: usize = 64;
 
 impl Prior {
     /// None when no hole has mass (a file written before the prior existed).
-    pub fn new(kind: PriorKind, holes: &[([f64; 3], f64, f64)]) -> Option<Prior> {
-        if holes.iter().all(|h| h.1 == 0.0) {
+    pub fn new(kind: PriorKind, holes: &[PointMass]) -> Option<Prior> {
+        if holes.iter().all(|h| h.mass == 0.0) {
             return None;
         }
-        let holes: Vec<PointMass> = holes.iter().map(|&(c, mass, soft)| PointMass { center: DVec3::from_array(c), mass, soft }).collect();
-        let spinless = (kind == PriorKind::Integrated)
-            .then(|| Spacetime::new(holes.iter().map(|h| KerrHole::new(h.center, h.mass, DVec3::ZERO, 0.0)).collect()));
-        Some(Prior { kind, holes, spinless, cache: Mutex::default() })
+        let spin = |h: &PointMass| if kind == PriorKind::IntegratedWithSpins { h.spin } else { DVec3::ZERO };
+        let metric = (kind != PriorKind::FirstOrder)
+            .then(|| Spacetime::new(holes.iter().map(|h| KerrHole::new(h.center, h.mass, spin(h), 0.0)).collect()));
+        Some(Prior { kind, holes: holes.to_vec(), metric, cache: Mutex::default() })
     }
 
     /// Offsets w (R·K·3, f32) of rays `starts` (p then d) at their K τs each.
@@ -120,7 +146,7 @@ impl Prior {
                     o.copy_from_slice(&w.as_vec3().to_array());
                 }
             }
-            PriorKind::Integrated => {
+            PriorKind::Integrated | PriorKind::IntegratedWithSpins => {
                 let (lo, hi) = taus.iter().fold((0f32, 0f32), |(lo, hi), &t| (lo.min(t), hi.max(t)));
                 let ahead = self.cached_path(start, p, d, hi as f64);
                 let behind = if lo < 0.0 { self.cached_path(start, p, d, lo as f64) } else { ahead.clone() };
@@ -165,7 +191,7 @@ impl Prior {
         if !end.is_finite() {
             return None;
         }
-        let st = self.spinless.as_ref()?;
+        let st = self.metric.as_ref()?;
         let start = ray_start(st, p, d)?;
         let p_t = start.p_t;
         let y0 = start.y;
@@ -345,7 +371,7 @@ mod tests {
     use super::*;
 
     fn two_holes(kind: PriorKind) -> Prior {
-        Prior::new(kind, &[([30.0, 0.0, 0.0], 1.0, 10.0), ([-30.0, 0.0, 0.0], 0.5, 10.0)]).unwrap()
+        Prior::new(kind, &[PointMass::new([30.0, 0.0, 0.0], 1.0, 10.0), PointMass::new([-30.0, 0.0, 0.0], 0.5, 10.0)]).unwrap()
     }
 
     /// Offsets do not depend on what the cache held: short and long

@@ -3,7 +3,7 @@
 //! every epoch, and the best validated weights kept (also when cancelled).
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Mutex;
+use std::sync::{Mutex, MutexGuard, PoisonError};
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
@@ -45,6 +45,16 @@ impl Monitor {
     pub fn cancelled(&self) -> bool {
         self.cancel.load(Ordering::Relaxed)
     }
+}
+
+/// torch's random generator is one per process, and initialisation, the
+/// shuffles and dropout all draw from it: whoever seeds it holds this lock
+/// until done drawing, so a network's draws depend on its seed alone, also
+/// where several train at once (the tests do; each training uses every core
+/// anyway, so they then run one at a time).
+pub fn torch_rng() -> MutexGuard<'static, ()> {
+    static RNG: Mutex<()> = Mutex::new(());
+    RNG.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
 /// What training one region produced.
@@ -328,7 +338,7 @@ pub fn train_region(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::prior::{Prior, PriorKind};
+    use crate::prior::{PointMass, Prior, PriorKind};
     use glam::DVec3;
 
     /// Taking the prior off the targets once gives the losses of evaluating
@@ -336,9 +346,12 @@ mod tests {
     #[test]
     fn prior_off_the_targets_gives_the_same_losses() {
         let cfg = NetConfig { width: 16, blocks: 1, rays: 0, epochs: 0, batch_rays: 0, learning_rate: 0.0 };
-        let prior = [([5.0, 0.0, 0.0], 1.0, 4.0), ([-7.0, 2.0, 0.0], 0.5, 4.0)];
+        let prior = [PointMass::new([5.0, 0.0, 0.0], 1.0, 4.0), PointMass::new([-7.0, 2.0, 0.0], 0.5, 4.0)];
+        let rng = torch_rng();
         tch::manual_seed(3);
-        let net = FieldNet::new(&cfg, 2, 0.0, (DVec3::ZERO, 50.0, 100.0), Prior::new(PriorKind::Integrated, &prior), None, Device::Cpu);
+        let net =
+            FieldNet::new(&cfg, 2, 0.0, (DVec3::ZERO, 50.0, 100.0), Prior::new(PriorKind::Integrated, &prior), None, Device::Cpu, true);
+        drop(rng);
         let (rays, samples, fd) = (5usize, 4usize, 0.06);
         let wave = |i: usize, f: f32| ((i as f32) * f).sin();
         let data = RegionData {

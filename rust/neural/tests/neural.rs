@@ -31,6 +31,16 @@ fn camera(scene: &Scene, w: usize, h: usize) -> Camera {
     Camera::pinhole_vfov(c.position, rot, 60f64.to_radians(), w, h, (0.0, 0.0))
 }
 
+/// The test preset with `rays` training rays and `epochs` epochs for every network.
+fn test_preset_shrunk(rays: usize, epochs: usize) -> FieldConfig {
+    let mut cfg = FieldConfig::preset(Preset::Test);
+    for n in [&mut cfg.near, &mut cfg.far] {
+        n.rays = rays;
+        n.epochs = epochs;
+    }
+    cfg
+}
+
 fn fields() -> &'static Fields {
     static F: OnceLock<Fields> = OnceLock::new();
     F.get_or_init(|| {
@@ -252,7 +262,11 @@ fn prior_positions(form: PriorKind, scene: &Scene, p: DVec3, d: DVec3, taus: &[f
     let cfg = FieldConfig::preset(Preset::Test);
     let layout = Layout::new(scene, &cfg).unwrap();
     let prior = Prior::new(form, &layout.weak_field_masses());
-    let net = FieldNet::new(&cfg.far, cfg.frequencies, 0.0, layout.normalisation(Region::Far, cfg.far_run_in), prior, None, Device::Cpu);
+    // Its draws from torch's generator would change a training's running beside it.
+    let rng = gravlensx_neural::train::torch_rng();
+    let net =
+        FieldNet::new(&cfg.far, cfg.frequencies, 0.0, layout.normalisation(Region::Far, cfg.far_run_in), prior, None, Device::Cpu, true);
+    drop(rng);
     tch::no_grad(|| {
         for (name, mut t) in net.vs.variables() {
             if name.starts_with("out.") {
@@ -316,12 +330,41 @@ fn weak_field_priors_bend_far_rays_as_the_exact_geodesic() {
                     // Second order: 15π/4 (M/b)², 3M/b of the first.
                     assert!(exact_deflection > deflection && exact_deflection - deflection < 4.0 / b * exact_deflection)
                 }
-                PriorKind::Integrated => {
+                PriorKind::Integrated | PriorKind::IntegratedWithSpins => {
                     assert!((deflection - exact_deflection).abs() < 1e-3 * exact_deflection, "deflection {deflection}");
                 }
             }
         }
     }
+}
+
+/// A lone extremal hole: equatorial rays passing with and against its spin
+/// at b = 24 M are deflected differently by frame dragging (to leading order
+/// 4M/b ∓ 4aM/b², a difference of 0.014 rad). The prior with spins follows
+/// the exact Kerr rays to 0.1 % of their deflection on either side; the
+/// spinless one bends both alike, so it misses the difference.
+#[test]
+fn the_prior_with_spins_holds_frame_dragging() {
+    let scene =
+        parse_scene(r#"{"black_holes": [{"position": [0, 0, 0], "mass": 1.0, "spin": [0, 0, 1.0]}], "sky": {"radius": 2000}}"#, None)
+            .unwrap();
+    let taus = [2400.0, 2500.0];
+    let deflections = |b: f64| {
+        let (p, d) = (DVec3::new(-1500.0, b, 0.0), DVec3::X);
+        let exact = exact_path(&scene, p, d, &taus);
+        let chord = |x: &[DVec3]| (x[1] - x[0]).normalize().angle_between(d);
+        let exact = chord(&[exact[0].0, exact[1].0]);
+        let spinless = chord(&prior_positions(PriorKind::Integrated, &scene, p, d, &taus));
+        let with_spins = chord(&prior_positions(PriorKind::IntegratedWithSpins, &scene, p, d, &taus));
+        eprintln!("b {b}: exact {exact:.6} rad, spinless prior {spinless:.6}, with spins {with_spins:.6}");
+        (exact, spinless, with_spins)
+    };
+    let (plus, minus) = (deflections(24.0), deflections(-24.0));
+    assert!((plus.0 - minus.0).abs() > 0.01, "frame dragging: {plus:?} {minus:?}");
+    for side in [plus, minus] {
+        assert!((side.2 - side.0).abs() < 1e-3 * side.0, "with spins: {side:?}");
+    }
+    assert!((plus.1 - minus.1).abs() < 1e-3 * plus.0, "spinless: {plus:?} {minus:?}");
 }
 
 /// Three spinless holes (the three-hole scene without spins): camera rays
@@ -395,9 +438,11 @@ fn hole_frame_near_field_turns_with_the_ray_about_the_spin_axis() {
     let axis = DVec3::from_array(spin).normalize();
     let norm = layout.normalisation(Region::Near(0), cfg.far_run_in);
     let c = layout.center(0);
+    let rng = gravlensx_neural::train::torch_rng();
     tch::manual_seed(7);
-    let framed = FieldNet::new(&cfg.near, cfg.frequencies, 0.0, norm, None, Some((spin, pull)), Device::Cpu);
-    let world = FieldNet::new(&cfg.near, cfg.frequencies, 0.0, norm, None, None, Device::Cpu);
+    let framed = FieldNet::new(&cfg.near, cfg.frequencies, 0.0, norm, None, Some((spin, pull)), Device::Cpu, true);
+    let world = FieldNet::new(&cfg.near, cfg.frequencies, 0.0, norm, None, None, Device::Cpu, true);
+    drop(rng);
     let taus = [3.0f32, 11.0, 27.0];
     let path = |net: &FieldNet, p: DVec3, d: DVec3| -> Vec<DVec3> {
         let s = [p.x, p.y, p.z, d.x, d.y, d.z].map(|v| v as f32);
@@ -426,12 +471,9 @@ fn hole_frame_near_field_turns_with_the_ray_about_the_spin_axis() {
 /// the best validated weights, not the last ones.
 #[test]
 fn diverging_epochs_are_rolled_back() {
-    let mut cfg = FieldConfig::preset(Preset::Test);
-    for n in [&mut cfg.near, &mut cfg.far] {
-        n.rays = 300;
-        n.epochs = 6;
-        n.learning_rate = 3.0;
-    }
+    let mut cfg = test_preset_shrunk(300, 6);
+    cfg.near.learning_rate = 3.0;
+    cfg.far.learning_rate = 3.0;
     let f = Fields::train(&two_holes(), cfg, Device::Cpu, &Monitor::default()).unwrap();
     let rollbacks: usize = f.record.regions.iter().map(|r| r.rollbacks).sum();
     eprintln!("rollbacks per region: {:?}", f.record.regions.iter().map(|r| r.rollbacks).collect::<Vec<_>>());
@@ -592,11 +634,7 @@ fn host_inference_matches_tch_on_every_region() {
     // its weak-field prior), against tch, to f32 rounding of the positions.
     use gravlensx_neural::fields::Backend;
     let scene = two_holes();
-    let mut cfg = FieldConfig::preset(Preset::Test);
-    cfg.near.rays = 64;
-    cfg.far.rays = 64;
-    cfg.near.epochs = 1;
-    cfg.far.epochs = 1;
+    let mut cfg = test_preset_shrunk(64, 1);
     let mut checked = 0;
     for frame in [false, true] {
         cfg.hole_frame = frame;
@@ -948,6 +986,46 @@ fn status_agreement(f: &Fields, scene: &Scene, cam: &Camera) -> (f64, usize, usi
     (agree as f64 / dirs.len() as f64, count(&mut traced.iter().map(|t| t.0.status)), count(&mut truth.iter().copied()))
 }
 
+/// Training is reproducible: two trainings of one seed run at once (torch's
+/// random generator is one per process, and the tests train side by side)
+/// give the same networks, bit for bit.
+#[test]
+fn trainings_at_once_give_their_seeds_networks_bit_for_bit() {
+    let scene = two_holes();
+    let cfg = test_preset_shrunk(400, 4);
+    let train = || Fields::train(&scene, cfg.clone(), Device::Cpu, &Monitor::default()).unwrap();
+    let (a, b) = std::thread::scope(|s| {
+        let other = s.spawn(train);
+        let one = train();
+        (one, other.join().unwrap())
+    });
+    let starts: Vec<[f32; 6]> = (0..16).map(|i| [10.0 + i as f32, -20.0, 3.0, -0.6, 0.8, 0.0]).collect();
+    let taus: Vec<f32> = (0..16 * 4).map(|i| (i % 4) as f32 * 5.0).collect();
+    for region in a.layout.regions() {
+        let (pa, pb) = (a.positions(region, &starts, &taus, 4), b.positions(region, &starts, &taus, 4));
+        assert!(!pa.is_empty() && pa == pb, "{region:?} differs");
+    }
+}
+
+/// Loading fields draws nothing from torch's generator: it does not wait
+/// for a training that holds it, and leaves the training's draws as they were.
+#[test]
+fn loading_fields_neither_waits_for_nor_disturbs_a_training() {
+    let f = fields();
+    let bytes = f.to_bytes();
+    let training = gravlensx_neural::train::torch_rng();
+    tch::manual_seed(5);
+    let expected = tch::Tensor::randn([8], (tch::Kind::Float, Device::Cpu));
+    tch::manual_seed(5);
+    let (send, receive) = std::sync::mpsc::channel();
+    std::thread::spawn(move || send.send(Fields::from_bytes(&bytes, Device::Cpu).map(|g| g.hash)));
+    let loaded = receive.recv_timeout(std::time::Duration::from_secs(60)).expect("the load waited for the training");
+    assert_eq!(loaded.unwrap(), f.hash);
+    let drawn = tch::Tensor::randn([8], (tch::Kind::Float, Device::Cpu));
+    drop(training);
+    assert!(drawn.equal(&expected), "the load drew from the generator");
+}
+
 #[test]
 fn near_rays_still_inside_after_a_window_are_followed_not_called_captured() {
     // Windows a third as long reach, all together, as far as one full window:
@@ -964,9 +1042,7 @@ fn near_rays_still_inside_after_a_window_are_followed_not_called_captured() {
     let (agree_short, captured_short, _) = status_agreement(&short, &scene, &cam);
     eprintln!("classical: {truth} captured; fields: status agreement {agree:.3}, {captured} captured; one window's reach {agree_short:.3}, {captured_short}");
     assert!(agree > 0.97 && agree > agree_short + 0.005, "{agree} vs {agree_short}");
-    // Within a half: the test preset's training is not bit-reproducible
-    // across runs (32 classically; 33, 34 and 43 captured seen), while one
-    // window's reach gives some 85.
+    // Within a half (32 classically; one window's reach gives some 85).
     assert!(captured.abs_diff(truth) * 2 <= truth, "{captured} captured, classically {truth}");
     assert!(captured_short > captured + truth / 2, "{captured_short} vs {captured}");
 }
