@@ -30,8 +30,8 @@ fn main() {
     let (sky_c, sky) = (DVec3::from_array(layout.sky_center), layout.sky_radius);
     let settings = TraceSettings { tolerance: 1e-11, ..TraceSettings::new(Method::Adaptive) };
     let tracer = Tracer::to_sphere(&scene.spacetime, sky_c, sky, &[], settings);
-    let masses = layout.weak_field_masses();
-    let priors = [PriorKind::FirstOrder, PriorKind::Integrated, PriorKind::IntegratedWithSpins].map(|k| Prior::new(k, &masses).unwrap());
+    let holes = layout.prior_holes();
+    let priors = [PriorKind::FirstOrder, PriorKind::Integrated, PriorKind::IntegratedWithSpins].map(|k| Prior::new(k, &holes).unwrap());
     let start = |p: DVec3, d: DVec3| [p.x, p.y, p.z, d.x, d.y, d.z].map(|v| v as f32);
     let mut errors = vec![Vec::new(); 4];
     for row in 0..cam.height {

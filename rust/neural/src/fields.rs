@@ -266,7 +266,7 @@ impl Fields {
                 let ncfg = if matches!(r, Region::Far) { &config.far } else { &config.near };
                 let norm = layout.normalisation(r, config.far_run_in);
                 let prior = if config.weak_field_prior && (r == Region::Far || config.near_prior) {
-                    Prior::new(config.weak_field_form, &layout.weak_field_masses())
+                    Prior::new(config.weak_field_form, &layout.prior_holes())
                 } else {
                     None
                 };

@@ -138,7 +138,7 @@ impl Layout {
     /// near-field prior in first order was tried: its networks came out less
     /// accurate and took twice as long to train, the closed form being wrong
     /// where near fields work; the integrated forms are not, outside their cores.)
-    pub fn weak_field_masses(&self) -> Vec<PointMass> {
+    pub fn prior_holes(&self) -> Vec<PointMass> {
         self.near.iter().map(|n| PointMass::new(n.center, n.mass, 0.5 * n.radius).spinning(n.spin.map(|s| s * n.mass))).collect()
     }
 

@@ -177,6 +177,9 @@ struct Fine {
 struct Coarse {
     /// τ of the coarse grid, τ[0] = 0.
     taus: Vec<f64>,
+    /// The network's positions at `taus` (the segment's start first; past
+    /// the exit or a non-finite sample they are not on the ray).
+    points: Vec<DVec3>,
     /// Bracket (τ_a, τ_b) of the first sample past the boundary.
     exit: Option<(f64, f64)>,
     captured: bool,
@@ -192,6 +195,7 @@ impl Coarse {
     /// This grid followed by the next window's (which starts at this one's last sample).
     fn extend(&mut self, next: Coarse) {
         self.taus.extend_from_slice(&next.taus[1..]);
+        self.points.extend_from_slice(&next.points[1..]);
         self.exit = next.exit;
         self.captured = next.captured;
         self.disks.extend(next.disks);
@@ -273,7 +277,7 @@ impl<'a> NeuralShader<'a> {
                 ends.push((j, tau));
             }
         }
-        self.advance(rays, ids, region, &rows, &ends);
+        self.advance(rays, ids, region, &rows, &coarse, &ends);
     }
 
     /// Steps 1–2: coarse samples along each ray, and the brackets of its exit
@@ -324,7 +328,7 @@ impl<'a> NeuralShader<'a> {
         grid.extend_from_slice(taus);
         let mut pts = vec![start.1];
         pts.extend_from_slice(xs);
-        let mut c = Coarse { taus: grid, exit: None, captured: false, disks: Vec::new(), inside: None, windows: 1 };
+        let mut c = Coarse { taus: grid, points: Vec::new(), exit: None, captured: false, disks: Vec::new(), inside: None, windows: 1 };
         let mut last = kc;
         for (i, &x) in pts.iter().enumerate().skip(1) {
             if !x.is_finite() {
@@ -355,6 +359,7 @@ impl<'a> NeuralShader<'a> {
                 }
             }
         }
+        c.points = pts;
         c
     }
 
@@ -473,7 +478,7 @@ impl<'a> NeuralShader<'a> {
     /// the same exit. The disagreement of a near segment, as an angle on the
     /// sky (direction angle plus position offset over the sky radius), is
     /// kept per ray.
-    fn advance(&self, rays: &mut [Ray], ids: &[usize], region: Region, rows: &[(DVec3, DVec3)], ends: &[(usize, f64)]) {
+    fn advance(&self, rays: &mut [Ray], ids: &[usize], region: Region, rows: &[(DVec3, DVec3)], coarse: &[Coarse], ends: &[(usize, f64)]) {
         let cfg = &self.fields.config;
         let layout = &self.fields.layout;
         let fd = cfg.fd_step;
@@ -510,7 +515,7 @@ impl<'a> NeuralShader<'a> {
         } else {
             Vec::new()
         };
-        for (n, &(j, _)) in ends.iter().enumerate() {
+        for (n, &(j, tau)) in ends.iter().enumerate() {
             let ray = &mut rays[ids[j]];
             ray.evals += if check_flow { 6 } else { 2 };
             let (x0, x1) = (sx[per_end * n], sx[per_end * n + 1]);
@@ -532,9 +537,18 @@ impl<'a> NeuralShader<'a> {
             let (p, d) = (x0, v.normalize());
             if let Region::Near(k) = region {
                 let hole = &self.scene.spacetime.holes[layout.near[k].hole];
-                let exit = trust::photon_constants(&self.scene.spacetime, hole, p, d);
-                match (ray.entry, exit) {
-                    (Some(a), Some(b)) if trust::constants_drift(hole, a, b) <= self.opts.trust.invariant_tolerance => {}
+                let st = &self.scene.spacetime;
+                let exit = trust::photon_constants(st, hole, p, d);
+                // The constants the entry's become under the other holes'
+                // pull along the predicted path.
+                let c = &coarse[j];
+                let mut path: Vec<(f64, DVec3)> =
+                    c.taus.iter().zip(&c.points).take_while(|(&t, _)| t < tau).map(|(&t, &x)| (t, x)).collect();
+                path.push((tau, p));
+                let pull = trust::pull_along(st, hole, &path, rows[j].1, d);
+                match (ray.entry, pull, exit) {
+                    (Some(a), Some(w), Some(b))
+                        if trust::constants_drift(hole, (a.0 + w.0, a.1 + w.1), b) <= self.opts.trust.invariant_tolerance => {}
                     _ => ray.flag = ray.flag.or(Some(Flag::Conservation)),
                 }
                 if ray.flow > self.opts.trust.flow_tolerance {

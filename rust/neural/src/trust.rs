@@ -2,8 +2,13 @@
 //! such estimate). Three physics checks, each cheap next to the network:
 //!
 //! - conservation: inside a near field the photon's constants about that
-//!   hole, ξ = L_z/E and Carter's η = Q/E², are conserved up to the other
-//!   holes' small pull; the predicted exit state must carry the entry's.
+//!   hole, ξ = L_z/E and Carter's η = Q/E², would be conserved but for the
+//!   other holes' pull, which moves them by about 2 M across a near ball of
+//!   the three-hole scene (median; 0.5 M on two holes). The predicted exit
+//!   state must carry the entry's constants plus that pull, integrated
+//!   along the network's own coarse samples of the segment (`pull_along`);
+//!   what is left on exact rays is about 0.005 M, so the check flags the
+//!   network's errors, not the physics.
 //!   The check flags; it does not turn the exit direction onto the entry's
 //!   constants: the networks' direction errors go with their exit-point
 //!   errors, and turning the direction alone lowered the fields-alone image
@@ -139,6 +144,64 @@ pub fn photon_constants(st: &Spacetime, hole: &KerrHole, x: DVec3, dir: DVec3) -
     let p = gravlensx_core::metric::null_momentum(&g, dir)?;
     let (xi, eta) = geodesic::kerr_constants(hole, x, p);
     (xi.is_finite() && eta.is_finite()).then_some((xi, eta))
+}
+
+/// How fast (ξ, η) about `hole` change per unit path length τ for the
+/// photon at `x` moving along `dir`, under the scene's whole metric: zero
+/// for a lone hole, the other holes' pull otherwise. A central difference
+/// of `kerr_constants` along the Hamiltonian flow (x, p) → (x + h v, p + h ṗ).
+pub fn constants_rate(st: &Spacetime, hole: &KerrHole, x: DVec3, dir: DVec3) -> Option<(f64, f64)> {
+    let p = gravlensx_core::metric::null_momentum(&st.metric(x), dir)?;
+    let flow = st.phase_derivative(x, p, false);
+    let v = DVec3::new(flow.v[1], flow.v[2], flow.v[3]);
+    // dτ/dλ: the ray's Euclidean speed along its own direction.
+    let speed = v.dot(dir.normalize());
+    if !(speed.is_finite() && speed.abs() > 0.0) {
+        return None;
+    }
+    // A step of 1e-3 M in τ: round-off of η (≲ 10³ M²) stays ~1e-10.
+    let h = 1e-3 / speed;
+    let at = |s: f64| {
+        let q = [p[0], p[1] + s * flow.dp.x, p[2] + s * flow.dp.y, p[3] + s * flow.dp.z];
+        geodesic::kerr_constants(hole, x + v * s, q)
+    };
+    let (a, b) = (at(h), at(-h));
+    let rate = ((a.0 - b.0) / 2e-3, (a.1 - b.1) / 2e-3);
+    (rate.0.is_finite() && rate.1.is_finite()).then_some(rate)
+}
+
+/// What the other holes' pull does to (ξ, η) about `hole` along a path
+/// given by positions at path lengths (τ, x), from the start (direction
+/// `start_dir`) to the end (`end_dir`): `constants_rate` integrated by the
+/// trapezoid rule, the directions between the ends from the positions (the
+/// derivative of the parabola through each point and its neighbours). On
+/// camera rays through the near balls of the three-hole scene, with the
+/// shader's six coarse samples, it leaves 0.004 M of a drift of 2.1 M
+/// (medians; `drift_tracks_the_other_holes_pull`). None where a rate is not finite.
+pub fn pull_along(st: &Spacetime, hole: &KerrHole, path: &[(f64, DVec3)], start_dir: DVec3, end_dir: DVec3) -> Option<(f64, f64)> {
+    let m = path.len();
+    if m < 2 || path.iter().any(|(t, x)| !(t.is_finite() && x.is_finite())) {
+        return None;
+    }
+    let direction = |j: usize| -> DVec3 {
+        if j == 0 {
+            return start_dir;
+        }
+        if j == m - 1 {
+            return end_dir;
+        }
+        let ((t0, x0), (t1, x1), (t2, x2)) = (path[j - 1], path[j], path[j + 1]);
+        let (h0, h1) = (t1 - t0, t2 - t1);
+        ((x2 - x1) * (h0 / (h1 * (h0 + h1))) + (x1 - x0) * (h1 / (h0 * (h0 + h1)))).normalize_or_zero()
+    };
+    let rates = path.iter().enumerate().map(|(j, &(_, x))| constants_rate(st, hole, x, direction(j))).collect::<Option<Vec<_>>>()?;
+    let mut sum = (0.0, 0.0);
+    for j in 1..m {
+        let h = path[j].0 - path[j - 1].0;
+        sum.0 += 0.5 * h * (rates[j - 1].0 + rates[j].0);
+        sum.1 += 0.5 * h * (rates[j - 1].1 + rates[j].1);
+    }
+    Some(sum)
 }
 
 /// Change of the constants between two states, as an impact-parameter-like

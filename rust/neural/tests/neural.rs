@@ -261,7 +261,7 @@ fn prior_positions(form: PriorKind, scene: &Scene, p: DVec3, d: DVec3, taus: &[f
     use gravlensx_neural::prior::Prior;
     let cfg = FieldConfig::preset(Preset::Test);
     let layout = Layout::new(scene, &cfg).unwrap();
-    let prior = Prior::new(form, &layout.weak_field_masses());
+    let prior = Prior::new(form, &layout.prior_holes());
     // Its draws from torch's generator would change a training's running beside it.
     let rng = gravlensx_neural::train::torch_rng();
     let net =
@@ -1045,4 +1045,87 @@ fn near_rays_still_inside_after_a_window_are_followed_not_called_captured() {
     // Within a half (32 classically; one window's reach gives some 85).
     assert!(captured.abs_diff(truth) * 2 <= truth, "{captured} captured, classically {truth}");
     assert!(captured_short > captured + truth / 2, "{captured_short} vs {captured}");
+}
+
+/// The conservation check's physics. Around one Kerr hole (ξ, η) are
+/// constants of the motion: `constants_rate` is zero there to round-off.
+/// Around three holes they are not: exact camera rays of the three-hole
+/// scene change them by a median of about 2 M across a near ball (more
+/// than the check's 0.25 M tolerance for most rays, so a check against the
+/// entry's constants flags correct rays); `pull_along`, the rate integrated
+/// over the shader's coarse samples of the exact path, accounts for all but
+/// about 0.005 M of that (median; 0.02 M at the 90th percentile).
+#[test]
+fn drift_tracks_the_other_holes_pull() {
+    use gravlensx_neural::trust::{constants_drift, constants_rate, photon_constants, pull_along};
+    let lone =
+        parse_scene(r#"{"black_holes": [{"position": [1, 2, 3], "mass": 1.5, "spin": [0.3, 0.2, 0.8]}], "sky": {"radius": 500}}"#, None)
+            .unwrap();
+    let hole = &lone.spacetime.holes[0];
+    for (x, d) in [(DVec3::new(9.0, -4.0, 7.0), DVec3::new(-1.0, 0.2, -0.3)), (DVec3::new(-6.0, 5.0, 1.0), DVec3::new(0.3, -1.0, 0.5))] {
+        let (c, r) = (
+            photon_constants(&lone.spacetime, hole, x, d.normalize()).unwrap(),
+            constants_rate(&lone.spacetime, hole, x, d.normalize()).unwrap(),
+        );
+        assert!(r.0.abs() < 1e-7 * (1.0 + c.0.abs()) && r.1.abs() < 1e-7 * (1.0 + c.1.abs()), "lone hole: rate {r:?} of {c:?}");
+    }
+
+    let scene = three_holes();
+    let cfg = FieldConfig::preset(Preset::Fast);
+    let layout = gravlensx_neural::layout::Layout::new(&scene, &cfg).unwrap();
+    let cam = camera(&scene, 32, 18);
+    let settings = TraceSettings { tolerance: 1e-11, ..TraceSettings::new(Method::Adaptive) };
+    let tracer =
+        gravlensx_core::trace::Tracer::to_sphere(&scene.spacetime, DVec3::from_array(layout.sky_center), layout.sky_radius, &[], settings);
+    let st = &scene.spacetime;
+    let dt = 0.25;
+    let taus: Vec<f64> = (0..4000).map(|i| i as f64 * dt).collect();
+    let (mut raw, mut left) = (Vec::new(), Vec::new());
+    for row in 0..cam.height {
+        for col in 0..cam.width {
+            let path = tracer.sample_path(cam.position, cam.pixel_direction(col, row), &taus).1;
+            for (k, near) in layout.near.iter().enumerate() {
+                let hole = &st.holes[near.hole];
+                let inside = |i: usize| path[i].is_some_and(|(x, _)| (x - layout.center(k)).length() < near.radius);
+                // Each pass through the ball, entry to exit, on the shader's coarse grid.
+                let mut i = 0;
+                while i < path.len() {
+                    if !inside(i) {
+                        i += 1;
+                        continue;
+                    }
+                    let a = i;
+                    while i < path.len() && inside(i) {
+                        i += 1;
+                    }
+                    let Some(Some((xe, de))) = path.get(i).copied() else { break };
+                    let (x0, d0) = path[a].unwrap();
+                    let te = (i - a) as f64 * dt;
+                    let length = cfg.near_tau_max * near.radius;
+                    let mut grid: Vec<(f64, DVec3)> = vec![(0.0, x0)];
+                    grid.extend(
+                        (1..=cfg.coarse_samples)
+                            .map(|s| length * s as f64 / cfg.coarse_samples as f64)
+                            .take_while(|&t| t < te)
+                            .map(|t| (t, path[a + (t / dt).round() as usize].unwrap().0)),
+                    );
+                    grid.push((te, xe));
+                    let (ca, ce) = (photon_constants(st, hole, x0, d0).unwrap(), photon_constants(st, hole, xe, de).unwrap());
+                    let w = pull_along(st, hole, &grid, d0, de).unwrap();
+                    raw.push(constants_drift(hole, ca, ce));
+                    left.push(constants_drift(hole, (ca.0 + w.0, ca.1 + w.1), ce));
+                }
+            }
+        }
+    }
+    let quantile = |v: &mut Vec<f64>, q: f64| {
+        v.sort_by(|a, b| a.total_cmp(b));
+        v[((v.len() - 1) as f64 * q) as usize]
+    };
+    let n = raw.len();
+    let (raw_median, median, p90) = (quantile(&mut raw, 0.5), quantile(&mut left, 0.5), quantile(&mut left, 0.9));
+    eprintln!("{n} passes: drift median {raw_median:.3} M; left by the pull: median {median:.4} M, 90th percentile {p90:.4} M");
+    assert!(n > 100, "{n} passes through near balls");
+    assert!(raw_median > 1.0, "the holes' pull changes the constants: median {raw_median}");
+    assert!(median < 0.01 && p90 < 0.04, "left by the pull: median {median}, p90 {p90}");
 }
