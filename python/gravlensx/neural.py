@@ -5,9 +5,10 @@ Importing this module loads torch and the ``gravlensx_neural`` extension; a
 classical render never does. Fields are keyed by a hash of the spacetime
 (holes, sky sphere, region setup, preset), so moving the camera or rendering
 another frame never retrains, and changing a hole does. Every neural ray gets
-a trust verdict (conservation of its Kerr constants across a near field, unit
-speed of the predicted path, distance from the shadow's critical curve, and
-flow consistency: the network restarted mid-segment must reach the same exit);
+a trust verdict (conservation of its Kerr constants across a near field, less
+the other holes' pull on them, unit speed of the predicted path, distance from
+the shadow's critical curve, and flow consistency: the network restarted
+mid-segment must reach the same exit);
 with ``fallback=True`` (default) flagged rays are traced classically.
 
     fields = gravlensx.neural.train(scene, preset="fast")
