@@ -538,17 +538,22 @@ impl<'a> NeuralShader<'a> {
             if let Region::Near(k) = region {
                 let hole = &self.scene.spacetime.holes[layout.near[k].hole];
                 let st = &self.scene.spacetime;
+                let tolerance = self.opts.trust.invariant_tolerance;
                 let exit = trust::photon_constants(st, hole, p, d);
                 // The constants the entry's become under the other holes'
-                // pull along the predicted path.
-                let c = &coarse[j];
-                let mut path: Vec<(f64, DVec3)> =
-                    c.taus.iter().zip(&c.points).take_while(|(&t, _)| t < tau).map(|(&t, &x)| (t, x)).collect();
-                path.push((tau, p));
-                let pull = trust::pull_along(st, hole, &path, rows[j].1, d);
+                // pull along the predicted path; with the check off (`lean`)
+                // no drift can exceed the tolerance, so it is not computed.
+                let pull = if tolerance.is_finite() {
+                    let c = &coarse[j];
+                    let mut path: Vec<(f64, DVec3)> =
+                        c.taus.iter().zip(&c.points).take_while(|(&t, _)| t < tau).map(|(&t, &x)| (t, x)).collect();
+                    path.push((tau, p));
+                    trust::pull_along(st, hole, &path, rows[j].1, d)
+                } else {
+                    Some((0.0, 0.0))
+                };
                 match (ray.entry, pull, exit) {
-                    (Some(a), Some(w), Some(b))
-                        if trust::constants_drift(hole, (a.0 + w.0, a.1 + w.1), b) <= self.opts.trust.invariant_tolerance => {}
+                    (Some(a), Some(w), Some(b)) if trust::constants_drift(hole, (a.0 + w.0, a.1 + w.1), b) <= tolerance => {}
                     _ => ray.flag = ray.flag.or(Some(Flag::Conservation)),
                 }
                 if ray.flow > self.opts.trust.flow_tolerance {
