@@ -184,9 +184,9 @@ struct Coarse {
     exit: Option<(f64, f64)>,
     captured: bool,
     disks: Vec<(usize, f64, f64)>,
-    /// The last sample, where every sample was finite and none out or captured
-    /// (where a next window starts).
-    inside: Option<DVec3>,
+    /// Every sample was finite and none out or captured: a next window
+    /// starts at the last of `points`.
+    inside: bool,
     /// Windows sampled (near segments; 1 for far ones).
     windows: usize,
 }
@@ -302,7 +302,7 @@ impl<'a> NeuralShader<'a> {
             (0..rows.len()).map(|j| self.brackets(region, (0.0, rows[j].0), &taus[at(j)], &xs[at(j)], came_from[j])).collect();
         if matches!(region, Region::Near(_)) {
             for w in 1..NEAR_WINDOWS {
-                let pending: Vec<usize> = (0..rows.len()).filter(|&j| out[j].inside.is_some()).collect();
+                let pending: Vec<usize> = (0..rows.len()).filter(|&j| out[j].inside).collect();
                 if pending.is_empty() {
                     break;
                 }
@@ -310,7 +310,7 @@ impl<'a> NeuralShader<'a> {
                 let taus: Vec<f64> = pending.iter().flat_map(|&j| window(w, lengths[j])).collect();
                 let xs = self.eval(region, &prows, &taus, kc);
                 for (n, &j) in pending.iter().enumerate() {
-                    let start = (*out[j].taus.last().unwrap_or(&0.0), out[j].inside.unwrap_or(rows[j].0));
+                    let start = (*out[j].taus.last().unwrap_or(&0.0), *out[j].points.last().unwrap_or(&rows[j].0));
                     let next = self.brackets(region, start, &taus[at(n)], &xs[at(n)], came_from[j]);
                     out[j].extend(next);
                 }
@@ -328,7 +328,7 @@ impl<'a> NeuralShader<'a> {
         grid.extend_from_slice(taus);
         let mut pts = vec![start.1];
         pts.extend_from_slice(xs);
-        let mut c = Coarse { taus: grid, points: Vec::new(), exit: None, captured: false, disks: Vec::new(), inside: None, windows: 1 };
+        let mut c = Coarse { taus: grid, points: Vec::new(), exit: None, captured: false, disks: Vec::new(), inside: false, windows: 1 };
         let mut last = kc;
         for (i, &x) in pts.iter().enumerate().skip(1) {
             if !x.is_finite() {
@@ -349,9 +349,7 @@ impl<'a> NeuralShader<'a> {
             }
         }
         // Every sample finite, none out or captured: still inside.
-        if last == kc && !c.captured && c.exit.is_none() {
-            c.inside = Some(pts[kc]);
-        }
+        c.inside = last == kc && !c.captured && c.exit.is_none();
         for (di, plane) in self.classical.planes.iter().enumerate() {
             for i in 1..=last {
                 if (plane.height(pts[i - 1]) < 0.0) != (plane.height(pts[i]) < 0.0) {
