@@ -1,9 +1,10 @@
-"""Render the README's Lensed Scene picture: an ordinary Blender object (a
-lit Suzanne) behind a Schwarzschild hole, rendered by Cycles through the
-extension's custom camera, so the hole lenses it into a ring; prints the
-lensing map's trace time and Cycles' render time. With --plain, the same
-scene is then rendered again with the extension off (straight camera rays),
-in the same process, and the ratio of the two frame times is printed.
+"""Render the Lensed Scene picture of the README and docs/blender.md: an
+ordinary Blender object (a lit Suzanne) behind a Schwarzschild hole, rendered
+by Cycles through the extension's custom camera, so the hole lenses it into a
+ring; prints the lensing map's trace time and Cycles' render time. With
+--plain, the same scene is then rendered again with the extension off
+(straight camera rays), in the same process, and the ratio of the two frame
+times is printed.
 
     python scripts/lensed_scene_picture.py docs/lensed_scene.png [--threads N] [--size WxH] [--samples S] [--plain]
 """
@@ -91,14 +92,14 @@ def main() -> int:
     args = parser.parse_args(argv)
     width, height = map(int, args.size.split("x"))
     scene = build(width, height, args.samples, args.threads)
-    from addon import render
+    from addon.state import SESSION
 
     scene.render.filepath = str(Path(args.out).resolve())
     scene.render.image_settings.file_format = "PNG"
     start = time.perf_counter()
     bpy.ops.render.render(write_still=True)
     total = time.perf_counter() - start
-    stats = render.SESSION.last_stats or {}
+    stats = SESSION.last_stats or {}
     trace = stats.get("seconds", 0.0)
     print(f"{width}x{height}, {args.samples} samples, {args.threads} threads: map traced in {trace:.2f} s "
           f"({stats.get('traced', 0)} of {stats.get('rays', 0)} rays), frame in {total:.1f} s")

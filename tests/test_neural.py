@@ -1,7 +1,7 @@
 """Neural fields from Python: the test preset trains in seconds and renders
 close to the classical image; hashing, save/load, damaged files, fallback,
 cancel and bad input. Skipped only where the neural module is not installed
-and GRAVLENSX_REQUIRE_NEURAL is unset (the README's test command sets it)."""
+and GRAVLENSX_REQUIRE_NEURAL is unset (scripts/test.sh, the README's test command, sets it)."""
 
 from __future__ import annotations
 
@@ -59,7 +59,7 @@ def test_test_preset_reaches_its_stated_psnr_and_fallback_never_hurts(scene, fie
     plain = gravlensx.render(scene, cam, fallback=False, **kw)
     fixed = gravlensx.render(scene, cam, **kw)
     p_plain, p_fixed = psnr(plain["combined"], ref["combined"]), psnr(fixed["combined"], ref["combined"])
-    # Stated in the README: the test preset alone ≥ 13 dB; with fallback ≥ 20 dB.
+    # Stated in docs/neural_fields.md (Presets): the test preset alone ≥ 13 dB; with fallback ≥ 20 dB.
     assert p_plain >= 13.0, p_plain
     assert p_fixed >= 20.0 and p_fixed >= p_plain, (p_plain, p_fixed)
     st = fixed.stats

@@ -15,7 +15,8 @@ import gravlensx
 from gravlensx import cli
 from gravlensx.tools.metrics import pareto_front, psnr, to_srgb
 
-README = Path(__file__).resolve().parent.parent / "README.md"
+ROOT = Path(__file__).resolve().parent.parent
+CLI_DOC = ROOT / "docs" / "cli.md"
 
 
 def test_pareto_front_keeps_exactly_the_undominated_points():
@@ -114,12 +115,11 @@ def _options() -> dict[str, list[str]]:
     }
 
 
-def test_cli_docstring_and_readme_list_every_subcommand_and_flag():
-    readme = README.read_text(encoding="utf-8")
-    section = readme[readme.index("## Command line") :]
-    section = section[: section.index("\n## ", 3)]
+def test_cli_docstring_and_cli_doc_list_every_subcommand_and_flag():
+    section = CLI_DOC.read_text(encoding="utf-8")  # the command line's page, linked from the README
+    assert section.startswith("# Command line")
     for name, flags in _options().items():
-        for text, where in ((cli.__doc__ or "", "cli.py docstring"), (section, "README CLI section")):
+        for text, where in ((cli.__doc__ or "", "cli.py docstring"), (section, "docs/cli.md")):
             assert re.search(rf"gravlensx {re.escape(name)}\b", text), f"{where} lacks `gravlensx {name}`"
             missing = [f for f in flags if not re.search(rf"{re.escape(f)}\b", text)]
             assert not missing, f"{where} lacks {name} flags {missing}"
@@ -156,7 +156,7 @@ def test_bench_neural_keeps_the_other_scenes_sections_with_their_own_provenance(
     # section and keeps the others, each saying where and when it was measured.
     from gravlensx.tools import bench_neural
 
-    old = json.loads((README.parent / "benchmarks" / "neural.json").read_text(encoding="utf-8"))
+    old = json.loads((ROOT / "benchmarks" / "neural.json").read_text(encoding="utf-8"))
     assert [r["scene"] for r in old] == ["two_black_holes", "three_black_holes"]
     out = tmp_path / "neural"
     out.with_suffix(".json").write_text(json.dumps(old), encoding="utf-8")

@@ -1,6 +1,7 @@
-"""The README's Blender section, tried as a new user would: a fresh Blender
-user profile, the extension installed from the zip, Blender's default
-startup scene, then the README's script as it stands."""
+"""The Blender page's script (docs/blender.md, *From a script*) and the
+README's short Blender example, each tried as a new user would: a fresh
+Blender user profile, the extension installed from the zip, Blender's default
+startup scene, then the page's script as it stands."""
 
 from __future__ import annotations
 
@@ -11,22 +12,29 @@ import sys
 import textwrap
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 
+# (file, the heading of the section that holds the one Python block)
+PAGES = [("docs/blender.md", "## From a script"), ("README.md", "## Blender")]
 
-def readme_blender_script() -> str:
-    text = (ROOT / "README.md").read_text()
-    section = text[text.index("## Blender") :]
-    section = section[: section.index("\n## ", 1)]
+
+def documented_blender_script(page: str, heading: str) -> str:
+    text = (ROOT / page).read_text()
+    section = text[text.index(f"\n{heading}\n") + 1 :]
+    end = section.find("\n## ", 1)
+    section = section if end < 0 else section[:end]
     (script,) = re.findall(r"```python\n(.*?)```", section, re.S)
     return script
 
 
-def test_the_readmes_blender_script_runs_on_a_fresh_profile(installed, tmp_path):
-    script = readme_blender_script()
+@pytest.mark.parametrize(("page", "heading"), PAGES)
+def test_the_documented_blender_script_runs_on_a_fresh_profile(installed, tmp_path, page, heading):
+    script = documented_blender_script(page, heading)
     assert "bpy.ops.render.render(write_still=True)" in script
     # Headless and small: the only changes to Blender's default scene, made
-    # before the README's lines run (a window would render with EEVEE at full size).
+    # before the page's lines run (a window would render with EEVEE at full size).
     setup = textwrap.dedent(f"""
         import bpy
         bpy.ops.extensions.package_install_files(filepath={str(installed)!r}, repo="user_default",
