@@ -5,23 +5,26 @@ cameras are dicts, JSON text or paths to JSON files (see the README for the
 scene format). Images come back as float32 numpy arrays (H, W, C), linear
 colour, row 0 at the top. Bad input raises :class:`SceneError` (a
 ValueError) whose ``field`` names the culprit.
+
+The scene preparation and the result type that neural renders share live in
+``gravlensx._request``; ``gravlensx.neural`` is imported on a neural
+render's first use (``gravlensx._optional``), as it loads torch.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import os
 import warnings
-from collections.abc import Callable, Iterable, Mapping, Sequence
-from pathlib import Path
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any, cast
 
 import numpy as np
 
-from . import _core
+from . import _core, _optional
 from ._core import Cancelled
 from ._errors import SceneError
+from ._request import Progress, RenderResult, SceneLike, finite_safe, pass_list, prepare, render_result, to_json
 from ._stats import RenderStats
 
 __all__ = [
@@ -50,47 +53,6 @@ DEFAULT_DISK_TOLERANCE: float = _core.DEFAULT_DISK_TOLERANCE
 #: Every pass a render can produce, in the core's order.
 PASSES: tuple[str, ...] = _core.PASSES
 
-SceneLike = Mapping[str, Any] | str | os.PathLike
-Progress = Callable[[int, int], Any]
-
-
-class RenderResult(dict):
-    """The passes of a render by name, plus ``stats`` (ray counts, seconds)."""
-
-    stats: RenderStats
-
-
-def _finite_safe(value: Any) -> Any:
-    """JSON cannot hold NaN or infinities: write them as strings the core
-    recognises, so it can reject them naming the field."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return "NaN" if math.isnan(value) else ("Infinity" if value > 0 else "-Infinity")
-    if isinstance(value, Mapping):
-        return {k: _finite_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite_safe(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _finite_safe(value.tolist())
-    if isinstance(value, np.generic):
-        return _finite_safe(value.item())
-    return value
-
-
-def _to_json(obj: SceneLike, what: str) -> tuple[str, str | None]:
-    """(JSON text, directory that relative texture paths resolve against)."""
-    if isinstance(obj, Mapping):
-        return json.dumps(_finite_safe(obj)), os.getcwd()
-    if isinstance(obj, (str, os.PathLike)):
-        text = os.fspath(obj)
-        if text.lstrip().startswith("{"):
-            return text, os.getcwd()
-        path = Path(text)
-        try:
-            return path.read_text(encoding="utf-8"), str(path.resolve().parent)
-        except OSError as e:
-            raise SceneError(what, f"cannot read {text!r}: {e.strerror or e}") from None
-    raise TypeError(f"{what}: expected a dict, JSON text or a path, got {type(obj).__name__}")
-
 
 def kerr_radii(mass: float, a: float) -> dict[str, float]:
     """Horizon, prograde ISCO and the prograde/retrograde equatorial photon
@@ -100,7 +62,7 @@ def kerr_radii(mass: float, a: float) -> dict[str, float]:
 
 def load_scene(path: str | os.PathLike) -> dict[str, Any]:
     """Read a scene file into a dict, with texture paths made absolute."""
-    text, base = _to_json(path, "scene")
+    text, base = to_json(path, "scene")
     try:
         scene = json.loads(text)
     except json.JSONDecodeError as e:
@@ -108,13 +70,13 @@ def load_scene(path: str | os.PathLike) -> dict[str, Any]:
     if not isinstance(scene, dict):
         raise SceneError("scene", "the top level must be an object")
     # The core knows which fields are texture paths and how it resolves them.
-    absolute = _core.absolute_texture_paths(json.dumps(_finite_safe(scene)), base or os.getcwd())
+    absolute = _core.absolute_texture_paths(json.dumps(finite_safe(scene)), base or os.getcwd())
     return cast(dict[str, Any], json.loads(absolute))
 
 
 def validate_scene(scene: SceneLike) -> dict[str, Any]:
     """Check a scene; returns a summary, raises SceneError naming the bad field."""
-    text, base = _to_json(scene, "scene")
+    text, base = to_json(scene, "scene")
     return _core.validate_scene(text, base)
 
 
@@ -166,8 +128,7 @@ def render(
             raise SceneError(
                 "fields", "method='neural' needs trained fields (gravlensx.neural.train) or a path to saved ones"
             )
-        from . import neural
-
+        neural = _optional.neural()
         if isinstance(fields, (str, os.PathLike)):
             fields = neural.load(fields)
         if not isinstance(fields, neural.Fields):
@@ -189,25 +150,19 @@ def render(
     for name, value in (("fields", fields), ("trust", trust), ("segment_samples", segment_samples)):
         if value is not None:
             raise SceneError(name, f"only used with method='neural', not {method!r}")
-    text, base = _to_json(scene, "scene")
-    cam = None if camera is None else _to_json(camera, "camera")[0]
     images, stats = _core.render(
-        text,
-        base,
-        cam,
+        *prepare(scene, camera),
         method=method,
         tolerance=tolerance,
         step=step,
         max_steps=max_steps,
-        passes=None if passes is None else list(passes),
+        passes=pass_list(passes),
         samples=samples,
         progress=progress,
         sampling=sampling,
         map_tolerance=map_tolerance,
         disk_tolerance=disk_tolerance,
     )
-    result = RenderResult(images)
-    result.stats = stats
     if stats["failed"]:
         warnings.warn(
             f"{stats['failed']} of {stats['rays']} rays failed (step budget or non-finite values); "
@@ -215,7 +170,7 @@ def render(
             RuntimeWarning,
             stacklevel=2,
         )
-    return result
+    return render_result(images, stats)
 
 
 def trace_rays(
@@ -233,7 +188,7 @@ def trace_rays(
     coordinate ``directions`` (both (N, 3)). Returns status (N,) (0 sky,
     1 captured, 2 failed), position (N, 3) exit point, direction (N, 3) unit
     exit direction, steps (N,) and evaluations (N,)."""
-    text, base = _to_json(scene, "scene")
+    text, base = to_json(scene, "scene")
     o = _as_rows("origins", origins)
     d = _as_rows("directions", directions)
     return _core.trace_rays(
@@ -258,7 +213,7 @@ def sample_rays(
     ray's end), status (N,) and path_length (N,). Read off the adaptive
     integrator's dense output: the training data of neural fields, or ray
     paths to plot."""
-    text, base = _to_json(scene, "scene")
+    text, base = to_json(scene, "scene")
     try:
         t = np.ascontiguousarray(taus, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError) as e:

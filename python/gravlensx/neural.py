@@ -34,20 +34,24 @@ except ImportError as e:  # pragma: no cover - depends on the installation
         f"(pip install torch==2.13.0, then build rust/neural_py; see the README): {e}"
     ) from e
 
-from . import RenderResult, SceneError, SceneLike, _to_json
 from ._core import Cancelled
+from ._errors import SceneError
+from ._request import Progress, RenderResult, SceneLike, pass_list, prepare, render_result, to_json
 
 __all__ = [
     "Fields",
     "FieldsFileError",
     "FieldsMismatch",
+    "FILE_SUFFIX",
     "PRESETS",
+    "TRUST_KEYS",
+    "TRUST_PRESETS",
     "cuda_available",
     "load",
     "preset_config",
     "spacetime_hash",
     "train",
-    "FILE_SUFFIX",
+    "trust_defaults",
 ]
 
 FieldsFileError = _native.FieldsFileError
@@ -119,7 +123,7 @@ def preset_config(preset: str = "fast", overrides: Mapping[str, Any] | None = No
 
 def spacetime_hash(scene: SceneLike, preset: str = "fast", overrides: Mapping[str, Any] | None = None) -> str:
     """The key fields for this scene and preset have, without training."""
-    text, base = _to_json(scene, "scene")
+    text, base = to_json(scene, "scene")
     return _native.spacetime_hash(text, base, preset, _overrides(overrides))
 
 
@@ -154,7 +158,7 @@ class Fields:
 
     def check(self, scene: SceneLike) -> None:
         """Raise FieldsMismatch unless these fields were trained for ``scene``."""
-        text, base = _to_json(scene, "scene")
+        text, base = to_json(scene, "scene")
         self._native.check(text, base)
 
     def matches(self, scene: SceneLike) -> bool:
@@ -175,7 +179,7 @@ class Fields:
         tolerance: float | None = None,
         batch_rays: int = 16384,
         trust: TrustLike | None = None,
-        progress: Callable[[int, int], Any] | None = None,
+        progress: Progress | None = None,
         sampling: str = "map",
         map_tolerance: float | None = None,
         disk_tolerance: float | None = None,
@@ -195,14 +199,10 @@ class Fields:
         ``stats["segment_samples"]``): the coarse ones find where a segment
         leaves its region or crosses a disk, the fine ones place it; fewer cost
         fewer evaluations (the networks do not depend on them)."""
-        text, base = _to_json(scene, "scene")
-        cam = None if camera is None else _to_json(camera, "camera")[0]
         try:
             images, stats = self._native.render(
-                text,
-                base,
-                cam,
-                passes=None if passes is None else list(passes),
+                *prepare(scene, camera),
+                passes=pass_list(passes),
                 samples=samples,
                 fallback=fallback,
                 tolerance=tolerance,
@@ -216,9 +216,7 @@ class Fields:
             )
         except _native.Cancelled as e:
             raise Cancelled(str(e)) from None
-        result = RenderResult(images)
-        result.stats = stats
-        return result
+        return render_result(images, stats)
 
     def __repr__(self) -> str:
         return f"<gravlensx.neural.Fields {self.config['preset']} {self.hash[:12]} complete={self.complete}>"
@@ -242,7 +240,7 @@ def train(
     False cancels: the networks keep their best weights so far and the
     result has ``complete == False`` (it cannot render). The GIL is released.
     """
-    text, base = _to_json(scene, "scene")
+    text, base = to_json(scene, "scene")
     native = _native.train(
         text, base, preset=preset, device=device, overrides=_overrides(overrides), threads=threads, progress=progress
     )
