@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import TextIO
 
 from . import DEFAULT_MAP_TOLERANCE, PASSES, Cancelled, _core, load_scene, render, save_image
+from .tools import bench, bench_neural, stress
 
 
 class ProgressBar:
@@ -138,8 +139,6 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--all-passes", action="store_true", help="also write every pass as OUT_<pass>.exr")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_render_command)
-
-    from .tools import bench, bench_neural, stress
 
     b = sub.add_parser("bench", help="time against error for every method on the two-hole paper scene")
     bench.add_arguments(b)

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import DEFAULT_MAP_TOLERANCE, DEFAULT_TOLERANCE, load_scene, render
+from .. import DEFAULT_MAP_TOLERANCE, DEFAULT_TOLERANCE, _optional, load_scene, render
 from .metrics import exit_angle_errors, exit_angles, pareto_front, psnr
 from .report import machine
 
@@ -71,11 +71,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def plot(meta: dict[str, Any], path: Path) -> None:
     """Render time against PSNR and against mean exit-angle error for every
     setting, Pareto fronts drawn, the default highlighted."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _optional.pyplot()
     rows = meta["rows"]
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
     colours = {

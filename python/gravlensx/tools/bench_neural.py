@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import load_scene, render, save_image
+from .. import SceneError, _optional, load_scene, render, save_image
 from .metrics import COLUMNS, image_metrics, psnr
 from .report import machine
 
@@ -82,8 +82,7 @@ def spot_trust_cases(defaults: dict[str, float]) -> list[tuple[str, dict[str, fl
 
 
 def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
-    from .. import neural
-
+    neural = _optional.neural()
     scene = load_scene(Path(args.examples) / f"{name}.json")
     cam = dict(scene["camera"], width=args.width, height=args.height)
     passes = ["combined", "sky", "disk", "status"]
@@ -396,8 +395,7 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
-    from .. import SceneError, neural
-
+    neural = _optional.neural()
     if args.preset not in neural.PRESETS:
         raise SceneError("preset", f"must be one of {', '.join(neural.PRESETS)}, got {args.preset!r}")
     out = Path(args.out)

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import _core
+from .. import _core, _optional
 
 # Which pass each column of the paper's table compares.
 COLUMNS = {"disk + sky": "combined", "sky only": "sky", "disk only": "disk"}
@@ -53,9 +53,7 @@ def ssim(a: np.ndarray, b: np.ndarray) -> float:
 
 def flip(a: np.ndarray, b: np.ndarray) -> float:
     """Mean LDR-FLIP (NVIDIA, `flip-evaluator`) of test a against reference b, sRGB."""
-    import flip_evaluator
-
-    _, mean, _ = flip_evaluator.evaluate(to_srgb(b[..., :3]), to_srgb(a[..., :3]), "LDR")
+    _, mean, _ = _optional.flip_evaluator().evaluate(to_srgb(b[..., :3]), to_srgb(a[..., :3]), "LDR")
     return float(mean)
 
 

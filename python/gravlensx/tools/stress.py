@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from .. import _core
+from . import stress_neural
 from .report import machine, markdown_table, text_header, text_row
 
 COLUMNS = [
@@ -76,8 +77,6 @@ def note(r: dict[str, Any]) -> str:
 
 def run(args: argparse.Namespace) -> int:
     if args.neural:
-        from . import stress_neural
-
         return stress_neural.run(fast=args.fast, only=args.only, out=args.out, examples=args.examples)
     print(text_header(COLUMNS))
 

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import load_scene, render
+from .. import _optional, load_scene, render
 from .metrics import psnr
 from .report import machine, markdown_table, text_header, text_row
 
@@ -127,8 +127,7 @@ CASES: list[tuple[str, Callable[[Path], dict], tuple[int, int], str, bool]] = [
 
 def run_case(name: str, scene: dict, size: tuple[int, int], note: str, cache: dict) -> dict[str, Any]:
     """One case; `cache` keeps trained fields by spacetime hash across cases."""
-    from .. import neural
-
+    neural = _optional.neural()
     cam = dict(scene["camera"], width=size[0], height=size[1])
     t = time.perf_counter()
     key = neural.spacetime_hash(scene, "test")
