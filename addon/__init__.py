@@ -2,42 +2,48 @@
 under the scene's own render, or the scene itself rendered through the holes
 (Lensed Scene), for stills, animations and render farms.
 
-Modules, each with its own CLASSES: props (settings on objects and scenes),
-operators (add a black hole, trace in the background, install torch), ui
-(panels, menu, preferences), render (handlers, compositor wiring, the lensed
-background), lensed (Output Lensed Scene: the lensing map, the custom camera
-lens_camera.osl, the near scene), neural_setup (what neural fields need, and
-installing torch), jobs (work off the main thread), overlay and preview
-(viewport drawing), export (bpy → scene dict), session (the add-on's state,
-reset when a file is opened), handlers (how callbacks report errors), compat
-(what differs between Blender versions).
+The modules form layers; each imports only from the layers below it (and
+from gravlensx, the Python package of the core), never inside a function:
+
+0. compat (what differs between Blender versions), state (the session's
+   data, `SESSION`), errors (`SceneError`, and `guarded`: how callbacks
+   fail), neural_setup (what neural fields need; installing torch)
+1. images (Blender images and EXR files), export (bpy → the core's scene
+   dict), plan (the render's arguments; where fields live), jobs (work off
+   the main thread)
+2. the features: lensed (Output Lensed Scene: the lensing map, the camera
+   shader lens_camera.osl, the near scene), compositor (compositor and World
+   wiring), preview and overlay (viewport drawing)
+3. frame (one frame from bpy to Blender's images: plan, trace, apply)
+4. the wiring: handlers (every app handler and timer, property updates),
+   props (settings on objects and scenes), operators, ui (panels, menus,
+   keymap, preferences), and this file, which registers them in one place.
 """
 
 import atexit
 
 import bpy
 
-from . import compat
+from . import compat, handlers, operators, overlay, props, ui
 
-MODULES: tuple = ()  # the modules whose classes are registered now
+# Each module's classes, registered in this order (unregistered in reverse).
+MODULES = (props, operators, ui)
+_registered = False
 
 
 def register():
-    global MODULES
+    global _registered
     refused = compat.unsupported()
     if refused is not None:
         raise RuntimeError(refused)
-    from . import operators, overlay, props, render, session, ui
-
-    MODULES = (props, operators, ui)
     for module in MODULES:
         for cls in module.CLASSES:
             bpy.utils.register_class(cls)
     props.attach()
     ui.attach()
-    render.attach()
+    handlers.attach()
     overlay.attach()
-    session.attach()
+    _registered = True
     # The bpy module (4.2, 4.5) crashes or hangs when the interpreter exits
     # with Python operator or panel classes still registered, as they are when
     # a script (a farm job) calls register() itself: unregister first.
@@ -45,18 +51,15 @@ def register():
 
 
 def unregister():
-    global MODULES
-    if not MODULES:
+    global _registered
+    if not _registered:
         return
-    from . import overlay, props, render, session, ui
-
     atexit.unregister(unregister)
-    session.detach()
     overlay.detach()
-    render.detach()
+    handlers.detach()
     ui.detach()
     props.detach()
     for module in reversed(MODULES):
         for cls in reversed(module.CLASSES):
             bpy.utils.unregister_class(cls)
-    MODULES = ()
+    _registered = False

@@ -24,10 +24,13 @@ these functions instead of reading ``bpy.app.version``.
 
 from __future__ import annotations
 
+import importlib.util
+import inspect
 import os
 import sys
 
 import bpy
+from gpu_extras.presets import draw_texture_2d
 
 # The oldest Blender this extension runs on (keep blender_manifest.toml's
 # blender_version_min equal).
@@ -97,10 +100,6 @@ def world_tree(world: bpy.types.World) -> bpy.types.NodeTree:
 
 
 def _draws_scene_linear() -> bool:
-    import inspect
-
-    from gpu_extras.presets import draw_texture_2d
-
     return "is_scene_linear_with_rec709_srgb_target" in inspect.signature(draw_texture_2d).parameters
 
 
@@ -114,8 +113,6 @@ def draws_scene_linear() -> bool:
 
 def draw_texture(texture, width: int, height: int, scene_linear: bool) -> None:
     """Fill the region with `texture` (scene-linear if `scene_linear`, else display sRGB)."""
-    from gpu_extras.presets import draw_texture_2d
-
     if scene_linear:
         draw_texture_2d(texture, (0, 0), width, height, is_scene_linear_with_rec709_srgb_target=True)
     else:
@@ -137,7 +134,5 @@ def bundled_site_packages(module: str) -> bool:
 
 def ensure_oslquery() -> None:
     """Cycles compiles a custom camera's shader with the oslquery module."""
-    try:
-        import oslquery  # noqa: F401
-    except ImportError:
+    if importlib.util.find_spec("oslquery") is None:
         bundled_site_packages("oslquery")

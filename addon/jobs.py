@@ -8,7 +8,9 @@ from __future__ import annotations
 import queue
 import threading
 
-from .session import SESSION
+import gravlensx
+
+from .state import SESSION
 
 
 class JobBusy(RuntimeError):
@@ -47,8 +49,6 @@ class TraceJob:
             if self._cancel.is_set():
                 # Asked to stop before the work could see it (a short trace
                 # ends before its first progress call): the result is dropped.
-                import gravlensx
-
                 raise gravlensx.Cancelled("cancelled")
             self._events.put(("done", result))
         except BaseException as e:  # Cancelled, or an error to report on the main thread

@@ -26,15 +26,17 @@ from typing import Any
 
 import bpy
 import numpy as np
+from mathutils import Vector
+
+import gravlensx
 
 from . import compat, export
+from .errors import SceneError
+from .export import USER_CAMERA_KEY, user_camera_type
+from .images import DISK_IMAGE, read_exr, result_image, write_pixels
 
 TEXT_NAME = "GravLensX Lens"
 SHADER_FILE = os.path.join(os.path.dirname(__file__), "lens_camera.osl")
-# On camera data: what the user had (type, custom mode, custom shader name),
-# put back when the mode is switched off.
-USER_CAMERA_KEY = "gravlensx_user_lens"
-DISK_IMAGE = export.OWN_IMAGE_PREFIX + "Disk Emission"
 PASSES = ("position", "direction", "status", "alpha", "disk")
 SUFFIXES = ("ray", "position", "disk")
 
@@ -83,7 +85,7 @@ def ensure_camera(data: bpy.types.Camera) -> None:
     if data.custom_shader != text or not data.custom_bytecode:
         data.custom_shader = text  # compiles it, and makes its parameters
     if "ray_map" not in data.cycles_custom:
-        raise export.ExportError("output", "the Lensed Scene camera shader did not compile (see the console)")
+        raise SceneError("output", "the Lensed Scene camera shader did not compile (see the console)")
 
 
 NEAR_PREFIX = "GravLensX Near "
@@ -167,8 +169,6 @@ INVISIBLE_TYPES = {"EMPTY", "CAMERA", "LIGHT_PROBE", "SPEAKER", "ARMATURE", "LAT
 def inside(scene: bpy.types.Scene, depsgraph=None) -> bool:
     """Whether anything renderable lies (partly) inside the lensing sphere:
     its world bounding box comes within the radius of the camera."""
-    from mathutils import Vector
-
     radius = sphere_radius_units(scene)
     centre = export.evaluated(scene.camera, depsgraph).matrix_world.translation
     for original in scene.objects:
@@ -221,13 +221,6 @@ def restore(scene: bpy.types.Scene) -> None:
         data.custom_shader = bpy.data.texts.get(shader) if shader else None
 
 
-def user_camera_type(data: bpy.types.Camera) -> str:
-    """The projection the user chose (ours is CUSTOM only while this mode is on)."""
-    if data.type == "CUSTOM" and USER_CAMERA_KEY in data:
-        return str(data[USER_CAMERA_KEY]).split("\n")[0]
-    return str(data.type)
-
-
 def map_dir(scene: bpy.types.Scene) -> str:
     """Where the maps go: the Map Folder ('//' beside the .blend), or beside
     the render output while the .blend is unsaved."""
@@ -265,8 +258,6 @@ class LensMap:
 
     def write(self, result) -> None:
         """The traced passes as the shader's EXRs (any thread: no bpy)."""
-        import gravlensx
-
         h, w = self.size[1], self.size[0]
         status = result["status"][..., 0]
         escaped = status == 0
@@ -308,10 +299,9 @@ class LensMap:
         # A generated image (as Output Image's background): the compositor of
         # an animation frame reads its pixels, where a reloaded file may not be.
         w, h = self.frame_size
-        from . import render
-
-        img = render.result_image(DISK_IMAGE, w, h)
-        render.write_pixels(img, self.disk if self.disk is not None else read_exr(self.paths["disk"]))
+        img = result_image(DISK_IMAGE, w, h)
+        disk = self.disk if self.disk is not None else read_exr(self.paths["disk"], "output")
+        write_pixels(img, disk)
         return img
 
 
@@ -344,19 +334,3 @@ def blank(scene: bpy.types.Scene) -> None:
         if "ray_map" in params:
             params["ray_map"] = ""
             params["position_map"] = ""
-
-
-def read_exr(path: str) -> np.ndarray:
-    """(H, W, 4) float32 of an EXR this module wrote (Blender's OpenImageIO)."""
-    from . import exr
-
-    oiio = exr.openimageio()
-    if oiio is None:
-        raise export.ExportError("output", f"cannot read the lensing map {path} (no OpenImageIO)")
-    inp = oiio.ImageInput.open(path)
-    if inp is None:
-        raise export.ExportError("output", f"cannot read the lensing map {path}")
-    try:
-        return np.asarray(inp.read_image("float"), dtype=np.float32)
-    finally:
-        inp.close()

@@ -14,6 +14,7 @@ import importlib.util
 import os
 import subprocess
 import sys
+from importlib import metadata
 
 import bpy
 
@@ -23,8 +24,6 @@ TORCH_REQUIREMENT = f"torch=={TORCH}"
 
 def _installed_torch() -> str | None:
     """torch's version without importing it (importing loads libtorch)."""
-    from importlib import metadata
-
     try:
         return metadata.version("torch")
     except metadata.PackageNotFoundError:

@@ -1,10 +1,19 @@
-"""Operators: add a black hole (an empty whose display size is its horizon)."""
+"""Operators: add a black hole (an empty whose display size is its horizon),
+trace the current frame or render it with a progress bar (Esc cancels),
+switch the live preview, train neural fields, install torch."""
 
 import math
+import os
+import warnings
 from typing import TYPE_CHECKING
 
 import bpy
 from bpy.props import FloatProperty, FloatVectorProperty
+
+import gravlensx
+
+from . import export, frame, jobs, neural_setup, plan, preview, ui
+from .state import SESSION
 
 
 class GRAVLENSX_OT_black_hole_add(bpy.types.Operator):
@@ -27,7 +36,6 @@ class GRAVLENSX_OT_black_hole_add(bpy.types.Operator):
         if not (abs(self.spin) <= 1.0):
             self.report({"ERROR"}, f"spin: |a/M| must be at most 1, got {self.spin}")
             return {"CANCELLED"}
-        import gravlensx
 
         units = context.scene.gravlensx.units_per_mass
         obj = bpy.data.objects.new("Black Hole", None)
@@ -66,8 +74,6 @@ class JobModal:
         def report(self, type: set[str], message: str) -> None: ...
 
     def start_job(self, context, work):
-        from . import jobs
-
         try:
             self._job = jobs.TraceJob(work).start()
         except jobs.JobBusy as e:
@@ -112,31 +118,27 @@ class TraceFrame(JobModal):
 
     def execute(self, context):
         # Without an event loop (scripts, background mode) trace in place.
-        from . import render
-
         try:
-            stats = render.trace_frame(context.scene, context.evaluated_depsgraph_get())
+            stats = frame.trace_frame(context.scene, context.evaluated_depsgraph_get())
         except ValueError as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
-        self.report({"INFO"}, "unchanged" if stats is None else render.summary(stats))
+        self.report({"INFO"}, "unchanged" if stats is None else frame.summary(stats))
         return {"FINISHED"}
 
     def invoke(self, context, event):
-        from . import render
-
         try:
-            frame = render.Frame(context.scene, context.evaluated_depsgraph_get())
+            work = frame.Frame(context.scene, context.evaluated_depsgraph_get())
         except ValueError as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
-        if not frame.unchanged() and frame.map is not None and frame.map.on_disk():
-            frame.use_map(context.scene)  # Lensed Scene: this frame's map was traced before
-        if frame.unchanged():
+        if not work.unchanged() and work.map is not None and work.map.on_disk():
+            work.use_map(context.scene)  # Lensed Scene: this frame's map was traced before
+        if work.unchanged():
             if self.render_after:
                 bpy.ops.render.render("INVOKE_DEFAULT")
             return {"FINISHED"}
-        return self.start_job(context, frame)
+        return self.start_job(context, work)
 
     def job_fraction(self, context, progress):
         done, total = progress
@@ -144,17 +146,13 @@ class TraceFrame(JobModal):
 
     def job_finished(self, context, job):
         if job.error is not None:
-            import gravlensx
-
             if isinstance(job.error, gravlensx.Cancelled):
                 self.report({"INFO"}, "Cancelled: the previous background is unchanged")
             else:
                 self.report({"ERROR"}, str(job.error))
             return {"CANCELLED"}
         job.frame.apply(context.scene, job.result)
-        from . import render
-
-        self.report({"INFO"}, render.summary(job.result.stats))
+        self.report({"INFO"}, frame.summary(job.result.stats))
         if self.render_after:
             # The frame is unchanged now, so the render's own handler reuses it.
             bpy.ops.render.render("INVOKE_DEFAULT")
@@ -202,8 +200,6 @@ the view change"""
     bl_label = "Lensed Preview"
 
     def execute(self, context):
-        from . import preview
-
         if bpy.app.background:
             self.report({"ERROR"}, "The lensed preview needs a viewport (not available in background mode)")
             return {"CANCELLED"}
@@ -221,21 +217,14 @@ class TrainWork:
     main thread (reads bpy); `compute` runs on the worker thread."""
 
     def __init__(self, scene, depsgraph=None):
-        from . import export
-
         self.desc = export.scene_to_dict(scene, depsgraph, sky_at_origin=True)
-        self.preset = export.neural_preset(scene)
-        self.path = export.fields_path(scene, self.desc)
+        self.preset = plan.neural_preset(scene)
+        self.path = plan.fields_path(scene, self.desc)
 
     def compute(self, progress=None):
-        import os
-        import warnings
-
-        from gravlensx import neural
-
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # cancel is reported by the operator
-            fields = neural.train(self.desc, preset=self.preset, progress=progress)
+            fields = plan.neural().train(self.desc, preset=self.preset, progress=progress)
         if fields.complete:
             os.makedirs(os.path.dirname(self.path), exist_ok=True)
             fields.save(self.path)
@@ -243,8 +232,6 @@ class TrainWork:
 
 
 def _train_summary(fields, path) -> str:
-    import os
-
     rec = fields.record
     return f"Fields trained in {rec['seconds'] / 60:.1f} min ({rec['device']}), saved as {os.path.basename(path)}"
 
@@ -260,10 +247,8 @@ the fields folder; Esc cancels"""
 
     def _work(self, context):
         try:
-            import gravlensx.neural  # noqa: F401
+            plan.neural()
         except ImportError as e:
-            from . import neural_setup
-
             self.report({"ERROR"}, neural_setup.missing_message() or str(e))
             return None
         try:
@@ -327,14 +312,10 @@ class GRAVLENSX_OT_install_torch(JobModal, bpy.types.Operator):
     )
 
     def _work(self, context):
-        from . import neural_setup, ui
-
         url = self.index_url or ui.preferences(context).torch_index_url
         return neural_setup.InstallWork(url)
 
     def _finish(self, message: str, error: bool):
-        from .session import SESSION
-
         SESSION.install_message = ("ERROR: " if error else "") + message
         self.report({"ERROR" if error else "INFO"}, message)
         return {"CANCELLED" if error else "FINISHED"}
@@ -347,8 +328,6 @@ class GRAVLENSX_OT_install_torch(JobModal, bpy.types.Operator):
             return self._finish(str(e), True)
 
     def invoke(self, context, event):
-        from .session import SESSION
-
         SESSION.install_message = None
         return self.start_job(context, self._work(context))
 

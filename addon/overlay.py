@@ -8,7 +8,13 @@ from __future__ import annotations
 import math
 
 import bpy
+import gpu
+from gpu_extras.batch import batch_for_shader
 from mathutils import Matrix, Vector
+
+import gravlensx
+
+from .errors import guarded
 
 _handle = None
 
@@ -31,8 +37,6 @@ def circle(frame: Matrix, radius: float, segments: int = 64) -> list[Vector]:
 def hole_lines(obj, units_per_mass: float) -> dict[str, list[Vector]]:
     """World-space line lists for one black hole. Kerr–Schild r maps to the
     Euclidean radius √(r² + a²) in the equatorial plane."""
-    import gravlensx
-
     p = obj.gravlensx
     m, chi = p.mass, p.spin
     a = abs(chi) * m
@@ -63,16 +67,11 @@ LINE_WIDTH = 1.5  # pixels
 def draw():
     """POST_VIEW draw handler. Wide lines need the polyline shader (plain
     line widths are not supported on Metal and Vulkan)."""
-    from . import handlers
-
-    with handlers.guarded("overlay drawing"):
+    with guarded("overlay drawing"):
         _draw_holes()
 
 
 def _draw_holes():
-    import gpu
-    from gpu_extras.batch import batch_for_shader
-
     scene = bpy.context.scene
     shader = gpu.shader.from_builtin("POLYLINE_UNIFORM_COLOR")
     shader.uniform_float("viewportSize", gpu.state.viewport_get()[2:])

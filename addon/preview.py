@@ -10,18 +10,21 @@ import json
 import math
 
 import bpy
+import gpu
 import numpy as np
 from mathutils import Matrix
 
-from . import compat, export, handlers, jobs
-from .session import SESSION
+import gravlensx
+from gravlensx import _core
+
+from . import compat, export, jobs, plan
+from .errors import SceneError, guarded
+from .state import SESSION
 
 PREVIEW_WIDTH = 480  # pixels across; the height follows the view's aspect (the lensing map keeps it interactive)
-# A preview's accuracy (benchmarks/map_tolerance.md has the render's): the
-# adaptive integrator's tolerance floor, the map's exit-direction (rad) and
-# disk-hit (M) tolerances. Measured at 480x270 on the two-hole scene: 0.58x
-# the derivative evaluations of the render's defaults, 54 dB against the
-# converged trace (the render's defaults: 58 dB).
+# A preview's accuracy, looser than a render's for speed: the adaptive
+# integrator's tolerance floor, the map's exit-direction (rad) and disk-hit
+# (M) tolerances.
 PREVIEW_TOLERANCE = 1e-4
 PREVIEW_MAP_TOLERANCE = 3e-2
 PREVIEW_DISK_TOLERANCE = 0.5
@@ -33,7 +36,7 @@ def camera_from_matrices(view_matrix: Matrix, projection_matrix: Matrix, width: 
     field of view, off-centre shift and pixel aspect from the projection."""
     p = projection_matrix
     if abs(p[3][3]) > 1e-9:
-        raise export.ExportError("view", "orthographic views have no lensed preview; switch to perspective")
+        raise SceneError("view", "orthographic views have no lensed preview; switch to perspective")
     inv = view_matrix.inverted()
     half_w, half_h = 1.0 / p[0][0], 1.0 / p[1][1]
     # At depth −1 the view's centre sits at (p02·half_w, p12·half_h) on the image plane.
@@ -57,15 +60,11 @@ class PreviewFrame:
         self.key = json.dumps([desc, settings], sort_keys=True)
 
     def compute(self, progress=None):
-        import gravlensx
-
         return gravlensx.render(self.desc, passes=["combined"], progress=progress, **self.settings)
 
 
 def encode_srgb(linear: np.ndarray) -> np.ndarray:
     """Linear Rec.709 → sRGB-encoded values in [0, 1] (the core's transfer function)."""
-    from gravlensx import _core
-
     return _core.linear_to_srgb(np.ascontiguousarray(linear, dtype=np.float32))
 
 
@@ -75,7 +74,7 @@ def view_frame(scene, region, rv3d) -> PreviewFrame:
     cam = camera_from_matrices(rv3d.view_matrix, rv3d.window_matrix, width, height, scene.gravlensx.units_per_mass)
     desc = {"black_holes": export.black_holes(scene), "sky": export.sky(scene, cam["position"]), "camera": cam}
     # The preview is always classical: a neural field needs its fixed sky and a trained spacetime.
-    settings = export.classical_settings(scene)
+    settings = plan.classical_settings(scene)
     if settings["method"] == "adaptive":
         settings["tolerance"] = max(settings["tolerance"], PREVIEW_TOLERANCE)
     settings.update(map_tolerance=PREVIEW_MAP_TOLERANCE, disk_tolerance=PREVIEW_DISK_TOLERANCE)
@@ -97,15 +96,13 @@ def _tick():
     state = SESSION.preview
     if not state.on:
         return None
-    with handlers.guarded("preview"):
+    with guarded("preview"):
         return _step(state)
     state.error = SESSION.last_error
     return 0.5
 
 
 def _step(state) -> float:
-    import gravlensx
-
     area, region, rv3d = _find_view()
     job = state.job
     if job is not None and job.poll():
@@ -140,13 +137,11 @@ def _step(state) -> float:
 
 
 def _draw():
-    with handlers.guarded("preview drawing"):
+    with guarded("preview drawing"):
         _draw_pixels(SESSION.preview)
 
 
 def _draw_pixels(state) -> None:
-    import gpu
-
     if state.pixels is None:
         return
     if state.texture is None:

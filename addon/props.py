@@ -4,7 +4,7 @@ All animatable; limits keep values physical (|spin| ≤ 1, mass > 0)."""
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
-from . import compat
+from . import compat, handlers
 
 
 class GRAVLENSX_PG_object(bpy.types.PropertyGroup):
@@ -70,9 +70,7 @@ TRUST = [
 
 
 def _wiring_changed(self, context):
-    from . import render
-
-    render.settings_changed(self.id_data)
+    handlers.settings_changed(self.id_data)
 
 
 class GRAVLENSX_PG_scene(bpy.types.PropertyGroup):

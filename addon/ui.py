@@ -1,6 +1,11 @@
-"""Panels (Render and Object properties) and the Add ▸ Black Hole menu entry."""
+"""Panels (Render and Object properties), the Add ▸ Black Hole and Render
+menu entries, the F12 key and the Preferences."""
 
 import bpy
+
+from . import lensed, neural_setup, preview
+from .errors import last_error_lines
+from .state import SESSION
 
 
 class GRAVLENSX_PT_render(bpy.types.Panel):
@@ -27,8 +32,6 @@ class GRAVLENSX_PT_render(bpy.types.Panel):
         if s.method in {"AUTO", "NEURAL"}:
             box = col.box()
             box.label(text="Neural fields (sky centred on the world origin)", icon="NETWORK_DRIVE")
-            from . import neural_setup
-
             lack = neural_setup.missing_message()
             if lack is not None:
                 row = box.column()
@@ -44,14 +47,10 @@ class GRAVLENSX_PT_render(bpy.types.Panel):
         col.prop(s, "sky_radius")
         col.template_ID(s, "sky_image", open="image.open")
         col.operator("gravlensx.trace_background", icon="RENDER_STILL")
-        from . import preview
-
         col.operator(
             "gravlensx.preview_toggle", icon="HIDE_OFF" if preview.running() else "HIDE_ON", depress=preview.running()
         )
-        from . import render
-
-        lines = render.last_error_lines()
+        lines = last_error_lines()
         if lines:
             box = self.layout.box()
             box.alert = True
@@ -62,8 +61,6 @@ class GRAVLENSX_PT_render(bpy.types.Panel):
 
 def draw_lensed_scene(col, scene) -> None:
     """Output Lensed Scene: its settings and what it does and does not lens."""
-    from . import lensed
-
     s = scene.gravlensx
     why = lensed.unsupported(scene)
     box = col.box()
@@ -132,9 +129,6 @@ class GRAVLENSX_AP_preferences(bpy.types.AddonPreferences):
     )
 
     def draw(self, context):
-        from . import neural_setup
-        from .session import SESSION
-
         col = self.layout.column()
         col.label(text="Neural fields", icon="NETWORK_DRIVE")
         lack = neural_setup.missing_message()

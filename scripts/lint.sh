@@ -2,7 +2,7 @@
 # The linters of the test command: rustfmt (rustfmt.toml), clippy with
 # warnings as errors on every crate (the neural ones against the libtorch of
 # the venv's torch, as scripts/test.sh builds them), ruff and mypy (settings
-# in pyproject.toml). $1 is the venv (default .venv) with torch==2.13.0,
+# in pyproject.toml), and the layering checks of scripts/check_imports.py. $1 is the venv (default .venv) with torch==2.13.0,
 # ruff and mypy installed; scripts/test.sh creates it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -17,3 +17,5 @@ PATH="$PWD/$venv/bin:$PATH" LIBTORCH_USE_PYTORCH=1 LD_LIBRARY_PATH="$torch_lib" 
 "$venv/bin/ruff" check python addon tests scripts
 "$venv/bin/ruff" format --check python addon tests scripts rust/neural_py/gravlensx_neural.pyi
 "$venv/bin/mypy"
+# The layering: no import cycle and no import inside a function in addon/ and python/.
+"$venv/bin/python" scripts/check_imports.py

@@ -32,6 +32,8 @@ def documented_shaders() -> dict[str, tuple[set[str], set[str]]]:
     return shaders
 
 
+# The installed extension's package: its modules are rebound to the stand-ins.
+EXTENSION = "bl_ext.user_default.gravlensx"
 SHADERS = documented_shaders()
 # Uniforms a shader has that this Blender's docs leave out (documented from 5.0 on).
 UNDOCUMENTED = {"POLYLINE_UNIFORM_COLOR": {"color"}}
@@ -141,4 +143,15 @@ class Recorder:
             ("gpu_extras.presets", extras.presets),
         ):
             monkeypatch.setitem(sys.modules, name, module)
+        # The extension imports these at its modules' tops: rebind its names too.
+        stand_ins = {
+            id(real_gpu): gpu,
+            id(real_batch.batch_for_shader): batch_for_shader,
+            id(real_presets.draw_texture_2d): draw_texture_2d,
+        }
+        for module_name, module in list(sys.modules.items()):
+            if module_name.startswith(EXTENSION) and module is not None:
+                for attr, value in list(vars(module).items()):
+                    if id(value) in stand_ins:
+                        monkeypatch.setattr(module, attr, stand_ins[id(value)])
         return self

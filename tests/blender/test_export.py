@@ -59,17 +59,17 @@ def test_a_packed_image_is_the_sky_after_its_file_is_gone(scene, tmp_path):
 
 
 def test_a_painted_unsaved_image_is_the_sky_and_each_edit_is_a_new_file(scene, tmp_path):
-    from bl_ext.user_default.gravlensx import export
+    from bl_ext.user_default.gravlensx import images
 
     path = tmp_path / "sky.exr"
     gravlensx.save_image(path, np.zeros((16, 32, 3), np.float32))
     img = bpy.data.images.load(str(path))
     assert traced_sky(scene, img).max() == 0.0
-    first = export.image_path(img, "sky")
+    first = images.image_path(img, "sky")
     fill(img, (0.5, 0.25, 1.0, 1.0))  # painted in Blender, not saved
     assert img.is_dirty
     sky = traced_sky(scene, img)
     assert np.allclose(sky.reshape(-1, 3).mean(axis=0), (0.5, 0.25, 1.0), atol=1e-3)
     fill(img, (0.25, 0.25, 0.25, 1.0))
-    second, third = export.image_path(img, "sky"), export.image_path(img, "sky")
+    second, third = images.image_path(img, "sky"), images.image_path(img, "sky")
     assert second == third != first  # a new file only for new pixels: the frame is traced again

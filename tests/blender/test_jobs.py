@@ -9,47 +9,47 @@ from blender_helpers import add_hole, compositor, look_along_y
 
 
 def test_cancelling_leaves_the_previous_background_and_scene_unchanged(scene):
-    from bl_ext.user_default.gravlensx import jobs, render
+    from bl_ext.user_default.gravlensx import frame, images, jobs
 
     import gravlensx
 
     look_along_y(scene.camera, (0, -30, 0))
     add_hole((0, 0, 0))
     scene.gravlensx.enabled = True
-    render.trace_frame(scene)
-    img = bpy.data.images[render.IMAGE_NAME]
+    frame.trace_frame(scene)
+    img = bpy.data.images[images.BACKGROUND_IMAGE]
     before = np.array(img.pixels[:])
     tree = compositor(scene)
     scene.camera.location.x += 1.0
     bpy.context.view_layer.update()
     with pytest.raises(gravlensx.Cancelled):
-        render.trace_frame(scene, progress=lambda done, total: False)
+        frame.trace_frame(scene, progress=lambda done, total: False)
     # The same through the background job a modal operator uses.
-    job = jobs.TraceJob(render.Frame(scene)).start()
+    job = jobs.TraceJob(frame.Frame(scene)).start()
     job.cancel()
     assert job.wait(timeout=60)
     assert isinstance(job.error, gravlensx.Cancelled) and job.result is None
-    assert np.array_equal(np.array(bpy.data.images[render.IMAGE_NAME].pixels[:]), before)
+    assert np.array_equal(np.array(bpy.data.images[images.BACKGROUND_IMAGE].pixels[:]), before)
     assert compositor(scene) == tree
     # Not cancelled, the job delivers a result the main thread applies.
-    job = jobs.TraceJob(render.Frame(scene)).start()
+    job = jobs.TraceJob(frame.Frame(scene)).start()
     assert job.wait(timeout=60) and job.error is None
     job.frame.apply(scene, job.result)
-    assert not np.array_equal(np.array(bpy.data.images[render.IMAGE_NAME].pixels[:]), before)
+    assert not np.array_equal(np.array(bpy.data.images[images.BACKGROUND_IMAGE].pixels[:]), before)
 
 
 def test_two_traces_at_once_are_refused_not_interleaved(scene):
-    from bl_ext.user_default.gravlensx import jobs, render
+    from bl_ext.user_default.gravlensx import frame, jobs
 
     look_along_y(scene.camera, (0, -30, 0))
     add_hole((0, 0, 0))
     scene.gravlensx.enabled = True
     scene.gravlensx.method = "EULER"  # slow enough to still be running
-    first = jobs.TraceJob(render.Frame(scene)).start()
+    first = jobs.TraceJob(frame.Frame(scene)).start()
     with pytest.raises(jobs.JobBusy, match="already running"):
-        jobs.TraceJob(render.Frame(scene)).start()
+        jobs.TraceJob(frame.Frame(scene)).start()
     first.cancel()
     assert first.wait(timeout=60)
-    second = jobs.TraceJob(render.Frame(scene))
+    second = jobs.TraceJob(frame.Frame(scene))
     second.start().cancel()
     assert second.wait(timeout=60)

@@ -285,8 +285,8 @@ def test_a_two_frame_animation_writes_two_different_frames_and_reuses_maps(scene
     gx = addon()
     scene.frame_set(1)
     before = {m: os.path.getmtime(tmp_path / "maps" / m) for m in maps}
-    gx.render.SESSION.forget_frames()
-    assert gx.render.trace_frame(scene) is None
+    gx.state.SESSION.forget_frames()
+    assert gx.frame.trace_frame(scene) is None
     assert {m: os.path.getmtime(tmp_path / "maps" / m) for m in maps} == before
 
 
@@ -365,7 +365,7 @@ def test_lensed_scene_says_what_it_needs(scene, tmp_path):
     lensed_setup(scene, tmp_path)
     assert scene.camera.data.type == "PERSP"  # nothing was changed
     render_pixels(scene, tmp_path / "old.exr")
-    assert "needs Blender 4.5" in (gx.render.last_error() or ""), gx.render.last_error()
+    assert "needs Blender 4.5" in (gx.errors.last_error() or ""), gx.errors.last_error()
 
 
 @needs_custom_camera
@@ -394,7 +394,7 @@ def test_a_saved_file_renders_its_animation_on_a_farm_node_with_no_extra_steps(s
                                                  enable_on_install=True)
         bpy.ops.wm.open_mainfile(filepath={str(blend)!r})
         bpy.ops.render.render(animation=True)
-        from bl_ext.user_default.gravlensx.render import last_error
+        from bl_ext.user_default.gravlensx.errors import last_error
         assert last_error() is None, last_error()
         print("FARM OK")
     """)
@@ -431,7 +431,7 @@ def test_a_disk_dims_what_lies_behind_it_and_adds_its_emission(scene, tmp_path):
     lensed_setup(scene, tmp_path, samples=16)
     scene.gravlensx.sky_radius = 80.0
     px = render_pixels(scene, tmp_path / "disk.exr")[..., :3]
-    desc, settings = addon().export.render_plan(scene)
+    desc, settings = addon().plan.render_plan(scene)
     core = gravlensx.render(desc, passes=["disk", "alpha", "status"], **settings)
     expected = core["disk"] + (1 - core["alpha"]) * 0.5 * (core["status"] == 0)
     # Compare where the core's pixel and its neighbours agree (Cycles averages

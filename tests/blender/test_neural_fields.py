@@ -30,9 +30,9 @@ def _two_hole_scene(scene):
 
 
 def export_plan_trust(scene) -> str:
-    from bl_ext.user_default.gravlensx import export
+    from bl_ext.user_default.gravlensx import plan
 
-    return export.render_plan(scene)[1]["trust"]
+    return plan.render_plan(scene)[1]["trust"]
 
 
 def test_train_fields_then_render_with_them(scene, tmp_path):
@@ -41,7 +41,8 @@ def test_train_fields_then_render_with_them(scene, tmp_path):
         import gravlensx.neural as neural
     else:
         neural = pytest.importorskip("gravlensx.neural", exc_type=ImportError)  # no torch here
-    from bl_ext.user_default.gravlensx import render
+    from bl_ext.user_default.gravlensx import frame as pipeline
+    from bl_ext.user_default.gravlensx import images
 
     a, _ = _two_hole_scene(scene)
     # A sky whose colour names its direction: a wrong neural exit shows up as a
@@ -54,23 +55,23 @@ def test_train_fields_then_render_with_them(scene, tmp_path):
     s.neural_preset = "TEST"
     # No fields yet: a clear message, no traceback.
     with pytest.raises(ValueError, match="Train Fields"):
-        render.trace_frame(scene)
+        pipeline.trace_frame(scene)
     assert bpy.ops.gravlensx.train_fields() == {"FINISHED"}
     files = list((tmp_path / "gravlensx_fields").glob("*.glxfields"))
     assert len(files) == 1
     fields = neural.load(files[0])
     assert fields.config["preset"] == "test" and fields.complete
-    stats = render.trace_frame(scene)
+    stats = pipeline.trace_frame(scene)
     assert stats["method"] == "neural" and 0 < stats["flagged"]
     # The status line says how much of the frame the classical tracer took.
     share = 100 * (stats["flagged"] + stats["classical_direct"]) / stats["traced"]
-    assert f", {share:.0f} % of {stats['traced']} traced rays classical" in render.summary(stats)
-    assert "classical" not in render.summary({**stats, "method": "adaptive"})
-    neural_px = np.array(bpy.data.images[render.IMAGE_NAME].pixels[:]).reshape(36, 64, 4)[::-1]
+    assert f", {share:.0f} % of {stats['traced']} traced rays classical" in pipeline.summary(stats)
+    assert "classical" not in pipeline.summary({**stats, "method": "adaptive"})
+    neural_px = np.array(bpy.data.images[images.BACKGROUND_IMAGE].pixels[:]).reshape(36, 64, 4)[::-1]
     # Trust: Lean goes into the render plan as the core's preset.
     s.neural_trust = "LEAN"
     assert export_plan_trust(scene) == "lean"
-    lean = render.trace_frame(scene)
+    lean = pipeline.trace_frame(scene)
 
     # The setting reaches the render: the same fields and frame flag other
     # rays. (Which preset flags fewer is the core's property, swept in
@@ -101,11 +102,11 @@ def test_train_fields_then_render_with_them(scene, tmp_path):
     s.method = "NEURAL"
     scene.camera.location.x += 3.0
     bpy.context.view_layer.update()
-    assert render.trace_frame(scene)["method"] == "neural"
+    assert pipeline.trace_frame(scene)["method"] == "neural"
     a.gravlensx.mass = 1.1
     with pytest.raises(ValueError, match="Train Fields"):
-        render.trace_frame(scene)
+        pipeline.trace_frame(scene)
     # AUTO on a machine without a GPU: the classical tracer.
     a.gravlensx.mass = 1.0
     s.method = "AUTO"
-    assert render.trace_frame(scene)["method"] == ("neural" if neural.cuda_available() else "adaptive")
+    assert pipeline.trace_frame(scene)["method"] == ("neural" if neural.cuda_available() else "adaptive")

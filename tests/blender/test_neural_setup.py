@@ -96,12 +96,12 @@ def test_what_is_missing_is_said_before_render_time(scene, monkeypatch):
     assert any(m.startswith("torch==2.13.0") for m in lack)
     message = setup.missing_message()
     assert "torch==2.13.0" in message and "Install torch" in message
-    from bl_ext.user_default.gravlensx import export
+    from bl_ext.user_default.gravlensx import errors, plan
 
     scene.gravlensx.method = "NEURAL"
     bpy.ops.gravlensx.black_hole_add(location=(0, 0, 0))
-    with pytest.raises(export.ExportError) as e:
-        export.render_plan(scene)
+    with pytest.raises(errors.SceneError) as e:
+        plan.render_plan(scene)
     assert str(e.value) == f"method: {message}"
 
 
@@ -120,7 +120,7 @@ def test_installing_from_a_bogus_index_fails_with_pips_reason(scene, tmp_path):
 
 
 def test_the_install_operator_reports_a_failure_in_the_preferences(scene, tmp_path):
-    from bl_ext.user_default.gravlensx.session import SESSION
+    from bl_ext.user_default.gravlensx.state import SESSION
 
     # An operator that reports an error raises it in a script.
     with pytest.raises(RuntimeError, match="installing torch==2.13.0 failed"):

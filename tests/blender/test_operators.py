@@ -34,8 +34,8 @@ def test_f12_traces_first_when_enabled_and_is_blenders_own_when_off(scene):
     poll is false while GravLensX is off, so F12 then renders as always; on,
     it traces (with a progress bar and Esc when interactive) and then renders,
     the render's handler reusing that trace."""
-    from bl_ext.user_default.gravlensx import render
-    from bl_ext.user_default.gravlensx.session import SESSION
+    from bl_ext.user_default.gravlensx import frame
+    from bl_ext.user_default.gravlensx.state import SESSION
 
     items = [
         k
@@ -59,7 +59,7 @@ def test_f12_traces_first_when_enabled_and_is_blenders_own_when_off(scene):
     finally:
         bpy.app.handlers.render_complete.remove(count)
     assert rendered == [1] and SESSION.last_stats["rays"] == 64 * 48
-    assert render.Frame(scene).unchanged()  # the render reused the trace
+    assert frame.Frame(scene).unchanged()  # the render reused the trace
 
 
 def test_preview_toggle_refuses_background_mode_with_a_message(scene):
@@ -70,7 +70,7 @@ def test_preview_toggle_refuses_background_mode_with_a_message(scene):
 def test_trace_lensed_background_traces_from_a_script(scene):
     """The operator's own execute runs (Render Lensed Image shares it without
     subclassing it, which would rebind its callbacks)."""
-    from bl_ext.user_default.gravlensx.session import SESSION
+    from bl_ext.user_default.gravlensx.state import SESSION
 
     look_along_y(scene.camera, (0, -30, 0))
     add_hole((0, 0, 0))

@@ -17,7 +17,7 @@ def test_live_preview_traces_the_view_on_a_worker_and_draws_it(scene, monkeypatc
     from types import SimpleNamespace
 
     from bl_ext.user_default.gravlensx import compat, preview
-    from bl_ext.user_default.gravlensx.session import SESSION
+    from bl_ext.user_default.gravlensx.state import SESSION
     from gpu_standin import Recorder
 
     look_along_y(scene.camera, (0, -30, 0))

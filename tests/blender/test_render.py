@@ -200,10 +200,10 @@ def test_passes_are_blender_images_and_saved_beside_the_render(scene, tmp_path):
     # One multilayer EXR holds every pass, equal to the Blender images (row 0
     # at the top in the file, at the bottom in Blender), and Blender reads it
     # back as a multilayer image.
-    from bl_ext.user_default.gravlensx import exr
+    from bl_ext.user_default.gravlensx import images
 
     named = (("combined", bg), ("sky", sky), ("disk", disk), ("alpha", alpha), ("direction", direction))
-    if exr.openimageio() is None:  # bpy 4.2 bundles no OpenImageIO: an EXR per pass
+    if images.openimageio() is None:  # bpy 4.2 bundles no OpenImageIO: an EXR per pass
         assert not (tmp_path / "shot_0003_gravlensx.exr").exists()
         for key, blender in named:
             img = bpy.data.images.load(str(tmp_path / f"shot_0003_gravlensx_{key}.exr"))
@@ -212,7 +212,7 @@ def test_passes_are_blender_images_and_saved_beside_the_render(scene, tmp_path):
             assert np.abs(back[..., :n] - blender[..., :n]).max() < 1e-6, key
         return
     path = tmp_path / "shot_0003_gravlensx.exr"
-    saved = exr.read_multilayer(str(path))
+    saved = images.read_multilayer(str(path))
     assert sorted(saved) == ["alpha", "combined", "direction", "disk", "sky"]
     for key, blender in named:
         n = saved[key].shape[2]
@@ -227,7 +227,7 @@ def test_passes_are_blender_images_and_saved_beside_the_render(scene, tmp_path):
 
 
 def test_a_missing_texture_gives_a_message_and_a_marked_frame_not_a_traceback(scene, tmp_path):
-    from bl_ext.user_default.gravlensx import render
+    from bl_ext.user_default.gravlensx import errors
 
     look_along_y(scene.camera, (0, -30, 0))
     hole = add_hole((0, 0, 0))
@@ -238,11 +238,11 @@ def test_a_missing_texture_gives_a_message_and_a_marked_frame_not_a_traceback(sc
     hole.gravlensx.disk_texture = missing
     scene.gravlensx.enabled = True
     px = render_pixels(scene, tmp_path / "err.exr")  # must not raise
-    assert "disk texture" in render.last_error() and "not found" in render.last_error()
+    assert "disk texture" in errors.last_error() and "not found" in errors.last_error()
     assert np.allclose(px[2, 2, :3], (1.0, 0.0, 1.0), atol=1e-3)  # magenta, not a stale background
     hole.gravlensx.disk_texture = None
     render_pixels(scene, tmp_path / "ok.exr")
-    assert render.last_error() is None
+    assert errors.last_error() is None
 
 
 @pytest.mark.parametrize("had_compositing", [False, True])
@@ -294,8 +294,8 @@ def test_panoramic_camera_sees_the_sky_as_cycles_does(scene, tmp_path):
 def test_render_thread_trace_progress_reaches_the_status_bar_timer(scene, monkeypatch):
     """A frame traced by the render handlers reports its progress to a shared
     text that a main-thread timer puts in the status bar, and clears it when done."""
-    from bl_ext.user_default.gravlensx import render
-    from bl_ext.user_default.gravlensx.session import SESSION
+    from bl_ext.user_default.gravlensx import frame, handlers
+    from bl_ext.user_default.gravlensx.state import SESSION
 
     look_along_y(scene.camera, (0, -30, 0))
     add_hole((0, 0, 0))
@@ -307,18 +307,18 @@ def test_render_thread_trace_progress_reaches_the_status_bar_timer(scene, monkey
             progress(done, 48)
             seen.append(SESSION.progress_text)
 
-    monkeypatch.setattr(render, "trace_frame", tracing)
-    render.trace_for_render(scene)
+    monkeypatch.setattr(frame, "trace_frame", tracing)
+    frame.trace_for_render(scene)
     assert seen == [
         "GravLensX: tracing the lensed background of frame 1: 25%",
         "GravLensX: tracing the lensed background of frame 1: 100%",
     ]
     assert SESSION.progress_text is None  # cleared once the frame is traced
-    monkeypatch.setattr(render, "set_status", shown.append)
+    monkeypatch.setattr(handlers, "set_status", shown.append)
     SESSION.progress_text, SESSION.progress_shown = "GravLensX: tracing the lensed background of frame 1: 50%", None
-    assert render.show_progress() == 0.25 and render.show_progress() == 0.25
+    assert handlers.show_progress() == 0.25 and handlers.show_progress() == 0.25
     SESSION.progress_text = None
-    render.show_progress()
+    handlers.show_progress()
     assert shown == ["GravLensX: tracing the lensed background of frame 1: 50%", None]  # set once, then restored
 
 

@@ -40,7 +40,7 @@ def test_a_process_that_registers_the_extension_exits(installed, tmp_path, how):
 def test_file_open_stops_the_preview_and_forgets_the_old_file(scene, tmp_path):
     import numpy as np
     from bl_ext.user_default.gravlensx import preview
-    from bl_ext.user_default.gravlensx.session import SESSION
+    from bl_ext.user_default.gravlensx.state import SESSION
 
     bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "other.blend"))
     preview.begin()  # what Lensed Preview does in a window (start() refuses background mode)

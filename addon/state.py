@@ -1,16 +1,13 @@
 """The add-on's state for one Blender session, in one object (`SESSION`):
 what the render handlers, the live preview and the background jobs remember
-between calls. Opening a file (File ▸ Open, or reverting) resets it in one
-place, `on_load_post`, so nothing from the previous file keeps drawing or is
-mistaken for a trace of the new one."""
+between calls. Plain data: importing this module touches nothing in Blender.
+Opening a file resets it (handlers.on_load_post), so nothing from the
+previous file keeps drawing or is mistaken for a trace of the new one."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import Any
-
-import bpy
-from bpy.app.handlers import persistent
 
 
 @dataclass
@@ -28,7 +25,7 @@ class PreviewState:
 
 @dataclass
 class Session:
-    # The last frame traced for a render (render.py): its key, the core's
+    # The last frame traced for a render (frame.py): its key, the core's
     # stats, and the message of the last frame that could not be traced.
     last_key: str | None = None
     last_stats: dict | None = None
@@ -51,34 +48,9 @@ class Session:
         self.last_key = None
         self.last_stats = None
 
+    def forget_all(self) -> None:
+        """Everything back to its defaults but the job, whose thread may still run."""
+        self.__dict__.update(Session(job=self.job).__dict__)
+
 
 SESSION = Session()
-
-
-def reset() -> None:
-    """Stop the preview and forget everything traced, keeping a job whose
-    thread still runs (it is cancelled; `jobs.running` sees it until it ends)."""
-    from . import preview
-
-    preview.stop()
-    if SESSION.job is not None:
-        SESSION.job.cancel()
-    SESSION.__dict__.update(Session(job=SESSION.job).__dict__)
-
-
-@persistent
-def on_load_post(*_args) -> None:
-    from . import handlers
-
-    with handlers.guarded("opening the file"):
-        reset()
-
-
-def attach() -> None:
-    bpy.app.handlers.load_post.append(on_load_post)
-
-
-def detach() -> None:
-    while on_load_post in bpy.app.handlers.load_post:
-        bpy.app.handlers.load_post.remove(on_load_post)
-    reset()
