@@ -48,7 +48,7 @@ def test_the_documented_blender_script_runs_on_a_fresh_profile(installed, tmp_pa
         scene.render.filepath = {str(tmp_path / "readme.png")!r}
     """)
     check = textwrap.dedent("""
-        from bl_ext.user_default.gravlensx.render import last_error
+        from bl_ext.user_default.gravlensx.errors import last_error
         assert last_error() is None, last_error()
         print("README OK", hole.name, len(bpy.data.images["GravLensX Background"].pixels))
     """)

@@ -138,7 +138,7 @@ def test_user_compositor_is_kept_inside_ours(scene, tmp_path):
 
 
 def test_unchanged_frame_reuses_the_traced_background(scene, tmp_path):
-    from bl_ext.user_default.gravlensx.render import trace_frame
+    from bl_ext.user_default.gravlensx.frame import trace_frame
 
     look_along_y(scene.camera, (0, -30, 0))
     add_hole((0, 0, 0))
