@@ -1,8 +1,8 @@
 """The documentation holds together: the README stays a front door, every
 relative link and image in README.md and docs/ resolves (anchors included, as
-GitHub slugs headings), the docs carry no dated runs or to-dos, every
-benchmark file names a commit that exists, and the README's Python example
-runs as it stands."""
+GitHub slugs headings), docs/benchmarks.md lists every benchmark, the docs
+carry no dated runs or to-dos, every benchmark file names a commit that
+exists, and the README's Python example runs as it stands."""
 
 from __future__ import annotations
 
@@ -106,6 +106,13 @@ def test_the_readme_links_every_docs_page():
     linked = {(ROOT / t.partition("#")[0]).resolve() for _, t in links(ROOT / "README.md")}
     missing = [p.name for p in sorted((ROOT / "docs").glob("*.md")) if p.resolve() not in linked]
     assert not missing, f"README.md links no docs page {missing}"
+
+
+def test_the_benchmarks_page_indexes_every_benchmark():
+    index = ROOT / "docs" / "benchmarks.md"
+    linked = {(index.parent / t.partition("#")[0]).resolve() for _, t in links(index)}
+    missing = [p.name for p in sorted((ROOT / "benchmarks").glob("*.md")) if p.resolve() not in linked]
+    assert not missing, f"docs/benchmarks.md does not list {missing}"
 
 
 def test_every_link_and_image_resolves():
