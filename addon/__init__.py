@@ -3,7 +3,7 @@ under the scene's own render, or the scene itself rendered through the holes
 (Lensed Scene), for stills, animations and render farms.
 
 The modules form layers; each imports only from the layers below it (and
-from gravlensx, the Python package of the core), never inside a function:
+from gravlensx, the Python package of the core), at its top:
 
 0. compat (what differs between Blender versions), state (the session's
    data, `SESSION`), errors (`SceneError`, and `guarded`: how callbacks
@@ -18,24 +18,32 @@ from gravlensx, the Python package of the core), never inside a function:
 4. the wiring: handlers (every app handler and timer, property updates),
    props (settings on objects and scenes), operators, ui (panels, menus,
    keymap, preferences), and this file, which registers them in one place.
+
+Two imports are deferred, each marked so (scripts/check_imports.py lists
+them): props, imported by register() (see there), and gravlensx.neural,
+loaded by plan.neural() only for a frame that uses neural fields (it loads
+libtorch).
 """
 
 import atexit
 
 import bpy
 
-from . import compat, handlers, operators, overlay, props, ui
+from . import compat, handlers, operators, overlay, ui
 
-# Each module's classes, registered in this order (unregistered in reverse).
-MODULES = (props, operators, ui)
-_registered = False
+MODULES: tuple = ()  # the modules whose classes are registered now, in order
 
 
 def register():
-    global _registered
+    global MODULES
     refused = compat.unsupported()
     if refused is not None:
         raise RuntimeError(refused)
+    # Blender 4.2 crashes at exit when a module defining properties with
+    # update callbacks is imported with the add-on's package, not in register().
+    from . import props  # deferred: see above
+
+    MODULES = (props, operators, ui)
     for module in MODULES:
         for cls in module.CLASSES:
             bpy.utils.register_class(cls)
@@ -43,7 +51,6 @@ def register():
     ui.attach()
     handlers.attach()
     overlay.attach()
-    _registered = True
     # The bpy module (4.2, 4.5) crashes or hangs when the interpreter exits
     # with Python operator or panel classes still registered, as they are when
     # a script (a farm job) calls register() itself: unregister first.
@@ -51,9 +58,10 @@ def register():
 
 
 def unregister():
-    global _registered
-    if not _registered:
+    global MODULES
+    if not MODULES:
         return
+    props = MODULES[0]
     atexit.unregister(unregister)
     overlay.detach()
     handlers.detach()
@@ -62,4 +70,4 @@ def unregister():
     for module in reversed(MODULES):
         for cls in reversed(module.CLASSES):
             bpy.utils.unregister_class(cls)
-    _registered = False
+    MODULES = ()

@@ -6,7 +6,6 @@ neural module is loaded, on first use."""
 
 from __future__ import annotations
 
-import importlib
 import os
 from types import ModuleType
 from typing import Any
@@ -18,13 +17,13 @@ from gravlensx import _core
 from . import export, neural_setup
 from .errors import SceneError
 
-NEURAL_MODULE = "gravlensx.neural"
-
 
 def neural() -> ModuleType:
     """gravlensx.neural, loaded now if it was not (that loads libtorch);
     ImportError when torch or gravlensx_neural is missing."""
-    return importlib.import_module(NEURAL_MODULE)
+    from gravlensx import neural  # deferred: loads libtorch, which a classical frame never needs
+
+    return neural
 
 
 def fields_dir(scene: bpy.types.Scene) -> str:

@@ -6,8 +6,10 @@ the Python package in python/gravlensx):
 - no import cycle among a package's modules: no module imports a sibling
   that imports it back, directly or through others;
 - every import is at module level (in the module body, or in a top-level
-  ``if``/``try``), never inside a function or class, so a module's
-  dependencies are the lines at its top.
+  ``if``/``try``), so a module's dependencies are the lines at its top. An
+  import inside a function or class is refused unless its line says why it
+  must wait: ``# deferred: <reason>`` (a module that loads libtorch, say);
+  the summary counts those.
 
     python scripts/check_imports.py [PACKAGE_DIR ...]
 
@@ -38,6 +40,7 @@ class Package:
     files: dict[str, Path] = field(default_factory=dict)
     imports: dict[str, dict[str, int]] = field(default_factory=dict)  # module → {sibling: first line}
     nested: list[str] = field(default_factory=list)  # "file:line: ..." for imports inside a def/class
+    deferred: list[str] = field(default_factory=list)  # the same, marked "# deferred: <reason>"
 
     @property
     def name(self) -> str:
@@ -105,16 +108,28 @@ def scan(root: Path) -> Package:
         if "__pycache__" not in path.parts:
             package.files[module_name(root, path)] = path
     for module, path in package.files.items():
-        tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+        source = path.read_text(encoding="utf-8")
+        lines = source.splitlines()
+        tree = ast.parse(source, filename=str(path))
         siblings: dict[str, int] = {}
         for node, nested in walk_imports(tree):
             if nested:
-                package.nested.append(f"{path}:{node.lineno}: import inside a function or class")
+                where = f"{path}:{node.lineno}"
+                if deferred_reason(lines[node.lineno - 1]):
+                    package.deferred.append(where)
+                else:
+                    package.nested.append(f"{where}: import inside a function or class (no '# deferred: <reason>')")
             for target in resolve(package, module, node):
                 if target != module:
                     siblings.setdefault(target, node.lineno)
         package.imports[module] = siblings
     return package
+
+
+def deferred_reason(line: str) -> str:
+    """The reason a line gives for importing inside a function, or ""."""
+    _, marker, reason = line.partition("# deferred:")
+    return reason.strip() if marker else ""
 
 
 def walk_imports(tree: ast.Module) -> Iterator[tuple[ast.Import | ast.ImportFrom, bool]]:
@@ -203,19 +218,23 @@ def problems(package: Package) -> list[str]:
 def main(argv: list[str]) -> int:
     roots = [Path(a).resolve() for a in argv] or list(DEFAULT_PACKAGES)
     found: list[str] = []
-    modules = 0
+    modules = deferred = 0
     for root in roots:
         if not (root / "__init__.py").is_file():
             print(f"check_imports: {root} is not a package (no __init__.py)", file=sys.stderr)
             return 2
         package = scan(root)
         modules += len(package.files)
+        deferred += len(package.deferred)
         found += problems(package)
     for line in found:
         print(line)
     if found:
         return 1
-    print(f"check_imports: {modules} modules in {len(roots)} packages: no import cycle, no import inside a function")
+    print(
+        f"check_imports: {modules} modules in {len(roots)} packages: no import cycle, "
+        f"no import inside a function but {deferred} marked deferred with a reason"
+    )
     return 0
 
 

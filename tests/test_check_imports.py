@@ -61,7 +61,16 @@ def test_an_import_inside_a_function_is_refused(tmp_path):
     pkg = package(tmp_path / "pkg", {"a.py": "import os\n\n\ndef f():\n    import json\n    return json, os\n"})
     result = run(pkg)
     assert result.returncode == 1
-    assert f"{pkg / 'a.py'}:5: import inside a function or class" in result.stdout
+    assert f"{pkg / 'a.py'}:5: import inside a function or class (no '# deferred: <reason>')" in result.stdout
+
+
+def test_a_deferred_import_with_its_reason_is_counted_not_refused(tmp_path):
+    pkg = package(tmp_path / "pkg", {"a.py": "def f():\n    import json  # deferred: slow to load\n    return json\n"})
+    result = run(pkg)
+    assert result.returncode == 0, result.stdout
+    assert "but 1 marked deferred with a reason" in result.stdout
+    (pkg / "a.py").write_text("def f():\n    import json  # deferred:\n    return json\n")  # no reason given
+    assert run(pkg).returncode == 1
 
 
 def test_layered_imports_pass(tmp_path):
