@@ -27,9 +27,14 @@ fi
 "$venv/bin/pip" install --quiet "bpy==$version" "$wheel[test]"
 "$venv/bin/pip" install --quiet --force-reinstall --no-deps "$wheel"
 echo "Blender tests on bpy $version ($venv)"
+# Neural fields are required wherever this venv has torch; where it has none
+# the neural tests skip, and pytest's summary (-rs) lists each skip's reason.
+if "$venv/bin/python" -c "import importlib.util, sys; sys.exit(importlib.util.find_spec('torch') is None)"; then
+  export GRAVLENSX_REQUIRE_NEURAL=1
+fi
 # The Blender tests, or the test files and ids given among the pytest arguments.
 targets=(tests/blender)
 for arg in "$@"; do
   case $arg in -*) ;; *) targets=() ;; esac
 done
-GRAVLENSX_REQUIRE_BLENDER=1 GRAVLENSX_EXTENSION_ZIP="$zip" "$venv/bin/python" -m pytest -q "${targets[@]}" "$@"
+GRAVLENSX_REQUIRE_BLENDER=1 GRAVLENSX_EXTENSION_ZIP="$zip" "$venv/bin/python" -m pytest -q -rs "${targets[@]}" "$@"

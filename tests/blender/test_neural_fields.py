@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 
 import bpy
 import numpy as np
@@ -40,7 +41,11 @@ def test_train_fields_then_render_with_them(scene, tmp_path):
     if os.environ.get("GRAVLENSX_REQUIRE_NEURAL"):
         import gravlensx.neural as neural
     else:
-        neural = pytest.importorskip("gravlensx.neural", exc_type=ImportError)  # no torch here
+        neural = pytest.importorskip(
+            "gravlensx.neural",
+            reason=f"no torch in this Blender's Python ({sys.executable}); GRAVLENSX_REQUIRE_NEURAL is unset",
+            exc_type=ImportError,
+        )
     from bl_ext.user_default.gravlensx import frame as pipeline
     from bl_ext.user_default.gravlensx import images
 
