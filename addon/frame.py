@@ -141,7 +141,8 @@ def save_passes(scene: bpy.types.Scene, result) -> list[str]:
     """Write every pass beside the frame's render output: one multilayer EXR
     <output>_gravlensx.exr (layer GravLensX, a pass each), or, where no
     OpenImageIO is available, an EXR per pass <output>_gravlensx_<pass>.exr.
-    Linear floats; data passes as they are. Returns the files written."""
+    Linear floats; data passes as they are; each file written atomically
+    (a farm worker killed mid-write leaves none). Returns the files written."""
     base = bpy.path.abspath(scene.render.frame_path(frame=scene.frame_current))
     stem = os.path.splitext(base)[0]
     os.makedirs(os.path.dirname(stem) or ".", exist_ok=True)
@@ -153,7 +154,7 @@ def save_passes(scene: bpy.types.Scene, result) -> list[str]:
     written = []
     for name, pixels in passes.items():
         path = f"{stem}_gravlensx_{name}.exr"
-        gravlensx.save_image(path, pixels)
+        images.save_image(path, pixels)
         written.append(path)
     return written
 

@@ -12,6 +12,8 @@ import hashlib
 import importlib.util
 import os
 import tempfile
+import uuid
+from collections.abc import Callable
 from types import ModuleType
 
 import bpy
@@ -56,6 +58,36 @@ EXR_PASSES = {
     "alpha": ("Mask", "X"),
     "direction": ("Direction", "XYZ"),
 }
+
+
+def write_atomically(path: str, write: Callable[[str], object]) -> None:
+    """Write a file as a whole or not at all: `write(temporary)` fills a name
+    of this process's own in the same folder, which is then renamed onto
+    `path`. Workers of a farm that write the same file at once never mix
+    their bytes, and one killed mid-write leaves no file under `path`."""
+    folder, name = os.path.split(path)
+    stem, ext = os.path.splitext(name)
+    temporary = os.path.join(folder, f".{stem}.{os.getpid()}-{uuid.uuid4().hex[:8]}.part{ext}")
+    try:
+        write(temporary)
+        os.replace(temporary, path)
+    finally:
+        if os.path.exists(temporary):
+            os.remove(temporary)
+
+
+def save_image(path: str, pixels: np.ndarray) -> None:
+    """gravlensx.save_image, written atomically (write_atomically)."""
+    write_atomically(path, lambda temporary: gravlensx.save_image(temporary, pixels))
+
+
+def file_digest(path: str) -> str:
+    """SHA-256 of a file's bytes."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def result_image(name: str, width: int, height: int, colorspace: str = "Linear Rec.709") -> bpy.types.Image:
@@ -117,7 +149,7 @@ def image_path(image: bpy.types.Image, what: str) -> str:
     digest = hashlib.sha1(pixels.tobytes()).hexdigest()[:16]
     path = os.path.join(tempfile.gettempdir(), f"gravlensx_{bpy.path.clean_name(image.name)}_{digest}.exr")
     if not os.path.isfile(path):
-        gravlensx.save_image(path, pixels)
+        save_image(path, pixels)
     return path
 
 
@@ -150,6 +182,10 @@ def write_multilayer(path: str, passes: dict[str, np.ndarray]) -> None:
     OpenImageIO's message when the file cannot be written, RuntimeError when
     no OpenImageIO is available."""
     oiio = _required()
+    write_atomically(path, lambda temporary: _write_multilayer(oiio, temporary, passes))
+
+
+def _write_multilayer(oiio: ModuleType, path: str, passes: dict[str, np.ndarray]) -> None:
     names, planes = [], []
     for key in EXR_PASSES:
         if key in passes:

@@ -2,7 +2,9 @@
 through the holes. For each frame the core traces the lensing map of the
 frame's camera (per map pixel: exit point on the lensing sphere, exit
 direction, status, transmittance, disk emission); the map is written as float
-EXRs beside the .blend (or the output), and the camera becomes a Cycles custom
+EXRs beside the .blend (or the output), each file whole or not at all, with a
+manifest of their digests written last, so farm workers that share the folder
+use a map only when all of it is there; the camera becomes a Cycles custom
 camera (lens_camera.osl) that starts every camera ray at its exit point along
 its exit direction, with the transmittance as throughput. Cycles then renders
 everything beyond the lensing sphere lensed (meshes, volumes, visible lamps,
@@ -21,6 +23,7 @@ motion blur follows the camera's transform, the map is the frame's.
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 from typing import Any
 
@@ -28,12 +31,10 @@ import bpy
 import numpy as np
 from mathutils import Vector
 
-import gravlensx
-
 from . import compat, export
 from .errors import SceneError
 from .export import USER_CAMERA_KEY, user_camera_type
-from .images import DISK_IMAGE, read_exr, result_image, write_pixels
+from .images import DISK_IMAGE, file_digest, read_exr, result_image, save_image, write_atomically, write_pixels
 
 TEXT_NAME = "GravLensX Lens"
 SHADER_FILE = os.path.join(os.path.dirname(__file__), "lens_camera.osl")
@@ -251,10 +252,28 @@ class LensMap:
         digest = hashlib.sha1(key.encode()).hexdigest()[:16]
         stem = os.path.join(map_dir(scene), f"{bpy.path.clean_name(scene.name)}_{digest}")
         self.paths = {name: f"{stem}_{name}.exr" for name in SUFFIXES}
+        # Written after the EXRs: their digests and the map's size.
+        self.manifest = f"{stem}.json"
         self.disk: np.ndarray | None = None  # (H, W, 4) once traced here
 
     def on_disk(self) -> bool:
-        return all(os.path.isfile(p) for p in self.paths.values())
+        """Whether this frame's whole map is on disk: its manifest is there
+        and every file has the digest it names. Anything else (a worker killed
+        between two files, a damaged copy) is traced again, with a warning
+        when a manifest was found that its files do not match."""
+        if not os.path.isfile(self.manifest):
+            return False
+        try:
+            with open(self.manifest, encoding="utf-8") as f:
+                manifest = json.load(f)
+            whole = manifest["size"] == list(self.size) and all(
+                verified_digest(self.paths[name]) == manifest["files"][name] for name in SUFFIXES
+            )
+        except (OSError, ValueError, KeyError, TypeError):
+            whole = False
+        if not whole:
+            print(f"GravLensX: the lensing map {self.manifest} does not match its files; tracing it again")
+        return whole
 
     def write(self, result) -> None:
         """The traced passes as the shader's EXRs (any thread: no bpy)."""
@@ -279,10 +298,12 @@ class LensMap:
         emission[..., :3] = disk
         self.disk = emission
         os.makedirs(os.path.dirname(self.paths["ray"]), exist_ok=True)
+        # Each file whole or not at all, the manifest last: a farm worker
+        # never reads half a map, nor one that another worker is rewriting.
         for name, pixels in (("ray", ray), ("position", pos), ("disk", emission)):
-            tmp = self.paths[name] + ".part.exr"
-            gravlensx.save_image(tmp, pixels)
-            os.replace(tmp, self.paths[name])  # a farm node never reads half a file
+            save_image(self.paths[name], pixels)
+        manifest = {"size": list(self.size), "files": {n: verified_digest(self.paths[n]) for n in SUFFIXES}}
+        write_atomically(self.manifest, lambda path: _write_json(path, manifest))
 
     def use(self, scene: bpy.types.Scene, depsgraph=None) -> bpy.types.Image:
         """Point the camera shader at this map; returns the disk image (main
@@ -303,6 +324,24 @@ class LensMap:
         disk = self.disk if self.disk is not None else read_exr(self.paths["disk"], "output")
         write_pixels(img, disk)
         return img
+
+
+# Digests of files already read, by (path, modification time, size): a
+# frame's map is checked once per process, not at every look.
+_DIGESTS: dict[tuple[str, int, int], str] = {}
+
+
+def verified_digest(path: str) -> str:
+    stat = os.stat(path)
+    key = (path, stat.st_mtime_ns, stat.st_size)
+    if key not in _DIGESTS:
+        _DIGESTS[key] = file_digest(path)
+    return _DIGESTS[key]
+
+
+def _write_json(path: str, data: dict) -> None:
+    with open(path, "w", encoding="utf-8") as f:
+        json.dump(data, f)
 
 
 def smooth_cells(escaped: np.ndarray, trans: np.ndarray, direction: np.ndarray) -> np.ndarray:

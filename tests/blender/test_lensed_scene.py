@@ -403,7 +403,7 @@ def test_a_saved_file_renders_its_animation_on_a_farm_node_with_no_extra_steps(s
         [sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=300, cwd=tmp_path
     )
     assert run.returncode == 0 and "FARM OK" in run.stdout, (run.stdout[-2000:], run.stderr[-2000:])
-    assert len(os.listdir(farm / "gravlensx_map")) == 6
+    assert len(os.listdir(farm / "gravlensx_map")) == 8  # per frame three EXRs and their manifest
     frames = []
     for frame in (1, 2):
         img = bpy.data.images.load(str(farm / "out" / f"frame_{frame:04d}.exr"))
