@@ -243,15 +243,20 @@ def test_render_releases_the_gil():
             ticks += 1
             time.sleep(0.001)
 
+    seen = []
+
+    def progress(done, total):
+        seen.append(ticks)  # the counter as the core hands back between chunks
+
     t = threading.Thread(target=count)
     t.start()
-    start = time.perf_counter()
-    gravlensx.render(scene, method="rk4", step=0.2, passes=["combined"])
-    elapsed = time.perf_counter() - start
+    gravlensx.render(scene, method="rk4", step=0.2, passes=["combined"], progress=progress)
     stop = True
     t.join()
-    # With the GIL held the counter could not run at all during the render.
-    assert elapsed > 0.2 and ticks > 0.1 * elapsed / 0.0011
+    # The counter runs only while nothing holds the GIL: held by the core
+    # through a chunk, the count could not move between two callbacks.
+    moved = sum(b > a for a, b in zip(seen, seen[1:], strict=False))
+    assert len(seen) >= 8 and moved >= 0.5 * (len(seen) - 1), seen
 
 
 def test_renders_are_deterministic():

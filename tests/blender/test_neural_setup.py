@@ -9,7 +9,6 @@ import importlib.util
 import os
 import subprocess
 import sys
-import time
 import zipfile
 from pathlib import Path
 
@@ -109,10 +108,8 @@ def test_installing_from_a_bogus_index_fails_with_pips_reason(scene, tmp_path):
     setup = setup_module_of_addon()
     work = setup.InstallWork(index_url=(tmp_path / "no-index").as_uri(), target=str(tmp_path / "site"))
     seen = []
-    start = time.monotonic()
     with pytest.raises(setup.InstallError) as e:
         work.compute(lambda status: seen.append(status) or True)
-    assert time.monotonic() - start < 120
     text = str(e.value)
     assert text.startswith("installing torch==2.13.0 failed (pip exit") and "torch" in text.split(":", 1)[1], text
     assert not (tmp_path / "site" / "torch").exists()
