@@ -107,6 +107,10 @@ def scan(root: Path) -> Package:
     for path in sorted(root.rglob("*.py")):
         if "__pycache__" not in path.parts:
             package.files[module_name(root, path)] = path
+    # A compiled module is known by its stub (_core.pyi): importing it is no import of the package.
+    for path in sorted(root.rglob("*.pyi")):
+        if "__pycache__" not in path.parts:
+            package.files.setdefault(module_name(root, path), path)
     for module, path in package.files.items():
         source = path.read_text(encoding="utf-8")
         lines = source.splitlines()

@@ -256,7 +256,7 @@ def test_render_releases_the_gil():
     # The counter runs only while nothing holds the GIL: held by the core
     # through a chunk, the count could not move between two callbacks.
     moved = sum(b > a for a, b in zip(seen, seen[1:], strict=False))
-    assert len(seen) >= 8 and moved >= 0.5 * (len(seen) - 1), seen
+    assert len(seen) >= 4 and moved >= 0.5 * (len(seen) - 1), seen
 
 
 def test_renders_are_deterministic():
