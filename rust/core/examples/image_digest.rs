@@ -11,8 +11,8 @@
 //! counters of `RenderStats` (all but the seconds). `--quick` skips the
 //! 1920×1080 render.
 
-use gravlensx_core::render::Progress;
-use gravlensx_core::{parse_camera, parse_scene, render, MapSettings, Method, Pass, RenderOptions, Sampling, TraceSettings};
+use gravlensx_core::render::{ClassicalShader, Images};
+use gravlensx_core::{parse_camera, parse_scene, render, MapSettings, Method, Pass, Progress, RenderOptions, Sampling, TraceSettings};
 
 /// FNV-1a, 64 bits.
 struct Fnv(u64);
@@ -58,12 +58,14 @@ fn main() {
         cam["width"] = width.into();
         cam["height"] = height.into();
         let camera = parse_camera(&cam.to_string()).expect("camera");
-        let opts = RenderOptions { trace, passes: Pass::ALL.to_vec(), samples, sampling };
+        let opts = RenderOptions { passes: Pass::ALL.to_vec(), samples, sampling };
         let t0 = std::time::Instant::now();
-        let (images, stats) = render(&scene, &camera, &opts, &Progress::default()).expect("render");
+        let shader = ClassicalShader::new(&scene, &camera, &opts.passes, trace);
+        let mut images = Images::new(camera.width, camera.height, &opts.passes);
+        let stats = render(&shader, &camera, &opts, &Progress::default(), &mut |band| images.add(band)).expect("render");
         let seconds = t0.elapsed().as_secs_f64();
         let mut h = Fnv::new();
-        for (pass, image) in &images {
+        for (pass, image) in &images.passes {
             h.bytes(pass.name().as_bytes());
             for v in &image.data {
                 h.bytes(&v.to_bits().to_le_bytes());

@@ -1,9 +1,18 @@
 //! Dev probe: time and error of the lensing map against the full trace for
 //! one scene: `cargo run --release -p gravlensx-core --example map_probe -- SCENE W H [TOL]`.
 use gravlensx_core::camera::Camera;
-use gravlensx_core::render::{render, Pass, Progress, RenderOptions};
+use gravlensx_core::render::{render, ClassicalShader, Image, Images, Pass, Progress, RenderOptions, RenderStats};
 use gravlensx_core::sampler::{MapSettings, Sampling};
+use gravlensx_core::scene::Scene;
 use gravlensx_core::trace::{Method, TraceSettings};
+
+/// The classical render (adaptive, default tolerance) as whole images.
+fn images(scene: &Scene, cam: &Camera, opts: &RenderOptions) -> (Vec<(Pass, Image)>, RenderStats) {
+    let shader = ClassicalShader::new(scene, cam, &opts.passes, TraceSettings::new(Method::Adaptive));
+    let mut images = Images::new(cam.width, cam.height, &opts.passes);
+    let stats = render(&shader, cam, opts, &Progress::default(), &mut |band| images.add(band)).unwrap();
+    (images.passes, stats)
+}
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -14,8 +23,8 @@ fn main() {
     let c = scene.camera.clone().unwrap();
     let cam = Camera::pinhole_vfov(c.position, c.rotation, 60f64.to_radians(), w, h, (0.0, 0.0));
     let passes = vec![Pass::Combined, Pass::Direction, Pass::Status, Pass::Steps];
-    let full = RenderOptions::full(TraceSettings::new(Method::Adaptive), passes.clone(), 1);
-    let (ref_img, st) = render(&scene, &cam, &full, &Progress::default()).unwrap();
+    let full = RenderOptions::full(passes.clone(), 1);
+    let (ref_img, st) = images(&scene, &cam, &full);
     println!("full: {:.2} s traced {}", st.seconds, st.traced);
     for tol in tols {
         let dt: f64 = std::env::var("DT").map_or(1e-2, |v| v.parse().unwrap());
@@ -23,7 +32,7 @@ fn main() {
             sampling: Sampling::Map(MapSettings { tolerance: tol, disk_tolerance: dt, ..Default::default() }),
             ..full.clone()
         };
-        let (img, sm) = render(&scene, &cam, &opts, &Progress::default()).unwrap();
+        let (img, sm) = images(&scene, &cam, &opts);
         let a = &ref_img[0].1.data;
         let b = &img[0].1.data;
         let mut se = 0.0f64;

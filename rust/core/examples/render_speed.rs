@@ -14,8 +14,8 @@
 //! `gravlensx bench` computes it). `--repeat N` renders N times and reports
 //! the fastest.
 
-use gravlensx_core::render::Progress;
-use gravlensx_core::{parse_camera, parse_scene, render, MapSettings, Method, Pass, RenderOptions, Sampling, TraceSettings};
+use gravlensx_core::render::{ClassicalShader, Images};
+use gravlensx_core::{parse_camera, parse_scene, render, MapSettings, Method, Pass, Progress, RenderOptions, Sampling, TraceSettings};
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -44,7 +44,7 @@ fn main() {
         trace.tolerance = t.parse().expect("tolerance");
     }
     trace.lockstep = !args.iter().any(|a| a == "--scalar");
-    let mut opts = RenderOptions::full(trace, Pass::ALL.to_vec(), 1);
+    let mut opts = RenderOptions::full(Pass::ALL.to_vec(), 1);
     if args.iter().any(|a| a == "--map") {
         opts.sampling = Sampling::Map(MapSettings::default());
     }
@@ -53,9 +53,11 @@ fn main() {
     let mut out = None;
     for _ in 0..repeat {
         let t0 = std::time::Instant::now();
-        let r = render(&scene, &camera, &opts, &Progress::default()).expect("render");
+        let shader = ClassicalShader::new(&scene, &camera, &opts.passes, trace);
+        let mut images = Images::new(camera.width, camera.height, &opts.passes);
+        let stats = render(&shader, &camera, &opts, &Progress::default(), &mut |band| images.add(band)).expect("render");
         best = best.min(t0.elapsed().as_secs_f64());
-        out = Some(r);
+        out = Some((images.passes, stats));
     }
     let (images, stats) = out.expect("one render");
     let combined = &images.iter().find(|(p, _)| *p == Pass::Combined).expect("combined pass").1;

@@ -3,105 +3,11 @@
 //! Samplers hand it samples in pixel order (each pixel's n² sub-samples
 //! consecutive); it knows nothing of how they were made.
 
-use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 
+use crate::output::{Image, Pass, RenderStats};
 use crate::shading::RaySample;
-
-/// The image passes a render can produce.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Pass {
-    /// RGBA, linear: disk emission plus transmitted sky; A = 1.
-    Combined,
-    /// Lensed sky radiance at the exit (black where captured), RGB.
-    Sky,
-    /// Disk emission composited over all crossings, RGB.
-    Disk,
-    /// Share of the background hidden by disks or the shadow, 1 channel:
-    /// combined = disk + (1 − alpha)·sky.
-    Alpha,
-    /// Unit exit direction (zero where captured or failed), 3 channels.
-    Direction,
-    /// Exit point on the sky sphere, in M (zero where captured or failed),
-    /// 3 channels: with Direction, the ray that leaves the lensing sphere.
-    Position,
-    /// Integrator steps per ray, 1 channel (0 for samples the lensing map
-    /// interpolated: they cost no steps).
-    Steps,
-    /// Derivative evaluations per ray, 1 channel (0 where interpolated).
-    Evaluations,
-    /// Ray status 0 sky, 1 captured, 2 failed, 1 channel (of the first sample).
-    Status,
-}
-
-impl Pass {
-    pub const ALL: [Pass; 9] =
-        [Pass::Combined, Pass::Sky, Pass::Disk, Pass::Alpha, Pass::Direction, Pass::Position, Pass::Steps, Pass::Evaluations, Pass::Status];
-    pub fn name(self) -> &'static str {
-        match self {
-            Pass::Combined => "combined",
-            Pass::Sky => "sky",
-            Pass::Disk => "disk",
-            Pass::Alpha => "alpha",
-            Pass::Direction => "direction",
-            Pass::Position => "position",
-            Pass::Steps => "steps",
-            Pass::Evaluations => "evaluations",
-            Pass::Status => "status",
-        }
-    }
-    pub fn parse(s: &str) -> Option<Pass> {
-        Pass::ALL.into_iter().find(|p| p.name() == s)
-    }
-    pub fn channels(self) -> usize {
-        match self {
-            Pass::Combined => 4,
-            Pass::Sky | Pass::Disk | Pass::Direction | Pass::Position => 3,
-            _ => 1,
-        }
-    }
-}
-
-/// A float image, row-major (height, width, channels), row 0 at the top.
-#[derive(Clone, Debug)]
-pub struct Image {
-    pub width: usize,
-    pub height: usize,
-    pub channels: usize,
-    pub data: Vec<f32>,
-}
-
-#[derive(Clone, Debug, Default)]
-pub struct RenderStats {
-    /// Camera samples: pixels × samples².
-    pub rays: u64,
-    /// Rays actually integrated (the lensing map interpolates the others).
-    pub traced: u64,
-    /// Samples the map filled inside a shadow without tracing them.
-    pub shadow_filled: u64,
-    pub escaped: u64,
-    pub captured: u64,
-    pub failed: u64,
-    pub steps: u64,
-    pub evaluations: u64,
-    pub max_steps: u64,
-    pub seconds: f64,
-}
-
-/// Shared with the caller while a render runs: rows done, and a cancel flag.
-#[derive(Default)]
-pub struct Progress {
-    pub rows_done: AtomicUsize,
-    pub cancel: AtomicBool,
-}
-
-impl Progress {
-    pub fn cancelled(&self) -> bool {
-        self.cancel.load(Ordering::Relaxed)
-    }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Cancelled;
+use crate::trace::RayStatus;
 
 /// Pixels per band when streaming a render.
 pub const BAND_PIXELS: usize = 1 << 18;
@@ -113,6 +19,29 @@ pub struct Band {
     pub passes: Vec<(Pass, Image)>,
     /// Bytes held for this band's samples while it was shaded.
     pub sample_bytes: usize,
+}
+
+/// Whole pass images, stitched from a render's bands in order from the top.
+pub struct Images {
+    pub passes: Vec<(Pass, Image)>,
+}
+
+impl Images {
+    /// Empty `width` × `height` images of `passes`, ready for their bands.
+    pub fn new(width: usize, height: usize, passes: &[Pass]) -> Self {
+        let passes = passes
+            .iter()
+            .map(|&p| (p, Image { width, height, channels: p.channels(), data: Vec::with_capacity(width * height * p.channels()) }))
+            .collect();
+        Images { passes }
+    }
+
+    /// Append the next band (the one below the last added).
+    pub fn add(&mut self, band: &Band) {
+        for ((_, image), (_, part)) in self.passes.iter_mut().zip(&band.passes) {
+            image.data.extend_from_slice(&part.data);
+        }
+    }
 }
 
 /// Develops samples into pass images and keeps the render's counters.
@@ -146,10 +75,10 @@ impl<'a> Film<'a> {
     pub fn develop(&self, row0: usize, samples: &[RaySample]) -> Band {
         let nn = self.samples * self.samples;
         let inv = 1.0 / nn as f32;
-        let pixels: Vec<RaySample> = samples
+        let pixels: Vec<Pixel> = samples
             .chunks(nn)
             .map(|px| {
-                let mut acc = RaySample { status: px[0].status, ..Default::default() };
+                let mut acc = Pixel::new(px[0].status);
                 let mut dir_sum = [0.0f32; 3];
                 // Exit points averaged over the samples that escaped (the others have none).
                 let mut pos_sum = [0.0f32; 3];
@@ -163,10 +92,10 @@ impl<'a> Film<'a> {
                         dir_sum[i] += s.direction[i];
                         pos_sum[i] += s.position[i];
                     }
-                    escaped += (s.status == 0.0) as u32;
+                    escaped += (s.status == RayStatus::Sky) as u32;
                     acc.alpha += s.alpha * inv;
-                    acc.steps += s.steps * inv;
-                    acc.evals += s.evals * inv;
+                    acc.steps += s.steps as f32 * inv;
+                    acc.evaluations += s.evaluations as f32 * inv;
                 }
                 let norm = (dir_sum[0] * dir_sum[0] + dir_sum[1] * dir_sum[1] + dir_sum[2] * dir_sum[2]).sqrt();
                 if norm > 0.0 {
@@ -200,7 +129,28 @@ impl<'a> Film<'a> {
     }
 }
 
-fn pass_image(pass: Pass, pixels: &[RaySample], w: usize, rows: usize) -> Image {
+/// A pixel: its samples averaged (steps and evaluations too, so they are
+/// fractional under supersampling), the status of its first sample.
+struct Pixel {
+    rgb: [f32; 3],
+    sky: [f32; 3],
+    disk: [f32; 3],
+    alpha: f32,
+    direction: [f32; 3],
+    position: [f32; 3],
+    steps: f32,
+    evaluations: f32,
+    status: RayStatus,
+}
+
+impl Pixel {
+    fn new(status: RayStatus) -> Self {
+        let zero = [0.0; 3];
+        Pixel { rgb: zero, sky: zero, disk: zero, alpha: 0.0, direction: zero, position: zero, steps: 0.0, evaluations: 0.0, status }
+    }
+}
+
+fn pass_image(pass: Pass, pixels: &[Pixel], w: usize, rows: usize) -> Image {
     let c = pass.channels();
     let mut data = Vec::with_capacity(pixels.len() * c);
     for s in pixels {
@@ -212,8 +162,8 @@ fn pass_image(pass: Pass, pixels: &[RaySample], w: usize, rows: usize) -> Image 
             Pass::Direction => data.extend_from_slice(&s.direction),
             Pass::Position => data.extend_from_slice(&s.position),
             Pass::Steps => data.push(s.steps),
-            Pass::Evaluations => data.push(s.evals),
-            Pass::Status => data.push(s.status),
+            Pass::Evaluations => data.push(s.evaluations),
+            Pass::Status => data.push(s.status as u8 as f32),
         }
     }
     // Never hand NaN to a compositor.
@@ -241,10 +191,10 @@ struct StatsAcc {
 impl StatsAcc {
     fn count_sample(&self, s: &RaySample) {
         self.rays.fetch_add(1, Ordering::Relaxed);
-        let slot = match s.status as u8 {
-            0 => &self.escaped,
-            1 => &self.captured,
-            _ => &self.failed,
+        let slot = match s.status {
+            RayStatus::Sky => &self.escaped,
+            RayStatus::Captured => &self.captured,
+            RayStatus::Failed => &self.failed,
         };
         slot.fetch_add(1, Ordering::Relaxed);
     }

@@ -1,9 +1,10 @@
 //! Null geodesics: initial data from a pixel direction, the ray ODE in
-//! path-length form, and the invariants used by tests and the stress suite.
+//! path-length form (for the generic steppers of `integrator`), the paper's
+//! Euler step, and the invariants used by tests and the stress suite.
 
 use glam::DVec3;
 
-use crate::integrator::{LaneRhs, Rhs, Y};
+use crate::integrator::{Interp, LaneRhs, Rhs, Step, Y};
 use crate::lanes::{Real, F4, LANES, V3};
 use crate::metric::{Lu4, Metric4, WOODBURY_MAX_HOLES};
 // The metric algebra lives in `metric`; these keep `geodesic::` paths working.
@@ -154,6 +155,31 @@ fn scalar_lanes(st: &Spacetime, d: &mut Phase<F4>, x: V3<F4>, p: [F4; 4], ok: [b
         (d.dp.x.0[i], d.dp.y.0[i], d.dp.z.0[i]) = (di.dp.x, di.dp.y, di.dp.z);
         d.lapse.0[i] = di.lapse;
     }
+}
+
+/// The paper's baseline, kept faithful so it can serve as the yardstick:
+/// one explicit Euler step of (x, unit direction) with a fixed step dτ in
+/// coordinate path length (the tracer's default 0.01). It solves the null
+/// condition for v^t (the past-directed root), updates the spatial velocity
+/// with the Christoffel term, renormalises it to unit Euclidean length, then
+/// moves. (It evaluates in f64 where the paper used f32; the truncation
+/// error of dτ = 0.01 dominates either way.) Returns the step as a `Step`
+/// whose state slots hold (x, direction), with a linear interpolant, or None
+/// where the null condition has no past-directed root.
+pub fn euler_step(st: &Spacetime, x: DVec3, dir: DVec3, dtau: f64) -> Option<Step> {
+    let geometry = st.local_geometry(x);
+    let vt = past_directed_vt(&geometry.metric, dir)?;
+    let a = geometry.christoffel_acceleration([vt, dir.x, dir.y, dir.z]);
+    let v = dir + DVec3::new(a[1], a[2], a[3]) * dtau;
+    let n = v.length();
+    if !(n > 0.0 && n.is_finite()) {
+        return None;
+    }
+    let d1 = v / n;
+    let x1 = x + d1 * dtau;
+    let y0: Y = [x.x, x.y, x.z, dir.x, dir.y, dir.z];
+    let y1: Y = [x1.x, x1.y, x1.z, d1.x, d1.y, d1.z];
+    Some(Step { y0, y1, h: dtau, energy1: vt.abs(), interp: Interp::Linear })
 }
 
 /// The Hamiltonian H = ½ g^{μν} p_μ p_ν (zero on a null ray), relative to

@@ -1,11 +1,15 @@
 //! GravLensX core: null geodesics through superposed Kerr–Schild spacetimes
 //! of several spinning black holes, rendered with thin disks and a sky sphere.
 //!
-//! One module per concern:
+//! One module per concern (docs/architecture.md orders them in layers):
+//! - [`output`]: what a render hands back (passes, images, counters) and
+//!   shares with its caller (progress, cancel);
+//! - [`parallel`]: cancellable parallel loops; [`roots`]: root finding on a bracket;
 //! - [`metric`]: the metric algebra at a point (assembly, raising, lowering, null vectors);
 //! - [`spacetime`]: the holes, their analytic derivatives, the Hamiltonian force;
-//! - [`geodesic`]: initial data from a pixel direction, the ray ODE, invariants;
-//! - [`integrator`]: Euler (the paper's baseline), RK4, Dormand–Prince 5(4);
+//! - [`geodesic`]: initial data from a pixel direction, the ray ODE, the
+//!   paper's Euler step, invariants;
+//! - [`integrator`]: generic ODE steppers: RK4, Dormand–Prince 5(4), four in lockstep;
 //! - [`lanes`]: one ray or four in lockstep, for code written once for both;
 //! - [`trace`]: one ray from camera to sky, capture or failure, with events;
 //! - [`camera`], [`sky`], [`disk`], [`texture`]: what rays start from and hit;
@@ -30,7 +34,10 @@ pub mod image_io;
 pub mod integrator;
 pub mod lanes;
 pub mod metric;
+pub mod output;
+pub mod parallel;
 pub mod render;
+pub mod roots;
 pub mod sampler;
 pub mod scene;
 pub mod shader;
@@ -41,7 +48,8 @@ pub mod stress;
 pub mod texture;
 pub mod trace;
 
-pub use render::{render, Pass, RenderOptions, RenderStats};
+pub use output::{Cancelled, Image, Pass, Progress, RenderStats};
+pub use render::{render, RenderOptions};
 pub use sampler::{MapSettings, Sampling};
 pub use scene::{absolute_texture_paths, parse_camera, parse_scene, InputError, Scene};
 pub use trace::{Method, RayEnd, RayStatus, TraceSettings, Tracer};

@@ -38,12 +38,15 @@
 //! fallback ([`LensShader::lens_records_refining`]: the neural shader then
 //! traces them classically at once).
 
+use std::sync::atomic::Ordering;
+
 use glam::DVec3;
-use rayon::prelude::*;
 
 use crate::camera::Camera;
 use crate::disk::DiskPlane;
-use crate::film::{Film, Progress};
+use crate::film::Film;
+use crate::output::{Cancelled, Progress};
+use crate::parallel;
 use crate::shader::{LensShader, RayRecord, RayShader};
 use crate::shading::RaySample;
 use crate::trace::RayStatus;
@@ -57,11 +60,10 @@ pub enum Sampling {
     Map(MapSettings),
 }
 
-/// Default largest exit-direction error of an interpolated sample, radians.
-/// With the integrator's default tolerance, 10⁻² and 3·10⁻² both keep ≥ 50 dB
-/// and every ray status of the converged trace; their costs differ by the
-/// machine's noise (2–5 % in evaluations), and 10⁻² is 1.7 dB (960×540) to
-/// 7.4 dB (1920×1080) more accurate (benchmarks/map_tolerance.md).
+/// Default largest exit-direction error of an interpolated sample, radians:
+/// with the integrator's default tolerance it keeps every ray status of the
+/// converged trace, costs about what looser tolerances cost, and is more
+/// accurate than they are (benchmarks/map_tolerance.md has the measurements).
 pub const DEFAULT_MAP_TOLERANCE: f64 = 1e-2;
 /// Default largest error of an interpolated disk hit, M in the disk's plane.
 pub const DEFAULT_DISK_TOLERANCE: f64 = 5e-2;
@@ -133,7 +135,7 @@ pub fn full_rows(shader: &dyn RayShader, grid: &SampleGrid, rows: std::ops::Rang
     let dirs: Vec<DVec3> = grid.pixel_order(rows).map(|(i, j)| grid.direction(i, j)).collect();
     let shaded = shader.shade_rays(&dirs);
     for s in &shaded {
-        film.count_traced(s.steps as u64, s.evals as u64);
+        film.count_traced(s.steps as u64, s.evaluations as u64);
     }
     shaded
 }
@@ -299,29 +301,25 @@ impl MapBand<'_> {
     /// share: their first rows' [`MapBand::edge_columns`] and the last
     /// band's last row, each once (in parallel), instead of once by each
     /// band on either side. Hand the result to [`MapBand::run`] of each band.
-    pub fn trace_edges(&self, bands: &[std::ops::Range<usize>], progress: &Progress) -> Option<BandEdges> {
+    pub fn trace_edges(&self, bands: &[std::ops::Range<usize>], progress: &Progress) -> Result<BandEdges, Cancelled> {
         let cols = self.edge_columns();
         let mut rows: Vec<usize> = bands.iter().map(|r| self.span(r).0).collect();
         rows.extend(bands.last().map(|r| self.span(r).1));
         rows.dedup();
         let want: Vec<DVec3> = rows.iter().flat_map(|&j| cols.iter().map(move |&i| self.grid.direction(i, j))).collect();
-        let chunk = cols.len().max(1);
-        let recs: Vec<Option<Vec<RayRecord>>> =
-            want.par_chunks(chunk).map(|dirs| if progress.cancelled() { None } else { Some(self.shader.lens_records(dirs)) }).collect();
-        let mut records = Vec::with_capacity(want.len());
-        for r in recs {
-            records.extend(r?);
-        }
+        let rows_of_dirs: Vec<&[DVec3]> = want.chunks(cols.len().max(1)).collect();
+        let records: Vec<RayRecord> =
+            parallel::try_map(&rows_of_dirs, &progress.cancel, |dirs| Ok(self.shader.lens_records(dirs)))?.into_iter().flatten().collect();
         for r in &records {
             self.film.count_traced(r.steps as u64, r.evaluations as u64);
         }
-        Some(BandEdges { rows, cols, records })
+        Ok(BandEdges { rows, cols, records })
     }
 
     /// Trace and interpolate pixel rows `rows` (at most `cell` of them),
     /// with their edge rows from [`MapBand::trace_edges`]; samples in pixel
-    /// order, or None when cancelled.
-    pub fn run(&self, rows: std::ops::Range<usize>, edges: &BandEdges, progress: &Progress) -> Option<Vec<RaySample>> {
+    /// order.
+    pub fn run(&self, rows: std::ops::Range<usize>, edges: &BandEdges, progress: &Progress) -> Result<Vec<RaySample>, Cancelled> {
         let (gw, gh) = (self.grid.width(), self.grid.height());
         let (j_lo, j_hi) = self.span(&rows);
         let mut active: Vec<Cell> = self.lattice().into_iter().map(|(i0, i1)| Cell { i0, i1, j0: j_lo, j1: j_hi }).collect();
@@ -338,9 +336,7 @@ impl MapBand<'_> {
             }
         }
         while !active.is_empty() {
-            if progress.cancelled() {
-                return None;
-            }
+            parallel::check(&progress.cancel)?;
             // Every node of every active cell that is not traced yet, once.
             // With each, whether its cell's corners were all fallback records.
             let mut want: Vec<(usize, usize)> = Vec::new();
@@ -405,8 +401,8 @@ impl MapBand<'_> {
             shading.shade_record(rec, footprint)
         });
         let out: Vec<RaySample> = out.collect();
-        progress.rows_done.fetch_add(rows.len(), std::sync::atomic::Ordering::Relaxed);
-        Some(out)
+        progress.rows_done.fetch_add(rows.len(), Ordering::Relaxed);
+        Ok(out)
     }
 
     /// Where the straight line of sample (i, j) would leave the sky (unit

@@ -10,7 +10,7 @@ use glam::DVec3;
 
 use crate::camera::Camera;
 use crate::disk::{Compositor, DiskPlane};
-use crate::film::Pass;
+use crate::output::Pass;
 use crate::scene::Scene;
 use crate::shading::{RaySample, Shading};
 use crate::trace::{RayStatus, TraceSettings, Tracer};
@@ -34,7 +34,7 @@ pub trait RayShader: Sync {
 /// from its neighbours', so the map refines there, away from the annulus.
 /// A wider window only moves those boundaries out to where rays that graze
 /// the plane far away, or wind into a hole, cross it a varying number of
-/// times (measured: 12 % more rays traced for 0.5–2.0 on the two-hole scene).
+/// times, and the map traces more rays (benchmarks/map_hit_window.md).
 pub const HIT_INNER: f64 = 0.8;
 pub const HIT_OUTER: f64 = 1.5;
 

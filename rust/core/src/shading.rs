@@ -7,13 +7,13 @@ use glam::DVec3;
 
 use crate::camera::Camera;
 use crate::disk::{keplerian_redshift, Compositor};
-use crate::film::Pass;
+use crate::output::Pass;
 use crate::scene::Scene;
 use crate::sky::Footprint;
 use crate::trace::{DiskCrossing, RayStatus};
 
 /// What one camera ray contributes to the film.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Copy, Debug)]
 pub struct RaySample {
     pub rgb: [f32; 3],
     pub sky: [f32; 3],
@@ -22,9 +22,11 @@ pub struct RaySample {
     pub direction: [f32; 3],
     /// Exit point on the sky sphere, in M (zero unless the ray escaped).
     pub position: [f32; 3],
-    pub steps: f32,
-    pub evals: f32,
-    pub status: f32,
+    /// Integrator steps and derivative evaluations (0 where the lensing map
+    /// interpolated the sample).
+    pub steps: u32,
+    pub evaluations: u32,
+    pub status: RayStatus,
 }
 
 /// Scene-wide shading state: the scene, the receiving observer, and which
@@ -79,8 +81,16 @@ impl<'a> Shading<'a> {
 
     /// The sample of a ray that ended with `status` at `position` (the exit
     /// point for the sky) travelling along `direction`, after its crossings.
-    pub fn finish(&self, comp: &Compositor, status: RayStatus, position: DVec3, direction: DVec3, steps: u32, evals: u32) -> RaySample {
-        self.finish_footprint(comp, status, position, direction, steps, evals, None)
+    pub fn finish(
+        &self,
+        comp: &Compositor,
+        status: RayStatus,
+        position: DVec3,
+        direction: DVec3,
+        steps: u32,
+        evaluations: u32,
+    ) -> RaySample {
+        self.finish_footprint(comp, status, position, direction, steps, evaluations, None)
     }
 
     /// [`Shading::finish`] with the sky filtered over the sample's footprint
@@ -93,7 +103,7 @@ impl<'a> Shading<'a> {
         position: DVec3,
         direction: DVec3,
         steps: u32,
-        evals: u32,
+        evaluations: u32,
         footprint: Option<Footprint>,
     ) -> RaySample {
         let escaped = status == RayStatus::Sky;
@@ -104,13 +114,15 @@ impl<'a> Shading<'a> {
         };
         let t = comp.transmittance;
         let mut s = RaySample {
+            rgb: [0.0; 3],
             sky,
             disk: comp.emitted,
             alpha: if escaped { 1.0 - t } else { 1.0 },
-            steps: steps as f32,
-            evals: evals as f32,
-            status: status as u8 as f32,
-            ..Default::default()
+            direction: [0.0; 3],
+            position: [0.0; 3],
+            steps,
+            evaluations,
+            status,
         };
         for i in 0..3 {
             s.rgb[i] = comp.emitted[i] + t * sky[i];

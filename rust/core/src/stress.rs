@@ -15,8 +15,10 @@ use crate::camera::Camera;
 use crate::disk::DiskPlane;
 use crate::geodesic::{self, angular_momentum, energy_from_null_condition, null_constraint};
 use crate::integrator::Step;
-use crate::render::{render_bands, Pass, Progress, RenderOptions};
+use crate::output::{Pass, Progress};
+use crate::render::{render, RenderOptions};
 use crate::scene::Scene;
+use crate::shader::ClassicalShader;
 use crate::spacetime::{frame_with_z, KerrHole, Spacetime};
 use crate::trace::{Failure, Method, RayEnd, RayStatus, TraceSettings, Tracer};
 
@@ -340,7 +342,8 @@ fn run_render(width: usize, height: usize, check_threads: bool, settings: TraceS
     let paper = scene.camera.as_ref().expect("the example has the paper's camera");
     let rot = paper.rotation;
     let cam = Camera::pinhole_vfov(paper.position, rot, 60f64.to_radians(), width, height, (0.0, 0.0));
-    let opts = RenderOptions::full(settings, vec![Pass::Combined, Pass::Status], 1);
+    let opts = RenderOptions::full(vec![Pass::Combined, Pass::Status], 1);
+    let shader = ClassicalShader::new(&scene, &cam, &opts.passes, settings);
     // Stream the image band by band, keeping only a hash and counts: memory
     // stays bounded by one band however large the image.
     let digest = |threads: usize| {
@@ -350,7 +353,7 @@ fn run_render(width: usize, height: usize, check_threads: bool, settings: TraceS
             let mut counts = [0usize; 3];
             let mut peak = 0usize;
             let progress = Progress::default();
-            let stats = render_bands(&scene, &cam, &opts, &progress, &mut |_, band| {
+            let stats = render(&shader, &cam, &opts, &progress, &mut |band| {
                 peak = peak.max(band.sample_bytes);
                 for v in band.passes[0].1.data.iter() {
                     hash = (hash ^ v.to_bits() as u64).wrapping_mul(0x100000001b3);

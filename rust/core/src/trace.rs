@@ -8,16 +8,22 @@
 //! the camera: it is piling up against a horizon or trapped on an orbit with
 //! growing momentum, and whatever it carries arrives redshifted to nothing.
 
+use std::sync::atomic::{AtomicBool, AtomicUsize};
+
 use glam::DVec3;
 
 use crate::disk::DiskPlane;
-use crate::geodesic::{self, PathLengthRhs};
+use crate::geodesic::{self, euler_step, PathLengthRhs};
 use crate::integrator::dopri5::{attempt, Attempt, Dopri5, StepFailure, Trial, Verdict};
-use crate::integrator::euler::euler_step;
 use crate::integrator::lockstep::attempt4;
 use crate::integrator::rk4::Rk4;
-use crate::integrator::{finite, Rhs, Step, Y};
+use crate::integrator::{finite, Interp, Rhs, Step, Y};
 use crate::lanes::{F4, LANES};
+use crate::metric::null_momentum;
+use crate::output::Cancelled;
+use crate::parallel;
+use crate::roots::find_root;
+use crate::sky::Sky;
 use crate::spacetime::Spacetime;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -170,7 +176,7 @@ impl RayEnd {
 
 impl<'a> Tracer<'a> {
     /// A tracer through `spacetime` out to `sky`, seeing the disks `disks`.
-    pub fn new(spacetime: &'a Spacetime, sky: &crate::sky::Sky, disks: &'a [DiskPlane], settings: TraceSettings) -> Self {
+    pub fn new(spacetime: &'a Spacetime, sky: &Sky, disks: &'a [DiskPlane], settings: TraceSettings) -> Self {
         Tracer::to_sphere(spacetime, sky.center, sky.radius, disks, settings)
     }
 
@@ -245,7 +251,7 @@ impl<'a> Tracer<'a> {
                 }
                 _ => {
                     let (s, n) = run.rk4.step(&run.rhs, &run.y, run.h_max);
-                    run.evals += n;
+                    run.evaluations += n;
                     self.finish_step(&mut run, &s, which, on_crossing, on_step).or_else(|| self.begin_step(&mut run))
                 }
             };
@@ -265,7 +271,7 @@ impl<'a> Tracer<'a> {
         dopri.seed(k0, e0);
         let mut rk4 = Rk4::new(self.settings.step);
         rk4.seed(k0, e0);
-        RayRun { rhs, e0, y: start.y, dopri, rk4, trial: None, h_max: 0.0, steps: 0, evals: 1, tau: 0.0 }
+        RayRun { rhs, e0, y: start.y, dopri, rk4, trial: None, h_max: 0.0, steps: 0, evaluations: 1, tau: 0.0 }
     }
 
     /// Set up the next step of `run` (its bound, and for the adaptive method
@@ -274,7 +280,7 @@ impl<'a> Tracer<'a> {
         let y = run.y;
         let x = DVec3::new(y[0], y[1], y[2]);
         if run.steps >= self.settings.max_steps {
-            return Some(RayEnd::failed(Failure::StepBudget, x, run.steps, run.evals, run.tau));
+            return Some(RayEnd::failed(Failure::StepBudget, x, run.steps, run.evaluations, run.tau));
         }
         // Never step more than half the distance to the nearest hole: events
         // (capture spheres, disks) cannot be jumped over, and far rays still
@@ -292,7 +298,7 @@ impl<'a> Tracer<'a> {
                 run.trial = Some(t);
                 None
             }
-            Err((why, n)) => Some(RayEnd::failed(step_failure(why), x, run.steps, run.evals + n, run.tau)),
+            Err((why, n)) => Some(RayEnd::failed(step_failure(why), x, run.steps, run.evaluations + n, run.tau)),
         }
     }
 
@@ -311,10 +317,10 @@ impl<'a> Tracer<'a> {
             Verdict::Retry => None,
             Verdict::Fail(why, n) => {
                 let x = DVec3::new(run.y[0], run.y[1], run.y[2]);
-                Some(RayEnd::failed(step_failure(why), x, run.steps, run.evals + n, run.tau))
+                Some(RayEnd::failed(step_failure(why), x, run.steps, run.evaluations + n, run.tau))
             }
             Verdict::Accept(step, n) => {
-                run.evals += n;
+                run.evaluations += n;
                 run.trial = None;
                 self.finish_step(run, &step, which, on_crossing, on_step).or_else(|| self.begin_step(run))
             }
@@ -335,21 +341,21 @@ impl<'a> Tracer<'a> {
         run.steps += 1;
         on_step(p_t, step);
         if !finite(&step.y1) || !step.energy1.is_finite() {
-            return Some(RayEnd::failed(Failure::NonFinite, at(&run.y), run.steps, run.evals, run.tau));
+            return Some(RayEnd::failed(Failure::NonFinite, at(&run.y), run.steps, run.evaluations, run.tau));
         }
         if let Some((status, theta)) = self.events(step, Slots::Momentum(p_t), which, on_crossing) {
             let ye = step.at(theta);
             let path = run.tau + theta * step.h;
             return Some(if status == RayStatus::Sky {
                 let dy = run.rhs.eval(&ye);
-                RayEnd::sky(at(&ye), DVec3::new(dy[0], dy[1], dy[2]).normalize(), run.steps, run.evals + 1, path)
+                RayEnd::sky(at(&ye), DVec3::new(dy[0], dy[1], dy[2]).normalize(), run.steps, run.evaluations + 1, path)
             } else {
-                RayEnd::captured(at(&ye), run.steps, run.evals, path)
+                RayEnd::captured(at(&ye), run.steps, run.evaluations, path)
             });
         }
         run.tau += step.h;
         if step.energy1 > self.settings.energy_limit * run.e0 {
-            return Some(RayEnd::captured(at(&step.y1), run.steps, run.evals, run.tau));
+            return Some(RayEnd::captured(at(&step.y1), run.steps, run.evaluations, run.tau));
         }
         run.y = step.y1;
         None
@@ -588,11 +594,8 @@ impl<'a> Tracer<'a> {
             if (h0 < 0.0) == (h1 < 0.0) {
                 continue;
             }
-            let theta = if matches!(step.interp, crate::integrator::Interp::Linear) {
-                h0 / (h0 - h1)
-            } else {
-                find_root(|t| disk.height(step.position_at(t)))
-            };
+            let theta =
+                if matches!(step.interp, Interp::Linear) { h0 / (h0 - h1) } else { find_root(|t| disk.height(step.position_at(t))) };
             if theta <= theta_stop {
                 let xc = step.position_at(theta);
                 if which == Crossings::AllOfPlane || disk.in_annulus(xc) {
@@ -609,7 +612,7 @@ impl<'a> Tracer<'a> {
                 Slots::Direction => {
                     let g = self.spacetime.metric(position);
                     let dir = DVec3::new(y[3], y[4], y[5]);
-                    crate::metric::null_momentum(&g, dir).unwrap_or([f64::NAN; 4])
+                    null_momentum(&g, dir).unwrap_or([f64::NAN; 4])
                 }
             };
             on_crossing(&DiskCrossing { disk: k, position, momentum });
@@ -630,7 +633,7 @@ struct RayRun<'a> {
     /// Bound on the next step.
     h_max: f64,
     steps: u32,
-    evals: u32,
+    evaluations: u32,
     tau: f64,
 }
 
@@ -641,115 +644,8 @@ fn step_failure(why: StepFailure) -> Failure {
     }
 }
 
-/// Root of g on [0, 1] given g(0) and g(1) of opposite signs (Illinois method,
-/// bracketing, so it always converges). Located to ~1e-13 of the step.
-pub fn find_root(g: impl Fn(f64) -> f64) -> f64 {
-    let (mut a, mut b) = (0.0f64, 1.0f64);
-    let (mut fa, mut fb) = (g(a), g(b));
-    if fa == 0.0 {
-        return a;
-    }
-    if fb == 0.0 || (fa < 0.0) == (fb < 0.0) {
-        return b;
-    }
-    let mut side = 0;
-    let mut prev = f64::NAN;
-    for _ in 0..80 {
-        let c = (a * fb - b * fa) / (fb - fa);
-        let c = if c.is_finite() && c > a && c < b { c } else { 0.5 * (a + b) };
-        let fc = g(c);
-        if fc == 0.0 || (b - a) < 1e-13 || (c - prev).abs() < 1e-15 {
-            return c;
-        }
-        prev = c;
-        if (fc < 0.0) == (fb < 0.0) {
-            b = c;
-            fb = fc;
-            if side == -1 {
-                fa *= 0.5;
-            }
-            side = -1;
-        } else {
-            a = c;
-            fa = fc;
-            if side == 1 {
-                fb *= 0.5;
-            }
-            side = 1;
-        }
-    }
-    0.5 * (a + b)
-}
-
-/// Apply `f` to many rays in parallel, in chunks; `done` counts rays finished
-/// and `cancel` stops early (None then). Results keep the rays' order.
-pub fn map_rays<T: Send>(
-    rays: &[(DVec3, DVec3)],
-    done: &std::sync::atomic::AtomicUsize,
-    cancel: &std::sync::atomic::AtomicBool,
-    f: impl Fn(DVec3, DVec3) -> T + Sync,
-) -> Option<Vec<T>> {
-    map_ray_chunks(rays, done, cancel, |chunk| chunk.iter().map(|&(o, d)| f(o, d)).collect())
-}
-
-/// `map_rays` with `f` taking a whole chunk (one result per ray, in order).
-pub fn map_ray_chunks<T: Send>(
-    rays: &[(DVec3, DVec3)],
-    done: &std::sync::atomic::AtomicUsize,
-    cancel: &std::sync::atomic::AtomicBool,
-    f: impl Fn(&[(DVec3, DVec3)]) -> Vec<T> + Sync,
-) -> Option<Vec<T>> {
-    map_index_chunks(rays.len(), done, cancel, |ids| f(&rays[ids]))
-}
-
-/// `map_rays` for rays known by their index 0..n (made by `f` itself, as
-/// training data draws each ray from its own seeded stream).
-pub fn map_indexed<T: Send>(
-    n: usize,
-    done: &std::sync::atomic::AtomicUsize,
-    cancel: &std::sync::atomic::AtomicBool,
-    f: impl Fn(usize) -> T + Sync,
-) -> Option<Vec<T>> {
-    map_index_chunks(n, done, cancel, |ids| ids.map(&f).collect())
-}
-
-/// The chunked, cancellable parallel loop behind the `map_*` functions: `f`
-/// gets a range of indices and returns one result per index, in order.
-fn map_index_chunks<T: Send>(
-    n: usize,
-    done: &std::sync::atomic::AtomicUsize,
-    cancel: &std::sync::atomic::AtomicBool,
-    f: impl Fn(std::ops::Range<usize>) -> Vec<T> + Sync,
-) -> Option<Vec<T>> {
-    use rayon::prelude::*;
-    use std::sync::atomic::Ordering;
-    const CHUNK: usize = 256;
-    let chunks: Vec<Option<Vec<T>>> = (0..n.div_ceil(CHUNK))
-        .into_par_iter()
-        .map(|c| {
-            if cancel.load(Ordering::Relaxed) {
-                return None;
-            }
-            let ids = c * CHUNK..((c + 1) * CHUNK).min(n);
-            let len = ids.len();
-            let out = f(ids);
-            done.fetch_add(len, Ordering::Relaxed);
-            Some(out)
-        })
-        .collect();
-    if cancel.load(Ordering::Relaxed) {
-        return None;
-    }
-    chunks.into_iter().collect::<Option<Vec<_>>>().map(|v| v.into_iter().flatten().collect())
-}
-
 /// Trace many rays in parallel (no disks shaded), in lockstep where the
-/// tracer can (`Tracer::trace_rays`).
-pub fn trace_batch(
-    tracer: &Tracer,
-    rays: &[(DVec3, DVec3)],
-    done: &std::sync::atomic::AtomicUsize,
-    cancel: &std::sync::atomic::AtomicBool,
-) -> Option<Vec<RayEnd>> {
-    map_ray_chunks(rays, done, cancel, |chunk| tracer.trace_rays(chunk, &mut |_, _| {}))
+/// tracer can (`Tracer::trace_rays`); `done` counts the rays finished.
+pub fn trace_batch(tracer: &Tracer, rays: &[(DVec3, DVec3)], done: &AtomicUsize, cancel: &AtomicBool) -> Result<Vec<RayEnd>, Cancelled> {
+    parallel::map_chunks(rays.len(), done, cancel, |ids| tracer.trace_rays(&rays[ids], &mut |_, _| {}))
 }

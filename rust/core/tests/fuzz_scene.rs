@@ -3,7 +3,7 @@
 //! value, must give a clear error or a finite image: never a panic, a hang or
 //! a NaN pixel. PROPTEST_CASES raises the case count (CI runs the default).
 
-use gravlensx_core::render::{Pass, RenderOptions};
+use gravlensx_core::render::{render, ClassicalShader, Pass, RenderOptions};
 use gravlensx_core::trace::{Method, TraceSettings};
 use proptest::prelude::*;
 use serde_json::{json, Value};
@@ -116,11 +116,14 @@ fn check(scene: &Value) {
                 }
                 let mut trace = TraceSettings::new(Method::Adaptive);
                 trace.max_steps = 3000;
-                let opts = RenderOptions::full(trace, Pass::ALL.to_vec(), 1);
-                let (images, _) = gravlensx_core::render(&s, cam, &opts, &Default::default()).unwrap();
-                for (p, img) in images {
-                    assert!(img.data.iter().all(|v| v.is_finite()), "NaN in pass {p:?} for {text}");
-                }
+                let opts = RenderOptions::full(Pass::ALL.to_vec(), 1);
+                let shader = ClassicalShader::new(&s, cam, &opts.passes, trace);
+                render(&shader, cam, &opts, &Default::default(), &mut |band| {
+                    for (p, img) in &band.passes {
+                        assert!(img.data.iter().all(|v| v.is_finite()), "NaN in pass {p:?} for {text}");
+                    }
+                })
+                .unwrap();
             }
         }
     }

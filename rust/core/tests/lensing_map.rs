@@ -2,7 +2,7 @@
 
 use glam::DVec3;
 use gravlensx_core::camera::Camera;
-use gravlensx_core::render::{render, ClassicalShader, Image, Pass, Progress, RenderOptions, RenderStats};
+use gravlensx_core::render::{render, ClassicalShader, Image, Images, Pass, Progress, RenderOptions, RenderStats};
 use gravlensx_core::sampler::{MapSettings, Sampling};
 use gravlensx_core::trace::{Method, TraceSettings};
 use gravlensx_core::{parse_scene, Scene};
@@ -21,9 +21,16 @@ fn resized(scene: &Scene, w: usize, h: usize) -> Camera {
     Camera::pinhole_vfov(c.position, c.rotation, 60f64.to_radians(), w, h, (0.0, 0.0))
 }
 
+/// The classical render of `scene` through `cam` (adaptive, default tolerance) as whole images.
+fn images(scene: &Scene, cam: &Camera, opts: &RenderOptions) -> (Vec<(Pass, Image)>, RenderStats) {
+    let shader = ClassicalShader::new(scene, cam, &opts.passes, TraceSettings::new(Method::Adaptive));
+    let mut images = Images::new(cam.width, cam.height, &opts.passes);
+    let stats = render(&shader, cam, opts, &Progress::default(), &mut |band| images.add(band)).unwrap();
+    (images.passes, stats)
+}
+
 fn run(scene: &Scene, cam: &Camera, passes: &[Pass], sampling: Sampling) -> (Vec<(Pass, Image)>, RenderStats) {
-    let opts = RenderOptions { trace: TraceSettings::new(Method::Adaptive), passes: passes.to_vec(), samples: 1, sampling };
-    render(scene, cam, &opts, &Progress::default()).unwrap()
+    images(scene, cam, &RenderOptions { passes: passes.to_vec(), samples: 1, sampling })
 }
 
 fn map(tolerance: f64) -> Sampling {
@@ -166,9 +173,9 @@ fn full_sampling_is_the_per_pixel_trace_bit_for_bit() {
 fn supersampling_is_interpolated_inside_smooth_cells() {
     let s = paper_scene("two_black_holes");
     let cam = resized(&s, 96, 54);
-    let opts = |sampling| RenderOptions { trace: TraceSettings::new(Method::Adaptive), passes: vec![Pass::Combined], samples: 3, sampling };
-    let (full, sf) = render(&s, &cam, &opts(Sampling::Full), &Progress::default()).unwrap();
-    let (m, sm) = render(&s, &cam, &opts(map(1e-3)), &Progress::default()).unwrap();
+    let opts = |sampling| RenderOptions { passes: vec![Pass::Combined], samples: 3, sampling };
+    let (full, sf) = images(&s, &cam, &opts(Sampling::Full));
+    let (m, sm) = images(&s, &cam, &opts(map(1e-3)));
     assert_eq!(sm.rays, sf.rays);
     assert!(sm.traced * 2 < sf.traced, "map traced {} of {}", sm.traced, sf.traced);
     let db = psnr(&full[0].1, &m[0].1);
@@ -289,10 +296,8 @@ fn a_one_pixel_checker_sky_does_not_alias() {
     let frame = |shift_px: f64| {
         Camera::pinhole_vfov(base.position, base.rotation, 30f64.to_radians(), base.width, base.height, (shift_px / base.width as f64, 0.0))
     };
-    let opts =
-        |samples, sampling| RenderOptions { trace: TraceSettings::new(Method::Adaptive), passes: vec![Pass::Combined], samples, sampling };
-    let render_at =
-        |shift_px: f64, samples, sampling| render(&s, &frame(shift_px), &opts(samples, sampling), &Progress::default()).unwrap().0;
+    let opts = |samples, sampling| RenderOptions { passes: vec![Pass::Combined], samples, sampling };
+    let render_at = |shift_px: f64, samples, sampling| images(&s, &frame(shift_px), &opts(samples, sampling)).0;
     let reference = render_at(0.0, 4, Sampling::Full);
     let filtered = Sampling::Map(MapSettings { tolerance: 1e-3, ..Default::default() });
     let point = Sampling::Map(MapSettings { tolerance: 1e-3, filter_sky: false, ..Default::default() });

@@ -397,8 +397,9 @@ fn three_hole_paper_scene_has_no_failed_rays() {
     let scene = gravlensx_core::parse_scene(json, None).unwrap();
     let mut cam = scene.camera.clone().unwrap();
     cam = gravlensx_core::camera::Camera::pinhole_vfov(cam.position, cam.rotation, 60f64.to_radians(), 96, 54, (0.0, 0.0));
-    let opts = gravlensx_core::RenderOptions::full(TraceSettings::new(Method::Adaptive), vec![gravlensx_core::Pass::Status], 1);
-    let (_, stats) = gravlensx_core::render(&scene, &cam, &opts, &Default::default()).unwrap();
+    let opts = gravlensx_core::RenderOptions::full(vec![gravlensx_core::Pass::Status], 1);
+    let shader = gravlensx_core::render::ClassicalShader::new(&scene, &cam, &opts.passes, TraceSettings::new(Method::Adaptive));
+    let stats = gravlensx_core::render(&shader, &cam, &opts, &Default::default(), &mut |_| {}).unwrap();
     assert_eq!(stats.rays, 96 * 54);
     assert_eq!(stats.failed, 0, "{stats:?}");
     assert!(stats.captured > 50 && stats.escaped > 3000, "{stats:?}");

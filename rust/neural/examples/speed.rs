@@ -15,8 +15,8 @@ use std::sync::atomic::Ordering;
 use std::time::Instant;
 
 use gravlensx_core::camera::Camera;
-use gravlensx_core::render::{render_map_with, render_with, ClassicalShader, Image, Pass, Progress};
-use gravlensx_core::sampler::MapSettings;
+use gravlensx_core::render::{render, ClassicalShader, Image, Images, LensShader, Pass, Progress, RenderOptions};
+use gravlensx_core::sampler::{MapSettings, Sampling};
 use gravlensx_core::trace::{Method, TraceSettings};
 use gravlensx_neural::config::{FieldConfig, Preset};
 use gravlensx_neural::fields::Backend;
@@ -92,6 +92,14 @@ fn counts(c: &NeuralCounts) -> Counts {
     }
 }
 
+/// Render `PASSES` with one sample per pixel: the first pass, and the rays traced.
+fn first_pass(shader: &dyn LensShader, cam: &Camera, sampling: Sampling) -> (Image, u64) {
+    let opts = RenderOptions { passes: PASSES.to_vec(), samples: 1, sampling };
+    let mut images = Images::new(cam.width, cam.height, &opts.passes);
+    let stats = render(shader, cam, &opts, &Progress::default(), &mut |band| images.add(band)).expect("render");
+    (images.passes.remove(0).1, stats.traced)
+}
+
 fn max_abs_diff(a: &Image, b: &Image) -> f64 {
     a.data.iter().zip(&b.data).map(|(x, y)| (x - y).abs() as f64).fold(0.0, f64::max)
 }
@@ -136,8 +144,8 @@ fn main() {
     let c = scene.camera.clone().expect("the scene's camera");
     let cam = Camera::pinhole_vfov(c.position, c.rotation, 60f64.to_radians(), w, h, (0.0, 0.0));
     let adaptive = TraceSettings::new(Method::Adaptive);
-    let map = MapSettings::default();
-    let prog = Progress::default();
+    let full = Sampling::Full;
+    let map = Sampling::Map(MapSettings::default());
 
     let threads = (rayon::current_num_threads(), tch::get_num_threads());
     let big = matmul_rate(2048, 2048, 2048);
@@ -222,12 +230,12 @@ fn main() {
         };
         let classical = ClassicalShader::new(&scene, &cam, &PASSES, adaptive);
         run("adaptive full", &|| {
-            let (mut im, st) = render_with(&classical, &cam, &PASSES, 1, &prog).expect("render");
-            (im.remove(0).1, st.traced, None)
+            let (im, traced) = first_pass(&classical, &cam, full);
+            (im, traced, None)
         });
         run("adaptive map", &|| {
-            let (mut im, st) = render_map_with(&classical, &cam, &PASSES, 1, map, &prog).expect("render");
-            (im.remove(0).1, st.traced, None)
+            let (im, traced) = first_pass(&classical, &cam, map);
+            (im, traced, None)
         });
         for (backend, fallback, sampling) in
             backends.iter().flat_map(|&b| [(b, false, "full"), (b, true, "full"), (b, false, "map"), (b, true, "map")])
@@ -245,12 +253,8 @@ fn main() {
                     segment_samples: None,
                 };
                 let sh = NeuralShader::new(&fields, &scene, &cam, &PASSES, opts);
-                let (mut im, st) = if sampling == "full" {
-                    render_with(&sh, &cam, &PASSES, 1, &prog).expect("render")
-                } else {
-                    render_map_with(&sh, &cam, &PASSES, 1, map, &prog).expect("render")
-                };
-                (im.remove(0).1, st.traced, Some(counts(&sh.counts)))
+                let (im, traced) = first_pass(&sh, &cam, if sampling == "full" { full } else { map });
+                (im, traced, Some(counts(&sh.counts)))
             });
         }
         eprintln!("rep {} done", rep + 1);

@@ -10,6 +10,7 @@
 use std::sync::atomic::{AtomicBool, AtomicUsize};
 
 use glam::DVec3;
+use gravlensx_core::parallel;
 use gravlensx_core::scene::Scene;
 use gravlensx_core::spacetime::Spacetime;
 use gravlensx_core::trace::{Method, RayStatus, TraceSettings, Tracer};
@@ -212,7 +213,7 @@ pub fn generate(
         let start = vec![p.x as f32, p.y as f32, p.z as f32, d.x as f32, d.y as f32, d.z as f32];
         Some((start, tv, xv, vv))
     };
-    let out = gravlensx_core::trace::map_indexed(rays, done, cancel, one)?;
+    let out = parallel::map_indexed(rays, done, cancel, one).ok()?;
     let mut data = RegionData { samples: s, ..Default::default() };
     for (start, t, x, v) in out.into_iter().flatten() {
         data.starts.extend(start);

@@ -11,8 +11,7 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyTuple};
 
 use _core::bridge::{self, input_error, load_scene, scene_error};
-use gravlensx_core::render::{render_map_with, render_with, Progress};
-use gravlensx_core::sampler::Sampling;
+use gravlensx_core::render::{Images, Progress, RenderOptions};
 use gravlensx_neural::config::{FieldConfig, Preset};
 use gravlensx_neural::fields::{parse_device, spacetime_hash as hash_of, Fields, FieldsError, FILE_SUFFIX};
 use gravlensx_neural::shader::{NeuralOptions, NeuralShader};
@@ -153,14 +152,15 @@ impl NativeFields {
             Some(d) => trust_settings(&d)?,
         };
         let opts = NeuralOptions { fallback, trust, classical, batch_rays: batch_rays as usize, segment_samples };
-        let shader = NeuralShader::new(&self.inner, &scene, &camera, &passes, opts);
+        let render_opts = RenderOptions { passes, samples: samples as u32, sampling };
+        let shader = NeuralShader::new(&self.inner, &scene, &camera, &render_opts.passes, opts);
+        let mut images = Images::new(camera.width, camera.height, &render_opts.passes);
         let prog = Progress::default();
-        let out = bridge::run_with_progress(py, progress, camera.height, &prog.rows_done, &prog.cancel, || match sampling {
-            Sampling::Full => render_with(&shader, &camera, &passes, samples as u32, &prog),
-            Sampling::Map(map) => render_map_with(&shader, &camera, &passes, samples as u32, map, &prog),
+        let out = bridge::run_with_progress(py, progress, camera.height, &prog.rows_done, &prog.cancel, || {
+            gravlensx_core::render(&shader, &camera, &render_opts, &prog, &mut |band| images.add(band))
         })?;
-        let (images, stats) = out.map_err(|_| Cancelled::new_err("render cancelled"))?;
-        let (dict, st) = bridge::render_output(py, images, &stats)?;
+        let stats = out.map_err(|_| Cancelled::new_err("render cancelled"))?;
+        let (dict, st) = bridge::render_output(py, images.passes, &stats)?;
         let c = &shader.counts;
         let get = |a: &std::sync::atomic::AtomicU64| a.load(std::sync::atomic::Ordering::Relaxed);
         st.set_item("method", "neural")?;

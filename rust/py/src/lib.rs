@@ -15,9 +15,10 @@ use pyo3::exceptions::PyException;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 
-use gravlensx_core::render::{Pass, Progress, RenderOptions};
+use gravlensx_core::parallel::map_indexed;
+use gravlensx_core::render::{ClassicalShader, Images, Pass, Progress, RenderOptions};
 use gravlensx_core::sampler::Sampling;
-use gravlensx_core::trace::{map_rays, trace_batch};
+use gravlensx_core::trace::trace_batch;
 
 pub mod bridge;
 use bridge::{load_scene, run_with_progress, scene_error, settings};
@@ -49,19 +50,17 @@ fn render<'py>(
     let camera = bridge::scene_camera(&scene, camera_json)?;
     let passes = bridge::parse_passes(passes)?;
     bridge::check_samples(samples)?;
-    let opts = RenderOptions {
-        trace: settings(method, tolerance, step, max_steps)?,
-        passes,
-        samples: samples as u32,
-        sampling: bridge::sampling(sampling, map_tolerance, disk_tolerance)?,
-    };
+    let trace = settings(method, tolerance, step, max_steps)?;
+    let opts = RenderOptions { passes, samples: samples as u32, sampling: bridge::sampling(sampling, map_tolerance, disk_tolerance)? };
+    let shader = ClassicalShader::new(&scene, &camera, &opts.passes, trace);
+    let mut images = Images::new(camera.width, camera.height, &opts.passes);
     let prog = Progress::default();
-    let total = camera.height;
-    let out =
-        run_with_progress(py, progress, total, &prog.rows_done, &prog.cancel, || gravlensx_core::render(&scene, &camera, &opts, &prog))?;
-    let (images, stats) = out.map_err(|_| Cancelled::new_err("render cancelled"))?;
-    let (dict, st) = bridge::render_output(py, images, &stats)?;
-    st.set_item("method", opts.trace.method.name())?;
+    let out = run_with_progress(py, progress, camera.height, &prog.rows_done, &prog.cancel, || {
+        gravlensx_core::render(&shader, &camera, &opts, &prog, &mut |band| images.add(band))
+    })?;
+    let stats = out.map_err(|_| Cancelled::new_err("render cancelled"))?;
+    let (dict, st) = bridge::render_output(py, images.passes, &stats)?;
+    st.set_item("method", trace.method.name())?;
     st.set_item("sampling", if matches!(opts.sampling, Sampling::Full) { "full" } else { "map" })?;
     Ok((dict, st))
 }
@@ -122,7 +121,7 @@ fn trace_rays<'py>(
     let tracer = scene.ray_tracer(s);
     let (done, cancel) = (AtomicUsize::new(0), AtomicBool::new(false));
     let ends = run_with_progress(py, progress, rays.len(), &done, &cancel, || trace_batch(&tracer, &rays, &done, &cancel))?
-        .ok_or_else(|| Cancelled::new_err("tracing cancelled"))?;
+        .map_err(|_| Cancelled::new_err("tracing cancelled"))?;
     let n = ends.len();
     let status = Array1::from_iter(ends.iter().map(|e| e.status as u8));
     let steps = Array1::from_iter(ends.iter().map(|e| e.steps));
@@ -171,9 +170,9 @@ fn sample_rays<'py>(
     let tracer = scene.ray_tracer(s);
     let (done, cancel) = (AtomicUsize::new(0), AtomicBool::new(false));
     let results = run_with_progress(py, progress, rays.len(), &done, &cancel, || {
-        map_rays(&rays, &done, &cancel, |o, d| tracer.sample_path(o, d, &taus))
+        map_indexed(rays.len(), &done, &cancel, |i| tracer.sample_path(rays[i].0, rays[i].1, &taus))
     })?
-    .ok_or_else(|| Cancelled::new_err("sampling cancelled"))?;
+    .map_err(|_| Cancelled::new_err("sampling cancelled"))?;
     let (n, t) = (results.len(), taus.len());
     let mut pos = Array3::<f64>::zeros((n, t, 3));
     let mut dir = Array3::<f64>::zeros((n, t, 3));

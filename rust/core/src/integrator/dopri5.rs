@@ -39,9 +39,9 @@ const D6: f64 = -1453857185.0 / 822651844.0;
 const D7: f64 = 69997945.0 / 29380423.0;
 
 /// Adaptive Dormand–Prince stepper. Error is measured per component against
-/// `tol` for positions (absolute, in M, plus the caller's round-off
-/// floor) and `tol·|p|` for momenta (relative), so the tolerance means
-/// "position error per step in units of M".
+/// `tol` for positions (absolute, plus the caller's round-off floor) and
+/// `tol·|p|` for the second vector (relative), so the tolerance means
+/// "position error per step" (in M, for rays).
 pub struct Dopri5 {
     pub tol: f64,
     /// Step size proposed for the next step.
@@ -69,23 +69,23 @@ pub struct Trial {
     pub x_floor: f64,
     pnorm0: f64,
     /// Evaluations spent on this step so far.
-    pub evals: u32,
+    pub evaluations: u32,
 }
 
-/// The stages of one attempt of a step, for one ray or several in lockstep.
+/// The stages of one attempt of a step, for one state or several in lockstep.
 #[derive(Clone, Copy, Debug)]
 pub struct Attempt<T> {
     pub y1: [T; 6],
     /// k1 … k7 (k7 = F(y1), the next step's first stage).
     pub k: [[T; 6]; 7],
-    /// Normal-observer photon energy at y1.
+    /// The right-hand side's energy at y1.
     pub e7: T,
     /// Weighted RMS error estimate (≤ 1: accept).
     pub err: T,
 }
 
 impl Attempt<F4> {
-    /// Lane `i` as a one-ray attempt.
+    /// Lane `i` as a one-state attempt.
     #[inline(always)]
     pub fn lane(&self, i: usize) -> Attempt<f64> {
         let six = |v: &[F4; 6]| {
@@ -104,7 +104,7 @@ impl Attempt<F4> {
 }
 
 /// One attempted step of size `h` from `y0` with first stage `k1`: six
-/// evaluations and the error estimate. The same operations for one ray or
+/// evaluations and the error estimate. The same operations for one state or
 /// several, so a lane of the batched path reproduces the scalar step.
 #[inline(always)]
 pub fn attempt<T: Real, R: LaneRhs<T>>(rhs: &R, y0: &[T; 6], k1: &[T; 6], h: T, tol: f64, x_floor: T) -> Attempt<T> {
@@ -168,18 +168,18 @@ impl Dopri5 {
     /// Start a step from `y0` no longer than `h_max` (see `step`).
     #[inline]
     pub fn begin(&mut self, rhs: &impl Rhs, y0: &Y, h_max: f64, x_floor: f64) -> Result<Trial, (StepFailure, u32)> {
-        let mut evals = 0;
+        let mut evaluations = 0;
         let k1 = match self.f0 {
             Some((k, _)) => k,
             None => {
-                evals += 1;
+                evaluations += 1;
                 rhs.eval(y0)
             }
         };
         let pnorm0 = (y0[3] * y0[3] + y0[4] * y0[4] + y0[5] * y0[5]).sqrt();
-        let t = Trial { y0: *y0, k1, h: self.h.min(h_max), x_floor, pnorm0, evals };
+        let t = Trial { y0: *y0, k1, h: self.h.min(h_max), x_floor, pnorm0, evaluations };
         if t.too_small() {
-            return Err((StepFailure::StepTooSmall, evals));
+            return Err((StepFailure::StepTooSmall, evaluations));
         }
         Ok(t)
     }
@@ -187,15 +187,15 @@ impl Dopri5 {
     /// Accept `a` (an attempt of `t`), or shrink `t.h` for another, or give up.
     #[inline]
     pub fn judge(&mut self, t: &mut Trial, a: &Attempt<f64>) -> Verdict {
-        t.evals += 6;
+        t.evaluations += 6;
         let (err, y0, y1, h) = (a.err, &t.y0, &a.y1, t.h);
         if !err.is_finite() || !finite(y1) {
             // Shrink hard and retry; a genuinely singular state fails on step size.
             t.h *= 0.1;
-            if t.evals > 600 {
-                return Verdict::Fail(StepFailure::NonFinite, t.evals);
+            if t.evaluations > 600 {
+                return Verdict::Fail(StepFailure::NonFinite, t.evaluations);
             }
-            return if t.too_small() { Verdict::Fail(StepFailure::StepTooSmall, t.evals) } else { Verdict::Retry };
+            return if t.too_small() { Verdict::Fail(StepFailure::StepTooSmall, t.evaluations) } else { Verdict::Retry };
         }
         if err <= 1.0 {
             // PI step-size control (Gustafsson), exponents as in DOPRI5:
@@ -216,11 +216,11 @@ impl Dopri5 {
                 r5[i] = h * (D1 * k1[i] + D3 * k3[i] + D4 * k4[i] + D5 * k5[i] + D6 * k6[i] + D7 * k7[i]);
             }
             let step = Step { y0: *y0, y1: *y1, h, energy1: a.e7, interp: Interp::Dopri { r3, r4, r5 } };
-            return Verdict::Accept(step, t.evals);
+            return Verdict::Accept(step, t.evaluations);
         }
         t.h *= (0.9 * exp_small(-0.2 * ln_pos(err))).clamp(0.1, 0.9);
         if t.too_small() {
-            Verdict::Fail(StepFailure::StepTooSmall, t.evals)
+            Verdict::Fail(StepFailure::StepTooSmall, t.evaluations)
         } else {
             Verdict::Retry
         }
@@ -228,8 +228,8 @@ impl Dopri5 {
 
     /// Take one accepted step no longer than `h_max`; returns it and the
     /// evaluations spent. `x_floor` is added to the position tolerance: the
-    /// caller's estimate of coordinate round-off, so rays far out (skies of
-    /// 1e15 M) keep growing their steps.
+    /// caller's estimate of coordinate round-off, so states far out keep
+    /// growing their steps.
     pub fn step<R: Rhs>(&mut self, rhs: &R, y0: &Y, h_max: f64, x_floor: f64) -> Result<(Step, u32), (StepFailure, u32)> {
         let mut t = self.begin(rhs, y0, h_max, x_floor)?;
         loop {

@@ -1,22 +1,23 @@
-//! Time steppers for the ray ODE  dy/dτ = F(y), y = (x, p) ∈ R⁶, τ = Euclidean
-//! coordinate path length. Each stepper returns accepted `Step`s that carry an
-//! interpolant, so the tracer can locate events (sky exit, capture, disk
-//! crossings) inside a step instead of at its end.
-//!
-//! The paper's Euler baseline works on (x, unit velocity) rather than (x, p) and
-//! lives in `euler.rs`; it produces the same `Step` type with a linear interpolant.
+//! Generic steppers for an ODE  dy/dτ = F(y), y = (x, p) ∈ R⁶: RK4 with a
+//! fixed step, Dormand–Prince 5(4) with error control, and its attempts for
+//! four states in lockstep. Nothing here knows what F is (the ray equations
+//! are `geodesic`'s). Each stepper returns accepted `Step`s that carry an
+//! interpolant, so a caller can locate events inside a step instead of at
+//! its end.
 
 pub mod dopri5;
-pub mod euler;
 pub mod lockstep;
 pub mod rk4;
 
-/// Phase-space state: position (0..3) and spatial covariant momentum (3..6).
+/// The state: a position (0..3) and a second vector (3..6), which the
+/// adaptive error norm measures relative to its length.
 pub type Y = [f64; 6];
 
-/// Right-hand side of the ray ODE.
+/// A right-hand side F. Beside dy/dτ it gives a scalar of the state that a
+/// caller watches at step ends (its "energy": the tracer's is the photon's
+/// normal-observer energy).
 pub trait Rhs {
-    /// dy/dτ and the photon's normal-observer energy at y (needed at step ends).
+    /// dy/dτ and the energy at y.
     fn eval_with_energy(&self, y: &Y) -> (Y, f64);
     /// dy/dτ alone: what the inner stages of a step need.
     fn eval(&self, y: &Y) -> Y {
@@ -24,9 +25,9 @@ pub trait Rhs {
     }
 }
 
-/// The right-hand side for one ray (`T = f64`) or several in lockstep.
+/// The right-hand side for one state (`T = f64`) or several in lockstep.
 pub trait LaneRhs<T> {
-    /// dy/dτ, and with `with_energy` the normal-observer energy (NaN otherwise).
+    /// dy/dτ, and with `with_energy` the energy (NaN otherwise).
     fn eval_lanes(&self, y: &[T; 6], with_energy: bool) -> ([T; 6], T);
 }
 
@@ -58,7 +59,7 @@ pub struct Step {
     pub y0: Y,
     pub y1: Y,
     pub h: f64,
-    /// Normal-observer photon energy at y1.
+    /// The right-hand side's energy at y1 (`Rhs::eval_with_energy`).
     pub energy1: f64,
     pub interp: Interp,
 }

@@ -21,11 +21,11 @@ impl Rk4 {
     /// One step of length min(h, h_max); returns the step and the evaluations spent.
     pub fn step(&mut self, rhs: &impl Rhs, y0: &Y, h_max: f64) -> (Step, u32) {
         let h = self.h.min(h_max);
-        let mut evals = 3;
+        let mut evaluations = 3;
         let k1 = match self.f0 {
             Some((k, _)) => k,
             None => {
-                evals += 1;
+                evaluations += 1;
                 rhs.eval(y0)
             }
         };
@@ -38,7 +38,7 @@ impl Rk4 {
         }
         // F(y1) is the next step's first stage, so the Hermite interpolant is free.
         let (f1, e1) = rhs.eval_with_energy(&y1);
-        evals += 1;
+        evaluations += 1;
         self.f0 = Some((f1, e1));
         let mut hf0 = k1;
         let mut hf1 = f1;
@@ -46,6 +46,6 @@ impl Rk4 {
             hf0[i] *= h;
             hf1[i] *= h;
         }
-        (Step { y0: *y0, y1, h, energy1: e1, interp: Interp::Hermite { hf0, hf1 } }, evals)
+        (Step { y0: *y0, y1, h, energy1: e1, interp: Interp::Hermite { hf0, hf1 } }, evaluations)
     }
 }

@@ -1,0 +1,100 @@
+//! What a render hands back: the passes it can produce, float images, its
+//! counters, and what a caller shares with it while it runs (progress, a
+//! cancel flag). A leaf: every layer may use these, and they use nothing
+//! else of the crate.
+
+use std::sync::atomic::{AtomicBool, AtomicUsize};
+
+/// The image passes a render can produce.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Pass {
+    /// RGBA, linear: disk emission plus transmitted sky; A = 1.
+    Combined,
+    /// Lensed sky radiance at the exit (black where captured), RGB.
+    Sky,
+    /// Disk emission composited over all crossings, RGB.
+    Disk,
+    /// Share of the background hidden by disks or the shadow, 1 channel:
+    /// combined = disk + (1 − alpha)·sky.
+    Alpha,
+    /// Unit exit direction (zero where captured or failed), 3 channels.
+    Direction,
+    /// Exit point on the sky sphere, in M (zero where captured or failed),
+    /// 3 channels: with Direction, the ray that leaves the lensing sphere.
+    Position,
+    /// Integrator steps per ray, 1 channel (0 for samples the lensing map
+    /// interpolated: they cost no steps).
+    Steps,
+    /// Derivative evaluations per ray, 1 channel (0 where interpolated).
+    Evaluations,
+    /// Ray status 0 sky, 1 captured, 2 failed, 1 channel (of the first sample).
+    Status,
+}
+
+impl Pass {
+    pub const ALL: [Pass; 9] =
+        [Pass::Combined, Pass::Sky, Pass::Disk, Pass::Alpha, Pass::Direction, Pass::Position, Pass::Steps, Pass::Evaluations, Pass::Status];
+    pub fn name(self) -> &'static str {
+        match self {
+            Pass::Combined => "combined",
+            Pass::Sky => "sky",
+            Pass::Disk => "disk",
+            Pass::Alpha => "alpha",
+            Pass::Direction => "direction",
+            Pass::Position => "position",
+            Pass::Steps => "steps",
+            Pass::Evaluations => "evaluations",
+            Pass::Status => "status",
+        }
+    }
+    pub fn parse(s: &str) -> Option<Pass> {
+        Pass::ALL.into_iter().find(|p| p.name() == s)
+    }
+    pub fn channels(self) -> usize {
+        match self {
+            Pass::Combined => 4,
+            Pass::Sky | Pass::Disk | Pass::Direction | Pass::Position => 3,
+            _ => 1,
+        }
+    }
+}
+
+/// A float image, row-major (height, width, channels), row 0 at the top.
+#[derive(Clone, Debug)]
+pub struct Image {
+    pub width: usize,
+    pub height: usize,
+    pub channels: usize,
+    pub data: Vec<f32>,
+}
+
+/// A render's counters.
+#[derive(Clone, Debug, Default)]
+pub struct RenderStats {
+    /// Camera samples: pixels × samples².
+    pub rays: u64,
+    /// Rays actually integrated (the lensing map interpolates the others).
+    pub traced: u64,
+    /// Samples the map filled inside a shadow without tracing them.
+    pub shadow_filled: u64,
+    pub escaped: u64,
+    pub captured: u64,
+    pub failed: u64,
+    pub steps: u64,
+    pub evaluations: u64,
+    pub max_steps: u64,
+    pub seconds: f64,
+}
+
+/// Shared with the caller while a render runs: rows done, and a cancel flag
+/// (the render checks it with `parallel::check`).
+#[derive(Default)]
+pub struct Progress {
+    pub rows_done: AtomicUsize,
+    pub cancel: AtomicBool,
+}
+
+/// The error of every cancellable operation once its cancel flag is set:
+/// nothing is returned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Cancelled;
