@@ -5,7 +5,7 @@ use std::sync::OnceLock;
 
 use glam::DVec3;
 use gravlensx_core::camera::Camera;
-use gravlensx_core::render::{render_with, ClassicalShader, Image, Pass, Progress};
+use gravlensx_core::render::{render, ClassicalShader, Image, Images, LensShader, Pass, Progress, RenderOptions, RenderStats, Sampling};
 use gravlensx_core::scene::{parse_scene, Scene};
 use gravlensx_core::shader::RayRecord;
 use gravlensx_core::trace::{Method, TraceSettings};
@@ -72,15 +72,23 @@ pub fn options(fallback: bool) -> NeuralOptions {
     NeuralOptions { fallback, trust, classical: TraceSettings::new(Method::Adaptive), batch_rays: 4096, segment_samples: None }
 }
 
+/// The combined pass of `shader`'s render through `cam`, one sample per pixel.
+pub fn combined(shader: &dyn LensShader, cam: &Camera, sampling: Sampling) -> (Image, RenderStats) {
+    let opts = RenderOptions { passes: vec![Pass::Combined], samples: 1, sampling };
+    let mut images = Images::new(cam.width, cam.height, &opts.passes);
+    let stats = render(shader, cam, &opts, &Progress::default(), &mut |band| images.add(band)).unwrap();
+    (images.passes.remove(0).1, stats)
+}
+
 pub fn classical(scene: &Scene, cam: &Camera) -> Image {
     let sh = ClassicalShader::new(scene, cam, &[Pass::Combined], TraceSettings::new(Method::Adaptive));
-    render_with(&sh, cam, &[Pass::Combined], 1, &Progress::default()).unwrap().0.remove(0).1
+    combined(&sh, cam, Sampling::Full).0
 }
 
 /// The fields' render of the view and the share of its rays flagged.
 pub fn neural(f: &Fields, scene: &Scene, cam: &Camera, fallback: bool) -> (Image, f64) {
     let sh = NeuralShader::new(f, scene, cam, &[Pass::Combined], options(fallback));
-    let img = render_with(&sh, cam, &[Pass::Combined], 1, &Progress::default()).unwrap().0.remove(0).1;
+    let img = combined(&sh, cam, Sampling::Full).0;
     let c = &sh.counts;
     let frac = c.flagged.load(std::sync::atomic::Ordering::Relaxed) as f64 / c.rays.load(std::sync::atomic::Ordering::Relaxed) as f64;
     eprintln!("flagged {frac:.3}: {:?}", c);

@@ -4,8 +4,8 @@
 
 use glam::DVec3;
 use gravlensx_core::camera::Camera;
-use gravlensx_core::render::{render_map_with, render_with, ClassicalShader, Pass, Progress};
-use gravlensx_core::sampler::MapSettings;
+use gravlensx_core::render::{ClassicalShader, Pass};
+use gravlensx_core::sampler::{MapSettings, Sampling};
 use gravlensx_core::scene::Scene;
 use gravlensx_core::shader::{LensShader, RayRecord, RayShader};
 use gravlensx_core::trace::{Method, RayStatus, TraceSettings};
@@ -14,7 +14,7 @@ use gravlensx_neural::shader::{NeuralShader, NEAR_WINDOWS};
 use gravlensx_neural::train::Monitor;
 use tch::Device;
 
-use crate::common::{camera, checked, classical, fields, neural, options, pixel_dirs, psnr, test_preset_shrunk, two_holes};
+use crate::common::{camera, checked, classical, combined, fields, neural, options, pixel_dirs, psnr, test_preset_shrunk, two_holes};
 
 #[test]
 fn test_preset_renders_close_to_the_classical_image_and_fallback_only_helps() {
@@ -92,9 +92,9 @@ fn map_neural_render_matches_the_full_one_with_far_fewer_network_samples() {
     let f = fields();
     for fallback in [false, true] {
         let full = NeuralShader::new(f, &scene, &cam, &[Pass::Combined], options(fallback));
-        let a = render_with(&full, &cam, &[Pass::Combined], 1, &Progress::default()).unwrap().0.remove(0).1;
+        let a = combined(&full, &cam, Sampling::Full).0;
         let map = NeuralShader::new(f, &scene, &cam, &[Pass::Combined], options(fallback));
-        let b = render_map_with(&map, &cam, &[Pass::Combined], 1, MapSettings::default(), &Progress::default()).unwrap().0.remove(0).1;
+        let b = combined(&map, &cam, Sampling::Map(MapSettings::default())).0;
         let (na, nb) = (samples(&full), samples(&map));
         let p = psnr(&a, &b);
         eprintln!("fallback {fallback}: map vs full {p:.2} dB, network samples {nb} vs {na} ({:.3})", nb as f64 / na as f64);
@@ -118,10 +118,9 @@ fn under_the_map_rays_between_flagged_corners_skip_the_network() {
     let passes = [Pass::Combined];
     let settings = MapSettings::default();
     let sh = NeuralShader::new(f, &scene, &cam, &passes, opts);
-    let (mut neural, ns) = render_map_with(&sh, &cam, &passes, 1, settings, &Progress::default()).unwrap();
+    let (a, ns) = combined(&sh, &cam, Sampling::Map(settings));
     let cl = ClassicalShader::new(&scene, &cam, &passes, opts.classical);
-    let (mut classical, cs) = render_map_with(&cl, &cam, &passes, 1, settings, &Progress::default()).unwrap();
-    let (a, b) = (neural.remove(0).1, classical.remove(0).1);
+    let (b, cs) = combined(&cl, &cam, Sampling::Map(settings));
     assert!(a.data == b.data, "map + fallback, all flagged, differs from the classical map");
     let load = |c: &std::sync::atomic::AtomicU64| c.load(std::sync::atomic::Ordering::Relaxed);
     let (marched, direct) = (load(&sh.counts.rays), load(&sh.counts.direct));
