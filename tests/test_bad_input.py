@@ -4,7 +4,9 @@ field in ``.field``; nothing crashes."""
 from __future__ import annotations
 
 import copy
+import json
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -14,6 +16,7 @@ import numpy as np
 import pytest
 
 import gravlensx
+from gravlensx import cli
 
 BASE: dict[str, Any] = {
     "black_holes": [
@@ -230,3 +233,162 @@ def test_cli_renders_an_example(tmp_path):
     assert run.returncode == 0, run.stderr
     assert out.stat().st_size > 1000
     assert "0 failed" in run.stdout
+
+
+# The command line: every bad input is `error: <field>: <message>` on stderr
+# and exit status 2, from cli.main in this process, so an exception that
+# escapes it (the traceback a user would see) fails the test.
+ERROR_LINE = re.compile(r"^error: (?P<field>[^:\n]+): (?P<message>\S.*)$")
+
+
+def cli_error(argv: list[str], capsys) -> tuple[str, str]:
+    """Run the command line; (field, message) of the error it reports."""
+    code = cli.main(argv)
+    err = capsys.readouterr().err
+    assert code == 2, (code, err)
+    assert "Traceback" not in err, err
+    match = ERROR_LINE.match(err.strip().splitlines()[-1])
+    assert match, err
+    return match["field"], match["message"]
+
+
+def scene_file(tmp_path: Path, camera: Any, name: str = "scene.json") -> str:
+    path = tmp_path / name
+    path.write_text(json.dumps(dict(BASE, camera=camera)), encoding="utf-8")
+    return str(path)
+
+
+def render_argv(tmp_path: Path, scene: str, *flags: str) -> list[str]:
+    return ["render", scene, "-o", str(tmp_path / "out.png"), *flags]
+
+
+def test_cli_camera_without_width_names_the_camera(tmp_path, capsys):
+    camera = {k: v for k, v in BASE["camera"].items() if k != "width"}
+    field, message = cli_error(render_argv(tmp_path, scene_file(tmp_path, camera)), capsys)
+    assert field == "camera" and "width" in message
+
+
+def test_cli_camera_that_is_not_an_object(tmp_path, capsys):
+    field, message = cli_error(render_argv(tmp_path, scene_file(tmp_path, [0, 40, 2])), capsys)
+    assert (field, message) == ("camera", "must be an object, got list")
+
+
+def test_cli_missing_fields_file(tmp_path, capsys):
+    argv = render_argv(tmp_path, scene_file(tmp_path, BASE["camera"]), "--method", "neural")
+    field, message = cli_error([*argv, "--fields", str(tmp_path / "missing.glxfields")], capsys)
+    assert field == "fields" and "missing.glxfields" in message and "No such file" in message
+
+
+def test_cli_without_torch_names_the_method(tmp_path, capsys, monkeypatch):
+    def no_torch():
+        raise ImportError("gravlensx.neural needs torch==2.13.0 ...: No module named 'torch'")
+
+    monkeypatch.setattr(gravlensx._optional, "neural", no_torch)
+    saved = tmp_path / "two.glxfields"
+    saved.write_bytes(b"never read: torch is missing")
+    argv = render_argv(tmp_path, scene_file(tmp_path, BASE["camera"]), "--method", "neural", "--fields", str(saved))
+    field, message = cli_error(argv, capsys)
+    assert field == "method" and "No module named 'torch'" in message
+
+
+@pytest.mark.parametrize(
+    "flags,field",
+    [
+        (["--width", "x"], "--width"),
+        (["--method", "leapfrog"], "--method"),
+        (["--width", "0"], "camera.width"),  # 0 is refused, not taken for "the camera's own"
+        (["--samples", "100000000000000000000"], "samples"),
+        (["--no-fallback"], "fallback"),  # only neural renders have a fallback to turn off
+        (["--frobnicate"], "gravlensx"),
+    ],
+)
+def test_cli_bad_flags_name_the_flag(tmp_path, capsys, flags, field):
+    assert cli_error(render_argv(tmp_path, scene_file(tmp_path, BASE["camera"]), *flags), capsys)[0] == field
+
+
+def test_cli_bad_output_names_the_output(tmp_path, capsys):
+    (tmp_path / "file").write_text("a file, not a folder")
+    scene = scene_file(tmp_path, BASE["camera"])
+    for output in (tmp_path / "out.xyz", tmp_path / "file" / "out.png"):
+        argv = ["render", scene, "-o", str(output), "-q"]
+        assert cli_error(argv, capsys)[0] == "output"
+
+
+# The Python API.
+
+
+def test_a_path_inside_a_scene_is_taken_as_its_text(tmp_path):
+    sky = tmp_path / "sky.png"
+    gravlensx.save_image(sky, np.full((4, 8, 3), 0.5, dtype=np.float32))
+    out = gravlensx.render(mutate("sky.texture", sky), passes=["combined"])  # a Path, not a str
+    assert out["combined"].shape == (6, 8, 4)
+    with pytest.raises(gravlensx.SceneError) as info:
+        gravlensx.render(mutate("sky.texture", tmp_path / "missing.png"))
+    assert info.value.field == "sky.texture"
+    with pytest.raises(gravlensx.SceneError) as info:
+        gravlensx.render(mutate("black_holes.0.disk", {"outer_radius": {5}}))  # a set: not JSON
+    assert info.value.field == "black_holes[0].disk.outer_radius" and isinstance(info.value, TypeError)
+
+
+def test_a_single_pass_name_is_one_pass():
+    assert list(gravlensx.render(BASE, passes="combined")) == ["combined"]
+    with pytest.raises(gravlensx.SceneError, match="unknown pass") as info:
+        gravlensx.render(BASE, passes="beauty")
+    assert info.value.field == "passes" and '"b"' not in info.value.message
+
+
+@pytest.mark.parametrize("args,field", [(("x", 0.0), "mass"), ((1.0, None), "a"), ((math.nan, 0.0), "mass")])
+def test_kerr_radii_names_the_argument(args, field):
+    with pytest.raises(gravlensx.SceneError) as info:
+        gravlensx.kerr_radii(*args)
+    assert info.value.field == field
+
+
+@pytest.mark.parametrize("kwargs,field", [({"step": 0.1}, "step"), ({"max_steps": 500}, "max_steps")])
+def test_the_neural_method_refuses_what_it_cannot_honour(tmp_path, kwargs, field):
+    # Refused before the fields file is read, so neither torch nor a file is needed.
+    with pytest.raises(gravlensx.SceneError) as info:
+        gravlensx.render(BASE, method="neural", fields=tmp_path / "unread.glxfields", **kwargs)
+    assert info.value.field == field
+
+
+WRONG_TYPES = [
+    ("method", 0.0),
+    ("sampling", 3),
+    ("tolerance", "x"),
+    ("step", [0.1]),
+    ("map_tolerance", {}),
+    ("disk_tolerance", True),
+    ("samples", [1]),
+    ("samples", 2.0),
+    ("max_steps", "many"),
+    ("passes", [1]),
+    ("passes", 3),
+    ("progress", 3),
+    ("fallback", "no"),
+]
+
+
+@pytest.mark.parametrize("field,value", WRONG_TYPES, ids=[f"{f}={v!r}" for f, v in WRONG_TYPES])
+@pytest.mark.parametrize("method", ["adaptive", "neural"])
+def test_settings_of_the_wrong_type_name_the_argument(tmp_path, field, value, method):
+    # The neural path checks them the same way, before its fields are read.
+    kwargs: dict[str, Any] = {"method": method, field: value}
+    if method == "neural":
+        kwargs["fields"] = tmp_path / "unread.glxfields"
+    with pytest.raises(gravlensx.SceneError) as info:
+        gravlensx.render(BASE, **kwargs)
+    assert info.value.field == field and isinstance(info.value, TypeError), str(info.value)
+    assert str(info.value).startswith(f"{field}: ")
+
+
+def test_settings_beyond_64_bits_and_ray_settings_name_the_argument():
+    for call, field in (
+        (lambda: gravlensx.render(BASE, samples=10**20), "samples"),
+        (lambda: gravlensx.render(BASE, tolerance=10**400), "tolerance"),
+        (lambda: gravlensx.trace_rays(BASE, [[0, 40, 0]], [[0, -1, 0]], method=0.0), "method"),  # type: ignore[arg-type]
+        (lambda: gravlensx.sample_rays(BASE, [[0, 40, 0]], [[0, -1, 0]], [1.0], max_steps=1.5), "max_steps"),  # type: ignore[arg-type]
+    ):
+        with pytest.raises(gravlensx.SceneError) as info:
+            call()
+        assert info.value.field == field, str(info.value)

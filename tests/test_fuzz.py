@@ -1,6 +1,6 @@
 """Hypothesis fuzzing of the Python entry points: arbitrary scenes, numbers and
-arrays give a clear ValueError/TypeError or a finite image; never a crash,
-a hang or a NaN pixel."""
+arrays give a SceneError naming the field at fault, or a finite image; never
+another exception, a crash, a hang or a NaN pixel."""
 
 from __future__ import annotations
 
@@ -67,11 +67,32 @@ def leaf_paths(node, path=()):
 PATHS = list(leaf_paths(BASE))
 
 
-def check_render(scene) -> None:
+def field_name(path: tuple) -> str:
+    """A leaf path as the core names fields: black_holes[0].disk.inner_radius."""
+    out = ""
+    for k in path:
+        out += f"[{k}]" if isinstance(k, int) else (f".{k}" if out else k)
+    return out
+
+
+def check_render(scene, replaced: tuple | None = None) -> None:
+    """A finite image, or a SceneError; with `replaced` (the path of the one
+    value changed in a valid scene), one that names it: the field itself, an
+    enclosing one or a sibling, or, for a constraint between two objects
+    (overlapping holes, a sky that does not enclose a hole), the other
+    object's field with the changed object named in the message."""
     try:
         out = gravlensx.render(scene, max_steps=3000)
-    except (ValueError, TypeError) as e:
-        assert str(e)
+    except gravlensx.SceneError as e:
+        assert e.message, e
+        if replaced is not None:
+            name = field_name(replaced)
+            parent = name.rsplit(".", 1)[0].split("[")[0] if "." not in name else name.rsplit(".", 1)[0]
+            owner = field_name(replaced[:2]) if replaced[0] == "black_holes" else replaced[0]
+            names_it = e.field == name or name.startswith(e.field) or e.field.startswith(parent)
+            assert names_it or owner in e.message, (name, e.field, e.message)
+        if not isinstance(scene, (dict, str)):  # not a scene at all: a number, a list, None
+            assert e.field == "scene" and isinstance(e, TypeError), (scene, e)
         return
     for name, arr in out.items():
         assert np.isfinite(arr).all(), name
@@ -102,7 +123,7 @@ def test_valid_scene_with_one_value_replaced(path, value):
     if isinstance(scene["camera"].get("width"), int) and isinstance(scene["camera"].get("height"), int):
         if abs(scene["camera"]["width"] * scene["camera"]["height"]) > 64:
             return  # large but valid images are not what this fuzzes
-    check_render(scene)
+    check_render(scene, replaced=path)
 
 
 @fuzz
@@ -138,7 +159,7 @@ def test_arbitrary_settings(kwargs):
     }
     try:
         out = gravlensx.render(BASE, passes=["combined"], **kwargs)
-    except (ValueError, TypeError, OverflowError) as e:
-        assert str(e)
+    except gravlensx.SceneError as e:
+        assert e.message and e.field in kwargs, (kwargs, e.field, e.message)  # names the bad setting
         return
     assert np.isfinite(out["combined"]).all()

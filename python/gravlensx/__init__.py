@@ -23,8 +23,8 @@ import numpy as np
 
 from . import _core, _optional
 from ._core import Cancelled
-from ._errors import SceneError
-from ._request import Progress, RenderResult, SceneLike, finite_safe, pass_list, prepare, render_result, to_json
+from ._errors import SceneError, SceneTypeError
+from ._request import Progress, RenderResult, SceneLike, finite_safe, prepare, render_result, settings, to_json
 from ._stats import RenderStats
 
 __all__ = [
@@ -57,7 +57,8 @@ PASSES: tuple[str, ...] = _core.PASSES
 def kerr_radii(mass: float, a: float) -> dict[str, float]:
     """Horizon, prograde ISCO and the prograde/retrograde equatorial photon
     orbits (Boyer–Lindquist r, in M) of a Kerr hole with |a| ≤ mass."""
-    return _core.kerr_radii(float(mass), float(a))
+    args = settings(mass=mass, a=a)
+    return _core.kerr_radii(args["mass"], args["a"])
 
 
 def load_scene(path: str | os.PathLike) -> dict[str, Any]:
@@ -67,6 +68,8 @@ def load_scene(path: str | os.PathLike) -> dict[str, Any]:
         scene = json.loads(text)
     except json.JSONDecodeError as e:
         raise SceneError("scene", f"not valid JSON ({e})") from None
+    except (ValueError, RecursionError) as e:  # a number of over 4300 digits, nesting beyond the parser's stack
+        raise SceneError("scene", f"cannot be read as JSON ({e or 'nested too deeply'})") from None
     if not isinstance(scene, dict):
         raise SceneError("scene", "the top level must be an object")
     # The core knows which fields are texture paths and how it resolves them.
@@ -109,7 +112,8 @@ def render(
     the checks' preset ("strict", default, or "lean") or sets thresholds by
     name (``gravlensx.neural.trust_defaults()``); ``segment_samples`` sets
     the network samples per segment (see ``Fields.render``).
-    passes: any of PASSES (default all); only what they need is computed.
+    passes: any of PASSES (default all; a single name: that one pass); only
+    what they need is computed.
     samples: rays per pixel along each axis (samples² per pixel).
     sampling: "map" (default) traces the lensing map: a coarse lattice of
     rays, refined where rays differ from their interpolation by more than
@@ -121,48 +125,34 @@ def render(
     flagged rays are traced classically before the map compares them).
     progress(done_rows, total_rows) is called from this thread about ten
     times a second; returning False cancels (raises Cancelled), as does Ctrl-C.
-    The GIL is released while rendering.
+    The GIL is released while rendering. An argument of the wrong type
+    raises SceneError (also a TypeError) naming it before any work starts.
     """
-    if method == "neural":
-        if fields is None:
-            raise SceneError(
-                "fields", "method='neural' needs trained fields (gravlensx.neural.train) or a path to saved ones"
-            )
-        neural = _optional.neural()
-        if isinstance(fields, (str, os.PathLike)):
-            fields = neural.load(fields)
-        if not isinstance(fields, neural.Fields):
-            raise TypeError(f"fields: expected gravlensx.neural.Fields or a path, got {type(fields).__name__}")
-        return fields.render(
-            scene,
-            camera,
-            passes=passes,
-            samples=samples,
-            fallback=fallback,
-            tolerance=tolerance,
-            trust=trust,
-            progress=progress,
-            sampling=sampling,
-            map_tolerance=map_tolerance,
-            disk_tolerance=disk_tolerance,
-            segment_samples=segment_samples,
-        )
-    for name, value in (("fields", fields), ("trust", trust), ("segment_samples", segment_samples)):
-        if value is not None:
-            raise SceneError(name, f"only used with method='neural', not {method!r}")
-    images, stats = _core.render(
-        *prepare(scene, camera),
+    opts = settings(
         method=method,
         tolerance=tolerance,
         step=step,
         max_steps=max_steps,
-        passes=pass_list(passes),
+        passes=passes,
         samples=samples,
-        progress=progress,
         sampling=sampling,
         map_tolerance=map_tolerance,
         disk_tolerance=disk_tolerance,
+        progress=progress,
+        fallback=fallback,
+        trust=trust,
+        segment_samples=segment_samples,
     )
+    method = opts.pop("method")
+    if method == "neural":
+        return _neural_render(scene, camera, fields, opts)
+    neural_only = (("fields", fields), ("trust", opts.pop("trust")), ("segment_samples", opts.pop("segment_samples")))
+    for name, value in neural_only:
+        if value is not None:
+            raise SceneError(name, f"only used with method='neural', not {method!r}")
+    if not opts.pop("fallback"):
+        raise SceneError("fallback", f"False only means something with method='neural', not {method!r}")
+    images, stats = _core.render(*prepare(scene, camera), method=method, **opts)
     if stats["failed"]:
         warnings.warn(
             f"{stats['failed']} of {stats['rays']} rays failed (step budget or non-finite values); "
@@ -171,6 +161,38 @@ def render(
             stacklevel=2,
         )
     return render_result(images, stats)
+
+
+def _neural_render(scene: SceneLike, camera: SceneLike | None, fields: Any, opts: dict[str, Any]) -> RenderResult:
+    """``render(method="neural")`` with its checked settings ``opts``."""
+    if fields is None:
+        raise SceneError(
+            "fields", "method='neural' needs trained fields (gravlensx.neural.train) or a path to saved ones"
+        )
+    # The neural core marches the trained fields and traces flagged rays
+    # adaptively: it takes neither a fixed step nor a step budget.
+    if opts.pop("step") is not None:
+        raise SceneError("step", "the neural method has no fixed step (its fallback traces take `tolerance`)")
+    if opts.pop("max_steps") is not None:
+        raise SceneError("max_steps", "the neural method takes no step budget")
+    path = os.fsdecode(fields) if isinstance(fields, (str, os.PathLike)) else None
+    if path is not None:
+        _readable("fields", path)  # before torch loads to read it
+    neural = _optional.neural()
+    if path is not None:
+        fields = neural.load(path)
+    if not isinstance(fields, neural.Fields):
+        raise SceneTypeError("fields", f"expected gravlensx.neural.Fields or a path, got {type(fields).__name__}")
+    return fields.render(scene, camera, **opts)
+
+
+def _readable(name: str, path: str) -> None:
+    """SceneError naming ``name`` unless ``path`` is a file that can be opened."""
+    try:
+        with open(path, "rb"):
+            pass
+    except OSError as e:
+        raise SceneError(name, f"cannot read {path!r}: {e.strerror or e}") from None
 
 
 def trace_rays(
@@ -189,11 +211,10 @@ def trace_rays(
     1 captured, 2 failed), position (N, 3) exit point, direction (N, 3) unit
     exit direction, steps (N,) and evaluations (N,)."""
     text, base = to_json(scene, "scene")
+    opts = settings(method=method, tolerance=tolerance, step=step, max_steps=max_steps, progress=progress)
     o = _as_rows("origins", origins)
     d = _as_rows("directions", directions)
-    return _core.trace_rays(
-        text, o, d, base_dir=base, method=method, tolerance=tolerance, step=step, max_steps=max_steps, progress=progress
-    )
+    return _core.trace_rays(text, o, d, base_dir=base, **opts)
 
 
 def sample_rays(
@@ -214,6 +235,7 @@ def sample_rays(
     integrator's dense output: the training data of neural fields, or ray
     paths to plot."""
     text, base = to_json(scene, "scene")
+    opts = settings(method=method, tolerance=tolerance, step=step, max_steps=max_steps, progress=progress)
     try:
         t = np.ascontiguousarray(taus, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError) as e:
@@ -224,11 +246,7 @@ def sample_rays(
         _as_rows("directions", directions),
         t,
         base_dir=base,
-        method=method,
-        tolerance=tolerance,
-        step=step,
-        max_steps=max_steps,
-        progress=progress,
+        **opts,
     )
 
 

@@ -2,7 +2,8 @@
 
 The extension modules instantiate :class:`SceneError` themselves (they import
 it from here), so a caller catches one type and reads the offending field
-without parsing the message.
+without parsing the message. A setting or argument of the wrong type raises
+:class:`SceneTypeError`, a SceneError that is also a TypeError.
 """
 
 from __future__ import annotations
@@ -23,3 +24,9 @@ class SceneError(ValueError):
 
     def __reduce__(self) -> tuple[type[SceneError], tuple[str, str]]:
         return (type(self), (self.field, self.message))
+
+
+class SceneTypeError(SceneError, TypeError):
+    """A SceneError for a value of the wrong type (a setting given as a list,
+    a scene that is a number): also a TypeError, as Python's own refusal of
+    a wrong type is, so ``except TypeError`` catches it too."""

@@ -34,9 +34,10 @@ import argparse
 import sys
 import time
 from pathlib import Path
-from typing import TextIO
+from typing import NoReturn, TextIO
 
-from . import DEFAULT_MAP_TOLERANCE, PASSES, Cancelled, _core, load_scene, render, save_image
+from . import DEFAULT_MAP_TOLERANCE, PASSES, Cancelled, SceneError, _core, load_scene, render, save_image
+from ._errors import SceneTypeError
 from .tools import bench, bench_neural, stress
 
 
@@ -75,31 +76,46 @@ def _render_command(args: argparse.Namespace) -> int:
     scene = load_scene(args.scene)
     camera = scene.get("camera")
     if camera is None:
-        print("error: camera: the scene has no camera", file=sys.stderr)
-        return 2
-    if args.width:
-        camera["width"] = args.width
-    if args.height:
-        camera["height"] = args.height
+        raise SceneError("camera", "the scene has no camera")
+    if not isinstance(camera, dict):
+        raise SceneTypeError("camera", f"must be an object, got {type(camera).__name__}")
+    for name in ("width", "height"):
+        if getattr(args, name) is not None:
+            camera[name] = getattr(args, name)
     passes = ["combined"] + ([p for p in PASSES if p != "combined"] if args.all_passes else [])
-    result = render(
-        scene,
-        method=args.method,
-        tolerance=args.tolerance,
-        step=args.step,
-        samples=args.samples,
-        passes=passes,
-        sampling=args.sampling,
-        map_tolerance=args.map_tolerance,
-        fields=args.fields,
-        fallback=not args.no_fallback,
-        progress=None if args.quiet else ProgressBar(f"{Path(args.scene).stem} {camera['width']}x{camera['height']}"),
-    )
+    label = f"{Path(args.scene).stem} {camera.get('width')}x{camera.get('height')}"
+    try:
+        result = render(
+            scene,
+            method=args.method,
+            tolerance=args.tolerance,
+            step=args.step,
+            samples=args.samples,
+            passes=passes,
+            sampling=args.sampling,
+            map_tolerance=args.map_tolerance,
+            fields=args.fields,
+            fallback=not args.no_fallback,
+            progress=None if args.quiet else ProgressBar(label, sys.stderr),
+        )
+    except ImportError as e:  # only a neural render imports anything
+        raise SceneError("method", f"'neural' is not available here: {e}") from None
+    except SceneError:
+        raise
+    except ValueError as e:  # the neural module's own: a damaged fields file, fields for another scene
+        if args.fields is None:
+            raise
+        raise SceneError("fields", str(e)) from None
     out = Path(args.output)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    save_image(out, result["combined"])
-    for name in passes[1:]:
-        save_image(out.with_name(f"{out.stem}_{name}.exr"), result[name])
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        save_image(out, result["combined"])
+        for name in passes[1:]:
+            save_image(out.with_name(f"{out.stem}_{name}.exr"), result[name])
+    except OSError as e:
+        raise SceneError("output", f"cannot create the folder {str(out.parent)!r}: {e.strerror or e}") from None
+    except SceneError as e:  # save_image names its path argument: here that is --output
+        raise SceneError("output", e.message) from None
     s = result.stats
     print(
         f"{out}: {s['rays']} rays in {s['seconds']:.2f} s, {s.get('traced', s['rays'])} traced "
@@ -109,9 +125,29 @@ def _render_command(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a bad command line reported as all bad input is: a
+    SceneError whose field is the flag ("--width"), or the command
+    ("gravlensx render") when no one flag is at fault."""
+
+    def error(self, message: str) -> NoReturn:
+        self.print_usage(sys.stderr)
+        field, sep, text = message.partition(": ")
+        if field.startswith("argument ") and sep:
+            raise SceneError(field.removeprefix("argument "), text)
+        raise SceneError(self.prog, message)
+
+
+def _report(field: str, message: str) -> int:
+    """The one way the command line reports bad input: ``error: field: message`` on stderr, exit status 2."""
+    print(f"error: {field}: {message}" if field else f"error: {message}", file=sys.stderr)
+    return 2
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """Every subcommand and flag (the module docstring and the README list them)."""
-    parser = argparse.ArgumentParser(prog="gravlensx", description="Lensed renders of spinning black holes.")
+    """Every subcommand and flag (the module docstring and the README list them).
+    A bad command line raises SceneError naming the flag (``main`` reports it)."""
+    parser = _Parser(prog="gravlensx", description="Lensed renders of spinning black holes.")
     sub = parser.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("render", help="render a scene file to an image (.png, .exr, .jpg, .tif)")
@@ -159,15 +195,26 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    """Run the command line; returns the exit status. Every bad input, in
+    the arguments or in the files they name, is reported here and only here
+    (``_report``): 2, with ``error: field: message`` on stderr; a cancel is
+    130; ``--help`` is 0."""
+    command = "gravlensx"
     try:
+        args = build_parser().parse_args(argv)
+        command = f"gravlensx {args.command}"
         return args.func(args)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    except SceneError as e:
+        return _report(e.field, e.message)
+    except ValueError as e:  # the tools' own refusals, whose messages name what is at fault
+        return _report("", str(e))
+    except ImportError as e:  # a package that an optional part needs (torch, matplotlib, flip-evaluator)
+        return _report(command, str(e))
     except (Cancelled, KeyboardInterrupt):
         print("\ncancelled", file=sys.stderr)
         return 130
+    except SystemExit as e:  # --help: argparse has printed it
+        return e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
 
 
 if __name__ == "__main__":

@@ -35,8 +35,7 @@ except ImportError as e:  # pragma: no cover - depends on the installation
     ) from e
 
 from ._core import Cancelled
-from ._errors import SceneError
-from ._request import Progress, RenderResult, SceneLike, pass_list, prepare, render_result, to_json
+from ._request import Progress, RenderResult, SceneLike, prepare, render_result, settings, to_json
 
 __all__ = [
     "Fields",
@@ -89,27 +88,6 @@ TrustLike = str | Mapping[str, Any]
 def trust_defaults(preset: str = "strict") -> dict[str, float]:
     """The trust checks' thresholds by name: the defaults, or a preset's."""
     return _native.trust_defaults(preset)
-
-
-def _pair(name: str, value: Any) -> tuple[int, int]:
-    """Two whole numbers, or SceneError naming the field (the range is the core's to check)."""
-    try:
-        a, b = value
-        if any(isinstance(v, bool) or v != int(v) or abs(int(v)) > 2**31 for v in (a, b)):
-            raise ValueError
-        return int(a), int(b)
-    except (TypeError, ValueError, OverflowError):
-        raise SceneError(name, f"must be two whole numbers (coarse, fine), got {value!r}") from None
-
-
-def _trust_mapping(trust: TrustLike | None) -> dict[str, Any] | None:
-    if trust is None:
-        return None
-    if isinstance(trust, str):
-        return {"preset": trust}
-    if not isinstance(trust, Mapping):
-        raise TypeError(f"trust: expected a preset name or a mapping of thresholds, got {type(trust).__name__}")
-    return dict(trust)
 
 
 def _overrides(overrides: Mapping[str, Any] | None) -> str | None:
@@ -199,21 +177,21 @@ class Fields:
         ``stats["segment_samples"]``): the coarse ones find where a segment
         leaves its region or crosses a disk, the fine ones place it; fewer cost
         fewer evaluations (the networks do not depend on them)."""
+        opts = settings(
+            passes=passes,
+            samples=samples,
+            fallback=fallback,
+            tolerance=tolerance,
+            batch_rays=batch_rays,
+            trust=trust,
+            progress=progress,
+            sampling=sampling,
+            map_tolerance=map_tolerance,
+            disk_tolerance=disk_tolerance,
+            segment_samples=segment_samples,
+        )
         try:
-            images, stats = self._native.render(
-                *prepare(scene, camera),
-                passes=pass_list(passes),
-                samples=samples,
-                fallback=fallback,
-                tolerance=tolerance,
-                batch_rays=batch_rays,
-                trust=_trust_mapping(trust),
-                progress=progress,
-                sampling=sampling,
-                map_tolerance=map_tolerance,
-                disk_tolerance=disk_tolerance,
-                segment_samples=None if segment_samples is None else _pair("segment_samples", segment_samples),
-            )
+            images, stats = self._native.render(*prepare(scene, camera), **opts)
         except _native.Cancelled as e:
             raise Cancelled(str(e)) from None
         return render_result(images, stats)
