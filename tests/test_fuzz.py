@@ -147,7 +147,7 @@ def test_trace_rays_with_arbitrary_arrays(origins, directions):
 @given(
     st.dictionaries(
         st.sampled_from(["method", "tolerance", "step", "max_steps", "samples"]),
-        st.one_of(numbers, st.sampled_from(["adaptive", "rk4", "euler", "x"])),
+        st.one_of(numbers, st.sampled_from(["adaptive", "rk4", "euler", "x"]), st.none(), st.booleans(), st.just([1])),
         max_size=3,
     )
 )

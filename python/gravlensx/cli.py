@@ -31,6 +31,7 @@ exits 130. The benchmark and stress code lives in :mod:`gravlensx.tools`.
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 import time
 from pathlib import Path
@@ -73,6 +74,9 @@ class ProgressBar:
 
 
 def _render_command(args: argparse.Namespace) -> int:
+    out = Path(args.output)
+    if not out.name or out.is_dir():  # known before a render, unlike an unwritable folder or format
+        raise SceneError("output", f"must name an image file, got {args.output!r}")
     scene = load_scene(args.scene)
     camera = scene.get("camera")
     if camera is None:
@@ -100,13 +104,14 @@ def _render_command(args: argparse.Namespace) -> int:
         )
     except ImportError as e:  # only a neural render imports anything
         raise SceneError("method", f"'neural' is not available here: {e}") from None
-    except SceneError:
-        raise
+    except SceneError as e:
+        if e.field:
+            raise
+        raise SceneError("scene", e.message) from None  # the core names no field when the whole scene is at fault
     except ValueError as e:  # the neural module's own: a damaged fields file, fields for another scene
         if args.fields is None:
             raise
         raise SceneError("fields", str(e)) from None
-    out = Path(args.output)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         save_image(out, result["combined"])
@@ -194,6 +199,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@functools.cache
+def _parser() -> argparse.ArgumentParser:
+    """``build_parser()``, built once per process (it parses any number of command lines)."""
+    return build_parser()
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the exit status. Every bad input, in
     the arguments or in the files they name, is reported here and only here
@@ -201,7 +212,7 @@ def main(argv: list[str] | None = None) -> int:
     130; ``--help`` is 0."""
     command = "gravlensx"
     try:
-        args = build_parser().parse_args(argv)
+        args = _parser().parse_args(argv)
         command = f"gravlensx {args.command}"
         return args.func(args)
     except SceneError as e:
