@@ -95,8 +95,8 @@ def _jsonable(value: Any, field: str, depth: int) -> Any:
 
 def to_json(obj: SceneLike, what: str) -> tuple[str, str | None]:
     """(JSON text, directory that relative texture paths resolve against)."""
-    if isinstance(obj, Mapping):
-        return json.dumps(finite_safe(obj)), os.getcwd()
+    if isinstance(obj, Mapping):  # a scene's fields are named from its top level, a camera's from "camera"
+        return json.dumps(finite_safe(obj, "" if what == "scene" else what)), os.getcwd()
     if isinstance(obj, (str, os.PathLike)):
         text = os.fsdecode(obj)
         if text.lstrip().startswith("{"):
