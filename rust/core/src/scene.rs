@@ -20,6 +20,15 @@ pub const MAX_PIXELS: usize = 8192 * 8192;
 /// Largest coordinate or radius a scene may use, in M: beyond it double
 /// precision cannot resolve a hole's neighbourhood.
 pub const MAX_EXTENT: f64 = 1e15;
+/// Largest lens shift per axis, in units of the larger image side: Blender
+/// limits shift_x and shift_y to ±10 of its fitted side, which is at most the
+/// larger side, so no Blender camera exceeds it. A larger value puts the
+/// image centre more than ten image sides off the camera's axis: a typo, not
+/// a lens.
+pub const MAX_SHIFT: f64 = 10.0;
+/// A look_at target nearer the camera than this fraction of their distance
+/// from the origin gives no viewing direction in double precision.
+const LOOK_AT_MIN_GAP: f64 = 1e-12;
 
 /// An input error: which field, and what is wrong with it.
 #[derive(Debug, Clone, PartialEq)]
@@ -402,6 +411,28 @@ pub fn build_camera(c: &CameraSpec, root: &str) -> Result<Camera> {
     }
     let kind = c.kind.as_deref().unwrap_or("pinhole");
     let panorama = matches!(kind, "equirectangular" | "panorama");
+    // A key that would change nothing is refused, so that no setting is
+    // silently dropped: `up` only orients a look_at camera, and a panorama
+    // has no field of view, lens shift or pixel aspect.
+    if c.up.is_some() {
+        if c.rotation.is_some() && c.look_at.is_none() {
+            return Err(InputError::new(f("up"), format!("has no effect with {}; give one of them", f("rotation"))));
+        }
+        if panorama && c.look_at.is_none() {
+            return Err(InputError::new(f("up"), format!("has no effect on a panorama without {} (it is world-aligned)", f("look_at"))));
+        }
+    }
+    if panorama {
+        let ignored = [
+            ("vfov_deg", c.vfov_deg.is_some()),
+            ("hfov_deg", c.hfov_deg.is_some()),
+            ("shift", c.shift.is_some()),
+            ("pixel_aspect", c.pixel_aspect.is_some()),
+        ];
+        if let Some((name, _)) = ignored.iter().find(|(_, given)| *given) {
+            return Err(InputError::new(f(name), "has no effect on an equirectangular camera (it sees the full sphere)"));
+        }
+    }
     let rotation = match (&c.rotation, &c.look_at) {
         // A panorama sees everything: without an orientation it is world-aligned.
         (None, None) if panorama => DMat3::IDENTITY,
@@ -426,8 +457,11 @@ pub fn build_camera(c: &CameraSpec, root: &str) -> Result<Camera> {
                 Some(u) => vec3(&f("up"), u)?,
                 None => DVec3::Z,
             };
-            if (target - position).length() == 0.0 {
-                return Err(InputError::new(f("look_at"), "coincides with the camera position"));
+            // A target closer than round-off to the camera gives no viewing
+            // direction: that is the target's fault, not `up`'s.
+            let gap = (target - position).length();
+            if !(gap > LOOK_AT_MIN_GAP * position.length().max(target.length())) || (position - target).try_normalize().is_none() {
+                return Err(InputError::new(f("look_at"), format!("coincides with {}", f("position"))));
             }
             Camera::look_at_rotation(position, target, up)
                 .ok_or_else(|| InputError::new(f("up"), "is zero or parallel to the viewing direction"))?
@@ -446,7 +480,16 @@ pub fn build_camera(c: &CameraSpec, root: &str) -> Result<Camera> {
                 None => 1.0,
             };
             let shift = match &c.shift {
-                Some(s) => (finite(&f("shift"), s[0])?, finite(&f("shift"), s[1])?),
+                Some(s) => {
+                    let s = (finite(&f("shift"), s[0])?, finite(&f("shift"), s[1])?);
+                    if s.0.abs() > MAX_SHIFT || s.1.abs() > MAX_SHIFT {
+                        return Err(InputError::new(
+                            f("shift"),
+                            format!("must be within ±{MAX_SHIFT} (image sides; Blender's own limit), got [{}, {}]", s.0, s.1),
+                        ));
+                    }
+                    s
+                }
                 None => (0.0, 0.0),
             };
             let vfov = match (c.vfov_deg, c.hfov_deg) {
