@@ -55,8 +55,8 @@ const SKY_SNAP: f64 = 0.01;
 /// read from the segment's own start: a ray winding about the photon orbits
 /// is still inside after the first, and near-field training rays run until
 /// they leave, however long that takes. A ray still inside after the last is
-/// trapped for the network. (Three holes, `fast`, 320×180: one window left
-/// 2145 of the view's escaping rays trapped, so black; three windows, 36.)
+/// trapped for the network. What one and three windows leave trapped:
+/// [benchmarks/neural_shader_choices.md](../../../benchmarks/neural_shader_choices.md).
 pub const NEAR_WINDOWS: usize = 3;
 
 /// Whether trusted rays' sky exits are corrected by their spots' measured errors.
@@ -846,8 +846,8 @@ impl LensShader for NeuralShader<'_> {
     /// tracer at once: flagged regions are wide and smooth (a near field
     /// that does not conserve the constants there), so the network would
     /// most likely be distrusted again, and the map then refines them as
-    /// the classical map does. (Three holes, `fast`: 93 % of the map's rays
-    /// are flagged, and the network costs more per ray than the tracer.)
+    /// the classical map does. The measurements behind it:
+    /// [benchmarks/neural_shader_choices.md](../../../benchmarks/neural_shader_choices.md).
     fn lens_records_refining(&self, dirs: &[DVec3], fallback_around: &[bool]) -> Vec<RayRecord> {
         if !self.opts.fallback || !fallback_around.contains(&true) {
             return self.lens_records(dirs);
