@@ -119,8 +119,24 @@ pub fn blackbody_rgb(t: f64) -> [f32; 3] {
 /// The redshift g = E_received / E_emitted of a photon with covariant
 /// momentum `p` (past-directed, as traced) crossing the disk at `x`, emitted
 /// by gas on a prograde Keplerian orbit Ω = √m / (r^{3/2} + a√m) and received
-/// by an observer with u^t = `observer_ut` at rest (u^i = 0) at the camera.
-/// Returns 1 where no timelike circular orbit exists (inside the photon orbit).
+/// by an observer with u^t = `observer_ut` at rest (u^i = 0) at the camera:
+/// g = u^t_obs / (u^t (1 − Ω b)), b = L/E the photon's impact parameter about
+/// the spin axis (`tests/components.rs` checks it against the closed form).
+///
+/// It returns g = 1, the disk's rest-frame colour, in two cases, and only
+/// there:
+/// - no timelike circular orbit exists at the crossing's r (∂_t + Ω ∂_φ is
+///   not timelike): at and inside the prograde photon orbit, which a disk
+///   reaches only when its `inner_radius` is set that small (the default is
+///   the ISCO; between the photon orbit and the ISCO the unstable circular
+///   orbit still gives g);
+/// - the ratio is not a positive finite number: a photon of Killing energy
+///   E ≤ 0 while the gas sees a positive one (possible only inside an
+///   ergoregion, and no static observer receives it), or a momentum that is
+///   no photon's (p_t = 0, non-finite components).
+///
+/// Such crossings are not counted: the scene's own inner radius says whether
+/// the first can happen, and the second needs a momentum no traced ray has.
 pub fn keplerian_redshift(hole: &KerrHole, g: &Metric4, x: DVec3, p: [f64; 4], observer_ut: f64) -> f64 {
     let local = hole.to_local(x);
     let m = hole.mass;

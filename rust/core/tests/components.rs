@@ -6,8 +6,12 @@ use gravlensx_core::disk::{keplerian_redshift, Compositor};
 use gravlensx_core::integrator::dopri5::Dopri5;
 use gravlensx_core::integrator::rk4::Rk4;
 use gravlensx_core::integrator::{Rhs, Y};
+use gravlensx_core::metric::null_momentum;
+use gravlensx_core::shading::Shading;
 use gravlensx_core::sky::{direction_to_equirect, equirect_to_direction};
 use gravlensx_core::spacetime::{KerrHole, Spacetime};
+use gravlensx_core::trace::DiskCrossing;
+use gravlensx_core::Pass;
 
 /// Three uncoupled oscillators x'' = −ω² x written as a 6-vector.
 struct Oscillator;
@@ -83,6 +87,100 @@ fn face_on_keplerian_redshift_matches_closed_form() {
             assert!((got - want).abs() < 1e-12, "a {a} r {r}: {got} vs {want}");
         }
     }
+}
+
+/// The redshift of prograde Keplerian gas around a Kerr hole (M = 1, spin a),
+/// from Boyer–Lindquist closed forms: g = u^t_obs / (u^t (1 − Ω b)), with
+/// Ω = 1/(r^{3/2} + a), u^t = (r^{3/2} + a)/(r^{3/4} √(r^{3/2} − 3√r + 2a)),
+/// b = L/E the photon's impact parameter about the spin axis (positive when
+/// it co-rotates), received by a static observer with u^t_obs (1 at infinity).
+fn keplerian_g(a: f64, r: f64, b: f64, ut_obs: f64) -> f64 {
+    let omega = 1.0 / (r.powf(1.5) + a);
+    let ut = (r.powf(1.5) + a) / (r.powf(0.75) * (r.powf(1.5) - 3.0 * r.sqrt() + 2.0 * a).sqrt());
+    ut_obs / (ut * (1.0 - omega * b))
+}
+
+#[test]
+fn edge_on_keplerian_redshift_has_the_doppler_term() {
+    // The disk turns counter-clockwise seen from +z (∂_φ = (−y, x, 0)); the
+    // camera sits on −y in the disk plane. At (−R, 0, 0) the gas moves along
+    // −y, toward the camera; at (+R, 0, 0) it moves away. Rays traced from
+    // the camera move along +y there; the photons they stand for move along
+    // −y, toward the camera, so b > 0 on the approaching side.
+    for a in [0.0f64, 0.5, 0.9] {
+        let json = format!(
+            r#"{{"black_holes": [{{"position": [0, 0, 0], "mass": 1.0, "spin": [0, 0, {a}],
+                 "disk": {{"inner_radius": 4.0, "outer_radius": 16.0, "relativistic": true}}}}],
+                "sky": {{"radius": 100}},
+                "camera": {{"position": [0, -50, 0], "look_at": [0, 0, 0], "width": 4, "height": 4}}}}"#
+        );
+        let scene = gravlensx_core::parse_scene(&json, None).unwrap();
+        let camera = scene.camera.clone().unwrap();
+        let shading = Shading::new(&scene, &camera, &[Pass::Combined]);
+        // A static observer at Boyer–Lindquist r_c on the equator: −g_tt = 1 − 2/r_c.
+        let r_cam = (2500.0 - a * a).sqrt();
+        let ut_cam = 1.0 / (1.0 - 2.0 / r_cam).sqrt();
+        let hole = &scene.spacetime.holes[0];
+        for r in [6.0f64, 9.0, 14.0] {
+            let big_r = (r * r + a * a).sqrt(); // Kerr–Schild x² + y² = r² + a² on the equator
+            for dir in [DVec3::Y, DVec3::new(0.2, 1.0, 0.3), DVec3::new(-0.15, 1.0, -0.4)] {
+                let mut g_side = [0.0; 2];
+                let mut light = [0.0f32; 2];
+                for (side, x) in [DVec3::new(-big_r, 0.0, 0.0), DVec3::new(big_r, 0.0, 0.0)].into_iter().enumerate() {
+                    let metric = scene.spacetime.metric(x);
+                    let p = null_momentum(&metric, dir).unwrap();
+                    let b = -(x.x * p[2] - x.y * p[1]) / p[0];
+                    assert_eq!(b > 0.0, side == 0, "a {a} r {r} {dir}: b = {b} on the wrong side");
+                    assert!(b.abs() > 0.5 * big_r, "b = {b}: p_φ ≠ 0 is the point of this test");
+                    let alone = keplerian_redshift(hole, &metric, x, p, 1.0);
+                    let want = keplerian_g(a, r, b, 1.0);
+                    assert!((alone / want - 1.0).abs() < 1e-9, "a {a} r {r} b {b}: g {alone} vs closed form {want}");
+                    // As the renderer calls it: through the shading, received at the camera.
+                    let crossing = DiskCrossing { disk: 0, position: x, momentum: p };
+                    let got = shading.crossing_redshift(&crossing);
+                    let want = keplerian_g(a, r, b, ut_cam);
+                    assert!((got / want - 1.0).abs() < 1e-9, "a {a} r {r} b {b}: shaded g {got} vs closed form {want}");
+                    let mut comp = Compositor::default();
+                    shading.add_crossing(&mut comp, &crossing);
+                    light[side] = comp.emitted.iter().sum();
+                    let (u, v) = scene.disks[0].plane.plane_coords(x);
+                    let (_, boost) = scene.disks[0].look.emission(&scene.disks[0].plane, u, v, got);
+                    assert!((boost / (got as f32).powi(4) - 1.0).abs() < 1e-5, "I ∝ g⁴: boost {boost}, g {got}");
+                    g_side[side] = got;
+                }
+                // Doppler: the approaching side is blueshifted and brighter.
+                assert!(g_side[0] > g_side[1], "a {a} r {r} {dir}: approaching g {} ≤ receding g {}", g_side[0], g_side[1]);
+                assert!(light[0] > 2.0 * light[1], "a {a} r {r} {dir}: approaching {} vs receding {}", light[0], light[1]);
+                if dir == DVec3::Y {
+                    assert!(g_side[0] > 1.0 && g_side[1] < 1.0, "a {a} r {r}: g {g_side:?}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn keplerian_redshift_falls_back_to_one_only_without_a_circular_orbit() {
+    // Schwarzschild: circular photon orbit at r = 3, ISCO at 6. Between them
+    // the (unstable) circular orbit still exists and the closed form holds;
+    // at and inside r = 3 there is none and g is 1.
+    let hole = KerrHole::new(DVec3::ZERO, 1.0, DVec3::ZERO, 0.0);
+    let st = Spacetime::new(vec![hole.clone()]);
+    for (r, exists) in [(4.0, true), (3.2, true), (2.9, false), (2.5, false)] {
+        let x = DVec3::new(-r, 0.0, 0.0);
+        let metric = st.metric(x);
+        let p = null_momentum(&metric, DVec3::new(0.1, 1.0, 0.2)).unwrap();
+        let b = -(x.x * p[2] - x.y * p[1]) / p[0];
+        let got = keplerian_redshift(&hole, &metric, x, p, 1.0);
+        if exists {
+            assert!((got / keplerian_g(0.0, r, b, 1.0) - 1.0).abs() < 1e-9, "r {r}: {got}");
+        } else {
+            assert_eq!(got, 1.0, "r {r}");
+        }
+    }
+    // A momentum with no energy (p_t = 0) has no finite ratio: 1 as well.
+    let x = DVec3::new(-8.0, 0.0, 0.0);
+    assert_eq!(keplerian_redshift(&hole, &st.metric(x), x, [0.0, 0.0, 1.0, 0.0], 1.0), 1.0);
 }
 
 #[test]

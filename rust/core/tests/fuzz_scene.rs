@@ -1,7 +1,9 @@
 //! Property-based fuzzing of the scene parser and the renderer behind it:
 //! arbitrary JSON, and valid scenes with any leaf replaced by an arbitrary
 //! value, must give a clear error or a finite image: never a panic, a hang or
-//! a NaN pixel. PROPTEST_CASES raises the case count (CI runs the default).
+//! a NaN pixel. An error for a changed leaf must name that leaf (or, for a
+//! constraint between two objects, the changed object in its message).
+//! PROPTEST_CASES raises the case count (CI runs the default).
 
 use gravlensx_core::render::{render, ClassicalShader, Pass, RenderOptions};
 use gravlensx_core::trace::{Method, TraceSettings};
@@ -96,12 +98,46 @@ fn arbitrary_json() -> impl Strategy<Value = Value> {
 static RENDERED: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
 static REJECTED: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
 
-fn check(scene: &Value) {
+/// A leaf path as the core names fields: black_holes[0].disk.inner_radius.
+fn field_name(path: &[String]) -> String {
+    let mut out = String::new();
+    for k in path {
+        if k.parse::<usize>().is_ok() {
+            out += &format!("[{k}]");
+        } else if out.is_empty() {
+            out += k;
+        } else {
+            out += &format!(".{k}");
+        }
+    }
+    out
+}
+
+/// Whether `e` is about the leaf at `path` (a value changed in a valid
+/// scene): it names the leaf, an enclosing field, or a field beside it in the
+/// same object; or, for a constraint between two objects (overlapping holes, a
+/// sky that does not enclose a hole, a camera inside a hole), it names the
+/// other object's field and the changed object in its message.
+fn names_leaf(e: &gravlensx_core::InputError, path: &[String]) -> bool {
+    let name = field_name(path);
+    let parent = match name.rsplit_once('.') {
+        Some((head, _)) => head.to_string(),
+        None => name.split('[').next().unwrap().to_string(),
+    };
+    let owner = if path[0] == "black_holes" { field_name(&path[..2]) } else { path[0].clone() };
+    let names_it = !e.field.is_empty() && (e.field == name || name.starts_with(&e.field) || e.field.starts_with(&parent));
+    names_it || e.message.contains(&owner)
+}
+
+fn check(scene: &Value, replaced: &[&[String]]) {
     use std::sync::atomic::Ordering::Relaxed;
     let text = scene.to_string();
     match gravlensx_core::parse_scene(&text, None) {
         Err(e) => {
             assert!(!e.message.is_empty());
+            if !replaced.is_empty() {
+                assert!(replaced.iter().any(|p| names_leaf(&e, p)), "{e} does not name any of {replaced:?} in {text}");
+            }
             if REJECTED.fetch_add(1, Relaxed).is_multiple_of(5000) {
                 eprintln!("rejected so far: {} (e.g. {e})", REJECTED.load(Relaxed));
             }
@@ -136,7 +172,7 @@ proptest! {
 
     #[test]
     fn arbitrary_json_never_panics(v in arbitrary_json()) {
-        check(&v);
+        check(&v, &[]);
     }
 
     #[test]
@@ -146,7 +182,7 @@ proptest! {
         leaves(&scene, vec![], &mut paths);
         let path = index.get(&paths).clone();
         set(&mut scene, &path, value);
-        check(&scene);
+        check(&scene, &[&path]);
     }
 
     #[test]
@@ -157,7 +193,7 @@ proptest! {
         let (pi, pj) = (i.get(&paths).clone(), j.get(&paths).clone());
         set(&mut scene, &pi, a);
         set(&mut scene, &pj, b);
-        check(&scene);
+        check(&scene, &[&pi, &pj]);
     }
 }
 

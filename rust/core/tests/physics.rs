@@ -498,11 +498,21 @@ fn schwarzschild_constants_give_the_impact_parameter() {
     // a = 0: ξ² + η = b² for any orientation of the ray.
     let st = schwarzschild();
     let hole = &st.holes[0];
-    let (o, d) = ray_with_impact_parameter(&st, 7.3, 500.0);
+    // The ray lies in the equatorial plane with b = |L_z|/|p_t| = 7.3 from its
+    // exact initial data, so ξ = ±b and η = 0 up to round-off.
+    let b = 7.3;
+    let (o, d) = ray_with_impact_parameter(&st, b, 500.0);
     let (xi, eta) = geodesic::kerr_constants(hole, o, momentum_along(&st, o, d));
-    let b_far = (xi * xi + eta).sqrt();
-    // Far from the hole the coordinate impact parameter is b up to O(M/r).
-    assert!((b_far - 7.3).abs() < 0.05, "b = {b_far}");
+    assert!((xi.abs() - b).abs() < 1e-9 * b, "ξ = {xi}, b = {b}");
+    assert!(eta.abs() < 1e-9 * b * b, "η = {eta}");
+    // Turned out of the plane, the total angular momentum stays b: ξ² + η = b².
+    for (axis, angle) in [(DVec3::X, 0.7), (DVec3::new(1.0, 2.0, -0.5).normalize(), 2.1), (DVec3::Y, 1.2)] {
+        let rot = DMat3::from_axis_angle(axis, angle);
+        let (ro, rd) = (rot * o, rot * d);
+        let (xi, eta) = geodesic::kerr_constants(hole, ro, momentum_along(&st, ro, rd));
+        assert!(eta > 0.1, "the turned ray is out of the plane: η = {eta}");
+        assert!((xi * xi + eta - b * b).abs() < 1e-9 * b * b, "ξ² + η = {} vs b² = {}", xi * xi + eta, b * b);
+    }
 }
 
 #[test]

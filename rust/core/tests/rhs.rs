@@ -210,10 +210,10 @@ fn woodbury_falls_back_to_lu_where_its_system_is_ill_conditioned() {
 /// The paper's scenes and the single Kerr hole, rays across the camera's
 /// frame with the disks' planes: `Tracer::trace_rays` (four rays in lockstep,
 /// lanes refilled as rays end) ends every ray where the scalar tracer does,
-/// with the same exit direction to 1e-12 rad and the same crossings.
+/// bit for bit: the same end point, exit direction, path length and crossings.
 #[test]
 fn lockstep_rays_end_as_the_scalar_tracer_ends_them() {
-    use gravlensx_core::trace::{DiskCrossing, RayStatus, TraceSettings, Tracer};
+    use gravlensx_core::trace::{DiskCrossing, TraceSettings, Tracer};
     use gravlensx_core::{parse_camera, parse_scene, Method};
     let scenes = [
         include_str!("../../../examples/two_black_holes.json"),
@@ -236,29 +236,19 @@ fn lockstep_rays_end_as_the_scalar_tracer_ends_them() {
         let hit = |c: &DiskCrossing| (c.disk, c.position.to_array(), c.momentum);
         let mut lock_hits: Vec<Vec<Hit>> = vec![Vec::new(); rays.len()];
         let lock = tracer.trace_rays(&rays, &mut |i, c| lock_hits[i].push(hit(c)));
-        let (mut worst, mut identical, mut statuses) = (0.0f64, 0, [0; 3]);
+        let mut statuses = [0; 3];
         for (i, &(o, d)) in rays.iter().enumerate() {
             let mut hits = Vec::new();
             let end = tracer.trace(o, d, &mut |c| hits.push(hit(c)));
             let l = &lock[i];
             assert_eq!((end.status, end.failure, end.steps, end.evaluations), (l.status, l.failure, l.steps, l.evaluations), "ray {i}");
-            assert_eq!(hits.len(), lock_hits[i].len(), "ray {i}: crossings");
+            // Bit for bit: the lanes do the scalar path's arithmetic in its order.
+            assert_eq!((end.position, end.direction, end.path_length), (l.position, l.direction, l.path_length), "ray {i}: end differs");
+            assert_eq!(hits, lock_hits[i], "ray {i}: crossings differ");
             statuses[end.status as usize] += 1;
-            if end.status == RayStatus::Sky {
-                let angle = end.direction.angle_between(l.direction);
-                worst = worst.max(angle);
-            }
-            if end.position == l.position && end.direction == l.direction && hits == lock_hits[i] {
-                identical += 1;
-            }
         }
-        eprintln!(
-            "{} holes: {statuses:?} sky/captured/failed, worst exit angle {worst:e} rad, {identical}/{} bit-identical",
-            scene.spacetime.holes.len(),
-            rays.len()
-        );
+        eprintln!("{} holes: {statuses:?} sky/captured/failed, all {} bit-identical", scene.spacetime.holes.len(), rays.len());
         assert!(statuses[0] > 50 && statuses[2] == 0);
-        assert!(worst <= 1e-12, "exit directions differ by {worst:e} rad");
         // The lensing map's variant (every plane crossing) pairs up the same way.
         let mut n_lock = vec![0usize; rays.len()];
         let ends = tracer.trace_rays_plane_crossings(&rays[..40], &mut |i, _| n_lock[i] += 1);
