@@ -6,6 +6,7 @@
 //! `test` trains in seconds for the test suite. The configuration is part of
 //! the spacetime hash: fields trained with other settings never match.
 
+use gravlensx_core::scene::InputError;
 use serde::{Deserialize, Serialize};
 
 use crate::prior::PriorKind;
@@ -227,5 +228,111 @@ impl FieldConfig {
                 ..FieldConfig::preset(Preset::Fast)
             },
         }
+    }
+}
+
+/// The largest network width, block count and Fourier frequency count a
+/// configuration may ask for: a size past these is not a network this code
+/// trains (the paper's is 200 × 6 with 16 frequencies; past 2²³ a Fourier
+/// frequency leaves an f32 input no fractional part).
+pub const MAX_WIDTH: usize = 4096;
+pub const MAX_BLOCKS: usize = 64;
+pub const MAX_FREQUENCIES: usize = 24;
+/// Coarse and fine samples per segment, and segments per ray, that the
+/// renderer takes from a configuration (each sample is a network
+/// evaluation held for the whole batch).
+pub const SAMPLES_PER_SEGMENT: std::ops::RangeInclusive<usize> = 2..=1024;
+pub const MAX_SEGMENTS: usize = 10_000;
+
+impl NetConfig {
+    fn validate(&self, name: &str) -> Result<(), InputError> {
+        let field = |k: &str| format!("{name}.{k}");
+        if !(1..=MAX_WIDTH).contains(&self.width) {
+            return Err(InputError::new(field("width"), format!("{} is not a network width (1 to {MAX_WIDTH})", self.width)));
+        }
+        if self.blocks > MAX_BLOCKS {
+            return Err(InputError::new(field("blocks"), format!("{} is not a block count (0 to {MAX_BLOCKS})", self.blocks)));
+        }
+        for (k, v) in [("rays", self.rays), ("epochs", self.epochs), ("batch_rays", self.batch_rays)] {
+            if v == 0 {
+                return Err(InputError::new(field(k), "must be at least 1, got 0"));
+            }
+        }
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            return Err(InputError::new(field("learning_rate"), format!("must be a finite number > 0, got {}", self.learning_rate)));
+        }
+        Ok(())
+    }
+}
+
+impl FieldConfig {
+    /// Every value within what the networks, the training and the renderer
+    /// take: sizes bounded, counts positive, floats finite, shares in [0, 1].
+    /// The error names the key as `prefix.key` (`config.near.width`).
+    pub fn validate(&self, prefix: &str) -> Result<(), InputError> {
+        let field = |k: &str| if prefix.is_empty() { k.to_string() } else { format!("{prefix}.{k}") };
+        if Preset::parse(&self.preset).is_none() {
+            return Err(InputError::new(
+                field("preset"),
+                format!("{:?} is not a preset (known: {})", self.preset, Preset::NAMES.join(", ")),
+            ));
+        }
+        if self.frequencies > MAX_FREQUENCIES {
+            return Err(InputError::new(
+                field("frequencies"),
+                format!("{} is not a Fourier frequency count (0 to {MAX_FREQUENCIES})", self.frequencies),
+            ));
+        }
+        self.near.validate(&field("near"))?;
+        self.far.validate(&field("far"))?;
+        if self.samples_per_ray == 0 {
+            return Err(InputError::new(field("samples_per_ray"), "must be at least 1, got 0"));
+        }
+        for (k, v) in [("coarse_samples", self.coarse_samples), ("fine_samples", self.fine_samples)] {
+            if !SAMPLES_PER_SEGMENT.contains(&v) {
+                let (lo, hi) = (SAMPLES_PER_SEGMENT.start(), SAMPLES_PER_SEGMENT.end());
+                return Err(InputError::new(field(k), format!("must be between {lo} and {hi}, got {v}")));
+            }
+        }
+        if !(1..=MAX_SEGMENTS).contains(&self.max_segments) {
+            return Err(InputError::new(field("max_segments"), format!("must be between 1 and {MAX_SEGMENTS}, got {}", self.max_segments)));
+        }
+        let positive = [
+            ("fd_step", self.fd_step),
+            ("near_radius", self.near_radius),
+            ("near_tau_max", self.near_tau_max),
+            ("tolerance", self.tolerance),
+        ];
+        for (k, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(InputError::new(field(k), format!("must be a finite number > 0, got {v}")));
+            }
+        }
+        let at_least_zero = [
+            ("velocity_weight", self.velocity_weight),
+            ("margin", self.margin),
+            ("near_run_out", self.near_run_out),
+            ("far_run_in", self.far_run_in),
+        ];
+        for (k, v) in at_least_zero {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(InputError::new(field(k), format!("must be a finite number ≥ 0, got {v}")));
+            }
+        }
+        let shares = [
+            ("boundary_share", self.boundary_share),
+            ("critical_share", self.critical_share),
+            ("far_aimed_share", self.far_aimed_share),
+            ("validation_share", self.validation_share),
+        ];
+        for (k, v) in shares {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(InputError::new(field(k), format!("must be a share between 0 and 1, got {v}")));
+            }
+        }
+        if !(0.0..1.0).contains(&self.dropout) {
+            return Err(InputError::new(field("dropout"), format!("must be at least 0 and below 1, got {}", self.dropout)));
+        }
+        Ok(())
     }
 }
