@@ -1,16 +1,18 @@
 //! How well the trust checks see wrong rays, and what fallback then gives:
 //! every pixel ray of a view (one sample per pixel) is marched with the
 //! fields alone and traced classically. Printed: what each check flags and
-//! how many of the rays more than a pixel off it catches; then, for the old
-//! checks (spot checks by camera direction in radians) and the image-tile
-//! spot checks at several settings, the flagged share, the share of
-//! UNFLAGGED rays whose exit is more than 1 / 3 / 10 px off, and the PSNR of
-//! the image with fallback (flagged rays classical) against a converged
-//! classical reference (adaptive, tolerance 1e-10) in the columns of
-//! `bench-neural` (disk + sky, sky only, disk only). The spot checks run in
-//! the full sampler's batches. Trains the fields first when given a preset
-//! instead of a file (and saves them to OUT when given); the environment's
-//! FIELD_OVERRIDES (a JSON object of FieldConfig keys) then changes the preset.
+//! how many of the rays more than a pixel off it catches; then, for the
+//! checks without spots and the image-tile spot checks at several settings,
+//! the flagged share, the share of UNFLAGGED rays whose exit is more than
+//! 1 / 3 / 10 px off, and the PSNR of the image with fallback (flagged rays
+//! classical) against a converged classical reference (adaptive, tolerance
+//! 1e-10) in the columns of `bench-neural` (disk + sky, sky only, disk
+//! only). The spot checks run in the full sampler's batches. The spot checks
+//! by camera direction that the tiles replaced are benchmarked in
+//! benchmarks/neural_trust.md (their row, and the commit that ran it).
+//! Trains the fields first when given a preset instead of a file (and saves
+//! them to OUT when given); the environment's FIELD_OVERRIDES (a JSON object
+//! of FieldConfig keys) then changes the preset.
 //!
 //!   cargo run --release -p gravlensx-neural --example flow_check -- SCENE.json (FIELDS.glxfields | PRESET [OUT]) [W H]
 
@@ -112,10 +114,6 @@ fn main() {
     println!("\n| checks | spots | flagged | unflagged > 1 px | > 3 px | > 10 px | PSNR disk + sky / sky / disk (dB) |");
     println!("|---|---|---|---|---|---|---|");
     let flows = |tol: f64| -> Vec<Option<Flag>> { traced.iter().map(|t| t.1.or((t.2 > tol).then_some(Flag::Flow))).collect() };
-    // The old checks: flow 0.02 rad, every 16th trusted ray spot-checked, a
-    // bad one (> 0.01 rad) flagging its 16 nearest trusted rays by direction.
-    let old_flags = old_spot_check(&scene, &dirs, &traced, &flows(0.02), &records, 16, 0.01, w);
-    m.print("old (flow 0.02 rad, spots 1 in 16 by direction, 0.01 rad)", &old_flags, dirs.len() / 16);
     m.print("no flow, no spots", &flows(f64::INFINITY), 0);
     let row = |label: &str, s: TrustSettings, traced: &[Traced], correct: bool| {
         let flags: Vec<Option<Flag>> = traced.iter().map(|t| t.1.or((t.2 > s.flow_tolerance).then_some(Flag::Flow))).collect();
@@ -186,42 +184,6 @@ fn spot(
         );
     }
     (t, n)
-}
-
-/// The old spot checks, for the before row: every `every`-th trusted ray
-/// of a batch, off by more than `tol` radians (or of another status),
-/// flags its `every` nearest trusted rays by camera direction.
-#[allow(clippy::too_many_arguments)]
-fn old_spot_check(
-    scene: &Scene,
-    dirs: &[DVec3],
-    traced: &[Traced],
-    flags: &[Option<Flag>],
-    records: &[RayRecord],
-    every: usize,
-    tol: f64,
-    w: usize,
-) -> Vec<Option<Flag>> {
-    let mut out = flags.to_vec();
-    let rows = BATCH.div_ceil(w) * w;
-    for start in (0..dirs.len()).step_by(rows) {
-        let ids: Vec<usize> = (start..(start + rows).min(dirs.len())).filter(|&i| flags[i].is_none()).collect();
-        for &s in ids.iter().step_by(every) {
-            if exit_error(scene, &traced[s].0, &records[s]) <= tol {
-                continue;
-            }
-            let mut near: Vec<(f64, usize)> = ids.iter().map(|&i| (dirs[i].angle_between(dirs[s]), i)).collect();
-            let k = every.min(near.len());
-            if k < near.len() {
-                near.select_nth_unstable_by(k, |a, b| a.0.total_cmp(&b.0));
-            }
-            for &(_, i) in &near[..k] {
-                out[i] = Some(Flag::Spot);
-            }
-            out[s] = Some(Flag::Spot);
-        }
-    }
-    out
 }
 
 /// Each neural exit's angle from the classical one on the sky (π: another status).

@@ -10,7 +10,7 @@ use gravlensx_neural::config::{FieldConfig, Preset};
 use gravlensx_neural::shader::{Flag, NeuralShader};
 use gravlensx_neural::trust::TrustSettings;
 
-use crate::common::{camera, fields, options, pixel_dirs, three_holes, two_holes, TEST_SPOT_TOLERANCE};
+use crate::common::{camera, fields, options, pixel_dirs, three_holes, two_holes};
 
 #[test]
 fn trust_thresholds_are_set_by_name_and_bad_ones_are_refused_naming_the_key() {
@@ -48,39 +48,18 @@ fn exit_error(scene: &Scene, a: &RayRecord, b: &RayRecord) -> f64 {
     }
 }
 
-/// The spot checks before image tiles, as the baseline: every 16th trusted
-/// ray of a batch, off by more than `tol` radians on the sky (or of another
-/// status), flags its 16 nearest trusted rays by camera direction.
-fn spot_check_by_direction(
-    scene: &Scene,
-    dirs: &[DVec3],
-    traced: &mut [(RayRecord, Option<Flag>, f64)],
-    classical: &[RayRecord],
-    tol: f64,
-) {
-    let ids: Vec<usize> = (0..traced.len()).filter(|&i| traced[i].1.is_none()).collect();
-    for &s in ids.iter().step_by(16) {
-        if exit_error(scene, &traced[s].0, &classical[s]) <= tol {
-            continue;
-        }
-        let mut near: Vec<(f64, usize)> = ids.iter().map(|&i| (dirs[i].angle_between(dirs[s]), i)).collect();
-        near.sort_by(|a, b| a.0.total_cmp(&b.0));
-        for &(_, i) in near.iter().take(16) {
-            traced[i].1 = Some(Flag::Spot);
-        }
-        traced[s].1 = Some(Flag::Spot);
-    }
-}
-
+/// The image-tile spot checks on a 96×54 view of the two-hole scene, against
+/// the classical exits, in the full sampler's batches (4096 rays), at the
+/// tests' 3 px tolerance (the test preset is a few pixels off nearly
+/// everywhere). The conservation check keeps ξ and η and cannot see an
+/// error of the deflection within the ray's plane, nor any far-field error;
+/// the spot checks must. The bars are the figures measured in
+/// benchmarks/neural_trust.md ("The tests' view") with some slack: of the
+/// unflagged rays, 0.0 % more than 3 px off (bar 1 %) and 8.5 % more than
+/// 1 px (bar 12 %), at 83.7 % flagged (bar 90 %); without spot checks 65 %
+/// and 96 % of the unflagged rays are that far off.
 #[test]
-fn image_tile_spot_checks_leave_fewer_unflagged_rays_a_pixel_off_than_the_old_checks() {
-    // The conservation check keeps ξ and η and cannot see an error of the
-    // deflection within the ray's plane, nor any far-field error; the spot
-    // checks must. Measured on a 96×54 view of the two-hole scene against
-    // the classical exits, in the full sampler's batches (4096 rays), both
-    // kinds of spot check at the same tolerance (3 px: the test preset is a
-    // few pixels off nearly everywhere; the fast preset's numbers at 1 px
-    // are in the README).
+fn image_tile_spot_checks_leave_under_one_percent_of_unflagged_rays_three_pixels_off() {
     let scene = two_holes();
     let (w, h) = (96, 54);
     let cam = camera(&scene, w, h);
@@ -89,22 +68,15 @@ fn image_tile_spot_checks_leave_fewer_unflagged_rays_a_pixel_off_than_the_old_ch
     let classical = ClassicalShader::new(&scene, &cam, &[Pass::Combined], TraceSettings::new(Method::Adaptive));
     let dirs = pixel_dirs(&cam);
     let records: Vec<RayRecord> = dirs.iter().map(|&d| classical.record(d)).collect();
-    // Old: flow 0.02 rad, one spot in 16 by direction.
-    let mut old_opts = options(true);
-    old_opts.trust.flow_tolerance = 0.02;
-    let mut old = NeuralShader::new(f, &scene, &cam, &[Pass::Combined], old_opts).trace(&dirs);
-    for (k, (chunk, d)) in old.chunks_mut(4096).zip(dirs.chunks(4096)).enumerate() {
-        spot_check_by_direction(&scene, d, chunk, &records[k * 4096..k * 4096 + d.len()], TEST_SPOT_TOLERANCE * pixel);
-    }
-    // New: image tiles, the other defaults.
     let sh = NeuralShader::new(f, &scene, &cam, &[Pass::Combined], options(true));
-    let mut new = sh.trace(&dirs);
-    let unchecked = new.clone();
+    let mut tiles = sh.trace(&dirs);
+    let unchecked = tiles.clone();
     let mut spots = 0;
-    for (chunk, d) in new.chunks_mut(4096).zip(dirs.chunks(4096)) {
+    for (chunk, d) in tiles.chunks_mut(4096).zip(dirs.chunks(4096)) {
         spots += sh.spot_check(d, chunk);
     }
-    // Errors of the exits delivered (spot-corrected ones for the new checks).
+    // Errors of the exits delivered (spot-corrected ones with the spot checks):
+    // (share of the unflagged rays more than `px` off, share flagged).
     let share = |t: &[(RayRecord, Option<Flag>, f64)], px: f64| {
         let kept: Vec<f64> = t.iter().zip(&records).filter(|(t, _)| t.1.is_none()).map(|(t, r)| exit_error(&scene, &t.0, r)).collect();
         let bad = kept.iter().filter(|&&e| e > px * pixel).count();
@@ -112,21 +84,20 @@ fn image_tile_spot_checks_leave_fewer_unflagged_rays_a_pixel_off_than_the_old_ch
     };
     for px in [1.0, 3.0] {
         let (u, fu) = share(&unchecked, px);
-        let (o, fo) = share(&old, px);
-        let (n, fnew) = share(&new, px);
+        let (n, ft) = share(&tiles, px);
         eprintln!(
-            "unflagged rays off by > {px} px: {:.1} % ({:.1} % flagged) without spot checks, {:.1} % ({:.1} %) with the old checks, {:.1} % ({:.1} %) with image tiles ({spots} spots)",
+            "unflagged rays off by > {px} px: {:.1} % ({:.1} % flagged) without spot checks, {:.1} % ({:.1} %) with image tiles ({spots} spots)",
             100.0 * u,
             100.0 * fu,
-            100.0 * o,
-            100.0 * fo,
             100.0 * n,
-            100.0 * fnew
+            100.0 * ft
         );
     }
-    let ((u, _), (o, _), (n, fnew)) = (share(&unchecked, 3.0), share(&old, 3.0), share(&new, 3.0));
-    assert!(n < 0.5 * o && n < u, "> 3 px unflagged: {u:.3} without spots, {o:.3} old, {n:.3} new");
-    assert!(fnew < 0.97, "flagged {fnew:.3}");
+    let ((u3, _), (n3, flagged)) = (share(&unchecked, 3.0), share(&tiles, 3.0));
+    let ((u1, _), (n1, _)) = (share(&unchecked, 1.0), share(&tiles, 1.0));
+    assert!(n3 <= 0.01 && n3 < u3, "> 3 px unflagged: {n3:.4} with image tiles, {u3:.3} without spot checks");
+    assert!(n1 <= 0.12 && n1 < u1, "> 1 px unflagged: {n1:.4} with image tiles, {u1:.3} without spot checks");
+    assert!(flagged <= 0.90, "flagged {flagged:.3}");
 }
 
 #[test]
