@@ -158,7 +158,7 @@ def test_save_load_round_trip_and_damaged_files(scene, fields, tmp_path):
     with pytest.raises(gn.FieldsFileError, match="checksum.*retrain"):
         gn.load(bad)
     bad.write_bytes(b"hello")
-    with pytest.raises(gn.FieldsFileError, match="magic"):
+    with pytest.raises(gn.FieldsFileError, match="not a GravLensX fields file"):
         gn.load(bad)
     with pytest.raises(OSError, match="path"):
         gn.load(tmp_path / "missing.glxfields")

@@ -90,12 +90,12 @@ def shot(scene, tmp_path: Path, output: str, method: str) -> Path:
     scene.cycles.use_denoising = False
     scene.render.image_settings.file_format = "OPEN_EXR"
     uv_world(scene, tmp_path)
-    add_hole((-2.5, 0, 0))
-    add_hole((2.5, 0, 1), mass=0.6, spin=0.5)
+    add_hole((-8.0, 0, 0))
+    add_hole((8.0, 0, 1), mass=0.6, spin=0.5)
     cam = scene.camera
     cam.rotation_euler = (math.pi / 2, 0.0, 0.0)
     for frame, x in zip(FRAMES, (-3.0, -1.0, 1.0, 3.0), strict=True):
-        cam.location = (x, -40.0, 0.0)
+        cam.location = (x, -50.0, 0.0)
         cam.keyframe_insert("location", frame=frame)
     s = scene.gravlensx
     s.output, s.method, s.sky_radius = output, method, 80.0

@@ -272,7 +272,7 @@ def test_a_two_frame_animation_writes_two_different_frames_and_reuses_maps(scene
         bpy.data.images.remove(img)
     assert np.abs(frames[0][..., :3] - frames[1][..., :3]).mean() > 0.1 * frames[0][..., :3].mean()
     maps = sorted(os.listdir(tmp_path / "maps"))
-    assert len(maps) == 6, maps  # two frames × (ray, position, disk)
+    assert len(maps) == 8, maps  # two frames × (ray, position, disk, the manifest)
     for frame, px in zip((1, 2), frames, strict=True):
         # Each frame's shadow where Blender projects that frame's hole, and
         # the frame as a still of it renders it (same seed: same numbers).

@@ -73,6 +73,8 @@ def _single(spin: float, sky: float = 100.0) -> dict:
 def _with_camera(scene: dict, **camera: Any) -> dict:
     s = copy.deepcopy(scene)
     s["camera"] = {**s["camera"], **camera}
+    if s["camera"].get("type") == "equirectangular":
+        s["camera"].pop("vfov_deg", None)  # a panorama sees the full sphere: no field of view
     return s
 
 
