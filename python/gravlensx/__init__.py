@@ -1,7 +1,7 @@
 """GravLensX: gravitational lensing around several spinning black holes.
 
 A thin, typed layer over the Rust core (``gravlensx._core``). Scenes and
-cameras are dicts, JSON text or paths to JSON files (see the README for the
+cameras are dicts, JSON text or paths to JSON files (see docs/scene_format.md for the
 scene format). Images come back as float32 numpy arrays (H, W, C), linear
 colour, row 0 at the top. Bad input raises :class:`SceneError` (a
 ValueError) whose ``field`` names the culprit.

@@ -150,7 +150,7 @@ def _report(field: str, message: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """Every subcommand and flag (the module docstring and the README list them).
+    """Every subcommand and flag (the module docstring and docs/cli.md list them).
     A bad command line raises SceneError naming the flag (``main`` reports it)."""
     parser = _Parser(prog="gravlensx", description="Lensed renders of spinning black holes.")
     sub = parser.add_subparsers(dest="command", required=True)

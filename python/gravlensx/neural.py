@@ -31,7 +31,7 @@ try:
 except ImportError as e:  # pragma: no cover - depends on the installation
     raise ImportError(
         "gravlensx.neural needs torch==2.13.0 and the gravlensx-neural module "
-        f"(pip install torch==2.13.0, then build rust/neural_py; see the README): {e}"
+        f"(pip install torch==2.13.0, then build rust/neural_py; see docs/neural_fields.md): {e}"
     ) from e
 
 from ._core import Cancelled
