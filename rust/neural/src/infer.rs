@@ -211,7 +211,7 @@ mod tests {
     }
 
     /// The SIMD kernels give the sgemm path's positions (that path is matched
-    /// to tch in tests/neural.rs), through the padded hidden rows, in world
+    /// to tch in tests/neural/render.rs), through the padded hidden rows, in world
     /// axes and in the hole frame, at widths that do not fill a vector.
     #[test]
     fn every_kernel_set_gives_the_same_positions() {
