@@ -59,7 +59,7 @@ fn pinhole_keys_on_a_panorama_are_refused_naming_the_key() {
 #[test]
 fn a_look_at_at_the_camera_is_blamed_on_look_at() {
     // 1e-310 apart: nonzero, yet too small to normalise (its reciprocal
-    // overflows), which the look_at rotation used to report against `up`.
+    // overflows); the fault is the look_at's, not the up vector's.
     let tiny = json!({"position": [1e-310, 60, 5], "look_at": [0, 60, 5], "up": [0, 0, 1], "width": 16, "height": 9});
     let (field, message) = refused(&tiny.to_string());
     assert_eq!(field, "camera.look_at", "{message}");
