@@ -16,16 +16,21 @@ def look_along_y(cam, position):
     cam.rotation_euler = (math.pi / 2, 0.0, 0.0)  # local −Z → world +Y, local +Y → world +Z
 
 
-def render_pixels(scene, path: Path) -> np.ndarray:
-    """Render a still and return (H, W, 4) linear floats, row 0 at the top."""
-    scene.render.filepath = str(path)
-    scene.render.image_settings.file_format = "OPEN_EXR"
-    bpy.ops.render.render(write_still=True)
+def load_pixels(path: Path) -> np.ndarray:
+    """An RGBA image file as (H, W, 4) floats, row 0 at the top, read by Blender."""
     img = bpy.data.images.load(str(path), check_existing=False)
     w, h = img.size
     px = np.array(img.pixels[:], dtype=np.float32).reshape(h, w, 4)[::-1]
     bpy.data.images.remove(img)
     return px
+
+
+def render_pixels(scene, path: Path) -> np.ndarray:
+    """Render a still and return (H, W, 4) linear floats, row 0 at the top."""
+    scene.render.filepath = str(path)
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    bpy.ops.render.render(write_still=True)
+    return load_pixels(path)
 
 
 def shadow_stats(px: np.ndarray, threshold: float = 1e-6) -> tuple[float, float, float]:

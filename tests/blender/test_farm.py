@@ -18,7 +18,7 @@ from pathlib import Path
 import bpy
 import numpy as np
 import pytest
-from blender_helpers import add_hole, uv_world
+from blender_helpers import add_hole, load_pixels, uv_world
 
 HAS_CUSTOM_CAMERA = "CUSTOM" in bpy.types.Camera.bl_rna.properties["type"].enum_items.keys()
 HAS_TORCH = importlib.util.find_spec("torch") is not None
@@ -72,13 +72,7 @@ def ok(worker: subprocess.Popen) -> str:
 
 
 def frames_in(folder: Path) -> dict[int, np.ndarray]:
-    frames = {}
-    for n in FRAMES:
-        img = bpy.data.images.load(str(folder / f"frame_{n:04d}.exr"), check_existing=False)
-        w, h = img.size
-        frames[n] = np.array(img.pixels[:], dtype=np.float32).reshape(h, w, 4)[::-1]
-        bpy.data.images.remove(img)
-    return frames
+    return {n: load_pixels(folder / f"frame_{n:04d}.exr") for n in FRAMES}
 
 
 def shot(scene, tmp_path: Path, output: str, method: str) -> Path:

@@ -14,6 +14,7 @@ import pytest
 from blender_helpers import (
     add_hole,
     compositor,
+    load_pixels,
     look_along_y,
     projected_pixel,
     render_pixels,
@@ -264,12 +265,7 @@ def test_a_two_frame_animation_writes_two_different_frames_and_reuses_maps(scene
     scene.render.image_settings.file_format = "OPEN_EXR"
     scene.frame_set(1)  # as a farm opens the file
     bpy.ops.render.render(animation=True)
-    frames = []
-    for frame in (1, 2):
-        img = bpy.data.images.load(str(tmp_path / f"frame_{frame:04d}.exr"))
-        w, h = img.size
-        frames.append(np.array(img.pixels[:], dtype=np.float32).reshape(h, w, 4)[::-1])
-        bpy.data.images.remove(img)
+    frames = [load_pixels(tmp_path / f"frame_{frame:04d}.exr") for frame in (1, 2)]
     assert np.abs(frames[0][..., :3] - frames[1][..., :3]).mean() > 0.1 * frames[0][..., :3].mean()
     maps = sorted(os.listdir(tmp_path / "maps"))
     assert len(maps) == 8, maps  # two frames × (ray, position, disk, the manifest)
@@ -404,12 +400,7 @@ def test_a_saved_file_renders_its_animation_on_a_farm_node_with_no_extra_steps(s
     )
     assert run.returncode == 0 and "FARM OK" in run.stdout, (run.stdout[-2000:], run.stderr[-2000:])
     assert len(os.listdir(farm / "gravlensx_map")) == 8  # per frame three EXRs and their manifest
-    frames = []
-    for frame in (1, 2):
-        img = bpy.data.images.load(str(farm / "out" / f"frame_{frame:04d}.exr"))
-        w, h = img.size
-        frames.append(np.array(img.pixels[:], dtype=np.float32).reshape(h, w, 4)[::-1, :, :3])
-        bpy.data.images.remove(img)
+    frames = [load_pixels(farm / "out" / f"frame_{frame:04d}.exr")[..., :3] for frame in (1, 2)]
     for px in frames:
         assert px.max() > 1.0 and (px.max(-1) < 1e-6).sum() > 10  # the source's images, the shadow
     assert np.abs(frames[0] - frames[1]).mean() > 0.1 * frames[0].mean()
