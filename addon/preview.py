@@ -182,7 +182,3 @@ def stop() -> None:
 
 def running() -> bool:
     return SESSION.preview.on
-
-
-def detach() -> None:
-    stop()
