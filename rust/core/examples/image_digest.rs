@@ -8,8 +8,10 @@
 //! paths (every ray traced, four rays in lockstep and one by one; RK4;
 //! Euler; the map with 2×2 samples). Prints one line per render: an FNV-1a
 //! hash of every pass's f32 bits (in pass order, with its name) and of the
-//! counters of `RenderStats` (all but the seconds). `--quick` skips the
-//! 1920×1080 render.
+//! counters of `RenderStats` (all but the seconds and the surface hits).
+//! The `object` pass is not hashed: the scene has no geometry, so it is −1
+//! everywhere (checked), and the digests stay comparable with those from
+//! before there was geometry. `--quick` skips the 1920×1080 render.
 
 use gravlensx_core::render::{ClassicalShader, Images};
 use gravlensx_core::{parse_camera, parse_scene, render, MapSettings, Method, Pass, Progress, RenderOptions, Sampling, TraceSettings};
@@ -66,6 +68,11 @@ fn main() {
         let seconds = t0.elapsed().as_secs_f64();
         let mut h = Fnv::new();
         for (pass, image) in &images.passes {
+            if *pass == Pass::Object {
+                assert!(image.data.iter().all(|&v| v == -1.0), "no geometry, no object");
+                assert_eq!(stats.hits, 0);
+                continue;
+            }
             h.bytes(pass.name().as_bytes());
             for v in &image.data {
                 h.bytes(&v.to_bits().to_le_bytes());

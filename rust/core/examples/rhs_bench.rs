@@ -204,6 +204,7 @@ fn trace_overhead(quick: bool) {
         sky_center: scene.sky.center,
         sky_radius: scene.sky.radius,
         disks,
+        geometry: None,
         settings: TraceSettings::new(Method::Adaptive),
     };
     let mut visited: Vec<(f64, Y)> = Vec::new();

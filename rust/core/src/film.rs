@@ -78,21 +78,28 @@ impl<'a> Film<'a> {
         let pixels: Vec<Pixel> = samples
             .chunks(nn)
             .map(|px| {
-                let mut acc = Pixel::new(px[0].status);
+                let mut acc = Pixel::new(px[0].status, px[0].object);
                 let mut dir_sum = [0.0f32; 3];
-                // Exit points averaged over the samples that escaped (the others have none).
+                // Exit points averaged over the samples that escaped (the
+                // others have none); where the first sample met a surface,
+                // hit origins and tangents over the samples that met the
+                // same object (a pixel's ray goes to one surface).
+                let hit = px[0].status == RayStatus::Hit;
                 let mut pos_sum = [0.0f32; 3];
                 let mut escaped = 0u32;
                 for s in px {
                     self.stats.count_sample(s);
+                    let ray = if hit { s.status == RayStatus::Hit && s.object == px[0].object } else { s.status != RayStatus::Hit };
                     for i in 0..3 {
                         acc.rgb[i] += s.rgb[i] * inv;
                         acc.sky[i] += s.sky[i] * inv;
                         acc.disk[i] += s.disk[i] * inv;
-                        dir_sum[i] += s.direction[i];
-                        pos_sum[i] += s.position[i];
+                        if ray {
+                            dir_sum[i] += s.direction[i];
+                            pos_sum[i] += s.position[i];
+                        }
                     }
-                    escaped += (s.status == RayStatus::Sky) as u32;
+                    escaped += (if hit { ray } else { s.status == RayStatus::Sky }) as u32;
                     acc.alpha += s.alpha * inv;
                     acc.steps += s.steps as f32 * inv;
                     acc.evaluations += s.evaluations as f32 * inv;
@@ -121,6 +128,7 @@ impl<'a> Film<'a> {
             escaped: s.escaped.load(Ordering::Relaxed),
             captured: s.captured.load(Ordering::Relaxed),
             failed: s.failed.load(Ordering::Relaxed),
+            hits: s.hits.load(Ordering::Relaxed),
             steps: s.steps.load(Ordering::Relaxed),
             evaluations: s.evaluations.load(Ordering::Relaxed),
             max_steps: s.max_steps.load(Ordering::Relaxed),
@@ -141,12 +149,24 @@ struct Pixel {
     steps: f32,
     evaluations: f32,
     status: RayStatus,
+    object: i32,
 }
 
 impl Pixel {
-    fn new(status: RayStatus) -> Self {
+    fn new(status: RayStatus, object: i32) -> Self {
         let zero = [0.0; 3];
-        Pixel { rgb: zero, sky: zero, disk: zero, alpha: 0.0, direction: zero, position: zero, steps: 0.0, evaluations: 0.0, status }
+        Pixel {
+            rgb: zero,
+            sky: zero,
+            disk: zero,
+            alpha: 0.0,
+            direction: zero,
+            position: zero,
+            steps: 0.0,
+            evaluations: 0.0,
+            status,
+            object,
+        }
     }
 }
 
@@ -164,6 +184,7 @@ fn pass_image(pass: Pass, pixels: &[Pixel], w: usize, rows: usize) -> Image {
             Pass::Steps => data.push(s.steps),
             Pass::Evaluations => data.push(s.evaluations),
             Pass::Status => data.push(s.status as u8 as f32),
+            Pass::Object => data.push(if s.status == RayStatus::Hit { s.object as f32 } else { -1.0 }),
         }
     }
     // Never hand NaN to a compositor.
@@ -183,6 +204,7 @@ struct StatsAcc {
     escaped: AtomicU64,
     captured: AtomicU64,
     failed: AtomicU64,
+    hits: AtomicU64,
     steps: AtomicU64,
     evaluations: AtomicU64,
     max_steps: AtomicU64,
@@ -195,6 +217,7 @@ impl StatsAcc {
             RayStatus::Sky => &self.escaped,
             RayStatus::Captured => &self.captured,
             RayStatus::Failed => &self.failed,
+            RayStatus::Hit => &self.hits,
         };
         slot.fetch_add(1, Ordering::Relaxed);
     }

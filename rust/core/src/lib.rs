@@ -13,6 +13,7 @@
 //! - [`lanes`]: one ray or four in lockstep, for code written once for both;
 //! - [`trace`]: one ray from camera to sky, capture or failure, with events;
 //! - [`camera`], [`sky`], [`disk`], [`texture`]: what rays start from and hit;
+//! - [`geometry`]: the scene's triangles, their BVH, segment intersection;
 //! - [`scene`]: the JSON scene contract and its validation;
 //! - [`shader`]: camera rays to samples (classical tracer; neural fields in
 //!   their own crate) and to ray records for the lensing map;
@@ -30,6 +31,7 @@ pub mod camera;
 pub mod disk;
 pub mod film;
 pub mod geodesic;
+pub mod geometry;
 pub mod image_io;
 pub mod integrator;
 pub mod lanes;

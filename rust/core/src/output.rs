@@ -17,23 +17,41 @@ pub enum Pass {
     /// Share of the background hidden by disks or the shadow, 1 channel:
     /// combined = disk + (1 − alpha)·sky.
     Alpha,
-    /// Unit exit direction (zero where captured or failed), 3 channels.
+    /// Unit exit direction; where the ray met a surface, the tangent there
+    /// (the direction of integration, into the surface); zero where
+    /// captured or failed. 3 channels.
     Direction,
-    /// Exit point on the sky sphere, in M (zero where captured or failed),
-    /// 3 channels: with Direction, the ray that leaves the lensing sphere.
+    /// Exit point on the sky sphere, in M; where the ray met a surface, the
+    /// origin of a ray to it (`geometry::HIT_BACKOFF` before the hit along
+    /// Direction); zero where captured or failed. 3 channels: with
+    /// Direction, the ray that leaves the lensing sphere or meets the surface.
     Position,
     /// Integrator steps per ray, 1 channel (0 for samples the lensing map
     /// interpolated: they cost no steps).
     Steps,
     /// Derivative evaluations per ray, 1 channel (0 where interpolated).
     Evaluations,
-    /// Ray status 0 sky, 1 captured, 2 failed, 1 channel (of the first sample).
+    /// Ray status 0 sky, 1 captured, 2 failed, 3 hit a surface, 1 channel
+    /// (of the first sample).
     Status,
+    /// The object index of the surface met, −1 where none was, 1 channel
+    /// (of the first sample).
+    Object,
 }
 
 impl Pass {
-    pub const ALL: [Pass; 9] =
-        [Pass::Combined, Pass::Sky, Pass::Disk, Pass::Alpha, Pass::Direction, Pass::Position, Pass::Steps, Pass::Evaluations, Pass::Status];
+    pub const ALL: [Pass; 10] = [
+        Pass::Combined,
+        Pass::Sky,
+        Pass::Disk,
+        Pass::Alpha,
+        Pass::Direction,
+        Pass::Position,
+        Pass::Steps,
+        Pass::Evaluations,
+        Pass::Status,
+        Pass::Object,
+    ];
     pub fn name(self) -> &'static str {
         match self {
             Pass::Combined => "combined",
@@ -45,6 +63,7 @@ impl Pass {
             Pass::Steps => "steps",
             Pass::Evaluations => "evaluations",
             Pass::Status => "status",
+            Pass::Object => "object",
         }
     }
     pub fn parse(s: &str) -> Option<Pass> {
@@ -80,6 +99,8 @@ pub struct RenderStats {
     pub escaped: u64,
     pub captured: u64,
     pub failed: u64,
+    /// Samples that met a surface of the geometry.
+    pub hits: u64,
     pub steps: u64,
     pub evaluations: u64,
     pub max_steps: u64,

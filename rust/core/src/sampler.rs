@@ -208,11 +208,14 @@ fn lagrange(xs: &[usize; 3], n: usize, x: usize) -> [f64; 3] {
 }
 
 /// Two records can share a cell: same status, same capturing hole when
-/// captured, and the same sequence of disk planes crossed near their annuli.
+/// captured, same object when they met a surface, and the same sequence of
+/// disk planes crossed near their annuli. (So a silhouette splits cells
+/// down to traced samples, and hit points and tangents are interpolated
+/// only among rays that met the same object.)
 fn same_class(a: &RayRecord, b: &RayRecord) -> bool {
     a.status == b.status
         && a.status != RayStatus::Failed
-        && (a.status != RayStatus::Captured || a.hole == b.hole)
+        && (!matches!(a.status, RayStatus::Captured | RayStatus::Hit) || a.hole == b.hole)
         && a.hits.len() == b.hits.len()
         && a.hits.iter().zip(&b.hits).all(|(x, y)| x.disk == y.disk)
 }
@@ -452,6 +455,8 @@ impl MapBand<'_> {
             .map(|k| nodes().map(|r| off_annulus(&disks[r.hits[k].disk as usize].plane, r.hits[k].uv)).fold(f64::INFINITY, f64::min))
             .collect();
         let escaped = first.status == RayStatus::Sky;
+        let hit = first.status == RayStatus::Hit;
+        let eye = self.grid.camera.position;
         let res: Vec<(DVec3, DVec3)> = (0..4).map(|k| self.residual(corners[k], corner_at[k].0, corner_at[k].1)).collect();
         for &j in &yn[..ny] {
             for &i in &xn[..nx] {
@@ -470,6 +475,15 @@ impl MapBand<'_> {
                     let dir = (straight_dir + (0..4).map(|k| w[k] * res[k].1).sum::<DVec3>()).normalize_or_zero();
                     let (true_exit, _) = self.unit_exit(r);
                     if (exit - true_exit).length() > self.settings.tolerance || (dir - r.direction).length() > self.settings.tolerance {
+                        return false;
+                    }
+                }
+                // A surface's point, as an angle seen from the camera, and its tangent.
+                if hit {
+                    let point = blend(&|q| q.exit_point);
+                    let dir = blend(&|q| q.direction).normalize_or_zero();
+                    let seen = (point - r.exit_point).length() / (r.exit_point - eye).length();
+                    if !(seen <= self.settings.tolerance) || (dir - r.direction).length() > self.settings.tolerance {
                         return false;
                     }
                 }
@@ -507,7 +521,8 @@ impl MapBand<'_> {
             for &i in &xn[..nx] {
                 let r = slots[at(i, j)].as_ref().expect("nodes are traced");
                 let hits = r.hits.iter().map(|h| [h.uv[0], h.uv[1], h.redshift]).collect();
-                let (de, dd) = self.residual(r, i, j);
+                // Surfaces: the hit points and tangents themselves.
+                let (de, dd) = if r.status == RayStatus::Hit { (r.exit_point, r.direction) } else { self.residual(r, i, j) };
                 node_vals.push((de, dd, hits));
             }
         }
@@ -544,6 +559,9 @@ impl MapBand<'_> {
                         let (se, sd) = self.straight(i, j);
                         rec.exit_point = center + radius * (se + exit).normalize_or_zero();
                         rec.direction = (sd + dir).normalize_or_zero();
+                    } else if rec.status == RayStatus::Hit {
+                        rec.exit_point = exit;
+                        rec.direction = dir.normalize_or_zero();
                     }
                     for (h, v) in rec.hits.iter_mut().zip(hits) {
                         h.uv = [v[0], v[1]];

@@ -10,6 +10,7 @@ use serde::{Deserialize, Deserializer};
 
 use crate::camera::{Camera, Projection};
 use crate::disk::{DiskLook, DiskPlane};
+use crate::geometry::{Geometry, Mesh};
 use crate::sky::Sky;
 use crate::spacetime::{KerrHole, Spacetime};
 use crate::texture::Texture;
@@ -181,12 +182,18 @@ pub struct CameraSpec {
     pub pixel_aspect: Option<Real>,
 }
 
+/// The largest object index: 2²⁴ − 1, so the float32 `object` pass holds
+/// every index exactly.
+pub const MAX_OBJECT_INDEX: i64 = (1 << 24) - 1;
+
 /// The runtime scene.
 pub struct Scene {
     pub spacetime: Spacetime,
     pub sky: Sky,
     pub disks: Vec<SceneDisk>,
     pub camera: Option<Camera>,
+    /// The surfaces rays end on (`set_geometry`); none from the scene file.
+    pub geometry: Option<Geometry>,
 }
 
 pub struct SceneDisk {
@@ -390,7 +397,7 @@ pub fn build_scene(spec: &SceneSpec, base: Option<&Path>) -> Result<Scene> {
         Some(c) => Some(build_camera(c, "camera")?),
         None => None,
     };
-    let scene = Scene { spacetime: Spacetime::new(holes), sky, disks, camera };
+    let scene = Scene { spacetime: Spacetime::new(holes), sky, disks, camera, geometry: None };
     if let Some(c) = &scene.camera {
         scene.check_camera(c, "camera")?;
     }
@@ -524,7 +531,51 @@ impl Scene {
     /// A tracer for bare rays through this scene's spacetime and sky (disks are
     /// the renderer's business).
     pub fn ray_tracer(&self, settings: crate::trace::TraceSettings) -> crate::trace::Tracer<'_> {
-        crate::trace::Tracer::new(&self.spacetime, &self.sky, &[], settings)
+        crate::trace::Tracer::new(&self.spacetime, &self.sky, &[], settings).with_geometry(self.geometry.as_ref())
+    }
+
+    /// Check the objects `meshes` (the `geometry` argument: `root`[i] is
+    /// meshes[i]) and build their hierarchy into the scene; an empty list
+    /// leaves the scene without geometry. Each object needs a vertex and a
+    /// triangle, finite vertices, vertex indices in range, and an index in
+    /// 0 ..= `MAX_OBJECT_INDEX` that no other object has.
+    pub fn set_geometry(&mut self, meshes: &[Mesh], root: &str) -> Result<()> {
+        let mut seen: std::collections::HashMap<i64, usize> = std::collections::HashMap::new();
+        for (i, m) in meshes.iter().enumerate() {
+            let field = |name: &str| format!("{root}[{i}].{name}");
+            if !(0..=MAX_OBJECT_INDEX).contains(&m.index) {
+                return Err(InputError::new(field("index"), format!("must be between 0 and {MAX_OBJECT_INDEX}, got {}", m.index)));
+            }
+            if let Some(j) = seen.insert(m.index, i) {
+                return Err(InputError::new(field("index"), format!("{} is already the index of {root}[{j}]", m.index)));
+            }
+            if m.vertices.len() % 3 != 0 || m.triangles.len() % 3 != 0 {
+                return Err(InputError::new(
+                    field(if m.vertices.len() % 3 != 0 { "vertices" } else { "triangles" }),
+                    "must have shape (N, 3)",
+                ));
+            }
+            let n = m.vertices.len() / 3;
+            if n == 0 {
+                return Err(InputError::new(field("vertices"), "is empty"));
+            }
+            if m.triangles.is_empty() {
+                return Err(InputError::new(field("triangles"), "is empty"));
+            }
+            if let Some(k) = m.vertices.iter().position(|v| !v.is_finite()) {
+                let v = &m.vertices[3 * (k / 3)..3 * (k / 3) + 3];
+                return Err(InputError::new(format!("{}[{}]", field("vertices"), k / 3), format!("must be finite, got {v:?}")));
+            }
+            if let Some(k) = m.triangles.iter().position(|&t| t as usize >= n) {
+                let t = &m.triangles[3 * (k / 3)..3 * (k / 3) + 3];
+                return Err(InputError::new(
+                    format!("{}[{}]", field("triangles"), k / 3),
+                    format!("vertex index {} out of range for {n} vertices (triangle {t:?})", m.triangles[k]),
+                ));
+            }
+        }
+        self.geometry = (!meshes.is_empty()).then(|| Geometry::new(meshes));
+        Ok(())
     }
 
     /// A camera must sit inside the sky and outside every hole's capture sphere and horizon.

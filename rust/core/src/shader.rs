@@ -52,11 +52,14 @@ pub struct PlaneHit {
 #[derive(Clone, Debug)]
 pub struct RayRecord {
     pub status: RayStatus,
-    /// Sky: the exit point on the sky sphere. Captured or failed: where it stopped.
+    /// Sky: the exit point on the sky sphere. Hit: the point on the surface.
+    /// Captured or failed: where it stopped.
     pub exit_point: DVec3,
-    /// Unit exit direction (zero unless status is Sky).
+    /// Unit exit direction (Sky), the tangent at the surface (Hit: the
+    /// direction of integration), else zero.
     pub direction: DVec3,
-    /// The hole nearest to where a captured ray stopped (which shadow it is in).
+    /// Captured: the hole nearest to where the ray stopped (which shadow it
+    /// is in). Hit: the object's index. Else 0.
     pub hole: u32,
     /// Every crossing of a disk plane, in order along the ray.
     pub hits: Vec<PlaneHit>,
@@ -95,7 +98,8 @@ impl Shading<'_> {
                 }
             }
         }
-        self.finish_footprint(&comp, rec.status, rec.exit_point, rec.direction, rec.steps, rec.evaluations, footprint)
+        let object = if rec.status == RayStatus::Hit { rec.hole as i32 } else { -1 };
+        self.finish_footprint(&comp, rec.status, rec.exit_point, rec.direction, object, rec.steps, rec.evaluations, footprint)
     }
 }
 
@@ -117,7 +121,7 @@ impl<'a> ClassicalShader<'a> {
 
     fn tracer(&self) -> Tracer<'_> {
         let scene = self.shading.scene;
-        Tracer::new(&scene.spacetime, &scene.sky, &self.planes, self.settings)
+        Tracer::new(&scene.spacetime, &scene.sky, &self.planes, self.settings).with_geometry(scene.geometry.as_ref())
     }
 
     /// Trace and shade one camera ray.
@@ -142,7 +146,7 @@ impl RayShader for ClassicalShader<'_> {
         let ends = self.tracer().trace_rays(&self.rays(dirs), &mut |i, c| self.shading.add_crossing(&mut comps[i], c));
         ends.iter()
             .zip(&comps)
-            .map(|(end, comp)| self.shading.finish(comp, end.status, end.position, end.direction, end.steps, end.evaluations))
+            .map(|(end, comp)| self.shading.finish(comp, end.status, end.position, end.direction, end.object, end.steps, end.evaluations))
             .collect()
     }
 }
@@ -165,8 +169,13 @@ impl LensShader for ClassicalShader<'_> {
                 status: end.status,
                 exit_point: end.position,
                 direction: end.direction,
-                // Only a captured ray's shadow needs naming; the map compares it for those alone.
-                hole: if end.status == RayStatus::Captured { st.nearest_hole(end.position).1 as u32 } else { 0 },
+                // Only a captured ray's shadow and a hit's object need naming;
+                // the map compares them for those alone.
+                hole: match end.status {
+                    RayStatus::Captured => st.nearest_hole(end.position).1 as u32,
+                    RayStatus::Hit => end.object as u32,
+                    _ => 0,
+                },
                 hits,
                 steps: end.steps,
                 evaluations: end.evaluations,

@@ -7,6 +7,7 @@ use glam::DVec3;
 
 use crate::camera::Camera;
 use crate::disk::{keplerian_redshift, Compositor};
+use crate::geometry::HIT_BACKOFF;
 use crate::output::Pass;
 use crate::scene::Scene;
 use crate::sky::Footprint;
@@ -19,9 +20,15 @@ pub struct RaySample {
     pub sky: [f32; 3],
     pub disk: [f32; 3],
     pub alpha: f32,
+    /// Unit exit direction (escaped), or the tangent at the surface met
+    /// (status Hit: the direction of integration, into the surface).
     pub direction: [f32; 3],
-    /// Exit point on the sky sphere, in M (zero unless the ray escaped).
+    /// Exit point on the sky sphere, in M (escaped), or the origin of a ray
+    /// to the surface met (status Hit: `HIT_BACKOFF` before the hit point
+    /// along `direction`); zero otherwise.
     pub position: [f32; 3],
+    /// The object met (status Hit), else −1.
+    pub object: i32,
     /// Integrator steps and derivative evaluations (0 where the lensing map
     /// interpolated the sample).
     pub steps: u32,
@@ -80,17 +87,21 @@ impl<'a> Shading<'a> {
     }
 
     /// The sample of a ray that ended with `status` at `position` (the exit
-    /// point for the sky) travelling along `direction`, after its crossings.
+    /// point for the sky, the point on the surface for a hit) travelling
+    /// along `direction`, after its crossings; `object` is the surface's
+    /// object for a hit (ignored otherwise).
+    #[allow(clippy::too_many_arguments)]
     pub fn finish(
         &self,
         comp: &Compositor,
         status: RayStatus,
         position: DVec3,
         direction: DVec3,
+        object: i32,
         steps: u32,
         evaluations: u32,
     ) -> RaySample {
-        self.finish_footprint(comp, status, position, direction, steps, evaluations, None)
+        self.finish_footprint(comp, status, position, direction, object, steps, evaluations, None)
     }
 
     /// [`Shading::finish`] with the sky filtered over the sample's footprint
@@ -102,6 +113,7 @@ impl<'a> Shading<'a> {
         status: RayStatus,
         position: DVec3,
         direction: DVec3,
+        object: i32,
         steps: u32,
         evaluations: u32,
         footprint: Option<Footprint>,
@@ -120,6 +132,7 @@ impl<'a> Shading<'a> {
             alpha: if escaped { 1.0 - t } else { 1.0 },
             direction: [0.0; 3],
             position: [0.0; 3],
+            object: -1,
             steps,
             evaluations,
             status,
@@ -130,6 +143,15 @@ impl<'a> Shading<'a> {
         if escaped {
             s.direction = [direction.x as f32, direction.y as f32, direction.z as f32];
             s.position = [position.x as f32, position.y as f32, position.z as f32];
+        }
+        // The core has no materials: a surface hides the background, and what
+        // the pixel shows of it is a renderer's (Cycles') business, started at
+        // `position` along `direction`; the disks in front are composited.
+        if status == RayStatus::Hit {
+            let origin = position - HIT_BACKOFF * direction;
+            s.direction = [direction.x as f32, direction.y as f32, direction.z as f32];
+            s.position = [origin.x as f32, origin.y as f32, origin.z as f32];
+            s.object = object;
         }
         s
     }

@@ -317,6 +317,8 @@ fn run_rays(case: RayCase, mut settings: TraceSettings) -> StressReport {
             RayStatus::Sky => r.escaped += 1,
             RayStatus::Captured => r.captured += 1,
             RayStatus::Failed => r.failed += 1,
+            // The stress cases have no geometry.
+            RayStatus::Hit => {}
         }
         if let Some(exp) = &case.expected {
             if exp[i] != one.end.status {

@@ -3,7 +3,11 @@
 //!
 //! Events: disk crossings (reported to the caller, every one of them, so
 //! higher-order images are composited), entry into a capture sphere, exit
-//! through the sky sphere. A ray also ends as captured when the photon's
+//! through the sky sphere, and the first surface of the scene's geometry
+//! that the path meets. The path inside a step is the stepper's interpolant
+//! (the adaptive method's dense output); a surface is met on chords of it,
+//! split so that no chord strays from the interpolant by more than
+//! `CHORD_SAG` (see `chords`). A ray also ends as captured when the photon's
 //! energy measured by the normal observer has grown by `energy_limit` since
 //! the camera: it is piling up against a horizon or trapped on an orbit with
 //! growing momentum, and whatever it carries arrives redshifted to nothing.
@@ -14,6 +18,7 @@ use glam::DVec3;
 
 use crate::disk::DiskPlane;
 use crate::geodesic::{self, euler_step, PathLengthRhs};
+use crate::geometry::Geometry;
 use crate::integrator::dopri5::{attempt, Attempt, Dopri5, StepFailure, Trial, Verdict};
 use crate::integrator::lockstep::attempt4;
 use crate::integrator::rk4::Rk4;
@@ -87,6 +92,29 @@ pub enum RayStatus {
     Sky = 0,
     Captured = 1,
     Failed = 2,
+    /// The ray met a surface of the scene's geometry.
+    Hit = 3,
+}
+
+/// How far a chord the tracer intersects with the geometry may stray from
+/// the interpolated path, M: a step is split into n chords of equal
+/// parameter where its midpoint sag s (the interpolant at θ = ½ against the
+/// chord's midpoint) exceeds it, n = ⌈√(s / CHORD_SAG)⌉, since the sag of
+/// an arc of curvature κ and length L is κL²/8 and falls as 1/n². (For
+/// the Euler baseline the straight step is the path: one chord.)
+pub const CHORD_SAG: f64 = 1e-3;
+
+/// The most chords a step is split into (the bound holds for sags up to
+/// `CHORD_SAG`·MAX_CHORDS², 262 M: far beyond any step's).
+pub const MAX_CHORDS: usize = 512;
+
+/// The chords of a step whose midpoint sag is `sag` (see `CHORD_SAG`).
+#[inline]
+pub fn chords(sag: f64) -> usize {
+    if !(sag > CHORD_SAG) {
+        return 1;
+    }
+    ((sag / CHORD_SAG).sqrt().ceil() as usize).clamp(1, MAX_CHORDS)
 }
 
 /// Why a ray failed (status 2).
@@ -112,8 +140,13 @@ pub struct RayEnd {
     pub failure: Option<Failure>,
     /// Exit point on the sky sphere (status 0), else where the ray stopped.
     pub position: DVec3,
-    /// Unit spatial direction of travel at the exit (status 0), else zero.
+    /// Unit spatial direction of travel at the exit (status 0) or at the
+    /// surface (status 3: the direction of integration, away from the
+    /// camera, into the surface), else zero. Where status is 3, `position`
+    /// is the point on the surface.
     pub direction: DVec3,
+    /// The object index of the surface met (status 3), else −1.
+    pub object: i32,
     pub steps: u32,
     pub evaluations: u32,
     /// Euclidean coordinate path length τ from the camera to where the ray ended.
@@ -135,7 +168,18 @@ pub struct Tracer<'a> {
     pub sky_center: DVec3,
     pub sky_radius: f64,
     pub disks: &'a [DiskPlane],
+    /// Surfaces that end a ray where it meets them.
+    pub geometry: Option<&'a Geometry>,
     pub settings: TraceSettings,
+}
+
+/// Where and how a ray ends inside a step.
+#[derive(Clone, Copy)]
+struct Stop {
+    status: RayStatus,
+    theta: f64,
+    /// Status Hit: the point on the surface and the object.
+    surface: Option<(DVec3, i32)>,
 }
 
 /// Which disk crossings a trace reports.
@@ -158,7 +202,7 @@ enum Slots {
 
 impl RayEnd {
     fn new(status: RayStatus, failure: Option<Failure>, position: DVec3, steps: u32, evaluations: u32, path_length: f64) -> Self {
-        RayEnd { status, failure, position, direction: DVec3::ZERO, steps, evaluations, path_length }
+        RayEnd { status, failure, position, direction: DVec3::ZERO, object: -1, steps, evaluations, path_length }
     }
     /// The ray failed for `why` where it stood.
     pub fn failed(why: Failure, position: DVec3, steps: u32, evaluations: u32, path_length: f64) -> Self {
@@ -172,6 +216,10 @@ impl RayEnd {
     pub fn sky(position: DVec3, direction: DVec3, steps: u32, evaluations: u32, path_length: f64) -> Self {
         RayEnd { direction, ..RayEnd::new(RayStatus::Sky, None, position, steps, evaluations, path_length) }
     }
+    /// The ray met a surface of object `object` at `position`, travelling along `direction`.
+    pub fn hit(position: DVec3, direction: DVec3, object: i32, steps: u32, evaluations: u32, path_length: f64) -> Self {
+        RayEnd { direction, object, ..RayEnd::new(RayStatus::Hit, None, position, steps, evaluations, path_length) }
+    }
 }
 
 impl<'a> Tracer<'a> {
@@ -183,7 +231,12 @@ impl<'a> Tracer<'a> {
     /// A tracer that ends rays on the sphere of `radius` about `center`
     /// (a sky, or a neural field's region boundary).
     pub fn to_sphere(spacetime: &'a Spacetime, center: DVec3, radius: f64, disks: &'a [DiskPlane], settings: TraceSettings) -> Self {
-        Tracer { spacetime, sky_center: center, sky_radius: radius, disks, settings }
+        Tracer { spacetime, sky_center: center, sky_radius: radius, disks, geometry: None, settings }
+    }
+
+    /// This tracer, its rays also ending on the surfaces of `geometry`.
+    pub fn with_geometry(self, geometry: Option<&'a Geometry>) -> Self {
+        Tracer { geometry, ..self }
     }
 
     /// Trace the past-directed null ray leaving `origin` along `dir`.
@@ -343,14 +396,17 @@ impl<'a> Tracer<'a> {
         if !finite(&step.y1) || !step.energy1.is_finite() {
             return Some(RayEnd::failed(Failure::NonFinite, at(&run.y), run.steps, run.evaluations, run.tau));
         }
-        if let Some((status, theta)) = self.events(step, Slots::Momentum(p_t), which, on_crossing) {
-            let ye = step.at(theta);
-            let path = run.tau + theta * step.h;
-            return Some(if status == RayStatus::Sky {
+        if let Some(stop) = self.events(step, Slots::Momentum(p_t), which, on_crossing) {
+            let ye = step.at(stop.theta);
+            let path = run.tau + stop.theta * step.h;
+            let tangent = || {
                 let dy = run.rhs.eval(&ye);
-                RayEnd::sky(at(&ye), DVec3::new(dy[0], dy[1], dy[2]).normalize(), run.steps, run.evaluations + 1, path)
-            } else {
-                RayEnd::captured(at(&ye), run.steps, run.evaluations, path)
+                DVec3::new(dy[0], dy[1], dy[2]).normalize()
+            };
+            return Some(match (stop.status, stop.surface) {
+                (RayStatus::Sky, _) => RayEnd::sky(at(&ye), tangent(), run.steps, run.evaluations + 1, path),
+                (RayStatus::Hit, Some((x, object))) => RayEnd::hit(x, tangent(), object, run.steps, run.evaluations + 1, path),
+                _ => RayEnd::captured(at(&ye), run.steps, run.evaluations, path),
             });
         }
         run.tau += step.h;
@@ -495,6 +551,12 @@ impl<'a> Tracer<'a> {
             if !finite(&step.y1) {
                 return RayEnd::failed(Failure::NonFinite, x, steps, steps, path(steps));
             }
+            // The Euler step is a straight segment: it is its own chord.
+            if let Some((theta, xh, object)) = self.surface_hit(&step, 1.0) {
+                self.report_crossings(&step, Slots::Direction, theta, which, on_crossing);
+                let dir = DVec3::new(step.y1[3], step.y1[4], step.y1[5]).normalize();
+                return RayEnd::hit(xh, dir, object, steps, steps, (steps as f64 - 1.0 + theta) * dtau);
+            }
             self.report_crossings(&step, Slots::Direction, 1.0, which, on_crossing);
             x = DVec3::new(step.y1[0], step.y1[1], step.y1[2]);
             d = DVec3::new(step.y1[3], step.y1[4], step.y1[5]);
@@ -552,9 +614,10 @@ impl<'a> Tracer<'a> {
         (end, samples)
     }
 
-    /// Locate capture and sky exit inside `step`, report the disk crossings
-    /// before them, and say how and where (θ) the ray ends, if it does.
-    fn events(&self, step: &Step, slots: Slots, which: Crossings, on_crossing: &mut dyn FnMut(&DiskCrossing)) -> Option<(RayStatus, f64)> {
+    /// Locate capture, sky exit and the first surface inside `step`, report
+    /// the disk crossings before them, and say how and where (θ) the ray
+    /// ends, if it does.
+    fn events(&self, step: &Step, slots: Slots, which: Crossings, on_crossing: &mut dyn FnMut(&DiskCrossing)) -> Option<Stop> {
         let x1 = DVec3::new(step.y1[0], step.y1[1], step.y1[2]);
         let mut stop: Option<(RayStatus, f64)> = None;
         for h in &self.spacetime.holes {
@@ -574,9 +637,49 @@ impl<'a> Tracer<'a> {
                 stop = Some((RayStatus::Sky, theta));
             }
         }
-        let theta_stop = stop.map_or(1.0, |(_, t)| t);
-        self.report_crossings(step, slots, theta_stop, which, on_crossing);
+        let mut stop = stop.map(|(status, theta)| Stop { status, theta, surface: None });
+        if let Some((theta, x, object)) = self.surface_hit(step, stop.map_or(1.0, |s| s.theta)) {
+            stop = Some(Stop { status: RayStatus::Hit, theta, surface: Some((x, object)) });
+        }
+        self.report_crossings(step, slots, stop.map_or(1.0, |s| s.theta), which, on_crossing);
         stop
+    }
+
+    /// The first surface the path of `step` meets at or before `theta_stop`:
+    /// θ there, the point on the surface and the object. The path is taken
+    /// as `chords(sag)` chords between points of the interpolant at equal
+    /// steps of θ, each intersected with the geometry in turn.
+    fn surface_hit(&self, step: &Step, theta_stop: f64) -> Option<(f64, DVec3, i32)> {
+        let g = self.geometry?;
+        let x0 = DVec3::new(step.y0[0], step.y0[1], step.y0[2]);
+        let x1 = DVec3::new(step.y1[0], step.y1[1], step.y1[2]);
+        let (xm, sag) = match step.interp {
+            Interp::Linear => (0.5 * (x0 + x1), 0.0),
+            _ => {
+                let xm = step.position_at(0.5);
+                (xm, (xm - 0.5 * (x0 + x1)).length())
+            }
+        };
+        // The path lies within its sag of the triangle x0, xm, x1.
+        let margin = DVec3::splat(2.0 * sag + CHORD_SAG);
+        if !g.overlaps(x0.min(x1).min(xm) - margin, x0.max(x1).max(xm) + margin) {
+            return None;
+        }
+        let n = chords(sag);
+        let mut a = x0;
+        for k in 0..n {
+            let theta_a = k as f64 / n as f64;
+            if theta_a > theta_stop {
+                break;
+            }
+            let b = if k + 1 == n { x1 } else { step.position_at((k + 1) as f64 / n as f64) };
+            if let Some(h) = g.first_hit(a, b) {
+                let theta = (k as f64 + h.u) / n as f64;
+                return (theta <= theta_stop).then(|| (theta, a + h.u * (b - a), h.object));
+            }
+            a = b;
+        }
+        None
     }
 
     /// Every crossing of a disk annulus (or, if asked, of a disk's plane) in

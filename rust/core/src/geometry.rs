@@ -1,0 +1,227 @@
+//! The scene's triangles: one bounding-volume hierarchy per render over
+//! every object's triangles, and the first triangle a straight segment
+//! meets. The tracer asks it about the chords of each accepted step
+//! (`trace`), so a geodesic ends on the first surface along its path.
+//!
+//! The hierarchy is `obvhs`'s compressed wide BVH (eight children a node,
+//! f32 boxes, four boxes tested at once). It only culls: every triangle
+//! whose box the segment may touch is tested exactly, in f64, against the
+//! f64 copy of its vertices (Möller–Trumbore, two-sided). The boxes are
+//! kept relative to the geometry's centre and padded by `BOX_PAD` of its
+//! largest extent, and a segment is clipped to the geometry's box before it
+//! is rounded to f32, so the rounding (~10⁻⁷ of the extent) stays far inside
+//! the padding: the f32 box tests never lose a triangle that the exact test
+//! would hit.
+
+use glam::{DVec3, Vec3A};
+use obvhs::aabb::Aabb;
+use obvhs::cwbvh::builder::build_cwbvh;
+use obvhs::cwbvh::CwBvh;
+use obvhs::ray::{Ray, RayHit};
+use obvhs::BvhBuildParams;
+
+/// One object's triangles, borrowed from the caller (numpy arrays cross
+/// from Python without a copy): world-space vertices in M as x, y, z
+/// triples, triangles as triples of vertex indices, the object's index.
+/// `scene::Scene::set_geometry` validates them; `Geometry::new` takes them
+/// as valid.
+#[derive(Clone, Copy, Debug)]
+pub struct Mesh<'a> {
+    pub index: i64,
+    pub vertices: &'a [f32],
+    pub triangles: &'a [u32],
+}
+
+/// How far before a surface the origin of a ray that continues to it (a
+/// Cycles camera ray) is put, M: origin = hit point − HIT_BACKOFF·tangent.
+/// Far above f32 rounding at scene distances (~10⁻⁵ M at 100 M), far
+/// below any surface detail a render resolves.
+pub const HIT_BACKOFF: f64 = 1e-3;
+
+/// A triangle ready for the exact test: a vertex and the two edges from it.
+#[derive(Clone, Copy, Debug)]
+struct Tri {
+    v0: DVec3,
+    e1: DVec3,
+    e2: DVec3,
+    object: i32,
+}
+
+/// Where a segment first meets a triangle.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SegmentHit {
+    /// Fraction of the segment from its start, in [0, 1].
+    pub u: f64,
+    /// The object's index.
+    pub object: i32,
+    /// The triangle's index among all triangles, in input order (objects in
+    /// the order given, each object's triangles in order).
+    pub triangle: u32,
+}
+
+/// Boxes are padded by this share of the geometry's largest extent, a
+/// hundred times the f32 rounding of a clipped segment.
+const BOX_PAD: f64 = 1e-5;
+
+/// Every object's triangles and the hierarchy over them.
+pub struct Geometry {
+    /// Triangles in the hierarchy's order (`bvh.primitive_indices`).
+    tris: Vec<Tri>,
+    /// For each of `tris`, its index in input order.
+    input_index: Vec<u32>,
+    bvh: CwBvh,
+    lo: DVec3,
+    hi: DVec3,
+    /// The boxes' origin: the centre of [lo, hi].
+    center: DVec3,
+    /// Absolute padding of every box, M.
+    pad: f64,
+    objects: usize,
+}
+
+impl Geometry {
+    /// The hierarchy over `meshes` (at least one triangle in all).
+    pub fn new(meshes: &[Mesh]) -> Geometry {
+        let mut tris = Vec::new();
+        let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+        for m in meshes {
+            let v = |k: u32| {
+                let k = 3 * k as usize;
+                DVec3::new(m.vertices[k] as f64, m.vertices[k + 1] as f64, m.vertices[k + 2] as f64)
+            };
+            for t in m.triangles.chunks_exact(3) {
+                let (a, b, c) = (v(t[0]), v(t[1]), v(t[2]));
+                lo = lo.min(a.min(b).min(c));
+                hi = hi.max(a.max(b).max(c));
+                tris.push(Tri { v0: a, e1: b - a, e2: c - a, object: m.index as i32 });
+            }
+        }
+        if tris.is_empty() {
+            (lo, hi) = (DVec3::ZERO, DVec3::ZERO);
+        }
+        let center = 0.5 * (lo + hi);
+        let pad = BOX_PAD * (hi - lo).max_element();
+        let boxes: Vec<Aabb> = tris
+            .iter()
+            .map(|t| {
+                let (a, b, c) = (t.v0 - center, t.v0 + t.e1 - center, t.v0 + t.e2 - center);
+                let (l, h) = (a.min(b).min(c) - DVec3::splat(pad), a.max(b).max(c) + DVec3::splat(pad));
+                Aabb::new(Vec3A::new(l.x as f32, l.y as f32, l.z as f32), Vec3A::new(h.x as f32, h.y as f32, h.z as f32))
+            })
+            .collect();
+        let bvh = build_cwbvh(&boxes, BvhBuildParams::medium_build(), &mut std::time::Duration::default());
+        let ordered: Vec<Tri> = bvh.primitive_indices.iter().map(|&i| tris[i as usize]).collect();
+        let input_index = bvh.primitive_indices.clone();
+        let objects = meshes.len();
+        Geometry { tris: ordered, input_index, bvh, lo: lo - DVec3::splat(pad), hi: hi + DVec3::splat(pad), center, pad, objects }
+    }
+
+    /// Triangles in all.
+    pub fn triangles(&self) -> usize {
+        self.tris.len()
+    }
+
+    /// Objects in all.
+    pub fn objects(&self) -> usize {
+        self.objects
+    }
+
+    /// The box around every triangle (padded), as (min, max).
+    pub fn bounds(&self) -> (DVec3, DVec3) {
+        (self.lo, self.hi)
+    }
+
+    /// Whether the box [lo, hi] overlaps the geometry's box.
+    #[inline]
+    pub fn overlaps(&self, lo: DVec3, hi: DVec3) -> bool {
+        lo.cmple(self.hi).all() && hi.cmpge(self.lo).all()
+    }
+
+    /// The first triangle the segment a → b meets (smallest fraction u;
+    /// ties to the lower input index), through the hierarchy.
+    pub fn first_hit(&self, a: DVec3, b: DVec3) -> Option<SegmentHit> {
+        let d = b - a;
+        if self.tris.is_empty() || !a.is_finite() || !b.is_finite() || !(d.length_squared() > 0.0) {
+            return None;
+        }
+        // The part of the segment inside the geometry's box (slabs).
+        let (mut t0, mut t1) = (0.0f64, 1.0f64);
+        for k in 0..3 {
+            if d[k] == 0.0 {
+                if a[k] < self.lo[k] || a[k] > self.hi[k] {
+                    return None;
+                }
+                continue;
+            }
+            let (ta, tb) = ((self.lo[k] - a[k]) / d[k], (self.hi[k] - a[k]) / d[k]);
+            t0 = t0.max(ta.min(tb));
+            t1 = t1.min(ta.max(tb));
+        }
+        if !(t0 <= t1) {
+            return None;
+        }
+        let len = d.length();
+        let dir = d / len;
+        let start = a + t0 * d - self.center;
+        let origin = Vec3A::new(start.x as f32, start.y as f32, start.z as f32);
+        let direction = Vec3A::new(dir.x as f32, dir.y as f32, dir.z as f32);
+        // The f32 segment may stray by about 10⁻⁷ of the extent: start it a
+        // padding early and end it a padding late.
+        let slack = self.pad as f32;
+        let ray = Ray::new(origin - direction * slack, direction, 0.0, ((t1 - t0) * len) as f32 + 2.0 * slack);
+        let mut best: Option<(f64, u32, i32)> = None;
+        let mut hit = RayHit::none();
+        self.bvh.ray_traverse(ray, &mut hit, |_, id| {
+            let t = &self.tris[id];
+            let Some(u) = segment_triangle(a, d, t) else { return f32::INFINITY };
+            let k = self.input_index[id];
+            if best.is_none_or(|(bu, bk, _)| u < bu || (u == bu && k < bk)) {
+                best = Some((u, k, t.object));
+            }
+            // Prune only boxes wholly beyond this hit (rounded up: never a closer one).
+            let along = ((u - t0) * len) as f32 + 2.0 * slack;
+            along.next_up()
+        });
+        best.map(|(u, triangle, object)| SegmentHit { u, object, triangle })
+    }
+
+    /// `first_hit` by testing every triangle (the reference in tests).
+    pub fn first_hit_brute_force(&self, a: DVec3, b: DVec3) -> Option<SegmentHit> {
+        let d = b - a;
+        let mut best: Option<SegmentHit> = None;
+        for (t, &k) in self.tris.iter().zip(&self.input_index) {
+            if let Some(u) = segment_triangle(a, d, t) {
+                if best.is_none_or(|h| u < h.u || (u == h.u && k < h.triangle)) {
+                    best = Some(SegmentHit { u, object: t.object, triangle: k });
+                }
+            }
+        }
+        best
+    }
+}
+
+/// Möller–Trumbore in f64: the fraction u ∈ [0, 1] of the segment a → a + d
+/// at which it meets triangle `t` (either side), or None. Edges and
+/// vertices count as the triangle's, so a segment through a shared edge
+/// meets one of its two triangles.
+#[inline]
+fn segment_triangle(a: DVec3, d: DVec3, t: &Tri) -> Option<f64> {
+    let p = d.cross(t.e2);
+    let det = t.e1.dot(p);
+    if det == 0.0 || !det.is_finite() {
+        return None;
+    }
+    let inv = 1.0 / det;
+    let s = a - t.v0;
+    let bu = s.dot(p) * inv;
+    if !(0.0..=1.0).contains(&bu) {
+        return None;
+    }
+    let q = s.cross(t.e1);
+    let bv = d.dot(q) * inv;
+    if !(bv >= 0.0 && bu + bv <= 1.0) {
+        return None;
+    }
+    let u = t.e2.dot(q) * inv;
+    (0.0..=1.0).contains(&u).then_some(u)
+}
