@@ -97,24 +97,49 @@ pub enum RayStatus {
 }
 
 /// How far a chord the tracer intersects with the geometry may stray from
-/// the interpolated path, M: a step is split into n chords of equal
-/// parameter where its midpoint sag s (the interpolant at θ = ½ against the
-/// chord's midpoint) exceeds it, n = ⌈√(s / CHORD_SAG)⌉, since the sag of
-/// an arc of curvature κ and length L is κL²/8 and falls as 1/n². (For
-/// the Euler baseline the straight step is the path: one chord.)
+/// the interpolated path (the adaptive method's dense output), M. A step's
+/// sag s is estimated from the interpolant at θ = ¼, ½, ¾ against the
+/// step's chord (`step_sag`); the step is split into n chords of equal
+/// parameter, n = ⌈√(2s / CHORD_SAG)⌉, since the sag of an arc of
+/// curvature κ and length L is κL²/8 and falls as 1/n²: each chord's sag
+/// is modelled as at most half the bound, the other half a margin for
+/// curvature that varies along the step (tests/geometry.rs measures the
+/// largest distance of the dense output from its chords over many steps
+/// near a hole against the bound). For the Euler baseline the straight
+/// step is the path: one chord.
 pub const CHORD_SAG: f64 = 1e-3;
 
-/// The most chords a step is split into (the bound holds for sags up to
-/// `CHORD_SAG`·MAX_CHORDS², 262 M: far beyond any step's).
+/// The most chords a step is split into (the model holds for sags up to
+/// `CHORD_SAG`·MAX_CHORDS² / 2, 131 M: far beyond any step's).
 pub const MAX_CHORDS: usize = 512;
 
-/// The chords of a step whose midpoint sag is `sag` (see `CHORD_SAG`).
+/// The chords of a step whose sag is `sag` (see `CHORD_SAG`).
 #[inline]
 pub fn chords(sag: f64) -> usize {
-    if !(sag > CHORD_SAG) {
+    if !(2.0 * sag > CHORD_SAG) {
         return 1;
     }
-    ((sag / CHORD_SAG).sqrt().ceil() as usize).clamp(1, MAX_CHORDS)
+    ((2.0 * sag / CHORD_SAG).sqrt().ceil() as usize).clamp(1, MAX_CHORDS)
+}
+
+/// A step's sag, M: the largest of the interpolant's distances from the
+/// step's chord at θ = ½, and at θ = ¼ and ¾ scaled by 4/3 (an arc's
+/// distance there is ¾ of its midpoint sag), so a bend towards one end of
+/// the step counts in full. Zero for a straight (linear) step.
+#[inline]
+pub fn step_sag(step: &Step) -> f64 {
+    if matches!(step.interp, Interp::Linear) {
+        return 0.0;
+    }
+    let x0 = DVec3::new(step.y0[0], step.y0[1], step.y0[2]);
+    let d = DVec3::new(step.y1[0], step.y1[1], step.y1[2]) - x0;
+    let l2 = d.length_squared();
+    let off = |theta: f64| {
+        let p = step.position_at(theta) - x0;
+        let along = if l2 > 0.0 { p.dot(d) / l2 } else { 0.0 };
+        (p - along * d).length()
+    };
+    off(0.5).max(4.0 / 3.0 * off(0.25).max(off(0.75)))
 }
 
 /// Why a ray failed (status 2).
@@ -653,19 +678,14 @@ impl<'a> Tracer<'a> {
         let g = self.geometry?;
         let x0 = DVec3::new(step.y0[0], step.y0[1], step.y0[2]);
         let x1 = DVec3::new(step.y1[0], step.y1[1], step.y1[2]);
-        let (xm, sag) = match step.interp {
-            Interp::Linear => (0.5 * (x0 + x1), 0.0),
-            _ => {
-                let xm = step.position_at(0.5);
-                (xm, (xm - 0.5 * (x0 + x1)).length())
-            }
-        };
-        // The path lies within its sag of the triangle x0, xm, x1.
-        let margin = DVec3::splat(2.0 * sag + CHORD_SAG);
-        if !g.overlaps(x0.min(x1).min(xm) - margin, x0.max(x1).max(xm) + margin) {
+        // Most steps pass far from every surface. τ is Euclidean path
+        // length, so every point of the step's path lies within h/2 of one
+        // of its ends: the ends' box padded by h/2 holds the path.
+        let pad = DVec3::splat(0.5 * step.h.abs() + CHORD_SAG);
+        if !g.overlaps(x0.min(x1) - pad, x0.max(x1) + pad) {
             return None;
         }
-        let n = chords(sag);
+        let n = chords(step_sag(step));
         let mut a = x0;
         for k in 0..n {
             let theta_a = k as f64 / n as f64;

@@ -156,6 +156,7 @@ pub fn render_output<'py>(
     st.set_item("escaped", stats.escaped)?;
     st.set_item("captured", stats.captured)?;
     st.set_item("failed", stats.failed)?;
+    st.set_item("hits", stats.hits)?;
     st.set_item("steps", stats.steps)?;
     st.set_item("evaluations", stats.evaluations)?;
     st.set_item("max_steps", stats.max_steps)?;

@@ -15,9 +15,11 @@ use pyo3::exceptions::PyException;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 
+use gravlensx_core::geometry::Mesh;
 use gravlensx_core::parallel::map_indexed;
 use gravlensx_core::render::{ClassicalShader, Images, Pass, Progress, RenderOptions};
 use gravlensx_core::sampler::Sampling;
+use gravlensx_core::scene::Scene;
 use gravlensx_core::trace::trace_batch;
 
 pub mod bridge;
@@ -25,10 +27,37 @@ use bridge::{load_scene, run_with_progress, scene_error, settings};
 
 create_exception!(_core, Cancelled, PyException, "The operation was cancelled; nothing was returned.");
 
+/// One object as Python hands it over: (index, vertices (N, 3) float32,
+/// triangles (K, 3) uint32), both C-contiguous (`gravlensx._geometry`).
+type PyMesh<'py> = (i64, PyReadonlyArray2<'py, f32>, PyReadonlyArray2<'py, u32>);
+
+/// Give `scene` the objects `geometry` (checked by field, `geometry[i]…`):
+/// the arrays are read in place, and the hierarchy is built with the GIL
+/// released.
+fn set_geometry(py: Python<'_>, scene: &mut Scene, geometry: Option<Vec<PyMesh<'_>>>) -> PyResult<()> {
+    let Some(objects) = geometry else { return Ok(()) };
+    let mut meshes = Vec::with_capacity(objects.len());
+    for (i, (index, vertices, triangles)) in objects.iter().enumerate() {
+        let slice = |name: &str, shape: &[usize]| -> PyResult<()> {
+            if shape.len() != 2 || shape[1] != 3 {
+                return Err(scene_error(format!("geometry[{i}].{name}"), format!("must have shape (N, 3), got {shape:?}")));
+            }
+            Ok(())
+        };
+        slice("vertices", vertices.as_array().shape())?;
+        slice("triangles", triangles.as_array().shape())?;
+        let contiguous = |name: &str| scene_error(format!("geometry[{i}].{name}"), "must be C-contiguous");
+        let v = vertices.as_slice().map_err(|_| contiguous("vertices"))?;
+        let t = triangles.as_slice().map_err(|_| contiguous("triangles"))?;
+        meshes.push(Mesh { index: *index, vertices: v, triangles: t });
+    }
+    py.detach(|| scene.set_geometry(&meshes, "geometry")).map_err(bridge::input_error)
+}
+
 /// Render a scene. Returns (passes, stats): passes maps a name to a float32
 /// array (H, W, C), row 0 at the top; stats is a dict of counts and seconds.
 #[pyfunction]
-#[pyo3(signature = (scene_json, base_dir=None, camera_json=None, method="adaptive", tolerance=None, step=None, max_steps=None, passes=None, samples=1, progress=None, sampling="map", map_tolerance=None, disk_tolerance=None))]
+#[pyo3(signature = (scene_json, base_dir=None, camera_json=None, method="adaptive", tolerance=None, step=None, max_steps=None, passes=None, samples=1, progress=None, sampling="map", map_tolerance=None, disk_tolerance=None, geometry=None))]
 #[allow(clippy::too_many_arguments)]
 fn render<'py>(
     py: Python<'py>,
@@ -45,13 +74,15 @@ fn render<'py>(
     sampling: &str,
     map_tolerance: Option<f64>,
     disk_tolerance: Option<f64>,
+    geometry: Option<Vec<PyMesh<'py>>>,
 ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>)> {
-    let scene = load_scene(scene_json, base_dir)?;
+    let mut scene = load_scene(scene_json, base_dir)?;
     let camera = bridge::scene_camera(&scene, camera_json)?;
     let passes = bridge::parse_passes(passes)?;
     bridge::check_samples(samples)?;
     let trace = settings(method, tolerance, step, max_steps)?;
     let opts = RenderOptions { passes, samples: samples as u32, sampling: bridge::sampling(sampling, map_tolerance, disk_tolerance)? };
+    set_geometry(py, &mut scene, geometry)?;
     let shader = ClassicalShader::new(&scene, &camera, &opts.passes, trace);
     let mut images = Images::new(camera.width, camera.height, &opts.passes);
     let prog = Progress::default();
@@ -97,11 +128,12 @@ fn ray_pairs(origins: &PyReadonlyArray2<'_, f64>, directions: &PyReadonlyArray2<
     Ok(o.into_iter().zip(d).collect())
 }
 
-/// Trace rays from `origins` along `directions` (both (N, 3) float64).
-/// Returns a dict: status (N,) uint8, position (N, 3), direction (N, 3),
+/// Trace rays from `origins` along `directions` (both (N, 3) float64),
+/// ending on the surfaces of `geometry` where given. Returns a dict: status
+/// (N,) uint8, position (N, 3), direction (N, 3), object (N,) int32,
 /// steps (N,) uint32, evaluations (N,) uint32.
 #[pyfunction]
-#[pyo3(signature = (scene_json, origins, directions, base_dir=None, method="adaptive", tolerance=None, step=None, max_steps=None, progress=None))]
+#[pyo3(signature = (scene_json, origins, directions, base_dir=None, method="adaptive", tolerance=None, step=None, max_steps=None, progress=None, geometry=None))]
 #[allow(clippy::too_many_arguments)]
 fn trace_rays<'py>(
     py: Python<'py>,
@@ -114,10 +146,12 @@ fn trace_rays<'py>(
     step: Option<f64>,
     max_steps: Option<i64>,
     progress: Option<Py<PyAny>>,
+    geometry: Option<Vec<PyMesh<'py>>>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let scene = load_scene(scene_json, base_dir)?;
+    let mut scene = load_scene(scene_json, base_dir)?;
     let rays = ray_pairs(&origins, &directions)?;
     let s = settings(method, tolerance, step, max_steps)?;
+    set_geometry(py, &mut scene, geometry)?;
     let tracer = scene.ray_tracer(s);
     let (done, cancel) = (AtomicUsize::new(0), AtomicBool::new(false));
     let ends = run_with_progress(py, progress, rays.len(), &done, &cancel, || trace_batch(&tracer, &rays, &done, &cancel))?
@@ -132,6 +166,7 @@ fn trace_rays<'py>(
     out.set_item("status", status.into_pyarray(py))?;
     out.set_item("position", pos.into_pyarray(py))?;
     out.set_item("direction", dir.into_pyarray(py))?;
+    out.set_item("object", Array1::from_iter(ends.iter().map(|e| e.object)).into_pyarray(py))?;
     out.set_item("steps", steps.into_pyarray(py))?;
     out.set_item("evaluations", evals.into_pyarray(py))?;
     Ok(out)
