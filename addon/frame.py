@@ -81,6 +81,8 @@ class Frame:
         self.desc, self.settings = plan.render_plan(
             scene, depsgraph, environment=self.environment, environment_height=height
         )
+        # Neural: the fields are loaded (or trained again) by `compute`, off the main thread.
+        self.fields_preset = plan.neural_preset(scene) if self.settings["method"] == "neural" else None
         lens = [s.map_scale, s.units_per_mass] if self.lensed else None
         self.key = json.dumps([self.desc, self.settings, self.environment, lens], sort_keys=True)
         self.map = lensed.LensMap(scene, depsgraph, self.desc, self.key) if self.lensed else None
@@ -108,7 +110,10 @@ class Frame:
             passes = list(lensed.PASSES)
         else:
             passes = ["combined"] if self.environment else ["combined", *PASS_IMAGES]
-        return gravlensx.render(self.desc, passes=passes, progress=progress, **self.settings)
+        settings = dict(self.settings)
+        if self.fields_preset is not None:
+            settings["fields"] = plan.usable_fields(self.desc, self.fields_preset, settings["fields"])
+        return gravlensx.render(self.desc, passes=passes, progress=progress, **settings)
 
     def apply(self, scene: bpy.types.Scene, result) -> dict:
         """Write a finished result into Blender (main thread only)."""
@@ -118,8 +123,15 @@ class Frame:
             SESSION.last_stats = result.stats
             return result.stats
         cam = self.desc["camera"]
+        if not self.environment and scene.gravlensx.save_passes and SESSION.rendering:
+            try:
+                save_passes(scene, result)
+            except OSError as e:  # a full disk or a read-only folder must not stop the render
+                print(f"GravLensX: passes of frame {scene.frame_current} not saved: {e}")
+        # Each pass is let go once it is in its Blender image, so the frame
+        # never holds every pass twice (docs/blender.md, Memory).
         img = result_image(self.image_name, cam["width"], cam["height"])
-        write_pixels(img, result["combined"])
+        write_pixels(img, result.pop("combined"))
         sync(scene)
         if self.environment:
             compositor.ensure_world_environment(scene, img)
@@ -127,12 +139,7 @@ class Frame:
             composite(scene).image = img
             for name, (label, colorspace) in PASS_IMAGES.items():
                 image = result_image(images.OWN_IMAGE_PREFIX + label, cam["width"], cam["height"], colorspace)
-                write_pixels(image, result[name])
-            if scene.gravlensx.save_passes and SESSION.rendering:
-                try:
-                    save_passes(scene, result)
-                except OSError as e:  # a full disk or a read-only folder must not stop the render
-                    print(f"GravLensX: passes of frame {scene.frame_current} not saved: {e}")
+                write_pixels(image, result.pop(name))
         SESSION.last_key, SESSION.last_stats = self.key, result.stats
         return result.stats
 

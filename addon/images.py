@@ -114,8 +114,14 @@ def as_rgba(pixels: np.ndarray) -> np.ndarray:
 
 
 def write_pixels(img: bpy.types.Image, pixels: np.ndarray) -> None:
-    # Our row 0 is the top; Blender's is the bottom.
-    img.pixels.foreach_set(np.ascontiguousarray(as_rgba(pixels)[::-1], dtype=np.float32).ravel())
+    """Write (H, W, 1|3|4) pixels into an RGBA image through one temporary
+    RGBA copy: our row 0 is the top, Blender's the bottom."""
+    h, w, c = pixels.shape
+    flipped = np.ones((h, w, 4), dtype=np.float32)
+    flipped[..., : min(c, 4)] = pixels[::-1, :, :4]
+    if c == 1:
+        flipped[..., 1:3] = flipped[..., :1]
+    img.pixels.foreach_set(flipped.ravel())
     img.update()
 
 
@@ -176,6 +182,10 @@ def channels(key: str, pixels: np.ndarray) -> tuple[list[str], np.ndarray]:
     return [f"{LAYER}.{name}.{c}" for c in ids], data[..., : len(ids)]
 
 
+#: Rows of a multilayer EXR written at a time.
+EXR_BAND_ROWS = 256
+
+
 def write_multilayer(path: str, passes: dict[str, np.ndarray]) -> None:
     """Write these passes ((H, W, C) float32, row 0 at the top) into one
     full-float, ZIP-compressed multilayer EXR. Raises OSError with
@@ -186,15 +196,10 @@ def write_multilayer(path: str, passes: dict[str, np.ndarray]) -> None:
 
 
 def _write_multilayer(oiio: ModuleType, path: str, passes: dict[str, np.ndarray]) -> None:
-    names, planes = [], []
-    for key in EXR_PASSES:
-        if key in passes:
-            n, data = channels(key, passes[key])
-            names += n
-            planes.append(data)
-    pixels = np.ascontiguousarray(np.concatenate(planes, axis=2))
-    height, width, count = pixels.shape
-    spec = oiio.ImageSpec(width, height, count, "float")
+    keys = [key for key in EXR_PASSES if key in passes]
+    names = [name for key in keys for name in channels(key, passes[key][:1])[0]]
+    height, width = passes[keys[0]].shape[:2]
+    spec = oiio.ImageSpec(width, height, len(names), "float")
     spec.channelnames = tuple(names)
     spec.attribute("compression", "zip")
     spec.attribute("Software", "GravLensX")
@@ -202,8 +207,12 @@ def _write_multilayer(oiio: ModuleType, path: str, passes: dict[str, np.ndarray]
     if out is None or not out.open(path, spec):
         raise OSError(f"cannot write {path}: {oiio.geterror() if out is None else out.geterror()}")
     try:
-        if not out.write_image(pixels):
-            raise OSError(f"cannot write {path}: {out.geterror()}")
+        # In bands of rows: the interleaved copy OpenImageIO takes stays small at any size.
+        for y in range(0, height, EXR_BAND_ROWS):
+            rows = slice(y, y + EXR_BAND_ROWS)
+            band = np.ascontiguousarray(np.concatenate([channels(k, passes[k][rows])[1] for k in keys], axis=2))
+            if not out.write_scanlines(y, y + band.shape[0], 0, band):
+                raise OSError(f"cannot write {path}: {out.geterror()}")
     finally:
         out.close()
 

@@ -4,7 +4,6 @@ switch the live preview, train neural fields, install torch."""
 
 import math
 import os
-import warnings
 from typing import TYPE_CHECKING
 
 import bpy
@@ -222,13 +221,7 @@ class TrainWork:
         self.path = plan.fields_path(scene, self.desc)
 
     def compute(self, progress=None):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # cancel is reported by the operator
-            fields = plan.neural().train(self.desc, preset=self.preset, progress=progress)
-        if fields.complete:
-            os.makedirs(os.path.dirname(self.path), exist_ok=True)
-            fields.save(self.path)
-        return fields
+        return plan.train_fields(self.desc, self.preset, self.path, progress)
 
 
 def _train_summary(fields, path) -> str:

@@ -7,6 +7,7 @@ neural module is loaded, on first use."""
 from __future__ import annotations
 
 import os
+import warnings
 from types import ModuleType
 from typing import Any
 
@@ -39,6 +40,38 @@ def fields_path(scene: bpy.types.Scene, desc: dict[str, Any]) -> str:
     fields = neural()
     key = fields.spacetime_hash(desc, neural_preset(scene))
     return os.path.join(fields_dir(scene), key[:24] + fields.FILE_SUFFIX)
+
+
+def train_fields(desc: dict[str, Any], preset: str, path: str, progress=None):
+    """Train fields for `desc`'s spacetime and, when training ran to the end,
+    save them at `path` (a temporary name in the same folder, then a rename:
+    two farm workers that train the same fields both train, and the last
+    rename wins; their fields are the same, the training being seeded).
+    Returns the fields, complete or not (cancelled). Any thread."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a cancel is reported by the caller
+        fields = neural().train(desc, preset=preset, progress=progress)
+    if fields.complete:
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        fields.save(path)
+    return fields
+
+
+def usable_fields(desc: dict[str, Any], preset: str, path: str):
+    """The fields saved at `path`, loaded and checked against `desc`. A file
+    that cannot be used (damaged, torn, or trained for another spacetime) is
+    trained again, with a warning, and replaced. Any thread."""
+    module = neural()
+    try:
+        fields = module.load(path)
+        fields.check(desc)
+        return fields
+    except (module.FieldsFileError, module.FieldsMismatch) as e:
+        print(f"GravLensX: the fields {path} cannot be used ({e}); training them again")
+    fields = train_fields(desc, preset, path)
+    if not fields.complete:
+        raise SceneError("method", f"training the fields {os.path.basename(path)} again did not finish")
+    return fields
 
 
 def _core_name(value: str, known: tuple[str, ...], field: str) -> str:

@@ -39,7 +39,7 @@ from typing import NoReturn, TextIO
 
 from . import DEFAULT_MAP_TOLERANCE, PASSES, Cancelled, SceneError, _core, load_scene, render, save_image
 from ._errors import SceneTypeError
-from .tools import bench, bench_neural, stress
+from .tools import bench, bench_memory, bench_neural, stress
 
 
 class ProgressBar:
@@ -190,6 +190,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench_neural.add_arguments(b2)
     b2.set_defaults(func=bench_neural.run)
+
+    b3 = sub.add_parser("bench-memory", help="peak memory of renders with every pass at 1080p, 4K and 8K")
+    bench_memory.add_arguments(b3)
+    b3.set_defaults(func=bench_memory.run)
 
     st = sub.add_parser(
         "stress", help="the numerical stress suite: failures, NaNs, steps and invariant drifts per case"

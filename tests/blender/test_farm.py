@@ -177,3 +177,19 @@ def test_a_worker_killed_while_writing_a_map_leaves_the_next_render_correct(scen
     again = frames_in(tmp_path / "again")
     for n in FRAMES:
         assert np.array_equal(again[n], reference[n]), n
+
+
+@pytest.mark.skipif(not HAS_TORCH, reason=f"no torch in this Blender's Python ({sys.executable})")
+def test_damaged_fields_are_trained_again_with_a_warning(scene, tmp_path, installed):
+    blend = shot(scene, tmp_path, "IMAGE", "NEURAL")
+    reference = serial(installed, blend, tmp_path)
+    (saved,) = (blend.parent / "gravlensx_fields").glob("*.glxfields")
+    whole = saved.read_bytes()
+    saved.write_bytes(whole[: len(whole) // 2])  # torn, as a copy cut short would leave it
+    log = ok(start(installed, blend, "1:4:1", tmp_path / "out", tmp_path / "profile-next"))
+    assert log.count("cannot be used") == 1 and "training them again" in log, log[-2000:]
+    # Training is seeded: the fields trained again render what the first ones did.
+    farm = frames_in(tmp_path / "out")
+    for n in FRAMES:
+        assert np.array_equal(farm[n], reference[n]), n
+    assert not [p for p in saved.parent.iterdir() if p != saved]  # no temporary file left

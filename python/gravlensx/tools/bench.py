@@ -25,7 +25,7 @@ import numpy as np
 
 from .. import DEFAULT_MAP_TOLERANCE, DEFAULT_TOLERANCE, _optional, load_scene, render
 from .metrics import exit_angle_errors, exit_angles, pareto_front, psnr
-from .report import machine
+from .report import machine, repository_file
 
 PASSES = ["combined", "direction", "status", "evaluations"]
 REFERENCE_TOLERANCE = 1e-11
@@ -37,15 +37,7 @@ PAIR_ROUNDS = 2
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    here = Path(__file__).resolve()
-    default_scene = next(
-        (
-            str(c / "examples" / "two_black_holes.json")
-            for c in [Path.cwd(), *here.parents]
-            if (c / "examples" / "two_black_holes.json").exists()
-        ),
-        "examples/two_black_holes.json",
-    )
+    default_scene = repository_file("examples/two_black_holes.json")
     p.add_argument("--scene", default=default_scene, help="scene file (default: the two-hole paper scene)")
     p.add_argument("--width", type=int, default=320)
     p.add_argument("--height", type=int, default=180)

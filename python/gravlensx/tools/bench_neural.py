@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -20,7 +19,7 @@ import numpy as np
 
 from .. import SceneError, _optional, load_scene, render, save_image
 from .metrics import COLUMNS, image_metrics, psnr
-from .report import machine
+from .report import provenance
 
 # The paper's training cost (GravLensX, Sun et al., ICCV 2025): per near field
 # about 13.8 GPU-hours and for the far field 33.5, on RTX 3090s (35.6 TFLOP/s
@@ -261,16 +260,6 @@ def _calibration_row(first: list[str], c: dict[str, Any]) -> str:
     """A calibration table's row: its first cells, then PSNR per column and the render time."""
     cells = [*first, *(f"{v:.2f}" for v in c["psnr"].values()), f"{c['seconds']:.1f}"]
     return "| " + " | ".join(cells) + " |"
-
-
-def provenance() -> dict[str, str]:
-    """Where and when a scene's numbers were measured: machine, UTC date, commit."""
-    try:
-        head = subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True, text=True, timeout=10)
-        commit = head.stdout.strip() or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        commit = "unknown"
-    return {"machine": machine(), "date": time.strftime("%Y-%m-%d", time.gmtime()), "commit": commit}
 
 
 def write_markdown(results: list[dict], path: Path) -> None:

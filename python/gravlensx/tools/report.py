@@ -5,8 +5,21 @@ from __future__ import annotations
 
 import os
 import platform
+import subprocess
+import time
 from collections.abc import Sequence
 from pathlib import Path
+
+
+def repository_file(relative: str) -> str:
+    """A file of the repository (an example scene, a .blend), looked for from
+    the current folder and from this package's folders up; ``relative`` as it
+    is when neither has it."""
+    here = Path(__file__).resolve()
+    for folder in [Path.cwd(), *here.parents]:
+        if (folder / relative).exists():
+            return str(folder / relative)
+    return relative
 
 
 def machine() -> str:
@@ -21,6 +34,16 @@ def machine() -> str:
         pass
     system = f"{platform.system()} {platform.release()}"
     return f"{cpu}, {os.cpu_count()} logical cores, {system}, Python {platform.python_version()}"
+
+
+def provenance() -> dict[str, str]:
+    """Where and when a scene's numbers were measured: machine, UTC date, commit."""
+    try:
+        head = subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True, text=True, timeout=10)
+        commit = head.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        commit = "unknown"
+    return {"machine": machine(), "date": time.strftime("%Y-%m-%d", time.gmtime()), "commit": commit}
 
 
 def text_row(cells: Sequence[str], columns: Sequence[tuple[str, int]]) -> str:
