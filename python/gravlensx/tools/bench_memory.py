@@ -193,10 +193,11 @@ def run(args: argparse.Namespace) -> int:
         f"Written by `gravlensx bench-memory` (python/gravlensx/tools/bench_memory.py); measured on "
         f"{measured['date']} at commit {measured['commit']}, {measured['machine']}.",
         "",
-        "Each row is a fresh process: its high-water mark while rendering the two-hole scene with every pass "
-        f"({', '.join(PASSES)}), minus its resident size before. The goal is at most {GOAL_FACTOR:g}× the "
-        f"passes' bytes plus {GOAL_SLACK_MB:.0f} MB. *cli* renders and writes an EXR per pass; *blender* traces one "
-        "frame in Image output into Blender images (Cycles' own buffers not counted).",
+        "Each row is a fresh process: its high-water mark while rendering the two-hole scene, minus its resident "
+        f"size before. The goal is at most {GOAL_FACTOR:g}× the bytes of the passes the render asks the core for, "
+        f"plus {GOAL_SLACK_MB:.0f} MB. *cli* renders every pass ({', '.join(PASSES)}) and writes an EXR of each; "
+        "*blender* traces one frame in Image output, the passes it shows (combined, sky, disk, alpha, direction), "
+        "into Blender's RGBA float images (Cycles' own buffers not counted).",
         "",
     ]
     (out / "memory.md").write_text("\n".join(head + table) + "\n")
