@@ -231,9 +231,15 @@ pub fn run_polling<T: Send>(
     poll(py);
     let result = py.detach(|| {
         std::thread::scope(|scope| {
-            let handle = scope.spawn(work);
-            while !handle.is_finished() {
-                std::thread::sleep(Duration::from_millis(50));
+            // The worker says when it is done, so a short render returns at
+            // once rather than at the next poll; a panic drops the sender.
+            let (done, finished) = std::sync::mpsc::channel::<()>();
+            let handle = scope.spawn(move || {
+                let out = work();
+                let _ = done.send(());
+                out
+            });
+            while let Err(std::sync::mpsc::RecvTimeoutError::Timeout) = finished.recv_timeout(Duration::from_millis(50)) {
                 Python::attach(&mut poll);
             }
             handle.join()
