@@ -59,6 +59,11 @@ pub struct SegmentHit {
     pub triangle: u32,
 }
 
+/// Up to this many triangles are tested one by one, without a hierarchy
+/// (obvhs's traversal needs its root to be an inner node: one triangle
+/// alone would be missed).
+const BRUTE_FORCE_UP_TO: usize = 16;
+
 /// Boxes are padded by this share of the geometry's largest extent, a
 /// hundred times the f32 rounding of a clipped segment.
 const BOX_PAD: f64 = 1e-5;
@@ -69,7 +74,8 @@ pub struct Geometry {
     tris: Vec<Tri>,
     /// For each of `tris`, its index in input order.
     input_index: Vec<u32>,
-    bvh: CwBvh,
+    /// None for `BRUTE_FORCE_UP_TO` triangles or fewer.
+    bvh: Option<CwBvh>,
     lo: DVec3,
     hi: DVec3,
     /// The boxes' origin: the centre of [lo, hi].
@@ -109,9 +115,13 @@ impl Geometry {
                 Aabb::new(Vec3A::new(l.x as f32, l.y as f32, l.z as f32), Vec3A::new(h.x as f32, h.y as f32, h.z as f32))
             })
             .collect();
-        let bvh = build_cwbvh(&boxes, BvhBuildParams::medium_build(), &mut std::time::Duration::default());
-        let ordered: Vec<Tri> = bvh.primitive_indices.iter().map(|&i| tris[i as usize]).collect();
-        let input_index = bvh.primitive_indices.clone();
+        let bvh = (tris.len() > BRUTE_FORCE_UP_TO)
+            .then(|| build_cwbvh(&boxes, BvhBuildParams::medium_build(), &mut std::time::Duration::default()));
+        let input_index: Vec<u32> = match &bvh {
+            Some(b) => b.primitive_indices.clone(),
+            None => (0..tris.len() as u32).collect(),
+        };
+        let ordered: Vec<Tri> = input_index.iter().map(|&i| tris[i as usize]).collect();
         let objects = meshes.len();
         Geometry { tris: ordered, input_index, bvh, lo: lo - DVec3::splat(pad), hi: hi + DVec3::splat(pad), center, pad, objects }
     }
@@ -144,6 +154,7 @@ impl Geometry {
         if self.tris.is_empty() || !a.is_finite() || !b.is_finite() || !(d.length_squared() > 0.0) {
             return None;
         }
+        let Some(bvh) = &self.bvh else { return self.first_hit_brute_force(a, b) };
         // The part of the segment inside the geometry's box (slabs).
         let (mut t0, mut t1) = (0.0f64, 1.0f64);
         for k in 0..3 {
@@ -171,7 +182,7 @@ impl Geometry {
         let ray = Ray::new(origin - direction * slack, direction, 0.0, ((t1 - t0) * len) as f32 + 2.0 * slack);
         let mut best: Option<(f64, u32, i32)> = None;
         let mut hit = RayHit::none();
-        self.bvh.ray_traverse(ray, &mut hit, |_, id| {
+        bvh.ray_traverse(ray, &mut hit, |_, id| {
             let t = &self.tris[id];
             let Some(u) = segment_triangle(a, d, t) else { return f32::INFINITY };
             let k = self.input_index[id];

@@ -121,6 +121,20 @@ fn bvh_finds_what_brute_force_finds() {
     }
     println!("{hits} of {n} segments hit, {on_ball} on the sphere");
     assert!(hits > 500 && on_ball > 50, "{hits} hits, {on_ball} on the sphere");
+    // Meshes of 1 … 40 triangles (the smallest are tested one by one).
+    let mut small_hits = 0;
+    for n in 1..=40u32 {
+        let (v, t) = (&soup.0[..9 * n as usize], &soup.1[..3 * n as usize]);
+        let small = Geometry::new(&[Mesh { index: 1, vertices: v, triangles: t }]);
+        for _ in 0..500 {
+            let a = rng.vec(-6.0, 6.0);
+            let b = a + 12.0 * rng.unit();
+            let h = small.first_hit(a, b);
+            assert_eq!(h, small.first_hit_brute_force(a, b), "{n} triangles, segment {a} → {b}");
+            small_hits += h.is_some() as usize;
+        }
+    }
+    assert!(small_hits > 200, "{small_hits}");
     // Segments far outside, and degenerate ones, hit nothing.
     assert_eq!(g.first_hit(DVec3::splat(100.0), DVec3::splat(101.0)), None);
     assert_eq!(g.first_hit(DVec3::ZERO, DVec3::ZERO), None);
