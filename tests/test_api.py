@@ -44,6 +44,7 @@ def test_render_returns_every_pass_with_its_shape_and_dtype():
         "steps": 1,
         "evaluations": 1,
         "status": 1,
+        "object": 1,
     }
     assert set(out) == set(channels)
     for name, c in channels.items():
@@ -51,6 +52,8 @@ def test_render_returns_every_pass_with_its_shape_and_dtype():
         assert out[name].dtype == np.float32, name
         assert np.isfinite(out[name]).all(), name
     assert out.stats["rays"] == 1200 and out.stats["failed"] == 0
+    # No geometry: no surface is met anywhere.
+    assert (out["object"] == -1).all() and out.stats["hits"] == 0
 
 
 def test_shadow_edge_matches_the_analytic_critical_angle():

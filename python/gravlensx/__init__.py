@@ -24,11 +24,13 @@ import numpy as np
 from . import _core, _optional
 from ._core import Cancelled
 from ._errors import SceneError, SceneTypeError
+from ._geometry import Mesh, core_geometry
 from ._request import Progress, RenderResult, SceneLike, finite_safe, prepare, render_result, settings, to_json
 from ._stats import RenderStats
 
 __all__ = [
     "Cancelled",
+    "Mesh",
     "RenderResult",
     "RenderStats",
     "SceneError",
@@ -101,6 +103,7 @@ def render(
     fallback: bool = True,
     trust: str | Mapping[str, Any] | None = None,
     segment_samples: tuple[int, int] | None = None,
+    geometry: Sequence[Mesh | Mapping[str, Any]] | None = None,
 ) -> RenderResult:
     """Render ``scene`` through ``camera`` (default: the scene's own camera).
 
@@ -125,6 +128,12 @@ def render(
     flagged rays are traced classically before the map compares them).
     progress(done_rows, total_rows) is called from this thread about ten
     times a second; returning False cancels (raises Cancelled), as does Ctrl-C.
+    geometry: objects (:class:`Mesh`, or mappings with ``vertices`` (N, 3),
+    ``triangles`` (K, 3), ``index``) in world space; a ray ends on the first
+    surface along its bent path (status 3; ``object`` pass = the index,
+    ``position``/``direction`` = the origin, 10⁻³ M before the hit along
+    the tangent, and the tangent, of a ray that continues to it). Classical
+    methods only.
     The GIL is released while rendering. An argument of the wrong type
     raises SceneError (also a TypeError) naming it before any work starts.
     """
@@ -144,7 +153,10 @@ def render(
         segment_samples=segment_samples,
     )
     method = opts.pop("method")
+    meshes = core_geometry(geometry)
     if method == "neural":
+        if meshes is not None:
+            raise SceneError("geometry", "the neural method does not meet geometry; use a classical method")
         return _neural_render(scene, camera, fields, opts)
     neural_only = (("fields", fields), ("trust", opts.pop("trust")), ("segment_samples", opts.pop("segment_samples")))
     for name, value in neural_only:
@@ -152,7 +164,7 @@ def render(
             raise SceneError(name, f"only used with method='neural', not {method!r}")
     if not opts.pop("fallback"):
         raise SceneError("fallback", f"False only means something with method='neural', not {method!r}")
-    images, stats = _core.render(*prepare(scene, camera), method=method, **opts)
+    images, stats = _core.render(*prepare(scene, camera), method=method, geometry=meshes, **opts)
     if stats["failed"]:
         warnings.warn(
             f"{stats['failed']} of {stats['rays']} rays failed (step budget or non-finite values); "
@@ -205,16 +217,20 @@ def trace_rays(
     step: float | None = None,
     max_steps: int | None = None,
     progress: Progress | None = None,
+    geometry: Sequence[Mesh | Mapping[str, Any]] | None = None,
 ) -> dict[str, np.ndarray]:
     """Trace past-directed null rays from ``origins`` along the spatial
-    coordinate ``directions`` (both (N, 3)). Returns status (N,) (0 sky,
-    1 captured, 2 failed), position (N, 3) exit point, direction (N, 3) unit
-    exit direction, steps (N,) and evaluations (N,)."""
+    coordinate ``directions`` (both (N, 3)), ending on the surfaces of
+    ``geometry`` (as for :func:`render`). Returns status (N,) (0 sky,
+    1 captured, 2 failed, 3 hit a surface), position (N, 3) exit point (the
+    point on the surface for a hit), direction (N, 3) unit exit direction
+    (the tangent at the surface, along the integration), object (N,) (the
+    object index, −1 where none was hit), steps (N,) and evaluations (N,)."""
     text, base = to_json(scene, "scene")
     opts = settings(method=method, tolerance=tolerance, step=step, max_steps=max_steps, progress=progress)
     o = _as_rows("origins", origins)
     d = _as_rows("directions", directions)
-    return _core.trace_rays(text, o, d, base_dir=base, **opts)
+    return _core.trace_rays(text, o, d, base_dir=base, geometry=core_geometry(geometry), **opts)
 
 
 def sample_rays(

@@ -31,6 +31,7 @@ def render(
     sampling: str = "map",
     map_tolerance: float | None = None,
     disk_tolerance: float | None = None,
+    geometry: list[tuple[int, npt.NDArray[np.float32], npt.NDArray[np.uint32]]] | None = None,
 ) -> tuple[dict[str, npt.NDArray[np.float32]], RenderStats]: ...
 def trace_rays(
     scene_json: str,
@@ -42,6 +43,7 @@ def trace_rays(
     step: float | None = None,
     max_steps: int | None = None,
     progress: Callable[[int, int], Any] | None = None,
+    geometry: list[tuple[int, npt.NDArray[np.float32], npt.NDArray[np.uint32]]] | None = None,
 ) -> dict[str, np.ndarray]: ...
 def validate_scene(scene_json: str, base_dir: str | None = None) -> dict[str, Any]: ...
 def absolute_texture_paths(scene_json: str, base_dir: str) -> str: ...

@@ -19,6 +19,8 @@ class RenderStats(TypedDict):
     escaped: int
     captured: int
     failed: int
+    #: Samples that ended on a surface of the render's geometry.
+    hits: NotRequired[int]
     steps: int
     evaluations: int
     max_steps: int
