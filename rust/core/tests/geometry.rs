@@ -37,8 +37,11 @@ impl Rng {
     }
 }
 
+/// A mesh's vertices and triangles, flat.
+type Flat = (Vec<f32>, Vec<u32>);
+
 /// A UV sphere: (vertices, triangles) flat, `rings` × `segments` quads.
-fn sphere(center: DVec3, radius: f64, rings: usize, segments: usize) -> (Vec<f32>, Vec<u32>) {
+fn sphere(center: DVec3, radius: f64, rings: usize, segments: usize) -> Flat {
     let mut v = Vec::new();
     for i in 0..=rings {
         let theta = std::f64::consts::PI * i as f64 / rings as f64;
@@ -64,7 +67,7 @@ fn schwarzschild(sky: f64) -> Scene {
     parse_scene(&json, None).unwrap()
 }
 
-fn with_geometry(mut scene: Scene, meshes: &[(i64, &(Vec<f32>, Vec<u32>))]) -> Scene {
+fn with_geometry(mut scene: Scene, meshes: &[(i64, &Flat)]) -> Scene {
     let m: Vec<Mesh> = meshes.iter().map(|&(index, (v, t))| Mesh { index, vertices: v, triangles: t }).collect();
     scene.set_geometry(&m, "geometry").unwrap();
     scene
