@@ -6,7 +6,7 @@ use glam::DVec3;
 
 use crate::integrator::{Interp, LaneRhs, Rhs, Step, Y};
 use crate::lanes::{Real, F4, LANES, V3};
-use crate::metric::{Lu4, Metric4, WOODBURY_MAX_HOLES};
+use crate::metric::{Lu4, Metric4};
 // The metric algebra lives in `metric`; these keep `geodesic::` paths working.
 pub use crate::metric::{lower, null_momentum, past_directed_vt};
 use crate::spacetime::{Phase, Spacetime};
@@ -82,8 +82,9 @@ pub fn ray_with_impact_parameter(st: &Spacetime, b: f64, distance: f64) -> (DVec
 
 /// The ray ODE in Euclidean path length τ: dx/dτ = v/|v|, dp/dτ = (dp/dλ)/|v|.
 /// Path length makes the step size a geometric quantity (in M) everywhere.
-/// `T = F4` evaluates four rays in lockstep (at most three holes, no
-/// reference formulation: see `PathLengthRhs::lockstep`).
+/// `T = F4` evaluates four rays in lockstep (any number of holes unless
+/// `Spacetime::inverse` is `ScalarLu`, no reference formulation: see
+/// `PathLengthRhs::lockstep`).
 pub struct PathLengthRhs<'a, T = f64> {
     pub spacetime: &'a Spacetime,
     pub p_t: T,
@@ -120,7 +121,7 @@ impl Rhs for PathLengthRhs<'_> {
 impl<'a> PathLengthRhs<'a, F4> {
     /// Whether four rays of `spacetime` can be evaluated in lockstep.
     pub fn lockstep(spacetime: &'a Spacetime) -> bool {
-        !spacetime.force_general_inverse && (1..=WOODBURY_MAX_HOLES).contains(&spacetime.holes.len())
+        !spacetime.force_general_inverse && spacetime.inverse.lockstep(spacetime.holes.len())
     }
 }
 
@@ -130,11 +131,7 @@ impl LaneRhs<F4> for PathLengthRhs<'_, F4> {
         let st = self.spacetime;
         let x = V3::new(y[0], y[1], y[2]);
         let p = [self.p_t, y[3], y[4], y[5]];
-        let (mut d, ok) = match st.holes.len() {
-            1 => st.phase_n::<F4, 1>(x, p, with_energy),
-            2 => st.phase_n::<F4, 2>(x, p, with_energy),
-            _ => st.phase_n::<F4, 3>(x, p, with_energy),
-        };
+        let (mut d, ok) = st.phase_any::<F4>(x, p, with_energy);
         if !F4::all(ok) {
             scalar_lanes(st, &mut d, x, p, ok, with_energy);
         }

@@ -63,6 +63,32 @@ pub fn metric_from_parts(parts: impl Iterator<Item = (f64, DVec3)>) -> Metric4 {
     g
 }
 
+/// `metric_from_parts` for one ray or several: the same operations in the
+/// same order, so a lane holds the bits the scalar function computes.
+#[inline(always)]
+pub fn metric_lanes<T: Real>(f: &[T], l: &[V3<T>]) -> [[T; 4]; 4] {
+    let (zero, one) = (T::splat(0.0), T::splat(1.0));
+    let mut g = [[zero; 4]; 4];
+    g[0][0] = -one;
+    g[1][1] = one;
+    g[2][2] = one;
+    g[3][3] = one;
+    for (&f, l) in f.iter().zip(l) {
+        let l = [one, l.x, l.y, l.z];
+        for i in 0..4 {
+            for j in i..4 {
+                g[i][j] = g[i][j] + f * l[i] * l[j];
+            }
+        }
+    }
+    for i in 0..4 {
+        for j in 0..i {
+            g[i][j] = g[j][i];
+        }
+    }
+    g
+}
+
 /// Lower an index: p_μ = g_{μν} v^ν.
 pub fn lower(g: &Metric4, v: [f64; 4]) -> [f64; 4] {
     let mut p = [0.0; 4];
@@ -114,11 +140,10 @@ pub fn null_momentum(g: &Metric4, dir: DVec3) -> Option<[f64; 4]> {
     Some(lower(g, [vt, dir.x, dir.y, dir.z]))
 }
 
-/// Most holes for which `kerr_schild_raise` is used. From four holes on,
-/// assembling g (30 FLOP per hole) and factoring it 4×4 costs as much as the
-/// N×N elimination or less (L has rank ≤ 4, so the small system grows
-/// without carrying more information).
-pub const WOODBURY_MAX_HOLES: usize = 3;
+/// Hole counts up to which `woodbury` (and the right-hand side around it) is
+/// instantiated for the exact count, so its loops unroll; more holes take
+/// `woodbury_dyn`, the same operations on heap buffers.
+pub const WOODBURY_UNROLLED_HOLES: usize = 8;
 
 /// Smallest pivot, relative to the largest entry of its row, that the N×N
 /// elimination accepts. Round-off in the solve grows like the inverse of this
@@ -126,19 +151,25 @@ pub const WOODBURY_MAX_HOLES: usize = 3;
 pub const WOODBURY_MIN_PIVOT: f64 = 1e-4;
 
 /// v^μ = g^{μν} p_ν by Woodbury for g = η + Σ_k f_k l_k l_kᵀ, and with
-/// `want_gtt` also g^{tt} (NaN otherwise). `f` and `l` (spatial parts, l_t = 1)
-/// hold at most `WOODBURY_MAX_HOLES` entries. None where a pivot check of
-/// `woodbury` fails.
+/// `want_gtt` also g^{tt} (NaN otherwise), for any number of holes. `f` and
+/// `l` (spatial parts, l_t = 1) hold one entry per hole. None where a pivot
+/// check of `woodbury` fails.
 pub fn kerr_schild_raise(f: &[f64], l: &[DVec3], p: [f64; 4], want_gtt: bool) -> Option<([f64; 4], f64)> {
     fn solve<const N: usize>(f: &[f64], l: &[DVec3], p: [f64; 4]) -> ([f64; 4], f64, bool) {
         woodbury::<f64, N>(std::array::from_fn(|k| f[k]), std::array::from_fn(|k| V3::from_glam(l[k])), p)
     }
-    assert!(f.len() == l.len() && f.len() <= WOODBURY_MAX_HOLES);
+    assert!(f.len() == l.len());
     let (v, gtt, ok) = match f.len() {
         0 => return Some(([-p[0], p[1], p[2], p[3]], -1.0)),
         1 => solve::<1>(f, l, p),
         2 => solve::<2>(f, l, p),
-        _ => solve::<3>(f, l, p),
+        3 => solve::<3>(f, l, p),
+        4 => solve::<4>(f, l, p),
+        5 => solve::<5>(f, l, p),
+        6 => solve::<6>(f, l, p),
+        7 => solve::<7>(f, l, p),
+        8 => solve::<8>(f, l, p),
+        _ => woodbury_dyn::<f64>(f, &l.iter().map(|&v| V3::from_glam(v)).collect::<Vec<_>>(), p),
     };
     ok.then_some((v, if want_gtt { gtt } else { f64::NAN }))
 }
@@ -220,6 +251,145 @@ pub fn woodbury<T: Real, const N: usize>(f: [T; N], l: [V3<T>; N], p: [T; 4]) ->
         gtt = gtt + y[k][1];
     }
     (v, gtt, ok)
+}
+
+/// `woodbury` for a hole count known only at run time, on heap buffers: the
+/// same operations in the same order, so it gives `woodbury::<T, N>`'s bits.
+pub fn woodbury_dyn<T: Real>(f: &[T], l: &[V3<T>], p: [T; 4]) -> ([T; 4], T, T::Mask) {
+    let n = f.len();
+    let one = T::splat(1.0);
+    let ps = V3::new(p[1], p[2], p[3]);
+    // Row j of M is m[j * n..(j + 1) * n].
+    let mut m = vec![one; n * n];
+    let mut b = vec![[one; 2]; n];
+    let mut scale = vec![one; n];
+    for j in 0..n {
+        for k in 0..n {
+            if j != k {
+                m[j * n + k] = f[j] * (l[j].dot(l[k]) - one);
+                scale[j] = scale[j].max(m[j * n + k].abs());
+            }
+        }
+        b[j] = [f[j] * (l[j].dot(ps) - p[0]), -f[j]];
+    }
+    let mut ok = T::ge(one, T::splat(0.0));
+    let mut inv_d = vec![one; n];
+    for c in 0..n {
+        for i in c + 1..n {
+            let swap = m[i * n + c].abs().gt(m[c * n + c].abs());
+            for k in 0..n {
+                let (u, w) = (m[c * n + k], m[i * n + k]);
+                m[c * n + k] = T::select(swap, w, u);
+                m[i * n + k] = T::select(swap, u, w);
+            }
+            for k in 0..2 {
+                let (u, w) = (b[c][k], b[i][k]);
+                b[c][k] = T::select(swap, w, u);
+                b[i][k] = T::select(swap, u, w);
+            }
+            let (u, w) = (scale[c], scale[i]);
+            scale[c] = T::select(swap, w, u);
+            scale[i] = T::select(swap, u, w);
+        }
+        let d = m[c * n + c];
+        ok = T::and(ok, d.abs().ge(T::splat(WOODBURY_MIN_PIVOT) * scale[c]));
+        inv_d[c] = one / d;
+        for i in c + 1..n {
+            let q = m[i * n + c] * inv_d[c];
+            for k in c + 1..n {
+                m[i * n + k] = m[i * n + k] - q * m[c * n + k];
+            }
+            b[i][0] = b[i][0] - q * b[c][0];
+            b[i][1] = b[i][1] - q * b[c][1];
+        }
+    }
+    let mut y = vec![[one; 2]; n];
+    for i in (0..n).rev() {
+        let mut s = b[i];
+        for k in i + 1..n {
+            s[0] = s[0] - m[i * n + k] * y[k][0];
+            s[1] = s[1] - m[i * n + k] * y[k][1];
+        }
+        y[i] = [s[0] * inv_d[i], s[1] * inv_d[i]];
+    }
+    let mut v = [-p[0], p[1], p[2], p[3]];
+    let mut gtt = -one;
+    for k in 0..n {
+        v[0] = v[0] + y[k][0];
+        v[1] = v[1] - y[k][0] * l[k].x;
+        v[2] = v[2] - y[k][0] * l[k].y;
+        v[3] = v[3] - y[k][0] * l[k].z;
+        gtt = gtt + y[k][1];
+    }
+    (v, gtt, ok)
+}
+
+/// g⁻¹p and, with `want_gtt`, g^{tt} (NaN otherwise) by `Lu4`'s
+/// factorisation and solve, for one ray or several in lockstep: the same
+/// pivots (the first row of largest magnitude) and the same operations in
+/// the same order, so each lane holds `Lu4`'s bits. A lane's row exchange is
+/// a selection: the pivot's row index is carried as a number and each
+/// candidate row swaps where it matches.
+#[inline(always)]
+pub fn lu4_raise<T: Real>(g: &[[T; 4]; 4], p: [T; 4], want_gtt: bool) -> ([T; 4], T) {
+    let (zero, one, half) = (T::splat(0.0), T::splat(1.0), T::splat(0.5));
+    let mut lu = *g;
+    // Right-hand sides carried through the row exchanges: p and e_t.
+    let mut rhs = [[p[0], one], [p[1], zero], [p[2], zero], [p[3], zero]];
+    for k in 0..4 {
+        let mut best = lu[k][k].abs();
+        let mut piv = T::splat(k as f64);
+        for (i, row) in lu.iter().enumerate().skip(k + 1) {
+            let beat = row[k].abs().gt(best);
+            best = T::select(beat, row[k].abs(), best);
+            piv = T::select(beat, T::splat(i as f64), piv);
+        }
+        for i in k + 1..4 {
+            let at = T::splat(i as f64);
+            let swap = T::and(piv.gt(at - half), piv.lt(at + half));
+            for j in 0..4 {
+                let (u, w) = (lu[k][j], lu[i][j]);
+                lu[k][j] = T::select(swap, w, u);
+                lu[i][j] = T::select(swap, u, w);
+            }
+            for j in 0..2 {
+                let (u, w) = (rhs[k][j], rhs[i][j]);
+                rhs[k][j] = T::select(swap, w, u);
+                rhs[i][j] = T::select(swap, u, w);
+            }
+        }
+        let d = lu[k][k];
+        for i in k + 1..4 {
+            let m = lu[i][k] / d;
+            lu[i][k] = m;
+            for j in k + 1..4 {
+                lu[i][j] = lu[i][j] - m * lu[k][j];
+            }
+        }
+    }
+    (lu_solve(&lu, &rhs, 0), if want_gtt { lu_solve(&lu, &rhs, 1)[0] } else { T::splat(f64::NAN) })
+}
+
+/// Forward and back substitution of `Lu4::solve` for right-hand side `c`.
+/// A function, not a closure: a caller compiled for AVX2 inlines it.
+#[inline(always)]
+fn lu_solve<T: Real>(lu: &[[T; 4]; 4], rhs: &[[T; 2]; 4], c: usize) -> [T; 4] {
+    let mut y = [T::splat(0.0); 4];
+    for i in 0..4 {
+        let mut s = rhs[i][c];
+        for j in 0..i {
+            s = s - lu[i][j] * y[j];
+        }
+        y[i] = s;
+    }
+    for i in (0..4).rev() {
+        let mut s = y[i];
+        for j in i + 1..4 {
+            s = s - lu[i][j] * y[j];
+        }
+        y[i] = s / lu[i][i];
+    }
+    y
 }
 
 /// LU factorisation with partial pivoting of a 4×4 matrix.

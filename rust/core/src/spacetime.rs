@@ -15,7 +15,7 @@
 use glam::{DMat3, DVec3};
 
 use crate::lanes::{Real, V3};
-use crate::metric::{metric_from_parts, woodbury};
+use crate::metric::{lu4_raise, metric_from_parts, metric_lanes, woodbury, woodbury_dyn, WOODBURY_UNROLLED_HOLES};
 pub use crate::metric::{metric_from_terms, HoleTerm, Lu4, Metric4};
 
 /// One black hole, as the spacetime sees it.
@@ -346,6 +346,7 @@ pub struct LocalGeometry<'a> {
     holes: &'a [KerrHole],
     cores: SmallList<HoleCore<f64>>,
     general: bool,
+    inverse: Inverse,
 }
 
 impl LocalGeometry<'_> {
@@ -363,7 +364,7 @@ impl LocalGeometry<'_> {
             w[2] += wi.y;
             w[3] += wi.z;
         }
-        let sol = raise(self.cores.as_slice(), &|| self.metric, w, false, self.general).0;
+        let sol = raise(self.cores.as_slice(), &|| self.metric, w, false, self.general, self.inverse).0;
         [-sol[0], -sol[1], -sol[2], -sol[3]]
     }
 }
@@ -378,16 +379,29 @@ fn raise_one<T: Real>(f: T, l: V3<T>, p: [T; 4]) -> ([T; 4], T) {
 }
 
 /// g^{μν} p_ν (and g^{tt} when `want_gtt`) from the hole cores: closed form for
-/// one hole, Woodbury up to `WOODBURY_MAX_HOLES`, else (or where the small
-/// system is ill-conditioned, or `general`) the 4×4 LU of the metric.
+/// one hole, Woodbury where `inverse` takes it for this count, else (or where
+/// the small system is ill-conditioned, or `general`) the 4×4 LU of the metric.
 #[inline(always)]
-fn raise(cs: &[HoleCore<f64>], metric: &dyn Fn() -> Metric4, p: [f64; 4], want_gtt: bool, general: bool) -> ([f64; 4], f64) {
-    if !general {
+fn raise(
+    cs: &[HoleCore<f64>],
+    metric: &dyn Fn() -> Metric4,
+    p: [f64; 4],
+    want_gtt: bool,
+    general: bool,
+    inverse: Inverse,
+) -> ([f64; 4], f64) {
+    if !general && inverse.woodbury(cs.len()) {
         let woodbury_n = |n: usize| match n {
+            0 => None,
             1 => Some(raise_one(cs[0].f, cs[0].l, p)),
             2 => woodbury_cores::<f64, 2>(cs.try_into().unwrap(), p),
             3 => woodbury_cores::<f64, 3>(cs.try_into().unwrap(), p),
-            _ => None,
+            _ => {
+                let f: Vec<f64> = cs.iter().map(|c| c.f).collect();
+                let l: Vec<V3<f64>> = cs.iter().map(|c| c.l).collect();
+                let (v, gtt, ok) = woodbury_dyn(&f, &l, p);
+                ok.then_some((v, gtt))
+            }
         };
         if let Some((v, gtt)) = woodbury_n(cs.len()) {
             return (v, if want_gtt { gtt } else { f64::NAN });
@@ -411,6 +425,47 @@ pub struct Spacetime {
     /// Use the reference formulation everywhere: Jacobians of l and the
     /// general 4×4 solve, even for one hole (tests compare the two paths).
     pub force_general_inverse: bool,
+    /// How the velocity is raised for each hole count (default `Inverse::Auto`).
+    pub inverse: Inverse,
+}
+
+/// How g^{μν} p_ν is computed, by hole count; every choice but `ScalarLu`
+/// steps rays four at a time for any count.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Inverse {
+    /// The closed form for one hole, Woodbury below `LU_FROM_HOLES` holes,
+    /// the 4×4 LU of the assembled metric from there (on the lanes): the
+    /// cheapest for each count.
+    Auto,
+    /// Woodbury's N×N system for every count (cost ∝ N³).
+    Woodbury,
+    /// Woodbury up to three holes; from four, the 4×4 LU one ray at a time
+    /// and no lockstep. tests/many_holes.rs and the `many_holes` benchmark
+    /// compare the other choices against it in the same process.
+    ScalarLu,
+}
+
+/// From this many holes `Inverse::Auto` assembles g (linear in N) and
+/// factors it 4×4 instead of eliminating Woodbury's N×N system (cubic in N):
+/// L has rank ≤ 4, so the small system grows without carrying more.
+pub const LU_FROM_HOLES: usize = 4;
+
+impl Inverse {
+    /// Whether `n` holes are raised by Woodbury (the closed form for one).
+    #[inline(always)]
+    pub fn woodbury(self, n: usize) -> bool {
+        match self {
+            Inverse::Auto => n < LU_FROM_HOLES,
+            Inverse::Woodbury => true,
+            Inverse::ScalarLu => n <= 3,
+        }
+    }
+
+    /// Whether rays of `n` holes step four at a time.
+    #[inline(always)]
+    pub fn lockstep(self, n: usize) -> bool {
+        n >= 1 && (self != Inverse::ScalarLu || n <= 3)
+    }
 }
 
 /// Everything an integrator needs at one point for one momentum.
@@ -427,7 +482,7 @@ pub struct PhaseDerivative {
 
 impl Spacetime {
     pub fn new(holes: Vec<KerrHole>) -> Self {
-        Spacetime { holes, force_general_inverse: false }
+        Spacetime { holes, force_general_inverse: false, inverse: Inverse::Auto }
     }
 
     /// Per-hole terms with Jacobians at `x` (the reference formulation).
@@ -460,7 +515,7 @@ impl Spacetime {
     pub fn local_geometry(&self, x: DVec3) -> LocalGeometry<'_> {
         let cores = self.cores(x);
         let metric = metric_from_parts(cores.as_slice().iter().map(|c| (c.f, c.l.glam())));
-        LocalGeometry { metric, holes: &self.holes, cores, general: self.force_general_inverse }
+        LocalGeometry { metric, holes: &self.holes, cores, general: self.force_general_inverse, inverse: self.inverse }
     }
 
     /// Hole `k`'s core at `x`, for one ray or several.
@@ -475,10 +530,11 @@ impl Spacetime {
     /// g^{μν} p_ν, dp_i/dλ and (`with_lapse`) the lapse at (x, p), p = (p_t, p_x, p_y, p_z).
     ///
     /// Each hole's r, f and l are computed once (`HoleCore`), the velocity is
-    /// raised by the closed form (one hole), Woodbury (two, three) or the
-    /// 4×4 LU, and each hole's force uses the contracted gradient ∂(l·v)
-    /// instead of the Jacobian of l. Up to three holes the cores live in an
-    /// array of the exact count, so the loops unroll.
+    /// raised by the closed form (one hole), Woodbury (any other count) or,
+    /// where Woodbury's small system is ill-conditioned, the 4×4 LU, and each
+    /// hole's force uses the contracted gradient ∂(l·v) instead of the
+    /// Jacobian of l. Up to `WOODBURY_UNROLLED_HOLES` holes the cores live in
+    /// an array of the exact count, so the loops unroll.
     #[inline]
     pub fn phase_derivative(&self, x: DVec3, p: [f64; 4], with_lapse: bool) -> PhaseDerivative {
         if self.force_general_inverse {
@@ -491,12 +547,11 @@ impl Spacetime {
     /// `phase_derivative` on the lane type, no reference formulation.
     #[inline(always)]
     pub(crate) fn phase(&self, x: V3<f64>, p: [f64; 4], with_lapse: bool) -> Phase<f64> {
-        let (d, ok) = match self.holes.len() {
-            1 => self.phase_n::<f64, 1>(x, p, with_lapse),
-            2 => self.phase_n::<f64, 2>(x, p, with_lapse),
-            3 => self.phase_n::<f64, 3>(x, p, with_lapse),
-            _ => (self.phase_lu(x, p, with_lapse), true),
-        };
+        let n = self.holes.len();
+        if !self.inverse.lockstep(n) {
+            return self.phase_lu(x, p, with_lapse);
+        }
+        let (d, ok) = self.phase_any::<f64>(x, p, with_lapse);
         if ok {
             d
         } else {
@@ -504,31 +559,79 @@ impl Spacetime {
         }
     }
 
-    /// The right-hand side for N ≤ 3 holes (closed form or Woodbury), for one
-    /// ray or several in lockstep, and where the Woodbury pivot check held.
+    /// The right-hand side for one ray or several in lockstep (the closed
+    /// form, Woodbury or the 4×4 LU as `inverse` says), and where the Woodbury
+    /// pivot check held (everywhere for the LU): `phase_n` for the exact
+    /// count up to `WOODBURY_UNROLLED_HOLES`, `phase_dyn` beyond.
     #[inline(always)]
-    pub(crate) fn phase_n<T: Real, const N: usize>(&self, x: V3<T>, p: [T; 4], with_lapse: bool) -> (Phase<T>, T::Mask) {
-        // Loops, not `array::from_fn`: its closures are separate functions that
-        // a caller compiled for AVX2 would not inline.
-        let mut cs = [HoleCore::default(); N];
-        let mut f = [T::default(); N];
-        let mut l = [V3::default(); N];
-        for k in 0..N {
-            cs[k] = self.core(k, x);
-            f[k] = cs[k].f;
-            l[k] = cs[k].l;
+    pub(crate) fn phase_any<T: Real>(&self, x: V3<T>, p: [T; 4], with_lapse: bool) -> (Phase<T>, T::Mask) {
+        const _: () = assert!(WOODBURY_UNROLLED_HOLES == 8);
+        match self.holes.len() {
+            1 => self.phase_n::<T, 1>(x, p, with_lapse),
+            2 => self.phase_n::<T, 2>(x, p, with_lapse),
+            3 => self.phase_n::<T, 3>(x, p, with_lapse),
+            4 => self.phase_n::<T, 4>(x, p, with_lapse),
+            5 => self.phase_n::<T, 5>(x, p, with_lapse),
+            6 => self.phase_n::<T, 6>(x, p, with_lapse),
+            7 => self.phase_n::<T, 7>(x, p, with_lapse),
+            8 => self.phase_n::<T, 8>(x, p, with_lapse),
+            _ => self.phase_dyn(x, p, with_lapse),
         }
-        let (v, gtt, ok) = if N == 1 {
-            let (v, gtt) = raise_one(f[0], l[0], p);
-            (v, gtt, T::ge(T::splat(1.0), T::splat(0.0)))
+    }
+
+    /// `phase_n` for a count known only at run time (more than
+    /// `WOODBURY_UNROLLED_HOLES`), with the cores on the heap.
+    #[inline(never)]
+    fn phase_dyn<T: Real>(&self, x: V3<T>, p: [T; 4], with_lapse: bool) -> (Phase<T>, T::Mask) {
+        let n = self.holes.len();
+        let mut cs = Vec::with_capacity(n);
+        let mut f = Vec::with_capacity(n);
+        let mut l = Vec::with_capacity(n);
+        for k in 0..n {
+            let c = self.core(k, x);
+            f.push(c.f);
+            l.push(c.l);
+            cs.push(c);
+        }
+        let (v, gtt, ok) = if self.inverse.woodbury(n) {
+            woodbury_dyn::<T>(&f, &l, p)
         } else {
-            woodbury::<T, N>(f, l, p)
+            let (v, gtt) = lu4_raise(&metric_lanes(&f, &l), p, with_lapse);
+            (v, gtt, T::ge(T::splat(1.0), T::splat(0.0)))
         };
         (self.phase_from_cores(&cs, v, gtt, with_lapse), ok)
     }
 
-    /// The right-hand side with the 4×4 LU of the metric (four holes or more,
-    /// and where Woodbury's small system is ill-conditioned).
+    /// The right-hand side for exactly N holes (closed form or Woodbury), for
+    /// one ray or several in lockstep, and where the Woodbury pivot check held.
+    #[inline(always)]
+    pub(crate) fn phase_n<T: Real, const N: usize>(&self, x: V3<T>, p: [T; 4], with_lapse: bool) -> (Phase<T>, T::Mask) {
+        // Loops, not `array::from_fn`: its closures are separate functions that
+        // a caller compiled for AVX2 would not inline. `None` entries, not
+        // default cores: only their tags are written before the loop fills them.
+        let mut cs: [Option<HoleCore<T>>; N] = [None; N];
+        let mut f = [T::default(); N];
+        let mut l = [V3::default(); N];
+        for k in 0..N {
+            let c = self.core(k, x);
+            f[k] = c.f;
+            l[k] = c.l;
+            cs[k] = Some(c);
+        }
+        let (v, gtt, ok) = if N == 1 {
+            let (v, gtt) = raise_one(f[0], l[0], p);
+            (v, gtt, T::ge(T::splat(1.0), T::splat(0.0)))
+        } else if self.inverse.woodbury(N) {
+            woodbury::<T, N>(f, l, p)
+        } else {
+            let (v, gtt) = lu4_raise(&metric_lanes(&f, &l), p, with_lapse);
+            (v, gtt, T::ge(T::splat(1.0), T::splat(0.0)))
+        };
+        (self.phase_from_cores(cs.iter().flatten(), v, gtt, with_lapse), ok)
+    }
+
+    /// The right-hand side with the 4×4 LU of the metric, one ray (`ScalarLu`
+    /// from four holes, and where Woodbury's small system is ill-conditioned).
     fn phase_lu(&self, x: V3<f64>, p: [f64; 4], with_lapse: bool) -> Phase<f64> {
         let n = self.holes.len();
         let eval = |cs: &[HoleCore<f64>]| {
@@ -548,7 +651,13 @@ impl Spacetime {
 
     /// dp from the velocity v = g^{μν} p_ν, and the lapse from g^{tt}.
     #[inline(always)]
-    fn phase_from_cores<T: Real>(&self, cs: &[HoleCore<T>], v: [T; 4], gtt_inv: T, with_lapse: bool) -> Phase<T> {
+    fn phase_from_cores<'c, T: Real + 'c>(
+        &self,
+        cs: impl IntoIterator<Item = &'c HoleCore<T>>,
+        v: [T; 4],
+        gtt_inv: T,
+        with_lapse: bool,
+    ) -> Phase<T> {
         let vs = V3::new(v[1], v[2], v[3]);
         let zero = T::splat(0.0);
         let mut dp = V3::new(zero, zero, zero);
