@@ -537,8 +537,8 @@ impl Scene {
     /// Check the objects `meshes` (the `geometry` argument: `root`[i] is
     /// meshes[i]) and build their hierarchy into the scene; an empty list
     /// leaves the scene without geometry. Each object needs a vertex and a
-    /// triangle, finite vertices, vertex indices in range, and an index in
-    /// 0 ..= `MAX_OBJECT_INDEX` that no other object has.
+    /// triangle, finite vertices within ±`MAX_EXTENT`, vertex indices in
+    /// range, and an index in 0 ..= `MAX_OBJECT_INDEX` that no other object has.
     pub fn set_geometry(&mut self, meshes: &[Mesh], root: &str) -> Result<()> {
         let mut seen: std::collections::HashMap<i64, usize> = std::collections::HashMap::new();
         for (i, m) in meshes.iter().enumerate() {
@@ -562,9 +562,12 @@ impl Scene {
             if m.triangles.is_empty() {
                 return Err(InputError::new(field("triangles"), "is empty"));
             }
-            if let Some(k) = m.vertices.iter().position(|v| !v.is_finite()) {
+            if let Some(k) = m.vertices.iter().position(|v| !(v.is_finite() && (*v as f64).abs() <= MAX_EXTENT)) {
                 let v = &m.vertices[3 * (k / 3)..3 * (k / 3) + 3];
-                return Err(InputError::new(format!("{}[{}]", field("vertices"), k / 3), format!("must be finite, got {v:?}")));
+                return Err(InputError::new(
+                    format!("{}[{}]", field("vertices"), k / 3),
+                    format!("must be finite and within ±{MAX_EXTENT:e} M, got {v:?}"),
+                ));
             }
             if let Some(k) = m.triangles.iter().position(|&t| t as usize >= n) {
                 let t = &m.triangles[3 * (k / 3)..3 * (k / 3) + 3];

@@ -376,6 +376,26 @@ fn the_map_with_geometry_matches_the_full_trace() {
 }
 
 #[test]
+fn degenerate_and_far_meshes_build_and_trace() {
+    // Zero-area triangles, a mesh at the largest coordinates allowed, and a
+    // flat one: the BVH builds, rays trace, and nothing is hit that is not there.
+    let zero = (vec![1.0f32; 3 * 120], (0..120).collect::<Vec<u32>>());
+    let far = sphere(DVec3::splat(9e14), 1e14, 8, 16);
+    let (mut fv, mut ft) = (Vec::new(), Vec::new());
+    for k in 0..30u32 {
+        fv.extend([k as f32, 5.0, 0.0, k as f32 + 1.0, 5.0, 0.0, k as f32, 5.0, 1.0]);
+        ft.extend([3 * k, 3 * k + 1, 3 * k + 2]);
+    }
+    let flat = (fv, ft);
+    let scene = with_geometry(schwarzschild(100.0), &[(0, &zero), (1, &far), (2, &flat)]);
+    let rays: Vec<(DVec3, DVec3)> =
+        (0..200).map(|k| (DVec3::new(0.0, -20.0, 0.0), DVec3::new((k as f64 - 100.0) / 50.0, 1.0, 0.2))).collect();
+    let ends = scene.ray_tracer(TraceSettings::new(Method::Adaptive)).trace_rays(&rays, &mut |_, _| {});
+    assert!(ends.iter().all(|e| e.position.is_finite() && e.direction.is_finite()));
+    assert!(ends.iter().all(|e| e.status != RayStatus::Hit || e.object == 2));
+}
+
+#[test]
 fn geometry_is_checked_by_field() {
     let (v, t) = sphere(DVec3::ZERO, 1.0, 4, 8);
     let mut scene = schwarzschild(100.0);
@@ -386,6 +406,8 @@ fn geometry_is_checked_by_field() {
     assert_eq!(err(&[ok, Mesh { index: 1, triangles: &[0, 1, 999], ..ok }]), "geometry[1].triangles[0]");
     let mut bad = v.clone();
     bad[7] = f32::NAN;
+    assert_eq!(err(&[Mesh { vertices: &bad, ..ok }]), "geometry[0].vertices[2]");
+    bad[7] = 3e38;
     assert_eq!(err(&[Mesh { vertices: &bad, ..ok }]), "geometry[0].vertices[2]");
     assert_eq!(err(&[Mesh { vertices: &[], ..ok }]), "geometry[0].vertices");
     assert_eq!(err(&[Mesh { triangles: &[], ..ok }]), "geometry[0].triangles");
