@@ -178,6 +178,14 @@ def test_einstein_ring_radius_matches_the_schwarzschild_lens_equation():
     assert primary.min() > rho_in - 1 and primary.max() < rho_out + 1, (primary.min(), primary.max(), rho_in, rho_out)
     assert abs(primary.mean() - predicted) < 1.0, (primary.mean(), predicted)
     print(f"ring: mean radius {primary.mean():.3f} px, predicted {predicted:.3f} px ({rho_in:.2f} … {rho_out:.2f})")
+    # The lensing map finds the same ring, and the thin photon-ring images, pixel for pixel.
+    fast = gravlensx.render(
+        schwarzschild(-camera, size, size, vfov),
+        geometry=[{"vertices": v, "triangles": t, "index": 0}],
+        passes=["status", "object"],
+    )
+    assert np.array_equal(fast["status"], out["status"]) and np.array_equal(fast["object"], out["object"])
+    assert fast.stats["traced"] < out.stats["traced"] / 2
 
 
 def test_map_and_full_agree_on_what_is_hit():
