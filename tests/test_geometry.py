@@ -197,3 +197,26 @@ def test_map_and_full_agree_on_what_is_hit():
     assert full.stats["hits"] > 300
     assert np.array_equal(full["status"], fast["status"]) and np.array_equal(full["object"], fast["object"])
     assert fast.stats["traced"] < full.stats["traced"]
+
+
+def test_supersampled_hit_pixels_average_their_hits_only():
+    scene = dict(
+        FLAT,
+        camera={
+            "position": [0, 0, 0],
+            "look_at": [0, 1, 0],
+            "up": [0, 0, 1],
+            "vfov_deg": 60,
+            "width": 24,
+            "height": 16,
+        },
+    )
+    one = gravlensx.render(scene, geometry=[PLATE], sampling="full")
+    four = gravlensx.render(scene, geometry=[PLATE], sampling="full", samples=2)
+    hit = four["status"][..., 0] == 3
+    assert four.stats["hits"] > 4 * 100 and (four["object"][..., 0][hit] == 4).all()
+    # Every hit pixel's averaged origin still lies 1e-3 M before the plate along its direction.
+    np.testing.assert_allclose((four["position"][hit] + 1e-3 * four["direction"][hit])[:, 1], 5.0, atol=2e-4)
+    # Silhouette pixels are partly covered: alpha between the sky's 0 and the plate's 1.
+    alpha = four["alpha"][..., 0]
+    assert ((alpha > 0) & (alpha < 1)).any() and (one["alpha"][..., 0] % 1 == 0).all()
