@@ -8,6 +8,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 import gravlensx
 from analytic import critical_coordinate_angle, einstein_ring_edges
@@ -220,3 +222,37 @@ def test_supersampled_hit_pixels_average_their_hits_only():
     # Silhouette pixels are partly covered: alpha between the sky's 0 and the plate's 1.
     alpha = four["alpha"][..., 0]
     assert ((alpha > 0) & (alpha < 1)).any() and (one["alpha"][..., 0] % 1 == 0).all()
+
+
+coordinate = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True, width=32),
+    st.sampled_from([0.0, 1.0, -3.0, 5.0, 1e-30, 3e38, 1e16]),
+)
+vertex_index = st.one_of(st.integers(min_value=-2, max_value=8), st.sampled_from([2**32, 2**40]))
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    st.lists(st.lists(coordinate, min_size=3, max_size=3), min_size=0, max_size=8),
+    st.lists(st.lists(vertex_index, min_size=3, max_size=3), min_size=0, max_size=8),
+    st.one_of(st.integers(min_value=-3, max_value=3), st.just(2**24), st.just(2**70)),
+)
+def test_arbitrary_meshes_raise_a_named_error_or_render_finite_passes(vertices, triangles, index):
+    """Whatever the arrays hold: a SceneError naming a field of geometry[0],
+    or finite passes, statuses 0…3 and object −1 or the index."""
+    big = any(v >= 2**62 for t in triangles for v in t)  # beyond int64: an object array
+    mesh = {
+        "vertices": np.array(vertices, dtype=np.float64).reshape(-1, 3),
+        "triangles": np.array(triangles, dtype=object if big else np.int64).reshape(-1, 3),
+        "index": index,
+    }
+    scene = schwarzschild(-20.0, 6, 4, 60.0)
+    try:
+        out = gravlensx.render(scene, geometry=[mesh], sampling="full")
+    except gravlensx.SceneError as e:
+        assert e.field.startswith("geometry[0]"), e
+        return
+    for name, arr in out.items():
+        assert np.isfinite(arr).all(), name
+    assert set(np.unique(out["status"])) <= {0.0, 1.0, 3.0}
+    assert set(np.unique(out["object"])) <= {-1.0, float(index)}
