@@ -14,6 +14,9 @@
 //! which needs an N×N solve instead of a general 4×4 one. Each l_k is null for
 //! η (l_k·η l_k = 0), so the small system has a unit diagonal once multiplied
 //! by F. For one hole it is the closed form g^{μν} = η^{μν} − f l^μ l^ν.
+//! The elimination costs ∝ N³ while assembling g costs ∝ N and its 4×4 LU is
+//! fixed, so from four holes the renderer factors g instead (`lu4_raise`, on
+//! lanes with `Lu4`'s bits; which one a spacetime uses is `Spacetime::inverse`).
 
 use glam::{DMat3, DVec3};
 
