@@ -20,6 +20,9 @@
   ``--scenes``, ``--examples``, ``--preset``, ``--device``, ``--width``,
   ``--height``, ``--out`` (output stem), ``--fields-dir``, ``--keep-other-scenes``.
 
+``gravlensx bench-memory``: peak memory of renders with every pass against their size:
+  ``--scene``, ``--blend``, ``--sizes``, ``--blender-python``, ``--extension``, ``--out``.
+
 ``gravlensx stress``: the numerical stress suite:
   ``--fast``, ``--only TEXT``, ``--out FOLDER``, ``--neural`` (the neural
   fields' cases), ``--examples`` (with --neural).
