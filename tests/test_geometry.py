@@ -5,6 +5,7 @@ exact Schwarzschild lens equation (tests/analytic.py, by quadrature)."""
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -31,7 +32,7 @@ def sphere(center, radius, rings=32, segments=64):
 
 
 FLAT = {"black_holes": [], "sky": {"radius": 50}}
-PLATE = {
+PLATE: dict[str, Any] = {
     "vertices": np.array([[-2, 5, -2], [2, 5, -2], [2, 5, 2], [-2, 5, 2]], dtype=np.float32),
     "triangles": np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32),
     "index": 4,
@@ -54,7 +55,7 @@ def schwarzschild(camera_y=-40.0, width=128, height=128, vfov=40.0, sky=100.0):
 
 
 def test_a_ray_ends_on_the_first_surface_with_its_point_tangent_and_object():
-    far = dict(PLATE, index=9, vertices=PLATE["vertices"] + np.float32([0, 5, 0]))
+    far = dict(PLATE, index=9, vertices=PLATE["vertices"] + np.array([0, 5, 0], np.float32))
     r = gravlensx.trace_rays(FLAT, [[0, 0, 0], [0, 0, 0]], [[0.1, 1, 0.05], [1, 0, 0]], geometry=[PLATE, far])
     assert r["status"].tolist() == [3, 0]
     assert r["object"].tolist() == [4, -1]
@@ -146,9 +147,9 @@ def test_geometry_as_a_whole_is_checked():
     with pytest.raises(gravlensx.SceneError) as e:
         gravlensx.render(schwarzschild(width=8, height=8), geometry=[PLATE, dict(PLATE)])
     assert e.value.field == "geometry[1].index"
-    with pytest.raises(TypeError) as e:
-        gravlensx.render(schwarzschild(width=8, height=8), geometry=PLATE)
-    assert e.value.field == "geometry"
+    with pytest.raises(TypeError) as not_a_list:
+        gravlensx.render(schwarzschild(width=8, height=8), geometry=PLATE)  # type: ignore[arg-type]
+    assert getattr(not_a_list.value, "field", None) == "geometry"
     with pytest.raises(gravlensx.SceneError) as e:
         gravlensx.render(schwarzschild(width=8, height=8), method="neural", geometry=[PLATE])
     assert e.value.field == "geometry"
@@ -193,7 +194,10 @@ def test_einstein_ring_radius_matches_the_schwarzschild_lens_equation():
 def test_map_and_full_agree_on_what_is_hit():
     v, t = sphere([0, 20, 0], 2.0)
     scene = schwarzschild(width=96, height=64)
-    g = [{"vertices": v, "triangles": t, "index": 1}, PLATE | {"vertices": PLATE["vertices"] + np.float32([6, -25, 0])}]
+    g = [
+        {"vertices": v, "triangles": t, "index": 1},
+        PLATE | {"vertices": PLATE["vertices"] + np.array([6, -25, 0], np.float32)},
+    ]
     full = gravlensx.render(scene, geometry=g, sampling="full", passes=["status", "object"])
     fast = gravlensx.render(scene, geometry=g, passes=["status", "object"])
     assert full.stats["hits"] > 300
