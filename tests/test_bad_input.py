@@ -156,6 +156,19 @@ def test_unreadable_texture_file(tmp_path):
         gravlensx.render(scene)
 
 
+def test_a_setting_the_method_ignores_is_refused_by_name():
+    for kwargs, field in (
+        ({"step": 0.1}, "step"),
+        ({"method": "rk4", "tolerance": 1e-6}, "tolerance"),
+        ({"method": "euler", "tolerance": 1e-6}, "tolerance"),
+    ):
+        with pytest.raises(gravlensx.SceneError, match="does nothing with method") as e:
+            gravlensx.render(BASE, **kwargs)
+        assert e.value.field == field
+        with pytest.raises(gravlensx.SceneError, match="does nothing with method"):
+            gravlensx.trace_rays(BASE, [[0, 0, 0]], [[1, 0, 0]], **kwargs)
+
+
 @pytest.mark.parametrize(
     "kwargs,field",
     [

@@ -226,7 +226,18 @@ def settings(**values: Any) -> dict[str, Any]:
     for name, value in values.items():
         check, optional = _CHECKS[name]
         out[name] = None if value is None and optional else check(name, value)
+    unused, instead = _IGNORED_BY.get(out.get("method"), (None, None))
+    if unused is not None and out.get(unused) is not None:
+        raise SceneError(unused, f"does nothing with method={out['method']!r}, which takes {instead}")
     return out
+
+
+#: The setting a classical method would ignore, and the one it takes instead.
+_IGNORED_BY = {
+    "adaptive": ("step", "tolerance (it chooses its own steps)"),
+    "rk4": ("tolerance", "a fixed step"),
+    "euler": ("tolerance", "a fixed step"),
+}
 
 
 def render_result(images: dict[str, np.ndarray], stats: RenderStats) -> RenderResult:
