@@ -226,9 +226,11 @@ def settings(**values: Any) -> dict[str, Any]:
     for name, value in values.items():
         check, optional = _CHECKS[name]
         out[name] = None if value is None and optional else check(name, value)
-    unused, instead = _IGNORED_BY.get(out.get("method"), (None, None))
-    if unused is not None and out.get(unused) is not None:
-        raise SceneError(unused, f"does nothing with method={out['method']!r}, which takes {instead}")
+    method = out.get("method")
+    if method in _IGNORED_BY:
+        unused, instead = _IGNORED_BY[method]
+        if out.get(unused) is not None:
+            raise SceneError(unused, f"does nothing with method={method!r}, which takes {instead}")
     return out
 
 
