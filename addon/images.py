@@ -116,11 +116,8 @@ def as_rgba(pixels: np.ndarray) -> np.ndarray:
 def write_pixels(img: bpy.types.Image, pixels: np.ndarray) -> None:
     """Write (H, W, 1|3|4) pixels into an RGBA image through one temporary
     RGBA copy: our row 0 is the top, Blender's the bottom."""
-    h, w, c = pixels.shape
-    flipped = np.ones((h, w, 4), dtype=np.float32)
-    flipped[..., : min(c, 4)] = pixels[::-1, :, :4]
-    if c == 1:
-        flipped[..., 1:3] = flipped[..., :1]
+    # as_rgba of the flipped view: its one copy when C < 4, ascontiguousarray's when C = 4.
+    flipped = np.ascontiguousarray(as_rgba(pixels[::-1]), dtype=np.float32)
     img.pixels.foreach_set(flipped.ravel())
     img.update()
 

@@ -39,6 +39,12 @@ PLATE: dict[str, Any] = {
 }
 
 
+def looking_along_y(width: int, height: int) -> dict[str, Any]:
+    """Flat space, a 60° camera at the origin looking along +y."""
+    camera = {"position": [0, 0, 0], "look_at": [0, 1, 0], "up": [0, 0, 1], "vfov_deg": 60}
+    return dict(FLAT, camera=dict(camera, width=width, height=height))
+
+
 def schwarzschild(camera_y=-40.0, width=128, height=128, vfov=40.0, sky=100.0):
     return {
         "black_holes": [{"position": [0, 0, 0], "mass": 1}],
@@ -65,17 +71,7 @@ def test_a_ray_ends_on_the_first_surface_with_its_point_tangent_and_object():
 
 
 def test_render_passes_of_hit_pixels():
-    scene = dict(
-        FLAT,
-        camera={
-            "position": [0, 0, 0],
-            "look_at": [0, 1, 0],
-            "up": [0, 0, 1],
-            "vfov_deg": 60,
-            "width": 32,
-            "height": 24,
-        },
-    )
+    scene = looking_along_y(32, 24)
     out = gravlensx.render(scene, geometry=[gravlensx.Mesh(**PLATE)], sampling="full")
     hit = out["status"][..., 0] == 3
     # The plate (±2 M at 5 M) covers 43.6° of the 60° field: the middle of the image.
@@ -206,17 +202,7 @@ def test_map_and_full_agree_on_what_is_hit():
 
 
 def test_supersampled_hit_pixels_average_their_hits_only():
-    scene = dict(
-        FLAT,
-        camera={
-            "position": [0, 0, 0],
-            "look_at": [0, 1, 0],
-            "up": [0, 0, 1],
-            "vfov_deg": 60,
-            "width": 24,
-            "height": 16,
-        },
-    )
+    scene = looking_along_y(24, 16)
     one = gravlensx.render(scene, geometry=[PLATE], sampling="full")
     four = gravlensx.render(scene, geometry=[PLATE], sampling="full", samples=2)
     hit = four["status"][..., 0] == 3

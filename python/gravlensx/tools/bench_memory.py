@@ -113,7 +113,7 @@ def _child(args: list[str], env: dict[str, str] | None = None) -> dict[str, Any]
     return result
 
 
-def measure(kind: str, size: str, args: argparse.Namespace, folder: Path, per_pixel: int) -> dict[str, Any]:
+def measure(kind: str, size: str, args: argparse.Namespace, folder: Path, all_channels: int) -> dict[str, Any]:
     width, height = SIZES[size]
     if kind == "cli":
         out = folder / f"{size}.exr"
@@ -134,8 +134,9 @@ def measure(kind: str, size: str, args: argparse.Namespace, folder: Path, per_pi
         ]
         got = _child(child, env)
     mb = 1e6
-    per_pixel = 4 * got.get("channels", per_pixel // 4)
-    growth, passes = (got["peak"] - got["base"]) / mb, width * height * per_pixel / mb
+    # float32 channels of the passes this render asked for (the Blender child counts its own).
+    bytes_per_pixel = 4 * got.get("channels", all_channels)
+    growth, passes = (got["peak"] - got["base"]) / mb, width * height * bytes_per_pixel / mb
     goal = GOAL_FACTOR * passes + GOAL_SLACK_MB
     return {
         "kind": kind,
@@ -158,12 +159,12 @@ def run(args: argparse.Namespace) -> int:
     kinds = ["cli"] + (["blender"] if args.blender_python else [])
     if args.blender_python and not args.extension:
         raise SystemExit("bench-memory: --blender-python needs --extension (the extension zip)")
-    rows, per_pixel = [], 4 * channels(args.scene)
+    rows, all_channels = [], channels(args.scene)
     print(f"# peak memory growth of a render with every pass; {machine()}")
     with tempfile.TemporaryDirectory(prefix="gravlensx-memory-") as tmp:
         for kind in kinds:
             for size in sizes:
-                row = measure(kind, size, args, Path(tmp), per_pixel)
+                row = measure(kind, size, args, Path(tmp), all_channels)
                 rows.append(row)
                 print(
                     f"{kind:8} {size:6} passes {row['passes_mb']:8.0f} MB, grew {row['growth_mb']:8.0f} MB "
