@@ -1,7 +1,7 @@
 """The compositor and the World, wired for the lensed outputs and put back
 as the user had them. Output Image composites the scene's render (or the
 user's own compositing) over the lensed background; Lensed Scene adds the
-disks' emission over the render, with the near scene's render in front;
+disks' emission over the render;
 Environment puts the lensed panorama in the World. compat.py says how each
 Blender version composites; what the add-on changed is kept in custom
 properties, so it survives saving the .blend."""
@@ -16,7 +16,7 @@ from .images import BACKGROUND_IMAGE, DISK_IMAGE, result_image
 GROUP_NAME = "GravLensX Composite"
 BACKGROUND_NODE = "GravLensX Background"
 OVER_NODE = "GravLensX Alpha Over"
-# Lensed Scene: the near scene's render (inside the lensing sphere) over the rest.
+# What an older version wired for its near scene (taken out where found).
 NEAR_LAYERS_NODE = "GravLensX Near Layers"
 NEAR_OVER_NODE = "GravLensX Near Over"
 ENV_NODE = "GravLensX Environment"
@@ -26,46 +26,17 @@ USE_NODES_KEY = "gravlensx_user_use_nodes"
 WORLD_KEY = "gravlensx_user_background"
 
 
-def ensure_compositor(
-    scene: bpy.types.Scene, on_top: bool = False, near: bpy.types.Scene | None = None
-) -> bpy.types.Node:
+def ensure_compositor(scene: bpy.types.Scene, on_top: bool = False) -> bpy.types.Node:
     """Composite the scene's render (or the user's own compositing) alpha-over
     the lensed background, or (`on_top`: Lensed Scene) our image over the
-    render (alpha 0: added), with the `near` scene's render in front when
-    given; returns the Image node that shows our image."""
+    render (alpha 0: added); returns the Image node that shows our image."""
     ensure = _ensure_group_compositor if compat.GROUP_COMPOSITOR else _ensure_scene_compositor
     tree = ensure(scene, on_top)
     if _is_on_top(tree) != on_top:  # the other arrangement: wire it afresh
         restore_compositor(scene)
         tree = ensure(scene, on_top)
-    if on_top and near is not None:
-        _ensure_near_nodes(tree, near)
-    else:
-        _remove_near_nodes(tree)  # nothing inside: no second render
+    _remove_near_nodes(tree)  # an older version's near scene: no second render
     return tree.nodes[BACKGROUND_NODE]
-
-
-def _ensure_near_nodes(tree: bpy.types.NodeTree, near: bpy.types.Scene) -> None:
-    """Our Alpha Over ── Near Over ── where it went
-    near scene's Render Layers ─┘ (in front)"""
-    layers = tree.nodes.get(NEAR_LAYERS_NODE)
-    if layers is None:
-        over = _over_node(tree)
-        assert over is not None
-        layers = tree.nodes.new("CompositorNodeRLayers")
-        layers.name = NEAR_LAYERS_NODE
-        near_over = tree.nodes.new("CompositorNodeAlphaOver")
-        near_over.name = NEAR_OVER_NODE
-        targets = [link.to_socket for link in over.outputs["Image"].links]
-        back, front = compat.alpha_over_inputs(near_over)
-        tree.links.new(over.outputs["Image"], back)
-        for target in targets:
-            tree.links.new(near_over.outputs["Image"], target)
-        x, y = over.location
-        layers.location, near_over.location = (x, y - 350), (x + 220, y)
-        tree.links.new(layers.outputs["Image"], front)
-    if layers.scene != near:
-        layers.scene = near
 
 
 def _is_on_top(tree: bpy.types.NodeTree) -> bool:

@@ -18,8 +18,9 @@ import numpy as np
 
 import gravlensx
 
-from . import compositor, errors, export, images, jobs, lensed, plan
+from . import compositor, errors, export, geometry, images, jobs, lensed, plan
 from .errors import SceneError
+from .geometry import SceneGeometry
 from .images import BACKGROUND_IMAGE, ENVIRONMENT_IMAGE, PASS_IMAGES, result_image, write_pixels
 from .state import SESSION
 
@@ -29,14 +30,10 @@ FILM_KEY = "gravlensx_user_film_transparent"
 ERROR_COLOUR = (1.0, 0.0, 1.0, 1.0)  # what a frame that could not be traced shows
 
 
-def composite(scene: bpy.types.Scene, on_top: bool = False, depsgraph=None) -> bpy.types.Node:
-    """The compositor wired for the output (compositor.ensure_compositor);
-    Lensed Scene renders the near scene too while anything lies inside the
-    lensing sphere at `depsgraph`'s frame. Returns the node showing our image."""
-    near = None
-    if on_top and scene.camera is not None and scene.camera.type == "CAMERA" and lensed.inside(scene, depsgraph):
-        near = lensed.near_scene(scene)
-    return compositor.ensure_compositor(scene, on_top, near)
+def composite(scene: bpy.types.Scene, on_top: bool = False) -> bpy.types.Node:
+    """The compositor wired for the output (compositor.ensure_compositor).
+    Returns the node showing our image."""
+    return compositor.ensure_compositor(scene, on_top)
 
 
 def sync(scene: bpy.types.Scene) -> None:
@@ -62,6 +59,7 @@ def sync(scene: bpy.types.Scene) -> None:
         del scene[FILM_KEY]
     if lensing and scene.camera is not None and scene.camera.type == "CAMERA":
         lensed.ensure_camera(scene.camera.data)
+        lensed.remove_near_scene(scene)
     elif not lensing:
         lensed.restore(scene)
     if not (s.enabled and s.output == "ENVIRONMENT"):
@@ -81,12 +79,34 @@ class Frame:
         self.desc, self.settings = plan.render_plan(
             scene, depsgraph, environment=self.environment, environment_height=height
         )
+        self.geometry: SceneGeometry | None = None
+        lens = None
+        if self.lensed:
+            self.geometry = self._lensed_geometry(scene, depsgraph)
+            lens = [s.map_scale, s.units_per_mass, self.geometry.digest]
         # Neural: the fields are loaded (or trained again) by `compute`, off the main thread.
         self.fields_preset = plan.neural_preset(scene) if self.settings["method"] == "neural" else None
-        lens = [s.map_scale, s.units_per_mass] if self.lensed else None
         self.key = json.dumps([self.desc, self.settings, self.environment, lens], sort_keys=True)
         self.map = lensed.LensMap(scene, depsgraph, self.desc, self.key) if self.lensed else None
         self.depsgraph = depsgraph
+
+    def _lensed_geometry(self, scene: bpy.types.Scene, depsgraph) -> SceneGeometry:
+        """Lensed Scene: the objects camera rays can meet, and the far
+        boundary beyond which Cycles takes the rays straight. Neural fields
+        do not meet geometry: a frame with objects inside the boundary is
+        traced classically (with a line in the console saying so)."""
+        far = geometry.far_radius(self.desc, geometry.pixel_angle(self.desc["camera"]))
+        found = geometry.scene_geometry(scene, depsgraph, self.desc["camera"]["position"], far)
+        if found.meshes and self.settings["method"] == "neural":
+            print(
+                f"GravLensX: frame {scene.frame_current}: neural fields do not meet the scene's "
+                f"{len(found.meshes)} objects; its lensing map is traced classically"
+            )
+            self.desc = export.scene_to_dict(scene, depsgraph)
+            self.settings = plan.classical_settings(scene)
+        if self.settings["method"] != "neural":  # fields keep the sky they were trained with
+            self.desc["sky"]["radius"] = far
+        return found
 
     @property
     def image_name(self) -> str:
@@ -101,7 +121,7 @@ class Frame:
         """Lensed Scene: render through this frame's map (written, or found on disk)."""
         assert self.map is not None
         sync(scene)
-        composite(scene, True, self.depsgraph).image = self.map.use(scene, self.depsgraph)
+        composite(scene, True).image = self.map.use(scene, self.depsgraph)
         SESSION.last_key = self.key
 
     def compute(self, progress=None):
@@ -113,6 +133,8 @@ class Frame:
         settings = dict(self.settings)
         if self.fields_preset is not None:
             settings["fields"] = plan.usable_fields(self.desc, self.fields_preset, settings["fields"])
+        if self.geometry is not None and self.geometry.meshes:
+            settings["geometry"] = self.geometry.meshes
         return gravlensx.render(self.desc, passes=passes, progress=progress, **settings)
 
     def apply(self, scene: bpy.types.Scene, result) -> dict:

@@ -1,23 +1,24 @@
 """Output "Lensed Scene" (Blender 4.5+, Cycles): the scene itself seen
-through the holes. For each frame the core traces the lensing map of the
-frame's camera (per map pixel: exit point on the lensing sphere, exit
-direction, status, transmittance, disk emission); the map is written as float
-EXRs beside the .blend (or the output), each file whole or not at all, with a
-manifest of their digests written last, so farm workers that share the folder
-use a map only when all of it is there; the camera becomes a Cycles custom
-camera (lens_camera.osl) that starts every camera ray at its exit point along
-its exit direction, with the transmittance as throughput. Cycles then renders
-everything beyond the lensing sphere lensed (meshes, volumes, visible lamps,
-the World); the disks' emission is added in the compositor.
+through the holes. For each frame the core traces the camera's rays against
+the scene's own triangles (geometry.py) out to a far boundary, and records
+per map pixel where Cycles should take each ray over: just before the
+surface it met, along the tangent there, or its exit point on the far
+boundary along its exit direction; with the disks' transmittance in front
+and their emission. The map is written as float EXRs beside the .blend (or
+the output), each file whole or not at all, with a manifest of their
+digests written last, so farm workers that share the folder use a map only
+when all of it is there. The camera becomes a Cycles custom camera
+(lens_camera.osl) that starts every camera ray there, with the
+transmittance as throughput: Cycles shades what the ray met with its own
+materials, lights and shadows, and beyond the boundary everything (meshes,
+volumes, visible lamps, the World) straight. The disks' emission is added
+in the compositor.
 
 Only camera rays are lensed: light reaching a surface travels straight, as
-in Cycles. Objects inside the lensing sphere are not seen by the lensed rays
-(they start on the sphere): a second scene ("GravLensX Near <scene>", the
-same objects, a plain copy of the camera clipped at the sphere's radius, a
-transparent film) renders them unlensed, and the compositor lays it over
-the lensed render, as Output Image does with the whole scene. Aperture
-(depth of field) is not applied: each ray starts at its exit point. Camera
-motion blur follows the camera's transform, the map is the frame's.
+in Cycles. A volume is entered at its bounding surface and marched straight
+from there. Aperture (depth of field) is not applied: each ray starts where
+the map says. Camera motion blur follows the camera's transform, the map is
+the frame's.
 """
 
 from __future__ import annotations
@@ -29,16 +30,17 @@ from typing import Any
 
 import bpy
 import numpy as np
-from mathutils import Vector
 
 from . import compat, export
 from .errors import SceneError
-from .export import USER_CAMERA_KEY, user_camera_type
+from .export import USER_CAMERA_KEY
 from .images import DISK_IMAGE, file_digest, read_exr, result_image, save_image, write_atomically, write_pixels
 
 TEXT_NAME = "GravLensX Lens"
 SHADER_FILE = os.path.join(os.path.dirname(__file__), "lens_camera.osl")
-PASSES = ("position", "direction", "status", "alpha", "disk")
+PASSES = ("position", "direction", "status", "object", "transmittance", "disk")
+# The largest extra step back, in M, of a hit's origin (see LensMap.write).
+MAX_BACKOFF = 2.0
 SUFFIXES = ("ray", "position", "disk")
 
 
@@ -54,12 +56,6 @@ def unsupported(scene: bpy.types.Scene) -> str | None:
     if scene.render.engine != "CYCLES":
         return "Lensed Scene renders with Cycles (set the render engine to Cycles)"
     return None
-
-
-def sphere_radius_units(scene: bpy.types.Scene) -> float:
-    """The lensing sphere's radius in Blender units (centred on the camera)."""
-    s = scene.gravlensx
-    return s.sky_radius * s.units_per_mass
 
 
 def lens_text() -> bpy.types.Text:
@@ -89,102 +85,10 @@ def ensure_camera(data: bpy.types.Camera) -> None:
         raise SceneError("output", "the Lensed Scene camera shader did not compile (see the console)")
 
 
+# A scene an older version of the add-on made to render what lay inside the
+# lensing sphere unlensed: taken out wherever it is found.
 NEAR_PREFIX = "GravLensX Near "
-NEAR_KEY = "gravlensx_near_of"  # on a near scene: the scene it renders the inside of
-# Camera settings the near camera copies from the user's camera.
-CAMERA_SETTINGS = (
-    "lens",
-    "lens_unit",
-    "sensor_width",
-    "sensor_height",
-    "sensor_fit",
-    "shift_x",
-    "shift_y",
-    "clip_start",
-    "panorama_type",
-    "fisheye_fov",
-    "fisheye_lens",
-    "latitude_min",
-    "latitude_max",
-    "longitude_min",
-    "longitude_max",
-)
-
-
-def near_scene(scene: bpy.types.Scene) -> bpy.types.Scene:
-    """The scene that renders what lies inside the lensing sphere, unlensed:
-    the same collections and objects, the World, the render size and
-    samples, a transparent film, and a camera that follows the scene's (a
-    Copy Transforms constraint, so animation needs nothing more) with the
-    user's projection, clipped at the sphere's radius."""
-    name = NEAR_PREFIX + scene.name
-    near = bpy.data.scenes.get(name)
-    if near is None or near.get(NEAR_KEY) != scene.name:
-        near = bpy.data.scenes.new(name)
-        near[NEAR_KEY] = scene.name
-    _mirror(scene.collection, near.collection)
-    near.world = scene.world
-    r, nr = scene.render, near.render
-    nr.engine = "CYCLES"
-    for attr in ("resolution_x", "resolution_y", "resolution_percentage", "pixel_aspect_x", "pixel_aspect_y"):
-        setattr(nr, attr, getattr(r, attr))
-    nr.film_transparent = True
-    for attr in ("samples", "seed", "device", "use_denoising", "pixel_filter_type", "filter_width"):
-        setattr(near.cycles, attr, getattr(scene.cycles, attr))
-    cam = near.camera
-    if cam is None:
-        cam = bpy.data.objects.new(NEAR_PREFIX + "Camera", bpy.data.cameras.new(NEAR_PREFIX + "Camera"))
-        near.collection.objects.link(cam)
-        near.camera = cam
-        cam.constraints.new("COPY_TRANSFORMS")
-    cam.constraints[0].target = scene.camera
-    user = scene.camera.data
-    cam.data.type = user_camera_type(user)
-    for attr in CAMERA_SETTINGS:
-        setattr(cam.data, attr, getattr(user, attr))
-    cam.data.clip_end = max(sphere_radius_units(scene), cam.data.clip_start * 1.001)
-    return near
-
-
-def _mirror(source: bpy.types.Collection, target: bpy.types.Collection) -> None:
-    """Link into `target` the children and objects of `source` (the near
-    scene's own camera stays)."""
-    for child in source.children:
-        if child.name not in target.children:
-            target.children.link(child)
-    for child in list(target.children):
-        if child.name not in source.children:
-            target.children.unlink(child)
-    for obj in source.objects:
-        if obj.name not in target.objects:
-            target.objects.link(obj)
-    for obj in list(target.objects):
-        if obj.name not in source.objects and not obj.name.startswith(NEAR_PREFIX):
-            target.objects.unlink(obj)
-
-
-# Object types that render nothing a camera ray could hit.
-INVISIBLE_TYPES = {"EMPTY", "CAMERA", "LIGHT_PROBE", "SPEAKER", "ARMATURE", "LATTICE"}
-
-
-def inside(scene: bpy.types.Scene, depsgraph=None) -> bool:
-    """Whether anything renderable lies (partly) inside the lensing sphere:
-    its world bounding box comes within the radius of the camera."""
-    radius = sphere_radius_units(scene)
-    centre = export.evaluated(scene.camera, depsgraph).matrix_world.translation
-    for original in scene.objects:
-        if original.type in INVISIBLE_TYPES or original.hide_render:
-            continue
-        if original.type == "LIGHT" and original.data.type == "SUN":  # at infinity, never seen
-            continue
-        obj = export.evaluated(original, depsgraph)
-        corners = [obj.matrix_world @ Vector(c) for c in obj.bound_box]
-        lo = Vector([min(c[i] for c in corners) for i in range(3)])
-        hi = Vector([max(c[i] for c in corners) for i in range(3)])
-        nearest = Vector([min(max(centre[i], lo[i]), hi[i]) for i in range(3)])
-        if (nearest - centre).length < radius:
-            return True
-    return False
+NEAR_KEY = "gravlensx_near_of"
 
 
 def remove_near_scene(scene: bpy.types.Scene) -> None:
@@ -200,7 +104,7 @@ def remove_near_scene(scene: bpy.types.Scene) -> None:
 
 def restore(scene: bpy.types.Scene) -> None:
     """Put back every camera this mode changed (but those of scenes still
-    lensing), and take the scene's near scene out."""
+    lensing), and take out a near scene an older version made."""
     remove_near_scene(scene)
     in_use = {
         s.camera.data.name
@@ -276,19 +180,31 @@ class LensMap:
         return whole
 
     def write(self, result) -> None:
-        """The traced passes as the shader's EXRs (any thread: no bpy)."""
+        """The traced passes as the shader's EXRs (any thread: no bpy). A
+        sample hands Cycles a ray where it escaped (from its exit point on
+        the far boundary) or met a surface (from just before the hit, along
+        the tangent there), with the disks' transmittance in front."""
         h, w = self.size[1], self.size[0]
         status = result["status"][..., 0]
-        escaped = status == 0
-        trans = np.where(escaped, 1.0 - result["alpha"][..., 0], 0.0)
-        direction = result["direction"].reshape(-1, 3) @ self.to_camera.T
-        position = (result["position"].reshape(-1, 3) * self.units - self.origin) @ self.to_camera.T
+        escaped, hit = status == 0, status == 3
+        # What each sample's ray goes to: -1 the sky, an object's index, -2 nothing.
+        kind = np.where(escaped, -1, np.where(hit, result["object"][..., 0], -2)).astype(np.int32)
+        trans = np.where(kind >= -1, result["transmittance"][..., 0], 0.0)
+        direction = (result["direction"].reshape(-1, 3) @ self.to_camera.T).reshape(h, w, 3)
+        position = ((result["position"].reshape(-1, 3) * self.units - self.origin) @ self.to_camera.T).reshape(h, w, 3)
+        # The camera blends the origins of a smooth cell's four samples; on a
+        # curved surface that blend lies up to the cell's sagitta behind the
+        # chord, so each hit origin steps back by its distance to its
+        # neighbours on the same object (at most MAX_BACKOFF M): along the
+        # tangent, where the ray is straight to far better than a pixel.
+        back = np.minimum(neighbour_spread(position, kind), MAX_BACKOFF * self.units)
+        position -= np.where(hit, back, 0.0)[..., None] * direction
         ray = np.zeros((h, w, 4), np.float32)
-        ray[..., :3] = direction.reshape(h, w, 3)
+        ray[..., :3] = direction
         ray[..., 3] = trans
         pos = np.zeros((h, w, 4), np.float32)
-        pos[..., :3] = np.where(escaped[..., None], position.reshape(h, w, 3), 0.0)
-        pos[..., 3] = smooth_cells(escaped, trans, ray[..., :3])
+        pos[..., :3] = np.where((kind >= -1)[..., None], position, 0.0)
+        pos[..., 3] = smooth_cells(kind, trans, direction)
         # Disk emission at the frame's resolution (the mean of each map block),
         # alpha 0: the compositor adds it over the render.
         fw, fh = self.frame_size
@@ -344,26 +260,46 @@ def _write_json(path: str, data: dict) -> None:
         json.dump(data, f)
 
 
-def smooth_cells(escaped: np.ndarray, trans: np.ndarray, direction: np.ndarray) -> np.ndarray:
+CORNERS = (
+    (slice(0, -1), slice(0, -1)),
+    (slice(0, -1), slice(1, None)),
+    (slice(1, None), slice(0, -1)),
+    (slice(1, None), slice(1, None)),
+)
+
+
+def smooth_cells(kind: np.ndarray, trans: np.ndarray, direction: np.ndarray) -> np.ndarray:
     """1 at (y, x) where the cell between samples (y, x) and (y + 1, x + 1)
-    may be blended: all four escaped through the same transmittance (no
-    shadow or disk edge) with directions within ~25° (no fold of the map)."""
-    h, w = escaped.shape
+    may be blended: all four rays go to the same thing (the sky, or one
+    object: no shadow, silhouette or disk edge), through the same
+    transmittance, with directions within ~25° (no fold of the map)."""
+    h, w = kind.shape
     out = np.zeros((h, w), np.float32)
     if h < 2 or w < 2:
         return out
-    corners = [
-        (slice(0, -1), slice(0, -1)),
-        (slice(0, -1), slice(1, None)),
-        (slice(1, None), slice(0, -1)),
-        (slice(1, None), slice(1, None)),
-    ]
-    ok = np.ones((h - 1, w - 1), bool)
-    t0, d0 = trans[corners[0]], direction[corners[0]]
-    for c in corners:
-        ok &= escaped[c] & (np.abs(trans[c] - t0) <= 1e-3) & ((direction[c] * d0).sum(-1) >= 0.9)
+    k0, t0, d0 = kind[CORNERS[0]], trans[CORNERS[0]], direction[CORNERS[0]]
+    ok = k0 >= -1
+    for c in CORNERS[1:]:
+        ok &= (kind[c] == k0) & (np.abs(trans[c] - t0) <= 1e-3) & ((direction[c] * d0).sum(-1) >= 0.9)
     out[:-1, :-1] = ok
     return out
+
+
+def neighbour_spread(position: np.ndarray, kind: np.ndarray) -> np.ndarray:
+    """Per sample, the largest distance from its point to a neighbour's
+    (the eight around it) whose ray goes to the same object; 0 alone."""
+    h, w = kind.shape
+    spread = np.zeros((h, w))
+    padded_p = np.pad(position, ((1, 1), (1, 1), (0, 0)), mode="edge")
+    padded_k = np.pad(kind, 1, mode="constant", constant_values=-3)
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            if dy == dx == 0:
+                continue
+            p = padded_p[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
+            same = padded_k[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w] == kind
+            spread = np.maximum(spread, np.where(same, np.linalg.norm(p - position, axis=-1), 0.0))
+    return spread
 
 
 def blank(scene: bpy.types.Scene) -> None:

@@ -44,7 +44,8 @@ class GRAVLENSX_PT_render(bpy.types.Panel):
             box.operator("gravlensx.train_fields", icon="PLAY")
         col.prop(s, "save_passes")
         col.prop(s, "units_per_mass")
-        col.prop(s, "sky_radius")
+        if s.output != "SCENE":  # Lensed Scene sets its far boundary itself
+            col.prop(s, "sky_radius")
         col.template_ID(s, "sky_image", open="image.open")
         col.operator("gravlensx.trace_background", icon="RENDER_STILL")
         col.operator(
@@ -70,12 +71,12 @@ def draw_lensed_scene(col, scene) -> None:
         return
     box.prop(s, "map_scale")
     box.prop(s, "map_dir")
-    radius = lensed.sphere_radius_units(scene)
     for i, line in enumerate(
         (
-            f"Lensed beyond the lensing sphere: {radius:g} BU around the camera (Sky Radius)",
-            "Objects inside the sphere are composited unlensed",
+            "Camera rays bend to the objects they meet; Cycles shades them",
             "Only camera rays are lensed; light reaches surfaces straight",
+            "Volumes are marched straight from their bounding surface",
+            "Not lensed: hair curves, point clouds, Grease Pencil, lamp shapes",
             "Custom cameras run on CPU and OptiX devices; no depth of field",
         )
     ):

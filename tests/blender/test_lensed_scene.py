@@ -69,24 +69,43 @@ def addon():
     return gravlensx
 
 
+def uniform_interior(px: np.ndarray) -> np.ndarray:
+    """Pixels whose 3 × 3 neighbourhood has one colour (no silhouette in it)."""
+    ok = np.ones(px.shape[:2], bool)
+    for axis in (0, 1):
+        for shift in (-1, 1):
+            ok &= (np.abs(np.roll(px, shift, axis=axis) - px) < 1e-3).all(-1)
+    ok[[0, -1], :], ok[:, [0, -1]] = False, False
+    return ok
+
+
 @needs_custom_camera
 def test_with_no_holes_the_lensed_scene_is_the_perspective_render(scene, tmp_path):
+    """The spheres are traced as geometry: Cycles takes each ray over just
+    before a sphere, so inside their silhouettes and in the World the
+    picture is the plain render's, and across a silhouette each sphere's
+    light is the same in all (the map resolves edges at its own samples)."""
+    scene.render.resolution_x, scene.render.resolution_y = 96, 72
     look_along_y(scene.camera, (0, -30, 0))
     world_colour(scene, (0.2, 0.3, 0.5))
     emissive("A", (3, 40, 1), 2.0, colour=(1.0, 0.4, 0.1))
     emissive("B", (-6, 60, -3), 3.0, colour=(0.2, 1.0, 0.3))
     scene.cycles.samples, scene.cycles.seed, scene.cycles.use_denoising = 16, 7, False
     scene.cycles.pixel_filter_type = "BOX"
-    plain = render_pixels(scene, tmp_path / "plain.exr")
+    plain = render_pixels(scene, tmp_path / "plain.exr")[..., :3]
     lensed_setup(scene, tmp_path)
-    scene.gravlensx.sky_radius = 20.0
-    lensed = render_pixels(scene, tmp_path / "lensed.exr")
+    lensed = render_pixels(scene, tmp_path / "lensed.exr")[..., :3]
     assert scene.camera.data.type == "CUSTOM"
-    diff = np.abs(lensed[..., :3] - plain[..., :3])
-    # Within Cycles' noise: the same seed, the same sensor positions.
-    assert diff.mean() < 0.01 * plain[..., :3].mean(), (diff.mean(), plain[..., :3].mean())
-    assert np.percentile(diff, 99) < 0.05, np.percentile(diff, 99)
-    assert plain[..., 0].max() > 1.0  # the spheres are in the picture
+    gx = addon()
+    frame = gx.frame.Frame(scene, bpy.context.evaluated_depsgraph_get())
+    assert frame.geometry.names == ["A", "B"]  # traced, not composited flat
+    inside = uniform_interior(plain) & uniform_interior(lensed)
+    assert inside.mean() > 0.8 and (plain[inside].max(-1) > 1.5).sum() > 15  # the spheres' interiors are in it
+    np.testing.assert_allclose(lensed[inside], plain[inside], atol=1e-3)
+    # Each sphere's light (red: A, green: B), summed over the frame.
+    for channel in (0, 1):
+        total_plain, total_lensed = plain[..., channel].sum(), lensed[..., channel].sum()
+        assert abs(total_lensed - total_plain) < 0.02 * total_plain, (channel, total_lensed, total_plain)
 
 
 def focal_px(scene):
@@ -309,34 +328,27 @@ def test_switching_off_restores_the_users_camera_and_compositor(scene, tmp_path)
 
 
 @needs_custom_camera
-def test_an_object_inside_the_lensing_sphere_stays_visible_in_front(scene, tmp_path):
+def test_an_object_in_front_of_the_hole_hides_its_shadow(scene, tmp_path):
+    """A small sphere 10 BU in front of the camera, between it and the hole:
+    the rays to it barely bend, so it sits where Blender projects it, at its
+    projected size, in its own colour, with the shadow black around it."""
     scene.render.resolution_x = scene.render.resolution_y = 65
     look_along_y(scene.camera, (0, -30, 0))
     world_colour(scene, (0.5, 0.5, 0.5))
     add_hole((0, 0, 0))
-    near = emissive("Near", (0, -20, 0), 0.5, strength=1.0, colour=(0.0, 1.0, 0.0))  # 10 BU away: inside
+    emissive("Near", (0, -20, 0), 0.5, strength=1.0, colour=(0.0, 1.0, 0.0))
     lensed_setup(scene, tmp_path, samples=4)
-    scene.gravlensx.sky_radius = 60.0
     px = render_pixels(scene, tmp_path / "near.exr")
-    # The sphere in front of the shadow, in its own colour, unlensed: where
-    # Blender projects it, its projected size.
     centre = px[30:35, 30:35, :3]
     assert np.allclose(centre, (0.0, 1.0, 0.0), atol=1e-3), centre.mean(axis=(0, 1))
-    green = (px[..., 1] > 0.5) & (px[..., 0] < 0.1)
-    radius_px = math.sqrt(green.sum() / math.pi)
+    coverage = np.clip(px[..., 1] - px[..., 0], 0, 1)  # green over the grey World and the black shadow
+    radius_px = math.sqrt(coverage[20:45, 20:45].sum() / math.pi)
     expected = focal_px(scene) * math.tan(math.asin(0.5 / 10.0))
-    assert abs(radius_px - expected) < 1.0, (radius_px, expected)
-    # Around it the shadow stays black, beyond it the World's grey.
+    assert abs(radius_px - expected) < 0.5, (radius_px, expected)
     ring = px[20:45, 20:45, :3].max(-1)
-    assert (ring[~green[20:45, 20:45]] < 1e-6).sum() > 100
+    assert (ring[coverage[20:45, 20:45] < 1e-3] < 1e-6).sum() > 100  # the shadow around it
     assert abs(np.median(px[..., :3]) - 0.5) < 1e-3
-    assert near.name in bpy.data.scenes["GravLensX Near Scene"].objects
-    assert "GravLensX Near Layers" in compositor(scene).nodes
-    # Moved beyond the sphere, it is lensed, and no second render is made.
-    near.location = (0, 70, 0)
-    far = render_pixels(scene, tmp_path / "far.exr")
-    assert "GravLensX Near Layers" not in compositor(scene).nodes
-    assert far[30:35, 30:35, :3].max() == 0.0  # behind the hole now: the shadow is black
+    assert not any(s.name.startswith("GravLensX Near") for s in bpy.data.scenes)  # one render, no flat copy
 
 
 def test_lensed_scene_says_what_it_needs(scene, tmp_path):

@@ -101,6 +101,7 @@ impl<'a> Film<'a> {
                     }
                     escaped += (if hit { ray } else { s.status == RayStatus::Sky }) as u32;
                     acc.alpha += s.alpha * inv;
+                    acc.transmittance += s.transmittance * inv;
                     acc.steps += s.steps as f32 * inv;
                     acc.evaluations += s.evaluations as f32 * inv;
                 }
@@ -144,6 +145,7 @@ struct Pixel {
     sky: [f32; 3],
     disk: [f32; 3],
     alpha: f32,
+    transmittance: f32,
     direction: [f32; 3],
     position: [f32; 3],
     steps: f32,
@@ -160,6 +162,7 @@ impl Pixel {
             sky: zero,
             disk: zero,
             alpha: 0.0,
+            transmittance: 0.0,
             direction: zero,
             position: zero,
             steps: 0.0,
@@ -179,6 +182,7 @@ fn pass_image(pass: Pass, pixels: &[Pixel], w: usize, rows: usize) -> Image {
             Pass::Sky => data.extend_from_slice(&s.sky),
             Pass::Disk => data.extend_from_slice(&s.disk),
             Pass::Alpha => data.push(s.alpha),
+            Pass::Transmittance => data.push(s.transmittance),
             Pass::Direction => data.extend_from_slice(&s.direction),
             Pass::Position => data.extend_from_slice(&s.position),
             Pass::Steps => data.push(s.steps),

@@ -83,7 +83,58 @@ pub struct Geometry {
     /// Absolute padding of every box, M.
     pad: f64,
     objects: usize,
+    /// Each object's box (unpadded) and index: what `near_objects` measures.
+    object_boxes: Vec<(DVec3, DVec3, i32)>,
 }
+
+/// The two nearest objects a ray's path has passed, by angular clearance
+/// (distance to the object's box over the path length there): what the
+/// lensing map needs to know whether a small object may hide between its
+/// traced rays. Two, so that the clearance from everything but the object a
+/// ray ends on is known at its end.
+#[derive(Clone, Copy, Debug)]
+pub struct Nearest {
+    first: (f64, i32),
+    second: (f64, i32),
+}
+
+impl Default for Nearest {
+    fn default() -> Self {
+        Nearest { first: (f64::INFINITY, -1), second: (f64::INFINITY, -1) }
+    }
+}
+
+impl Nearest {
+    /// Note that the path came within angular clearance `c` of `object`.
+    pub fn note(&mut self, c: f64, object: i32) {
+        if object == self.first.1 {
+            self.first.0 = self.first.0.min(c);
+        } else if c < self.first.0 {
+            self.second = self.first;
+            self.first = (c, object);
+        } else if object == self.second.1 {
+            self.second.0 = self.second.0.min(c);
+        } else if c < self.second.0 {
+            self.second = (c, object);
+        }
+    }
+    /// Only clearances below this can change what is noted.
+    pub fn limit(&self) -> f64 {
+        self.second.0
+    }
+    /// The smallest clearance to any object but `object` (−1: to any).
+    pub fn excluding(&self, object: i32) -> f64 {
+        if self.first.1 == object && object >= 0 {
+            self.second.0
+        } else {
+            self.first.0
+        }
+    }
+}
+
+/// Clearances above this (radians) are never asked about: a cell of the
+/// lensing map spans far less.
+pub const CLEARANCE_CAP: f64 = 1.0;
 
 impl Geometry {
     /// The hierarchy over `meshes` (at least one triangle in all).
@@ -123,7 +174,29 @@ impl Geometry {
         };
         let ordered: Vec<Tri> = input_index.iter().map(|&i| tris[i as usize]).collect();
         let objects = meshes.len();
-        Geometry { tris: ordered, input_index, bvh, lo: lo - DVec3::splat(pad), hi: hi + DVec3::splat(pad), center, pad, objects }
+        let object_boxes = meshes
+            .iter()
+            .filter(|m| !m.vertices.is_empty())
+            .map(|m| {
+                let (mut l, mut h) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+                for v in m.vertices.chunks_exact(3) {
+                    let v = DVec3::new(v[0] as f64, v[1] as f64, v[2] as f64);
+                    (l, h) = (l.min(v), h.max(v));
+                }
+                (l, h, m.index as i32)
+            })
+            .collect();
+        Geometry {
+            tris: ordered,
+            input_index,
+            bvh,
+            lo: lo - DVec3::splat(pad),
+            hi: hi + DVec3::splat(pad),
+            center,
+            pad,
+            objects,
+            object_boxes,
+        }
     }
 
     /// Triangles in all.
@@ -145,6 +218,27 @@ impl Geometry {
     #[inline]
     pub fn overlaps(&self, lo: DVec3, hi: DVec3) -> bool {
         lo.cmple(self.hi).all() && hi.cmpge(self.lo).all()
+    }
+
+    /// Note in `nearest` every object whose box the segment a → b passes
+    /// within `s`·clearance of, for clearances below what `nearest` already
+    /// holds and `CLEARANCE_CAP` (`s`: the path length at b, so the
+    /// clearance is never overstated along the segment). `slack`: how far
+    /// the path may stray from the segment; it is taken off every distance.
+    pub fn note_near(&self, a: DVec3, b: DVec3, s: f64, slack: f64, nearest: &mut Nearest) {
+        if !(s > 0.0) || !a.is_finite() || !b.is_finite() {
+            return;
+        }
+        let limit = s * nearest.limit().min(CLEARANCE_CAP);
+        if segment_box_distance_lower(a, b, self.lo, self.hi) - slack >= limit {
+            return;
+        }
+        for &(lo, hi, object) in &self.object_boxes {
+            let limit = s * nearest.limit().min(CLEARANCE_CAP);
+            if segment_box_distance_lower(a, b, lo, hi) - slack < limit {
+                nearest.note((segment_box_distance(a, b, lo, hi) - slack).max(0.0) / s, object);
+            }
+        }
     }
 
     /// The first triangle the segment a → b meets (smallest fraction u;
@@ -209,6 +303,36 @@ impl Geometry {
         }
         best
     }
+}
+
+/// Distance from point `p` to the box [lo, hi] (0 inside).
+#[inline]
+fn point_box_distance(p: DVec3, lo: DVec3, hi: DVec3) -> f64 {
+    (p - p.clamp(lo, hi)).length()
+}
+
+/// A cheap lower bound of the distance from the segment a → b to the box:
+/// its midpoint's distance less half its length.
+#[inline]
+fn segment_box_distance_lower(a: DVec3, b: DVec3, lo: DVec3, hi: DVec3) -> f64 {
+    point_box_distance(0.5 * (a + b), lo, hi) - 0.5 * (b - a).length()
+}
+
+/// Distance from the segment a → b to the box [lo, hi]: the point's distance
+/// is convex along the segment (the box is convex), so a ternary search
+/// finds its minimum (to 10⁻⁶ of the segment's length: far below a map cell).
+pub fn segment_box_distance(a: DVec3, b: DVec3, lo: DVec3, hi: DVec3) -> f64 {
+    let f = |t: f64| point_box_distance(a + t * (b - a), lo, hi);
+    let (mut t0, mut t1) = (0.0f64, 1.0f64);
+    for _ in 0..30 {
+        let (m0, m1) = (t0 + (t1 - t0) / 3.0, t1 - (t1 - t0) / 3.0);
+        if f(m0) <= f(m1) {
+            t1 = m1;
+        } else {
+            t0 = m0;
+        }
+    }
+    f(0.5 * (t0 + t1)).min(f(0.0)).min(f(1.0))
 }
 
 /// Möller–Trumbore in f64: the fraction u ∈ [0, 1] of the segment a → a + d

@@ -17,6 +17,11 @@ pub enum Pass {
     /// Share of the background hidden by disks or the shadow, 1 channel:
     /// combined = disk + (1 − alpha)·sky.
     Alpha,
+    /// The disks' transmittance in front of where the ray ends, 1 channel:
+    /// of the sky (1 − alpha) or of the surface met, which a renderer shades
+    /// (combined there = disk + transmittance·surface); 0 where captured or
+    /// failed.
+    Transmittance,
     /// Unit exit direction; where the ray met a surface, the tangent there
     /// (the direction of integration, into the surface); zero where
     /// captured or failed. 3 channels.
@@ -40,11 +45,12 @@ pub enum Pass {
 }
 
 impl Pass {
-    pub const ALL: [Pass; 10] = [
+    pub const ALL: [Pass; 11] = [
         Pass::Combined,
         Pass::Sky,
         Pass::Disk,
         Pass::Alpha,
+        Pass::Transmittance,
         Pass::Direction,
         Pass::Position,
         Pass::Steps,
@@ -58,6 +64,7 @@ impl Pass {
             Pass::Sky => "sky",
             Pass::Disk => "disk",
             Pass::Alpha => "alpha",
+            Pass::Transmittance => "transmittance",
             Pass::Direction => "direction",
             Pass::Position => "position",
             Pass::Steps => "steps",

@@ -446,6 +446,18 @@ impl MapBand<'_> {
         if !nodes().all(|r| same_class(first, r)) {
             return false;
         }
+        // An object smaller than the spacing of the nodes may lie between
+        // them: a cell passes only where every node's path keeps clear of
+        // every other object's box by the cell's angular diagonal (twice
+        // the farthest any of the cell's rays lies from a node, for rays
+        // that spread up to twice as fast as in flat space).
+        if nodes().any(|r| r.clearance.is_finite()) {
+            let (a, b) = (self.grid.direction(c.i0, c.j0), self.grid.direction(c.i1, c.j1));
+            let diagonal = a.angle_between(b);
+            if nodes().any(|r| r.clearance < diagonal) {
+                return false;
+            }
+        }
         // How far each hit stays off its disk's annulus over the cell's nodes
         // (0 where one of them is on it): a hit that stays off only has to
         // stay off, so its error may be up to half that, and its redshift is

@@ -68,6 +68,9 @@ pub struct RayRecord {
     /// Traced by a shader's classical fallback because its own method was
     /// not trusted for this ray (the neural shader's flagged rays).
     pub fallback: bool,
+    /// The path's angular clearance from every object but the one it met
+    /// (`trace::RayEnd::clearance`); infinite without geometry.
+    pub clearance: f64,
 }
 
 /// A shader that can serve the lensing map.
@@ -180,6 +183,7 @@ impl LensShader for ClassicalShader<'_> {
                 steps: end.steps,
                 evaluations: end.evaluations,
                 fallback: false,
+                clearance: end.clearance,
             })
             .collect()
     }

@@ -20,6 +20,10 @@ pub struct RaySample {
     pub sky: [f32; 3],
     pub disk: [f32; 3],
     pub alpha: f32,
+    /// The disks' transmittance in front of where the ray ends: of the sky
+    /// (escaped, 1 − alpha) or of the surface met (status Hit); 0 where
+    /// captured or failed.
+    pub transmittance: f32,
     /// Unit exit direction (escaped), or the tangent at the surface met
     /// (status Hit: the direction of integration, into the surface).
     pub direction: [f32; 3],
@@ -55,7 +59,7 @@ impl<'a> Shading<'a> {
             scene,
             observer_ut: if g_cam[0][0] < 0.0 { 1.0 / (-g_cam[0][0]).sqrt() } else { 1.0 },
             need_sky: wants(Pass::Combined) || wants(Pass::Sky),
-            need_disk: wants(Pass::Combined) || wants(Pass::Disk) || wants(Pass::Alpha),
+            need_disk: wants(Pass::Combined) || wants(Pass::Disk) || wants(Pass::Alpha) || wants(Pass::Transmittance),
         }
     }
 
@@ -130,6 +134,7 @@ impl<'a> Shading<'a> {
             sky,
             disk: comp.emitted,
             alpha: if escaped { 1.0 - t } else { 1.0 },
+            transmittance: if escaped || status == RayStatus::Hit { t } else { 0.0 },
             direction: [0.0; 3],
             position: [0.0; 3],
             object: -1,

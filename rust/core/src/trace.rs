@@ -18,7 +18,7 @@ use glam::DVec3;
 
 use crate::disk::DiskPlane;
 use crate::geodesic::{self, euler_step, PathLengthRhs};
-use crate::geometry::Geometry;
+use crate::geometry::{Geometry, Nearest};
 use crate::integrator::dopri5::{attempt, Attempt, Dopri5, StepFailure, Trial, Verdict};
 use crate::integrator::lockstep::attempt4;
 use crate::integrator::rk4::Rk4;
@@ -176,6 +176,11 @@ pub struct RayEnd {
     pub evaluations: u32,
     /// Euclidean coordinate path length τ from the camera to where the ray ended.
     pub path_length: f64,
+    /// With geometry: the smallest angular clearance (distance over path
+    /// length, radians) between the ray's path and the box of any object
+    /// but the one it ended on; infinite when none came within
+    /// `geometry::CLEARANCE_CAP`, 0 where not measured (the Euler baseline).
+    pub clearance: f64,
 }
 
 /// A crossing of a disk's plane (inside its annulus, unless asked for all).
@@ -227,7 +232,7 @@ enum Slots {
 
 impl RayEnd {
     fn new(status: RayStatus, failure: Option<Failure>, position: DVec3, steps: u32, evaluations: u32, path_length: f64) -> Self {
-        RayEnd { status, failure, position, direction: DVec3::ZERO, object: -1, steps, evaluations, path_length }
+        RayEnd { status, failure, position, direction: DVec3::ZERO, object: -1, steps, evaluations, path_length, clearance: f64::INFINITY }
     }
     /// The ray failed for `why` where it stood.
     pub fn failed(why: Failure, position: DVec3, steps: u32, evaluations: u32, path_length: f64) -> Self {
@@ -300,7 +305,11 @@ impl<'a> Tracer<'a> {
             return RayEnd::failed(Failure::InvalidRay, origin, 0, 0, 0.0);
         }
         match self.settings.method {
-            Method::Euler => self.trace_euler(origin, dir.normalize(), which, on_crossing, on_step),
+            Method::Euler => {
+                // The baseline does not measure clearances: with geometry the map traces every sample near it.
+                let end = self.trace_euler(origin, dir.normalize(), which, on_crossing, on_step);
+                RayEnd { clearance: if self.geometry.is_some() { 0.0 } else { f64::INFINITY }, ..end }
+            }
             Method::Rk4 | Method::Adaptive => {
                 let Some(start) = geodesic::ray_start(self.spacetime, origin, dir) else {
                     return RayEnd::failed(Failure::NoNullDirection, origin, 0, 0, 0.0);
@@ -349,7 +358,7 @@ impl<'a> Tracer<'a> {
         dopri.seed(k0, e0);
         let mut rk4 = Rk4::new(self.settings.step);
         rk4.seed(k0, e0);
-        RayRun { rhs, e0, y: start.y, dopri, rk4, trial: None, h_max: 0.0, steps: 0, evaluations: 1, tau: 0.0 }
+        RayRun { rhs, e0, y: start.y, dopri, rk4, trial: None, h_max: 0.0, steps: 0, evaluations: 1, tau: 0.0, near: Nearest::default() }
     }
 
     /// Set up the next step of `run` (its bound, and for the adaptive method
@@ -424,22 +433,35 @@ impl<'a> Tracer<'a> {
         if let Some(stop) = self.events(step, Slots::Momentum(p_t), which, on_crossing) {
             let ye = step.at(stop.theta);
             let path = run.tau + stop.theta * step.h;
+            self.note_near(run, step, at(&ye), path);
             let tangent = || {
                 let dy = run.rhs.eval(&ye);
                 DVec3::new(dy[0], dy[1], dy[2]).normalize()
             };
-            return Some(match (stop.status, stop.surface) {
+            let end = match (stop.status, stop.surface) {
                 (RayStatus::Sky, _) => RayEnd::sky(at(&ye), tangent(), run.steps, run.evaluations + 1, path),
                 (RayStatus::Hit, Some((x, object))) => RayEnd::hit(x, tangent(), object, run.steps, run.evaluations + 1, path),
                 _ => RayEnd::captured(at(&ye), run.steps, run.evaluations, path),
-            });
+            };
+            return Some(RayEnd { clearance: run.near.excluding(end.object), ..end });
         }
+        self.note_near(run, step, at(&step.y1), run.tau + step.h);
         run.tau += step.h;
         if step.energy1 > self.settings.energy_limit * run.e0 {
-            return Some(RayEnd::captured(at(&step.y1), run.steps, run.evaluations, run.tau));
+            let end = RayEnd::captured(at(&step.y1), run.steps, run.evaluations, run.tau);
+            return Some(RayEnd { clearance: run.near.excluding(-1), ..end });
         }
         run.y = step.y1;
         None
+    }
+
+    /// Note the objects the step's path (from its start to `end`, path
+    /// length `s` there) passes near, for the ray's clearance.
+    fn note_near(&self, run: &mut RayRun<'a>, step: &Step, end: DVec3, s: f64) {
+        if let Some(g) = self.geometry {
+            let start = DVec3::new(step.y0[0], step.y0[1], step.y0[2]);
+            g.note_near(start, end, s, step_sag(step), &mut run.near);
+        }
     }
 
     /// Whether `trace_rays` steps rays in lockstep with these settings.
@@ -758,6 +780,8 @@ struct RayRun<'a> {
     steps: u32,
     evaluations: u32,
     tau: f64,
+    /// The objects the path has passed nearest (with geometry).
+    near: Nearest,
 }
 
 fn step_failure(why: StepFailure) -> Failure {

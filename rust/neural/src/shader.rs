@@ -667,6 +667,7 @@ impl<'a> NeuralShader<'a> {
             steps: ray.segments,
             evaluations: ray.evals,
             fallback: false,
+            clearance: f64::INFINITY, // neural renders take no geometry
         }
     }
 
@@ -869,6 +870,7 @@ impl LensShader for NeuralShader<'_> {
             steps: 0,
             evaluations: 0,
             fallback: true,
+            clearance: f64::INFINITY,
         };
         // (Each shader answers every ray; `failed` only keeps the count if one did not.)
         fallback_around.iter().map(|&f| if f { direct_recs.next() } else { own_recs.next() }.unwrap_or_else(failed)).collect()
