@@ -83,7 +83,7 @@ class Frame:
         lens = None
         if self.lensed:
             self.geometry = self._lensed_geometry(scene, depsgraph)
-            lens = [s.map_scale, s.units_per_mass, self.geometry.digest]
+            lens = [s.map_scale, s.units_per_mass, scene.camera.data.clip_start, self.geometry.digest]
         # Neural: the fields are loaded (or trained again) by `compute`, off the main thread.
         self.fields_preset = plan.neural_preset(scene) if self.settings["method"] == "neural" else None
         self.key = json.dumps([self.desc, self.settings, self.environment, lens], sort_keys=True)

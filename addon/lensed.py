@@ -151,6 +151,8 @@ class LensMap:
         self.to_camera = rot.T * np.array([[1.0], [1.0], [-1.0]])
         self.origin = np.array(mw.translation, dtype=np.float64)
         self.units = scene.gravlensx.units_per_mass
+        # Cycles starts a custom camera's ray clip_start along it too.
+        self.clip_start = scene.camera.data.clip_start
         self.size = (cam["width"], cam["height"])
         self.frame_size = export.resolution(scene)
         digest = hashlib.sha1(key.encode()).hexdigest()[:16]
@@ -196,8 +198,9 @@ class LensMap:
         # curved surface that blend lies up to the cell's sagitta behind the
         # chord, so each hit origin steps back by its distance to its
         # neighbours on the same object (at most MAX_BACKOFF M): along the
-        # tangent, where the ray is straight to far better than a pixel.
-        back = np.minimum(neighbour_spread(position, kind), MAX_BACKOFF * self.units)
+        # tangent, where the ray is straight to far better than a pixel; and
+        # by the camera's clip_start, which Cycles skips from the origin.
+        back = np.minimum(neighbour_spread(position, kind), MAX_BACKOFF * self.units) + self.clip_start
         position -= np.where(hit, back, 0.0)[..., None] * direction
         ray = np.zeros((h, w, 4), np.float32)
         ray[..., :3] = direction

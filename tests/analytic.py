@@ -128,3 +128,55 @@ def einstein_ring_edges(camera: float, target: float, radius: float, mass: float
         return 0.5 * (lo + hi)
 
     return edge(crit * 1.0001, ring, False), edge(ring, 1.2, True)
+
+
+def schwarzschild_swept_angle(theta: float, camera: float, r_end: float, mass: float = 1.0) -> float:
+    """The angle φ around the hole that the Schwarzschild ray from a camera
+    at r = ``camera`` (coordinate angle ``theta`` from the direction to the
+    hole, b > 3√3 M) has swept when it reaches r = ``r_end`` past its
+    periapsis: the orbit equation of ``schwarzschild_ray_miss``, integrated
+    by the same quadrature to that radius."""
+    b = coordinate_impact(theta, camera, mass)
+
+    def g(u: float) -> float:
+        return 1 / (b * b) - u * u + 2 * mass * u**3
+
+    lo, hi = 0.0, 1 / (3 * mass)
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if g(mid) > 0 else (lo, mid)
+    u0 = lo
+
+    def integrand(s: float) -> float:
+        v = g(u0 - s * s)
+        return 2 * s / math.sqrt(v) if v > 0 else 2 / math.sqrt(-(-2 * u0 + 6 * mass * u0 * u0))
+
+    def swept(s_end: float) -> float:
+        total = 0.0
+        edges = [s_end * k / 40 for k in range(41)]
+        for s0, s1 in zip(edges[:-1], edges[1:], strict=True):
+            h = 0.5 * (s1 - s0)
+            total += sum(w * integrand(s0 + h * (1 + x)) for x, w in _GL) * h
+        return total
+
+    if u0 <= 1 / r_end:  # the periapsis lies beyond r_end: never reached
+        return 0.0
+    return swept(math.sqrt(u0 - 1 / camera)) + swept(math.sqrt(u0 - 1 / r_end))
+
+
+def schwarzschild_image_angles(camera: float, source_r: float, beta: float, mass: float = 1.0) -> tuple[float, float]:
+    """The camera angles (primary, secondary) of the two images of a point
+    at r = ``source_r`` behind the hole, ``beta`` radians off the far side
+    of the camera's axis (seen from the hole): the rays that sweep π − β
+    (on the source's side) and π + β (around the other side) by the time
+    they reach its radius. Both are returned as positive angles."""
+    crit = critical_coordinate_angle(camera, mass)
+
+    def solve(target: float) -> float:
+        lo, hi = crit * 1.0001, 1.0  # swept falls as θ grows
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if schwarzschild_swept_angle(mid, camera, source_r, mass) > target else (lo, mid)
+        return 0.5 * (lo + hi)
+
+    return solve(math.pi - beta), solve(math.pi + beta)

@@ -39,6 +39,7 @@ def test_render_returns_every_pass_with_its_shape_and_dtype():
         "sky": 3,
         "disk": 3,
         "alpha": 1,
+        "transmittance": 1,
         "direction": 3,
         "position": 3,
         "steps": 1,
@@ -54,6 +55,10 @@ def test_render_returns_every_pass_with_its_shape_and_dtype():
     assert out.stats["rays"] == 1200 and out.stats["failed"] == 0
     # No geometry: no surface is met anywhere.
     assert (out["object"] == -1).all() and out.stats["hits"] == 0
+    # Transmittance: of the sky where the ray escaped (1 − alpha), none in the shadow.
+    escaped = out["status"] == 0
+    np.testing.assert_array_equal(out["transmittance"][escaped], 1 - out["alpha"][escaped])
+    assert (out["transmittance"][~escaped] == 0).all() and (~escaped).any()
 
 
 def test_shadow_edge_matches_the_analytic_critical_angle():

@@ -85,6 +85,26 @@ def test_render_passes_of_hit_pixels():
     np.testing.assert_allclose(np.linalg.norm(out["direction"][hit], axis=-1), 1.0, atol=1e-6)
 
 
+def test_a_disk_in_front_of_a_surface_sets_its_transmittance():
+    """The disks' transmittance in front of a hit is what a renderer shades
+    the surface through: combined there is the disk alone, and disk +
+    transmittance·(surface) is the picture."""
+    scene = looking_along_y(48, 32)
+    # A light hole far off to the side whose disk (facing the camera) covers part of the plate.
+    scene["black_holes"] = [
+        {"position": [0.6, 3, 0], "mass": 0.01, "disk": {"outer_radius": 1.0, "normal": [0, 1, 0], "brightness": 0.5}}
+    ]
+    out = gravlensx.render(scene, geometry=[PLATE], sampling="full")
+    hit = out["status"][..., 0] == 3
+    t, alpha = out["transmittance"][..., 0], out["alpha"][..., 0]
+    behind_disk = hit & (out["disk"].max(-1) > 0)
+    clear = hit & (out["disk"].max(-1) == 0)
+    assert behind_disk.sum() > 20 and clear.sum() > 20
+    assert (t[behind_disk] < 1).all() and (t[behind_disk] > 0).all()
+    assert (t[clear] == 1).all() and (alpha[hit] == 1).all()
+    np.testing.assert_array_equal(out["combined"][hit][:, :3], out["disk"][hit])
+
+
 def test_without_geometry_nothing_changes():
     scene = schwarzschild(width=48, height=32)
     a = gravlensx.render(scene)

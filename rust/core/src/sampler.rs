@@ -68,6 +68,11 @@ pub const DEFAULT_MAP_TOLERANCE: f64 = 1e-2;
 /// Default largest error of an interpolated disk hit, M in the disk's plane.
 pub const DEFAULT_DISK_TOLERANCE: f64 = 5e-2;
 
+/// Largest error of an interpolated surface point, in samples' spacing on
+/// the surface (the cell's corners'): a renderer's ray from it meets the
+/// surface within a tenth of a pixel's footprint of the traced one.
+pub const HIT_TOLERANCE: f64 = 0.1;
+
 /// The lensing map's error control.
 #[derive(Clone, Copy, Debug)]
 pub struct MapSettings {
@@ -469,6 +474,18 @@ impl MapBand<'_> {
         let escaped = first.status == RayStatus::Sky;
         let hit = first.status == RayStatus::Hit;
         let eye = self.grid.camera.position;
+        // A surface's points: their spacing per sample along the cell's
+        // edges (the smallest), what a renderer's ray from an interpolated
+        // point may be off by at most `HIT_TOLERANCE` of.
+        let footprint = if hit {
+            let p = corners.map(|r| r.exit_point);
+            let (di, dj) = ((c.i1 - c.i0).max(1) as f64, (c.j1 - c.j0).max(1) as f64);
+            [(p[1] - p[0]).length() / di, (p[3] - p[2]).length() / di, (p[2] - p[0]).length() / dj, (p[3] - p[1]).length() / dj]
+                .into_iter()
+                .fold(f64::INFINITY, f64::min)
+        } else {
+            0.0
+        };
         let res: Vec<(DVec3, DVec3)> = (0..4).map(|k| self.residual(corners[k], corner_at[k].0, corner_at[k].1)).collect();
         for &j in &yn[..ny] {
             for &i in &xn[..nx] {
@@ -494,8 +511,11 @@ impl MapBand<'_> {
                 if hit {
                     let point = blend(&|q| q.exit_point);
                     let dir = blend(&|q| q.direction).normalize_or_zero();
-                    let seen = (point - r.exit_point).length() / (r.exit_point - eye).length();
-                    if !(seen <= self.settings.tolerance) || (dir - r.direction).length() > self.settings.tolerance {
+                    let off = (point - r.exit_point).length();
+                    let seen = off / (r.exit_point - eye).length();
+                    if !(seen <= self.settings.tolerance && off <= HIT_TOLERANCE * footprint)
+                        || (dir - r.direction).length() > self.settings.tolerance
+                    {
                         return false;
                     }
                 }
