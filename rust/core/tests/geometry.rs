@@ -5,7 +5,7 @@
 
 use glam::DVec3;
 use gravlensx_core::camera::{Camera, Projection};
-use gravlensx_core::geometry::{Geometry, Mesh, HIT_BACKOFF};
+use gravlensx_core::geometry::{segment_box_distance, Geometry, Mesh, Nearest, CLEARANCE_CAP, HIT_BACKOFF};
 use gravlensx_core::render::{render, ClassicalShader, Image, Images, Pass, Progress, RenderOptions, RenderStats};
 use gravlensx_core::sampler::{MapSettings, Sampling};
 use gravlensx_core::trace::{chords, step_sag, Method, RayStatus, TraceSettings, CHORD_SAG};
@@ -413,4 +413,200 @@ fn geometry_is_checked_by_field() {
     assert_eq!(err(&[Mesh { triangles: &[], ..ok }]), "geometry[0].triangles");
     assert!(scene.set_geometry(&[ok], "geometry").is_ok());
     assert!(scene.geometry.is_some());
+}
+
+/// Distance from point `p` to the box [lo, hi] (0 inside).
+fn point_box_distance(p: DVec3, lo: DVec3, hi: DVec3) -> f64 {
+    (p - p.clamp(lo, hi)).length()
+}
+
+#[test]
+fn segment_box_distance_is_the_minimum_along_the_segment() {
+    // Random segments and boxes (some flat in one axis, as a plate's box
+    // is), 40 of the segments through a point inside: the ternary search
+    // against the smallest distance of points along the segment.
+    let mut rng = Rng(0x51_7cc1_b727_220a);
+    let (mut worst, mut crossing, mut n) = (0.0f64, 0, 0);
+    for k in 0..200 {
+        let lo = rng.vec(-5.0, 5.0);
+        let mut size = rng.vec(0.01, 4.0);
+        if k % 10 == 0 {
+            size[k % 3] = 0.0;
+        }
+        let hi = lo + size;
+        let len = 10f64.powf(rng.range(-2.0, 1.3));
+        let u = rng.unit();
+        let a = if k % 5 == 0 {
+            // Through a point well inside the box, somewhere along the segment.
+            let p = lo + DVec3::new(rng.range(0.2, 0.8), rng.range(0.2, 0.8), rng.range(0.2, 0.8)) * size;
+            p - rng.range(0.2, 0.8) * len * u
+        } else {
+            rng.vec(-10.0, 10.0)
+        };
+        let b = a + len * u;
+        let fast = segment_box_distance(a, b, lo, hi);
+        // 10,001 points along it, then 10,001 between the best one's
+        // neighbours (the distance is convex along the segment, so its
+        // minimum lies there): 10⁻⁸ of the length apart.
+        let at = |t: f64| point_box_distance(a + t.clamp(0.0, 1.0) * (b - a), lo, hi);
+        let best = (0..=10_000).min_by(|&i, &j| at(i as f64 / 1e4).total_cmp(&at(j as f64 / 1e4))).unwrap() as f64 / 1e4;
+        let brute = (0..=10_000).map(|i| at(best - 1e-4 + 2e-4 * i as f64 / 1e4)).fold(f64::INFINITY, f64::min);
+        if k % 5 == 0 && size.min_element() > 0.0 {
+            assert_eq!((fast, brute), (0.0, 0.0), "segment {a} → {b} crosses [{lo}, {hi}]");
+            crossing += 1;
+        }
+        assert!((fast - brute).abs() <= 1e-6 * len, "segment {a} → {b}, box [{lo}, {hi}]: {fast} vs {brute}");
+        worst = worst.max((fast - brute).abs() / len);
+        n += 1;
+    }
+    println!("{n} segments ({crossing} through a box): worst |ternary − brute force| {worst:.2e} of the segment's length");
+    assert!(crossing >= 15, "{crossing}");
+    // A segment wholly inside, and one of zero length.
+    assert_eq!(segment_box_distance(DVec3::splat(0.4), DVec3::splat(0.6), DVec3::ZERO, DVec3::ONE), 0.0);
+    assert_eq!(segment_box_distance(DVec3::new(3.0, 0.5, 0.5), DVec3::new(3.0, 0.5, 0.5), DVec3::ZERO, DVec3::ONE), 2.0);
+}
+
+#[test]
+fn nearest_keeps_the_two_nearest_objects() {
+    // Random sequences of notes over up to 6 objects (clearances on a
+    // coarse grid so that ties occur), against each object's smallest
+    // clearance: what is left excluding any object, and the limit.
+    let mut rng = Rng(0x2545_f491_4f6c_dd1d);
+    let (mut checked, mut ties) = (0, 0);
+    for seq in 0..2000 {
+        let objects = 1 + seq % 6;
+        let notes = (rng.next() * 12.0) as usize;
+        let mut nearest = Nearest::default();
+        let mut best = vec![f64::INFINITY; objects];
+        for _ in 0..notes {
+            let (c, object) = ((rng.next() * 20.0).floor() / 10.0, (rng.next() * objects as f64) as usize);
+            nearest.note(c, object as i32);
+            best[object] = best[object].min(c);
+        }
+        let mut sorted: Vec<f64> = best.clone();
+        sorted.sort_by(f64::total_cmp);
+        ties += (sorted.len() > 1 && sorted[0] == sorted[1] && sorted[0].is_finite()) as usize;
+        let second = sorted.get(1).copied().unwrap_or(f64::INFINITY);
+        assert_eq!(nearest.limit(), second, "sequence {seq}: {best:?}");
+        for exclude in -1..=objects as i32 {
+            let expect = (0..objects).filter(|&o| o as i32 != exclude).map(|o| best[o]).fold(f64::INFINITY, f64::min);
+            assert_eq!(nearest.excluding(exclude), expect, "sequence {seq}, excluding {exclude}: {best:?}");
+            checked += 1;
+        }
+    }
+    println!("{checked} exclusions checked, {ties} sequences with the two nearest tied");
+    assert!(ties > 50, "{ties}");
+    assert_eq!(Nearest::default().excluding(-1), f64::INFINITY);
+}
+
+/// Status and object passes of a full and a default map render, and how
+/// many pixels differ in either.
+fn map_against_full(scene: &Scene, cam: &Camera) -> (usize, Image, RenderStats, RenderStats) {
+    let passes = [Pass::Status, Pass::Object];
+    let (full, fs) = images(scene, cam, &passes, Sampling::Full);
+    let (map, ms) = images(scene, cam, &passes, Sampling::Map(MapSettings::default()));
+    let differ = (0..cam.width * cam.height)
+        .filter(|&k| {
+            pass(&full, Pass::Status).data[k] != pass(&map, Pass::Status).data[k]
+                || pass(&full, Pass::Object).data[k] != pass(&map, Pass::Object).data[k]
+        })
+        .count();
+    (differ, pass(&full, Pass::Object).clone(), fs, ms)
+}
+
+#[test]
+fn the_map_finds_small_objects_between_its_nodes() {
+    // Six spheres 3 … 5 px across (at the lower resolution) at random places
+    // in view, in flat space and before a Schwarzschild hole: the default
+    // map's status and object passes equal the full render's exactly at
+    // two resolutions. Each sphere covers fewer pixels than one 16-px map
+    // cell, and at the lower resolution most of them no node of the first
+    // level of refinement (so only the nodes' clearance can make the map
+    // look between them).
+    let flat = parse_scene(r#"{"black_holes": [], "sky": {"radius": 100}}"#, None).unwrap();
+    let (eye, vfov, base) = (DVec3::new(0.0, -30.0, 2.0), 40.0, (161, 113));
+    let mut rng = Rng(0x1234_5678_9abc_def1);
+    let mut between = 0;
+    let mut spheres = 0;
+    for (name, mut scene) in [("flat space", flat), ("one hole", schwarzschild(100.0))] {
+        let low = camera(eye, DVec3::ZERO, vfov, base.0, base.1);
+        let pixel = vfov.to_radians() / base.1 as f64;
+        let balls: Vec<Flat> = (0..6)
+            .map(|_| loop {
+                let (col, row) = ((rng.range(0.1, 0.9) * base.0 as f64) as usize, (rng.range(0.1, 0.9) * base.1 as f64) as usize);
+                let dist = rng.range(10.0, 45.0);
+                let center = eye + dist * low.pixel_direction(col, row);
+                // Clear of the hole's shadow and of its strongest lensing.
+                if center.length() > 8.0 && (center - eye).normalize().angle_between(-eye.normalize()) > 0.15 {
+                    break sphere(center, 0.5 * dist * rng.range(3.0, 5.0) * pixel, 12, 24);
+                }
+            })
+            .collect();
+        let meshes: Vec<(i64, &Flat)> = balls.iter().enumerate().map(|(k, b)| (10 + k as i64, b)).collect();
+        scene = with_geometry(scene, &meshes);
+        for (w, h) in [base, (241, 161)] {
+            let cam = camera(eye, DVec3::ZERO, vfov, w, h);
+            let (differ, object, fs, ms) = map_against_full(&scene, &cam);
+            for k in 0..balls.len() {
+                let px: Vec<(usize, usize)> = (0..w * h).filter(|&p| object.data[p] == (10 + k) as f32).map(|p| (p % w, p / w)).collect();
+                let node = |c: usize, r: usize| (c.is_multiple_of(8) || c == w - 1) && (r.is_multiple_of(8) || r == h - 1);
+                let on_node = px.iter().any(|&(c, r)| node(c, r));
+                println!("{name}, {w}×{h}: sphere {k} covers {} px{}", px.len(), if on_node { "" } else { ", no node" });
+                assert!(!px.is_empty() && px.len() < 16 * 16, "{name}, {w}×{h}: sphere {k} covers {} px", px.len());
+                if (w, h) == base {
+                    between += !on_node as usize;
+                    spheres += 1;
+                }
+            }
+            println!("{name}, {w}×{h}: {differ} pixels differ; map traced {} of {} rays, {} hit samples", ms.traced, fs.traced, fs.hits);
+            assert_eq!(differ, 0, "{name}, {w}×{h}");
+            assert!(ms.traced < fs.traced, "{name}, {w}×{h}: map traced {} of {}", ms.traced, fs.traced);
+        }
+    }
+    println!("{between} of {spheres} sphere images at {}×{} hold no node of the first level", base.0, base.1);
+    assert!(3 * between >= 2 * spheres, "{between} of {spheres}");
+}
+
+#[test]
+fn clearance_is_distance_over_path_length() {
+    // Flat space: a ray along +y from `o` ends on a plate at path length s,
+    // beside a small triangle whose box comes within d of the ray there
+    // (and farther before): its clearance is d/s. A box beyond
+    // CLEARANCE_CAP leaves it infinite, and so does no geometry; the Euler
+    // baseline does not measure it (0).
+    let mut rng = Rng(0x0dd_ba11_cafe_f00d);
+    let plain = parse_scene(r#"{"black_holes": [], "sky": {"radius": 100}}"#, None).unwrap();
+    let adaptive = TraceSettings::new(Method::Adaptive);
+    let mut worst = 0.0f64;
+    for k in 0..40 {
+        let o = rng.vec(-2.0, 2.0);
+        let (s, d) = (rng.range(3.0, 60.0), rng.range(0.01, 0.3) * 10f64.powf(rng.range(-1.0, 0.0)));
+        let side = if k % 2 == 0 { 1.0 } else { -1.0 };
+        let q = |x: f64, y: f64, z: f64| [(o.x + x) as f32, (o.y + y) as f32, (o.z + z) as f32];
+        // The triangle: x from d to d + 1 beside the ray, y from s − 1 to s, z across it.
+        let tri: Flat = ([q(side * d, s - 1.0, -0.5), q(side * (d + 1.0), s, 0.5), q(side * d, s, 0.5)].concat(), vec![0, 1, 2]);
+        let plate: Flat = ([q(-5.0, s, -5.0), q(5.0, s, -5.0), q(5.0, s, 5.0), q(-5.0, s, 5.0)].concat(), vec![0, 1, 2, 0, 2, 3]);
+        let scene = with_geometry(parse_scene(r#"{"black_holes": [], "sky": {"radius": 100}}"#, None).unwrap(), &[(1, &tri), (2, &plate)]);
+        let end = scene.ray_tracer(adaptive).trace(o, DVec3::Y, &mut |_| {});
+        assert_eq!((end.status, end.object), (RayStatus::Hit, 2), "ray {k}");
+        // The distance and path length the f32 vertices give.
+        let (x, y) = ((tri.0[0] as f64 - o.x).abs(), plate.0[1] as f64 - o.y);
+        assert!((end.path_length - y).abs() < 1e-9, "ray {k}: path {} vs {y}", end.path_length);
+        let err = (end.clearance - x / y).abs();
+        assert!(err <= 1e-6, "ray {k}: clearance {} vs d/s = {}", end.clearance, x / y);
+        worst = worst.max(err);
+        if k == 0 {
+            let euler = scene.ray_tracer(TraceSettings::new(Method::Euler)).trace(o, DVec3::Y, &mut |_| {});
+            assert_eq!(euler.clearance, 0.0);
+            assert_eq!(plain.ray_tracer(adaptive).trace(o, DVec3::Y, &mut |_| {}).clearance, f64::INFINITY);
+        }
+    }
+    println!("40 rays: clearance within {worst:.2e} of d/s");
+    // The triangle 2·s·CLEARANCE_CAP aside: beyond the cap all along the path.
+    let (s, d) = (10.0, 2.0 * 10.0 * CLEARANCE_CAP);
+    let tri: Flat = (vec![d as f32, (s - 1.0) as f32, -0.5, (d + 1.0) as f32, s as f32, 0.5, d as f32, s as f32, 0.5], vec![0, 1, 2]);
+    let plate: Flat = (vec![-5.0f32, 10.0, -5.0, 5.0, 10.0, -5.0, 5.0, 10.0, 5.0, -5.0, 10.0, 5.0], vec![0, 1, 2, 0, 2, 3]);
+    let scene = with_geometry(plain, &[(1, &tri), (2, &plate)]);
+    let end = scene.ray_tracer(adaptive).trace(DVec3::ZERO, DVec3::Y, &mut |_| {});
+    assert_eq!((end.status, end.object, end.clearance), (RayStatus::Hit, 2, f64::INFINITY));
 }
