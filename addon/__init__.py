@@ -9,10 +9,11 @@ from gravlensx, the Python package of the core), at its top:
    data, `SESSION`), errors (`SceneError`, and `guarded`: how callbacks
    fail), neural_setup (what neural fields need; installing torch)
 1. images (Blender images and EXR files), export (bpy → the core's scene
-   dict), plan (the render's arguments; where fields live), jobs (work off
-   the main thread)
+   dict), geometry (the scene's objects as triangles for Lensed Scene),
+   plan (the render's arguments; where fields live), jobs (work off the
+   main thread)
 2. the features: lensed (Output Lensed Scene: the lensing map, the camera
-   shader lens_camera.osl, the near scene), compositor (compositor and World
+   shader lens_camera.osl), compositor (compositor and World
    wiring), preview and overlay (viewport drawing)
 3. frame (one frame from bpy to Blender's images: plan, trace, apply)
 4. the wiring: handlers (every app handler and timer, property updates),

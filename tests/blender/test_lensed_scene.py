@@ -23,7 +23,7 @@ from blender_helpers import (
     uv_world,
 )
 
-from analytic import critical_coordinate_angle
+from analytic import critical_coordinate_angle, einstein_ring_edges
 
 HAS_CUSTOM_CAMERA = "CUSTOM" in bpy.types.Camera.bl_rna.properties["type"].enum_items.keys()
 needs_custom_camera = pytest.mark.skipif(not HAS_CUSTOM_CAMERA, reason="Blender before 4.5 has no custom cameras")
@@ -113,86 +113,24 @@ def focal_px(scene):
     return (scene.render.resolution_x / 2) / (0.5 * cam.sensor_width / cam.lens)
 
 
-def predicted_image_angles(source, camera_y, sky_radius):
-    """Signed camera angles θ (in the x–y plane, from the +Y view axis) whose
-    exit rays pass through `source`: the core's rays by gravlensx.trace_rays,
-    continued straight from the lensing sphere as the custom camera does."""
-    import gravlensx
-
-    scene = {
-        "black_holes": [{"position": [0, 0, 0], "mass": 1.0}],
-        "sky": {"radius": sky_radius, "center": [0, camera_y, 0]},
-    }
-    theta = np.linspace(-0.45, 0.45, 3601)
-    dirs = np.stack([np.sin(theta), np.cos(theta), np.zeros_like(theta)], axis=1)
-    out = gravlensx.trace_rays(scene, np.tile([0.0, camera_y, 0.0], (theta.size, 1)), dirs)
-    to_source = np.asarray(source, dtype=np.float64) - out["position"]
-    # Which side of the exit ray the source lies on (z of D × (S − P)).
-    side = out["direction"][:, 0] * to_source[:, 1] - out["direction"][:, 1] * to_source[:, 0]
-    side[out["status"] != 0] = np.nan
-    roots = []
-    for k in np.nonzero(np.sign(side[:-1]) * np.sign(side[1:]) < 0)[0]:
-        t = side[k] / (side[k] - side[k + 1])
-        roots.append(theta[k] + t * (theta[k + 1] - theta[k]))
-    return roots
-
-
-def ring_scene(scene, tmp_path, source_x):
+def ring_scene(scene, tmp_path):
+    """A ball of 1 M 20 M behind a Schwarzschild hole, seen from 40 M at
+    96×72: its Einstein ring's brightness-weighted radius in pixels, and
+    the radius the exact orbit equation predicts for an evenly bright ring."""
     scene.render.resolution_x, scene.render.resolution_y = 96, 72
-    look_along_y(scene.camera, (0, -60, 0))
+    look_along_y(scene.camera, (0, -40, 0))
     world_colour(scene, (0.0, 0.0, 0.0))
     add_hole((0, 0, 0))
-    emissive("Source", (source_x, 60, 0), 1.0, strength=50.0)
+    emissive("Source", (0, 20, 0), 1.0, strength=50.0)
     lensed_setup(scene, tmp_path)
-    scene.gravlensx.sky_radius = 80.0  # the hole inside the lensing sphere, the source beyond it
-    return render_pixels(scene, tmp_path / "ring.exr")[..., :3].max(axis=-1)
-
-
-@needs_custom_camera
-def test_a_sphere_behind_the_hole_is_an_einstein_ring_of_the_predicted_radius(scene, tmp_path):
-    px = ring_scene(scene, tmp_path, 0.0)
+    px = render_pixels(scene, tmp_path / "ring.exr")[..., :3].max(axis=-1)
     h, w = px.shape
     rows, cols = np.mgrid[0:h, 0:w]
     r = np.hypot(rows - (h - 1) / 2, cols - (w - 1) / 2)
-    lit = px > 0.1 * px.max()
-    weights = px * lit
-    radius = (r * weights).sum() / weights.sum()
-    # A ring: lit all around, nothing lit at the centre.
-    angles = np.arctan2(rows[lit] - (h - 1) / 2, cols[lit] - (w - 1) / 2)
-    assert np.histogram(angles, bins=8, range=(-math.pi, math.pi))[0].min() > 0, "not a closed ring"
-    assert r[lit].std() < 1.5, "not a thin ring"
-    roots = predicted_image_angles((0, 60, 0), -60.0, 80.0)
-    theta = max(roots)  # the outermost: the ring (the others hug the shadow)
-    expected = focal_px(scene) * math.tan(theta)
-    assert abs(radius - expected) < 1.0, (radius, expected, roots)
-    # Not the unlensed sphere: that would sit at the centre, ~1 px wide.
-    assert expected > 15
-
-
-@needs_custom_camera
-def test_an_off_axis_sphere_has_two_images_on_opposite_sides(scene, tmp_path):
-    px = ring_scene(scene, tmp_path, 8.0)
-    h, w = px.shape
-    centre_col = (w - 1) / 2
-    cols = np.arange(w) - centre_col
-    lit = px > 0.1 * px.max()
-    found = []
-    for side in (1, -1):
-        mask = lit & (np.sign(cols)[None, :] == side)
-        assert mask.sum() >= 2, f"no image on side {side}"
-        weights = px * mask
-        rows_idx = np.arange(h)[:, None]
-        found.append(((cols[None, :] * weights).sum() / weights.sum(), (rows_idx * weights).sum() / weights.sum()))
-    roots = predicted_image_angles((8, 60, 0), -60.0, 80.0)
-    # The outermost root each side: the primary and secondary images (the
-    # others hug the shadow's edge, far below a pixel in flux).
-    images = (max(roots), min(roots))
-    assert images[0] > 0 > images[1], roots
-    for (col, row), theta in zip(found, images, strict=True):
-        assert abs(col - focal_px(scene) * math.tan(theta)) < 1.0, (found, roots)
-        assert abs(row - (h - 1) / 2) < 0.5, found  # on the line through the hole
-    # The image outside the ring is the brighter one.
-    assert abs(found[0][0]) > abs(found[1][0])
+    shadow = focal_px(scene) * math.tan(critical_coordinate_angle(40.0))
+    weights = px * (px > 0.1 * px.max()) * (r > shadow + 3)  # the primary ring
+    inner, outer = (focal_px(scene) * math.tan(a) for a in einstein_ring_edges(40.0, 20.0, 1.0))
+    return (r * weights).sum() / weights.sum(), 2 / 3 * (outer**3 - inner**3) / (outer**2 - inner**2)
 
 
 @needs_custom_camera
@@ -203,7 +141,7 @@ def test_the_worlds_sky_through_a_far_lensing_sphere_matches_the_image_output(sc
     add_hole((2, 0, 1))
     scene.cycles.samples = 16
     scene.cycles.seed = 7
-    scene.gravlensx.sky_radius = 1e4
+    scene.gravlensx.sky_radius = 1e4  # Output Image's sky sphere; Lensed Scene sets its own far boundary
     scene.gravlensx.enabled = True
     image = render_pixels(scene, tmp_path / "image.exr")
     scene.gravlensx.map_dir = str(tmp_path / "maps")
@@ -246,7 +184,6 @@ def test_the_shadow_renders_black_with_the_analytic_radius(scene, tmp_path):
     look_along_y(scene.camera, (0, -30, 0))
     add_hole((0, 0, 0))
     lensed_setup(scene, tmp_path, samples=4)
-    scene.gravlensx.sky_radius = 60.0
     px = render_pixels(scene, tmp_path / "shadow.exr")
     row, col, _ = shadow_stats(px)
     # Cycles samples the whole pixel: the shadow's area is its coverage.
@@ -272,7 +209,6 @@ def moving_hole_animation(scene, tmp_path, size, samples):
     hole.keyframe_insert("location", frame=2)
     emissive("Source", (0, 60, 0), 1.5, strength=50.0)
     lensed_setup(scene, tmp_path, samples=samples)
-    scene.gravlensx.sky_radius = 80.0
     scene.frame_start, scene.frame_end = 1, 2
     return hole
 
@@ -432,7 +368,6 @@ def test_a_disk_dims_what_lies_behind_it_and_adds_its_emission(scene, tmp_path):
     hole.gravlensx.disk_enabled = True
     hole.gravlensx.disk_outer_radius = 12.0
     lensed_setup(scene, tmp_path, samples=16)
-    scene.gravlensx.sky_radius = 80.0
     px = render_pixels(scene, tmp_path / "disk.exr")[..., :3]
     desc, settings = addon().plan.render_plan(scene)
     core = gravlensx.render(desc, passes=["disk", "alpha", "status"], **settings)
@@ -456,17 +391,13 @@ def test_a_disk_dims_what_lies_behind_it_and_adds_its_emission(scene, tmp_path):
 
 @needs_custom_camera
 def test_a_finer_map_gives_the_same_ring(scene, tmp_path):
-    """Map Detail 2: four map samples per pixel, the same ring radius."""
+    """Map Detail 2: four map samples per pixel, the ring where the orbit
+    equation puts it (tests/blender/test_lensed_geometry.py checks Map Detail 1)."""
     scene.gravlensx.map_scale = 2
-    px = ring_scene(scene, tmp_path, 0.0)
-    h, w = px.shape
-    rows, cols = np.mgrid[0:h, 0:w]
-    r = np.hypot(rows - (h - 1) / 2, cols - (w - 1) / 2)
-    weights = px * (px > 0.1 * px.max())
-    radius = (r * weights).sum() / weights.sum()
-    expected = focal_px(scene) * math.tan(max(predicted_image_angles((0, 60, 0), -60.0, 80.0)))
+    radius, expected = ring_scene(scene, tmp_path)
     assert abs(radius - expected) < 1.0, (radius, expected)
-    assert scene.camera.data.cycles_custom["width"] == 2 * w and scene.camera.data.cycles_custom["height"] == 2 * h
+    params = scene.camera.data.cycles_custom
+    assert params["width"] == 2 * 96 and params["height"] == 2 * 72
 
 
 @needs_custom_camera

@@ -52,7 +52,7 @@ fn main() {
     let (v, t) = sphere(center, 6.0, 224, 224);
     println!("mesh: {} triangles, centre {center:.1}, radius 6 M; {width}×{height}, map, every pass", t.len() / 3);
     let opts = RenderOptions { passes: Pass::ALL.to_vec(), samples: 1, sampling: Sampling::Map(MapSettings::default()) };
-    let settings = TraceSettings::new(Method::Adaptive);
+    let settings = opts.trace_settings(&camera, TraceSettings::new(Method::Adaptive));
     let frame = |with: bool| {
         let t0 = std::time::Instant::now();
         let mut scene = parse_scene(&text, None).expect("scene");

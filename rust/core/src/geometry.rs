@@ -83,8 +83,92 @@ pub struct Geometry {
     /// Absolute padding of every box, M.
     pad: f64,
     objects: usize,
-    /// Each object's box (unpadded) and index: what `near_objects` measures.
-    object_boxes: Vec<(DVec3, DVec3, i32)>,
+    /// Each object's box (unpadded), index and proximity tree: what `note_near` measures.
+    object_boxes: Vec<(DVec3, DVec3, i32, BoxTree)>,
+}
+
+/// A proximity tree has at most about this many leaves (and at least
+/// `LEAF_TRIANGLES` triangles in each): each leaf's box is a patch of the
+/// object's shape as `note_near` sees it. Coarse enough that a query visits
+/// a few dozen boxes, fine enough that the patches hug the surface (a
+/// sphere's are about an eighth of its radius thick).
+const PROXIMITY_LEAVES: usize = 128;
+const LEAF_TRIANGLES: usize = 4;
+
+/// One object's triangles as a tree of boxes (median splits along the
+/// longest axis), for the distance from a segment to the object: its leaf
+/// boxes hug the surface, so a ray that passes through a concave object's
+/// box without meeting the object is not taken as passing it.
+#[derive(Clone, Debug, Default)]
+struct BoxTree {
+    /// Node k's box; a leaf has no children (`kids[k] == None`).
+    boxes: Vec<(DVec3, DVec3)>,
+    kids: Vec<Option<(u32, u32)>>,
+}
+
+impl BoxTree {
+    /// The tree over triangles given as (box min, box max, centroid).
+    fn new(mut tris: Vec<(DVec3, DVec3, DVec3)>) -> BoxTree {
+        let mut tree = BoxTree::default();
+        if !tris.is_empty() {
+            let leaf = LEAF_TRIANGLES.max(tris.len().div_ceil(PROXIMITY_LEAVES));
+            tree.build(&mut tris, leaf);
+        }
+        tree
+    }
+
+    fn build(&mut self, tris: &mut [(DVec3, DVec3, DVec3)], leaf: usize) -> u32 {
+        let (lo, hi) =
+            tris.iter().fold((DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)), |(l, h), t| (l.min(t.0), h.max(t.1)));
+        let k = self.boxes.len() as u32;
+        self.boxes.push((lo, hi));
+        self.kids.push(None);
+        if tris.len() > leaf {
+            let extent = hi - lo;
+            let axis = if extent.x >= extent.y && extent.x >= extent.z {
+                0
+            } else if extent.y >= extent.z {
+                1
+            } else {
+                2
+            };
+            let mid = tris.len() / 2;
+            tris.select_nth_unstable_by(mid, |a, b| a.2[axis].total_cmp(&b.2[axis]));
+            let (left, right) = tris.split_at_mut(mid);
+            let l = self.build(left, leaf);
+            let r = self.build(right, leaf);
+            self.kids[k as usize] = Some((l, r));
+        }
+        k
+    }
+
+    /// Whether the segment a → b comes within `m` of a leaf box (the
+    /// leaves' boxes grown by m: a little more, up to √3·m, at their corners).
+    fn within(&self, a: DVec3, b: DVec3, m: f64) -> bool {
+        if self.boxes.is_empty() {
+            return false;
+        }
+        // A median split halves every level: 64 levels hold any mesh.
+        let (mut stack, mut top) = ([0u32; 64], 1usize);
+        let grow = DVec3::splat(m);
+        while top > 0 {
+            top -= 1;
+            let k = stack[top] as usize;
+            let (lo, hi) = self.boxes[k];
+            if !segment_meets_box(a, b, lo - grow, hi + grow) {
+                continue;
+            }
+            match self.kids[k] {
+                Some((l, r)) => {
+                    stack[top] = r;
+                    stack[top + 1] = l;
+                    top += 2;
+                }
+                None => return true,
+            }
+        }
+        false
+    }
 }
 
 /// The two nearest objects a ray's path has passed, by angular clearance
@@ -122,6 +206,14 @@ impl Nearest {
     pub fn limit(&self) -> f64 {
         self.second.0
     }
+    /// Only clearances below this to `object` can change what is noted.
+    pub fn limit_for(&self, object: i32) -> f64 {
+        if object == self.first.1 {
+            self.first.0
+        } else {
+            self.second.0
+        }
+    }
     /// The smallest clearance to any object but `object` (−1: to any).
     pub fn excluding(&self, object: i32) -> f64 {
         if self.first.1 == object && object >= 0 {
@@ -132,8 +224,8 @@ impl Nearest {
     }
 }
 
-/// Clearances above this (radians) are never asked about: a cell of the
-/// lensing map spans far less.
+/// The default largest clearance measured, radians: larger than any cell of
+/// a lensing map (a render sets a tighter one, `sampler::clearance_cap`).
 pub const CLEARANCE_CAP: f64 = 1.0;
 
 impl Geometry {
@@ -176,14 +268,23 @@ impl Geometry {
         let objects = meshes.len();
         let object_boxes = meshes
             .iter()
-            .filter(|m| !m.vertices.is_empty())
+            .filter(|m| !m.triangles.is_empty())
             .map(|m| {
-                let (mut l, mut h) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
-                for v in m.vertices.chunks_exact(3) {
-                    let v = DVec3::new(v[0] as f64, v[1] as f64, v[2] as f64);
-                    (l, h) = (l.min(v), h.max(v));
-                }
-                (l, h, m.index as i32)
+                let v = |k: u32| {
+                    let k = 3 * k as usize;
+                    DVec3::new(m.vertices[k] as f64, m.vertices[k + 1] as f64, m.vertices[k + 2] as f64)
+                };
+                let tris: Vec<(DVec3, DVec3, DVec3)> = m
+                    .triangles
+                    .chunks_exact(3)
+                    .map(|t| {
+                        let (a, b, c) = (v(t[0]), v(t[1]), v(t[2]));
+                        (a.min(b).min(c), a.max(b).max(c), (a + b + c) / 3.0)
+                    })
+                    .collect();
+                let tree = BoxTree::new(tris);
+                let (l, h) = tree.boxes[0];
+                (l, h, m.index as i32, tree)
             })
             .collect();
         Geometry {
@@ -220,24 +321,40 @@ impl Geometry {
         lo.cmple(self.hi).all() && hi.cmpge(self.lo).all()
     }
 
-    /// Note in `nearest` every object whose box the segment a → b passes
-    /// within `s`·clearance of, for clearances below what `nearest` already
-    /// holds and `CLEARANCE_CAP` (`s`: the path length at b, so the
-    /// clearance is never overstated along the segment). `slack`: how far
-    /// the path may stray from the segment; it is taken off every distance.
-    pub fn note_near(&self, a: DVec3, b: DVec3, s: f64, slack: f64, nearest: &mut Nearest) {
+    /// Note in `nearest` every object whose shape (its proximity tree's
+    /// leaf boxes) the segment a → b passes within `s`·clearance of, for
+    /// clearances below what `nearest` already holds and `cap`, and only
+    /// while that is above `floor` (`(floor, cap)`: `range`; `s`: the path
+    /// length at b, so the clearance is never overstated along the
+    /// segment). `slack`: how far the path may stray from the segment; it
+    /// is taken off every distance.
+    pub fn note_near(&self, a: DVec3, b: DVec3, s: f64, slack: f64, range: (f64, f64), nearest: &mut Nearest) {
+        let (floor, cap) = range;
         if !(s > 0.0) || !a.is_finite() || !b.is_finite() {
             return;
         }
-        let limit = s * nearest.limit().min(CLEARANCE_CAP);
-        if segment_box_distance_lower(a, b, self.lo, self.hi) - slack >= limit {
+        let reach = |c: f64| s * c.min(cap) + slack;
+        let m = DVec3::splat(reach(nearest.limit()));
+        if !segment_meets_box(a, b, self.lo - m, self.hi + m) {
             return;
         }
-        for &(lo, hi, object) in &self.object_boxes {
-            let limit = s * nearest.limit().min(CLEARANCE_CAP);
-            if segment_box_distance_lower(a, b, lo, hi) - slack < limit {
-                nearest.note((segment_box_distance(a, b, lo, hi) - slack).max(0.0) / s, object);
+        // Clearances are only compared with cells' diagonals, which halve
+        // from level to level: each is measured to a factor of two, from
+        // below (c where the segment comes within reach(2c) but not reach(c)),
+        // by yes-or-no queries that stop at the first leaf in reach.
+        for (lo, hi, object, tree) in &self.object_boxes {
+            let mut c = nearest.limit_for(*object).min(cap);
+            if c <= floor {
+                continue;
             }
+            let m = DVec3::splat(reach(c));
+            if !segment_meets_box(a, b, *lo - m, *hi + m) || !tree.within(a, b, reach(c)) {
+                continue;
+            }
+            while c > floor && tree.within(a, b, reach(0.5 * c)) {
+                c *= 0.5;
+            }
+            nearest.note(0.5 * c, *object);
         }
     }
 
@@ -305,34 +422,28 @@ impl Geometry {
     }
 }
 
-/// Distance from point `p` to the box [lo, hi] (0 inside).
+/// Whether the segment a → b meets the box [lo, hi] (slabs). A box grown by
+/// m on every side holds every point within m of the box, so a segment
+/// that misses it is farther than m from the box.
 #[inline]
-fn point_box_distance(p: DVec3, lo: DVec3, hi: DVec3) -> f64 {
-    (p - p.clamp(lo, hi)).length()
-}
-
-/// A cheap lower bound of the distance from the segment a → b to the box:
-/// its midpoint's distance less half its length.
-#[inline]
-fn segment_box_distance_lower(a: DVec3, b: DVec3, lo: DVec3, hi: DVec3) -> f64 {
-    point_box_distance(0.5 * (a + b), lo, hi) - 0.5 * (b - a).length()
-}
-
-/// Distance from the segment a → b to the box [lo, hi]: the point's distance
-/// is convex along the segment (the box is convex), so a ternary search
-/// finds its minimum (to 10⁻⁶ of the segment's length: far below a map cell).
-pub fn segment_box_distance(a: DVec3, b: DVec3, lo: DVec3, hi: DVec3) -> f64 {
-    let f = |t: f64| point_box_distance(a + t * (b - a), lo, hi);
+fn segment_meets_box(a: DVec3, b: DVec3, lo: DVec3, hi: DVec3) -> bool {
+    let d = b - a;
     let (mut t0, mut t1) = (0.0f64, 1.0f64);
-    for _ in 0..30 {
-        let (m0, m1) = (t0 + (t1 - t0) / 3.0, t1 - (t1 - t0) / 3.0);
-        if f(m0) <= f(m1) {
-            t1 = m1;
-        } else {
-            t0 = m0;
+    for k in 0..3 {
+        if d[k] == 0.0 {
+            if a[k] < lo[k] || a[k] > hi[k] {
+                return false;
+            }
+            continue;
+        }
+        let (ta, tb) = ((lo[k] - a[k]) / d[k], (hi[k] - a[k]) / d[k]);
+        t0 = t0.max(ta.min(tb));
+        t1 = t1.min(ta.max(tb));
+        if t0 > t1 {
+            return false;
         }
     }
-    f(0.5 * (t0 + t1)).min(f(0.0)).min(f(1.0))
+    true
 }
 
 /// Möller–Trumbore in f64: the fraction u ∈ [0, 1] of the segment a → a + d

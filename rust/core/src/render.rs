@@ -14,6 +14,7 @@ use crate::camera::Camera;
 use crate::film::{Film, BAND_PIXELS};
 use crate::parallel;
 use crate::sampler::{full_rows, MapBand, SampleGrid};
+use crate::trace::TraceSettings;
 
 // What a caller of `render` needs, in one place.
 pub use crate::film::{Band, Images};
@@ -35,6 +36,15 @@ impl RenderOptions {
     /// Every sample traced (the reference).
     pub fn full(passes: Vec<Pass>, samples: u32) -> Self {
         RenderOptions { passes, samples, sampling: Sampling::Full }
+    }
+
+    /// `trace` with the clearances from the scene's objects that this
+    /// sampling asks about through `camera` (none for full sampling; see
+    /// [`crate::sampler::clearance_range`]): what a shader for this render
+    /// should trace with.
+    pub fn trace_settings(&self, camera: &Camera, mut trace: TraceSettings) -> TraceSettings {
+        (trace.clearance_floor, trace.clearance_cap) = crate::sampler::clearance_range(&self.sampling, camera, self.samples);
+        trace
     }
 }
 

@@ -70,8 +70,8 @@ pub const DEFAULT_DISK_TOLERANCE: f64 = 5e-2;
 
 /// Largest error of an interpolated surface point, in samples' spacing on
 /// the surface (the cell's corners'): a renderer's ray from it meets the
-/// surface within a tenth of a pixel's footprint of the traced one.
-pub const HIT_TOLERANCE: f64 = 0.1;
+/// surface within a quarter of a pixel's footprint of the traced one.
+pub const HIT_TOLERANCE: f64 = 0.25;
 
 /// The lensing map's error control.
 #[derive(Clone, Copy, Debug)]
@@ -101,6 +101,23 @@ impl Default for MapSettings {
             filter_sky: true,
         }
     }
+}
+
+/// The clearances from other objects the lensing map asks a ray about
+/// (`TraceSettings::clearance_floor` and `clearance_cap`), radians: at most
+/// half the angular diagonal of its coarse cell at the image centre (what
+/// `MapBand::smooth` compares a coarse cell's clearances with), and
+/// none finer than half the angle its smallest checked cell spans (three
+/// samples, at `samples` per pixel and axis); (0, 0) for full sampling,
+/// which asks none.
+pub fn clearance_range(sampling: &Sampling, camera: &Camera, samples: u32) -> (f64, f64) {
+    let Sampling::Map(s) = sampling else { return (0.0, 0.0) };
+    let (w, h) = (camera.width as f64, camera.height as f64);
+    let centre = camera.direction(0.5, 0.5);
+    let cell = s.cell.max(2) as f64;
+    let corner = camera.direction((0.5 + cell / w).min(1.0), (0.5 + cell / h).min(1.0));
+    let three = camera.direction((0.5 + 3.0 / (samples.max(1) as f64 * w)).min(1.0), 0.5);
+    (0.5 * centre.angle_between(three), 0.5 * centre.angle_between(corner))
 }
 
 /// The camera's sample grid: `width·n` × `height·n` samples, (i, j) from the
@@ -453,13 +470,14 @@ impl MapBand<'_> {
         }
         // An object smaller than the spacing of the nodes may lie between
         // them: a cell passes only where every node's path keeps clear of
-        // every other object's box by the cell's angular diagonal (twice
-        // the farthest any of the cell's rays lies from a node, for rays
-        // that spread up to twice as fast as in flat space).
+        // every other object by half the cell's angular diagonal (twice the
+        // farthest any of the cell's rays lies from a node, a quarter of
+        // the diagonal, for rays that spread up to twice as fast as in flat
+        // space; a clearance is measured to a factor of two from below).
         if nodes().any(|r| r.clearance.is_finite()) {
             let (a, b) = (self.grid.direction(c.i0, c.j0), self.grid.direction(c.i1, c.j1));
             let diagonal = a.angle_between(b);
-            if nodes().any(|r| r.clearance < diagonal) {
+            if nodes().any(|r| r.clearance < 0.5 * diagonal) {
                 return false;
             }
         }
@@ -475,14 +493,15 @@ impl MapBand<'_> {
         let hit = first.status == RayStatus::Hit;
         let eye = self.grid.camera.position;
         // A surface's points: their spacing per sample along the cell's
-        // edges (the smallest), what a renderer's ray from an interpolated
-        // point may be off by at most `HIT_TOLERANCE` of.
+        // edges (the largest: a lensed image is stretched along one axis),
+        // what a renderer's ray from an interpolated point may be off by at
+        // most `HIT_TOLERANCE` of.
         let footprint = if hit {
             let p = corners.map(|r| r.exit_point);
             let (di, dj) = ((c.i1 - c.i0).max(1) as f64, (c.j1 - c.j0).max(1) as f64);
             [(p[1] - p[0]).length() / di, (p[3] - p[2]).length() / di, (p[2] - p[0]).length() / dj, (p[3] - p[1]).length() / dj]
                 .into_iter()
-                .fold(f64::INFINITY, f64::min)
+                .fold(0.0, f64::max)
         } else {
             0.0
         };

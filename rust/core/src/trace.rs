@@ -71,6 +71,13 @@ pub struct TraceSettings {
     /// Step adaptive rays four at a time where the spacetime allows it
     /// (`Tracer::trace_rays`); the ends are the same either way.
     pub lockstep: bool,
+    /// With geometry, the largest angular clearance a ray's end reports
+    /// (`RayEnd::clearance`; larger ones are infinite): what the lensing
+    /// map asks about ([`crate::sampler::clearance_range`]); 0 measures none.
+    pub clearance_cap: f64,
+    /// Clearances below this decide nothing more (every cell of the map
+    /// they could fail is failed already), so they are not refined.
+    pub clearance_floor: f64,
 }
 
 pub const DEFAULT_TOLERANCE: f64 = 1e-6;
@@ -82,7 +89,16 @@ impl TraceSettings {
             Method::Rk4 => (0.1, 200_000),
             Method::Adaptive => (0.0, 50_000),
         };
-        TraceSettings { method, step, tolerance: DEFAULT_TOLERANCE, max_steps, energy_limit: 1e4, lockstep: true }
+        TraceSettings {
+            method,
+            step,
+            tolerance: DEFAULT_TOLERANCE,
+            max_steps,
+            energy_limit: 1e4,
+            lockstep: true,
+            clearance_cap: crate::geometry::CLEARANCE_CAP,
+            clearance_floor: 0.0,
+        }
     }
 }
 
@@ -179,7 +195,7 @@ pub struct RayEnd {
     /// With geometry: the smallest angular clearance (distance over path
     /// length, radians) between the ray's path and the box of any object
     /// but the one it ended on; infinite when none came within
-    /// `geometry::CLEARANCE_CAP`, 0 where not measured (the Euler baseline).
+    /// `TraceSettings::clearance_cap`, 0 where not measured (the Euler baseline).
     pub clearance: f64,
 }
 
@@ -458,9 +474,10 @@ impl<'a> Tracer<'a> {
     /// Note the objects the step's path (from its start to `end`, path
     /// length `s` there) passes near, for the ray's clearance.
     fn note_near(&self, run: &mut RayRun<'a>, step: &Step, end: DVec3, s: f64) {
-        if let Some(g) = self.geometry {
+        if let Some(g) = self.geometry.filter(|_| self.settings.clearance_cap > 0.0) {
             let start = DVec3::new(step.y0[0], step.y0[1], step.y0[2]);
-            g.note_near(start, end, s, step_sag(step), &mut run.near);
+            let range = (self.settings.clearance_floor, self.settings.clearance_cap);
+            g.note_near(start, end, s, step_sag(step), range, &mut run.near);
         }
     }
 

@@ -5,7 +5,7 @@
 
 use glam::DVec3;
 use gravlensx_core::camera::{Camera, Projection};
-use gravlensx_core::geometry::{segment_box_distance, Geometry, Mesh, Nearest, CLEARANCE_CAP, HIT_BACKOFF};
+use gravlensx_core::geometry::{Geometry, Mesh, Nearest, CLEARANCE_CAP, HIT_BACKOFF};
 use gravlensx_core::render::{render, ClassicalShader, Image, Images, Pass, Progress, RenderOptions, RenderStats};
 use gravlensx_core::sampler::{MapSettings, Sampling};
 use gravlensx_core::trace::{chords, step_sag, Method, RayStatus, TraceSettings, CHORD_SAG};
@@ -415,57 +415,6 @@ fn geometry_is_checked_by_field() {
     assert!(scene.geometry.is_some());
 }
 
-/// Distance from point `p` to the box [lo, hi] (0 inside).
-fn point_box_distance(p: DVec3, lo: DVec3, hi: DVec3) -> f64 {
-    (p - p.clamp(lo, hi)).length()
-}
-
-#[test]
-fn segment_box_distance_is_the_minimum_along_the_segment() {
-    // Random segments and boxes (some flat in one axis, as a plate's box
-    // is), 40 of the segments through a point inside: the ternary search
-    // against the smallest distance of points along the segment.
-    let mut rng = Rng(0x51_7cc1_b727_220a);
-    let (mut worst, mut crossing, mut n) = (0.0f64, 0, 0);
-    for k in 0..200 {
-        let lo = rng.vec(-5.0, 5.0);
-        let mut size = rng.vec(0.01, 4.0);
-        if k % 10 == 0 {
-            size[k % 3] = 0.0;
-        }
-        let hi = lo + size;
-        let len = 10f64.powf(rng.range(-2.0, 1.3));
-        let u = rng.unit();
-        let a = if k % 5 == 0 {
-            // Through a point well inside the box, somewhere along the segment.
-            let p = lo + DVec3::new(rng.range(0.2, 0.8), rng.range(0.2, 0.8), rng.range(0.2, 0.8)) * size;
-            p - rng.range(0.2, 0.8) * len * u
-        } else {
-            rng.vec(-10.0, 10.0)
-        };
-        let b = a + len * u;
-        let fast = segment_box_distance(a, b, lo, hi);
-        // 10,001 points along it, then 10,001 between the best one's
-        // neighbours (the distance is convex along the segment, so its
-        // minimum lies there): 10⁻⁸ of the length apart.
-        let at = |t: f64| point_box_distance(a + t.clamp(0.0, 1.0) * (b - a), lo, hi);
-        let best = (0..=10_000).min_by(|&i, &j| at(i as f64 / 1e4).total_cmp(&at(j as f64 / 1e4))).unwrap() as f64 / 1e4;
-        let brute = (0..=10_000).map(|i| at(best - 1e-4 + 2e-4 * i as f64 / 1e4)).fold(f64::INFINITY, f64::min);
-        if k % 5 == 0 && size.min_element() > 0.0 {
-            assert_eq!((fast, brute), (0.0, 0.0), "segment {a} → {b} crosses [{lo}, {hi}]");
-            crossing += 1;
-        }
-        assert!((fast - brute).abs() <= 1e-6 * len, "segment {a} → {b}, box [{lo}, {hi}]: {fast} vs {brute}");
-        worst = worst.max((fast - brute).abs() / len);
-        n += 1;
-    }
-    println!("{n} segments ({crossing} through a box): worst |ternary − brute force| {worst:.2e} of the segment's length");
-    assert!(crossing >= 15, "{crossing}");
-    // A segment wholly inside, and one of zero length.
-    assert_eq!(segment_box_distance(DVec3::splat(0.4), DVec3::splat(0.6), DVec3::ZERO, DVec3::ONE), 0.0);
-    assert_eq!(segment_box_distance(DVec3::new(3.0, 0.5, 0.5), DVec3::new(3.0, 0.5, 0.5), DVec3::ZERO, DVec3::ONE), 2.0);
-}
-
 #[test]
 fn nearest_keeps_the_two_nearest_objects() {
     // Random sequences of notes over up to 6 objects (clearances on a
@@ -571,13 +520,14 @@ fn the_map_finds_small_objects_between_its_nodes() {
 fn clearance_is_distance_over_path_length() {
     // Flat space: a ray along +y from `o` ends on a plate at path length s,
     // beside a small triangle whose box comes within d of the ray there
-    // (and farther before): its clearance is d/s. A box beyond
+    // (and farther before): its clearance is d/s, measured to a factor of
+    // two from below (never overstated: the map then refines). A box beyond
     // CLEARANCE_CAP leaves it infinite, and so does no geometry; the Euler
     // baseline does not measure it (0).
     let mut rng = Rng(0x0dd_ba11_cafe_f00d);
     let plain = parse_scene(r#"{"black_holes": [], "sky": {"radius": 100}}"#, None).unwrap();
     let adaptive = TraceSettings::new(Method::Adaptive);
-    let mut worst = 0.0f64;
+    let mut worst = 1.0f64;
     for k in 0..40 {
         let o = rng.vec(-2.0, 2.0);
         let (s, d) = (rng.range(3.0, 60.0), rng.range(0.01, 0.3) * 10f64.powf(rng.range(-1.0, 0.0)));
@@ -592,16 +542,16 @@ fn clearance_is_distance_over_path_length() {
         // The distance and path length the f32 vertices give.
         let (x, y) = ((tri.0[0] as f64 - o.x).abs(), plate.0[1] as f64 - o.y);
         assert!((end.path_length - y).abs() < 1e-9, "ray {k}: path {} vs {y}", end.path_length);
-        let err = (end.clearance - x / y).abs();
-        assert!(err <= 1e-6, "ray {k}: clearance {} vs d/s = {}", end.clearance, x / y);
-        worst = worst.max(err);
+        let ratio = end.clearance / (x / y);
+        assert!((0.5..=1.0 + 1e-9).contains(&ratio), "ray {k}: clearance {} vs d/s = {}", end.clearance, x / y);
+        worst = worst.min(ratio);
         if k == 0 {
             let euler = scene.ray_tracer(TraceSettings::new(Method::Euler)).trace(o, DVec3::Y, &mut |_| {});
             assert_eq!(euler.clearance, 0.0);
             assert_eq!(plain.ray_tracer(adaptive).trace(o, DVec3::Y, &mut |_| {}).clearance, f64::INFINITY);
         }
     }
-    println!("40 rays: clearance within {worst:.2e} of d/s");
+    println!("40 rays: clearance at least {worst:.3} of d/s, never above it");
     // The triangle 2·s·CLEARANCE_CAP aside: beyond the cap all along the path.
     let (s, d) = (10.0, 2.0 * 10.0 * CLEARANCE_CAP);
     let tri: Flat = (vec![d as f32, (s - 1.0) as f32, -0.5, (d + 1.0) as f32, s as f32, 0.5, d as f32, s as f32, 0.5], vec![0, 1, 2]);

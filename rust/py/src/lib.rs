@@ -80,8 +80,8 @@ fn render<'py>(
     let camera = bridge::scene_camera(&scene, camera_json)?;
     let passes = bridge::parse_passes(passes)?;
     bridge::check_samples(samples)?;
-    let trace = settings(method, tolerance, step, max_steps)?;
     let opts = RenderOptions { passes, samples: samples as u32, sampling: bridge::sampling(sampling, map_tolerance, disk_tolerance)? };
+    let trace = opts.trace_settings(&camera, settings(method, tolerance, step, max_steps)?);
     set_geometry(py, &mut scene, geometry)?;
     let shader = ClassicalShader::new(&scene, &camera, &opts.passes, trace);
     let mut images = Images::new(camera.width, camera.height, &opts.passes);
