@@ -52,17 +52,11 @@ def _gauss_legendre(n: int) -> list[tuple[float, float]]:
 _GL = _gauss_legendre(12)
 
 
-def schwarzschild_ray_miss(theta: float, camera: float, target: float, mass: float = 1.0, nodes: int = 1500) -> float:
-    """Closest approach, in M, of the Schwarzschild ray from a camera at
-    r = ``camera`` (coordinate angle ``theta`` from the direction to the
-    hole, past the hole without winding: b > 3√3 M) to the point on the
-    far side of the hole on the camera's axis at r = ``target``.
-
-    The orbit equation in u = 1/r, (du/dφ)² = G(u) = 1/b² − u² + 2Mu³, is
-    integrated by Gauss–Legendre quadrature from the periapsis u₀ (the
-    root of G) with u = u₀ − s², which makes the integrand smooth there:
-    φ(u) = φ_in + ∫₀^√(u₀−u) 2s ds / √G(u₀ − s²), φ_in the angle swept
-    from the camera to the periapsis."""
+def _orbit(theta: float, camera: float, mass: float):
+    """The Schwarzschild orbit of the ray from r = ``camera`` at coordinate
+    angle ``theta``: its periapsis u₀ = 1/r and the angle it sweeps between
+    s0 and s1 (u = u₀ − s²), by 12-point Gauss–Legendre quadrature of
+    2s / √G(u₀ − s²), G(u) = 1/b² − u² + 2Mu³ (see schwarzschild_ray_miss)."""
     b = coordinate_impact(theta, camera, mass)
 
     def g(u: float) -> float:
@@ -82,10 +76,28 @@ def schwarzschild_ray_miss(theta: float, camera: float, target: float, mass: flo
         h = 0.5 * (s1 - s0)
         return sum(w * integrand(s0 + h * (1 + x)) for x, w in _GL) * h
 
-    phi_in = 0.0
-    edges = [math.sqrt(u0 - 1 / camera) * k / 40 for k in range(41)]
-    for s0, s1 in zip(edges[:-1], edges[1:], strict=True):
-        phi_in += swept(s0, s1)
+    return u0, swept
+
+
+def _swept_to(swept, s_end: float, pieces: int = 40) -> float:
+    """The angle swept from the periapsis (s = 0) to ``s_end``, in ``pieces`` panels."""
+    edges = [s_end * k / pieces for k in range(pieces + 1)]
+    return sum(swept(s0, s1) for s0, s1 in zip(edges[:-1], edges[1:], strict=True))
+
+
+def schwarzschild_ray_miss(theta: float, camera: float, target: float, mass: float = 1.0, nodes: int = 1500) -> float:
+    """Closest approach, in M, of the Schwarzschild ray from a camera at
+    r = ``camera`` (coordinate angle ``theta`` from the direction to the
+    hole, past the hole without winding: b > 3√3 M) to the point on the
+    far side of the hole on the camera's axis at r = ``target``.
+
+    The orbit equation in u = 1/r, (du/dφ)² = G(u) = 1/b² − u² + 2Mu³, is
+    integrated by Gauss–Legendre quadrature from the periapsis u₀ (the
+    root of G) with u = u₀ − s², which makes the integrand smooth there:
+    φ(u) = φ_in + ∫₀^√(u₀−u) 2s ds / √G(u₀ − s²), φ_in the angle swept
+    from the camera to the periapsis."""
+    u0, swept = _orbit(theta, camera, mass)
+    phi_in = _swept_to(swept, math.sqrt(u0 - 1 / camera))
     # Outgoing: out to twice the target's radius, on a fine grid of s.
     s_end = math.sqrt(u0 - 1 / (2 * target))
     best = math.inf
@@ -134,34 +146,12 @@ def schwarzschild_swept_angle(theta: float, camera: float, r_end: float, mass: f
     """The angle φ around the hole that the Schwarzschild ray from a camera
     at r = ``camera`` (coordinate angle ``theta`` from the direction to the
     hole, b > 3√3 M) has swept when it reaches r = ``r_end`` past its
-    periapsis: the orbit equation of ``schwarzschild_ray_miss``, integrated
-    by the same quadrature to that radius."""
-    b = coordinate_impact(theta, camera, mass)
-
-    def g(u: float) -> float:
-        return 1 / (b * b) - u * u + 2 * mass * u**3
-
-    lo, hi = 0.0, 1 / (3 * mass)
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if g(mid) > 0 else (lo, mid)
-    u0 = lo
-
-    def integrand(s: float) -> float:
-        v = g(u0 - s * s)
-        return 2 * s / math.sqrt(v) if v > 0 else 2 / math.sqrt(-(-2 * u0 + 6 * mass * u0 * u0))
-
-    def swept(s_end: float) -> float:
-        total = 0.0
-        edges = [s_end * k / 40 for k in range(41)]
-        for s0, s1 in zip(edges[:-1], edges[1:], strict=True):
-            h = 0.5 * (s1 - s0)
-            total += sum(w * integrand(s0 + h * (1 + x)) for x, w in _GL) * h
-        return total
-
-    if u0 <= 1 / r_end:  # the periapsis lies beyond r_end: never reached
+    periapsis (0 if its periapsis lies beyond r_end): the orbit equation of
+    ``schwarzschild_ray_miss``, integrated by the same quadrature."""
+    u0, swept = _orbit(theta, camera, mass)
+    if u0 <= 1 / r_end:
         return 0.0
-    return swept(math.sqrt(u0 - 1 / camera)) + swept(math.sqrt(u0 - 1 / r_end))
+    return _swept_to(swept, math.sqrt(u0 - 1 / camera)) + _swept_to(swept, math.sqrt(u0 - 1 / r_end))
 
 
 def schwarzschild_image_angles(camera: float, source_r: float, beta: float, mass: float = 1.0) -> tuple[float, float]:
