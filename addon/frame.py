@@ -98,9 +98,10 @@ class Frame:
         far = geometry.far_radius(self.desc, geometry.pixel_angle(self.desc["camera"]))
         found = geometry.scene_geometry(scene, depsgraph, self.desc["camera"]["position"], far)
         if found.meshes and self.settings["method"] == "neural":
+            count = f"{len(found.meshes)} object" + ("s" if len(found.meshes) != 1 else "")
             print(
                 f"GravLensX: frame {scene.frame_current}: neural fields do not meet the scene's "
-                f"{len(found.meshes)} objects; its lensing map is traced classically"
+                f"{count}; its lensing map is traced classically"
             )
             self.desc = export.scene_to_dict(scene, depsgraph)
             self.settings = plan.classical_settings(scene)

@@ -220,3 +220,54 @@ def test_objects_hidden_from_camera_rays_are_not_traced(scene, tmp_path, hidden)
     source = hole_and_source(scene, tmp_path)
     setattr(source, hidden, hidden == "hide_render")
     assert addon().frame.Frame(scene, bpy.context.evaluated_depsgraph_get()).geometry.names == []
+
+
+def test_instances_modifiers_and_units_are_exported_in_m(scene, tmp_path):
+    """The evaluated meshes: a subdivided sphere, and two instances of a
+    collection (an empty instancing it), in world space, divided by Units
+    per M."""
+    gx = addon()
+    hole_and_source(scene, tmp_path)  # the source, with a Subdivision modifier
+    scene.gravlensx.units_per_mass = 2.0
+    shelf = bpy.data.collections.new("Shelf")
+    bpy.ops.mesh.primitive_cube_add(size=1.0, location=(0, 0, 0))
+    cube = bpy.context.active_object
+    for c in cube.users_collection:
+        c.objects.unlink(cube)
+    shelf.objects.link(cube)
+    for x in (-10.0, 10.0):
+        empty = bpy.data.objects.new(f"Shelf at {x}", None)
+        empty.instance_type = "COLLECTION"
+        empty.instance_collection = shelf
+        empty.location = (x, 30.0, 4.0)
+        scene.collection.objects.link(empty)
+    found = gx.frame.Frame(scene, bpy.context.evaluated_depsgraph_get()).geometry
+    names = sorted(found.names)
+    assert names == ["Cube (instanced by Shelf at -10.0)", "Cube (instanced by Shelf at 10.0)", "Source"], names
+    by_name = dict(zip(found.names, found.meshes, strict=True))
+    for x in (-10.0, 10.0):
+        v = np.asarray(by_name[f"Cube (instanced by Shelf at {x})"].vertices)
+        np.testing.assert_allclose(v.mean(axis=0), np.array([x, 30.0, 4.0]) / 2.0, atol=1e-6)
+        np.testing.assert_allclose(v.max(axis=0) - v.min(axis=0), 0.5, atol=1e-6)  # 1 BU = 0.5 M
+    source = by_name["Source"]
+    subdivided = bpy.data.objects["Source"].evaluated_get(bpy.context.evaluated_depsgraph_get()).data
+    assert len(source.triangles) == len(subdivided.loop_triangles) > 4 * 24 * 12  # the modifier applied
+    np.testing.assert_allclose(np.asarray(source.vertices).mean(axis=0), np.array([0.0, SOURCE, 0.0]) / 2.0, atol=1e-3)
+
+
+def test_with_neural_fields_a_frame_with_objects_is_traced_classically(scene, tmp_path, monkeypatch, capsys):
+    """Neural fields do not meet geometry: the frame's map is traced with the
+    classical method, and the console says so; without objects the fields
+    stay in use."""
+    gx = addon()
+    source = hole_and_source(scene, tmp_path)
+    desc, classical = gx.plan.render_plan(scene)
+    neural = {"method": "neural", "fields": str(tmp_path / "f.glxfields"), "tolerance": 1e-6, "trust": "strict"}
+    monkeypatch.setattr(gx.plan, "render_plan", lambda *a, **k: (dict(desc), dict(neural)))
+    monkeypatch.setattr(gx.plan, "neural_preset", lambda scene: "fast")
+    frame = gx.frame.Frame(scene, bpy.context.evaluated_depsgraph_get())
+    assert frame.settings == classical and frame.fields_preset is None
+    assert "neural fields do not meet the scene's 1 object;" in capsys.readouterr().out
+    source.hide_render = True
+    frame = gx.frame.Frame(scene, bpy.context.evaluated_depsgraph_get())
+    assert frame.settings["method"] == "neural" and frame.geometry.meshes == []
