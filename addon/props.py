@@ -91,7 +91,8 @@ class GRAVLENSX_PG_scene(bpy.types.PropertyGroup):
     )
     sky_radius: FloatProperty(
         name="Sky Radius",
-        description="Radius of the sky sphere around the camera, in M",
+        description="Radius of the sky sphere around the camera, in M "
+        "(Output Image and Environment; Lensed Scene sets its own far boundary)",
         default=1000.0,
         min=1.0,
         soft_max=1e6,
@@ -116,8 +117,8 @@ class GRAVLENSX_PG_scene(bpy.types.PropertyGroup):
             (
                 "SCENE",
                 "Lensed Scene",
-                "Cycles renders the scene itself through the holes, with a custom camera "
-                "(Blender 4.5+; objects beyond the lensing sphere are lensed)",
+                "Cycles renders the scene itself through the holes, with a custom camera: "
+                "camera rays bend to the objects they meet (Blender 4.5+)",
             ),
         ],
         default="IMAGE",
