@@ -126,7 +126,7 @@ def test_cli_docstring_and_cli_doc_list_every_subcommand_and_flag():
 
 
 def test_constants_come_from_the_core():
-    assert gravlensx.PASSES[0] == "combined" and len(gravlensx.PASSES) == 10 and "position" in gravlensx.PASSES
+    assert gravlensx.PASSES[0] == "combined" and len(gravlensx.PASSES) == 11 and "transmittance" in gravlensx.PASSES
     assert gravlensx.PASSES[-1] == "object"
     assert gravlensx._core.METHODS == ("adaptive", "rk4", "euler")
     assert 0 < gravlensx.DEFAULT_TOLERANCE < 1e-3
