@@ -80,10 +80,6 @@ class SceneGeometry:
             h.update(np.asarray(mesh.triangles).tobytes())
         self.digest = h.hexdigest()
 
-    @property
-    def triangles(self) -> int:
-        return sum(np.shape(m.triangles)[0] for m in self.meshes)
-
 
 def scene_geometry(scene: bpy.types.Scene, depsgraph, camera: list[float], far: float) -> SceneGeometry:
     """Every object camera rays can meet within `far` M of `camera` (M), at
