@@ -83,11 +83,15 @@ class Frame:
         lens = None
         if self.lensed:
             self.geometry = self._lensed_geometry(scene, depsgraph)
-            lens = [s.map_scale, s.units_per_mass, scene.camera.data.clip_start, self.geometry.digest]
+            g = self.geometry
+            lens = [s.map_scale, s.units_per_mass, scene.camera.data.clip_start, g.digest, g.reaches_beyond]
         # Neural: the fields are loaded (or trained again) by `compute`, off the main thread.
         self.fields_preset = plan.neural_preset(scene) if self.settings["method"] == "neural" else None
         self.key = json.dumps([self.desc, self.settings, self.environment, lens], sort_keys=True)
-        self.map = lensed.LensMap(scene, depsgraph, self.desc, self.key) if self.lensed else None
+        self.map = None
+        if self.geometry is not None:
+            sky_alone = not self.geometry.reaches_beyond
+            self.map = lensed.LensMap(scene, depsgraph, self.desc, self.key, sky_alone)
         self.depsgraph = depsgraph
 
     def _lensed_geometry(self, scene: bpy.types.Scene, depsgraph) -> SceneGeometry:

@@ -26,6 +26,7 @@ import gravlensx
 
 # Object types Blender turns into a triangle mesh (Object.to_mesh).
 MESHED_TYPES = {"MESH", "CURVE", "SURFACE", "META", "FONT"}
+TRACED_TYPES = MESHED_TYPES | {"VOLUME"}
 # The largest image displacement, in pixels, that leaving an object beyond
 # the far boundary to Cycles' straight rays may cause.
 BEND_PIXELS = 0.1
@@ -69,11 +70,15 @@ def pixel_angle(camera: dict[str, Any]) -> float:
 class SceneGeometry:
     """The frame's traceable objects: `meshes` for gravlensx.render, `names`
     by object index, and a digest of them all (a frame whose surfaces did not
-    change reuses its map)."""
+    change reuses its map). `reaches_beyond`: whether anything camera rays
+    can see (a surface or a lamp) extends beyond the far boundary; where
+    nothing does, a ray that escaped sees only the World, whatever its exit
+    point."""
 
-    def __init__(self, meshes: list[gravlensx.Mesh], names: list[str]):
+    def __init__(self, meshes: list[gravlensx.Mesh], names: list[str], reaches_beyond: bool = False):
         self.meshes = meshes
         self.names = names
+        self.reaches_beyond = reaches_beyond
         h = hashlib.sha1()
         for mesh in meshes:
             h.update(np.asarray(mesh.vertices).tobytes())
@@ -88,13 +93,23 @@ def scene_geometry(scene: bpy.types.Scene, depsgraph, camera: list[float], far: 
         depsgraph = scene.view_layers[0].depsgraph
     units = scene.gravlensx.units_per_mass
     centre = np.asarray(camera, dtype=np.float64) * units
+    reach = far * units
     local: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # per evaluated object: its own triangles
     meshes: list[gravlensx.Mesh] = []
     names: list[str] = []
+    reaches_beyond = False
     for instance in depsgraph.object_instances:
         obj = instance.object
         owner = instance.parent if instance.is_instance and instance.parent is not None else obj
-        if not _seen_by_camera(obj) or owner.original.hide_render:
+        if owner.original.hide_render or not getattr(obj, "visible_camera", True):
+            continue
+        if obj.type == "LIGHT":
+            if obj.data.type != "SUN":  # a sun is a direction, the same from every exit point
+                size = float(getattr(obj.data, "shadow_soft_size", 0.0)) + float(getattr(obj.data, "size", 0.0))
+                distance = np.linalg.norm(np.array(instance.matrix_world.translation) - centre)
+                reaches_beyond |= bool(distance + size > reach)
+            continue
+        if obj.type not in TRACED_TYPES:
             continue
         if obj.name not in local:
             shape = _local_triangles(obj)
@@ -107,18 +122,15 @@ def scene_geometry(scene: bpy.types.Scene, depsgraph, camera: list[float], far: 
         m = np.array(instance.matrix_world, dtype=np.float64)
         world = vertices @ m[:3, :3].T + m[:3, 3]
         lo, hi = world.min(axis=0), world.max(axis=0)
-        if np.linalg.norm(np.clip(centre, lo, hi) - centre) > far * units:
+        reaches_beyond |= bool(np.linalg.norm(np.maximum(np.abs(lo - centre), np.abs(hi - centre))) > reach)
+        if np.linalg.norm(np.clip(centre, lo, hi) - centre) > reach:
             continue  # wholly beyond the far boundary: Cycles sees it straight
         name = obj.original.name
         if instance.is_instance:
             name = f"{name} (instanced by {owner.original.name})"
         meshes.append(gravlensx.Mesh((world / units).astype(np.float32), triangles, len(meshes)))
         names.append(name)
-    return SceneGeometry(meshes, names)
-
-
-def _seen_by_camera(obj) -> bool:
-    return obj.type in MESHED_TYPES | {"VOLUME"} and getattr(obj, "visible_camera", True)
+    return SceneGeometry(meshes, names, reaches_beyond)
 
 
 def _local_triangles(obj) -> tuple[np.ndarray, np.ndarray] | None:

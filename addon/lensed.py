@@ -42,6 +42,11 @@ PASSES = ("position", "direction", "status", "object", "transmittance", "disk")
 # The largest extra step back, in M, of a hit's origin (see LensMap.write).
 MAX_BACKOFF = 2.0
 SUFFIXES = ("ray", "position", "disk")
+# On a lensing camera: the digest of the shader source it was compiled from.
+SHADER_DIGEST_KEY = "gravlensx_shader"
+# The ray map's alpha where a cell is open sky (`open_sky_cells`), above any
+# transmittance: the camera reads transmittance as min(alpha, 1).
+OPEN_SKY = 3.0
 
 
 def unsupported(scene: bpy.types.Scene) -> str | None:
@@ -79,8 +84,14 @@ def ensure_camera(data: bpy.types.Camera) -> None:
         data.type = "CUSTOM"
     if data.custom_mode != "INTERNAL":
         data.custom_mode = "INTERNAL"
-    if data.custom_shader != text or not data.custom_bytecode:
+    # Compiled again when the shader changed since (an upgraded extension):
+    # a text's new source alone is not compiled.
+    source = hashlib.sha1(text.as_string().encode()).hexdigest()
+    if data.custom_shader != text or not data.custom_bytecode or data.get(SHADER_DIGEST_KEY) != source:
+        if data.custom_shader == text:
+            data.custom_shader = None
         data.custom_shader = text  # compiles it, and makes its parameters
+        data[SHADER_DIGEST_KEY] = source
     if "ray_map" not in data.cycles_custom:
         raise SceneError("output", "the Lensed Scene camera shader did not compile (see the console)")
 
@@ -121,6 +132,7 @@ def restore(scene: bpy.types.Scene) -> None:
             continue
         kind, mode, shader = str(data[USER_CAMERA_KEY]).split("\n")
         del data[USER_CAMERA_KEY]
+        data.pop(SHADER_DIGEST_KEY, None)
         data.type = kind
         data.custom_mode = mode
         data.custom_shader = bpy.data.texts.get(shader) if shader else None
@@ -139,7 +151,9 @@ def map_dir(scene: bpy.types.Scene) -> str:
 class LensMap:
     """The files and camera transform of one frame's lensing map."""
 
-    def __init__(self, scene: bpy.types.Scene, depsgraph, desc: dict[str, Any], key: str):
+    def __init__(self, scene: bpy.types.Scene, depsgraph, desc: dict[str, Any], key: str, sky_alone: bool = False):
+        """`sky_alone`: nothing camera rays can see lies beyond the far
+        boundary, so an escaped ray sees only the World (see `write`)."""
         scale = scene.gravlensx.map_scale
         cam = desc["camera"]
         cam["width"], cam["height"] = cam["width"] * scale, cam["height"] * scale
@@ -153,6 +167,8 @@ class LensMap:
         self.units = scene.gravlensx.units_per_mass
         # Cycles starts a custom camera's ray clip_start along it too.
         self.clip_start = scene.camera.data.clip_start
+        self.sky_alone = sky_alone
+        self.far_radius = float(desc["sky"]["radius"]) * self.units  # around the camera, BU
         self.size = (cam["width"], cam["height"])
         self.frame_size = export.resolution(scene)
         digest = hashlib.sha1(key.encode()).hexdigest()[:16]
@@ -202,12 +218,18 @@ class LensMap:
         # by the camera's clip_start, which Cycles skips from the origin.
         back = np.minimum(neighbour_spread(position, kind), MAX_BACKOFF * self.units) + self.clip_start
         position -= np.where(hit, back, 0.0)[..., None] * direction
+        smooth = smooth_cells(kind, trans, direction)
         ray = np.zeros((h, w, 4), np.float32)
         ray[..., :3] = direction
         ray[..., 3] = trans
+        if self.sky_alone:
+            # Nothing to see beyond the boundary: where a cell's four rays
+            # escaped unobscured, the camera needs only their direction (it
+            # starts them on the boundary), and reads no position.
+            ray[..., 3] = np.where(open_sky_cells(kind, trans, smooth), OPEN_SKY, trans)
         pos = np.zeros((h, w, 4), np.float32)
         pos[..., :3] = np.where((kind >= -1)[..., None], position, 0.0)
-        pos[..., 3] = smooth_cells(kind, trans, direction)
+        pos[..., 3] = smooth
         # Disk emission at the frame's resolution (the mean of each map block),
         # alpha 0: the compositor adds it over the render.
         fw, fh = self.frame_size
@@ -235,6 +257,7 @@ class LensMap:
         params["ray_map"] = self.paths["ray"]
         params["position_map"] = self.paths["position"]
         params["width"], params["height"] = self.size
+        params["far_radius"] = self.far_radius
         data.update_tag()
         # A generated image (as Output Image's background): the compositor of
         # an animation frame reads its pixels, where a reloaded file may not be.
@@ -274,17 +297,30 @@ CORNERS = (
 def smooth_cells(kind: np.ndarray, trans: np.ndarray, direction: np.ndarray) -> np.ndarray:
     """1 at (y, x) where the cell between samples (y, x) and (y + 1, x + 1)
     may be blended: all four rays go to the same thing (the sky, or one
-    object: no shadow, silhouette or disk edge), through the same
-    transmittance, with directions within ~25° (no fold of the map)."""
+    object: no silhouette or disk edge), through the same transmittance,
+    with directions within ~25° (no fold of the map); or none goes anywhere
+    (inside a shadow)."""
     h, w = kind.shape
     out = np.zeros((h, w), np.float32)
     if h < 2 or w < 2:
         return out
     k0, t0, d0 = kind[CORNERS[0]], trans[CORNERS[0]], direction[CORNERS[0]]
-    ok = k0 >= -1
+    ok = np.ones(k0.shape, bool)
     for c in CORNERS[1:]:
-        ok &= (kind[c] == k0) & (np.abs(trans[c] - t0) <= 1e-3) & ((direction[c] * d0).sum(-1) >= 0.9)
+        ok &= (kind[c] == k0) & (np.abs(trans[c] - t0) <= 1e-3) & ((k0 < -1) | ((direction[c] * d0).sum(-1) >= 0.9))
     out[:-1, :-1] = ok
+    return out
+
+
+def open_sky_cells(kind: np.ndarray, trans: np.ndarray, smooth: np.ndarray) -> np.ndarray:
+    """Where a smooth cell's four rays all escaped with nothing in front
+    (transmittance 1): what the camera sees there depends on their
+    directions only, once nothing lies beyond the far boundary."""
+    h, w = kind.shape
+    sky = (kind == -1) & (trans >= 1.0)
+    out = smooth > 0.5
+    if h >= 2 and w >= 2:
+        out[:-1, :-1] &= np.logical_and.reduce([sky[c] for c in CORNERS])
     return out
 
 

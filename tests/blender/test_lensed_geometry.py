@@ -11,7 +11,7 @@ import math
 import bpy
 import numpy as np
 import pytest
-from blender_helpers import add_hole, look_along_y, render_pixels
+from blender_helpers import add_hole, look_along_y, render_pixels, uv_world
 from test_lensed_scene import emissive, focal_px, lensed_setup, needs_custom_camera, world_colour
 
 from analytic import critical_coordinate_angle, einstein_ring_edges, schwarzschild_image_angles
@@ -213,6 +213,39 @@ def test_an_object_beyond_the_far_boundary_is_seen_where_tracing_it_would_put_it
     traced = ring_radius(tmp_path / "traced.exr")
     print(f"ring beyond the boundary: {straight:.3f} px straight from it, {traced:.3f} px traced")
     assert traced > 20 and abs(straight - traced) < 0.25, (straight, traced)
+
+
+def test_open_sky_reads_only_directions_and_renders_as_its_exit_points_do(scene, tmp_path):
+    """Where nothing lies beyond the far boundary, a cell whose four rays
+    escaped unobscured is marked open sky: the camera starts them where their
+    directions meet the boundary and reads no origins. A lamp beyond the
+    boundary (seen straight from the exit points) turns that off: the same
+    picture, from the exit points."""
+    gx = addon()
+    uv_world(scene, tmp_path)
+    hole_and_source(scene, tmp_path, size=96)
+    uv_world(scene, tmp_path)  # hole_and_source blackened the World
+    scene.cycles.samples = 4
+
+    def ray_alpha():
+        frame = gx.frame.Frame(scene, bpy.context.evaluated_depsgraph_get())
+        return gx.images.read_exr(frame.map.paths["ray"], "ray")[..., 3]
+
+    open_sky = render_pixels(scene, tmp_path / "open.exr")[..., :3]
+    alpha = ray_alpha()
+    marked = alpha == gx.lensed.OPEN_SKY
+    assert 0.5 < marked.mean() < 0.95, marked.mean()  # not in the shadow, the ring or along their edges
+    assert np.all((alpha[~marked] >= 0) & (alpha[~marked] <= 1))
+    far = gx.frame.Frame(scene, bpy.context.evaluated_depsgraph_get()).desc["sky"]["radius"]
+    lamp = bpy.data.objects.new("Far lamp", bpy.data.lights.new("Far lamp", "POINT"))
+    lamp.data.energy, lamp.data.shadow_soft_size = 0.0, 0.0
+    lamp.location = (0, -CAMERA - far - 10.0, 0)  # behind the camera, beyond the boundary
+    lamp.visible_camera = True  # (lamps are hidden from camera rays by default)
+    scene.collection.objects.link(lamp)
+    from_exits = render_pixels(scene, tmp_path / "exits.exr")[..., :3]
+    assert not np.any(ray_alpha() == gx.lensed.OPEN_SKY)
+    assert from_exits.max() > 0.5
+    np.testing.assert_allclose(open_sky, from_exits, atol=2e-4)
 
 
 @pytest.mark.parametrize("hidden", ["hide_render", "visible_camera"])
