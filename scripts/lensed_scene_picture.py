@@ -10,12 +10,18 @@ and print the lensing map's trace time and Cycles' render time:
 
 With --plain the same scene is then rendered again with the extension off
 (straight camera rays), in the same process, and the ratio of the two frame
-times is printed. --without-holes takes the holes out first: the two
-pictures are then the same, and the ratio is what the lensing camera and
-its map cost Cycles, apart from what the lensing puts in the frame.
+times is printed. Two controls separate what the lensing camera costs Cycles
+from what the lensing puts in the frame:
+
+- --without-holes takes the holes out first: the two pictures are then the
+  same;
+- --matched also renders the plain scene zoomed in until its objects cover
+  as much of the frame as the lensed picture's do (the lensed ring holds
+  several times the object pixels of the plain view, and an object pixel
+  costs Cycles far more than a World one).
 
     python scripts/lensed_scene_picture.py docs/lensed_scene.png [--scene suzanne|planet]
-        [--threads N] [--size WxH] [--samples S] [--plain] [--without-holes]
+        [--threads N] [--size WxH] [--samples S] [--plain] [--without-holes] [--matched]
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ import time
 from pathlib import Path
 
 import bpy
+import numpy as np
 from mathutils import Vector
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -163,6 +170,7 @@ def main() -> int:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--plain", action="store_true", help="also time the plain perspective render")
     parser.add_argument("--without-holes", action="store_true", help="take the holes out (the control for --plain)")
+    parser.add_argument("--matched", action="store_true", help="also time a plain render zoomed to the same coverage")
     args = parser.parse_args(argv)
     width, height = map(int, args.size.split("x"))
     scene = base_scene(width, height, args.samples, args.threads)
@@ -188,7 +196,51 @@ def main() -> int:
         bpy.ops.render.render(write_still=True)
         plain = time.perf_counter() - start
         print(f"plain perspective render of the same scene: {plain:.1f} s; Lensed Scene / plain = {total / plain:.2f}")
+    if args.matched:
+        lensed_cover = stats.get("hits", 0) / max(stats.get("rays", 1), 1)
+        zoom, cover = zoom_to_coverage(scene, lensed_cover)
+        scene.render.filepath = str(Path(args.out).with_suffix(".matched.png").resolve())
+        start = time.perf_counter()
+        bpy.ops.render.render(write_still=True)
+        matched = time.perf_counter() - start
+        print(
+            f"objects cover {lensed_cover:.1%} of the lensed frame; the plain camera zoomed {zoom:.2f}× covers "
+            f"{cover:.1%} in {matched:.1f} s; Lensed Scene / matched plain = {total / matched:.2f}"
+        )
     return 0
+
+
+def coverage(scene: bpy.types.Scene) -> float:
+    """The fraction of the frame the scene's objects cover (a 1-sample render
+    with a transparent film, a quarter of the size: its alpha)."""
+    r = scene.render
+    saved = (scene.cycles.samples, r.film_transparent, r.resolution_percentage, r.filepath)
+    scene.cycles.samples, r.film_transparent, r.resolution_percentage = 1, True, 25
+    r.filepath = str(Path(tempfile.mkdtemp(prefix="gravlensx_cover_")) / "cover.exr")
+    fmt = r.image_settings.file_format
+    r.image_settings.file_format = "OPEN_EXR"
+    bpy.ops.render.render(write_still=True)
+    image = bpy.data.images.load(r.filepath, check_existing=False)
+    px = np.empty(image.size[0] * image.size[1] * 4, np.float32)
+    image.pixels.foreach_get(px)
+    bpy.data.images.remove(image)
+    r.image_settings.file_format = fmt
+    scene.cycles.samples, r.film_transparent, r.resolution_percentage, r.filepath = saved
+    return float((px[3::4] > 0.5).mean())
+
+
+def zoom_to_coverage(scene: bpy.types.Scene, target: float) -> tuple[float, float]:
+    """Lengthen the plain camera's lens until its objects cover `target` of
+    the frame (bisection on the zoom); returns the zoom and its coverage."""
+    lens = scene.camera.data.lens
+    lo, hi = 1.0, 8.0
+    for _ in range(8):
+        mid = math.sqrt(lo * hi)
+        scene.camera.data.lens = lens * mid
+        lo, hi = (mid, hi) if coverage(scene) < target else (lo, mid)
+    zoom = math.sqrt(lo * hi)
+    scene.camera.data.lens = lens * zoom
+    return zoom, coverage(scene)
 
 
 if __name__ == "__main__":
