@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import threading
 import time
 from pathlib import Path
@@ -59,6 +60,28 @@ def test_render_returns_every_pass_with_its_shape_and_dtype():
     escaped = out["status"] == 0
     np.testing.assert_array_equal(out["transmittance"][escaped], 1 - out["alpha"][escaped])
     assert (out["transmittance"][~escaped] == 0).all() and (~escaped).any()
+
+
+def test_stats_say_where_the_time_went():
+    """Each stage's seconds: the parallel ones summed over threads (at most
+    every thread for the whole render), output on one thread, and a full
+    trace checks and fills no map cells."""
+    stages = ("integration", "map_checks", "fill", "shading", "film", "output")
+    scene = gravlensx.load_scene(EXAMPLES / "two_black_holes.json")
+    scene["camera"].update(width=160, height=90)
+    for sampling in ("map", "full"):
+        st = gravlensx.render(scene, sampling=sampling).stats
+        spent = st["stages"]
+        assert tuple(spent) == stages
+        assert all(v >= 0 for v in spent.values())
+        assert spent["integration"] > 0 and spent["shading"] + spent["film"] > 0
+        parallel = sum(spent[name] for name in stages[:-1])
+        assert parallel <= (os.cpu_count() or 1) * st["seconds"] * 1.05 + 1e-3, (parallel, st["seconds"])
+        assert spent["output"] <= st["seconds"]
+        if sampling == "map":
+            assert spent["map_checks"] > 0 and spent["fill"] > 0
+        else:
+            assert spent["map_checks"] == spent["fill"] == 0
 
 
 def test_shadow_edge_matches_the_analytic_critical_angle():

@@ -9,7 +9,8 @@ class RenderStats(TypedDict):
     """What a render counts. Every render: camera rays (``rays`` = samples),
     how they ended (``escaped`` to the sky, ``captured``, ``failed``),
     integrator ``steps`` and derivative ``evaluations`` summed over traced rays, the
-    most steps one ray took, wall-clock ``seconds`` and the ``method``.
+    most steps one ray took, wall-clock ``seconds``, the seconds in each
+    ``stages`` of the render and the ``method``.
     Neural renders add whether ``fallback`` was on, the rays the trust checks
     flagged (in all and per check), the spot checks traced, the network
     samples evaluated and the seconds (summed over threads) in the network,
@@ -25,6 +26,11 @@ class RenderStats(TypedDict):
     evaluations: int
     max_steps: int
     seconds: float
+    #: Seconds in each stage: ``integration`` (with full sampling, shading
+    #: too), ``map_checks``, ``fill``, ``shading`` and ``film`` (averaging
+    #: samples into pixels), summed over the threads that ran them at once;
+    #: ``output`` (copying the bands into the images), on one.
+    stages: dict[str, float]
     method: str
     #: Rays actually integrated (fewer than ``rays`` where the lensing map
     #: interpolates; rays shared by two bands of the map count twice).

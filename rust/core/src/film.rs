@@ -5,7 +5,7 @@
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use crate::output::{Image, Pass, RenderStats};
+use crate::output::{Image, Pass, RenderStats, Stage};
 use crate::shading::RaySample;
 use crate::trace::RayStatus;
 
@@ -17,7 +17,8 @@ pub struct Band {
     pub row0: usize,
     pub rows: usize,
     pub passes: Vec<(Pass, Image)>,
-    /// Bytes held for this band's samples while it was shaded.
+    /// Bytes held at once for the samples of the bands shaded beside this
+    /// one (and of this one) before they were developed.
     pub sample_bytes: usize,
 }
 
@@ -66,6 +67,14 @@ impl<'a> Film<'a> {
         self.stats.max_steps.fetch_max(steps, Ordering::Relaxed);
     }
 
+    /// Run `f`, adding its time to `stage`.
+    pub fn timed<T>(&self, stage: Stage, f: impl FnOnce() -> T) -> T {
+        let t0 = std::time::Instant::now();
+        let out = f();
+        self.stats.stage_nanos[stage as usize].fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        out
+    }
+
     /// Count samples filled inside a shadow without tracing.
     pub fn count_shadow_filled(&self, n: u64) {
         self.stats.shadow_filled.fetch_add(n, Ordering::Relaxed);
@@ -75,6 +84,9 @@ impl<'a> Film<'a> {
     pub fn develop(&self, row0: usize, samples: &[RaySample]) -> Band {
         let nn = self.samples * self.samples;
         let inv = 1.0 / nn as f32;
+        // Counted here and added once: the bands of a group develop on
+        // every thread at once, and shared counters per sample would contend.
+        let mut ended = [0u64; 4];
         let pixels: Vec<Pixel> = samples
             .chunks(nn)
             .map(|px| {
@@ -88,7 +100,7 @@ impl<'a> Film<'a> {
                 let mut pos_sum = [0.0f32; 3];
                 let mut escaped = 0u32;
                 for s in px {
-                    self.stats.count_sample(s);
+                    ended[s.status as usize] += 1;
                     let ray = if hit { s.status == RayStatus::Hit && s.object == px[0].object } else { s.status != RayStatus::Hit };
                     for i in 0..3 {
                         acc.rgb[i] += s.rgb[i] * inv;
@@ -115,6 +127,7 @@ impl<'a> Film<'a> {
                 acc
             })
             .collect();
+        self.stats.count_samples(samples.len() as u64, ended);
         let rows = pixels.len() / self.width;
         let images = self.passes.iter().map(|&p| (p, pass_image(p, &pixels, self.width, rows))).collect();
         Band { row0, rows, passes: images, sample_bytes: std::mem::size_of_val(samples) }
@@ -134,6 +147,7 @@ impl<'a> Film<'a> {
             evaluations: s.evaluations.load(Ordering::Relaxed),
             max_steps: s.max_steps.load(Ordering::Relaxed),
             seconds,
+            stages: s.stage_nanos.each_ref().map(|n| n.load(Ordering::Relaxed) as f64 * 1e-9),
         }
     }
 }
@@ -212,17 +226,16 @@ struct StatsAcc {
     steps: AtomicU64,
     evaluations: AtomicU64,
     max_steps: AtomicU64,
+    stage_nanos: [AtomicU64; Stage::ALL.len()],
 }
 
 impl StatsAcc {
-    fn count_sample(&self, s: &RaySample) {
-        self.rays.fetch_add(1, Ordering::Relaxed);
-        let slot = match s.status {
-            RayStatus::Sky => &self.escaped,
-            RayStatus::Captured => &self.captured,
-            RayStatus::Failed => &self.failed,
-            RayStatus::Hit => &self.hits,
-        };
-        slot.fetch_add(1, Ordering::Relaxed);
+    /// `rays` samples, of which `ended[status as usize]` ended with each status.
+    fn count_samples(&self, rays: u64, ended: [u64; 4]) {
+        self.rays.fetch_add(rays, Ordering::Relaxed);
+        // In the order of RayStatus's values.
+        for (slot, n) in [&self.escaped, &self.captured, &self.failed, &self.hits].into_iter().zip(ended) {
+            slot.fetch_add(n, Ordering::Relaxed);
+        }
     }
 }

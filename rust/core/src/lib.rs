@@ -50,7 +50,7 @@ pub mod stress;
 pub mod texture;
 pub mod trace;
 
-pub use output::{Cancelled, Image, Pass, Progress, RenderStats};
+pub use output::{Cancelled, Image, Pass, Progress, RenderStats, Stage};
 pub use render::{render, RenderOptions};
 pub use sampler::{MapSettings, Sampling};
 pub use scene::{absolute_texture_paths, parse_camera, parse_scene, InputError, Scene};

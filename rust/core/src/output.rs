@@ -94,6 +94,39 @@ pub struct Image {
     pub data: Vec<f32>,
 }
 
+/// The stages of a render whose time [`RenderStats::stages`] reports.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stage {
+    /// Integrating geodesics (with full sampling, their shading too).
+    Integration,
+    /// The lensing map's checks of whether a cell may be interpolated.
+    MapChecks,
+    /// Interpolating the samples of cells that passed.
+    Fill,
+    /// Shading samples: sky, disks and textures, footprints.
+    Shading,
+    /// Averaging samples into pixels.
+    Film,
+    /// Handing developed bands to the caller (which copies them into its
+    /// images).
+    Output,
+}
+
+impl Stage {
+    pub const ALL: [Stage; 6] = [Stage::Integration, Stage::MapChecks, Stage::Fill, Stage::Shading, Stage::Film, Stage::Output];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Integration => "integration",
+            Stage::MapChecks => "map_checks",
+            Stage::Fill => "fill",
+            Stage::Shading => "shading",
+            Stage::Film => "film",
+            Stage::Output => "output",
+        }
+    }
+}
+
 /// A render's counters.
 #[derive(Clone, Debug, Default)]
 pub struct RenderStats {
@@ -111,7 +144,12 @@ pub struct RenderStats {
     pub steps: u64,
     pub evaluations: u64,
     pub max_steps: u64,
+    /// Wall-clock seconds of the whole render.
     pub seconds: f64,
+    /// Seconds spent in each stage, by `Stage as usize`, summed over the
+    /// threads that ran it: every stage but output runs on every thread at
+    /// once, output on one while the others wait.
+    pub stages: [f64; Stage::ALL.len()],
 }
 
 /// Shared with the caller while a render runs: rows done, and a cancel flag

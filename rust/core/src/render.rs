@@ -18,7 +18,7 @@ use crate::trace::TraceSettings;
 
 // What a caller of `render` needs, in one place.
 pub use crate::film::{Band, Images};
-pub use crate::output::{Cancelled, Image, Pass, Progress, RenderStats};
+pub use crate::output::{Cancelled, Image, Pass, Progress, RenderStats, Stage};
 pub use crate::sampler::{MapSettings, Sampling};
 pub use crate::shader::{ClassicalShader, LensShader, RayShader};
 pub use crate::shading::{RaySample, Shading};
@@ -106,8 +106,13 @@ fn full(
 fn map(band: MapBand, progress: &Progress, sink: &mut dyn FnMut(&Band)) -> Result<RenderStats, Cancelled> {
     let (w, h) = (band.grid.camera.width, band.grid.camera.height);
     let cell = band.settings.cell.max(2);
-    // Enough cell bands at once to keep every thread busy, few enough to bound memory.
-    let per_group = (BAND_PIXELS / (w * cell)).max(4 * rayon::current_num_threads()).max(1);
+    // Enough cell bands at once that every thread stays busy until the
+    // group's last (bands near a shadow cost several times the others:
+    // eight a thread leave the threads waiting on each other for ~4 % of a
+    // 1080p frame, four for ~8 %), few enough to bound memory.
+    let threads = rayon::current_num_threads();
+    let most = (GROUP_PIXELS / (w * cell)).max(threads);
+    let per_group = (BAND_PIXELS / (w * cell)).max(8 * threads).min(most).max(1);
     let cells: Vec<Rows> = (0..h).step_by(cell).map(|r| r..(r + cell).min(h)).collect();
     let groups: Vec<Vec<Rows>> = cells.chunks(per_group).map(|g| g.to_vec()).collect();
     stream(band.film, &groups, progress, sink, |bands| band.trace_edges(bands, progress), |rows, edges| band.run(rows, edges, progress))
@@ -115,10 +120,14 @@ fn map(band: MapBand, progress: &Progress, sink: &mut dyn FnMut(&Band)) -> Resul
 
 type Rows = std::ops::Range<usize>;
 
-/// Shade each group's row ranges in parallel (`prepare` runs first, once
-/// per group, for what its ranges share; `work` gives a range's samples in
-/// pixel order), then develop the group as one band and hand it to `sink`,
-/// groups in order from the top.
+/// The most pixels a group of the map's bands holds in flight (but at least
+/// a band a thread): a few hundred MB of samples.
+const GROUP_PIXELS: usize = 1 << 22;
+
+/// Shade and develop each group's row ranges in parallel (`prepare` runs
+/// first, once per group, for what its ranges share; `work` gives a range's
+/// samples in pixel order), then hand its bands to `sink`, in order from
+/// the top.
 fn stream<S: Sync>(
     film: &Film,
     groups: &[Vec<Rows>],
@@ -130,10 +139,19 @@ fn stream<S: Sync>(
     let t0 = std::time::Instant::now();
     for group in groups {
         let shared = prepare(group)?;
-        let done = parallel::try_map(group, &progress.cancel, |rows| work(rows.clone(), &shared))?;
-        let row0 = group[0].start;
-        let samples: Vec<RaySample> = done.into_iter().flatten().collect();
-        sink(&film.develop(row0, &samples));
+        // Each range is developed where it was shaded, so its samples are
+        // let go at once and no thread waits for the film.
+        let mut parts = parallel::try_map(group, &progress.cancel, |rows| {
+            let samples = work(rows.clone(), &shared)?;
+            Ok(film.timed(Stage::Film, || film.develop(rows.start, &samples)))
+        })?;
+        let held = parts.iter().map(|b| b.sample_bytes).sum();
+        film.timed(Stage::Output, || {
+            for part in &mut parts {
+                part.sample_bytes = held;
+                sink(part);
+            }
+        });
     }
     Ok(film.finish(t0.elapsed().as_secs_f64()))
 }

@@ -45,7 +45,7 @@ use glam::DVec3;
 use crate::camera::Camera;
 use crate::disk::DiskPlane;
 use crate::film::Film;
-use crate::output::{Cancelled, Progress};
+use crate::output::{Cancelled, Progress, Stage};
 use crate::parallel;
 use crate::shader::{LensShader, RayRecord, RayShader};
 use crate::shading::RaySample;
@@ -155,7 +155,7 @@ impl SampleGrid<'_> {
 /// Full sampling of pixel rows `rows`: every sample shaded, in pixel order.
 pub fn full_rows(shader: &dyn RayShader, grid: &SampleGrid, rows: std::ops::Range<usize>, film: &Film) -> Vec<RaySample> {
     let dirs: Vec<DVec3> = grid.pixel_order(rows).map(|(i, j)| grid.direction(i, j)).collect();
-    let shaded = shader.shade_rays(&dirs);
+    let shaded = film.timed(Stage::Integration, || shader.shade_rays(&dirs));
     for s in &shaded {
         film.count_traced(s.steps as u64, s.evaluations as u64);
     }
@@ -333,8 +333,12 @@ impl MapBand<'_> {
         rows.dedup();
         let want: Vec<DVec3> = rows.iter().flat_map(|&j| cols.iter().map(move |&i| self.grid.direction(i, j))).collect();
         let rows_of_dirs: Vec<&[DVec3]> = want.chunks(cols.len().max(1)).collect();
-        let records: Vec<RayRecord> =
-            parallel::try_map(&rows_of_dirs, &progress.cancel, |dirs| Ok(self.shader.lens_records(dirs)))?.into_iter().flatten().collect();
+        let records: Vec<RayRecord> = parallel::try_map(&rows_of_dirs, &progress.cancel, |dirs| {
+            Ok(self.film.timed(Stage::Integration, || self.shader.lens_records(dirs)))
+        })?
+        .into_iter()
+        .flatten()
+        .collect();
         for r in &records {
             self.film.count_traced(r.steps as u64, r.evaluations as u64);
         }
@@ -382,7 +386,7 @@ impl MapBand<'_> {
             }
             if !want.is_empty() {
                 let dirs: Vec<DVec3> = want.iter().map(|&(i, j)| self.grid.direction(i, j)).collect();
-                let recs = self.shader.lens_records_refining(&dirs, &fallback_around);
+                let recs = self.film.timed(Stage::Integration, || self.shader.lens_records_refining(&dirs, &fallback_around));
                 for (&(i, j), rec) in want.iter().zip(recs) {
                     self.film.count_traced(rec.steps as u64, rec.evaluations as u64);
                     slots[at(i, j)] = Some(rec);
@@ -393,14 +397,29 @@ impl MapBand<'_> {
                 if c.atomic() {
                     continue;
                 }
-                if self.smooth(&c, &slots, &at) {
-                    self.fill(&c, &mut slots, &at, gw, gh);
+                if self.film.timed(Stage::MapChecks, || self.smooth(&c, &slots, &at)) {
+                    self.film.timed(Stage::Fill, || self.fill(&c, &mut slots, &at, gw, gh));
                 } else {
                     next.extend(c.split());
                 }
             }
             active = next;
         }
+        let out = self.film.timed(Stage::Shading, || self.shade(rows.clone(), &slots, &at, (j_lo, j_hi)));
+        progress.rows_done.fetch_add(rows.len(), Ordering::Relaxed);
+        Ok(out)
+    }
+
+    /// Shade the band's samples of pixel rows `rows` from their records (sky
+    /// footprints from the exit points of their neighbours), in pixel order.
+    fn shade(
+        &self,
+        rows: std::ops::Range<usize>,
+        slots: &[Option<RayRecord>],
+        at: &dyn Fn(usize, usize) -> usize,
+        (j_lo, j_hi): (usize, usize),
+    ) -> Vec<RaySample> {
+        let gw = self.grid.width();
         let shading = self.shader.shading();
         let footprints = self.settings.filter_sky && shading.need_sky && shading.scene.sky.texture.is_some();
         let exits: Vec<Option<DVec3>> = if footprints {
@@ -412,22 +431,22 @@ impl MapBand<'_> {
         } else {
             Vec::new()
         };
-        let out = self.grid.pixel_order(rows.clone()).map(|(i, j)| {
-            let rec = slots[at(i, j)].as_ref().expect("the map covers every sample of its band");
-            let footprint = match exits.get(at(i, j)) {
-                Some(&Some(e)) => {
-                    let exit = |i: usize, j: usize| exits[at(i, j)];
-                    let dx = difference(e, (i + 1 < gw).then(|| exit(i + 1, j)).flatten(), (i > 0).then(|| exit(i - 1, j)).flatten());
-                    let dy = difference(e, (j < j_hi).then(|| exit(i, j + 1)).flatten(), (j > j_lo).then(|| exit(i, j - 1)).flatten());
-                    Some([dx, dy])
-                }
-                _ => None,
-            };
-            shading.shade_record(rec, footprint)
-        });
-        let out: Vec<RaySample> = out.collect();
-        progress.rows_done.fetch_add(rows.len(), Ordering::Relaxed);
-        Ok(out)
+        self.grid
+            .pixel_order(rows)
+            .map(|(i, j)| {
+                let rec = slots[at(i, j)].as_ref().expect("the map covers every sample of its band");
+                let footprint = match exits.get(at(i, j)) {
+                    Some(&Some(e)) => {
+                        let exit = |i: usize, j: usize| exits[at(i, j)];
+                        let dx = difference(e, (i + 1 < gw).then(|| exit(i + 1, j)).flatten(), (i > 0).then(|| exit(i - 1, j)).flatten());
+                        let dy = difference(e, (j < j_hi).then(|| exit(i, j + 1)).flatten(), (j > j_lo).then(|| exit(i, j - 1)).flatten());
+                        Some([dx, dy])
+                    }
+                    _ => None,
+                };
+                shading.shade_record(rec, footprint)
+            })
+            .collect()
     }
 
     /// Where the straight line of sample (i, j) would leave the sky (unit

@@ -15,7 +15,7 @@ use pyo3::sync::PyOnceLock;
 use pyo3::types::{PyDict, PyTuple, PyType};
 
 use gravlensx_core::camera::Camera;
-use gravlensx_core::render::{Image, Pass, RenderStats};
+use gravlensx_core::render::{Image, Pass, RenderStats, Stage};
 use gravlensx_core::sampler::{MapSettings, Sampling};
 use gravlensx_core::scene::{parse_camera, parse_scene, InputError, Scene};
 use gravlensx_core::trace::{Method, TraceSettings};
@@ -161,6 +161,11 @@ pub fn render_output<'py>(
     st.set_item("evaluations", stats.evaluations)?;
     st.set_item("max_steps", stats.max_steps)?;
     st.set_item("seconds", stats.seconds)?;
+    let stages = PyDict::new(py);
+    for stage in Stage::ALL {
+        stages.set_item(stage.name(), stats.stages[stage as usize])?;
+    }
+    st.set_item("stages", stages)?;
     Ok((dict, st))
 }
 
