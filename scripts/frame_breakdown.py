@@ -114,8 +114,7 @@ def blender_breakdown(width: int, height: int, repeat: int) -> None:
 
 def dict_copy(result):
     """A result whose passes `apply` may pop, leaving the original whole."""
-    copy = type(result).__new__(type(result))
-    copy.update(result)
+    copy = type(result)(result)
     copy.stats = result.stats
     return copy
 

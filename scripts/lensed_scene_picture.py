@@ -179,35 +179,34 @@ def main() -> int:
         for obj in [o for o in scene.objects if o.gravlensx.is_black_hole]:
             bpy.data.objects.remove(obj)
     lens_the_scene(scene)
-    scene.render.filepath = str(Path(args.out).resolve())
     scene.render.image_settings.file_format = "PNG"
-    start = time.perf_counter()
-    bpy.ops.render.render(write_still=True)
-    total = time.perf_counter() - start
+    total = timed_render(scene, Path(args.out))
     stats = SESSION.last_stats or {}
     trace = stats.get("seconds", 0.0)
     print(f"{width}x{height}, {args.samples} samples, {args.threads} threads: map traced in {trace:.2f} s "
           f"({stats.get('traced', 0)} of {stats.get('rays', 0)} rays), frame in {total:.1f} s")
     print(Path(args.out).resolve())
+    scene.gravlensx.enabled = False  # the plain camera from here on
     if args.plain:
-        scene.gravlensx.enabled = False
-        scene.render.filepath = str(Path(args.out).with_suffix(".plain.png").resolve())
-        start = time.perf_counter()
-        bpy.ops.render.render(write_still=True)
-        plain = time.perf_counter() - start
+        plain = timed_render(scene, Path(args.out).with_suffix(".plain.png"))
         print(f"plain perspective render of the same scene: {plain:.1f} s; Lensed Scene / plain = {total / plain:.2f}")
     if args.matched:
         lensed_cover = stats.get("hits", 0) / max(stats.get("rays", 1), 1)
         zoom, cover = zoom_to_coverage(scene, lensed_cover)
-        scene.render.filepath = str(Path(args.out).with_suffix(".matched.png").resolve())
-        start = time.perf_counter()
-        bpy.ops.render.render(write_still=True)
-        matched = time.perf_counter() - start
+        matched = timed_render(scene, Path(args.out).with_suffix(".matched.png"))
         print(
             f"objects cover {lensed_cover:.1%} of the lensed frame; the plain camera zoomed {zoom:.2f}× covers "
             f"{cover:.1%} in {matched:.1f} s; Lensed Scene / matched plain = {total / matched:.2f}"
         )
     return 0
+
+
+def timed_render(scene: bpy.types.Scene, path: Path) -> float:
+    """Render the frame to `path`; its wall-clock seconds."""
+    scene.render.filepath = str(path.resolve())
+    start = time.perf_counter()
+    bpy.ops.render.render(write_still=True)
+    return time.perf_counter() - start
 
 
 def coverage(scene: bpy.types.Scene) -> float:
