@@ -4,6 +4,7 @@
 //! consecutive); it knows nothing of how they were made.
 
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
 
 use crate::output::{Image, Pass, RenderStats, Stage};
 use crate::shading::RaySample;
@@ -69,10 +70,16 @@ impl<'a> Film<'a> {
 
     /// Run `f`, adding its time to `stage`.
     pub fn timed<T>(&self, stage: Stage, f: impl FnOnce() -> T) -> T {
-        let t0 = std::time::Instant::now();
+        let t0 = Instant::now();
         let out = f();
-        self.stats.stage_nanos[stage as usize].fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        self.add_time(stage, t0.elapsed());
         out
+    }
+
+    /// Add `spent` to `stage` (a caller timing many small pieces sums them
+    /// first: the counters are shared by every thread).
+    pub fn add_time(&self, stage: Stage, spent: Duration) {
+        self.stats.stage_nanos[stage as usize].fetch_add(spent.as_nanos() as u64, Ordering::Relaxed);
     }
 
     /// Count samples filled inside a shadow without tracing.

@@ -39,6 +39,7 @@
 //! traces them classically at once).
 
 use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
 
 use glam::DVec3;
 
@@ -364,6 +365,9 @@ impl MapBand<'_> {
                 slots[at(i, j)] = Some(rec.clone());
             }
         }
+        // Cells are many and small: their checks and fills are timed here
+        // and added to the film's counters once.
+        let (mut checking, mut filling) = (Duration::ZERO, Duration::ZERO);
         while !active.is_empty() {
             parallel::check(&progress.cancel)?;
             // Every node of every active cell that is not traced yet, once.
@@ -397,14 +401,21 @@ impl MapBand<'_> {
                 if c.atomic() {
                     continue;
                 }
-                if self.film.timed(Stage::MapChecks, || self.smooth(&c, &slots, &at)) {
-                    self.film.timed(Stage::Fill, || self.fill(&c, &mut slots, &at, gw, gh));
+                let t0 = Instant::now();
+                let smooth = self.smooth(&c, &slots, &at);
+                let t1 = Instant::now();
+                checking += t1 - t0;
+                if smooth {
+                    self.fill(&c, &mut slots, &at, gw, gh);
+                    filling += t1.elapsed();
                 } else {
                     next.extend(c.split());
                 }
             }
             active = next;
         }
+        self.film.add_time(Stage::MapChecks, checking);
+        self.film.add_time(Stage::Fill, filling);
         let out = self.film.timed(Stage::Shading, || self.shade(rows.clone(), &slots, &at, (j_lo, j_hi)));
         progress.rows_done.fetch_add(rows.len(), Ordering::Relaxed);
         Ok(out)
