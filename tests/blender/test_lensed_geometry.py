@@ -222,9 +222,8 @@ def test_open_sky_reads_only_directions_and_renders_as_its_exit_points_do(scene,
     boundary (seen straight from the exit points) turns that off: the same
     picture, from the exit points."""
     gx = addon()
-    uv_world(scene, tmp_path)
     hole_and_source(scene, tmp_path, size=96)
-    uv_world(scene, tmp_path)  # hole_and_source blackened the World
+    uv_world(scene, tmp_path)  # over the black World of hole_and_source
     scene.cycles.samples = 4
 
     def ray_alpha():
