@@ -78,9 +78,31 @@ pub struct TraceSettings {
     /// Clearances below this decide nothing more (every cell of the map
     /// they could fail is failed already), so they are not refined.
     pub clearance_floor: f64,
+    /// Factor on `tolerance` for the steps of a ray's outbound leg: those
+    /// that start moving away from every hole, beyond `OUTBOUND_RADIUS`
+    /// times its mass. Outside that radius a photon moving outwards has no
+    /// turning point left, so the
+    /// ray's status and the holes it passed are decided; the errors of these
+    /// steps only move its exit point and disk crossings a little, where
+    /// errors on the way in are amplified near a critical curve.
+    /// 1 traces every step at `tolerance`.
+    pub outbound_slack: f64,
 }
 
 pub const DEFAULT_TOLERANCE: f64 = 1e-6;
+
+/// Default `TraceSettings::outbound_slack`: Dormand–Prince steps grow only
+/// as the fifth root of the tolerance, so 100 lengthens outbound steps by
+/// 2.5×, while exit directions stay within a few 1e-6 rad of the converged
+/// trace (benchmarks/outbound.md).
+pub const DEFAULT_OUTBOUND_SLACK: f64 = 100.0;
+
+/// How many masses from each hole an outbound leg starts
+/// (`TraceSettings::outbound_slack`): twice the largest photon-orbit radius
+/// of a Kerr hole (4 M, retrograde and extremal), beyond which an outward
+/// photon of any impact parameter escapes that hole alone; the factor two
+/// is a margin for the other holes' pull.
+pub const OUTBOUND_RADIUS: f64 = 8.0;
 
 impl TraceSettings {
     pub fn new(method: Method) -> Self {
@@ -98,6 +120,7 @@ impl TraceSettings {
             lockstep: true,
             clearance_cap: crate::geometry::CLEARANCE_CAP,
             clearance_floor: 0.0,
+            outbound_slack: DEFAULT_OUTBOUND_SLACK,
         }
     }
 }
@@ -349,7 +372,7 @@ impl<'a> Tracer<'a> {
         loop {
             let end = match (self.settings.method, &run.trial) {
                 (Method::Adaptive, Some(t)) => {
-                    let a = attempt(&run.rhs, &t.y0, &t.k1, t.h, self.settings.tolerance, t.x_floor);
+                    let a = attempt(&run.rhs, &t.y0, &t.k1, t.h, t.tol, t.x_floor);
                     self.judge_attempt(&mut run, &a, which, on_crossing, on_step)
                 }
                 _ => {
@@ -397,12 +420,28 @@ impl<'a> Tracer<'a> {
         // hole so the error norm is invariant under rigid motions.
         let x_floor = if d_nearest.is_finite() { 1e-14 * d_nearest } else { 1e-14 * x.length() };
         match run.dopri.begin(&run.rhs, &y, run.h_max, x_floor) {
-            Ok(t) => {
+            Ok(mut t) => {
+                if self.outbound(x, DVec3::new(t.k1[0], t.k1[1], t.k1[2])) {
+                    t.tol *= self.settings.outbound_slack;
+                }
                 run.trial = Some(t);
                 None
             }
             Err((why, n)) => Some(RayEnd::failed(step_failure(why), x, run.steps, run.evaluations + n, run.tau)),
         }
+    }
+
+    /// Whether a step from `x` along `velocity` is on the ray's outbound
+    /// leg: moving away from every hole, farther than `OUTBOUND_RADIUS`
+    /// masses from each (see `TraceSettings::outbound_slack`).
+    #[inline]
+    fn outbound(&self, x: DVec3, velocity: DVec3) -> bool {
+        self.settings.outbound_slack != 1.0
+            && self.spacetime.holes.iter().all(|hole| {
+                let r = x - hole.position;
+                let reach = OUTBOUND_RADIUS * hole.mass;
+                r.dot(velocity) > 0.0 && r.length_squared() > reach * reach
+            })
     }
 
     /// Judge an attempt of `run`'s trial: on acceptance the step's events,
@@ -532,7 +571,6 @@ impl<'a> Tracer<'a> {
             refill(lane, &mut ends);
         }
         let none = &mut |_: f64, _: &Step| {};
-        let tol = self.settings.tolerance;
         loop {
             let active: [bool; LANES] = std::array::from_fn(|l| lanes[l].is_some());
             let Some(first) = (0..LANES).find(|&l| active[l]) else { break };
@@ -540,7 +578,7 @@ impl<'a> Tracer<'a> {
                 let (i, run) = lanes[first].as_mut().expect("active");
                 let i = *i;
                 let t = run.trial.as_ref().expect("a trial under way");
-                let a = attempt(&run.rhs, &t.y0, &t.k1, t.h, tol, t.x_floor);
+                let a = attempt(&run.rhs, &t.y0, &t.k1, t.h, t.tol, t.x_floor);
                 if let Some(end) = self.judge_attempt(run, &a, which, &mut |c| on_crossing(i, c), none) {
                     ends[i] = Some(end);
                     refill(&mut lanes[first], &mut ends);
@@ -549,7 +587,7 @@ impl<'a> Tracer<'a> {
             }
             // Idle lanes repeat an active lane's trial; their results are dropped.
             let (mut y0, mut k1) = ([F4::default(); 6], [F4::default(); 6]);
-            let (mut h, mut x_floor, mut p_t) = (F4::default(), F4::default(), F4::default());
+            let (mut h, mut x_floor, mut p_t, mut tol) = (F4::default(), F4::default(), F4::default(), F4::default());
             for l in 0..LANES {
                 let run = &lanes[if active[l] { l } else { first }].as_ref().expect("active").1;
                 let t = run.trial.as_ref().expect("a trial under way");
@@ -557,7 +595,7 @@ impl<'a> Tracer<'a> {
                     y0[c].0[l] = t.y0[c];
                     k1[c].0[l] = t.k1[c];
                 }
-                (h.0[l], x_floor.0[l], p_t.0[l]) = (t.h, t.x_floor, run.rhs.p_t);
+                (h.0[l], x_floor.0[l], p_t.0[l], tol.0[l]) = (t.h, t.x_floor, run.rhs.p_t, t.tol);
             }
             let a = attempt4(&PathLengthRhs { spacetime: self.spacetime, p_t }, &y0, &k1, h, tol, x_floor);
             for l in (0..LANES).filter(|&l| active[l]) {

@@ -438,7 +438,9 @@ fn flat_space_samples_are_straight_lines_parametrised_by_length() {
 fn curved_samples_follow_the_ray_and_its_length() {
     let st = schwarzschild();
     let (o, d) = ray_with_impact_parameter(&st, 7.0, 40.0);
-    let t = tracer(&st, 60.0, adaptive(1e-10));
+    // The chord bounds below hold to the integrator's tolerance: every step
+    // at 1e-10, the outbound leg too.
+    let t = tracer(&st, 60.0, TraceSettings { outbound_slack: 1.0, ..adaptive(1e-10) });
     let plain = t.trace(o, d, &mut |_| {});
     let n = 4000;
     let taus: Vec<f64> = (0..=n).map(|k| plain.path_length * k as f64 / n as f64).collect();

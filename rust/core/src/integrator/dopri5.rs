@@ -67,6 +67,9 @@ pub struct Trial {
     pub h: f64,
     /// Added to the position tolerance (see `Dopri5::step`).
     pub x_floor: f64,
+    /// This step's tolerance: the stepper's, unless the caller loosens it
+    /// for a stretch whose errors cannot change what the ray becomes.
+    pub tol: f64,
     pnorm0: f64,
     /// Evaluations spent on this step so far.
     pub evaluations: u32,
@@ -107,7 +110,7 @@ impl Attempt<F4> {
 /// evaluations and the error estimate. The same operations for one state or
 /// several, so a lane of the batched path reproduces the scalar step.
 #[inline(always)]
-pub fn attempt<T: Real, R: LaneRhs<T>>(rhs: &R, y0: &[T; 6], k1: &[T; 6], h: T, tol: f64, x_floor: T) -> Attempt<T> {
+pub fn attempt<T: Real, R: LaneRhs<T>>(rhs: &R, y0: &[T; 6], k1: &[T; 6], h: T, tol: T, x_floor: T) -> Attempt<T> {
     let c = T::splat;
     // Loops, not `array::from_fn`: its closures are separate functions that
     // a caller compiled for AVX2 would not inline.
@@ -131,8 +134,8 @@ pub fn attempt<T: Real, R: LaneRhs<T>>(rhs: &R, y0: &[T; 6], k1: &[T; 6], h: T, 
     let (k7, e7) = rhs.eval_lanes(&y1, true);
     // Error estimate y1 − ŷ1, weighted.
     let norm = |y: &[T; 6]| (y[3] * y[3] + y[4] * y[4] + y[5] * y[5]).sqrt();
-    let inv_p = c(1.0) / (c(tol) * norm(y0).max(norm(&y1)));
-    let inv_x = c(1.0) / (c(tol) + x_floor);
+    let inv_p = c(1.0) / (tol * norm(y0).max(norm(&y1)));
+    let inv_x = c(1.0) / (tol + x_floor);
     let mut err2 = c(0.0);
     for i in 0..6 {
         let e = h * (c(E1) * k1[i] + c(E3) * k3[i] + c(E4) * k4[i] + c(E5) * k5[i] + c(E6) * k6[i] + c(E7) * k7[i]);
@@ -177,7 +180,7 @@ impl Dopri5 {
             }
         };
         let pnorm0 = (y0[3] * y0[3] + y0[4] * y0[4] + y0[5] * y0[5]).sqrt();
-        let t = Trial { y0: *y0, k1, h: self.h.min(h_max), x_floor, pnorm0, evaluations };
+        let t = Trial { y0: *y0, k1, h: self.h.min(h_max), x_floor, tol: self.tol, pnorm0, evaluations };
         if t.too_small() {
             return Err((StepFailure::StepTooSmall, evaluations));
         }
@@ -233,7 +236,7 @@ impl Dopri5 {
     pub fn step<R: Rhs>(&mut self, rhs: &R, y0: &Y, h_max: f64, x_floor: f64) -> Result<(Step, u32), (StepFailure, u32)> {
         let mut t = self.begin(rhs, y0, h_max, x_floor)?;
         loop {
-            let a = attempt(rhs, &t.y0, &t.k1, t.h, self.tol, t.x_floor);
+            let a = attempt(rhs, &t.y0, &t.k1, t.h, t.tol, t.x_floor);
             match self.judge(&mut t, &a) {
                 Verdict::Accept(step, n) => return Ok((step, n)),
                 Verdict::Retry => {}

@@ -12,6 +12,6 @@ use crate::lanes::F4;
 
 /// `attempt` for four states of a right-hand side that evaluates four lanes at once.
 #[multiversion(targets("x86_64+avx+avx2+fma", "aarch64+neon"))]
-pub fn attempt4<R: LaneRhs<F4>>(rhs: &R, y0: &[F4; 6], k1: &[F4; 6], h: F4, tol: f64, x_floor: F4) -> Attempt<F4> {
+pub fn attempt4<R: LaneRhs<F4>>(rhs: &R, y0: &[F4; 6], k1: &[F4; 6], h: F4, tol: F4, x_floor: F4) -> Attempt<F4> {
     attempt(rhs, y0, k1, h, tol, x_floor)
 }

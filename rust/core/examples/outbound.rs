@@ -1,0 +1,126 @@
+//! The outbound leg's looser tolerance (`TraceSettings::outbound_slack`),
+//! measured on one scene in one process: the default lensing-map frame with
+//! the slack off (1) and on (the default), rendered alternately, beside a
+//! full trace of each at the default tolerance (every pixel's status) and a
+//! converged full trace (tolerance 1e-10, slack off) for the PSNR:
+//!
+//!   cargo run --release -p gravlensx-core --example outbound -- \
+//!       [SCENE] [W H] [--rounds N] [--slack S]
+//!
+//! Prints, per setting, the fastest map frame, evaluations per pixel, the
+//! PSNR of `combined` against the converged trace (RGB clipped to [0, 1],
+//! peak 1), and how many pixels' status differs from the full trace at the
+//! default tolerance with the slack off. benchmarks/outbound.md has a run.
+
+use gravlensx_core::camera::Camera;
+use gravlensx_core::render::{ClassicalShader, Images};
+use gravlensx_core::trace::DEFAULT_OUTBOUND_SLACK;
+use gravlensx_core::{
+    parse_camera, parse_scene, render, Image, MapSettings, Method, Pass, Progress, RenderOptions, RenderStats, Sampling, Scene,
+    TraceSettings,
+};
+
+struct Frame {
+    seconds: f64,
+    stats: RenderStats,
+    combined: Image,
+    status: Image,
+}
+
+fn frame(scene: &Scene, camera: &Camera, trace: TraceSettings, map: bool) -> Frame {
+    let passes = vec![Pass::Combined, Pass::Status];
+    let mut opts = RenderOptions::full(passes.clone(), 1);
+    if map {
+        opts.sampling = Sampling::Map(MapSettings::default());
+    }
+    let t0 = std::time::Instant::now();
+    let shader = ClassicalShader::new(scene, camera, &opts.passes, trace);
+    let mut images = Images::new(camera.width, camera.height, &opts.passes);
+    let stats = render(&shader, camera, &opts, &Progress::default(), &mut |band| images.add(band)).expect("render");
+    let seconds = t0.elapsed().as_secs_f64();
+    let mut take = |p: Pass| images.passes.iter().position(|(q, _)| *q == p).map(|i| images.passes.swap_remove(i).1).expect("pass");
+    let (combined, status) = (take(Pass::Combined), take(Pass::Status));
+    Frame { seconds, stats, combined, status }
+}
+
+fn psnr(a: &Image, b: &Image) -> f64 {
+    let mut sum = 0.0;
+    let mut n = 0usize;
+    for (pa, pb) in a.data.chunks(a.channels).zip(b.data.chunks(b.channels)) {
+        for c in 0..3 {
+            sum += ((pa[c].clamp(0.0, 1.0) - pb[c].clamp(0.0, 1.0)) as f64).powi(2);
+            n += 1;
+        }
+    }
+    if sum == 0.0 {
+        f64::INFINITY
+    } else {
+        -10.0 * (sum / n as f64).log10()
+    }
+}
+
+fn status_diffs(a: &Image, b: &Image) -> usize {
+    a.data.iter().zip(&b.data).filter(|(x, y)| x != y).count()
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let flag = |name: &str| args.iter().position(|a| a == name).map(|i| args[i + 1].clone());
+    let positional: Vec<&String> =
+        args.iter().enumerate().skip(1).filter(|(i, a)| !a.starts_with("--") && !args[i - 1].starts_with("--")).map(|(_, a)| a).collect();
+    let path = positional.first().map_or("examples/two_black_holes.json", |s| s.as_str());
+    let width: u64 = positional.get(1).map_or(1920, |s| s.parse().expect("width"));
+    let height: u64 = positional.get(2).map_or(1080, |s| s.parse().expect("height"));
+    let rounds: usize = flag("--rounds").map_or(2, |s| s.parse().expect("rounds"));
+    let slack: f64 = flag("--slack").map_or(DEFAULT_OUTBOUND_SLACK, |s| s.parse().expect("slack"));
+    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).expect("scene file")).expect("scene JSON");
+    json["camera"]["width"] = width.into();
+    json["camera"]["height"] = height.into();
+    let scene = parse_scene(&json.to_string(), std::path::Path::new(path).parent()).expect("scene");
+    let camera = parse_camera(&json["camera"].to_string()).expect("camera");
+    let settings = |s: f64| TraceSettings { outbound_slack: s, ..TraceSettings::new(Method::Adaptive) };
+
+    let converged = frame(&scene, &camera, TraceSettings { tolerance: 1e-10, ..settings(1.0) }, false);
+    let full_off = frame(&scene, &camera, settings(1.0), false);
+    let full_on = frame(&scene, &camera, settings(slack), false);
+    let mut best: [Option<Frame>; 2] = [None, None];
+    for _ in 0..rounds {
+        for (k, s) in [1.0, slack].into_iter().enumerate() {
+            let f = frame(&scene, &camera, settings(s), true);
+            if best[k].as_ref().is_none_or(|b| f.seconds < b.seconds) {
+                best[k] = Some(f);
+            }
+        }
+    }
+    let pixels = (width * height) as f64;
+    println!("{path} {width}x{height}, fastest of {rounds} alternating rounds; converged trace {:.1} s", converged.seconds);
+    println!("| sampling | slack | s | evaluations/pixel | PSNR vs converged, dB | status diffs vs full trace, slack 1 |");
+    println!("|---|---:|---:|---:|---:|---:|");
+    for (name, f, s) in [("full", &full_off, 1.0), ("full", &full_on, slack)] {
+        let d = status_diffs(&f.status, &full_off.status);
+        println!(
+            "| {name} | {s} | {:.3} | {:.1} | {:.2} | {d} |",
+            f.seconds,
+            f.stats.evaluations as f64 / pixels,
+            psnr(&f.combined, &converged.combined)
+        );
+    }
+    for (k, s) in [1.0, slack].into_iter().enumerate() {
+        let f = best[k].as_ref().expect("a round");
+        let d = status_diffs(&f.status, &full_off.status);
+        println!(
+            "| map | {s} | {:.3} | {:.2} | {:.2} | {d} |",
+            f.seconds,
+            f.stats.evaluations as f64 / pixels,
+            psnr(&f.combined, &converged.combined)
+        );
+    }
+    let (off, on) = (best[0].as_ref().expect("off"), best[1].as_ref().expect("on"));
+    println!(
+        "map frame: {:.2}x faster, {:.2}x fewer evaluations; integration {:.3} -> {:.3} thread-s",
+        off.seconds / on.seconds,
+        off.stats.evaluations as f64 / on.stats.evaluations as f64,
+        off.stats.stages[0],
+        on.stats.stages[0]
+    );
+}
