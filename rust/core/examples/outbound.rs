@@ -96,26 +96,16 @@ fn main() {
     println!("{path} {width}x{height}, fastest of {rounds} alternating rounds; converged trace {:.1} s", converged.seconds);
     println!("| sampling | slack | s | evaluations/pixel | PSNR vs converged, dB | status diffs vs full trace, slack 1 |");
     println!("|---|---:|---:|---:|---:|---:|");
-    for (name, f, s) in [("full", &full_off, 1.0), ("full", &full_on, slack)] {
-        let d = status_diffs(&f.status, &full_off.status);
-        println!(
-            "| {name} | {s} | {:.3} | {:.1} | {:.2} | {d} |",
-            f.seconds,
-            f.stats.evaluations as f64 / pixels,
-            psnr(&f.combined, &converged.combined)
-        );
-    }
-    for (k, s) in [1.0, slack].into_iter().enumerate() {
-        let f = best[k].as_ref().expect("a round");
-        let d = status_diffs(&f.status, &full_off.status);
-        println!(
-            "| map | {s} | {:.3} | {:.2} | {:.2} | {d} |",
-            f.seconds,
-            f.stats.evaluations as f64 / pixels,
-            psnr(&f.combined, &converged.combined)
-        );
-    }
     let (off, on) = (best[0].as_ref().expect("off"), best[1].as_ref().expect("on"));
+    for (name, f, s) in [("full", &full_off, 1.0), ("full", &full_on, slack), ("map", off, 1.0), ("map", on, slack)] {
+        println!(
+            "| {name} | {s} | {:.3} | {:.2} | {:.2} | {} |",
+            f.seconds,
+            f.stats.evaluations as f64 / pixels,
+            psnr(&f.combined, &converged.combined),
+            status_diffs(&f.status, &full_off.status)
+        );
+    }
     println!(
         "map frame: {:.2}x faster, {:.2}x fewer evaluations; integration {:.3} -> {:.3} thread-s",
         off.seconds / on.seconds,
