@@ -287,8 +287,13 @@ impl<T: Real> Sub for V3<T> {
     }
 }
 
-/// ln x for finite x > 0, to about 1e-14: x = 2^k m with
-/// m ∈ [√½, √2), ln m = 2 atanh((m − 1)/(m + 1)) by its odd series.
+// The step-size controller's ln and exp: it needs them smooth, monotone and
+// the same bits on every platform (no libm), not accurate, so short
+// polynomials with short dependency chains serve (they run once per step).
+
+/// ln x for finite x > 0, to about 3e-8 absolute: x = 2^k m with
+/// m ∈ [√½, √2), ln m = 2 atanh(s), s = (m − 1)/(m + 1), by its odd series
+/// to s⁷ (|s| ≤ 0.1716: the first omitted term, 2s⁹/9, is below 3e-8).
 #[inline]
 pub fn ln_pos(x: f64) -> f64 {
     let bits = x.to_bits();
@@ -300,41 +305,22 @@ pub fn ln_pos(x: f64) -> f64 {
     }
     let s = (m - 1.0) / (m + 1.0);
     let s2 = s * s;
-    // |s| ≤ 0.1716: s^17/17 < 1e-14·s is the first omitted term.
-    let series =
-        1.0 + s2 * (1.0 / 3.0 + s2 * (1.0 / 5.0 + s2 * (1.0 / 7.0 + s2 * (1.0 / 9.0 + s2 * (1.0 / 11.0 + s2 * (1.0 / 13.0 + s2 / 15.0))))));
+    let series = (1.0 + s2 * (1.0 / 3.0)) + (s2 * s2) * (1.0 / 5.0 + s2 * (1.0 / 7.0));
     k as f64 * std::f64::consts::LN_2 + 2.0 * s * series
 }
 
-/// eˣ for |x| < 700, to about 1e-14 relative: 2^k e^r, |r| < ln 2, Taylor to r¹⁶.
+/// eˣ for |x| < 700, to about 1e-8 relative: 2^k e^r with |r| ≤ ln 2 / 2,
+/// e^r by its Taylor polynomial to r⁷ (Estrin's scheme; the first omitted
+/// term, r⁸/8!, is below 6e-9).
 #[inline]
 pub fn exp_small(x: f64) -> f64 {
-    const INV: [f64; 16] = [
-        1.0 / 16.0,
-        1.0 / 15.0,
-        1.0 / 14.0,
-        1.0 / 13.0,
-        1.0 / 12.0,
-        1.0 / 11.0,
-        1.0 / 10.0,
-        1.0 / 9.0,
-        1.0 / 8.0,
-        1.0 / 7.0,
-        1.0 / 6.0,
-        1.0 / 5.0,
-        1.0 / 4.0,
-        1.0 / 3.0,
-        1.0 / 2.0,
-        1.0,
-    ];
     // k = x/ln2 rounded half away from zero (`as` truncates; no libm call).
     let k = ((x * std::f64::consts::LOG2_E) + 0.5f64.copysign(x)) as i64 as f64;
     let r = x - k * std::f64::consts::LN_2;
-    let mut t = 1.0;
-    for c in INV {
-        t = 1.0 + t * r * c;
-    }
-    t * f64::from_bits(((k as i64 + 1023) as u64) << 52)
+    let (r2, r4) = (r * r, r * r * (r * r));
+    let low = (1.0 + r) + r2 * (1.0 / 2.0 + r * (1.0 / 6.0));
+    let high = (1.0 / 24.0 + r * (1.0 / 120.0)) + r2 * (1.0 / 720.0 + r * (1.0 / 5040.0));
+    (low + r4 * high) * f64::from_bits(((k as i64 + 1023) as u64) << 52)
 }
 
 #[cfg(test)]
@@ -350,6 +336,6 @@ mod tests {
             let y = -30.0 + 60.0 * i as f64 / 20000.0;
             worst = worst.max((exp_small(y) - y.exp()).abs() / y.exp());
         }
-        assert!(worst < 5e-14, "worst relative error {worst:e}");
+        assert!(worst < 3e-8, "worst relative error {worst:e}");
     }
 }
