@@ -6,6 +6,8 @@
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
+use rayon::prelude::*;
+
 use crate::output::{Image, Pass, RenderStats, Stage};
 use crate::shading::RaySample;
 use crate::trace::RayStatus;
@@ -40,9 +42,9 @@ impl Images {
 
     /// Append the next band (the one below the last added).
     pub fn add(&mut self, band: &Band) {
-        for ((_, image), (_, part)) in self.passes.iter_mut().zip(&band.passes) {
-            image.data.extend_from_slice(&part.data);
-        }
+        // One pass a task: the copy is bound by first touches of the
+        // images' pages, which the threads take in parallel.
+        self.passes.par_iter_mut().zip(&band.passes).for_each(|((_, image), (_, part))| image.data.extend_from_slice(&part.data));
     }
 }
 
