@@ -83,12 +83,17 @@ pub fn procedural_sky(u: f64, v: f64) -> [f32; 3] {
     // Smooth checker: sign of sin·sin, softened so edges span a small band.
     let s = (cu * PI).sin() * (cv * PI).sin();
     let check = 0.5 + 0.5 * (s * 6.0).tanh();
-    let hue = u * TAU;
-    let warm = [0.20 + 0.10 * hue.cos(), 0.12 + 0.06 * (hue + 2.0).cos(), 0.10 + 0.08 * (hue + 4.0).cos()];
-    let cool = [0.02, 0.03 + 0.02 * (v * PI).sin(), 0.07 + 0.04 * (v * PI).sin()];
+    // cos(hue + k) from one sine and cosine of the hue (angle addition).
+    let (sin_h, cos_h) = (u * TAU).sin_cos();
+    let shifted = |k: f64| cos_h * k.cos() - sin_h * k.sin();
+    let warm = [0.20 + 0.10 * cos_h, 0.12 + 0.06 * shifted(2.0), 0.10 + 0.08 * shifted(4.0)];
+    let sin_v = (v * PI).sin();
+    let cool = [0.02, 0.03 + 0.02 * sin_v, 0.07 + 0.04 * sin_v];
     let line_u = ((u * 12.0).fract() - 0.5).abs();
     let line_v = ((v * 6.0).fract() - 0.5).abs();
-    let line = (-((0.5 - line_u.max(line_v)) / 0.012).powi(2)).exp();
+    // A Gaussian line profile, 0 beyond 7 widths (e^-49 < 1e-21: invisible).
+    let off = (0.5 - line_u.max(line_v)) / 0.012;
+    let line = if off < 7.0 { (-off * off).exp() } else { 0.0 };
     let mut c = [0.0f32; 3];
     for i in 0..3 {
         let base = cool[i] + (warm[i] - cool[i]) * check;
