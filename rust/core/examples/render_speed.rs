@@ -12,10 +12,13 @@
 //! little-endian f32, and `--reference` reads such a file (a converged
 //! render) and prints the PSNR against it (RGB clipped to [0, 1], peak 1, as
 //! `gravlensx bench` computes it). `--repeat N` renders N times and reports
-//! the fastest.
+//! the fastest. It also prints the thread-seconds of each stage
+//! (`RenderStats::stages`).
 
 use gravlensx_core::render::{ClassicalShader, Images};
-use gravlensx_core::{parse_camera, parse_scene, render, MapSettings, Method, Pass, Progress, RenderOptions, Sampling, TraceSettings};
+use gravlensx_core::{
+    parse_camera, parse_scene, render, MapSettings, Method, Pass, Progress, RenderOptions, Sampling, Stage, TraceSettings,
+};
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -93,4 +96,6 @@ fn main() {
         checksum,
         psnr.map_or(String::new(), |p| format!(", PSNR {p:.2} dB"))
     );
+    let stages: Vec<String> = Stage::ALL.iter().map(|st| format!("{} {:.3}", st.name(), stats.stages[*st as usize])).collect();
+    println!("thread-seconds by stage: {}", stages.join(", "));
 }
