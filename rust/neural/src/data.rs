@@ -49,6 +49,9 @@ impl RegionTracer {
             Generator::Euler => TraceSettings::new(Method::Euler),
         };
         settings.tolerance = cfg.tolerance;
+        // Training targets are traced once, at the tolerance asked for on
+        // every leg: the networks learn their errors.
+        settings.outbound_slack = 1.0;
         let mut spacetime = scene.spacetime.clone();
         match region {
             Region::Near(k) => {
