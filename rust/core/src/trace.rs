@@ -81,10 +81,10 @@ pub struct TraceSettings {
     /// Factor on `tolerance` for the steps of a ray's outbound leg: those
     /// that start moving away from every hole, beyond `OUTBOUND_RADIUS`
     /// times its mass. Outside that radius a photon moving outwards has no
-    /// turning point left, so the
-    /// ray's status and the holes it passed are decided; the errors of these
-    /// steps only move its exit point and disk crossings a little, where
-    /// errors on the way in are amplified near a critical curve.
+    /// turning point left, so the ray's status and the holes it passed are
+    /// decided; the errors of these steps only move its exit point and disk
+    /// crossings a little, where errors on the way in are amplified near a
+    /// critical curve.
     /// 1 traces every step at `tolerance`.
     pub outbound_slack: f64,
 }
