@@ -33,12 +33,15 @@ def evaluated(obj, depsgraph):
     return obj.evaluated_get(depsgraph) if depsgraph is not None else obj
 
 
+def black_hole_objects(scene: bpy.types.Scene) -> list[bpy.types.Object]:
+    """The scene's rendered black holes, in the order the core numbers them."""
+    return [o for o in scene.objects if o.gravlensx.is_black_hole and not o.hide_render]
+
+
 def black_holes(scene: bpy.types.Scene, depsgraph=None) -> list[dict[str, Any]]:
     units = scene.gravlensx.units_per_mass
     holes = []
-    for original in scene.objects:
-        if not original.gravlensx.is_black_hole or original.hide_render:
-            continue
+    for original in black_hole_objects(scene):
         obj = evaluated(original, depsgraph)
         p = obj.gravlensx
         mw = obj.matrix_world
@@ -101,7 +104,7 @@ def camera(scene: bpy.types.Scene, depsgraph=None) -> dict[str, Any]:
         to_blender = [[0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [-1.0, 0.0, 0.0]]
         spec["rotation"] = [list(r) for r in (rot @ Matrix(to_blender))]
         spec["type"] = "equirectangular"
-        return spec
+        return with_motion(scene, spec)
     if kind != "PERSP":
         raise SceneError("camera", f"{kind.lower()} cameras are not supported (use perspective or equirectangular)")
     aspect = scene.render.pixel_aspect_x / scene.render.pixel_aspect_y
@@ -118,6 +121,32 @@ def camera(scene: bpy.types.Scene, depsgraph=None) -> dict[str, Any]:
     k = fitted / max(shown_w, shown_h)
     spec["shift"] = [data.shift_x * k, data.shift_y * k]
     spec["pixel_aspect"] = aspect
+    return with_motion(scene, spec)
+
+
+MOTION_TYPES = {"ORBIT": "orbit", "FREE_FALL": "free_fall", "NORMAL": "normal_observer", "VELOCITY": "velocity"}
+
+
+def with_motion(scene: bpy.types.Scene, spec: dict[str, Any]) -> dict[str, Any]:
+    """`spec` with the scene's Camera Motion (nothing for a camera at rest)."""
+    s = scene.gravlensx
+    if s.camera_motion == "REST":
+        return spec
+    motion: dict[str, Any] = {"type": MOTION_TYPES[s.camera_motion], "doppler": bool(s.doppler_shift)}
+    if s.camera_motion in {"ORBIT", "FREE_FALL"}:
+        holes = black_hole_objects(scene)
+        chosen = s.motion_hole
+        if chosen is None and len(holes) == 1:
+            chosen = holes[0]
+        if chosen is None:
+            verb = "orbit" if s.camera_motion == "ORBIT" else "fall into"
+            raise SceneError("camera motion", f"choose the hole to {verb}")
+        if chosen not in holes:
+            raise SceneError("camera motion", f"{chosen.name} is not a rendered black hole")
+        motion["hole"] = holes.index(chosen)
+    if s.camera_motion == "VELOCITY":
+        motion["velocity"] = list(s.camera_velocity)
+    spec["motion"] = motion
     return spec
 
 

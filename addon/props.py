@@ -2,7 +2,15 @@
 All animatable; limits keep values physical (|spin| ≤ 1, mass > 0)."""
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
+from bpy.props import (
+    BoolProperty,
+    EnumProperty,
+    FloatProperty,
+    FloatVectorProperty,
+    IntProperty,
+    PointerProperty,
+    StringProperty,
+)
 
 from . import compat, handlers
 
@@ -67,6 +75,24 @@ TRUST = [
         "for a GPU, where a classical ray costs more than its network samples",
     ),
 ]
+
+
+MOTIONS = [
+    ("REST", "At Rest", "The camera is at rest (the frame-dragged normal observer inside an ergosphere)"),
+    (
+        "ORBIT",
+        "Orbit",
+        "A prograde circular orbit about the chosen hole at its Kepler speed "
+        "(the camera must lie in the hole's equatorial plane)",
+    ),
+    ("FREE_FALL", "Free Fall", "Falling radially into the chosen hole from rest far away (non-spinning holes)"),
+    ("NORMAL", "Frame Dragged", "The normal observer, carried round by a spinning hole's frame dragging"),
+    ("VELOCITY", "Velocity", "A given velocity, in units of the speed of light"),
+]
+
+
+def _is_black_hole(self, obj) -> bool:
+    return bool(obj.gravlensx.is_black_hole)
 
 
 def _wiring_changed(self, context):
@@ -161,6 +187,33 @@ class GRAVLENSX_PG_scene(bpy.types.PropertyGroup):
         options=compat.PATH_OPTIONS,
         description="Where trained fields are saved and looked up "
         "(relative to the .blend, so a render farm finds them)",
+    )
+    camera_motion: EnumProperty(
+        name="Camera Motion",
+        items=MOTIONS,
+        default="REST",
+        description="How the camera moves: its speed aberrates every direction and shifts the light's colour",
+    )
+    motion_hole: PointerProperty(
+        name="Hole",
+        type=bpy.types.Object,
+        poll=_is_black_hole,
+        description="The black hole the camera orbits or falls into (none: the scene's only hole)",
+    )
+    camera_velocity: FloatVectorProperty(
+        name="Velocity",
+        size=3,
+        default=(0.0, 0.0, 0.0),
+        soft_min=-0.99,
+        soft_max=0.99,
+        subtype="XYZ",
+        description="Camera velocity in world axes, in units of the speed of light (animatable)",
+    )
+    doppler_shift: BoolProperty(
+        name="Doppler Shift",
+        default=True,
+        description="Brighten and blue the light ahead of a moving camera, dim and redden it behind "
+        "(off: aberration only)",
     )
     environment_height: IntProperty(
         name="Environment Height",

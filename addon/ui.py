@@ -44,6 +44,7 @@ class GRAVLENSX_PT_render(bpy.types.Panel):
             box.operator("gravlensx.train_fields", icon="PLAY")
         col.prop(s, "save_passes")
         col.prop(s, "units_per_mass")
+        draw_camera_motion(col, s)
         if s.output != "SCENE":  # Lensed Scene sets its far boundary itself
             col.prop(s, "sky_radius")
         col.template_ID(s, "sky_image", open="image.open")
@@ -58,6 +59,18 @@ class GRAVLENSX_PT_render(bpy.types.Panel):
             heading, text = lines
             box.label(text=heading, icon="ERROR")
             box.label(text=text)
+
+
+def draw_camera_motion(col, s) -> None:
+    col.prop(s, "camera_motion")
+    if s.camera_motion in {"ORBIT", "FREE_FALL"}:
+        col.prop(s, "motion_hole")
+    if s.camera_motion == "VELOCITY":
+        col.prop(s, "camera_velocity")
+    if s.camera_motion != "REST":
+        col.prop(s, "doppler_shift")
+        if s.output == "SCENE":
+            col.label(text="Lensed Scene: directions aberrate; Cycles shades without Doppler", icon="INFO")
 
 
 def draw_lensed_scene(col, scene) -> None:

@@ -74,6 +74,10 @@ CASES = [
     ("black_holes.0.massive", 3, "black_holes[0]", "unknown field"),
     ("black_holes.0.position", [1, 2], "black_holes[0].position", ""),
     ("black_holes.1.mass", DELETE, "black_holes[1]", "mass"),
+    ("camera.motion", {"type": "velocity", "velocity": [0, 1.5, 0]}, "camera.motion.velocity", "slower than light"),
+    ("camera.motion", {"type": "orbit", "hole": 5}, "camera.motion.hole", "does not exist"),
+    ("camera.motion", {"type": "spin"}, "camera.motion.type", "must be"),
+    ("camera.motion", {"type": "orbit", "hole": 0, "speed": 2}, "camera.motion", "unknown field"),
 ]
 
 

@@ -3,10 +3,12 @@
 //! Conventions are Blender's, so a Blender camera maps one to one: the camera
 //! looks along its local −Z with local +Y up; `rotation` is camera-to-world.
 //! Lens shift is in units of the larger image dimension. Pixel (col, row)
-//! has row 0 at the top.
+//! has row 0 at the top. A moving camera's directions are aberrated by its
+//! [`Observer`] (see [`crate::observer`]).
 
 use glam::{DMat3, DVec3};
 
+use crate::observer::{Motion, Observer};
 use crate::sky::equirect_to_direction;
 
 #[derive(Clone, Debug)]
@@ -24,6 +26,12 @@ pub struct Camera {
     pub width: usize,
     pub height: usize,
     pub projection: Projection,
+    /// How the camera moves, and whether its light is Doppler-shifted.
+    pub motion: Motion,
+    pub shift_light: bool,
+    /// `motion` resolved at the camera's event (`Scene::check_camera` sets
+    /// it; None at rest, or before the camera was checked against a scene).
+    pub observer: Option<Observer>,
 }
 
 impl Camera {
@@ -37,6 +45,9 @@ impl Camera {
             width,
             height,
             projection: Projection::Pinhole { half_width, half_height, shift_x: shift.0, shift_y: shift.1 },
+            motion: Motion::AtRest,
+            shift_light: true,
+            observer: None,
         }
     }
 
@@ -48,8 +59,9 @@ impl Camera {
         Some(DMat3::from_cols(right, true_up, back))
     }
 
-    /// World direction through the image point (fx, fy), fractions of the
-    /// image width and height from the top-left corner (pixel centres at +0.5).
+    /// World coordinate direction of the ray through the image point (fx,
+    /// fy), fractions of the image width and height from the top-left corner
+    /// (pixel centres at +0.5), aberrated when the camera moves.
     pub fn direction(&self, fx: f64, fy: f64) -> DVec3 {
         let local = match self.projection {
             Projection::Pinhole { half_width, half_height, shift_x, shift_y } => {
@@ -60,7 +72,11 @@ impl Camera {
             }
             Projection::Equirectangular => equirect_to_direction(fx, fy),
         };
-        (self.rotation * local).normalize()
+        let pixel = (self.rotation * local).normalize();
+        match &self.observer {
+            Some(o) => o.ray_direction(pixel),
+            None => pixel,
+        }
     }
 
     /// The direction through the centre of pixel (col, row).

@@ -12,6 +12,7 @@
 //! - [`integrator`]: generic ODE steppers: RK4, Dormand–Prince 5(4), four in lockstep;
 //! - [`lanes`]: one ray or four in lockstep, for code written once for both;
 //! - [`trace`]: one ray from camera to sky, capture or failure, with events;
+//! - [`observer`]: the camera's motion: aberration and Doppler shift;
 //! - [`camera`], [`sky`], [`disk`], [`texture`]: what rays start from and hit;
 //! - [`geometry`]: the scene's triangles, their BVH, segment intersection;
 //! - [`scene`]: the JSON scene contract and its validation;
@@ -36,6 +37,7 @@ pub mod image_io;
 pub mod integrator;
 pub mod lanes;
 pub mod metric;
+pub mod observer;
 pub mod output;
 pub mod parallel;
 pub mod render;

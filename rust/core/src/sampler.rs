@@ -455,7 +455,8 @@ impl MapBand<'_> {
                     }
                     _ => None,
                 };
-                shading.shade_record(rec, footprint)
+                let doppler = if shading.observer.is_some() { shading.doppler(self.grid.direction(i, j)) } else { 1.0 };
+                shading.shade_record(rec, footprint, doppler)
             })
             .collect()
     }

@@ -11,6 +11,7 @@ use serde::{Deserialize, Deserializer};
 use crate::camera::{Camera, Projection};
 use crate::disk::{DiskLook, DiskPlane};
 use crate::geometry::{Geometry, Mesh};
+use crate::observer::{Motion, Observer};
 use crate::sky::Sky;
 use crate::spacetime::{KerrHole, Spacetime};
 use crate::texture::Texture;
@@ -180,6 +181,26 @@ pub struct CameraSpec {
     /// Pixel width over pixel height (Blender's pixel_aspect_x / _y).
     #[serde(default)]
     pub pixel_aspect: Option<Real>,
+    /// How the camera moves (default: at rest).
+    #[serde(default)]
+    pub motion: Option<MotionSpec>,
+}
+
+/// `camera.motion`: {"type": "rest" | "normal_observer" | "orbit" |
+/// "free_fall" | "velocity", "hole": k (orbit, free_fall), "velocity":
+/// [vx, vy, vz] (velocity), "doppler": true}.
+#[derive(Deserialize, Debug, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct MotionSpec {
+    #[serde(rename = "type")]
+    pub kind: String,
+    #[serde(default)]
+    pub hole: Option<i64>,
+    #[serde(default)]
+    pub velocity: Option<[Real; 3]>,
+    /// Doppler-shift the received light (aberration applies regardless).
+    #[serde(default)]
+    pub doppler: Option<bool>,
 }
 
 /// The largest object index: 2²⁴ − 1, so the float32 `object` pass holds
@@ -397,14 +418,60 @@ pub fn build_scene(spec: &SceneSpec, base: Option<&Path>) -> Result<Scene> {
         Some(c) => Some(build_camera(c, "camera")?),
         None => None,
     };
-    let scene = Scene { spacetime: Spacetime::new(holes), sky, disks, camera, geometry: None };
-    if let Some(c) = &scene.camera {
-        scene.check_camera(c, "camera")?;
+    let mut scene = Scene { spacetime: Spacetime::new(holes), sky, disks, camera: None, geometry: None };
+    if let Some(mut c) = camera {
+        scene.check_camera(&mut c, "camera")?;
+        scene.camera = Some(c);
     }
     Ok(scene)
 }
 
 pub fn build_camera(c: &CameraSpec, root: &str) -> Result<Camera> {
+    let mut camera = build_lens(c, root)?;
+    if let Some(m) = &c.motion {
+        camera.motion = build_motion(m, &format!("{root}.motion"))?;
+        camera.shift_light = m.doppler.unwrap_or(true);
+    }
+    Ok(camera)
+}
+
+fn build_motion(m: &MotionSpec, root: &str) -> Result<Motion> {
+    let f = |name: &str| format!("{root}.{name}");
+    let hole = || match m.hole {
+        Some(k) if k >= 0 => Ok(k as usize),
+        Some(k) => Err(InputError::new(f("hole"), format!("must be a hole's index (0 or more), got {k}"))),
+        None => Err(InputError::new(f("hole"), format!("is required for motion type {:?}", m.kind))),
+    };
+    let refuse = |name: &str, given: bool| {
+        if given {
+            Err(InputError::new(f(name), format!("has no effect on motion type {:?}", m.kind)))
+        } else {
+            Ok(())
+        }
+    };
+    let motion = match m.kind.as_str() {
+        "rest" => Motion::AtRest,
+        "normal_observer" => Motion::NormalObserver,
+        "orbit" => Motion::CircularOrbit { hole: hole()? },
+        "free_fall" => Motion::FreeFall { hole: hole()? },
+        "velocity" => match &m.velocity {
+            Some(v) => Motion::Velocity(vec3(&f("velocity"), v)?),
+            None => return Err(InputError::new(f("velocity"), "is required for motion type \"velocity\"")),
+        },
+        other => {
+            return Err(InputError::new(
+                f("type"),
+                format!("must be \"rest\", \"normal_observer\", \"orbit\", \"free_fall\" or \"velocity\", got {other:?}"),
+            ))
+        }
+    };
+    refuse("hole", m.hole.is_some() && !matches!(motion, Motion::CircularOrbit { .. } | Motion::FreeFall { .. }))?;
+    refuse("velocity", m.velocity.is_some() && !matches!(motion, Motion::Velocity(_)))?;
+    Ok(motion)
+}
+
+/// The camera's projection, pose and size (`build_camera` without motion).
+fn build_lens(c: &CameraSpec, root: &str) -> Result<Camera> {
     let f = |name: &str| format!("{root}.{name}");
     let position = vec3(&f("position"), &c.position)?;
     for (name, v) in [("width", c.width), ("height", c.height)] {
@@ -514,7 +581,16 @@ pub fn build_camera(c: &CameraSpec, root: &str) -> Result<Camera> {
             }
             Ok(cam)
         }
-        "equirectangular" | "panorama" => Ok(Camera { position, rotation, width, height, projection: Projection::Equirectangular }),
+        "equirectangular" | "panorama" => Ok(Camera {
+            position,
+            rotation,
+            width,
+            height,
+            projection: Projection::Equirectangular,
+            motion: Motion::AtRest,
+            shift_light: true,
+            observer: None,
+        }),
         other => Err(InputError::new(f("type"), format!("must be \"pinhole\" or \"equirectangular\", got {other:?}"))),
     }
 }
@@ -581,8 +657,10 @@ impl Scene {
         Ok(())
     }
 
-    /// A camera must sit inside the sky and outside every hole's capture sphere and horizon.
-    pub fn check_camera(&self, c: &Camera, root: &str) -> Result<()> {
+    /// A camera must sit inside the sky and outside every hole's capture
+    /// sphere and horizon, and its motion must be possible there; this
+    /// resolves the motion into the camera's observer.
+    pub fn check_camera(&self, c: &mut Camera, root: &str) -> Result<()> {
         let field = format!("{root}.position");
         if (c.position - self.sky.center).length() >= self.sky.radius {
             return Err(InputError::new(field, format!("is outside the sky sphere (radius {})", self.sky.radius)));
@@ -600,6 +678,10 @@ impl Scene {
                 return Err(InputError::new(field, format!("is inside the horizon of black_holes[{i}]")));
             }
         }
+        c.observer = Observer::new(&self.spacetime, c.position, &c.motion, c.shift_light).map_err(|e| {
+            let field = if e.key.is_empty() { format!("{root}.motion") } else { format!("{root}.motion.{}", e.key) };
+            InputError::new(field, e.message)
+        })?;
         Ok(())
     }
 }

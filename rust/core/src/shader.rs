@@ -91,18 +91,21 @@ pub trait LensShader: RayShader {
 
 impl Shading<'_> {
     /// The sample of a ray with geometry `rec` (traced or interpolated),
-    /// the sky filtered over `footprint` when given ([`Shading::finish_footprint`]).
-    pub fn shade_record(&self, rec: &RayRecord, footprint: Option<crate::sky::Footprint>) -> RaySample {
+    /// the sky filtered over `footprint` when given ([`Shading::finish_footprint`]),
+    /// seen by the camera with Doppler factor `doppler` ([`Shading::doppler`]).
+    pub fn shade_record(&self, rec: &RayRecord, footprint: Option<crate::sky::Footprint>, doppler: f64) -> RaySample {
         let mut comp = Compositor::default();
         if self.need_disk {
             for h in &rec.hits {
-                if self.scene.disks[h.disk as usize].plane.annulus_contains(h.uv) {
-                    self.add_emission(&mut comp, h.disk as usize, h.uv[0], h.uv[1], h.redshift);
+                let disk = &self.scene.disks[h.disk as usize];
+                if disk.plane.annulus_contains(h.uv) {
+                    let g = h.redshift * if disk.look.relativistic { doppler } else { 1.0 };
+                    self.add_emission(&mut comp, h.disk as usize, h.uv[0], h.uv[1], g);
                 }
             }
         }
         let object = if rec.status == RayStatus::Hit { rec.hole as i32 } else { -1 };
-        self.finish_footprint(&comp, rec.status, rec.exit_point, rec.direction, object, rec.steps, rec.evaluations, footprint)
+        self.finish_footprint(&comp, rec.status, rec.exit_point, rec.direction, object, rec.steps, rec.evaluations, footprint, doppler)
     }
 }
 
@@ -146,10 +149,14 @@ impl RayShader for ClassicalShader<'_> {
     /// The rays traced together (`Tracer::trace_rays`: in lockstep where it can).
     fn shade_rays(&self, dirs: &[DVec3]) -> Vec<RaySample> {
         let mut comps = vec![Compositor::default(); dirs.len()];
-        let ends = self.tracer().trace_rays(&self.rays(dirs), &mut |i, c| self.shading.add_crossing(&mut comps[i], c));
+        let doppler: Vec<f64> = dirs.iter().map(|&d| self.shading.doppler(d)).collect();
+        let ends = self.tracer().trace_rays(&self.rays(dirs), &mut |i, c| self.shading.add_crossing(&mut comps[i], c, doppler[i]));
         ends.iter()
             .zip(&comps)
-            .map(|(end, comp)| self.shading.finish(comp, end.status, end.position, end.direction, end.object, end.steps, end.evaluations))
+            .zip(&doppler)
+            .map(|((end, comp), &d)| {
+                self.shading.finish(comp, end.status, end.position, end.direction, end.object, end.steps, end.evaluations, d)
+            })
             .collect()
     }
 }

@@ -8,6 +8,7 @@ use glam::DVec3;
 use crate::camera::Camera;
 use crate::disk::{keplerian_redshift, Compositor};
 use crate::geometry::HIT_BACKOFF;
+use crate::observer::{doppler_shifted, Observer};
 use crate::output::Pass;
 use crate::scene::Scene;
 use crate::sky::Footprint;
@@ -42,11 +43,18 @@ pub struct RaySample {
 
 /// Scene-wide shading state: the scene, the receiving observer, and which
 /// parts of the colour the requested passes need.
+///
+/// Redshifts are computed for the camera at rest; a moving camera's
+/// `observer` multiplies each ray's by its Doppler factor D
+/// ([`Shading::doppler`], from the ray's direction at the camera), which the
+/// callers pass in, since only they know that direction.
 pub struct Shading<'a> {
     pub scene: &'a Scene,
     /// u^t of the receiving observer at rest at the camera (the normal
     /// observer's inside an ergoregion).
     pub observer_ut: f64,
+    /// The moving camera's observer (None at rest).
+    pub observer: Option<Observer>,
     pub need_sky: bool,
     pub need_disk: bool,
 }
@@ -58,12 +66,20 @@ impl<'a> Shading<'a> {
         Shading {
             scene,
             observer_ut: if g_cam[0][0] < 0.0 { 1.0 / (-g_cam[0][0]).sqrt() } else { 1.0 },
+            observer: camera.observer.clone().filter(|o| o.shift_light),
             need_sky: wants(Pass::Combined) || wants(Pass::Sky),
             need_disk: wants(Pass::Combined) || wants(Pass::Disk) || wants(Pass::Alpha) || wants(Pass::Transmittance),
         }
     }
 
-    /// The redshift g of a crossing (1 for a disk drawn without relativity).
+    /// The Doppler factor of the camera ray leaving along the coordinate
+    /// direction `dir` (`Observer::doppler`; 1 at rest).
+    pub fn doppler(&self, dir: DVec3) -> f64 {
+        self.observer.as_ref().map_or(1.0, |o| o.doppler(dir))
+    }
+
+    /// The redshift g of a crossing, for the camera at rest (1 for a disk
+    /// drawn without relativity).
     pub fn crossing_redshift(&self, c: &DiskCrossing) -> f64 {
         let d = &self.scene.disks[c.disk];
         if d.look.relativistic {
@@ -74,10 +90,12 @@ impl<'a> Shading<'a> {
         }
     }
 
-    /// Composite one disk crossing (its covariant momentum sets the redshift).
-    pub fn add_crossing(&self, comp: &mut Compositor, c: &DiskCrossing) {
+    /// Composite one disk crossing (its covariant momentum sets the
+    /// redshift) of a camera ray with Doppler factor `doppler`.
+    pub fn add_crossing(&self, comp: &mut Compositor, c: &DiskCrossing, doppler: f64) {
         let (u, v) = self.scene.disks[c.disk].plane.plane_coords(c.position);
-        self.add_emission(comp, c.disk, u, v, self.crossing_redshift(c));
+        let relativistic = self.scene.disks[c.disk].look.relativistic;
+        self.add_emission(comp, c.disk, u, v, self.crossing_redshift(c) * if relativistic { doppler } else { 1.0 });
     }
 
     /// Composite the emission of disk `disk` at in-plane coordinates (u, v)
@@ -93,7 +111,8 @@ impl<'a> Shading<'a> {
     /// The sample of a ray that ended with `status` at `position` (the exit
     /// point for the sky, the point on the surface for a hit) travelling
     /// along `direction`, after its crossings; `object` is the surface's
-    /// object for a hit (ignored otherwise).
+    /// object for a hit (ignored otherwise); the sky is seen with Doppler
+    /// factor `doppler`.
     #[allow(clippy::too_many_arguments)]
     pub fn finish(
         &self,
@@ -104,8 +123,9 @@ impl<'a> Shading<'a> {
         object: i32,
         steps: u32,
         evaluations: u32,
+        doppler: f64,
     ) -> RaySample {
-        self.finish_footprint(comp, status, position, direction, object, steps, evaluations, None)
+        self.finish_footprint(comp, status, position, direction, object, steps, evaluations, None, doppler)
     }
 
     /// [`Shading::finish`] with the sky filtered over the sample's footprint
@@ -121,6 +141,7 @@ impl<'a> Shading<'a> {
         steps: u32,
         evaluations: u32,
         footprint: Option<Footprint>,
+        doppler: f64,
     ) -> RaySample {
         let escaped = status == RayStatus::Sky;
         let sky = match footprint {
@@ -128,6 +149,7 @@ impl<'a> Shading<'a> {
             Some(f) => self.scene.sky.radiance_footprint(position, f),
             None => self.scene.sky.radiance(position),
         };
+        let sky = doppler_shifted(sky, doppler);
         let t = comp.transmittance;
         let mut s = RaySample {
             rgb: [0.0; 3],

@@ -141,7 +141,7 @@ fn edge_on_keplerian_redshift_has_the_doppler_term() {
                     let want = keplerian_g(a, r, b, ut_cam);
                     assert!((got / want - 1.0).abs() < 1e-9, "a {a} r {r} b {b}: shaded g {got} vs closed form {want}");
                     let mut comp = Compositor::default();
-                    shading.add_crossing(&mut comp, &crossing);
+                    shading.add_crossing(&mut comp, &crossing, 1.0);
                     light[side] = comp.emitted.iter().sum();
                     let (u, v) = scene.disks[0].plane.plane_coords(x);
                     let (_, boost) = scene.disks[0].look.emission(&scene.disks[0].plane, u, v, got);

@@ -789,7 +789,7 @@ impl<'a> NeuralShader<'a> {
     /// Records for `dirs` with the counts kept; `classical` makes what the
     /// flagged rays become under fallback, all in one call (the tracer steps
     /// them in lockstep); spot checks run only with fallback.
-    fn serve<T>(&self, dirs: &[DVec3], neural: impl Fn(RayRecord) -> T, classical: impl Fn(&[DVec3]) -> Vec<T>) -> Vec<T> {
+    fn serve<T>(&self, dirs: &[DVec3], neural: impl Fn(RayRecord, DVec3) -> T, classical: impl Fn(&[DVec3]) -> Vec<T>) -> Vec<T> {
         // Under fallback a flagged ray's neural record is replaced, so its march stops at the flag.
         let mut traced = self.trace_until(dirs, self.opts.fallback);
         if self.opts.fallback && self.opts.trust.spot_tolerance.is_finite() {
@@ -822,9 +822,10 @@ impl<'a> NeuralShader<'a> {
         }
         traced
             .into_iter()
-            .map(|(rec, flag, _)| match (flag, self.opts.fallback) {
-                (Some(_), true) => replaced.next().unwrap_or_else(|| neural(rec)),
-                _ => neural(rec),
+            .zip(dirs)
+            .map(|((rec, flag, _), &dir)| match (flag, self.opts.fallback) {
+                (Some(_), true) => replaced.next().unwrap_or_else(|| neural(rec, dir)),
+                _ => neural(rec, dir),
             })
             .collect()
     }
@@ -832,7 +833,8 @@ impl<'a> NeuralShader<'a> {
 
 impl RayShader for NeuralShader<'_> {
     fn shade_rays(&self, dirs: &[DVec3]) -> Vec<RaySample> {
-        self.serve(dirs, |rec| self.classical.shading.shade_record(&rec, None), |d| self.classical.shade_rays(d))
+        let shading = &self.classical.shading;
+        self.serve(dirs, |rec, dir| shading.shade_record(&rec, None, shading.doppler(dir)), |d| self.classical.shade_rays(d))
     }
     fn preferred_batch(&self) -> usize {
         self.opts.batch_rays
@@ -841,7 +843,7 @@ impl RayShader for NeuralShader<'_> {
 
 impl LensShader for NeuralShader<'_> {
     fn lens_records(&self, dirs: &[DVec3]) -> Vec<RayRecord> {
-        self.serve(dirs, |rec| rec, |d| self.fallback_records(d))
+        self.serve(dirs, |rec, _| rec, |d| self.fallback_records(d))
     }
     /// Under fallback, a ray between flagged corners goes to the classical
     /// tracer at once: flagged regions are wide and smooth (a near field

@@ -106,8 +106,8 @@ pub fn sampling(name: &str, map_tolerance: Option<f64>, disk_tolerance: Option<f
 pub fn scene_camera(scene: &Scene, camera_json: Option<&str>) -> PyResult<Camera> {
     match camera_json {
         Some(c) => {
-            let cam = parse_camera(c).map_err(input_error)?;
-            scene.check_camera(&cam, "camera").map_err(input_error)?;
+            let mut cam = parse_camera(c).map_err(input_error)?;
+            scene.check_camera(&mut cam, "camera").map_err(input_error)?;
             Ok(cam)
         }
         None => scene.camera.clone().ok_or_else(|| scene_error("camera", "the scene has no camera and none was given")),

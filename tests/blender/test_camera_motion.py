@@ -1,0 +1,92 @@
+"""Camera Motion: the scene setting reaches the core's camera, an orbiting
+camera sees the shadow thrown forward along its motion, the velocity is
+animatable, and an impossible choice is a message naming the setting."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from blender_helpers import add_hole, look_along_y, render_pixels, shadow_stats
+
+import gravlensx
+
+
+def exported_camera(scene) -> dict:
+    from bl_ext.user_default.gravlensx import export
+
+    return export.scene_to_dict(scene)["camera"]
+
+
+def test_rest_exports_no_motion_and_orbit_names_the_only_hole(scene):
+    look_along_y(scene.camera, (0, -12, 0))
+    add_hole((0, 0, 0))
+    assert "motion" not in exported_camera(scene)
+    scene.gravlensx.camera_motion = "ORBIT"
+    assert exported_camera(scene)["motion"] == {"type": "orbit", "hole": 0, "doppler": True}
+    scene.gravlensx.doppler_shift = False
+    assert exported_camera(scene)["motion"]["doppler"] is False
+
+
+def test_with_two_holes_the_orbited_one_must_be_chosen(scene):
+    from bl_ext.user_default.gravlensx import export
+
+    look_along_y(scene.camera, (0, -30, 0))
+    add_hole((-8, 0, 0))
+    second = add_hole((8, 0, 0))
+    scene.gravlensx.camera_motion = "FREE_FALL"
+    with pytest.raises(gravlensx.SceneError) as err:
+        export.scene_to_dict(scene)
+    assert err.value.field == "camera motion" and "fall into" in err.value.message
+    scene.gravlensx.motion_hole = second
+    assert exported_camera(scene)["motion"]["hole"] == 1
+
+
+def test_velocity_is_animatable(scene):
+    look_along_y(scene.camera, (0, -30, 0))
+    add_hole((0, 0, 0))
+    s = scene.gravlensx
+    s.camera_motion = "VELOCITY"
+    s.camera_velocity = (0.0, 0.0, 0.0)
+    s.keyframe_insert("camera_velocity", frame=1)
+    s.camera_velocity = (0.5, 0.0, 0.0)
+    s.keyframe_insert("camera_velocity", frame=3)
+    seen = []
+    for frame in (1, 2, 3):
+        scene.frame_set(frame)
+        seen.append(exported_camera(scene)["motion"]["velocity"][0])
+    assert seen[0] == 0.0 and 0.0 < seen[1] < 0.5 and seen[2] == pytest.approx(0.5)
+
+
+def test_an_orbiting_camera_sees_the_shadow_thrown_forward_as_the_core_renders_it(scene, tmp_path):
+    # Camera 12 M from the hole on its equator, looking at it: the prograde
+    # orbit about +z moves the camera towards +x, image right.
+    scene.render.resolution_x, scene.render.resolution_y = 96, 64
+    look_along_y(scene.camera, (0, -12, 0))
+    add_hole((0, 0, 0))
+    scene.gravlensx.enabled = True
+    _, rest_col, rest_radius = shadow_stats(render_pixels(scene, tmp_path / "rest.exr"))
+    scene.gravlensx.camera_motion = "ORBIT"
+    px = render_pixels(scene, tmp_path / "orbit.exr")
+    _, col, radius = shadow_stats(px)
+    assert col - rest_col > 5, (rest_col, col)
+    # The picture is the core's render of the exported scene, motion included.
+    from bl_ext.user_default.gravlensx import export
+
+    desc = export.scene_to_dict(scene)
+    assert desc["camera"]["motion"]["type"] == "orbit"
+    core = gravlensx.render(desc, passes=["combined"])["combined"][..., :3]
+    dark = core.max(axis=-1) < 1e-6
+    assert abs(np.nonzero(dark)[1].mean() - col) < 0.5
+    assert radius > 0.5 * rest_radius and np.isfinite(px).all()
+
+
+def test_an_impossible_orbit_is_a_message_not_a_traceback(scene, tmp_path):
+    look_along_y(scene.camera, (0, -12, 3))  # above the equatorial plane
+    add_hole((0, 0, 0))
+    scene.gravlensx.enabled = True
+    scene.gravlensx.camera_motion = "ORBIT"
+    from bl_ext.user_default.gravlensx.state import SESSION
+
+    render_pixels(scene, tmp_path / "refused.exr")
+    assert SESSION.last_error is not None and "camera.motion" in SESSION.last_error
+    assert "equatorial plane" in SESSION.last_error
