@@ -165,6 +165,8 @@ def sky(scene: bpy.types.Scene, camera_position: list[float]) -> dict[str, Any]:
     image = s.sky_image or world_environment_image(scene)
     if image is not None:
         spec["texture"] = image_path(image, "sky image")
+    if s.stars:
+        spec["stars"] = {"seed": s.star_seed, "density": s.star_density, "brightness": s.star_brightness}
     return spec
 
 

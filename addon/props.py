@@ -188,6 +188,27 @@ class GRAVLENSX_PG_scene(bpy.types.PropertyGroup):
         description="Where trained fields are saved and looked up "
         "(relative to the .blend, so a render farm finds them)",
     )
+    stars: BoolProperty(
+        name="Stars",
+        default=False,
+        description="Point stars on the sky, drawn in every lensed image of each, brightened by its magnification",
+    )
+    star_density: FloatProperty(
+        name="Density",
+        description="Stars per square degree over the whole sky",
+        default=0.5,
+        min=0.0,
+        max=240.0,
+        soft_max=10.0,
+    )
+    star_brightness: FloatProperty(
+        name="Brightness",
+        description="Flux of the faintest stars (1: a faint dot at 1080p); the brightest are 10⁴ times brighter",
+        default=1.0,
+        min=0.0,
+        soft_max=100.0,
+    )
+    star_seed: IntProperty(name="Seed", description="Which random star field", default=1, min=0)
     camera_motion: EnumProperty(
         name="Camera Motion",
         items=MOTIONS,

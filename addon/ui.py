@@ -48,6 +48,7 @@ class GRAVLENSX_PT_render(bpy.types.Panel):
         if s.output != "SCENE":  # Lensed Scene sets its far boundary itself
             col.prop(s, "sky_radius")
         col.template_ID(s, "sky_image", open="image.open")
+        draw_stars(col, s)
         col.operator("gravlensx.trace_background", icon="RENDER_STILL")
         col.operator(
             "gravlensx.preview_toggle", icon="HIDE_OFF" if preview.running() else "HIDE_ON", depress=preview.running()
@@ -59,6 +60,17 @@ class GRAVLENSX_PT_render(bpy.types.Panel):
             heading, text = lines
             box.label(text=heading, icon="ERROR")
             box.label(text=text)
+
+
+def draw_stars(col, s) -> None:
+    col.prop(s, "stars")
+    if s.stars:
+        sub = col.column(align=True)
+        sub.prop(s, "star_density")
+        sub.prop(s, "star_brightness")
+        sub.prop(s, "star_seed")
+        if s.output == "SCENE":
+            col.label(text="Lensed Scene: stars are drawn by Output Image and Environment only", icon="INFO")
 
 
 def draw_camera_motion(col, s) -> None:

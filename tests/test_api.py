@@ -129,6 +129,25 @@ def test_combined_is_disk_plus_transmitted_sky():
     assert out["alpha"].max() > 0.5  # disks and shadows are there
 
 
+def test_point_stars_join_the_sky_behind_the_disks_and_only_the_asked_passes_return():
+    scene = gravlensx.load_scene(EXAMPLES / "two_black_holes.json")
+    scene["camera"].update(width=96, height=54)
+    plain = gravlensx.render(scene, passes=["combined", "sky", "disk", "alpha"])
+    scene["sky"]["stars"] = {"density": 2.0, "brightness": 20.0, "seed": 7}
+    out = gravlensx.render(scene, passes=["combined", "sky", "disk", "alpha"])
+    assert sorted(out) == ["alpha", "combined", "disk", "sky"]
+    assert out.stats["star_images"] > 50 and plain.stats["star_images"] == 0
+    stars = out["sky"] - plain["sky"]
+    assert stars.min() > -1e-6 and (stars.max(axis=-1) > 0.05).sum() > 20
+    recombined = out["disk"] + (1 - out["alpha"]) * out["sky"]
+    assert np.abs(recombined - out["combined"][..., :3]).max() < 1e-4
+    assert np.isfinite(out["combined"]).all()
+    # The same field every time; a different seed, another.
+    assert np.array_equal(gravlensx.render(scene, passes=["sky"])["sky"], out["sky"])
+    scene["sky"]["stars"]["seed"] = 8
+    assert not np.array_equal(gravlensx.render(scene, passes=["sky"])["sky"], out["sky"])
+
+
 def test_single_crossing_of_a_uniform_disk_gives_the_paper_compositing(tmp_path):
     colour = np.array([0.2, 0.1, 0.05], dtype=np.float32)
     tex = np.broadcast_to(colour, (8, 8, 3)).copy()

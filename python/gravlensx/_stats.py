@@ -37,6 +37,8 @@ class RenderStats(TypedDict):
     traced: int
     #: Samples the lensing map filled inside a shadow without tracing them.
     shadow_filled: int
+    #: Images of the sky's point stars drawn (``sky.stars``; 0 without them).
+    star_images: int
     #: "map" or "full" (classical renders).
     sampling: NotRequired[str]
     fallback: NotRequired[bool]

@@ -63,6 +63,16 @@ impl Camera {
     /// fy), fractions of the image width and height from the top-left corner
     /// (pixel centres at +0.5), aberrated when the camera moves.
     pub fn direction(&self, fx: f64, fy: f64) -> DVec3 {
+        let pixel = self.frame_direction(fx, fy);
+        match &self.observer {
+            Some(o) => o.ray_direction(pixel),
+            None => pixel,
+        }
+    }
+
+    /// The direction the image point (fx, fy) looks along in the camera's
+    /// own frame, world axes (`direction` before aberration).
+    pub fn frame_direction(&self, fx: f64, fy: f64) -> DVec3 {
         let local = match self.projection {
             Projection::Pinhole { half_width, half_height, shift_x, shift_y } => {
                 let span = 2.0 * half_width.max(half_height);
@@ -72,11 +82,7 @@ impl Camera {
             }
             Projection::Equirectangular => equirect_to_direction(fx, fy),
         };
-        let pixel = (self.rotation * local).normalize();
-        match &self.observer {
-            Some(o) => o.ray_direction(pixel),
-            None => pixel,
-        }
+        (self.rotation * local).normalize()
     }
 
     /// The direction through the centre of pixel (col, row).

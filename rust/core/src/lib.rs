@@ -14,6 +14,7 @@
 //! - [`trace`]: one ray from camera to sky, capture or failure, with events;
 //! - [`observer`]: the camera's motion: aberration and Doppler shift;
 //! - [`camera`], [`sky`], [`disk`], [`texture`]: what rays start from and hit;
+//! - [`stars`]: point stars found in every lensed image and splatted there;
 //! - [`geometry`]: the scene's triangles, their BVH, segment intersection;
 //! - [`scene`]: the JSON scene contract and its validation;
 //! - [`shader`]: camera rays to samples (classical tracer; neural fields in
@@ -48,6 +49,7 @@ pub mod shader;
 pub mod shading;
 pub mod sky;
 pub mod spacetime;
+pub mod stars;
 pub mod stress;
 pub mod texture;
 pub mod trace;

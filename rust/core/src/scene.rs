@@ -14,6 +14,7 @@ use crate::geometry::{Geometry, Mesh};
 use crate::observer::{Motion, Observer};
 use crate::sky::Sky;
 use crate::spacetime::{KerrHole, Spacetime};
+use crate::stars::{StarField, MAX_STARS, SPHERE_SQUARE_DEGREES};
 use crate::texture::Texture;
 
 /// Largest image side and pixel count a render accepts.
@@ -153,6 +154,24 @@ pub struct SkySpec {
     pub texture: Option<String>,
     #[serde(default)]
     pub brightness: Option<Real>,
+    /// A procedural field of point stars.
+    #[serde(default)]
+    pub stars: Option<StarsSpec>,
+}
+
+/// `sky.stars`: {"seed", "density" (per square degree), "brightness",
+/// "slope"}; every key optional (`StarField::default`).
+#[derive(Deserialize, Debug, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct StarsSpec {
+    #[serde(default)]
+    pub seed: Option<u64>,
+    #[serde(default)]
+    pub density: Option<Real>,
+    #[serde(default)]
+    pub brightness: Option<Real>,
+    #[serde(default)]
+    pub slope: Option<Real>,
 }
 
 #[derive(Deserialize, Debug, Clone)]
@@ -215,6 +234,8 @@ pub struct Scene {
     pub camera: Option<Camera>,
     /// The surfaces rays end on (`set_geometry`); none from the scene file.
     pub geometry: Option<Geometry>,
+    /// Point stars on the sky (`sky.stars`), splatted after the render.
+    pub stars: Option<StarField>,
 }
 
 pub struct SceneDisk {
@@ -384,7 +405,7 @@ pub fn build_scene(spec: &SceneSpec, base: Option<&Path>) -> Result<Scene> {
         }
     }
 
-    let sky_spec = spec.sky.clone().unwrap_or(SkySpec { radius: None, center: None, texture: None, brightness: None });
+    let sky_spec = spec.sky.clone().unwrap_or(SkySpec { radius: None, center: None, texture: None, brightness: None, stars: None });
     let radius = match sky_spec.radius {
         Some(r) => finite("sky.radius", r)?,
         None => 100.0,
@@ -414,11 +435,15 @@ pub fn build_scene(spec: &SceneSpec, base: Option<&Path>) -> Result<Scene> {
         None => None,
     };
     let sky = Sky { center, radius, texture, brightness: brightness as f32 };
+    let stars = match &sky_spec.stars {
+        Some(s) => Some(build_stars(s, "sky.stars")?),
+        None => None,
+    };
     let camera = match &spec.camera {
         Some(c) => Some(build_camera(c, "camera")?),
         None => None,
     };
-    let mut scene = Scene { spacetime: Spacetime::new(holes), sky, disks, camera: None, geometry: None };
+    let mut scene = Scene { spacetime: Spacetime::new(holes), sky, disks, camera: None, geometry: None, stars };
     if let Some(mut c) = camera {
         scene.check_camera(&mut c, "camera")?;
         scene.camera = Some(c);
@@ -593,6 +618,34 @@ fn build_lens(c: &CameraSpec, root: &str) -> Result<Camera> {
         }),
         other => Err(InputError::new(f("type"), format!("must be \"pinhole\" or \"equirectangular\", got {other:?}"))),
     }
+}
+
+fn build_stars(s: &StarsSpec, root: &str) -> Result<StarField> {
+    let f = |name: &str| format!("{root}.{name}");
+    let d = StarField::default();
+    let density = match s.density {
+        Some(v) => finite(&f("density"), v)?,
+        None => d.density,
+    };
+    let most = MAX_STARS as f64 / SPHERE_SQUARE_DEGREES;
+    if !(0.0..=most).contains(&density) {
+        return Err(InputError::new(f("density"), format!("must be between 0 and {most:.0} stars per square degree, got {density}")));
+    }
+    let brightness = match s.brightness {
+        Some(v) => finite(&f("brightness"), v)?,
+        None => d.brightness,
+    };
+    if !(brightness >= 0.0) {
+        return Err(InputError::new(f("brightness"), format!("must be ≥ 0, got {brightness}")));
+    }
+    let slope = match s.slope {
+        Some(v) => finite(&f("slope"), v)?,
+        None => d.slope,
+    };
+    if !(0.2..=5.0).contains(&slope) {
+        return Err(InputError::new(f("slope"), format!("must be between 0.2 and 5, got {slope}")));
+    }
+    Ok(StarField { seed: s.seed.unwrap_or(d.seed), density, brightness, slope })
 }
 
 fn fov_check(field: &str, deg: f64) -> Result<f64> {

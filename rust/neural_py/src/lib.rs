@@ -152,7 +152,7 @@ impl NativeFields {
             Some(d) => trust_settings(&d)?,
         };
         let opts = NeuralOptions { fallback, trust, classical, batch_rays: batch_rays as usize, segment_samples };
-        let render_opts = RenderOptions { passes, samples: samples as u32, sampling };
+        let render_opts = RenderOptions { passes: bridge::passes_with_stars(&scene, &passes), samples: samples as u32, sampling };
         let shader = NeuralShader::new(&self.inner, &scene, &camera, &render_opts.passes, opts);
         let mut images = Images::new(camera.width, camera.height, &render_opts.passes);
         let prog = Progress::default();
@@ -160,7 +160,9 @@ impl NativeFields {
             gravlensx_core::render(&shader, &camera, &render_opts, &prog, &mut |band| images.add(band))
         })?;
         let stats = out.map_err(|_| Cancelled::new_err("render cancelled"))?;
-        let (dict, st) = bridge::render_output(py, images.passes, &stats)?;
+        let (passes, star_images) = py.detach(|| bridge::add_stars(&scene, &camera, images.passes, &passes));
+        let (dict, st) = bridge::render_output(py, passes, &stats)?;
+        st.set_item("star_images", star_images)?;
         let c = &shader.counts;
         let get = |a: &std::sync::atomic::AtomicU64| a.load(std::sync::atomic::Ordering::Relaxed);
         st.set_item("method", "neural")?;

@@ -18,6 +18,7 @@ use gravlensx_core::camera::Camera;
 use gravlensx_core::render::{Image, Pass, RenderStats, Stage};
 use gravlensx_core::sampler::{MapSettings, Sampling};
 use gravlensx_core::scene::{parse_camera, parse_scene, InputError, Scene};
+use gravlensx_core::stars;
 use gravlensx_core::trace::{Method, TraceSettings};
 
 /// `gravlensx.SceneError(field, message)`, the one exception for bad input.
@@ -112,6 +113,27 @@ pub fn scene_camera(scene: &Scene, camera_json: Option<&str>) -> PyResult<Camera
         }
         None => scene.camera.clone().ok_or_else(|| scene_error("camera", "the scene has no camera and none was given")),
     }
+}
+
+/// The passes to render for `wanted`: with the scene's stars, also those
+/// their splat reads (`stars::passes_for`).
+pub fn passes_with_stars(scene: &Scene, wanted: &[Pass]) -> Vec<Pass> {
+    if scene.stars.is_some() {
+        stars::passes_for(wanted)
+    } else {
+        wanted.to_vec()
+    }
+}
+
+/// A finished render's passes with the scene's stars added, cut to
+/// `wanted`, and the number of star images drawn.
+pub fn add_stars(scene: &Scene, camera: &Camera, mut passes: Vec<(Pass, Image)>, wanted: &[Pass]) -> (Vec<(Pass, Image)>, usize) {
+    let drawn = match &scene.stars {
+        Some(field) => stars::add_to_passes(&mut passes, field, camera, scene.sky.center, scene.sky.brightness),
+        None => 0,
+    };
+    passes.retain(|(p, _)| wanted.contains(p));
+    (passes, drawn)
 }
 
 /// Pass names → passes (default: all), naming an unknown one.

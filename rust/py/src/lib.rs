@@ -80,7 +80,9 @@ fn render<'py>(
     let camera = bridge::scene_camera(&scene, camera_json)?;
     let passes = bridge::parse_passes(passes)?;
     bridge::check_samples(samples)?;
-    let opts = RenderOptions { passes, samples: samples as u32, sampling: bridge::sampling(sampling, map_tolerance, disk_tolerance)? };
+    let rendered = bridge::passes_with_stars(&scene, &passes);
+    let opts =
+        RenderOptions { passes: rendered, samples: samples as u32, sampling: bridge::sampling(sampling, map_tolerance, disk_tolerance)? };
     let trace = opts.trace_settings(&camera, settings(method, tolerance, step, max_steps)?);
     set_geometry(py, &mut scene, geometry)?;
     let shader = ClassicalShader::new(&scene, &camera, &opts.passes, trace);
@@ -90,7 +92,9 @@ fn render<'py>(
         gravlensx_core::render(&shader, &camera, &opts, &prog, &mut |band| images.add(band))
     })?;
     let stats = out.map_err(|_| Cancelled::new_err("render cancelled"))?;
-    let (dict, st) = bridge::render_output(py, images.passes, &stats)?;
+    let (passes, star_images) = py.detach(|| bridge::add_stars(&scene, &camera, images.passes, &passes));
+    let (dict, st) = bridge::render_output(py, passes, &stats)?;
+    st.set_item("star_images", star_images)?;
     st.set_item("method", trace.method.name())?;
     st.set_item("sampling", if matches!(opts.sampling, Sampling::Full) { "full" } else { "map" })?;
     Ok((dict, st))
