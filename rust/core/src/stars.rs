@@ -214,8 +214,9 @@ pub struct StarImage {
 pub struct SkyHits {
     pub width: usize,
     pub height: usize,
-    /// Unit exit direction, or None where the ray did not reach the sky.
-    pub exits: Vec<Option<DVec3>>,
+    /// Unit exit directions, NaN where the ray did not reach the sky (f32:
+    /// the Position pass they come from holds no more).
+    exits: Vec<[f32; 3]>,
 }
 
 impl SkyHits {
@@ -227,10 +228,20 @@ impl SkyHits {
             .map(|i| {
                 let p = &position.data[3 * i..3 * i + 3];
                 let exit = DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64) - sky_center;
-                (status.data[i] == 0.0).then(|| exit.try_normalize()).flatten()
+                match (status.data[i] == 0.0).then(|| exit.try_normalize()).flatten() {
+                    Some(d) => [d.x as f32, d.y as f32, d.z as f32],
+                    None => [f32::NAN; 3],
+                }
             })
             .collect();
         SkyHits { width: w, height: h, exits }
+    }
+
+    /// The unit exit direction at pixel (col, row), None off the sky.
+    #[inline]
+    fn exit(&self, col: usize, row: usize) -> Option<DVec3> {
+        let [x, y, z] = self.exits[row * self.width + col];
+        (!x.is_nan()).then(|| DVec3::new(x as f64, y as f64, z as f64))
     }
 }
 
@@ -296,18 +307,17 @@ fn block_candidates(
     rows: std::ops::Range<usize>,
     most: f64,
 ) -> Option<Vec<(u32, DVec3)>> {
-    let w = hits.width;
     let mut sum = DVec3::ZERO;
     for r in rows.start..=rows.end {
         for c in cols.start..=cols.end {
-            sum += hits.exits[r * w + c]?;
+            sum += hits.exit(c, r)?;
         }
     }
     let centre = sum.try_normalize()?;
     let mut cos_spread: f64 = 1.0;
     for r in rows.start..=rows.end {
         for c in cols.start..=cols.end {
-            cos_spread = cos_spread.min(centre.dot(hits.exits[r * w + c]?));
+            cos_spread = cos_spread.min(centre.dot(hits.exit(c, r)?));
         }
     }
     if !(cos_spread > most.cos()) {
@@ -330,8 +340,7 @@ fn quad_images(
     candidates: &Candidates,
     found: &mut Vec<StarImage>,
 ) {
-    let w = hits.width;
-    let at = |c: usize, r: usize| hits.exits[r * w + c];
+    let at = |c: usize, r: usize| hits.exit(c, r);
     let (Some(e00), Some(e10), Some(e01), Some(e11)) = (at(col, row), at(col + 1, row), at(col, row + 1), at(col + 1, row + 1)) else {
         return;
     };
@@ -403,7 +412,7 @@ fn source_area_density(hits: &SkyHits, col: usize, row: usize) -> Option<f64> {
     if col == 0 || row == 0 || col + 1 >= w || row + 1 >= h {
         return None;
     }
-    let e = |c: usize, r: usize| hits.exits[r * w + c];
+    let e = |c: usize, r: usize| hits.exit(c, r);
     let (centre, right, left, down, up) = (e(col, row)?, e(col + 1, row)?, e(col - 1, row)?, e(col, row + 1)?, e(col, row - 1)?);
     Some(0.25 * centre.dot((right - left).cross(down - up)))
 }
