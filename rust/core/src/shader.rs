@@ -97,10 +97,8 @@ impl Shading<'_> {
         let mut comp = Compositor::default();
         if self.need_disk {
             for h in &rec.hits {
-                let disk = &self.scene.disks[h.disk as usize];
-                if disk.plane.annulus_contains(h.uv) {
-                    let g = h.redshift * if disk.look.relativistic { doppler } else { 1.0 };
-                    self.add_emission(&mut comp, h.disk as usize, h.uv[0], h.uv[1], g);
+                if self.scene.disks[h.disk as usize].plane.annulus_contains(h.uv) {
+                    self.add_emission(&mut comp, h.disk as usize, h.uv[0], h.uv[1], h.redshift, doppler);
                 }
             }
         }

@@ -94,14 +94,15 @@ impl<'a> Shading<'a> {
     /// redshift) of a camera ray with Doppler factor `doppler`.
     pub fn add_crossing(&self, comp: &mut Compositor, c: &DiskCrossing, doppler: f64) {
         let (u, v) = self.scene.disks[c.disk].plane.plane_coords(c.position);
-        let relativistic = self.scene.disks[c.disk].look.relativistic;
-        self.add_emission(comp, c.disk, u, v, self.crossing_redshift(c) * if relativistic { doppler } else { 1.0 });
+        self.add_emission(comp, c.disk, u, v, self.crossing_redshift(c), doppler);
     }
 
     /// Composite the emission of disk `disk` at in-plane coordinates (u, v)
-    /// seen with redshift g.
-    pub fn add_emission(&self, comp: &mut Compositor, disk: usize, u: f64, v: f64, redshift: f64) {
+    /// seen with redshift g (for the camera at rest) by a camera ray with
+    /// Doppler factor `doppler`, which only a relativistic disk takes on.
+    pub fn add_emission(&self, comp: &mut Compositor, disk: usize, u: f64, v: f64, redshift: f64, doppler: f64) {
         let d = &self.scene.disks[disk];
+        let redshift = if d.look.relativistic { redshift * doppler } else { redshift };
         let (colour, boost) = d.look.emission(&d.plane, u, v, redshift);
         if colour.iter().all(|v| v.is_finite()) && boost.is_finite() {
             comp.add_crossing(colour, boost);
