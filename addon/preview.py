@@ -28,6 +28,9 @@ PREVIEW_WIDTH = 480  # pixels across; the height follows the view's aspect (the 
 PREVIEW_TOLERANCE = 1e-4
 PREVIEW_MAP_TOLERANCE = 3e-2
 PREVIEW_DISK_TOLERANCE = 0.5
+# No rays inside samples at edges: a preview keeps up with the hand, the
+# final render antialiases the photon rings.
+PREVIEW_REFINE = 1
 
 
 def camera_from_matrices(view_matrix: Matrix, projection_matrix: Matrix, width: int, height: int, units: float) -> dict:
@@ -77,7 +80,7 @@ def view_frame(scene, region, rv3d) -> PreviewFrame:
     settings = plan.classical_settings(scene)
     if settings["method"] == "adaptive":
         settings["tolerance"] = max(settings["tolerance"], PREVIEW_TOLERANCE)
-    settings.update(map_tolerance=PREVIEW_MAP_TOLERANCE, disk_tolerance=PREVIEW_DISK_TOLERANCE)
+    settings.update(map_tolerance=PREVIEW_MAP_TOLERANCE, disk_tolerance=PREVIEW_DISK_TOLERANCE, refine=PREVIEW_REFINE)
     return PreviewFrame(desc, settings)
 
 

@@ -56,9 +56,10 @@ def test_render_returns_every_pass_with_its_shape_and_dtype():
     assert out.stats["rays"] == 1200 and out.stats["failed"] == 0
     # No geometry: no surface is met anywhere.
     assert (out["object"] == -1).all() and out.stats["hits"] == 0
-    # Transmittance: of the sky where the ray escaped (1 − alpha), none in the shadow.
+    # Transmittance: of the sky where the ray escaped (1 − alpha), none in the
+    # shadow (to rounding: refined pixels at the shadow's edge average both).
     escaped = out["status"] == 0
-    np.testing.assert_array_equal(out["transmittance"][escaped], 1 - out["alpha"][escaped])
+    np.testing.assert_allclose(out["transmittance"][escaped], 1 - out["alpha"][escaped], rtol=0, atol=1e-6)
     assert (out["transmittance"][~escaped] == 0).all() and (~escaped).any()
 
 

@@ -380,6 +380,7 @@ WRONG_TYPES = [
     ("step", [0.1]),
     ("map_tolerance", {}),
     ("disk_tolerance", True),
+    ("refine", 2.5),
     ("samples", [1]),
     ("samples", 2.0),
     ("max_steps", "many"),
@@ -401,6 +402,13 @@ def test_settings_of_the_wrong_type_name_the_argument(tmp_path, field, value, me
         gravlensx.render(BASE, **kwargs)
     assert info.value.field == field and isinstance(info.value, TypeError), str(info.value)
     assert str(info.value).startswith(f"{field}: ")
+
+
+@pytest.mark.parametrize("kwargs", [{"refine": 0}, {"refine": 9}, {"refine": 2, "sampling": "full"}])
+def test_refine_out_of_range_or_without_the_map_names_itself(kwargs):
+    with pytest.raises(gravlensx.SceneError) as info:
+        gravlensx.render(BASE, **kwargs)
+    assert info.value.field == "refine", str(info.value)
 
 
 def test_settings_beyond_64_bits_and_ray_settings_name_the_argument():

@@ -104,7 +104,7 @@ def test_neural_renders_through_the_lensing_map(scene, fields):
     for fallback in (False, True):
         kw: dict[str, Any] = dict(method="neural", fields=fields, passes=["combined"], fallback=fallback)
         full = gravlensx.render(scene, cam, sampling="full", **kw)
-        mapped = gravlensx.render(scene, cam, **kw)
+        mapped = gravlensx.render(scene, cam, antialias=False, **kw)
         assert mapped.stats["traced"] < 0.7 * mapped.stats["rays"], mapped.stats
         assert mapped.stats["network_samples"] < 0.75 * full.stats["network_samples"]
         assert 0 < mapped.stats["flagged"] < mapped.stats["traced"]

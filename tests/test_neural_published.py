@@ -54,6 +54,7 @@ def bench():
             passes=PASSES,
             sampling=sampling,
             trust=trust,
+            antialias=False if sampling == "map" else None,
         )
 
     runs = {

@@ -98,6 +98,8 @@ def render(
     sampling: str = "map",
     map_tolerance: float | None = None,
     disk_tolerance: float | None = None,
+    refine: int | None = None,
+    antialias: bool | None = None,
     progress: Progress | None = None,
     fields: Any = None,
     fallback: bool = True,
@@ -126,6 +128,12 @@ def render(
     every ray. ``stats["traced"]`` counts the rays integrated, ``stats["rays"]``
     the samples (pixels × samples²). Neural renders use the map too (their
     flagged rays are traced classically before the map compares them).
+    The map filters the sky over each sample's footprint, and shades the
+    samples no filter can stand for (edges of shadows and disks, footprints
+    too large to be linear: near the photon rings) from ``refine`` ×
+    ``refine`` rays inside each (default 4; 1 adds none, for speed).
+    ``antialias=False`` does neither: every sample point-sampled from its own
+    ray, as ``sampling="full"`` shades, so the two compare ray for ray.
     progress(done_rows, total_rows) is called from this thread about ten
     times a second; returning False cancels (raises Cancelled), as does Ctrl-C.
     geometry: objects (:class:`Mesh`, or mappings with ``vertices`` (N, 3),
@@ -147,6 +155,8 @@ def render(
         sampling=sampling,
         map_tolerance=map_tolerance,
         disk_tolerance=disk_tolerance,
+        refine=refine,
+        antialias=antialias,
         progress=progress,
         fallback=fallback,
         trust=trust,

@@ -31,6 +31,8 @@ def render(
     sampling: str = "map",
     map_tolerance: float | None = None,
     disk_tolerance: float | None = None,
+    refine: int | None = None,
+    antialias: bool | None = None,
     geometry: list[tuple[int, npt.NDArray[np.float32], npt.NDArray[np.uint32]]] | None = None,
 ) -> tuple[dict[str, npt.NDArray[np.float32]], RenderStats]: ...
 def trace_rays(

@@ -203,6 +203,8 @@ _CHECKS: dict[str, tuple[Callable[[str, Any], Any], bool]] = {
     "step": (_real, True),
     "map_tolerance": (_real, True),
     "disk_tolerance": (_real, True),
+    "refine": (_whole, True),
+    "antialias": (_flag, True),
     "mass": (_real, False),
     "a": (_real, False),
     "max_steps": (_whole, True),

@@ -161,6 +161,8 @@ class Fields:
         sampling: str = "map",
         map_tolerance: float | None = None,
         disk_tolerance: float | None = None,
+        refine: int | None = None,
+        antialias: bool | None = None,
         segment_samples: tuple[int, int] | None = None,
     ) -> RenderResult:
         """Render with the fields (see ``gravlensx.render(method="neural")``).
@@ -171,7 +173,9 @@ class Fields:
         ``sampling="map"`` (default) marches only the rays the lensing map traces
         (flagged ones among them are traced classically before the map compares
         them); ``"full"`` marches every sample. ``stats["traced"]`` counts the
-        marched rays, of which ``stats["flagged"]`` were flagged.
+        marched rays, of which ``stats["flagged"]`` were flagged. ``refine``
+        is the map's rays per axis inside samples at edges (1: none), and
+        ``antialias=False`` point-samples the map.
         ``segment_samples=(coarse, fine)`` sets the network samples per
         segment (each 2–64; default the fields' configuration, in
         ``stats["segment_samples"]``): the coarse ones find where a segment
@@ -188,6 +192,8 @@ class Fields:
             sampling=sampling,
             map_tolerance=map_tolerance,
             disk_tolerance=disk_tolerance,
+            refine=refine,
+            antialias=antialias,
             segment_samples=segment_samples,
         )
         try:

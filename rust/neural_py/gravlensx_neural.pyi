@@ -47,6 +47,8 @@ class NativeFields:
         sampling: str = "map",
         map_tolerance: float | None = None,
         disk_tolerance: float | None = None,
+        refine: int | None = None,
+        antialias: bool | None = None,
         segment_samples: tuple[int, int] | None = None,
     ) -> tuple[dict[str, npt.NDArray[np.float32]], RenderStats]: ...
 

@@ -121,6 +121,11 @@ def plot(meta: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+# The map point sampled, as the full trace is, so its PSNR here measures its
+# interpolation ray for ray (its antialiasing is benchmarks/film_quality.md's).
+POINT_SAMPLED_MAP = {"antialias": False}
+
+
 def settings(quick: bool, slow: bool = True) -> list[tuple[str, dict[str, Any]]]:
     """(label, render arguments) of every row; the full rows first, Euler dτ=0.01 first of all when run."""
     full = {"sampling": "full"}
@@ -138,7 +143,7 @@ def settings(quick: bool, slow: bool = True) -> list[tuple[str, dict[str, Any]]]
     s += [
         (
             f"map tol={m:g}" + (" (default)" if m == DEFAULT_MAP_TOLERANCE else ""),
-            {"method": "adaptive", "sampling": "map", "map_tolerance": m},
+            {"method": "adaptive", "sampling": "map", "map_tolerance": m, **POINT_SAMPLED_MAP},
         )
         for m in maps
     ]
@@ -307,7 +312,7 @@ def run_pairs(args: argparse.Namespace, scene: dict[str, Any], name: str) -> int
         (f"full, tol={DEFAULT_TOLERANCE:g}", {"sampling": "full", "tolerance": DEFAULT_TOLERANCE})
     ]
     runs += [
-        (f"map {m:g}, tol={t:g}", {"sampling": "map", "map_tolerance": m, "tolerance": t})
+        (f"map {m:g}, tol={t:g}", {"sampling": "map", "map_tolerance": m, "tolerance": t, **POINT_SAMPLED_MAP})
         for m in PAIR_MAP_TOLERANCES
         for t in PAIR_TOLERANCES
     ]

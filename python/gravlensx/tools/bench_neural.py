@@ -140,6 +140,8 @@ def bench_scene(name: str, args: argparse.Namespace) -> dict[str, Any]:
             sampling=sampling,
             trust=preset,
             segment_samples=segment_samples,
+            # Point sampled, as the reference is: the map's interpolation alone.
+            antialias=False if sampling == "map" else None,
         )
         out.stats["seconds"] = time.perf_counter() - t
         runs[label] = out

@@ -100,6 +100,9 @@ impl<'a> Film<'a> {
             .chunks(nn)
             .map(|px| {
                 let mut acc = Pixel::new(px[0].status, px[0].object);
+                let colour = RaySample::mean_colour(px);
+                (acc.rgb, acc.sky, acc.disk, acc.alpha, acc.transmittance) =
+                    (colour.rgb, colour.sky, colour.disk, colour.alpha, colour.transmittance);
                 let mut dir_sum = [0.0f32; 3];
                 // Exit points averaged over the samples that escaped (the
                 // others have none); where the first sample met a surface,
@@ -111,18 +114,13 @@ impl<'a> Film<'a> {
                 for s in px {
                     ended[s.status as usize] += 1;
                     let ray = if hit { s.status == RayStatus::Hit && s.object == px[0].object } else { s.status != RayStatus::Hit };
-                    for i in 0..3 {
-                        acc.rgb[i] += s.rgb[i] * inv;
-                        acc.sky[i] += s.sky[i] * inv;
-                        acc.disk[i] += s.disk[i] * inv;
-                        if ray {
+                    if ray {
+                        for i in 0..3 {
                             dir_sum[i] += s.direction[i];
                             pos_sum[i] += s.position[i];
                         }
                     }
                     escaped += (if hit { ray } else { s.status == RayStatus::Sky }) as u32;
-                    acc.alpha += s.alpha * inv;
-                    acc.transmittance += s.transmittance * inv;
                     acc.steps += s.steps as f32 * inv;
                     acc.evaluations += s.evaluations as f32 * inv;
                 }
@@ -161,8 +159,9 @@ impl<'a> Film<'a> {
     }
 }
 
-/// A pixel: its samples averaged (steps and evaluations too, so they are
-/// fractional under supersampling), the status of its first sample.
+/// A pixel: its samples averaged ([`RaySample::mean_colour`]; steps and
+/// evaluations too, so they are fractional under supersampling), the status
+/// of its first sample.
 struct Pixel {
     rgb: [f32; 3],
     sky: [f32; 3],

@@ -23,6 +23,7 @@
 //! - [`sampler`]: which rays are traced: every sample, or the lensing map;
 //! - [`film`]: samples averaged into pixels and passes, render counters;
 //! - [`render`]: camera → sampler → shader → film; [`image_io`]: writing images;
+//! - [`quality`]: picture quality around the photon rings (PSNR, flicker);
 //! - [`stress`]: the numerical stress suite.
 
 // Index loops over 3- and 4-component arrays read like the formulas they
@@ -41,6 +42,7 @@ pub mod metric;
 pub mod observer;
 pub mod output;
 pub mod parallel;
+pub mod quality;
 pub mod render;
 pub mod roots;
 pub mod sampler;

@@ -28,9 +28,13 @@
 //! of its exit point to its neighbours' (traced or interpolated), the map's
 //! Jacobian at one sample's spacing. A sky texture is filtered over it
 //! (anisotropic trilinear, [`crate::texture::Texture::sample_footprint`]),
-//! so sky detail finer than a pixel averages out instead of aliasing. The
-//! full sampler point-samples the sky (it is the reference, bit for bit the
-//! per-ray trace).
+//! the procedural sky analytically ([`crate::sky::procedural_sky_filtered`]),
+//! so sky detail finer than a pixel averages out instead of aliasing. Where
+//! no filter can stand for a sample (an edge between things seen, a
+//! footprint too large for the map to be linear across it: near the photon
+//! rings), the sample is shaded from `refine`² rays inside it
+//! ([`MapBand::mark`], [`MapBand::refine`]). The full sampler point-samples
+//! the sky (it is the reference, bit for bit the per-ray trace).
 //!
 //! The image is processed in bands one coarse cell high, in parallel; a band
 //! asks the shader for all the rays of one refinement level at once, telling
@@ -48,8 +52,10 @@ use crate::disk::DiskPlane;
 use crate::film::Film;
 use crate::output::{Cancelled, Progress, Stage};
 use crate::parallel;
+use crate::scene::SceneDisk;
 use crate::shader::{LensShader, RayRecord, RayShader};
 use crate::shading::RaySample;
+use crate::sky::Footprint;
 use crate::trace::RayStatus;
 
 /// How camera samples become rays.
@@ -68,6 +74,22 @@ pub enum Sampling {
 pub const DEFAULT_MAP_TOLERANCE: f64 = 1e-2;
 /// Default largest error of an interpolated disk hit, M in the disk's plane.
 pub const DEFAULT_DISK_TOLERANCE: f64 = 5e-2;
+
+/// Rays per axis inside a sample the map refines (interpolated ones; traced
+/// ones take one fewer): 35 dB in the photon rings' annulus for ~1.4x the
+/// rays of a 1080p frame (benchmarks/film_quality.md).
+pub const DEFAULT_REFINE: usize = 4;
+
+/// Largest step between neighbouring samples' exit directions, radians,
+/// across which the sky is filtered rather than refined: a third of the
+/// procedural sky's 15° cells. Beyond it the map is far from linear across
+/// one sample (near a critical curve), so a filter over its footprint would
+/// average the wrong part of the sky.
+pub const SKY_FOOTPRINT_LIMIT: f64 = 0.15;
+
+/// The same for a disk: the largest step between neighbouring samples'
+/// points on the disk, relative to the radius there.
+pub const DISK_FOOTPRINT_LIMIT: f64 = 0.5;
 
 /// Largest error of an interpolated surface point, in samples' spacing on
 /// the surface (the cell's corners'): a renderer's ray from it meets the
@@ -90,6 +112,11 @@ pub struct MapSettings {
     /// exit point's differences to the neighbouring samples), instead of
     /// point sampling it.
     pub filter_sky: bool,
+    /// Rays per axis traced inside each sample that no filter can stand
+    /// for ([`MapBand::needs_refining`]: an edge between classes, a disk's
+    /// rim, a footprint too large for the map to be linear across it); the
+    /// sample's colour is their mean. 1 traces none.
+    pub refine: usize,
 }
 
 impl Default for MapSettings {
@@ -100,7 +127,18 @@ impl Default for MapSettings {
             redshift_tolerance: 1e-3,
             cell: 16,
             filter_sky: true,
+            refine: DEFAULT_REFINE,
         }
+    }
+}
+
+impl MapSettings {
+    /// The map without its filters and refined samples: every sample shaded
+    /// from its own ray (traced or interpolated), point sampled as the full
+    /// trace shades, so the two compare ray for ray (what the map's
+    /// interpolation is tested by).
+    pub fn point_sampled() -> Self {
+        MapSettings { filter_sky: false, refine: 1, ..Default::default() }
     }
 }
 
@@ -137,11 +175,16 @@ impl SampleGrid<'_> {
     }
     /// The direction of sample (i, j).
     pub fn direction(&self, i: usize, j: usize) -> DVec3 {
+        self.direction_within(i, j, (0.5, 0.5))
+    }
+    /// The direction through the point (ox, oy) of sample (i, j)'s own
+    /// area, fractions of it from its top-left corner.
+    pub fn direction_within(&self, i: usize, j: usize, (ox, oy): (f64, f64)) -> DVec3 {
         let n = self.n as f64;
         let (col, sx) = (i / self.n, i % self.n);
         let (row, sy) = (j / self.n, j % self.n);
-        let fx = (col as f64 + (sx as f64 + 0.5) / n) / self.camera.width as f64;
-        let fy = (row as f64 + (sy as f64 + 0.5) / n) / self.camera.height as f64;
+        let fx = (col as f64 + (sx as f64 + ox) / n) / self.camera.width as f64;
+        let fy = (row as f64 + (sy as f64 + oy) / n) / self.camera.height as f64;
         self.camera.direction(fx, fy)
     }
     /// The directions of pixel rows `rows`, in pixel order.
@@ -241,6 +284,20 @@ fn same_class(a: &RayRecord, b: &RayRecord) -> bool {
         && (!matches!(a.status, RayStatus::Captured | RayStatus::Hit) || a.hole == b.hole)
         && a.hits.len() == b.hits.len()
         && a.hits.iter().zip(&b.hits).all(|(x, y)| x.disk == y.disk)
+}
+
+/// Two records show the same thing: the same end (and shadow or surface),
+/// and the same disks crossed on their annuli, in order. Crossings off every
+/// annulus change nothing seen (where only they differ, the map refines
+/// but the picture needs no more rays).
+fn looks_alike(a: &RayRecord, b: &RayRecord, disks: &[SceneDisk]) -> bool {
+    let end = |r: &RayRecord| if matches!(r.status, RayStatus::Captured | RayStatus::Hit) { r.hole } else { u32::MAX };
+    a.status == b.status && end(a) == end(b) && disks_shown(a, disks).eq(disks_shown(b, disks))
+}
+
+/// The disks a record crosses on their annuli, in order.
+fn disks_shown<'r>(r: &'r RayRecord, disks: &'r [SceneDisk]) -> impl Iterator<Item = u32> + 'r {
+    r.hits.iter().filter(|h| disks[h.disk as usize].plane.annulus_contains(h.uv)).map(|h| h.disk)
 }
 
 /// How far the in-plane point `uv` lies outside the annulus of `plane`, M (0 on it).
@@ -350,7 +407,7 @@ impl MapBand<'_> {
     /// with their edge rows from [`MapBand::trace_edges`]; samples in pixel
     /// order.
     pub fn run(&self, rows: std::ops::Range<usize>, edges: &BandEdges, progress: &Progress) -> Result<Vec<RaySample>, Cancelled> {
-        let (gw, gh) = (self.grid.width(), self.grid.height());
+        let gw = self.grid.width();
         let (j_lo, j_hi) = self.span(&rows);
         let mut active: Vec<Cell> = self.lattice().into_iter().map(|(i0, i1)| Cell { i0, i1, j0: j_lo, j1: j_hi }).collect();
 
@@ -406,7 +463,7 @@ impl MapBand<'_> {
                 let t1 = Instant::now();
                 checking += t1 - t0;
                 if smooth {
-                    self.fill(&c, &mut slots, &at, gw, gh);
+                    self.fill(&c, &mut slots, &at, gw, j_hi);
                     filling += t1.elapsed();
                 } else {
                     next.extend(c.split());
@@ -416,47 +473,314 @@ impl MapBand<'_> {
         }
         self.film.add_time(Stage::MapChecks, checking);
         self.film.add_time(Stage::Fill, filling);
-        let out = self.film.timed(Stage::Shading, || self.shade(rows.clone(), &slots, &at, (j_lo, j_hi)));
+        let exits = self.unit_exits(&slots);
+        let span = (j_lo, j_hi);
+        let marked = if self.settings.refine > 1 { self.mark(rows.clone(), &slots, &at, &exits, span) } else { Vec::new() };
+        let refined = self.refine(&marked, &slots, &at, span);
+        let out = self.film.timed(Stage::Shading, || self.shade(rows.clone(), &slots, &at, &exits, span, (&marked, &refined)));
         progress.rows_done.fetch_add(rows.len(), Ordering::Relaxed);
         Ok(out)
     }
 
+    /// Every slot's exit point as a unit vector from the sky's centre,
+    /// where it reached the sky (what sky footprints are differences of).
+    fn unit_exits(&self, slots: &[Option<RayRecord>]) -> Vec<Option<DVec3>> {
+        let center = self.shader.shading().scene.sky.center;
+        slots
+            .iter()
+            .map(|r| r.as_ref().filter(|r| r.status == RayStatus::Sky).map(|r| (r.exit_point - center).normalize_or_zero()))
+            .collect()
+    }
+
+    /// Sample (i, j)'s footprint on the sky, from the exits of its
+    /// neighbours in the band (rows `j_lo ..= j_hi`); None where it did not
+    /// reach the sky.
+    fn footprint(
+        &self,
+        i: usize,
+        j: usize,
+        exits: &[Option<DVec3>],
+        at: &dyn Fn(usize, usize) -> usize,
+        (j_lo, j_hi): (usize, usize),
+    ) -> Option<Footprint> {
+        let gw = self.grid.width();
+        let e = exits[at(i, j)]?;
+        let exit = |i: usize, j: usize| exits[at(i, j)];
+        let dx = difference(e, (i + 1 < gw).then(|| exit(i + 1, j)).flatten(), (i > 0).then(|| exit(i - 1, j)).flatten());
+        let dy = difference(e, (j < j_hi).then(|| exit(i, j + 1)).flatten(), (j > j_lo).then(|| exit(i, j - 1)).flatten());
+        Some([dx, dy])
+    }
+
+    /// The samples of pixel rows `rows` that are shaded from rays inside
+    /// them ([`MapBand::refine`]) instead of from their own records, in
+    /// pixel order:
+    /// - where the map is far from linear across the sample
+    ///   ([`MapBand::too_wide`]);
+    /// - at an edge between two samples that show different things (a
+    ///   shadow's rim, a silhouette, a disk's rim or its image, a change in
+    ///   the disks crossed; [`looks_alike`]): the one of the two whose half
+    ///   the edge lies in, which one ray at their midpoint tells (both where
+    ///   it shows a third thing).
+    ///
+    /// Failed rays are never refined: they are reported as they are. Only
+    /// the band's rows are seen (its last, the next band's first, is filled
+    /// here too, but shaded by the next band), so an edge between two bands
+    /// refines the sample above it, whichever half it lies in.
+    fn mark(
+        &self,
+        rows: std::ops::Range<usize>,
+        slots: &[Option<RayRecord>],
+        at: &dyn Fn(usize, usize) -> usize,
+        exits: &[Option<DVec3>],
+        (j_lo, j_hi): (usize, usize),
+    ) -> Vec<(usize, usize)> {
+        let t0 = Instant::now();
+        let gw = self.grid.width();
+        let disks = &self.shader.shading().scene.disks;
+        let last_shaded = if j_hi + 1 == self.grid.height() { j_hi } else { j_hi - 1 };
+        let usable = |i: usize, j: usize| slots[at(i, j)].as_ref().filter(|r| r.status != RayStatus::Failed);
+        let mut marked = vec![false; slots.len()];
+        // Edges between rows and columns: (sample, its neighbour right or below).
+        let mut edges: Vec<((usize, usize), (usize, usize))> = Vec::new();
+        for (i, j) in self.grid.pixel_order(rows.clone()) {
+            let Some(rec) = usable(i, j) else { continue };
+            if self.too_wide(i, j, slots, at, exits, (j_lo, j_hi)) {
+                marked[at(i, j)] = true;
+            }
+            for (ni, nj) in [(i + 1 < gw).then(|| (i + 1, j)), (j < j_hi).then(|| (i, j + 1))].into_iter().flatten() {
+                if usable(ni, nj).is_some_and(|other| !looks_alike(rec, other, disks)) {
+                    if nj > last_shaded {
+                        marked[at(i, j)] = true;
+                    } else {
+                        edges.push(((i, j), (ni, nj)));
+                    }
+                }
+            }
+        }
+        self.film.add_time(Stage::MapChecks, t0.elapsed());
+        let midpoints: Vec<DVec3> =
+            edges.iter().map(|&((i, j), (ni, _))| self.grid.direction_within(i, j, if ni > i { (1.0, 0.5) } else { (0.5, 1.0) })).collect();
+        let probes = self.film.timed(Stage::Integration, || self.shader.lens_records(&midpoints));
+        let t0 = Instant::now();
+        for (&(a, b), probe) in edges.iter().zip(&probes) {
+            self.film.count_traced(probe.steps as u64, probe.evaluations as u64);
+            let (ra, rb) = (usable(a.0, a.1).expect("an edge's samples"), usable(b.0, b.1).expect("an edge's samples"));
+            let (in_a, in_b) = (looks_alike(probe, ra, disks), looks_alike(probe, rb, disks));
+            // The midpoint shows what `a` shows: the edge is in b's half.
+            marked[at(b.0, b.1)] |= !in_b;
+            marked[at(a.0, a.1)] |= !in_a;
+        }
+        let out = self.grid.pixel_order(rows).filter(|&(i, j)| marked[at(i, j)]).collect();
+        self.film.add_time(Stage::MapChecks, t0.elapsed());
+        out
+    }
+
+    /// Whether the map is too far from linear across sample (i, j) for a
+    /// filter over its footprint to stand for it: its footprint on the sky
+    /// ([`SKY_FOOTPRINT_LIMIT`]) or on a disk ([`DISK_FOOTPRINT_LIMIT`], to
+    /// a neighbour crossing the same disks) is too large.
+    fn too_wide(
+        &self,
+        i: usize,
+        j: usize,
+        slots: &[Option<RayRecord>],
+        at: &dyn Fn(usize, usize) -> usize,
+        exits: &[Option<DVec3>],
+        (j_lo, j_hi): (usize, usize),
+    ) -> bool {
+        let gw = self.grid.width();
+        let Some(rec) = slots[at(i, j)].as_ref() else { return false };
+        let disks = &self.shader.shading().scene.disks;
+        let neighbours =
+            [(i + 1 < gw).then(|| (i + 1, j)), (i > 0).then(|| (i - 1, j)), (j < j_hi).then(|| (i, j + 1)), (j > j_lo).then(|| (i, j - 1))];
+        for (ni, nj) in neighbours.into_iter().flatten() {
+            let Some(other) = slots[at(ni, nj)].as_ref().filter(|o| same_class(rec, o)) else { continue };
+            for (a, b) in rec.hits.iter().zip(&other.hits) {
+                let plane = &disks[a.disk as usize].plane;
+                let radius = a.uv[0].hypot(a.uv[1]).max(plane.inner);
+                if plane.annulus_contains(a.uv) && (a.uv[0] - b.uv[0]).hypot(a.uv[1] - b.uv[1]) > DISK_FOOTPRINT_LIMIT * radius {
+                    return true;
+                }
+            }
+        }
+        self.footprint(i, j, exits, at, (j_lo, j_hi)).is_some_and(|f| f.iter().any(|[a, b]| (*b - *a).length() > SKY_FOOTPRINT_LIMIT))
+    }
+
+    /// The colours of the `marked` samples from `refine` × `refine` rays
+    /// inside each (the sky filtered over each ray's footprint among them),
+    /// averaged; in the order of `marked`. Where a sample and its eight
+    /// neighbours share a class (a disk's rim, a large footprint), the rays
+    /// are interpolated bilinearly among the four samples around each, as
+    /// the map interpolates; elsewhere (an edge between classes) they are
+    /// traced.
+    fn refine(
+        &self,
+        marked: &[(usize, usize)],
+        slots: &[Option<RayRecord>],
+        at: &dyn Fn(usize, usize) -> usize,
+        (j_lo, j_hi): (usize, usize),
+    ) -> Vec<RaySample> {
+        if marked.is_empty() {
+            return Vec::new();
+        }
+        let gw = self.grid.width();
+        // Traced rays are the costly ones, at the edges of shadows: one
+        // fewer per axis there.
+        let per_axis = |interpolated: bool| if interpolated { self.settings.refine } else { (self.settings.refine - 1).max(2) };
+        let offset = |n: usize, s: usize| (((s % n) as f64 + 0.5) / n as f64, ((s / n) as f64 + 0.5) / n as f64);
+        let inside = |(i, j): (usize, usize), n: usize| (0..n * n).map(move |s| self.grid.direction_within(i, j, offset(n, s)));
+        let get = |i: usize, j: usize| slots[at(i, j)].as_ref();
+        let smooth_around = |i: usize, j: usize| {
+            let rec = get(i, j).expect("marked samples have records");
+            i > 0
+                && i + 1 < gw
+                && j > j_lo
+                && j < j_hi
+                && (j - 1..=j + 1).all(|nj| (i - 1..=i + 1).all(|ni| get(ni, nj).is_some_and(|r| same_class(rec, r))))
+        };
+        let interpolated: Vec<bool> = marked.iter().map(|&(i, j)| smooth_around(i, j)).collect();
+        // With an odd count per axis, the middle ray is the sample's own.
+        let own = |n: usize, s: usize| n % 2 == 1 && s == n * n / 2;
+        let n_traced = per_axis(false);
+        let want: Vec<DVec3> = marked
+            .iter()
+            .zip(&interpolated)
+            .filter(|(_, &interp)| !interp)
+            .flat_map(|(&p, _)| inside(p, n_traced).enumerate().filter(|&(s, _)| !own(n_traced, s)).map(|(_, d)| d))
+            .collect();
+        let mut traced = self.film.timed(Stage::Integration, || self.shader.lens_records(&want)).into_iter();
+        for r in traced.as_slice() {
+            self.film.count_traced(r.steps as u64, r.evaluations as u64);
+        }
+        let shading = self.shader.shading();
+        let center = shading.scene.sky.center;
+        self.film.timed(Stage::Shading, || {
+            marked
+                .iter()
+                .zip(&interpolated)
+                .map(|(&(i, j), &interp)| {
+                    let n = per_axis(interp);
+                    let dirs: Vec<DVec3> = inside((i, j), n).collect();
+                    let sub: Vec<RayRecord> = if interp {
+                        (0..n * n).map(|s| self.interpolate_within(i, j, offset(n, s), dirs[s], slots, at)).collect()
+                    } else {
+                        (0..n * n)
+                            .map(|s| {
+                                if own(n, s) {
+                                    get(i, j).expect("marked samples have records").clone()
+                                } else {
+                                    traced.next().expect("a traced ray for every one asked")
+                                }
+                            })
+                            .collect()
+                    };
+                    let exits: Vec<Option<DVec3>> = sub
+                        .iter()
+                        .map(|r| {
+                            (r.status == RayStatus::Sky && self.settings.filter_sky).then(|| (r.exit_point - center).normalize_or_zero())
+                        })
+                        .collect();
+                    let exit = |a: usize, b: usize| exits[b * n + a];
+                    let mut shaded = Vec::with_capacity(n * n);
+                    for s in 0..n * n {
+                        let (a, b) = (s % n, s / n);
+                        let footprint = exit(a, b).map(|e| {
+                            let dx =
+                                difference(e, (a + 1 < n).then(|| exit(a + 1, b)).flatten(), (a > 0).then(|| exit(a - 1, b)).flatten());
+                            let dy =
+                                difference(e, (b + 1 < n).then(|| exit(a, b + 1)).flatten(), (b > 0).then(|| exit(a, b - 1)).flatten());
+                            [dx, dy]
+                        });
+                        shaded.push(shading.shade_record(&sub[s], footprint, shading.doppler(dirs[s])));
+                    }
+                    RaySample::mean_colour(&shaded)
+                })
+                .collect()
+        })
+    }
+
+    /// The record of the ray along `dir`, through the point `(ox, oy)` of
+    /// sample (i, j)'s area: bilinear among the four samples around it
+    /// (which share the sample's class), as [`MapBand::fill`] interpolates
+    /// (departures from the straight line on the sky, points themselves on
+    /// a surface, in-plane points and redshifts on the disks).
+    fn interpolate_within(
+        &self,
+        i: usize,
+        j: usize,
+        (ox, oy): (f64, f64),
+        dir: DVec3,
+        slots: &[Option<RayRecord>],
+        at: &dyn Fn(usize, usize) -> usize,
+    ) -> RayRecord {
+        let (tx, ty) = (ox - 0.5, oy - 0.5);
+        let (ni, nj) = (if tx < 0.0 { i - 1 } else { i + 1 }, if ty < 0.0 { j - 1 } else { j + 1 });
+        let (wx, wy) = (tx.abs(), ty.abs());
+        let quad = [((i, j), (1.0 - wx) * (1.0 - wy)), ((ni, j), wx * (1.0 - wy)), ((i, nj), (1.0 - wx) * wy), ((ni, nj), wx * wy)];
+        let get = |i: usize, j: usize| slots[at(i, j)].as_ref().expect("the neighbours of an interpolated sample have records");
+        let mut rec = get(i, j).clone();
+        rec.steps = 0;
+        rec.evaluations = 0;
+        match rec.status {
+            RayStatus::Sky => {
+                let (mut exit, mut direction) = (DVec3::ZERO, DVec3::ZERO);
+                for &((qi, qj), w) in &quad {
+                    let (e, d) = self.residual(get(qi, qj), qi, qj);
+                    exit += w * e;
+                    direction += w * d;
+                }
+                let sky = &self.shader.shading().scene.sky;
+                let (se, sd) = self.straight_along(dir);
+                rec.exit_point = sky.center + sky.radius * (se + exit).normalize_or_zero();
+                rec.direction = (sd + direction).normalize_or_zero();
+            }
+            RayStatus::Hit => {
+                rec.exit_point = quad.iter().map(|&((qi, qj), w)| w * get(qi, qj).exit_point).sum();
+                rec.direction = quad.iter().map(|&((qi, qj), w)| w * get(qi, qj).direction).sum::<DVec3>().normalize_or_zero();
+            }
+            _ => {}
+        }
+        for (h, hit) in rec.hits.iter_mut().enumerate() {
+            let (mut uv, mut redshift) = ([0.0; 2], 0.0);
+            for &((qi, qj), w) in &quad {
+                let q = &get(qi, qj).hits[h];
+                uv = [uv[0] + w * q.uv[0], uv[1] + w * q.uv[1]];
+                redshift += w * q.redshift;
+            }
+            (hit.uv, hit.redshift) = (uv, redshift);
+        }
+        rec
+    }
+
     /// Shade the band's samples of pixel rows `rows` from their records (sky
-    /// footprints from the exit points of their neighbours), in pixel order.
+    /// footprints from the exit points of their neighbours), in pixel order;
+    /// the `marked` samples take their colours from `refined`
+    /// ([`MapBand::refine`]), their geometry from their own records.
+    #[allow(clippy::too_many_arguments)]
     fn shade(
         &self,
         rows: std::ops::Range<usize>,
         slots: &[Option<RayRecord>],
         at: &dyn Fn(usize, usize) -> usize,
-        (j_lo, j_hi): (usize, usize),
+        exits: &[Option<DVec3>],
+        span: (usize, usize),
+        (marked, refined): (&[(usize, usize)], &[RaySample]),
     ) -> Vec<RaySample> {
-        let gw = self.grid.width();
         let shading = self.shader.shading();
-        let footprints = self.settings.filter_sky && shading.need_sky && shading.scene.sky.texture.is_some();
-        let exits: Vec<Option<DVec3>> = if footprints {
-            let center = shading.scene.sky.center;
-            slots
-                .iter()
-                .map(|r| r.as_ref().filter(|r| r.status == RayStatus::Sky).map(|r| (r.exit_point - center).normalize_or_zero()))
-                .collect()
-        } else {
-            Vec::new()
-        };
+        let filter = self.settings.filter_sky && shading.need_sky;
+        let mut next = 0;
         self.grid
             .pixel_order(rows)
             .map(|(i, j)| {
                 let rec = slots[at(i, j)].as_ref().expect("the map covers every sample of its band");
-                let footprint = match exits.get(at(i, j)) {
-                    Some(&Some(e)) => {
-                        let exit = |i: usize, j: usize| exits[at(i, j)];
-                        let dx = difference(e, (i + 1 < gw).then(|| exit(i + 1, j)).flatten(), (i > 0).then(|| exit(i - 1, j)).flatten());
-                        let dy = difference(e, (j < j_hi).then(|| exit(i, j + 1)).flatten(), (j > j_lo).then(|| exit(i, j - 1)).flatten());
-                        Some([dx, dy])
-                    }
-                    _ => None,
-                };
+                let footprint = if filter { self.footprint(i, j, exits, at, span) } else { None };
                 let doppler = if shading.observer.is_some() { shading.doppler(self.grid.direction(i, j)) } else { 1.0 };
-                shading.shade_record(rec, footprint, doppler)
+                let mut sample = shading.shade_record(rec, footprint, doppler);
+                if marked.get(next) == Some(&(i, j)) {
+                    sample.take_colour(&refined[next]);
+                    next += 1;
+                }
+                sample
             })
             .collect()
     }
@@ -466,8 +790,12 @@ impl MapBand<'_> {
     /// rays' departures from these, which are exact in flat space and smooth
     /// wherever lensing is, instead of the camera projection's own curvature.
     fn straight(&self, i: usize, j: usize) -> (DVec3, DVec3) {
+        self.straight_along(self.grid.direction(i, j))
+    }
+
+    /// [`MapBand::straight`] of the camera ray along `d`.
+    fn straight_along(&self, d: DVec3) -> (DVec3, DVec3) {
         let sky = &self.shader.shading().scene.sky;
-        let d = self.grid.direction(i, j);
         let oc = self.grid.camera.position - sky.center;
         let b = d.dot(oc);
         let t = -b + (b * b - (oc.length_squared() - sky.radius * sky.radius)).max(0.0).sqrt();
@@ -586,12 +914,14 @@ impl MapBand<'_> {
 
     /// Fill the samples the cell owns that are not traced, by biquadratic
     /// (Lagrange) interpolation through its traced nodes. A cell owns
-    /// [i0, i1) × [j0, j1), and its far edges where they are the grid's last.
-    fn fill(&self, c: &Cell, slots: &mut [Option<RayRecord>], at: &dyn Fn(usize, usize) -> usize, gw: usize, gh: usize) {
+    /// [i0, i1) × [j0, j1), its right edge where it is the grid's last, and
+    /// its bottom edge where it is the band's last row `j_hi` (so the band
+    /// knows that row when it compares neighbours; the next band shades it).
+    fn fill(&self, c: &Cell, slots: &mut [Option<RayRecord>], at: &dyn Fn(usize, usize) -> usize, gw: usize, j_hi: usize) {
         let (xn, nx) = c.xnodes();
         let (yn, ny) = c.ynodes();
         let i_end = if c.i1 == gw - 1 { c.i1 + 1 } else { c.i1 };
-        let j_end = if c.j1 == gh - 1 { c.j1 + 1 } else { c.j1 };
+        let j_end = if c.j1 == j_hi { c.j1 + 1 } else { c.j1 };
         let template = slots[at(c.i0, c.j0)].clone().expect("corners are traced");
         let center = self.shader.shading().scene.sky.center;
         let radius = self.shader.shading().scene.sky.radius;
@@ -615,7 +945,8 @@ impl MapBand<'_> {
                 if slots[at(i, j)].is_some() {
                     continue;
                 }
-                filled += 1;
+                // The band's last row is the next band's to count.
+                filled += (j < j_hi || j_hi + 1 == self.grid.height()) as u64;
                 let mut rec = template.clone();
                 rec.steps = 0;
                 rec.evaluations = 0;

@@ -41,6 +41,54 @@ pub struct RaySample {
     pub status: RayStatus,
 }
 
+impl RaySample {
+    /// The mean colour of `samples` (rays inside one sample), as a sample
+    /// with no geometry of its own: combined, disk, alpha and transmittance
+    /// averaged, and the sky weighted by each ray's 1 − alpha (the share of
+    /// the sky it lets through), so that disk + sky·(1 − alpha) = combined
+    /// holds for the mean as it does for each ray.
+    pub fn mean_colour(samples: &[RaySample]) -> RaySample {
+        let mut mean = RaySample {
+            rgb: [0.0; 3],
+            sky: [0.0; 3],
+            disk: [0.0; 3],
+            alpha: 0.0,
+            transmittance: 0.0,
+            direction: [0.0; 3],
+            position: [0.0; 3],
+            object: -1,
+            steps: 0,
+            evaluations: 0,
+            status: RayStatus::Failed,
+        };
+        let w = 1.0 / samples.len().max(1) as f32;
+        let (mut through, mut sky_through, mut sky) = (0.0f32, [0.0f32; 3], [0.0f32; 3]);
+        for s in samples {
+            for i in 0..3 {
+                mean.rgb[i] += w * s.rgb[i];
+                mean.disk[i] += w * s.disk[i];
+                sky[i] += w * s.sky[i];
+                sky_through[i] += w * (1.0 - s.alpha) * s.sky[i];
+            }
+            mean.alpha += w * s.alpha;
+            mean.transmittance += w * s.transmittance;
+            through += w * (1.0 - s.alpha);
+        }
+        // Where nothing lets the sky through, the plain mean (what shows
+        // behind opaque disks when they are taken away).
+        mean.sky = if through > 0.0 { sky_through.map(|v| v / through) } else { sky };
+        mean
+    }
+
+    /// Take `other`'s colours, keeping this sample's geometry (status, exit,
+    /// object, counts): a refined sample shows the mean of the rays inside
+    /// it where its geometry passes keep its own ray.
+    pub fn take_colour(&mut self, other: &RaySample) {
+        (self.rgb, self.sky, self.disk, self.alpha, self.transmittance) =
+            (other.rgb, other.sky, other.disk, other.alpha, other.transmittance);
+    }
+}
+
 /// Scene-wide shading state: the scene, the receiving observer, and which
 /// parts of the colour the requested passes need.
 ///

@@ -45,16 +45,19 @@ impl Sky {
         [c[0] * self.brightness, c[1] * self.brightness, c[2] * self.brightness]
     }
 
-    /// Radiance averaged over a sample's footprint on the sky. A texture is
-    /// filtered over it ([`Texture::sample_footprint`]); the procedural sky,
-    /// whose detail is many pixels wide at any usual field of view, is point
-    /// sampled.
+    /// Radiance averaged over a sample's footprint on the sky: a texture
+    /// filtered over it ([`Texture::sample_footprint`]), the procedural sky
+    /// box-filtered analytically ([`procedural_sky_filtered`]).
     pub fn radiance_footprint(&self, exit: DVec3, footprint: Footprint) -> [f32; 3] {
-        let Some(t) = &self.texture else { return self.radiance(exit) };
         let d = (exit - self.center).normalize_or(DVec3::Z);
         let (u, v) = direction_to_equirect(d);
         let [du_dx, du_dy] = footprint.map(|[a, b]| equirect_step(a, b));
-        let c = t.sample_footprint(u, v, du_dx, du_dy, Wrap::Repeat);
+        let c = match &self.texture {
+            Some(t) => t.sample_footprint(u, v, du_dx, du_dy, Wrap::Repeat),
+            // The parallelogram's spread along u and along v: a box of that
+            // width has the same variance.
+            None => procedural_sky_filtered(u, v, du_dx[0].hypot(du_dy[0]), du_dx[1].hypot(du_dy[1])),
+        };
         [c[0] * self.brightness, c[1] * self.brightness, c[2] * self.brightness]
     }
 }
@@ -78,26 +81,134 @@ fn equirect_step(a: DVec3, b: DVec3) -> [f64; 2] {
 /// 30°, so lensing distortions are easy to read, images compare meaningfully,
 /// and disks stand out against it.
 pub fn procedural_sky(u: f64, v: f64) -> [f32; 3] {
-    let cu = u * 24.0;
-    let cv = v * 12.0;
-    // Smooth checker: sign of sin·sin, softened so edges span a small band.
-    let s = (cu * PI).sin() * (cv * PI).sin();
-    let check = 0.5 + 0.5 * (s * 6.0).tanh();
+    procedural_sky_filtered(u, v, 0.0, 0.0)
+}
+
+/// Width of the checker's soft edges, in cells: the checker is a square wave
+/// box-filtered over this much, so edges ramp over ~4 pixels at 1080p.
+const CHECKER_SOFTNESS: f64 = 0.15;
+/// Half-width of the grid lines' Gaussian profile, in line spacings.
+const LINE_WIDTH: f64 = 0.012;
+
+/// [`procedural_sky`] averaged over a box `wu` wide in u and `wv` in v,
+/// analytically: what a pixel whose footprint spans that much sees, so the
+/// grid cannot alias however much the lensing compresses it. Both widths 0
+/// give the point value.
+///
+/// The checker is the product of two square waves, each box-filtered
+/// exactly (its integral is a triangle wave) over the softness and the
+/// footprint added in variance; the lines are Gaussians whose box average is
+/// a difference of error functions. The slow hue gradients are not filtered.
+pub fn procedural_sky_filtered(u: f64, v: f64, wu: f64, wv: f64) -> [f32; 3] {
+    let soft = |w: f64| w.hypot(CHECKER_SOFTNESS);
+    let check = 0.5 + 0.5 * box_square_wave(u * 24.0, soft(24.0 * wu)) * box_square_wave(v * 12.0, soft(12.0 * wv));
     // cos(hue + k) from one sine and cosine of the hue (angle addition).
     let (sin_h, cos_h) = (u * TAU).sin_cos();
     let shifted = |k: f64| cos_h * k.cos() - sin_h * k.sin();
     let warm = [0.20 + 0.10 * cos_h, 0.12 + 0.06 * shifted(2.0), 0.10 + 0.08 * shifted(4.0)];
     let sin_v = (v * PI).sin();
     let cool = [0.02, 0.03 + 0.02 * sin_v, 0.07 + 0.04 * sin_v];
-    let line_u = ((u * 12.0).fract() - 0.5).abs();
-    let line_v = ((v * 6.0).fract() - 0.5).abs();
-    // A Gaussian line profile, 0 beyond 7 widths (e^-49 < 1e-21: invisible).
-    let off = (0.5 - line_u.max(line_v)) / 0.012;
-    let line = if off < 7.0 { (-off * off).exp() } else { 0.0 };
+    // Meridians every 30° and parallels every 30°, where 12u and 6v are integers.
+    let (lu, lv) = (box_gaussian_comb(u * 12.0, LINE_WIDTH, 12.0 * wu), box_gaussian_comb(v * 6.0, LINE_WIDTH, 6.0 * wv));
+    let line = lu + lv - lu * lv;
     let mut c = [0.0f32; 3];
     for i in 0..3 {
         let base = cool[i] + (warm[i] - cool[i]) * check;
         c[i] = (base + (0.45 - base) * line) as f32;
     }
     c
+}
+
+/// The square wave sign(sin πx) averaged over a box `w` (> 0) wide centred
+/// on x.
+fn box_square_wave(x: f64, w: f64) -> f64 {
+    // Its integral from 0 is the triangle wave 1 − |(t mod 2) − 1|.
+    let integral = |t: f64| 1.0 - (t.rem_euclid(2.0) - 1.0).abs();
+    (integral(x + 0.5 * w) - integral(x - 0.5 * w)) / w
+}
+
+/// Gaussian lines exp(−((x − k)/a)²) at every integer k, averaged over a box
+/// `w` wide centred on x (the point value for w ≪ a).
+fn box_gaussian_comb(x: f64, a: f64, w: f64) -> f64 {
+    if w < 0.01 * a {
+        let d = x - x.round();
+        return (-(d / a).powi(2)).exp();
+    }
+    // Past many lines the average is the comb's mean, a√π per unit.
+    if w > 16.0 {
+        return a * PI.sqrt();
+    }
+    let reach = 6.0 * a;
+    // Most of the sky is farther than that from every line.
+    if (x - x.round()).abs() > 0.5 * w + reach {
+        return 0.0;
+    }
+    let (lo, hi) = (x - 0.5 * w, x + 0.5 * w);
+    let sum: f64 =
+        (((lo - reach).floor() as i64)..=((hi + reach).ceil() as i64)).map(|k| erf((hi - k as f64) / a) - erf((lo - k as f64) / a)).sum();
+    0.5 * a * PI.sqrt() * sum / w
+}
+
+/// The error function, to 1.2e-7 (Numerical Recipes' erfc fit).
+fn erf(x: f64) -> f64 {
+    let t = 1.0 / (1.0 + 0.5 * x.abs());
+    let poly = -x * x - 1.26551223
+        + t * (1.00002368
+            + t * (0.37409196
+                + t * (0.09678418
+                    + t * (-0.18628806 + t * (0.27886807 + t * (-1.13520398 + t * (1.48851587 + t * (-0.82215223 + t * 0.17087277))))))));
+    let erfc = t * poly.exp();
+    if x >= 0.0 {
+        1.0 - erfc
+    } else {
+        erfc - 1.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Box average by quadrature, for the closed forms to be checked against.
+    fn quadrature(f: impl Fn(f64) -> f64, x: f64, w: f64) -> f64 {
+        let n = 20_000;
+        (0..n).map(|k| f(x - 0.5 * w + (k as f64 + 0.5) / n as f64 * w)).sum::<f64>() / n as f64
+    }
+
+    #[test]
+    fn erf_matches_known_values() {
+        for (x, want) in [(0.0, 0.0), (0.5, 0.5204998778), (1.0, 0.8427007929), (2.0, 0.9953222650), (-1.5, -0.9661051465)] {
+            assert!((erf(x) - want).abs() < 2e-7, "erf({x}) = {}", erf(x));
+        }
+    }
+
+    #[test]
+    fn filtered_pieces_equal_their_box_averages() {
+        let square = |t: f64| (t * PI).sin().signum();
+        let comb = |t: f64| (-((t - t.round()) / LINE_WIDTH).powi(2)).exp();
+        for &(x, w) in &[(0.3, 0.15), (0.95, 0.4), (1.2, 1.0), (-2.7, 3.3), (5.01, 0.02)] {
+            assert!((box_square_wave(x, w) - quadrature(square, x, w)).abs() < 1e-3, "square wave at {x}, {w}");
+            assert!((box_gaussian_comb(x, LINE_WIDTH, w) - quadrature(comb, x, w)).abs() < 1e-4, "lines at {x}, {w}");
+        }
+        // A footprint spanning whole periods sees the means: 0 and a√π.
+        assert!(box_square_wave(0.37, 2.0).abs() < 1e-12);
+        assert!((box_gaussian_comb(0.37, LINE_WIDTH, 20.0) - LINE_WIDTH * PI.sqrt()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_filtered_sky_is_the_point_sky_for_tiny_footprints_and_its_mean_for_huge_ones() {
+        let (u, v) = (0.4123, 0.3377);
+        let point = procedural_sky(u, v);
+        let tiny = procedural_sky_filtered(u, v, 1e-7, 1e-7);
+        assert!((0..3).all(|i| (point[i] - tiny[i]).abs() < 1e-5), "{point:?} {tiny:?}");
+        // Over many cells the checker averages to ½ (so no moiré is left).
+        let wide = procedural_sky_filtered(u, v, 2.0 / 24.0, 2.0 / 12.0);
+        let lines = {
+            let (lu, lv) = (box_gaussian_comb(u * 12.0, LINE_WIDTH, 1.0), box_gaussian_comb(v * 6.0, LINE_WIDTH, 1.0));
+            lu + lv - lu * lv
+        };
+        let warm_r = 0.20 + 0.10 * (u * TAU).cos();
+        let base = 0.02 + (warm_r - 0.02) * 0.5;
+        assert!((wide[0] as f64 - (base + (0.45 - base) * lines)).abs() < 1e-3, "{wide:?}");
+    }
 }

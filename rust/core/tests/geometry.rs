@@ -340,7 +340,7 @@ fn the_map_with_geometry_matches_the_full_trace() {
     let cam = camera(DVec3::new(0.0, -40.0, 3.0), DVec3::ZERO, 40.0, 240, 160);
     let passes = [Pass::Combined, Pass::Status, Pass::Object, Pass::Position, Pass::Direction];
     let (full, fs) = images(&scene, &cam, &passes, Sampling::Full);
-    let (map, ms) = images(&scene, &cam, &passes, Sampling::Map(MapSettings::default()));
+    let (map, ms) = images(&scene, &cam, &passes, Sampling::Map(MapSettings::point_sampled()));
     let count = |p: Pass| pass(&full, p).data.iter().zip(&pass(&map, p).data).filter(|(a, b)| a != b).count();
     let (status_diff, object_diff) = (count(Pass::Status), count(Pass::Object));
     // Hit origins: the largest distance between the two renders' over pixels
@@ -448,12 +448,12 @@ fn nearest_keeps_the_two_nearest_objects() {
     assert_eq!(Nearest::default().excluding(-1), f64::INFINITY);
 }
 
-/// Status and object passes of a full and a default map render, and how
+/// Status and object passes of a full and a point-sampled map render, and how
 /// many pixels differ in either.
 fn map_against_full(scene: &Scene, cam: &Camera) -> (usize, Image, RenderStats, RenderStats) {
     let passes = [Pass::Status, Pass::Object];
     let (full, fs) = images(scene, cam, &passes, Sampling::Full);
-    let (map, ms) = images(scene, cam, &passes, Sampling::Map(MapSettings::default()));
+    let (map, ms) = images(scene, cam, &passes, Sampling::Map(MapSettings::point_sampled()));
     let differ = (0..cam.width * cam.height)
         .filter(|&k| {
             pass(&full, Pass::Status).data[k] != pass(&map, Pass::Status).data[k]

@@ -33,8 +33,11 @@ fn run(scene: &Scene, cam: &Camera, passes: &[Pass], sampling: Sampling) -> (Vec
     images(scene, cam, &RenderOptions { passes: passes.to_vec(), samples: 1, sampling })
 }
 
+/// The map point sampled, as the full trace is: these tests compare its
+/// interpolation with the trace ray for ray (film_quality.rs tests its
+/// filters and refined samples against a supersampled trace).
 fn map(tolerance: f64) -> Sampling {
-    Sampling::Map(MapSettings { tolerance, ..Default::default() })
+    Sampling::Map(MapSettings { tolerance, ..MapSettings::point_sampled() })
 }
 
 fn pass(images: &[(Pass, Image)], p: Pass) -> &Image {
@@ -300,7 +303,7 @@ fn a_one_pixel_checker_sky_does_not_alias() {
     let render_at = |shift_px: f64, samples, sampling| images(&s, &frame(shift_px), &opts(samples, sampling)).0;
     let reference = render_at(0.0, 4, Sampling::Full);
     let filtered = Sampling::Map(MapSettings { tolerance: 1e-3, ..Default::default() });
-    let point = Sampling::Map(MapSettings { tolerance: 1e-3, filter_sky: false, ..Default::default() });
+    let point = Sampling::Map(MapSettings { tolerance: 1e-3, ..MapSettings::point_sampled() });
     let (f0, p0) = (render_at(0.0, 1, filtered), render_at(0.0, 1, point));
     let (e_filtered, e_point) = (rms(&reference[0].1, &f0[0].1), rms(&reference[0].1, &p0[0].1));
     // Flicker: the same map render after the camera pans by half a pixel.

@@ -109,7 +109,7 @@ fn moving_camera_sky_is_boosted_by_d_to_the_fourth_in_every_sampling() {
     let rest_rgb = gravlensx_core::observer::doppler_shifted([1.0; 3], 1.0);
     let seen = gravlensx_core::observer::doppler_shifted([1.0; 3], d);
     assert!(seen[2] > seen[1] && seen[1] > seen[0] && seen[0] > 4.0 * rest_rgb[0], "blue-tinted and brighter: {seen:?}");
-    for sampling in [gravlensx_core::Sampling::Full, gravlensx_core::Sampling::Map(Default::default())] {
+    for sampling in [gravlensx_core::Sampling::Full, gravlensx_core::Sampling::Map(gravlensx_core::MapSettings::point_sampled())] {
         let sky = |scene: &gravlensx_core::Scene| {
             let cam = scene.camera.clone().unwrap();
             let shader = render::ClassicalShader::new(scene, &cam, &[Pass::Sky], TraceSettings::new(Method::Adaptive));

@@ -103,7 +103,7 @@ impl NativeFields {
     /// Render with the fields: (passes dict, stats dict) like `_core.render`
     /// (sampling "map" or "full" as there), stats also count flagged rays
     /// and the seconds spent in the network, the march and the fallback.
-    #[pyo3(signature = (scene_json, base_dir=None, camera_json=None, passes=None, samples=1, fallback=true, tolerance=None, batch_rays=16384, trust=None, progress=None, sampling="map", map_tolerance=None, disk_tolerance=None, segment_samples=None))]
+    #[pyo3(signature = (scene_json, base_dir=None, camera_json=None, passes=None, samples=1, fallback=true, tolerance=None, batch_rays=16384, trust=None, progress=None, sampling="map", map_tolerance=None, disk_tolerance=None, refine=None, antialias=None, segment_samples=None))]
     #[allow(clippy::too_many_arguments)]
     fn render<'py>(
         &self,
@@ -121,6 +121,8 @@ impl NativeFields {
         sampling: &str,
         map_tolerance: Option<f64>,
         disk_tolerance: Option<f64>,
+        refine: Option<i64>,
+        antialias: Option<bool>,
         segment_samples: Option<(i64, i64)>,
     ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>)> {
         let scene = load_scene(scene_json, base_dir)?;
@@ -141,7 +143,7 @@ impl NativeFields {
         let camera = bridge::scene_camera(&scene, camera_json)?;
         let passes = bridge::parse_passes(passes)?;
         bridge::check_samples(samples)?;
-        let sampling = bridge::sampling(sampling, map_tolerance, disk_tolerance)?;
+        let sampling = bridge::sampling(sampling, map_tolerance, disk_tolerance, refine, antialias)?;
         if !(1..=1 << 22).contains(&batch_rays) {
             return Err(scene_error("batch_rays", format!("must be between 1 and 4194304, got {batch_rays}")));
         }

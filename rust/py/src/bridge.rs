@@ -74,9 +74,26 @@ pub fn settings(method: &str, tolerance: Option<f64>, step: Option<f64>, max_ste
 }
 
 /// Sampling from keyword arguments: "map" (the lensing map, with its
-/// tolerances) or "full" (every sample traced), each checked by name.
-pub fn sampling(name: &str, map_tolerance: Option<f64>, disk_tolerance: Option<f64>) -> PyResult<Sampling> {
-    let mut map = MapSettings::default();
+/// tolerances, and antialiased unless `antialias` is false: its footprint
+/// filters and `refine`² rays in the samples that need them) or "full"
+/// (every sample traced), each checked by name.
+pub fn sampling(
+    name: &str,
+    map_tolerance: Option<f64>,
+    disk_tolerance: Option<f64>,
+    refine: Option<i64>,
+    antialias: Option<bool>,
+) -> PyResult<Sampling> {
+    let mut map = if antialias == Some(false) { MapSettings::point_sampled() } else { MapSettings::default() };
+    if let Some(k) = refine {
+        if antialias == Some(false) {
+            return Err(scene_error("refine", "only used with antialias=True"));
+        }
+        if !(1..=8).contains(&k) {
+            return Err(scene_error("refine", format!("must be between 1 (none) and 8 rays per axis, got {k}")));
+        }
+        map.refine = k as usize;
+    }
     if let Some(t) = map_tolerance {
         if !(t.is_finite() && (1e-9..=0.1).contains(&t)) {
             return Err(scene_error("map_tolerance", format!("must be between 1e-9 and 0.1 rad, got {t}")));
@@ -92,8 +109,13 @@ pub fn sampling(name: &str, map_tolerance: Option<f64>, disk_tolerance: Option<f
     match name {
         "map" => Ok(Sampling::Map(map)),
         "full" => {
-            for (field, given) in [("map_tolerance", map_tolerance), ("disk_tolerance", disk_tolerance)] {
-                if given.is_some() {
+            for (field, given) in [
+                ("map_tolerance", map_tolerance.is_some()),
+                ("disk_tolerance", disk_tolerance.is_some()),
+                ("refine", refine.is_some()),
+                ("antialias", antialias.is_some()),
+            ] {
+                if given {
                     return Err(scene_error(field, "only used with sampling='map'"));
                 }
             }

@@ -57,7 +57,7 @@ fn set_geometry(py: Python<'_>, scene: &mut Scene, geometry: Option<Vec<PyMesh<'
 /// Render a scene. Returns (passes, stats): passes maps a name to a float32
 /// array (H, W, C), row 0 at the top; stats is a dict of counts and seconds.
 #[pyfunction]
-#[pyo3(signature = (scene_json, base_dir=None, camera_json=None, method="adaptive", tolerance=None, step=None, max_steps=None, passes=None, samples=1, progress=None, sampling="map", map_tolerance=None, disk_tolerance=None, geometry=None))]
+#[pyo3(signature = (scene_json, base_dir=None, camera_json=None, method="adaptive", tolerance=None, step=None, max_steps=None, passes=None, samples=1, progress=None, sampling="map", map_tolerance=None, disk_tolerance=None, refine=None, antialias=None, geometry=None))]
 #[allow(clippy::too_many_arguments)]
 fn render<'py>(
     py: Python<'py>,
@@ -74,6 +74,8 @@ fn render<'py>(
     sampling: &str,
     map_tolerance: Option<f64>,
     disk_tolerance: Option<f64>,
+    refine: Option<i64>,
+    antialias: Option<bool>,
     geometry: Option<Vec<PyMesh<'py>>>,
 ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>)> {
     let mut scene = load_scene(scene_json, base_dir)?;
@@ -81,8 +83,11 @@ fn render<'py>(
     let passes = bridge::parse_passes(passes)?;
     bridge::check_samples(samples)?;
     let rendered = bridge::passes_with_stars(&scene, &passes);
-    let opts =
-        RenderOptions { passes: rendered, samples: samples as u32, sampling: bridge::sampling(sampling, map_tolerance, disk_tolerance)? };
+    let opts = RenderOptions {
+        passes: rendered,
+        samples: samples as u32,
+        sampling: bridge::sampling(sampling, map_tolerance, disk_tolerance, refine, antialias)?,
+    };
     let trace = opts.trace_settings(&camera, settings(method, tolerance, step, max_steps)?);
     set_geometry(py, &mut scene, geometry)?;
     let shader = ClassicalShader::new(&scene, &camera, &opts.passes, trace);

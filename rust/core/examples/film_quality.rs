@@ -1,0 +1,122 @@
+//! Picture quality around the photon rings, and what it costs, for the
+//! lensing map point sampled (as before filtering), with its footprint
+//! filters only, and with filters and refined samples (the default):
+//!
+//!   cargo run --release -p gravlensx-core --example film_quality -- \
+//!       [scene.json] [width height] [--reference N] [--rounds R] [--whole]
+//!
+//! Each setting renders the scene (one sample per pixel) and again panned by
+//! half a pixel; the rounds alternate between the settings, and each
+//! reports its fastest. An N × N reference (default 8; 0: none, timings
+//! only) is traced ray by ray in the annulus 12 px around each shadow
+//! (`quality::ring_annulus`), and with `--whole` over the whole frame.
+//! Prints time, traced rays, PSNR in the annulus (and the frame), and the
+//! RMS change the pan makes in the annulus beside the reference's own.
+
+use gravlensx_core::camera::Camera;
+use gravlensx_core::quality::{combined_rgb, half_pixel_pan, masked_pixels, psnr, reference_pixels, ring_annulus, rms_change};
+use gravlensx_core::render::{ClassicalShader, Images};
+use gravlensx_core::{
+    parse_camera, parse_scene, render, Image, MapSettings, Method, Pass, Progress, RenderOptions, RenderStats, Sampling, Scene,
+    TraceSettings,
+};
+
+struct Frame {
+    images: Vec<(Pass, Image)>,
+    stats: RenderStats,
+    seconds: f64,
+}
+
+fn render_frame(scene: &Scene, camera: &Camera, map: MapSettings) -> Frame {
+    let opts = RenderOptions { passes: vec![Pass::Combined, Pass::Status], samples: 1, sampling: Sampling::Map(map) };
+    let t0 = std::time::Instant::now();
+    let shader = ClassicalShader::new(scene, camera, &opts.passes, opts.trace_settings(camera, TraceSettings::new(Method::Adaptive)));
+    let mut images = Images::new(camera.width, camera.height, &opts.passes);
+    let stats = render(&shader, camera, &opts, &Progress::default(), &mut |band| images.add(band)).expect("render");
+    Frame { images: images.passes, stats, seconds: t0.elapsed().as_secs_f64() }
+}
+
+fn pass(images: &[(Pass, Image)], p: Pass) -> &Image {
+    &images.iter().find(|(q, _)| *q == p).expect("pass").1
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let flag = |name: &str| args.iter().position(|a| a == name).map(|i| args[i + 1].clone());
+    let valued = ["--reference", "--rounds"];
+    let positional: Vec<&String> = args
+        .iter()
+        .enumerate()
+        .skip(1)
+        .filter(|(i, a)| !a.starts_with("--") && !valued.contains(&args[i - 1].as_str()))
+        .map(|(_, a)| a)
+        .collect();
+    let path = positional.first().map_or("examples/two_black_holes.json", |s| s.as_str());
+    let width: u64 = positional.get(1).map_or(480, |s| s.parse().expect("width"));
+    let height: u64 = positional.get(2).map_or(270, |s| s.parse().expect("height"));
+    let n: usize = flag("--reference").map_or(8, |s| s.parse().expect("reference samples"));
+    let rounds: usize = flag("--rounds").map_or(3, |s| s.parse().expect("rounds"));
+    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).expect("scene file")).expect("scene JSON");
+    json["camera"]["width"] = width.into();
+    json["camera"]["height"] = height.into();
+    let scene = parse_scene(&json.to_string(), std::path::Path::new(path).parent()).expect("scene");
+    let mut camera = parse_camera(&json["camera"].to_string()).expect("camera");
+    scene.check_camera(&mut camera, "camera").expect("camera in the scene");
+    let panned = half_pixel_pan(&camera);
+
+    let settings = [
+        ("point sampled", MapSettings { filter_sky: false, refine: 1, ..Default::default() }),
+        ("filtered", MapSettings { refine: 1, ..Default::default() }),
+        ("filtered + refined (default)", MapSettings::default()),
+    ];
+    let mut best: Vec<Option<(Frame, Frame)>> = settings.iter().map(|_| None).collect();
+    for _ in 0..rounds.max(1) {
+        for (k, (_, map)) in settings.iter().enumerate() {
+            let frames = (render_frame(&scene, &camera, *map), render_frame(&scene, &panned, *map));
+            if best[k].as_ref().is_none_or(|b| frames.0.seconds < b.0.seconds) {
+                best[k] = Some(frames);
+            }
+        }
+    }
+    let best: Vec<(Frame, Frame)> = best.into_iter().map(|b| b.expect("one round")).collect();
+    println!("{path} at {width}x{height}, 2 threads unless RAYON_NUM_THREADS says otherwise, fastest of {rounds} rounds");
+    let base = best[0].0.seconds;
+    if n == 0 {
+        for ((name, _), (frame, _)) in settings.iter().zip(&best) {
+            println!("| {name} | {:.3} s | {:.2}x | {} rays traced |", frame.seconds, frame.seconds / base, frame.stats.traced);
+        }
+        return;
+    }
+    let mask = ring_annulus(pass(&best[2].0.images, Pass::Status), 12.0);
+    let pixels = masked_pixels(&mask, camera.width);
+    let all: Vec<(usize, usize)> = (0..camera.height).flat_map(|r| (0..camera.width).map(move |c| (c, r))).collect();
+    let reference_of = |camera: &Camera, px: &[(usize, usize)]| {
+        let shader = ClassicalShader::new(&scene, camera, &[Pass::Combined], TraceSettings::new(Method::Adaptive));
+        reference_pixels(&shader, camera, n, px, &Progress::default()).expect("reference")
+    };
+    let whole = args.iter().any(|a| a == "--whole");
+    let reference = reference_of(&camera, if whole { &all } else { &pixels });
+    let annulus_reference: Vec<[f32; 3]> =
+        if whole { pixels.iter().map(|&(c, r)| reference[r * camera.width + c]).collect() } else { reference.clone() };
+    let reference_panned = reference_of(&panned, &pixels);
+    let reference_change = rms_change(&annulus_reference, &reference_panned);
+    let rgb = |img: &Image, px: &[(usize, usize)]| px.iter().map(|&p| combined_rgb(img, p)).collect::<Vec<_>>();
+    println!("reference: {n}x{n} rays per pixel, every one traced; annulus {} px", pixels.len());
+    println!("| setting | time | vs point sampled | rays traced | PSNR annulus | PSNR frame | pan change (annulus) | vs reference |");
+    println!("|---|---|---|---|---|---|---|---|");
+    for ((name, _), (frame, panned_frame)) in settings.iter().zip(&best) {
+        let shown = rgb(pass(&frame.images, Pass::Combined), &pixels);
+        let change = rms_change(&shown, &rgb(pass(&panned_frame.images, Pass::Combined), &pixels));
+        let frame_psnr =
+            if whole { format!("{:.2} dB", psnr(&rgb(pass(&frame.images, Pass::Combined), &all), &reference)) } else { "-".into() };
+        println!(
+            "| {name} | {:.3} s | {:.2}x | {} | {:.2} dB | {frame_psnr} | {change:.4} | {:.2}x |",
+            frame.seconds,
+            frame.seconds / base,
+            frame.stats.traced,
+            psnr(&shown, &annulus_reference),
+            change / reference_change
+        );
+    }
+    println!("reference's own pan change in the annulus: {reference_change:.4}");
+}
