@@ -131,11 +131,14 @@ class Frame:
 
     def compute(self, progress=None):
         """Trace (any thread: touches no bpy data). Raises gravlensx.Cancelled."""
+        settings = dict(self.settings)
         if self.lensed:
             passes = list(lensed.PASSES)
+            # The camera samples the map at every Cycles sample, which
+            # antialiases it: the map holds each pixel's own ray.
+            settings["antialias"] = False
         else:
             passes = ["combined"] if self.environment else ["combined", *PASS_IMAGES]
-        settings = dict(self.settings)
         if self.fields_preset is not None:
             settings["fields"] = plan.usable_fields(self.desc, self.fields_preset, settings["fields"])
         if self.geometry is not None and self.geometry.meshes:

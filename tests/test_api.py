@@ -57,10 +57,15 @@ def test_render_returns_every_pass_with_its_shape_and_dtype():
     # No geometry: no surface is met anywhere.
     assert (out["object"] == -1).all() and out.stats["hits"] == 0
     # Transmittance: of the sky where the ray escaped (1 − alpha), none in the
-    # shadow (to rounding: refined pixels at the shadow's edge average both).
-    escaped = out["status"] == 0
-    np.testing.assert_allclose(out["transmittance"][escaped], 1 - out["alpha"][escaped], rtol=0, atol=1e-6)
-    assert (out["transmittance"][~escaped] == 0).all() and (~escaped).any()
+    # shadow; exactly so ray by ray, and as a mean where the map refined a
+    # pixel at the shadow's edge.
+    point = gravlensx.render(schwarzschild_scene(width=40, height=30), antialias=False)
+    escaped = point["status"] == 0
+    np.testing.assert_array_equal(point["transmittance"][escaped], 1 - point["alpha"][escaped])
+    assert (point["transmittance"][~escaped] == 0).all() and (~escaped).any()
+    np.testing.assert_allclose(out["transmittance"], 1 - out["alpha"], rtol=0, atol=1e-6)
+    edge = (out["transmittance"] != point["transmittance"]) & ~escaped
+    assert edge.any() and (out["transmittance"][edge] < 1).all()
 
 
 def test_stats_say_where_the_time_went():

@@ -112,10 +112,10 @@ pub struct MapSettings {
     /// exit point's differences to the neighbouring samples), instead of
     /// point sampling it.
     pub filter_sky: bool,
-    /// Rays per axis traced inside each sample that no filter can stand
-    /// for ([`MapBand::needs_refining`]: an edge between classes, a disk's
-    /// rim, a footprint too large for the map to be linear across it); the
-    /// sample's colour is their mean. 1 traces none.
+    /// Rays per axis inside each sample that no filter can stand for
+    /// ([`MapBand::mark`]: an edge between things seen, a footprint too
+    /// large for the map to be linear across it); the sample's colours are
+    /// their mean. 1 adds none; passes of geometry alone never refine.
     pub refine: usize,
 }
 
@@ -475,7 +475,11 @@ impl MapBand<'_> {
         self.film.add_time(Stage::Fill, filling);
         let exits = self.unit_exits(&slots);
         let span = (j_lo, j_hi);
-        let marked = if self.settings.refine > 1 { self.mark(rows.clone(), &slots, &at, &exits, span) } else { Vec::new() };
+        // Refined samples change colours only: passes of geometry alone (a
+        // Lensed Scene's map) need none.
+        let shading = self.shader.shading();
+        let colours = shading.need_sky || shading.need_disk;
+        let marked = if self.settings.refine > 1 && colours { self.mark(rows.clone(), &slots, &at, &exits, span) } else { Vec::new() };
         let refined = self.refine(&marked, &slots, &at, span);
         let out = self.film.timed(Stage::Shading, || self.shade(rows.clone(), &slots, &at, &exits, span, (&marked, &refined)));
         progress.rows_done.fetch_add(rows.len(), Ordering::Relaxed);
@@ -560,7 +564,10 @@ impl MapBand<'_> {
         self.film.add_time(Stage::MapChecks, t0.elapsed());
         let midpoints: Vec<DVec3> =
             edges.iter().map(|&((i, j), (ni, _))| self.grid.direction_within(i, j, if ni > i { (1.0, 0.5) } else { (0.5, 1.0) })).collect();
-        let probes = self.film.timed(Stage::Integration, || self.shader.lens_records(&midpoints));
+        // Between two fallback records, the shader's fallback traces at once.
+        let fallback: Vec<bool> =
+            edges.iter().map(|&(a, b)| [a, b].iter().all(|&(i, j)| usable(i, j).is_some_and(|r| r.fallback))).collect();
+        let probes = self.film.timed(Stage::Integration, || self.shader.lens_records_refining(&midpoints, &fallback));
         let t0 = Instant::now();
         for (&(a, b), probe) in edges.iter().zip(&probes) {
             self.film.count_traced(probe.steps as u64, probe.evaluations as u64);
@@ -648,7 +655,17 @@ impl MapBand<'_> {
             .filter(|(_, &interp)| !interp)
             .flat_map(|(&p, _)| inside(p, n_traced).enumerate().filter(|&(s, _)| !own(n_traced, s)).map(|(_, d)| d))
             .collect();
-        let mut traced = self.film.timed(Stage::Integration, || self.shader.lens_records(&want)).into_iter();
+        // Inside a fallback record, the shader's fallback traces at once.
+        let fallback: Vec<bool> = marked
+            .iter()
+            .zip(&interpolated)
+            .filter(|(_, &interp)| !interp)
+            .flat_map(|(&(i, j), _)| {
+                let own = get(i, j).is_some_and(|r| r.fallback);
+                std::iter::repeat_n(own, n_traced * n_traced - usize::from(n_traced % 2 == 1))
+            })
+            .collect();
+        let mut traced = self.film.timed(Stage::Integration, || self.shader.lens_records_refining(&want, &fallback)).into_iter();
         for r in traced.as_slice() {
             self.film.count_traced(r.steps as u64, r.evaluations as u64);
         }
