@@ -94,7 +94,8 @@ fn map_neural_render_matches_the_full_one_with_far_fewer_network_samples() {
         let full = NeuralShader::new(f, &scene, &cam, &[Pass::Combined], options(fallback));
         let a = combined(&full, &cam, Sampling::Full).0;
         let map = NeuralShader::new(f, &scene, &cam, &[Pass::Combined], options(fallback));
-        let b = combined(&map, &cam, Sampling::Map(MapSettings::default())).0;
+        // Point sampled, as the full render is: the map's interpolation alone.
+        let b = combined(&map, &cam, Sampling::Map(MapSettings::point_sampled())).0;
         let (na, nb) = (samples(&full), samples(&map));
         let p = psnr(&a, &b);
         eprintln!("fallback {fallback}: map vs full {p:.2} dB, network samples {nb} vs {na} ({:.3})", nb as f64 / na as f64);
