@@ -325,6 +325,22 @@ fn difference(e: DVec3, ahead: Option<DVec3>, behind: Option<DVec3>) -> [DVec3; 
     }
 }
 
+/// The footprint on the sky of sample (i, j) of a grid `width` wide with
+/// rows `j_lo ..= j_hi`, from `exit` (unit exit vectors, None where a ray
+/// did not reach the sky): [`difference`] along each axis. None where the
+/// sample itself did not reach the sky.
+fn grid_footprint(
+    exit: &dyn Fn(usize, usize) -> Option<DVec3>,
+    (i, j): (usize, usize),
+    width: usize,
+    (j_lo, j_hi): (usize, usize),
+) -> Option<Footprint> {
+    let e = exit(i, j)?;
+    let dx = difference(e, (i + 1 < width).then(|| exit(i + 1, j)).flatten(), (i > 0).then(|| exit(i - 1, j)).flatten());
+    let dy = difference(e, (j < j_hi).then(|| exit(i, j + 1)).flatten(), (j > j_lo).then(|| exit(i, j - 1)).flatten());
+    Some([dx, dy])
+}
+
 /// The rays on the edge rows of a group of bands, traced once for both
 /// bands that share each row ([`MapBand::trace_edges`]).
 pub struct BandEdges {
@@ -489,11 +505,13 @@ impl MapBand<'_> {
     /// Every slot's exit point as a unit vector from the sky's centre,
     /// where it reached the sky (what sky footprints are differences of).
     fn unit_exits(&self, slots: &[Option<RayRecord>]) -> Vec<Option<DVec3>> {
-        let center = self.shader.shading().scene.sky.center;
-        slots
-            .iter()
-            .map(|r| r.as_ref().filter(|r| r.status == RayStatus::Sky).map(|r| (r.exit_point - center).normalize_or_zero()))
-            .collect()
+        slots.iter().map(|r| r.as_ref().and_then(|r| self.sky_exit(r))).collect()
+    }
+
+    /// A record's exit point as a unit vector from the sky's centre, where
+    /// it reached the sky.
+    fn sky_exit(&self, r: &RayRecord) -> Option<DVec3> {
+        (r.status == RayStatus::Sky).then(|| self.unit_exit(r).0)
     }
 
     /// Sample (i, j)'s footprint on the sky, from the exits of its
@@ -507,12 +525,7 @@ impl MapBand<'_> {
         at: &dyn Fn(usize, usize) -> usize,
         (j_lo, j_hi): (usize, usize),
     ) -> Option<Footprint> {
-        let gw = self.grid.width();
-        let e = exits[at(i, j)]?;
-        let exit = |i: usize, j: usize| exits[at(i, j)];
-        let dx = difference(e, (i + 1 < gw).then(|| exit(i + 1, j)).flatten(), (i > 0).then(|| exit(i - 1, j)).flatten());
-        let dy = difference(e, (j < j_hi).then(|| exit(i, j + 1)).flatten(), (j > j_lo).then(|| exit(i, j - 1)).flatten());
-        Some([dx, dy])
+        grid_footprint(&|i, j| exits[at(i, j)], (i, j), self.grid.width(), (j_lo, j_hi))
     }
 
     /// The samples of pixel rows `rows` that are shaded from rays inside
@@ -649,28 +662,22 @@ impl MapBand<'_> {
         // With an odd count per axis, the middle ray is the sample's own.
         let own = |n: usize, s: usize| n % 2 == 1 && s == n * n / 2;
         let n_traced = per_axis(false);
-        let want: Vec<DVec3> = marked
-            .iter()
-            .zip(&interpolated)
-            .filter(|(_, &interp)| !interp)
-            .flat_map(|(&p, _)| inside(p, n_traced).enumerate().filter(|&(s, _)| !own(n_traced, s)).map(|(_, d)| d))
-            .collect();
-        // Inside a fallback record, the shader's fallback traces at once.
-        let fallback: Vec<bool> = marked
+        // Each ray to trace, and whether it lies inside a fallback record (the
+        // shader's fallback then traces it at once).
+        let (want, fallback): (Vec<DVec3>, Vec<bool>) = marked
             .iter()
             .zip(&interpolated)
             .filter(|(_, &interp)| !interp)
             .flat_map(|(&(i, j), _)| {
-                let own = get(i, j).is_some_and(|r| r.fallback);
-                std::iter::repeat_n(own, n_traced * n_traced - usize::from(n_traced % 2 == 1))
+                let in_fallback = get(i, j).is_some_and(|r| r.fallback);
+                inside((i, j), n_traced).enumerate().filter(|&(s, _)| !own(n_traced, s)).map(move |(_, d)| (d, in_fallback))
             })
-            .collect();
+            .unzip();
         let mut traced = self.film.timed(Stage::Integration, || self.shader.lens_records_refining(&want, &fallback)).into_iter();
         for r in traced.as_slice() {
             self.film.count_traced(r.steps as u64, r.evaluations as u64);
         }
         let shading = self.shader.shading();
-        let center = shading.scene.sky.center;
         self.film.timed(Stage::Shading, || {
             marked
                 .iter()
@@ -691,25 +698,14 @@ impl MapBand<'_> {
                             })
                             .collect()
                     };
-                    let exits: Vec<Option<DVec3>> = sub
-                        .iter()
-                        .map(|r| {
-                            (r.status == RayStatus::Sky && self.settings.filter_sky).then(|| (r.exit_point - center).normalize_or_zero())
+                    let exits: Vec<Option<DVec3>> =
+                        sub.iter().map(|r| if self.settings.filter_sky { self.sky_exit(r) } else { None }).collect();
+                    let shaded: Vec<RaySample> = (0..n * n)
+                        .map(|s| {
+                            let footprint = grid_footprint(&|a, b| exits[b * n + a], (s % n, s / n), n, (0, n - 1));
+                            shading.shade_record(&sub[s], footprint, shading.doppler(dirs[s]))
                         })
                         .collect();
-                    let exit = |a: usize, b: usize| exits[b * n + a];
-                    let mut shaded = Vec::with_capacity(n * n);
-                    for s in 0..n * n {
-                        let (a, b) = (s % n, s / n);
-                        let footprint = exit(a, b).map(|e| {
-                            let dx =
-                                difference(e, (a + 1 < n).then(|| exit(a + 1, b)).flatten(), (a > 0).then(|| exit(a - 1, b)).flatten());
-                            let dy =
-                                difference(e, (b + 1 < n).then(|| exit(a, b + 1)).flatten(), (b > 0).then(|| exit(a, b - 1)).flatten());
-                            [dx, dy]
-                        });
-                        shaded.push(shading.shade_record(&sub[s], footprint, shading.doppler(dirs[s])));
-                    }
                     RaySample::mean_colour(&shaded)
                 })
                 .collect()
