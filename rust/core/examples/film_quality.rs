@@ -17,7 +17,7 @@ use gravlensx_core::camera::Camera;
 use gravlensx_core::quality::{combined_rgb, half_pixel_pan, masked_pixels, psnr, reference_pixels, ring_annulus, rms_change};
 use gravlensx_core::render::{ClassicalShader, Images};
 use gravlensx_core::{
-    parse_camera, parse_scene, render, Image, MapSettings, Method, Pass, Progress, RenderOptions, RenderStats, Sampling, Scene,
+    parse_camera, parse_scene, render, Image, MapSettings, Method, Pass, Progress, RenderOptions, RenderStats, Sampling, Scene, Stage,
     TraceSettings,
 };
 
@@ -67,6 +67,7 @@ fn main() {
     let settings = [
         ("point sampled", MapSettings { filter_sky: false, refine: 1, ..Default::default() }),
         ("filtered", MapSettings { refine: 1, ..Default::default() }),
+        ("filtered + refined, tight", MapSettings { refine_slack: 1.0, ..Default::default() }),
         ("filtered + refined (default)", MapSettings::default()),
     ];
     let mut best: Vec<Option<(Frame, Frame)>> = settings.iter().map(|_| None).collect();
@@ -83,11 +84,20 @@ fn main() {
     let base = best[0].0.seconds;
     if n == 0 {
         for ((name, _), (frame, _)) in settings.iter().zip(&best) {
-            println!("| {name} | {:.3} s | {:.2}x | {} rays traced |", frame.seconds, frame.seconds / base, frame.stats.traced);
+            let st = &frame.stats;
+            let stages: Vec<String> = Stage::ALL.iter().map(|s| format!("{} {:.2}", s.name(), st.stages[*s as usize])).collect();
+            println!(
+                "| {name} | {:.3} s | {:.2}x | {} rays traced | {} evaluations | {} |",
+                frame.seconds,
+                frame.seconds / base,
+                st.traced,
+                st.evaluations,
+                stages.join(", ")
+            );
         }
         return;
     }
-    let mask = ring_annulus(pass(&best[2].0.images, Pass::Status), 12.0);
+    let mask = ring_annulus(pass(&best[3].0.images, Pass::Status), 12.0);
     let pixels = masked_pixels(&mask, camera.width);
     let all: Vec<(usize, usize)> = (0..camera.height).flat_map(|r| (0..camera.width).map(move |c| (c, r))).collect();
     let reference_of = |camera: &Camera, px: &[(usize, usize)]| {

@@ -6,7 +6,7 @@
 //!
 //! Prints per round the render's seconds, the stars' own seconds (finding
 //! every image and splatting it, `add_to_passes` as renders call it), their
-//! ratio, the images drawn, and the stars' parts timed once more apart.
+//! ratio, the images drawn (and found: the faintest are not drawn), and the stars' parts timed once more apart.
 
 use gravlensx_core::render::{ClassicalShader, Images};
 use gravlensx_core::stars::{add_to_passes, passes_for, StarField, SPHERE_SQUARE_DEGREES};
@@ -29,7 +29,7 @@ fn main() {
     let opts = RenderOptions { passes: passes.clone(), samples: 1, sampling: Sampling::Map(MapSettings::default()) };
     let trace = opts.trace_settings(&camera, TraceSettings::new(Method::Adaptive));
     println!("{width}x{height}, {} stars on the sky, 2-hole scene, lensing map", field.stars().len());
-    println!("round  render_s  stars_s  stars/render  images  | again by part: generate  exits  find  splat (s)");
+    println!("round  render_s  stars_s  stars/render  drawn  found  | again by part: generate  exits  find  splat (s)");
     for round in 0..rounds {
         let t0 = std::time::Instant::now();
         let shader = ClassicalShader::new(&scene, &camera, &passes, trace);
@@ -50,8 +50,9 @@ fn main() {
         let _ = gravlensx_core::stars::splat(&stars, &ims, &camera, 1.0);
         let d = t.elapsed().as_secs_f64();
         println!(
-            "{round:>5}  {render_s:>8.3}  {stars_s:>7.3}  {:>12.3}  {drawn:>6}  |  {a:>8.3}  {:>5.3}  {:>4.3}  {:>5.3}",
+            "{round:>5}  {render_s:>8.3}  {stars_s:>7.3}  {:>12.3}  {drawn:>5}  {:>6}  |  {a:>8.3}  {:>5.3}  {:>4.3}  {:>5.3}",
             stars_s / render_s,
+            ims.len(),
             b - a,
             c - b,
             d - c

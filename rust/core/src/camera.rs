@@ -74,15 +74,39 @@ impl Camera {
     /// own frame, world axes (`direction` before aberration).
     pub fn frame_direction(&self, fx: f64, fy: f64) -> DVec3 {
         let local = match self.projection {
-            Projection::Pinhole { half_width, half_height, shift_x, shift_y } => {
-                let span = 2.0 * half_width.max(half_height);
-                let x = (2.0 * fx - 1.0) * half_width + shift_x * span;
-                let y = (1.0 - 2.0 * fy) * half_height + shift_y * span;
+            Projection::Pinhole { .. } => {
+                let (x, y) = self.image_plane(fx, fy);
                 DVec3::new(x, y, -1.0).normalize()
             }
             Projection::Equirectangular => equirect_to_direction(fx, fy),
         };
         (self.rotation * local).normalize()
+    }
+
+    /// A pinhole's image-plane point (at unit distance, camera axes) of the
+    /// image point (fx, fy); (0, 0) for a panorama.
+    fn image_plane(&self, fx: f64, fy: f64) -> (f64, f64) {
+        match self.projection {
+            Projection::Pinhole { half_width, half_height, shift_x, shift_y } => {
+                let span = 2.0 * half_width.max(half_height);
+                ((2.0 * fx - 1.0) * half_width + shift_x * span, (1.0 - 2.0 * fy) * half_height + shift_y * span)
+            }
+            Projection::Equirectangular => (0.0, 0.0),
+        }
+    }
+
+    /// The solid angle per pixel² of the camera's own frame at the image
+    /// point (fx, fy): dX dY/|p|³ for a pinhole's image-plane point p at unit
+    /// distance, sin θ dθ dφ for a panorama.
+    pub fn pixel_solid_angle(&self, fx: f64, fy: f64) -> f64 {
+        let (w, h) = (self.width as f64, self.height as f64);
+        match self.projection {
+            Projection::Pinhole { half_width, half_height, .. } => {
+                let (x, y) = self.image_plane(fx, fy);
+                (2.0 * half_width / w) * (2.0 * half_height / h) / (x * x + y * y + 1.0).powf(1.5)
+            }
+            Projection::Equirectangular => (std::f64::consts::TAU / w) * (std::f64::consts::PI / h) * (std::f64::consts::PI * fy).sin(),
+        }
     }
 
     /// The direction through the centre of pixel (col, row).

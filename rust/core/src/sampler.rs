@@ -80,6 +80,15 @@ pub const DEFAULT_DISK_TOLERANCE: f64 = 5e-2;
 /// rays of a 1080p frame (benchmarks/film_quality.md).
 pub const DEFAULT_REFINE: usize = 4;
 
+/// Factor on the integrator's tolerance for the rays that only colour a
+/// refined sample (its sub-rays, and the probe that picks which sample of
+/// an edge is refined): each stands for a fraction of one pixel, and the
+/// sample's status and geometry stay its own ray's. 1000 (1e-3 at the
+/// default tolerance) takes a fifth of the evaluations of the 1080p frame's
+/// refinement away at the same PSNR in the rings' annulus
+/// (benchmarks/film_quality.md).
+pub const DEFAULT_REFINE_SLACK: f64 = 1000.0;
+
 /// Largest step between neighbouring samples' exit directions, radians,
 /// across which the sky is filtered rather than refined: a third of the
 /// procedural sky's 15° cells. Beyond it the map is far from linear across
@@ -117,6 +126,9 @@ pub struct MapSettings {
     /// large for the map to be linear across it); the sample's colours are
     /// their mean. 1 adds none; passes of geometry alone never refine.
     pub refine: usize,
+    /// Factor on the tolerance of the rays traced for refined samples
+    /// ([`DEFAULT_REFINE_SLACK`]; 1: the tolerance of every other ray).
+    pub refine_slack: f64,
 }
 
 impl Default for MapSettings {
@@ -128,6 +140,7 @@ impl Default for MapSettings {
             cell: 16,
             filter_sky: true,
             refine: DEFAULT_REFINE,
+            refine_slack: DEFAULT_REFINE_SLACK,
         }
     }
 }
@@ -489,23 +502,25 @@ impl MapBand<'_> {
         }
         self.film.add_time(Stage::MapChecks, checking);
         self.film.add_time(Stage::Fill, filling);
-        let exits = self.unit_exits(&slots);
         let span = (j_lo, j_hi);
         // Refined samples change colours only: passes of geometry alone (a
         // Lensed Scene's map) need none.
         let shading = self.shader.shading();
-        let colours = shading.need_sky || shading.need_disk;
-        let marked = if self.settings.refine > 1 && colours { self.mark(rows.clone(), &slots, &at, &exits, span) } else { Vec::new() };
+        let refining = self.settings.refine > 1 && (shading.need_sky || shading.need_disk);
+        let filtering = self.settings.filter_sky && shading.need_sky;
+        let footprints = self.film.timed(Stage::Shading, || {
+            if refining || filtering {
+                self.footprints(rows.clone(), &slots, &at, span)
+            } else {
+                vec![None; slots.len()]
+            }
+        });
+        let marked = if refining { self.mark(rows.clone(), &slots, &at, &footprints, span) } else { Vec::new() };
         let refined = self.refine(&marked, &slots, &at, span);
-        let out = self.film.timed(Stage::Shading, || self.shade(rows.clone(), &slots, &at, &exits, span, (&marked, &refined)));
+        let shown = if filtering { &footprints[..] } else { &[] };
+        let out = self.film.timed(Stage::Shading, || self.shade(rows.clone(), &slots, &at, shown, (&marked, &refined)));
         progress.rows_done.fetch_add(rows.len(), Ordering::Relaxed);
         Ok(out)
-    }
-
-    /// Every slot's exit point as a unit vector from the sky's centre,
-    /// where it reached the sky (what sky footprints are differences of).
-    fn unit_exits(&self, slots: &[Option<RayRecord>]) -> Vec<Option<DVec3>> {
-        slots.iter().map(|r| r.as_ref().and_then(|r| self.sky_exit(r))).collect()
     }
 
     /// A record's exit point as a unit vector from the sky's centre, where
@@ -514,18 +529,22 @@ impl MapBand<'_> {
         (r.status == RayStatus::Sky).then(|| self.unit_exit(r).0)
     }
 
-    /// Sample (i, j)'s footprint on the sky, from the exits of its
-    /// neighbours in the band (rows `j_lo ..= j_hi`); None where it did not
-    /// reach the sky.
-    fn footprint(
+    /// The footprint on the sky of every sample of pixel rows `rows`, by
+    /// slot (None elsewhere, and where a sample did not reach the sky), from
+    /// the exits of its neighbours in the band (rows `j_lo ..= j_hi`).
+    fn footprints(
         &self,
-        i: usize,
-        j: usize,
-        exits: &[Option<DVec3>],
+        rows: std::ops::Range<usize>,
+        slots: &[Option<RayRecord>],
         at: &dyn Fn(usize, usize) -> usize,
         (j_lo, j_hi): (usize, usize),
-    ) -> Option<Footprint> {
-        grid_footprint(&|i, j| exits[at(i, j)], (i, j), self.grid.width(), (j_lo, j_hi))
+    ) -> Vec<Option<Footprint>> {
+        let exits: Vec<Option<DVec3>> = slots.iter().map(|r| r.as_ref().and_then(|r| self.sky_exit(r))).collect();
+        let mut out = vec![None; slots.len()];
+        for (i, j) in self.grid.pixel_order(rows) {
+            out[at(i, j)] = grid_footprint(&|i, j| exits[at(i, j)], (i, j), self.grid.width(), (j_lo, j_hi));
+        }
+        out
     }
 
     /// The samples of pixel rows `rows` that are shaded from rays inside
@@ -548,7 +567,7 @@ impl MapBand<'_> {
         rows: std::ops::Range<usize>,
         slots: &[Option<RayRecord>],
         at: &dyn Fn(usize, usize) -> usize,
-        exits: &[Option<DVec3>],
+        footprints: &[Option<Footprint>],
         (j_lo, j_hi): (usize, usize),
     ) -> Vec<(usize, usize)> {
         let t0 = Instant::now();
@@ -561,7 +580,7 @@ impl MapBand<'_> {
         let mut edges: Vec<((usize, usize), (usize, usize))> = Vec::new();
         for (i, j) in self.grid.pixel_order(rows.clone()) {
             let Some(rec) = usable(i, j) else { continue };
-            if self.too_wide(i, j, slots, at, exits, (j_lo, j_hi)) {
+            if self.too_wide(i, j, slots, at, footprints, (j_lo, j_hi)) {
                 marked[at(i, j)] = true;
             }
             for (ni, nj) in [(i + 1 < gw).then(|| (i + 1, j)), (j < j_hi).then(|| (i, j + 1))].into_iter().flatten() {
@@ -580,7 +599,8 @@ impl MapBand<'_> {
         // Between two fallback records, the shader's fallback traces at once.
         let fallback: Vec<bool> =
             edges.iter().map(|&(a, b)| [a, b].iter().all(|&(i, j)| usable(i, j).is_some_and(|r| r.fallback))).collect();
-        let probes = self.film.timed(Stage::Integration, || self.shader.lens_records_refining(&midpoints, &fallback));
+        let slack = self.settings.refine_slack;
+        let probes = self.film.timed(Stage::Integration, || self.shader.lens_records_within(&midpoints, &fallback, slack));
         let t0 = Instant::now();
         for (&(a, b), probe) in edges.iter().zip(&probes) {
             self.film.count_traced(probe.steps as u64, probe.evaluations as u64);
@@ -605,7 +625,7 @@ impl MapBand<'_> {
         j: usize,
         slots: &[Option<RayRecord>],
         at: &dyn Fn(usize, usize) -> usize,
-        exits: &[Option<DVec3>],
+        footprints: &[Option<Footprint>],
         (j_lo, j_hi): (usize, usize),
     ) -> bool {
         let gw = self.grid.width();
@@ -623,7 +643,7 @@ impl MapBand<'_> {
                 }
             }
         }
-        self.footprint(i, j, exits, at, (j_lo, j_hi)).is_some_and(|f| f.iter().any(|[a, b]| (*b - *a).length() > SKY_FOOTPRINT_LIMIT))
+        footprints[at(i, j)].is_some_and(|f| f.iter().any(|[a, b]| (*b - *a).length() > SKY_FOOTPRINT_LIMIT))
     }
 
     /// The colours of the `marked` samples from `refine` × `refine` rays
@@ -673,7 +693,8 @@ impl MapBand<'_> {
                 inside((i, j), n_traced).enumerate().filter(|&(s, _)| !own(n_traced, s)).map(move |(_, d)| (d, in_fallback))
             })
             .unzip();
-        let mut traced = self.film.timed(Stage::Integration, || self.shader.lens_records_refining(&want, &fallback)).into_iter();
+        let slack = self.settings.refine_slack;
+        let mut traced = self.film.timed(Stage::Integration, || self.shader.lens_records_within(&want, &fallback, slack)).into_iter();
         for r in traced.as_slice() {
             self.film.count_traced(r.steps as u64, r.evaluations as u64);
         }
@@ -765,28 +786,25 @@ impl MapBand<'_> {
         rec
     }
 
-    /// Shade the band's samples of pixel rows `rows` from their records (sky
-    /// footprints from the exit points of their neighbours), in pixel order;
-    /// the `marked` samples take their colours from `refined`
+    /// Shade the band's samples of pixel rows `rows` from their records, the
+    /// sky filtered over their `footprints` (by slot; empty: point sampled),
+    /// in pixel order; the `marked` samples take their colours from `refined`
     /// ([`MapBand::refine`]), their geometry from their own records.
-    #[allow(clippy::too_many_arguments)]
     fn shade(
         &self,
         rows: std::ops::Range<usize>,
         slots: &[Option<RayRecord>],
         at: &dyn Fn(usize, usize) -> usize,
-        exits: &[Option<DVec3>],
-        span: (usize, usize),
+        footprints: &[Option<Footprint>],
         (marked, refined): (&[(usize, usize)], &[RaySample]),
     ) -> Vec<RaySample> {
         let shading = self.shader.shading();
-        let filter = self.settings.filter_sky && shading.need_sky;
         let mut next = 0;
         self.grid
             .pixel_order(rows)
             .map(|(i, j)| {
                 let rec = slots[at(i, j)].as_ref().expect("the map covers every sample of its band");
-                let footprint = if filter { self.footprint(i, j, exits, at, span) } else { None };
+                let footprint = footprints.get(at(i, j)).copied().flatten();
                 let doppler = if shading.observer.is_some() { shading.doppler(self.grid.direction(i, j)) } else { 1.0 };
                 let mut sample = shading.shade_record(rec, footprint, doppler);
                 if marked.get(next) == Some(&(i, j)) {

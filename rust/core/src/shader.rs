@@ -85,6 +85,14 @@ pub trait LensShader: RayShader {
         let _ = fallback_around;
         self.lens_records(dirs)
     }
+    /// `lens_records_refining` for rays inside a sample, which only colour
+    /// it (each a fraction of one pixel; the sample's status and geometry
+    /// stay its own ray's): a shader may integrate them with its tolerance
+    /// loosened by `slack`.
+    fn lens_records_within(&self, dirs: &[DVec3], fallback_around: &[bool], slack: f64) -> Vec<RayRecord> {
+        let _ = slack;
+        self.lens_records_refining(dirs, fallback_around)
+    }
     /// How records become colour.
     fn shading(&self) -> &Shading<'_>;
 }
@@ -123,46 +131,15 @@ impl<'a> ClassicalShader<'a> {
         ClassicalShader { shading, origin: camera.position, planes, settings }
     }
 
-    fn tracer(&self) -> Tracer<'_> {
+    fn tracer(&self, settings: TraceSettings) -> Tracer<'_> {
         let scene = self.shading.scene;
-        Tracer::new(&scene.spacetime, &scene.sky, &self.planes, self.settings).with_geometry(scene.geometry.as_ref())
+        Tracer::new(&scene.spacetime, &scene.sky, &self.planes, settings).with_geometry(scene.geometry.as_ref())
     }
 
-    /// Trace and shade one camera ray.
-    pub fn shade(&self, dir: DVec3) -> RaySample {
-        self.shade_rays(&[dir]).remove(0)
-    }
-
-    /// Trace one camera ray's geometry, with every disk-plane crossing.
-    pub fn record(&self, dir: DVec3) -> RayRecord {
-        self.lens_records(&[dir]).remove(0)
-    }
-
-    fn rays(&self, dirs: &[DVec3]) -> Vec<(DVec3, DVec3)> {
-        dirs.iter().map(|&d| (self.origin, d)).collect()
-    }
-}
-
-impl RayShader for ClassicalShader<'_> {
-    /// The rays traced together (`Tracer::trace_rays`: in lockstep where it can).
-    fn shade_rays(&self, dirs: &[DVec3]) -> Vec<RaySample> {
-        let mut comps = vec![Compositor::default(); dirs.len()];
-        let doppler: Vec<f64> = dirs.iter().map(|&d| self.shading.doppler(d)).collect();
-        let ends = self.tracer().trace_rays(&self.rays(dirs), &mut |i, c| self.shading.add_crossing(&mut comps[i], c, doppler[i]));
-        ends.iter()
-            .zip(&comps)
-            .zip(&doppler)
-            .map(|((end, comp), &d)| {
-                self.shading.finish(comp, end.status, end.position, end.direction, end.object, end.steps, end.evaluations, d)
-            })
-            .collect()
-    }
-}
-
-impl LensShader for ClassicalShader<'_> {
-    fn lens_records(&self, dirs: &[DVec3]) -> Vec<RayRecord> {
+    /// The records of the rays along `dirs`, traced with `settings`.
+    fn records(&self, dirs: &[DVec3], settings: TraceSettings) -> Vec<RayRecord> {
         let mut hits: Vec<Vec<PlaneHit>> = vec![Vec::new(); dirs.len()];
-        let ends = self.tracer().trace_rays_plane_crossings(&self.rays(dirs), &mut |i, c| {
+        let ends = self.tracer(settings).trace_rays_plane_crossings(&self.rays(dirs), &mut |i, c| {
             let plane = &self.planes[c.disk];
             let (u, v) = plane.plane_coords(c.position);
             let r = (u * u + v * v).sqrt();
@@ -191,6 +168,46 @@ impl LensShader for ClassicalShader<'_> {
                 clearance: end.clearance,
             })
             .collect()
+    }
+
+    /// Trace and shade one camera ray.
+    pub fn shade(&self, dir: DVec3) -> RaySample {
+        self.shade_rays(&[dir]).remove(0)
+    }
+
+    /// Trace one camera ray's geometry, with every disk-plane crossing.
+    pub fn record(&self, dir: DVec3) -> RayRecord {
+        self.lens_records(&[dir]).remove(0)
+    }
+
+    fn rays(&self, dirs: &[DVec3]) -> Vec<(DVec3, DVec3)> {
+        dirs.iter().map(|&d| (self.origin, d)).collect()
+    }
+}
+
+impl RayShader for ClassicalShader<'_> {
+    /// The rays traced together (`Tracer::trace_rays`: in lockstep where it can).
+    fn shade_rays(&self, dirs: &[DVec3]) -> Vec<RaySample> {
+        let mut comps = vec![Compositor::default(); dirs.len()];
+        let doppler: Vec<f64> = dirs.iter().map(|&d| self.shading.doppler(d)).collect();
+        let ends =
+            self.tracer(self.settings).trace_rays(&self.rays(dirs), &mut |i, c| self.shading.add_crossing(&mut comps[i], c, doppler[i]));
+        ends.iter()
+            .zip(&comps)
+            .zip(&doppler)
+            .map(|((end, comp), &d)| {
+                self.shading.finish(comp, end.status, end.position, end.direction, end.object, end.steps, end.evaluations, d)
+            })
+            .collect()
+    }
+}
+
+impl LensShader for ClassicalShader<'_> {
+    fn lens_records(&self, dirs: &[DVec3]) -> Vec<RayRecord> {
+        self.records(dirs, self.settings)
+    }
+    fn lens_records_within(&self, dirs: &[DVec3], _fallback_around: &[bool], slack: f64) -> Vec<RayRecord> {
+        self.records(dirs, TraceSettings { tolerance: self.settings.tolerance * slack, ..self.settings })
     }
     fn shading(&self) -> &Shading<'_> {
         &self.shading

@@ -22,7 +22,8 @@ pub struct Sky {
 pub fn direction_to_equirect(d: DVec3) -> (f64, f64) {
     let u = 0.5 - d.y.atan2(d.x) / TAU;
     let v = d.z.clamp(-1.0, 1.0).acos() / PI;
-    (u.rem_euclid(1.0), v)
+    // u − ⌊u⌋ is rem_euclid(1) without the libm fmod call.
+    (u - u.floor(), v)
 }
 
 /// The inverse: the unit direction seen at (u, v).
@@ -51,12 +52,12 @@ impl Sky {
     pub fn radiance_footprint(&self, exit: DVec3, footprint: Footprint) -> [f32; 3] {
         let d = (exit - self.center).normalize_or(DVec3::Z);
         let (u, v) = direction_to_equirect(d);
-        let [du_dx, du_dy] = footprint.map(|[a, b]| equirect_step(a, b));
+        let [du_dx, du_dy] = footprint.map(|[a, b]| equirect_step(d, (u, v), a, b));
         let c = match &self.texture {
             Some(t) => t.sample_footprint(u, v, du_dx, du_dy, Wrap::Repeat),
             // The parallelogram's spread along u and along v: a box of that
             // width has the same variance.
-            None => procedural_sky_filtered(u, v, du_dx[0].hypot(du_dy[0]), du_dx[1].hypot(du_dy[1])),
+            None => procedural_sky_filtered(u, v, norm(du_dx[0], du_dy[0]), norm(du_dx[1], du_dy[1])),
         };
         [c[0] * self.brightness, c[1] * self.brightness, c[2] * self.brightness]
     }
@@ -67,13 +68,33 @@ impl Sky {
 /// neighbouring samples, one of them the sample's own.
 pub type Footprint = [[DVec3; 2]; 2];
 
-/// The step in (u, v) between the unit directions `a` and `b`, u wrapped the
-/// shorter way round: differences of (u, v) rather than the mapping's
-/// derivative, so steps near a pole stay exact.
-fn equirect_step(a: DVec3, b: DVec3) -> [f64; 2] {
-    let ((ua, va), (ub, vb)) = (direction_to_equirect(a), direction_to_equirect(b));
+/// The step in (u, v) from unit direction `a` to `b`, near `d` (at (u, v)),
+/// u wrapped the shorter way round. A step small beside d's distance from
+/// the poles is the mapping's derivative at d times b − a (no inverse
+/// trigonometry per neighbour); a larger one, near a pole or across a wide
+/// footprint, is the exact difference of (u, v).
+fn equirect_step(d: DVec3, (u, v): (f64, f64), a: DVec3, b: DVec3) -> [f64; 2] {
+    let delta = b - a;
+    let rho2 = d.x * d.x + d.y * d.y;
+    if delta.length_squared() < LINEAR_STEP * LINEAR_STEP * rho2 {
+        // u = ½ − atan2(y, x)/τ and v = acos(z)/π, differentiated.
+        return [-(d.x * delta.y - d.y * delta.x) / (TAU * rho2), -delta.z / (PI * rho2.sqrt())];
+    }
+    let uv = |x: DVec3| if x == d { (u, v) } else { direction_to_equirect(x) };
+    let ((ua, va), (ub, vb)) = (uv(a), uv(b));
     let du = ub - ua;
     [du - du.round(), vb - va]
+}
+
+/// Largest step, relative to the distance from the sky's axis, that
+/// [`equirect_step`] linearises: its relative error is of this order, a few
+/// per cent of a filter's width.
+const LINEAR_STEP: f64 = 0.05;
+
+/// √(a² + b²), for widths far from overflow (libm's `hypot` guards against
+/// it, at several times the cost).
+fn norm(a: f64, b: f64) -> f64 {
+    (a * a + b * b).sqrt()
 }
 
 /// A night-sky celestial grid: a soft checkerboard of 24 × 12 cells in two
@@ -100,7 +121,7 @@ const LINE_WIDTH: f64 = 0.012;
 /// footprint added in variance; the lines are Gaussians whose box average is
 /// a difference of error functions. The slow hue gradients are not filtered.
 pub fn procedural_sky_filtered(u: f64, v: f64, wu: f64, wv: f64) -> [f32; 3] {
-    let soft = |w: f64| w.hypot(CHECKER_SOFTNESS);
+    let soft = |w: f64| norm(w, CHECKER_SOFTNESS);
     let check = 0.5 + 0.5 * box_square_wave(u * 24.0, soft(24.0 * wu)) * box_square_wave(v * 12.0, soft(12.0 * wv));
     // cos(hue + k) from one sine and cosine of the hue (angle addition).
     let (sin_h, cos_h) = (u * TAU).sin_cos();
@@ -123,7 +144,7 @@ pub fn procedural_sky_filtered(u: f64, v: f64, wu: f64, wv: f64) -> [f32; 3] {
 /// on x.
 fn box_square_wave(x: f64, w: f64) -> f64 {
     // Its integral from 0 is the triangle wave 1 − |(t mod 2) − 1|.
-    let integral = |t: f64| 1.0 - (t.rem_euclid(2.0) - 1.0).abs();
+    let integral = |t: f64| 1.0 - (t - 2.0 * (0.5 * t).floor() - 1.0).abs();
     (integral(x + 0.5 * w) - integral(x - 0.5 * w)) / w
 }
 
@@ -173,6 +194,26 @@ mod tests {
     fn quadrature(f: impl Fn(f64) -> f64, x: f64, w: f64) -> f64 {
         let n = 20_000;
         (0..n).map(|k| f(x - 0.5 * w + (k as f64 + 0.5) / n as f64 * w)).sum::<f64>() / n as f64
+    }
+
+    #[test]
+    fn footprint_steps_match_the_exact_differences_of_u_and_v() {
+        let exact = |a: DVec3, b: DVec3| {
+            let ((ua, va), (ub, vb)) = (direction_to_equirect(a), direction_to_equirect(b));
+            [ub - ua - (ub - ua).round(), vb - va]
+        };
+        // Small steps (linearised) around the sky, one across u's seam.
+        for (theta, phi, h) in [(1.0f64, 0.3f64, 1e-3), (2.5, -2.0, 2e-2), (0.2, 1.0, 5e-3), (1.4, PI - 1e-4, 1e-3)] {
+            let d = DVec3::new(theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos());
+            let b = (d + DVec3::new(0.6 * h, -0.8 * h, 0.3 * h)).normalize();
+            let (got, want) = (equirect_step(d, direction_to_equirect(d), d, b), exact(d, b));
+            let size = want[0].hypot(want[1]);
+            assert!((got[0] - want[0]).hypot(got[1] - want[1]) < 0.05 * size, "{got:?} vs {want:?}");
+        }
+        // A step past the pole is the exact one.
+        let d = DVec3::new(0.01, 0.0, 1.0).normalize();
+        let b = DVec3::new(-0.01, 0.0, 1.0).normalize();
+        assert_eq!(equirect_step(d, direction_to_equirect(d), d, b), exact(d, b));
     }
 
     #[test]

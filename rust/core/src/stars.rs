@@ -84,6 +84,11 @@ pub const MAX_HALF_RATIO: f64 = 2.0;
 /// `SPLAT_RADIUS` pixels from the image point and normalised over what is
 /// left, so each image keeps its flux exactly.
 pub const SPLAT_SIGMA: f64 = 0.6;
+/// Images whose splat could raise no pixel's radiance by this much are
+/// left out: a third of the smallest step of an 8-bit sRGB picture
+/// (linear 1e-4 encodes as 0.33/255). They are most of the demagnified
+/// images that ring each shadow with the whole sky.
+pub const FAINTEST_SHOWN: f64 = 1e-4;
 pub const SPLAT_RADIUS: i64 = 2;
 
 /// SplitMix64: a small, fast, well-mixed generator, so a seed gives the
@@ -258,9 +263,22 @@ pub fn find_images(stars: &[Star], camera: &Camera, hits: &SkyHits) -> Vec<StarI
     let (cx, cy) = (0.5 * w as f64, 0.5 * h as f64);
     let pixel = frame(cx, cy).angle_between(frame(cx + 1.0, cy + 1.0));
     let max_spread = MAX_TRIANGLE_SPREAD.min(MAX_STRETCH * pixel);
+    let cos_max_spread = max_spread.cos();
     // Stars near each block of BLOCK × BLOCK quads, found once for the
-    // block: most blocks have none, and their quads are skipped.
+    // block, then for each quarter of it from the block's: most blocks and
+    // quarters have none, and their quads are skipped.
     let blocks_down = (h - 1).div_ceil(BLOCK);
+    let quads = |cols: std::ops::Range<usize>, rows: std::ops::Range<usize>, near: Option<&[(u32, DVec3)]>, found: &mut Vec<StarImage>| {
+        for row in rows {
+            for col in cols.clone() {
+                let candidates = |c: DVec3, cos_reach: f64, chord: f64, visit: &mut dyn FnMut(u32, DVec3)| match near {
+                    Some(list) => list.iter().filter(|(_, d)| d.dot(c) >= cos_reach).for_each(|&(k, d)| visit(k, d)),
+                    None => bins.near(c, cos_reach, chord, visit),
+                };
+                quad_images(hits, camera, cos_max_spread, col, row, &candidates, found);
+            }
+        }
+    };
     (0..blocks_down)
         .into_par_iter()
         .flat_map_iter(|band| {
@@ -268,17 +286,32 @@ pub fn find_images(stars: &[Star], camera: &Camera, hits: &SkyHits) -> Vec<StarI
             let rows = band * BLOCK..((band + 1) * BLOCK).min(h - 1);
             for block in 0..(w - 1).div_ceil(BLOCK) {
                 let cols = block * BLOCK..((block + 1) * BLOCK).min(w - 1);
-                let near = block_candidates(&bins, hits, cols.clone(), rows.clone(), BLOCK as f64 * max_spread);
-                if near.as_ref().is_some_and(|n| n.is_empty()) {
+                let Some((centre, cos_spread)) =
+                    cap(hits, cols.clone(), rows.clone()).filter(|&(_, c)| c > (BLOCK as f64 * max_spread).cos())
+                else {
+                    quads(cols, rows.clone(), None, &mut found);
+                    continue;
+                };
+                let cos_reach = cos_spread - 1e-12;
+                let mut near = Vec::new();
+                bins.near(centre, cos_reach, (2.0 - 2.0 * cos_reach).max(0.0).sqrt(), &mut |k, d| near.push((k, d)));
+                if near.is_empty() {
                     continue;
                 }
-                for row in rows.clone() {
-                    for col in cols.clone() {
-                        let candidates = |c: DVec3, cos_reach: f64, chord: f64, visit: &mut dyn FnMut(u32, DVec3)| match &near {
-                            Some(list) => list.iter().filter(|(_, d)| d.dot(c) >= cos_reach).for_each(|&(k, d)| visit(k, d)),
-                            None => bins.near(c, cos_reach, chord, visit),
+                let half = BLOCK / 2;
+                for sub_rows in [rows.start..(rows.start + half).min(rows.end), (rows.start + half).min(rows.end)..rows.end] {
+                    for sub_cols in [cols.start..(cols.start + half).min(cols.end), (cols.start + half).min(cols.end)..cols.end] {
+                        if sub_rows.is_empty() || sub_cols.is_empty() {
+                            continue;
+                        }
+                        let Some((c, cos_sub)) = cap(hits, sub_cols.clone(), sub_rows.clone()) else {
+                            quads(sub_cols, sub_rows.clone(), Some(&near), &mut found);
+                            continue;
                         };
-                        quad_images(hits, &frame, max_spread, col, row, &candidates, &mut found);
+                        let sub: Vec<(u32, DVec3)> = near.iter().copied().filter(|(_, d)| d.dot(c) >= cos_sub - 1e-12).collect();
+                        if !sub.is_empty() {
+                            quads(sub_cols, sub_rows.clone(), Some(&sub), &mut found);
+                        }
                     }
                 }
             }
@@ -296,17 +329,9 @@ type QuadProjection = Option<(TangentPlane, [(f64, f64); 4])>;
 /// Pixel quads per side of the blocks `find_images` looks up stars for.
 const BLOCK: usize = 8;
 
-/// The stars that may fall in the quads `cols` × `rows`, from one lookup
-/// over the cap holding all their exit directions; None where a corner
-/// missed the sky or the cap is wider than `most` (then each quad looks
-/// its stars up itself).
-fn block_candidates(
-    bins: &Bins,
-    hits: &SkyHits,
-    cols: std::ops::Range<usize>,
-    rows: std::ops::Range<usize>,
-    most: f64,
-) -> Option<Vec<(u32, DVec3)>> {
+/// The cap holding every exit direction of the quads `cols` × `rows`: its
+/// centre and the cosine of its radius; None where a corner missed the sky.
+fn cap(hits: &SkyHits, cols: std::ops::Range<usize>, rows: std::ops::Range<usize>) -> Option<(DVec3, f64)> {
     let mut sum = DVec3::ZERO;
     for r in rows.start..=rows.end {
         for c in cols.start..=cols.end {
@@ -320,33 +345,29 @@ fn block_candidates(
             cos_spread = cos_spread.min(centre.dot(hits.exit(c, r)?));
         }
     }
-    if !(cos_spread > most.cos()) {
-        return None;
-    }
-    let cos_reach = cos_spread - 1e-12;
-    let mut list = Vec::new();
-    bins.near(centre, cos_reach, (2.0 - 2.0 * cos_reach).max(0.0).sqrt(), &mut |k, d| list.push((k, d)));
-    Some(list)
+    Some((centre, cos_spread))
 }
 
 /// The images in the pixel quad whose top-left corner is pixel (col, row),
 /// of the stars `candidates` offers for a cap (centre, cos_reach, chord).
 fn quad_images(
     hits: &SkyHits,
-    frame: &dyn Fn(f64, f64) -> DVec3,
-    max_spread: f64,
+    camera: &Camera,
+    cos_max_spread: f64,
     col: usize,
     row: usize,
     candidates: &Candidates,
     found: &mut Vec<StarImage>,
 ) {
+    let (w, h) = (hits.width as f64, hits.height as f64);
+    let frame = |x: f64, y: f64| camera.frame_direction(x / w, y / h);
     let at = |c: usize, r: usize| hits.exit(c, r);
     let (Some(e00), Some(e10), Some(e01), Some(e11)) = (at(col, row), at(col + 1, row), at(col, row + 1), at(col + 1, row + 1)) else {
         return;
     };
     let Some(centre) = (e00 + e10 + e01 + e11).try_normalize() else { return };
     let cos_spread = centre.dot(e00).min(centre.dot(e10)).min(centre.dot(e01)).min(centre.dot(e11));
-    if !(cos_spread > max_spread.cos()) {
+    if !(cos_spread > cos_max_spread) {
         return;
     }
     let cos_reach = cos_spread - 1e-12;
@@ -382,7 +403,7 @@ fn quad_images(
             // curve, where the triangle's mean would be that far off.
             let at = |t: (DVec3, f64, f64)| {
                 let (c, r) = (col + t.1 as usize, row + t.2 as usize);
-                Some(source_area_density(hits, c, r)? / image_area_density(&frame, c, r))
+                Some(source_area_density(hits, c, r)? / camera.pixel_solid_angle((c as f64 + 0.5) / w, (r as f64 + 0.5) / h))
             };
             let magnification = match (at(a), at(b), at(c)) {
                 (Some(ja), Some(jb), Some(jc)) => 1.0 / (l[0] * ja + l[1] * jb + l[2] * jc),
@@ -415,14 +436,6 @@ fn source_area_density(hits: &SkyHits, col: usize, row: usize) -> Option<f64> {
     let e = |c: usize, r: usize| hits.exit(c, r);
     let (centre, right, left, down, up) = (e(col, row)?, e(col + 1, row)?, e(col - 1, row)?, e(col, row + 1)?, e(col, row - 1)?);
     Some(0.25 * centre.dot((right - left).cross(down - up)))
-}
-
-/// The camera's solid angle per pixel² at pixel (col, row), by the same
-/// central differences as `source_area_density`, so that in flat space the
-/// two agree to round-off.
-fn image_area_density(frame: &dyn Fn(f64, f64) -> DVec3, col: usize, row: usize) -> f64 {
-    let (x, y) = (col as f64 + 0.5, row as f64 + 0.5);
-    0.25 * frame(x, y).dot((frame(x + 1.0, y) - frame(x - 1.0, y)).cross(frame(x, y + 1.0) - frame(x, y - 1.0)))
 }
 
 /// The gnomonic projection onto the plane tangent to the sphere at a unit
@@ -466,23 +479,21 @@ fn barycentric(q: (f64, f64), t: [(f64, f64); 3]) -> Option<[f64; 3]> {
 /// each image splatted with the Gaussian kernel, flux × magnification ×
 /// D⁴ in the colour of a blackbody at D × its temperature, D the camera's
 /// Doppler factor along the image's direction (1 at rest), divided by each
-/// pixel's solid angle so that radiance × solid angle sums to the flux.
-pub fn splat(stars: &[Star], images: &[StarImage], camera: &Camera, brightness: f32) -> Image {
+/// pixel's solid angle so that radiance × solid angle sums to the flux;
+/// and how many images were drawn (those that could raise no pixel by
+/// [`FAINTEST_SHOWN`] are not).
+pub fn splat(stars: &[Star], images: &[StarImage], camera: &Camera, brightness: f32) -> (Image, usize) {
     const SIDE: usize = (2 * SPLAT_RADIUS + 1) as usize;
     let (w, h) = (camera.width, camera.height);
-    let frame = |x: f64, y: f64| camera.frame_direction(x / w as f64, y / h as f64);
     // The solid angle of the pixel an image falls in, for its whole splat:
     // a pinhole's changes by about 1 % a pixel at the edge of a 60° field,
     // and the kernel keeps almost all its weight within a pixel.
-    let pixel_solid_angle = |x: f64, y: f64| {
-        let (x, y) = (x.floor(), y.floor());
-        let [a, b, c, d] = [frame(x, y), frame(x + 1.0, y), frame(x + 1.0, y + 1.0), frame(x, y + 1.0)];
-        solid_angle(a, b, c) + solid_angle(a, c, d)
-    };
+    let pixel_solid_angle = |x: f64, y: f64| camera.pixel_solid_angle((x.floor() + 0.5) / w as f64, (y.floor() + 0.5) / h as f64);
     // Each image's kernel, worked out in parallel; then added in order, so
     // the sum is the same on any number of threads.
-    // (column, row of the pixel the image is in, the kernel's RGB from the top-left).
-    type Kernel = (i64, i64, [[f32; 3]; SIDE * SIDE]);
+    // (column, row of the pixel the image is in, its RGB over the kernel's
+    // weight, the kernel's factors along x and along y from the top-left).
+    type Kernel = (i64, i64, [f64; 3], [f64; SIDE], [f64; SIDE]);
     let kernels: Vec<Option<Kernel>> = images
         .par_iter()
         .map(|im| {
@@ -493,38 +504,52 @@ pub fn splat(stars: &[Star], images: &[StarImage], camera: &Camera, brightness: 
             };
             let colour = blackbody_rgb(star.temperature * doppler);
             let flux = star.flux * im.magnification * doppler.powi(4) * brightness as f64;
-            let (cx, cy) = (im.x.floor() as i64, im.y.floor() as i64);
-            let mut weights = [0.0; SIDE * SIDE];
-            let mut total = 0.0;
-            for (k, wgt) in weights.iter_mut().enumerate() {
-                let (c, r) = (cx + (k % SIDE) as i64 - SPLAT_RADIUS, cy + (k / SIDE) as i64 - SPLAT_RADIUS);
-                if c >= 0 && r >= 0 && c < w as i64 && r < h as i64 {
-                    let (dx, dy) = (c as f64 + 0.5 - im.x, r as f64 + 0.5 - im.y);
-                    *wgt = (-(dx * dx + dy * dy) / (2.0 * SPLAT_SIGMA * SPLAT_SIGMA)).exp();
-                    total += *wgt;
-                }
-            }
             let omega = pixel_solid_angle(im.x, im.y);
-            if !(total > 0.0 && flux.is_finite() && omega > 0.0) {
+            // No pixel can gain more than the whole flux over its solid angle.
+            let brightest = colour.iter().fold(0.0f32, |m, &c| m.max(c)) as f64;
+            if !(flux.is_finite() && omega > 0.0) || flux * brightest < FAINTEST_SHOWN * omega {
+                return None;
+            }
+            let (cx, cy) = (im.x.floor() as i64, im.y.floor() as i64);
+            // The Gaussian is separable: one factor per column and per row
+            // (zero off the image).
+            let factors = |centre: i64, at: f64, size: usize| {
+                std::array::from_fn::<f64, SIDE, _>(|k| {
+                    let p = centre + k as i64 - SPLAT_RADIUS;
+                    let d = p as f64 + 0.5 - at;
+                    if p >= 0 && p < size as i64 {
+                        (-(d * d) / (2.0 * SPLAT_SIGMA * SPLAT_SIGMA)).exp()
+                    } else {
+                        0.0
+                    }
+                })
+            };
+            let (gx, gy) = (factors(cx, im.x, w), factors(cy, im.y, h));
+            let total: f64 = gx.iter().sum::<f64>() * gy.iter().sum::<f64>();
+            if !(total > 0.0) {
                 return None;
             }
             let scale = flux / (total * omega);
-            Some((cx, cy, weights.map(|wgt| colour.map(|c| (scale * wgt * c as f64) as f32))))
+            Some((cx, cy, colour.map(|c| scale * c as f64), gx, gy))
         })
         .collect();
     let mut out = Image { width: w, height: h, channels: 3, data: vec![0.0; w * h * 3] };
-    for (cx, cy, kernel) in kernels.iter().flatten() {
-        for (k, rgb) in kernel.iter().enumerate() {
-            let (c, r) = (cx + (k % SIDE) as i64 - SPLAT_RADIUS, cy + (k / SIDE) as i64 - SPLAT_RADIUS);
-            if c >= 0 && r >= 0 && c < w as i64 && r < h as i64 {
-                let i = (r as usize * w + c as usize) * 3;
-                for ch in 0..3 {
-                    out.data[i + ch] += rgb[ch];
+    let mut drawn = 0;
+    for (cx, cy, rgb, gx, gy) in kernels.iter().flatten() {
+        drawn += 1;
+        for (ky, fy) in gy.iter().enumerate() {
+            for (kx, fx) in gx.iter().enumerate() {
+                let (c, r) = (cx + kx as i64 - SPLAT_RADIUS, cy + ky as i64 - SPLAT_RADIUS);
+                if c >= 0 && r >= 0 && c < w as i64 && r < h as i64 {
+                    let (i, weight) = ((r as usize * w + c as usize) * 3, fx * fy);
+                    for ch in 0..3 {
+                        out.data[i + ch] += (weight * rgb[ch]) as f32;
+                    }
                 }
             }
         }
     }
-    out
+    (out, drawn)
 }
 
 /// The passes a render must develop so that `add_to_passes` can put stars
@@ -555,7 +580,7 @@ pub fn add_to_passes(passes: &mut [(Pass, Image)], field: &StarField, camera: &C
     let stars = field.stars();
     let hits = SkyHits::from_passes(&passes[pos].1, &passes[status].1, sky_center);
     let images = find_images(&stars, camera, &hits);
-    let light = splat(&stars, &images, camera, brightness);
+    let (light, drawn) = splat(&stars, &images, camera, brightness);
     let transmitted: Vec<f32> = passes[alpha].1.data.iter().map(|a| 1.0 - a).collect();
     for (pass, image) in passes.iter_mut() {
         let weight = |i: usize| if *pass == Pass::Combined { transmitted[i] } else { 1.0 };
@@ -568,5 +593,5 @@ pub fn add_to_passes(passes: &mut [(Pass, Image)], field: &StarField, camera: &C
             }
         }
     }
-    images.len()
+    drawn
 }

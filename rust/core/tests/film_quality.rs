@@ -43,8 +43,9 @@ fn the_photon_ring_annulus_matches_a_64_spp_reference_and_holds_still_under_a_pa
     let (default, stats) = render_map(&scene, &camera, MapSettings::default(), &passes);
     let (default_panned, _) = render_map(&scene, &panned, MapSettings::default(), &passes);
     // Point sampled, as every map render was before it filtered and refined.
-    let point = MapSettings { filter_sky: false, refine: 1, ..Default::default() };
-    let (plain, plain_stats) = render_map(&scene, &camera, point, &passes);
+    let (plain, plain_stats) = render_map(&scene, &camera, MapSettings::point_sampled(), &passes);
+    // The refinement's rays at the tolerance of every other ray.
+    let (tight, tight_stats) = render_map(&scene, &camera, MapSettings { refine_slack: 1.0, ..Default::default() }, &passes);
 
     let mask = ring_annulus(pass(&default, Pass::Status), 12.0);
     let pixels = masked_pixels(&mask, camera.width);
@@ -64,6 +65,12 @@ fn the_photon_ring_annulus_matches_a_64_spp_reference_and_holds_still_under_a_pa
     assert!(before < 28.0, "point-sampled annulus PSNR {before:.2} dB");
     // What it costs, in traced rays (time is benchmarks/film_quality.md's).
     assert!(stats.traced as f64 <= 2.0 * plain_stats.traced as f64, "{} rays traced vs {}", stats.traced, plain_stats.traced);
+    // Their loose tolerance saves evaluations and costs the picture nothing.
+    let tight_psnr = psnr(&shown(&tight), &reference);
+    let extra = |s: &RenderStats| (s.evaluations - plain_stats.evaluations) as f64;
+    println!("tight refinement: {tight_psnr:.2} dB, extra evaluations {} vs {}", extra(&tight_stats), extra(&stats));
+    assert!(ours >= tight_psnr - 0.3, "loose refinement {ours:.2} dB vs tight {tight_psnr:.2} dB");
+    assert!(extra(&stats) < 0.7 * extra(&tight_stats), "extra evaluations {} vs tight {}", extra(&stats), extra(&tight_stats));
 
     let change = rms_change(&shown(&default), &shown(&default_panned));
     let reference_change = rms_change(&reference, &reference_panned);

@@ -63,7 +63,7 @@ fn far_from_every_hole_each_star_lands_where_it_projects_with_its_whole_flux() {
     }
     assert!(worst < 0.05, "star positions off by {worst} px");
     // Radiance × each pixel's solid angle, summed, is the stars' flux.
-    let light = splat(&stars, &images, &cam, 1.0);
+    let (light, _) = splat(&stars, &images, &cam, 1.0);
     let frame = |x: f64, y: f64| cam.frame_direction(x / w as f64, y / h as f64);
     let mut seen = [0.0f64; 3];
     for r in 0..h {
