@@ -75,6 +75,10 @@ def view_frame(scene, region, rv3d) -> PreviewFrame:
     width = PREVIEW_WIDTH
     height = max(1, round(PREVIEW_WIDTH * region.height / max(region.width, 1)))
     cam = camera_from_matrices(rv3d.view_matrix, rv3d.window_matrix, width, height, scene.gravlensx.units_per_mass)
+    # Looking through the scene camera, the preview sees with its Camera
+    # Motion (aberration, Doppler); a free view has no motion of its own.
+    if rv3d.view_perspective == "CAMERA":
+        cam = export.with_motion(scene, cam)
     desc = {"black_holes": export.black_holes(scene), "sky": export.sky(scene, cam["position"]), "camera": cam}
     # The preview is always classical: a neural field needs its fixed sky and a trained spacetime.
     settings = plan.classical_settings(scene)

@@ -70,7 +70,7 @@ def main() -> None:
     # The preview's own frame for a view of this size (it traces 192 pixels across; here the full width).
     preview.PREVIEW_WIDTH = width
     region = SimpleNamespace(width=width, height=height)
-    rv3d = SimpleNamespace(view_matrix=view.inverted(), window_matrix=projection)
+    rv3d = SimpleNamespace(view_matrix=view.inverted(), window_matrix=projection, view_perspective="PERSP")
     lensed = preview.view_frame(scene, region, rv3d).compute()["combined"][..., :3]
     img = srgb(np.clip(lensed, 0, 1)).astype(np.float64)  # the overlay draws in display space
     to_clip = projection @ view.inverted()

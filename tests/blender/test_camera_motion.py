@@ -90,3 +90,43 @@ def test_an_impossible_orbit_is_a_message_not_a_traceback(scene, tmp_path):
     render_pixels(scene, tmp_path / "refused.exr")
     assert SESSION.last_error is not None and "camera.motion" in SESSION.last_error
     assert "equatorial plane" in SESSION.last_error
+
+
+def test_the_preview_sees_the_camera_motion_through_the_camera_only(scene):
+    """Looking through the scene camera, the viewport preview aberrates as
+    the render does; a free view (orbiting the viewport) has no motion."""
+    from types import SimpleNamespace
+
+    import bpy
+    from bl_ext.user_default.gravlensx import preview
+
+    look_along_y(scene.camera, (0, -30, 0))
+    add_hole((0, 0, 0))
+    scene.gravlensx.camera_motion = "VELOCITY"
+    scene.gravlensx.camera_velocity = (0.4, 0.0, 0.0)
+    bpy.context.view_layer.update()
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    region = SimpleNamespace(width=160, height=90)
+
+    def frame(perspective: str):
+        rv3d = SimpleNamespace(
+            view_matrix=scene.camera.matrix_world.inverted(),
+            window_matrix=scene.camera.calc_matrix_camera(depsgraph, x=160, y=90),
+            view_perspective=perspective,
+        )
+        return preview.view_frame(scene, region, rv3d)
+
+    through, free = frame("CAMERA"), frame("PERSP")
+    motion = through.desc["camera"]["motion"]
+    assert motion["type"] == "velocity" and motion["velocity"] == pytest.approx([0.4, 0.0, 0.0]) and motion["doppler"]
+    assert "motion" not in free.desc["camera"]
+
+    # Aberration crowds the view towards the motion (+x, the image's right):
+    # the shadow, straight ahead at rest, moves right.
+    def shadow_column(f) -> float:
+        dark = f.compute()["combined"][..., :3].max(axis=-1) < 1e-6
+        return float(np.nonzero(dark)[1].mean())
+
+    rest_column, moving_column = shadow_column(free), shadow_column(through)
+    assert rest_column == pytest.approx(0.5 * preview.PREVIEW_WIDTH, abs=1.0)
+    assert moving_column > rest_column + 5

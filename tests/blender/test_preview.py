@@ -28,6 +28,7 @@ def test_live_preview_traces_the_view_on_a_worker_and_draws_it(scene, monkeypatc
     rv3d = SimpleNamespace(
         view_matrix=scene.camera.matrix_world.inverted(),
         window_matrix=scene.camera.calc_matrix_camera(depsgraph, x=384, y=216),
+        view_perspective="CAMERA",
     )
     redraws = []
     area = SimpleNamespace(tag_redraw=lambda: redraws.append(1))
