@@ -648,9 +648,10 @@ impl<'a> NeuralShader<'a> {
         rays
     }
 
-    /// The classical records of `dirs`, marked as the fallback's.
-    fn fallback_records(&self, dirs: &[DVec3]) -> Vec<RayRecord> {
-        let mut recs = self.classical.lens_records(dirs);
+    /// The classical records of `dirs`, marked as the fallback's, traced
+    /// with the classical tolerance times `slack`.
+    fn fallback_records(&self, dirs: &[DVec3], slack: f64) -> Vec<RayRecord> {
+        let mut recs = if slack == 1.0 { self.classical.lens_records(dirs) } else { self.classical.lens_records_within(dirs, &[], slack) };
         recs.iter_mut().for_each(|r| r.fallback = true);
         recs
     }
@@ -843,7 +844,7 @@ impl RayShader for NeuralShader<'_> {
 
 impl LensShader for NeuralShader<'_> {
     fn lens_records(&self, dirs: &[DVec3]) -> Vec<RayRecord> {
-        self.serve(dirs, |rec, _| rec, |d| self.fallback_records(d))
+        self.serve(dirs, |rec, _| rec, |d| self.fallback_records(d, 1.0))
     }
     /// Under fallback, a ray between flagged corners goes to the classical
     /// tracer at once: flagged regions are wide and smooth (a near field
@@ -852,16 +853,34 @@ impl LensShader for NeuralShader<'_> {
     /// the classical map does. The measurements behind it:
     /// [benchmarks/neural_shader_choices.md](../../../benchmarks/neural_shader_choices.md).
     fn lens_records_refining(&self, dirs: &[DVec3], fallback_around: &[bool]) -> Vec<RayRecord> {
+        self.records_refining(dirs, fallback_around, 1.0)
+    }
+    /// As `lens_records_refining`, the rays traced classically at once (and
+    /// those the fallback replaces) at the classical tolerance times
+    /// `slack`, as the classical shader traces them; the network's own
+    /// rays have no tolerance to loosen.
+    fn lens_records_within(&self, dirs: &[DVec3], fallback_around: &[bool], slack: f64) -> Vec<RayRecord> {
+        self.records_refining(dirs, fallback_around, slack)
+    }
+    fn shading(&self) -> &Shading<'_> {
+        &self.classical.shading
+    }
+}
+
+impl NeuralShader<'_> {
+    /// [`LensShader::lens_records_within`] (`slack` 1: `lens_records_refining`).
+    fn records_refining(&self, dirs: &[DVec3], fallback_around: &[bool], slack: f64) -> Vec<RayRecord> {
+        let own_records = |d: &[DVec3]| self.serve(d, |rec, _| rec, |d| self.fallback_records(d, slack));
         if !self.opts.fallback || !fallback_around.contains(&true) {
-            return self.lens_records(dirs);
+            return own_records(dirs);
         }
         let pick = |want: bool| -> Vec<DVec3> { dirs.iter().zip(fallback_around).filter(|(_, &f)| f == want).map(|(&d, _)| d).collect() };
         let (direct, own) = (pick(true), pick(false));
         let t0 = Instant::now();
-        let direct_recs = self.fallback_records(&direct);
+        let direct_recs = self.fallback_records(&direct, slack);
         self.counts.direct.fetch_add(direct.len() as u64, Ordering::Relaxed);
         self.counts.fallback_ns.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
-        let own_recs = if own.is_empty() { Vec::new() } else { self.lens_records(&own) };
+        let own_recs = if own.is_empty() { Vec::new() } else { own_records(&own) };
         let (mut direct_recs, mut own_recs) = (direct_recs.into_iter(), own_recs.into_iter());
         let failed = || RayRecord {
             status: RayStatus::Failed,
@@ -876,8 +895,5 @@ impl LensShader for NeuralShader<'_> {
         };
         // (Each shader answers every ray; `failed` only keeps the count if one did not.)
         fallback_around.iter().map(|&f| if f { direct_recs.next() } else { own_recs.next() }.unwrap_or_else(failed)).collect()
-    }
-    fn shading(&self) -> &Shading<'_> {
-        &self.classical.shading
     }
 }
