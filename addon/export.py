@@ -127,6 +127,22 @@ def camera(scene: bpy.types.Scene, depsgraph=None) -> dict[str, Any]:
 MOTION_TYPES = {"ORBIT": "orbit", "FREE_FALL": "free_fall", "NORMAL": "normal_observer", "VELOCITY": "velocity"}
 
 
+def orbited_hole(scene: bpy.types.Scene) -> bpy.types.Object:
+    """The hole Camera Motion Orbit or Free Fall is about: the chosen one,
+    or the scene's only hole."""
+    s = scene.gravlensx
+    holes = black_hole_objects(scene)
+    chosen = s.motion_hole
+    if chosen is None and len(holes) == 1:
+        chosen = holes[0]
+    if chosen is None:
+        verb = "fall into" if s.camera_motion == "FREE_FALL" else "orbit"
+        raise SceneError("camera motion", f"choose the hole to {verb}")
+    if chosen not in holes:
+        raise SceneError("camera motion", f"{chosen.name} is not a rendered black hole")
+    return chosen
+
+
 def with_motion(scene: bpy.types.Scene, spec: dict[str, Any]) -> dict[str, Any]:
     """`spec` with the scene's Camera Motion (nothing for a camera at rest)."""
     s = scene.gravlensx
@@ -134,16 +150,7 @@ def with_motion(scene: bpy.types.Scene, spec: dict[str, Any]) -> dict[str, Any]:
         return spec
     motion: dict[str, Any] = {"type": MOTION_TYPES[s.camera_motion], "doppler": bool(s.doppler_shift)}
     if s.camera_motion in {"ORBIT", "FREE_FALL"}:
-        holes = black_hole_objects(scene)
-        chosen = s.motion_hole
-        if chosen is None and len(holes) == 1:
-            chosen = holes[0]
-        if chosen is None:
-            verb = "orbit" if s.camera_motion == "ORBIT" else "fall into"
-            raise SceneError("camera motion", f"choose the hole to {verb}")
-        if chosen not in holes:
-            raise SceneError("camera motion", f"{chosen.name} is not a rendered black hole")
-        motion["hole"] = holes.index(chosen)
+        motion["hole"] = black_hole_objects(scene).index(orbited_hole(scene))
     if s.camera_motion == "VELOCITY":
         motion["velocity"] = list(s.camera_velocity)
     spec["motion"] = motion

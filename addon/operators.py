@@ -11,7 +11,7 @@ from bpy.props import FloatProperty, FloatVectorProperty
 
 import gravlensx
 
-from . import export, frame, jobs, neural_setup, plan, preview, ui
+from . import export, frame, jobs, neural_setup, orbit, plan, preview, ui
 from .state import SESSION
 
 
@@ -190,6 +190,31 @@ class GRAVLENSX_OT_render_lensed(TraceFrame, bpy.types.Operator):
         return result
 
 
+class GRAVLENSX_OT_animate_orbit(bpy.types.Operator):
+    """Carry the camera round its orbit over the frames at the hole's Kepler speed"""
+
+    bl_description = (
+        "Carry the camera round its orbit over the frames at the hole's Kepler speed, from this frame on, "
+        "with no keyframes (a driven pivot at the hole; run again after moving the camera)"
+    )
+    bl_idname = "gravlensx.animate_orbit"
+    bl_label = "Animate Orbit"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene is not None and context.scene.gravlensx.camera_motion == "ORBIT"
+
+    def execute(self, context):
+        try:
+            pivot = orbit.animate(context.scene)
+        except ValueError as e:  # SceneError: names the setting at fault
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"{context.scene.camera.name} orbits with {pivot.name}")
+        return {"FINISHED"}
+
+
 class GRAVLENSX_OT_preview_toggle(bpy.types.Operator):
     # Blender shows the docstring verbatim as the tooltip: the backslash keeps it one line.
     """Show a live low-resolution lensed image of the 3D view, refreshed in the background when holes or \
@@ -342,6 +367,7 @@ CLASSES = (
     GRAVLENSX_OT_black_hole_add,
     GRAVLENSX_OT_trace_background,
     GRAVLENSX_OT_render_lensed,
+    GRAVLENSX_OT_animate_orbit,
     GRAVLENSX_OT_preview_toggle,
     GRAVLENSX_OT_train_fields,
     GRAVLENSX_OT_install_torch,

@@ -99,6 +99,11 @@ def _wiring_changed(self, context):
     handlers.settings_changed(self.id_data)
 
 
+def _orbit_timing_changed(self, context):
+    # An animated orbit's driver reads the setting from the evaluated scene.
+    self.id_data.update_tag()
+
+
 class GRAVLENSX_PG_scene(bpy.types.PropertyGroup):
     enabled: BoolProperty(
         name="Lensed Background",
@@ -220,6 +225,15 @@ class GRAVLENSX_PG_scene(bpy.types.PropertyGroup):
         type=bpy.types.Object,
         poll=_is_black_hole,
         description="The black hole the camera orbits or falls into (none: the scene's only hole)",
+    )
+    orbit_time_scale: FloatProperty(
+        name="Time per Frame",
+        description="Coordinate time per animation frame, in M: how fast Animate Orbit carries the camera round "
+        "(at 10 M from a hole of mass 1, 1 M per frame goes round in 199 frames)",
+        default=1.0,
+        min=0.0,
+        soft_max=100.0,
+        update=_orbit_timing_changed,
     )
     camera_velocity: FloatVectorProperty(
         name="Velocity",

@@ -77,6 +77,10 @@ def draw_camera_motion(col, s) -> None:
     col.prop(s, "camera_motion")
     if s.camera_motion in {"ORBIT", "FREE_FALL"}:
         col.prop(s, "motion_hole")
+    if s.camera_motion == "ORBIT":
+        row = col.row(align=True)
+        row.prop(s, "orbit_time_scale")
+        row.operator("gravlensx.animate_orbit", text="Animate Orbit", icon="ORIENTATION_GIMBAL")
     if s.camera_motion == "VELOCITY":
         col.prop(s, "camera_velocity")
     if s.camera_motion != "REST":

@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from blender_helpers import add_hole, look_along_y, render_pixels, shadow_stats
+from mathutils import Vector
 
 import gravlensx
 
@@ -130,3 +131,84 @@ def test_the_preview_sees_the_camera_motion_through_the_camera_only(scene):
     rest_column, moving_column = shadow_column(free), shadow_column(through)
     assert rest_column == pytest.approx(0.5 * preview.PREVIEW_WIDTH, abs=1.0)
     assert moving_column > rest_column + 5
+
+
+@pytest.mark.parametrize("spin", [0.0, -0.6])
+def test_animate_orbit_carries_the_camera_round_at_the_kepler_rate_without_keyframes(scene, spin):
+    """Animate Orbit: each frame the camera (and its view) has turned about
+    the hole's spin axis by (frame − start) × Ω × time per frame, Ω =
+    √m/(r^{3/2} + a√m) in the prograde sense (clockwise seen from +z for a
+    hole spinning about −z); no keyframes; the export stays a valid orbit."""
+    import math
+
+    import bpy
+    from bl_ext.user_default.gravlensx import export
+
+    look_along_y(scene.camera, (0, -12, 0))
+    add_hole((0, 0, 0), mass=1.0, spin=spin)
+    s = scene.gravlensx
+    s.camera_motion, s.orbit_time_scale = "ORBIT", 2.0
+    scene.frame_set(3)
+    assert bpy.ops.gravlensx.animate_orbit() == {"FINISHED"}
+    a = abs(spin)
+    r = math.sqrt(12.0**2 - a * a)
+    omega = 1.0 / (r**1.5 + a)
+    sense = -1.0 if spin < 0 else 1.0
+    for f in (3, 13, 40):
+        scene.frame_set(f)
+        phi = sense * (f - 3) * omega * 2.0
+        want = (12.0 * math.sin(phi), -12.0 * math.cos(phi), 0.0)
+        got = scene.camera.matrix_world.translation
+        assert max(abs(g - w) for g, w in zip(got, want, strict=True)) < 1e-4, (f, tuple(got), want)
+        # The view turns with it: still looking at the hole.
+        view = scene.camera.matrix_world.to_3x3() @ Vector((0.0, 0.0, -1.0))
+        assert view.dot(-got.normalized()) > 1.0 - 1e-9
+        assert exported_camera(scene)["motion"]["type"] == "orbit"
+    assert scene.camera.animation_data is None or scene.camera.animation_data.action is None
+    # Twice the time per frame, twice the angle (the driver reads the setting).
+    s.orbit_time_scale = 4.0
+    scene.frame_set(13)
+    phi = sense * 10 * omega * 4.0
+    assert scene.camera.matrix_world.translation.x == pytest.approx(12.0 * math.sin(phi), abs=1e-4)
+    # Run again: the orbit restarts from where the camera is, with one pivot.
+    assert bpy.ops.gravlensx.animate_orbit() == {"FINISHED"}
+    assert sum(1 for o in scene.objects if o.name.startswith("GravLensX Orbit")) == 1
+    assert scene.camera.parent.name == f"GravLensX Orbit {export.orbited_hole(scene).name}"
+
+
+def test_animate_orbit_off_the_equatorial_plane_is_a_message(scene):
+    import bpy
+
+    look_along_y(scene.camera, (0, -12, 2))
+    add_hole((0, 0, 0))
+    scene.gravlensx.camera_motion = "ORBIT"
+    with pytest.raises(RuntimeError, match="equatorial plane"):
+        bpy.ops.gravlensx.animate_orbit()
+    assert scene.camera.parent is None
+
+
+def test_the_panel_offers_animate_orbit_with_the_time_scale_for_an_orbit_only(scene):
+    from bl_ext.user_default.gravlensx import ui
+
+    class Layout:
+        def __init__(self):
+            self.props, self.operators = [], []
+
+        def prop(self, _data, name, **_kw):
+            self.props.append(name)
+
+        def operator(self, name, **_kw):
+            self.operators.append(name)
+
+        def row(self, **_kw):
+            return self
+
+        def label(self, **_kw):
+            pass
+
+    for motion, offered in (("ORBIT", True), ("VELOCITY", False), ("REST", False)):
+        scene.gravlensx.camera_motion = motion
+        col = Layout()
+        ui.draw_camera_motion(col, scene.gravlensx)
+        assert ("gravlensx.animate_orbit" in col.operators) == offered
+        assert ("orbit_time_scale" in col.props) == offered
