@@ -38,6 +38,12 @@ def black_hole_objects(scene: bpy.types.Scene) -> list[bpy.types.Object]:
     return [o for o in scene.objects if o.gravlensx.is_black_hole and not o.hide_render]
 
 
+def local_z(obj: bpy.types.Object) -> Vector:
+    """An object's local Z axis in world coordinates: a hole's spin axis and
+    its disk's normal."""
+    return (obj.matrix_world.to_3x3().normalized() @ Vector((0.0, 0.0, 1.0))).normalized()
+
+
 def black_holes(scene: bpy.types.Scene, depsgraph=None) -> list[dict[str, Any]]:
     units = scene.gravlensx.units_per_mass
     holes = []
@@ -45,7 +51,7 @@ def black_holes(scene: bpy.types.Scene, depsgraph=None) -> list[dict[str, Any]]:
         obj = evaluated(original, depsgraph)
         p = obj.gravlensx
         mw = obj.matrix_world
-        axis = (mw.to_3x3().normalized() @ Vector((0.0, 0.0, 1.0))).normalized()
+        axis = local_z(obj)
         hole: dict[str, Any] = {
             "name": original.name,
             "position": list(mw.translation / units),

@@ -36,7 +36,7 @@ def spin_axis(hole: bpy.types.Object) -> Vector:
     p = hole.gravlensx
     if p.spin == 0.0:
         return Vector((0.0, 0.0, 1.0))
-    axis = (hole.matrix_world.to_3x3().normalized() @ Vector((0.0, 0.0, 1.0))).normalized()
+    axis = export.local_z(hole)
     return axis if p.spin > 0.0 else -axis
 
 
