@@ -84,8 +84,8 @@ pub const DEFAULT_REFINE: usize = 4;
 /// refined sample (its sub-rays, and the probe that picks which sample of
 /// an edge is refined): each stands for a fraction of one pixel, and the
 /// sample's status and geometry stay its own ray's. 1000 (1e-3 at the
-/// default tolerance) takes a fifth of the evaluations of the 1080p frame's
-/// refinement away at the same PSNR in the rings' annulus
+/// default tolerance) cuts the evaluations the refinement adds to the 1080p
+/// frame from 19.7 M to 7.4 M at the same PSNR in the rings' annulus
 /// (benchmarks/film_quality.md).
 pub const DEFAULT_REFINE_SLACK: f64 = 1000.0;
 
@@ -512,7 +512,7 @@ impl MapBand<'_> {
             if refining || filtering {
                 self.footprints(rows.clone(), &slots, &at, span)
             } else {
-                vec![None; slots.len()]
+                Vec::new()
             }
         });
         let marked = if refining { self.mark(rows.clone(), &slots, &at, &footprints, span) } else { Vec::new() };

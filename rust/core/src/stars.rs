@@ -86,8 +86,8 @@ pub const MAX_HALF_RATIO: f64 = 2.0;
 pub const SPLAT_SIGMA: f64 = 0.6;
 /// Images whose splat could raise no pixel's radiance by this much are
 /// left out: a third of the smallest step of an 8-bit sRGB picture
-/// (linear 1e-4 encodes as 0.33/255). They are most of the demagnified
-/// images that ring each shadow with the whole sky.
+/// (linear 1e-4 encodes as 0.33/255): only images far fainter than the
+/// faintest star seen directly.
 pub const FAINTEST_SHOWN: f64 = 1e-4;
 pub const SPLAT_RADIUS: i64 = 2;
 

@@ -651,7 +651,7 @@ impl<'a> NeuralShader<'a> {
     /// The classical records of `dirs`, marked as the fallback's, traced
     /// with the classical tolerance times `slack`.
     fn fallback_records(&self, dirs: &[DVec3], slack: f64) -> Vec<RayRecord> {
-        let mut recs = if slack == 1.0 { self.classical.lens_records(dirs) } else { self.classical.lens_records_within(dirs, &[], slack) };
+        let mut recs = self.classical.lens_records_within(dirs, &[], slack);
         recs.iter_mut().for_each(|r| r.fallback = true);
         recs
     }
