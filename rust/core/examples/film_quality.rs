@@ -65,7 +65,7 @@ fn main() {
     let panned = half_pixel_pan(&camera);
 
     let settings = [
-        ("point sampled", MapSettings { filter_sky: false, refine: 1, ..Default::default() }),
+        ("point sampled", MapSettings { filter: false, refine: 1, ..Default::default() }),
         ("filtered", MapSettings { refine: 1, ..Default::default() }),
         ("filtered + refined, tight", MapSettings { refine_slack: 1.0, ..Default::default() }),
         ("filtered + refined (default)", MapSettings::default()),

@@ -56,16 +56,23 @@ impl DiskLook {
     /// A crossing's rest-frame colour c (the paper composites c·σ with σ = ‖c‖)
     /// and the factor that scales its emission only: g⁴ in relativistic mode,
     /// so beaming changes brightness, not the disk's opacity.
-    /// At in-plane coordinates (pu, pv) (see [`DiskPlane::plane_coords`]).
-    pub fn emission(&self, plane: &DiskPlane, pu: f64, pv: f64, redshift: f64) -> ([f32; 3], f32) {
+    /// At in-plane coordinates (pu, pv) (see [`DiskPlane::plane_coords`]),
+    /// averaged over `footprint` when given: a texture filtered on its mip
+    /// pyramid ([`Texture::sample_footprint`]), the procedural look
+    /// analytically ([`procedural_disk_filtered`]).
+    pub fn emission(&self, plane: &DiskPlane, pu: f64, pv: f64, redshift: f64, footprint: Option<PlaneFootprint>) -> ([f32; 3], f32) {
         let mut c = match &self.texture {
             // Planar lookup: the texture spans the square [−outer, outer]².
             Some(t) => {
-                let u = 0.5 + pu / (2.0 * plane.outer);
-                let v = 0.5 - pv / (2.0 * plane.outer);
-                t.sample(u, v, Wrap::Clamp)
+                let scale = 0.5 / plane.outer;
+                let u = 0.5 + pu * scale;
+                let v = 0.5 - pv * scale;
+                match footprint {
+                    Some([x, y]) => t.sample_footprint(u, v, [x[0] * scale, -x[1] * scale], [y[0] * scale, -y[1] * scale], Wrap::Clamp),
+                    None => t.sample(u, v, Wrap::Clamp),
+                }
             }
-            None => procedural_disk(pu, pv, plane.inner, redshift),
+            None => procedural_disk_filtered(pu, pv, plane.inner, redshift, footprint.unwrap_or([[0.0; 2]; 2])),
         };
         for ch in &mut c {
             *ch *= self.brightness;
@@ -75,6 +82,10 @@ impl DiskLook {
     }
 }
 
+/// A sample's footprint on a disk: the steps of its in-plane point (u, v),
+/// in M, to its neighbours along the image's x and y.
+pub type PlaneFootprint = [[f64; 2]; 2];
+
 /// Shakura–Sunyaev-like profile T ∝ r^{-3/4} (1 − √(r_in/r))^{1/4}, shown as
 /// blackbody colour of the observed temperature g·T, with intensity
 /// (T/T_peak)² (the square keeps the outer disk visible under the paper's
@@ -82,6 +93,18 @@ impl DiskLook {
 /// disk's rotation and its lensed images read clearly. The g⁴ beaming is
 /// applied by the compositor to emission only.
 pub fn procedural_disk(u: f64, v: f64, inner: f64, redshift: f64) -> [f32; 3] {
+    procedural_disk_filtered(u, v, inner, redshift, [[0.0; 2]; 2])
+}
+
+/// [`procedural_disk`] averaged over the parallelogram spanned by the
+/// in-plane steps `footprint` around (u, v). The streaks are the disk's only
+/// fine detail (their phase s = 3φ + 4 ln r winds ever faster towards the
+/// hole and in the compressed higher-order images), and with s linear across
+/// the footprint their box average is exact: sin² s = (1 − cos 2s)/2, and
+/// cos 2s averages to cos 2s̄ · sinc(Δs_x) · sinc(Δs_y), s̄ the mean phase.
+/// The smooth radial profile is taken at the centre. Zero steps give the
+/// point value.
+pub fn procedural_disk_filtered(u: f64, v: f64, inner: f64, redshift: f64, footprint: PlaneFootprint) -> [f32; 3] {
     let r = (u * u + v * v).sqrt().max(1e-9);
     let r_in = inner.max(1e-3);
     let x = (r / r_in).max(1.0);
@@ -90,11 +113,35 @@ pub fn procedural_disk(u: f64, v: f64, inner: f64, redshift: f64) -> [f32; 3] {
     let t_rel = profile(x) / profile(49.0 / 36.0);
     let t_kelvin = 4000.0 * t_rel * redshift;
     let intensity = t_rel * t_rel;
-    let phi = v.atan2(u);
-    let streak = 0.8 + 0.2 * (3.0 * phi + 4.0 * r.ln()).sin().powi(2);
     let rgb = blackbody_rgb(t_kelvin);
-    let k = (intensity * streak * 0.8) as f32;
+    let k = (intensity * streak(u, v, footprint) * 0.8) as f32;
     [rgb[0] * k, rgb[1] * k, rgb[2] * k]
+}
+
+/// The streaks' brightness 0.8 + 0.2 sin² s, box-averaged over the
+/// footprint. The phase s = 3φ + 4 ln r is Re(c log z) for z = u + iv and
+/// c = 4 − 3i, so along a step w it changes by Re(c w/z) and curves by
+/// −Re(c (w/z)²). Its mean over the parallelogram is s plus 1/24 of the
+/// curvature along both steps, and its spread about it the linear steps.
+fn streak(u: f64, v: f64, footprint: PlaneFootprint) -> f64 {
+    let r2 = (u * u + v * v).max(1e-18);
+    // w/z = w·z̄/|z|², then its first and second order change of s.
+    let change = |[du, dv]: [f64; 2]| {
+        let (a, b) = ((u * du + v * dv) / r2, (u * dv - v * du) / r2);
+        (4.0 * a + 3.0 * b, -(4.0 * (a * a - b * b) + 6.0 * a * b))
+    };
+    let [(sx, cx), (sy, cy)] = footprint.map(change);
+    let phase = 3.0 * v.atan2(u) + 2.0 * r2.ln() + (cx + cy) / 24.0;
+    0.9 - 0.1 * (2.0 * phase).cos() * sinc(sx) * sinc(sy)
+}
+
+/// sin(x)/x, 1 at 0.
+fn sinc(x: f64) -> f64 {
+    if x.abs() < 1e-4 {
+        1.0 - x * x / 6.0
+    } else {
+        x.sin() / x
+    }
 }
 
 /// Approximate linear RGB of a blackbody (a fit to the CIE locus of Planck
@@ -190,5 +237,42 @@ impl Compositor {
             self.emitted[i] += c[i] * sigma * boost * self.transmittance;
         }
         self.transmittance *= (-sigma).exp();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The streaks' analytic box filter against a quadrature of their point
+    /// values over the footprint's parallelogram (where s is not linear),
+    /// for footprints from a thousandth of the radius to a third of it.
+    #[test]
+    fn streaks_filter_to_their_mean_over_the_footprint() {
+        let cases: [((f64, f64), PlaneFootprint); 4] = [
+            ((40.0, 1.0), [[0.0, 8.0], [0.3, 0.0]]),
+            ((-6.5, 4.0), [[1.5, 0.4], [-0.2, 1.2]]),
+            ((3.0, -9.0), [[0.05, 0.02], [0.01, -0.04]]),
+            ((12.0, 5.0), [[-2.0, 3.0], [0.6, 0.8]]),
+        ];
+        for ((u, v), [x, y]) in cases {
+            let n = 400;
+            let mut mean = 0.0;
+            for a in 0..n {
+                for b in 0..n {
+                    let (s, t) = ((a as f64 + 0.5) / n as f64 - 0.5, (b as f64 + 0.5) / n as f64 - 0.5);
+                    mean += streak(u + s * x[0] + t * y[0], v + s * x[1] + t * y[1], [[0.0; 2]; 2]);
+                }
+            }
+            mean /= (n * n) as f64;
+            let (point, filtered) = (streak(u, v, [[0.0; 2]; 2]), streak(u, v, [x, y]));
+            // Exact to second order in the steps: a tenth of point sampling's
+            // error, or less, for footprints up to a third of the radius.
+            let (error, unfiltered) = ((filtered - mean).abs(), (point - mean).abs());
+            assert!(error < 0.1 * unfiltered, "at ({u}, {v}): filtered {filtered}, mean {mean}, point {point}");
+            // Zero steps are the point value itself.
+            let phase = 3.0 * v.atan2(u) + 4.0 * u.hypot(v).ln();
+            assert!((point - (0.8 + 0.2 * phase.sin().powi(2))).abs() < 1e-12);
+        }
     }
 }

@@ -26,15 +26,17 @@
 //!
 //! The map also knows each sample's footprint on the sky: the differences
 //! of its exit point to its neighbours' (traced or interpolated), the map's
-//! Jacobian at one sample's spacing. A sky texture is filtered over it
-//! (anisotropic trilinear, [`crate::texture::Texture::sample_footprint`]),
-//! the procedural sky analytically ([`crate::sky::procedural_sky_filtered`]),
-//! so sky detail finer than a pixel averages out instead of aliasing. Where
-//! no filter can stand for a sample (an edge between things seen, a
-//! footprint too large for the map to be linear across it: near the photon
-//! rings), the sample is shaded from `refine`² rays inside it
-//! ([`MapBand::mark`], [`MapBand::refine`]). The full sampler point-samples
-//! the sky (it is the reference, bit for bit the per-ray trace).
+//! Jacobian at one sample's spacing, and the same for each disk crossing's
+//! in-plane point. Textures are filtered over it (anisotropic trilinear,
+//! [`crate::texture::Texture::sample_footprint`]), the procedural looks
+//! analytically ([`crate::sky::procedural_sky_filtered`],
+//! [`crate::disk::procedural_disk_filtered`]), so detail finer than a pixel
+//! averages out instead of aliasing. Where no filter can stand for a
+//! sample (an edge between things seen, a footprint too large for the map
+//! to be linear across it: near the photon rings), the sample is shaded
+//! from `refine`² rays inside it ([`MapBand::mark`], [`MapBand::refine`]).
+//! The full sampler point-samples sky and disks (it is the reference, bit
+//! for bit the per-ray trace).
 //!
 //! The image is processed in bands one coarse cell high, in parallel; a band
 //! asks the shader for all the rays of one refinement level at once, telling
@@ -48,7 +50,7 @@ use std::time::{Duration, Instant};
 use glam::DVec3;
 
 use crate::camera::Camera;
-use crate::disk::DiskPlane;
+use crate::disk::{DiskPlane, PlaneFootprint};
 use crate::film::Film;
 use crate::output::{Cancelled, Progress, Stage};
 use crate::parallel;
@@ -117,10 +119,10 @@ pub struct MapSettings {
     pub redshift_tolerance: f64,
     /// Spacing of the coarse lattice in pixels (≥ 2).
     pub cell: usize,
-    /// Filter the sky texture over each sample's footprint on the sky (its
-    /// exit point's differences to the neighbouring samples), instead of
-    /// point sampling it.
-    pub filter_sky: bool,
+    /// Filter the sky and the disks over each sample's footprint on them
+    /// (its exit point's, or its in-plane point's, differences to the
+    /// neighbouring samples), instead of point sampling them.
+    pub filter: bool,
     /// Rays per axis inside each sample that no filter can stand for
     /// ([`MapBand::mark`]: an edge between things seen, a footprint too
     /// large for the map to be linear across it); the sample's colours are
@@ -138,7 +140,7 @@ impl Default for MapSettings {
             disk_tolerance: DEFAULT_DISK_TOLERANCE,
             redshift_tolerance: 1e-3,
             cell: 16,
-            filter_sky: true,
+            filter: true,
             refine: DEFAULT_REFINE,
             refine_slack: DEFAULT_REFINE_SLACK,
         }
@@ -151,7 +153,7 @@ impl MapSettings {
     /// trace shades, so the two compare ray for ray (what the map's
     /// interpolation is tested by).
     pub fn point_sampled() -> Self {
-        MapSettings { filter_sky: false, refine: 1, ..Default::default() }
+        MapSettings { filter: false, refine: 1, ..Default::default() }
     }
 }
 
@@ -319,10 +321,11 @@ fn off_annulus(plane: &DiskPlane, uv: [f64; 2]) -> f64 {
     (plane.inner - r).max(r - plane.outer).max(0.0)
 }
 
-/// A sample's footprint along one image axis: the step of unit exit
-/// vectors between it (`e`) and its neighbour ahead or behind that reached
-/// the sky, the shorter of the two (a neighbour across a fold of the map is
-/// not this sample's footprint); no step with neither.
+/// A sample's footprint along one image axis: the step between its point
+/// `e` (a unit exit vector on the sky, an in-plane point on a disk) and its
+/// neighbour's ahead or behind where they have one, the shorter of the two
+/// (a neighbour across a fold of the map is not this sample's footprint);
+/// no step with neither.
 fn difference(e: DVec3, ahead: Option<DVec3>, behind: Option<DVec3>) -> [DVec3; 2] {
     match (ahead, behind) {
         (Some(a), Some(b)) => {
@@ -338,10 +341,10 @@ fn difference(e: DVec3, ahead: Option<DVec3>, behind: Option<DVec3>) -> [DVec3; 
     }
 }
 
-/// The footprint on the sky of sample (i, j) of a grid `width` wide with
-/// rows `j_lo ..= j_hi`, from `exit` (unit exit vectors, None where a ray
-/// did not reach the sky): [`difference`] along each axis. None where the
-/// sample itself did not reach the sky.
+/// The footprint of sample (i, j) of a grid `width` wide with rows
+/// `j_lo ..= j_hi`, from `exit` (unit exit vectors on the sky, None where a
+/// ray did not reach it; or points on a disk): [`difference`] along each
+/// axis. None where the sample itself has no point.
 fn grid_footprint(
     exit: &dyn Fn(usize, usize) -> Option<DVec3>,
     (i, j): (usize, usize),
@@ -507,7 +510,7 @@ impl MapBand<'_> {
         // Lensed Scene's map) need none.
         let shading = self.shader.shading();
         let refining = self.settings.refine > 1 && (shading.need_sky || shading.need_disk);
-        let filtering = self.settings.filter_sky && shading.need_sky;
+        let filtering = self.settings.filter && shading.need_sky;
         let footprints = self.film.timed(Stage::Shading, || {
             if refining || filtering {
                 self.footprints(rows.clone(), &slots, &at, span)
@@ -518,7 +521,7 @@ impl MapBand<'_> {
         let marked = if refining { self.mark(rows.clone(), &slots, &at, &footprints, span) } else { Vec::new() };
         let refined = self.refine(&marked, &slots, &at, span);
         let shown = if filtering { &footprints[..] } else { &[] };
-        let out = self.film.timed(Stage::Shading, || self.shade(rows.clone(), &slots, &at, shown, (&marked, &refined)));
+        let out = self.film.timed(Stage::Shading, || self.shade(rows.clone(), &slots, &at, span, shown, (&marked, &refined)));
         progress.rows_done.fetch_add(rows.len(), Ordering::Relaxed);
         Ok(out)
     }
@@ -647,8 +650,9 @@ impl MapBand<'_> {
     }
 
     /// The colours of the `marked` samples from `refine` × `refine` rays
-    /// inside each (the sky filtered over each ray's footprint among them),
-    /// averaged; in the order of `marked`. Where a sample and its eight
+    /// inside each (sky and disks filtered over each ray's footprint among
+    /// them), averaged over the rays that did not fail; in the order of
+    /// `marked`, None where every ray failed. Where a sample and its eight
     /// neighbours share a class (a disk's rim, a large footprint), the rays
     /// are interpolated bilinearly among the four samples around each, as
     /// the map interpolates; elsewhere (an edge between classes) they are
@@ -659,7 +663,7 @@ impl MapBand<'_> {
         slots: &[Option<RayRecord>],
         at: &dyn Fn(usize, usize) -> usize,
         (j_lo, j_hi): (usize, usize),
-    ) -> Vec<RaySample> {
+    ) -> Vec<Option<RaySample>> {
         if marked.is_empty() {
             return Vec::new();
         }
@@ -719,15 +723,25 @@ impl MapBand<'_> {
                             })
                             .collect()
                     };
-                    let exits: Vec<Option<DVec3>> =
-                        sub.iter().map(|r| if self.settings.filter_sky { self.sky_exit(r) } else { None }).collect();
+                    let filter = self.settings.filter;
+                    let exits: Vec<Option<DVec3>> = sub.iter().map(|r| if filter { self.sky_exit(r) } else { None }).collect();
+                    let mut on_disks = Vec::new();
+                    // A ray that failed says nothing of the sample's colour: it
+                    // is left out (the sample's own ray never failed: failed
+                    // rays are not refined), and with none left the sample
+                    // keeps its own colour.
                     let shaded: Vec<RaySample> = (0..n * n)
+                        .filter(|&s| sub[s].status != RayStatus::Failed)
                         .map(|s| {
-                            let footprint = grid_footprint(&|a, b| exits[b * n + a], (s % n, s / n), n, (0, n - 1));
-                            shading.shade_record(&sub[s], footprint, shading.doppler(dirs[s]))
+                            let at_sub = (s % n, s / n);
+                            let footprint = grid_footprint(&|a, b| exits[b * n + a], at_sub, n, (0, n - 1));
+                            if filter {
+                                self.disk_footprints(&|a, b| Some(&sub[b * n + a]), at_sub, n, (0, n - 1), &mut on_disks);
+                            }
+                            shading.shade_record(&sub[s], footprint, &on_disks, shading.doppler(dirs[s]))
                         })
                         .collect();
-                    RaySample::mean_colour(&shaded)
+                    (!shaded.is_empty()).then(|| RaySample::mean_colour(&shaded))
                 })
                 .collect()
         })
@@ -786,29 +800,70 @@ impl MapBand<'_> {
         rec
     }
 
-    /// Shade the band's samples of pixel rows `rows` from their records, the
-    /// sky filtered over their `footprints` (by slot; empty: point sampled),
-    /// in pixel order; the `marked` samples take their colours from `refined`
+    /// The footprints on the disks of sample (i, j)'s crossings on their
+    /// annuli, into `out` (one per crossing, None off the annulus): for each
+    /// image axis, the step of the in-plane point to the neighbour whose
+    /// crossing of the same index is of the same disk, the shorter of the
+    /// two ([`difference`], as on the sky). `record` gives the records of a
+    /// grid `width` wide with rows `j_lo ..= j_hi`.
+    fn disk_footprints<'r>(
+        &self,
+        record: &dyn Fn(usize, usize) -> Option<&'r RayRecord>,
+        (i, j): (usize, usize),
+        width: usize,
+        rows: (usize, usize),
+        out: &mut Vec<Option<PlaneFootprint>>,
+    ) {
+        out.clear();
+        let Some(rec) = record(i, j) else { return };
+        let disks = &self.shader.shading().scene.disks;
+        for (k, hit) in rec.hits.iter().enumerate() {
+            if !disks[hit.disk as usize].plane.annulus_contains(hit.uv) {
+                out.push(None);
+                continue;
+            }
+            let point = |i: usize, j: usize| {
+                let h = record(i, j)?.hits.get(k).filter(|h| h.disk == hit.disk)?;
+                Some(DVec3::new(h.uv[0], h.uv[1], 0.0))
+            };
+            let steps = grid_footprint(&point, (i, j), width, rows).map(|f| f.map(|[a, b]| [b.x - a.x, b.y - a.y]));
+            out.push(steps);
+        }
+    }
+
+    /// Shade the band's samples of pixel rows `rows` (sample rows `span` in
+    /// `slots`) from their records, in pixel order; the sky filtered over
+    /// their `footprints` (by slot; empty: point sampled) and, when the map
+    /// filters, the disks over theirs ([`MapBand::disk_footprints`]). The
+    /// `marked` samples take their colours from `refined`
     /// ([`MapBand::refine`]), their geometry from their own records.
     fn shade(
         &self,
         rows: std::ops::Range<usize>,
         slots: &[Option<RayRecord>],
         at: &dyn Fn(usize, usize) -> usize,
+        span: (usize, usize),
         footprints: &[Option<Footprint>],
-        (marked, refined): (&[(usize, usize)], &[RaySample]),
+        (marked, refined): (&[(usize, usize)], &[Option<RaySample>]),
     ) -> Vec<RaySample> {
         let shading = self.shader.shading();
-        let mut next = 0;
+        let filter_disks = self.settings.filter && shading.need_disk;
+        let (mut next, mut on_disks) = (0, Vec::new());
         self.grid
             .pixel_order(rows)
             .map(|(i, j)| {
                 let rec = slots[at(i, j)].as_ref().expect("the map covers every sample of its band");
                 let footprint = footprints.get(at(i, j)).copied().flatten();
                 let doppler = if shading.observer.is_some() { shading.doppler(self.grid.direction(i, j)) } else { 1.0 };
-                let mut sample = shading.shade_record(rec, footprint, doppler);
+                on_disks.clear();
+                if filter_disks && !rec.hits.is_empty() {
+                    self.disk_footprints(&|i, j| slots[at(i, j)].as_ref(), (i, j), self.grid.width(), span, &mut on_disks);
+                }
+                let mut sample = shading.shade_record(rec, footprint, &on_disks, doppler);
                 if marked.get(next) == Some(&(i, j)) {
-                    sample.take_colour(&refined[next]);
+                    if let Some(colour) = &refined[next] {
+                        sample.take_colour(colour);
+                    }
                     next += 1;
                 }
                 sample

@@ -9,10 +9,11 @@
 use glam::DVec3;
 
 use crate::camera::Camera;
-use crate::disk::{Compositor, DiskPlane};
+use crate::disk::{Compositor, DiskPlane, PlaneFootprint};
 use crate::output::Pass;
 use crate::scene::Scene;
 use crate::shading::{RaySample, Shading};
+use crate::sky::Footprint;
 use crate::trace::{RayStatus, TraceSettings, Tracer};
 
 /// Turns camera rays into samples.
@@ -99,14 +100,23 @@ pub trait LensShader: RayShader {
 
 impl Shading<'_> {
     /// The sample of a ray with geometry `rec` (traced or interpolated),
-    /// the sky filtered over `footprint` when given ([`Shading::finish_footprint`]),
-    /// seen by the camera with Doppler factor `doppler` ([`Shading::doppler`]).
-    pub fn shade_record(&self, rec: &RayRecord, footprint: Option<crate::sky::Footprint>, doppler: f64) -> RaySample {
+    /// the sky filtered over `footprint` when given ([`Shading::finish_footprint`])
+    /// and its disk crossings over theirs (`disk_footprints[k]` for
+    /// `rec.hits[k]`; point sampled where missing), seen by the camera with
+    /// Doppler factor `doppler` ([`Shading::doppler`]).
+    pub fn shade_record(
+        &self,
+        rec: &RayRecord,
+        footprint: Option<Footprint>,
+        disk_footprints: &[Option<PlaneFootprint>],
+        doppler: f64,
+    ) -> RaySample {
         let mut comp = Compositor::default();
         if self.need_disk {
-            for h in &rec.hits {
+            for (k, h) in rec.hits.iter().enumerate() {
                 if self.scene.disks[h.disk as usize].plane.annulus_contains(h.uv) {
-                    self.add_emission(&mut comp, h.disk as usize, h.uv[0], h.uv[1], h.redshift, doppler);
+                    let footprint = disk_footprints.get(k).copied().flatten();
+                    self.add_emission(&mut comp, h.disk as usize, h.uv[0], h.uv[1], h.redshift, doppler, footprint);
                 }
             }
         }

@@ -6,7 +6,7 @@
 use glam::DVec3;
 
 use crate::camera::Camera;
-use crate::disk::{keplerian_redshift, Compositor};
+use crate::disk::{keplerian_redshift, Compositor, PlaneFootprint};
 use crate::geometry::HIT_BACKOFF;
 use crate::observer::{doppler_shifted, Observer};
 use crate::output::Pass;
@@ -142,16 +142,27 @@ impl<'a> Shading<'a> {
     /// redshift) of a camera ray with Doppler factor `doppler`.
     pub fn add_crossing(&self, comp: &mut Compositor, c: &DiskCrossing, doppler: f64) {
         let (u, v) = self.scene.disks[c.disk].plane.plane_coords(c.position);
-        self.add_emission(comp, c.disk, u, v, self.crossing_redshift(c), doppler);
+        self.add_emission(comp, c.disk, u, v, self.crossing_redshift(c), doppler, None);
     }
 
     /// Composite the emission of disk `disk` at in-plane coordinates (u, v)
     /// seen with redshift g (for the camera at rest) by a camera ray with
-    /// Doppler factor `doppler`, which only a relativistic disk takes on.
-    pub fn add_emission(&self, comp: &mut Compositor, disk: usize, u: f64, v: f64, redshift: f64, doppler: f64) {
+    /// Doppler factor `doppler`, which only a relativistic disk takes on;
+    /// filtered over the sample's `footprint` on the disk when given.
+    #[allow(clippy::too_many_arguments)]
+    pub fn add_emission(
+        &self,
+        comp: &mut Compositor,
+        disk: usize,
+        u: f64,
+        v: f64,
+        redshift: f64,
+        doppler: f64,
+        footprint: Option<PlaneFootprint>,
+    ) {
         let d = &self.scene.disks[disk];
         let redshift = if d.look.relativistic { redshift * doppler } else { redshift };
-        let (colour, boost) = d.look.emission(&d.plane, u, v, redshift);
+        let (colour, boost) = d.look.emission(&d.plane, u, v, redshift, footprint);
         if colour.iter().all(|v| v.is_finite()) && boost.is_finite() {
             comp.add_crossing(colour, boost);
         }

@@ -144,7 +144,7 @@ fn edge_on_keplerian_redshift_has_the_doppler_term() {
                     shading.add_crossing(&mut comp, &crossing, 1.0);
                     light[side] = comp.emitted.iter().sum();
                     let (u, v) = scene.disks[0].plane.plane_coords(x);
-                    let (_, boost) = scene.disks[0].look.emission(&scene.disks[0].plane, u, v, got);
+                    let (_, boost) = scene.disks[0].look.emission(&scene.disks[0].plane, u, v, got, None);
                     assert!((boost / (got as f32).powi(4) - 1.0).abs() < 1e-5, "I ∝ g⁴: boost {boost}, g {got}");
                     g_side[side] = got;
                 }

@@ -79,7 +79,7 @@ fn main() {
     let fallback: Vec<RaySample> = dirs.par_chunks(256).flat_map_iter(|d| classical.shade_rays(d)).collect();
     let converged = ClassicalShader::new(&scene, &cam, &passes, TraceSettings { tolerance: 1e-10, ..adaptive });
     let reference: Vec<RaySample> = dirs.par_chunks(256).flat_map_iter(|d| converged.shade_rays(d)).collect();
-    let neural: Vec<RaySample> = traced.iter().map(|t| classical.shading.shade_record(&t.0, None, 1.0)).collect();
+    let neural: Vec<RaySample> = traced.iter().map(|t| classical.shading.shade_record(&t.0, None, &[], 1.0)).collect();
     eprintln!("classical records, fallback and reference in {:.2} s", t.elapsed().as_secs_f64());
     let errors: Vec<f64> = traced.iter().zip(&records).map(|(t, r)| exit_error(&scene, &t.0, r)).collect();
     let m = Measure { errors: &errors, pixel, neural: &neural, fallback: &fallback, reference: &reference };
@@ -121,7 +121,7 @@ fn main() {
         let flags: Vec<Option<Flag>> = t.iter().map(|t| t.1).collect();
         // The delivered exits (corrected ones too): errors and colours again.
         let errors: Vec<f64> = t.iter().zip(&records).map(|(t, r)| exit_error(&scene, &t.0, r)).collect();
-        let neural: Vec<RaySample> = t.iter().map(|t| classical.shading.shade_record(&t.0, None, 1.0)).collect();
+        let neural: Vec<RaySample> = t.iter().map(|t| classical.shading.shade_record(&t.0, None, &[], 1.0)).collect();
         Measure { errors: &errors, neural: &neural, ..m }.print(label, &flags, n);
     };
     row("defaults, uncorrected", d, &traced, false);

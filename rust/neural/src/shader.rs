@@ -835,7 +835,7 @@ impl<'a> NeuralShader<'a> {
 impl RayShader for NeuralShader<'_> {
     fn shade_rays(&self, dirs: &[DVec3]) -> Vec<RaySample> {
         let shading = &self.classical.shading;
-        self.serve(dirs, |rec, dir| shading.shade_record(&rec, None, shading.doppler(dir)), |d| self.classical.shade_rays(d))
+        self.serve(dirs, |rec, dir| shading.shade_record(&rec, None, &[], shading.doppler(dir)), |d| self.classical.shade_rays(d))
     }
     fn preferred_batch(&self) -> usize {
         self.opts.batch_rays

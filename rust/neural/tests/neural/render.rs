@@ -47,7 +47,7 @@ fn test_preset_renders_close_to_the_classical_image_and_fallback_only_helps() {
                 Some(_) => ch.shade(dir).rgb,
                 None => {
                     neural_pixels += 1;
-                    ch.shading.shade_record(&t.0, None, 1.0).rgb
+                    ch.shading.shade_record(&t.0, None, &[], 1.0).rgb
                 }
             };
             let got = &fixed.data[4 * (k * 43 * 96 + j)..][..3];
@@ -162,7 +162,7 @@ fn with_fallback_a_flagged_ray_is_the_classical_one_and_a_trusted_one_the_neural
     assert_eq!(sh.counts.flagged.load(std::sync::atomic::Ordering::Relaxed) as usize, flagged);
     let samples = sh.shade_rays(&dirs);
     for ((t, s), &d) in traced.iter().zip(&samples).zip(&dirs) {
-        let expect = if t.1.is_some() { classical.shade(d) } else { classical.shading.shade_record(&t.0, None, 1.0) };
+        let expect = if t.1.is_some() { classical.shade(d) } else { classical.shading.shade_record(&t.0, None, &[], 1.0) };
         assert_eq!((s.rgb, s.status, s.position), (expect.rgb, expect.status, expect.position), "flag {:?}", t.1);
     }
 }
