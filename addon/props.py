@@ -83,7 +83,8 @@ MOTIONS = [
         "ORBIT",
         "Orbit",
         "A prograde circular orbit about the chosen hole at its Kepler speed "
-        "(the camera must lie in the hole's equatorial plane)",
+        "(the camera must lie in the hole's equatorial plane: its local XY plane, "
+        "or the world XY plane for a hole with no spin)",
     ),
     ("FREE_FALL", "Free Fall", "Falling radially into the chosen hole from rest far away (non-spinning holes)"),
     ("NORMAL", "Frame Dragged", "The normal observer, carried round by a spinning hole's frame dragging"),

@@ -17,9 +17,11 @@ use gravlensx_core::camera::Camera;
 use gravlensx_core::quality::{combined_rgb, half_pixel_pan, masked_pixels, psnr, reference_pixels, ring_annulus, rms_change};
 use gravlensx_core::render::{ClassicalShader, Images};
 use gravlensx_core::{
-    parse_camera, parse_scene, render, Image, MapSettings, Method, Pass, Progress, RenderOptions, RenderStats, Sampling, Scene, Stage,
-    TraceSettings,
+    render, Image, MapSettings, Method, Pass, Progress, RenderOptions, RenderStats, Sampling, Scene, Stage, TraceSettings,
 };
+
+mod common;
+use common::Args;
 
 struct Frame {
     images: Vec<(Pass, Image)>,
@@ -41,27 +43,11 @@ fn pass(images: &[(Pass, Image)], p: Pass) -> &Image {
 }
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let flag = |name: &str| args.iter().position(|a| a == name).map(|i| args[i + 1].clone());
-    let valued = ["--reference", "--rounds"];
-    let positional: Vec<&String> = args
-        .iter()
-        .enumerate()
-        .skip(1)
-        .filter(|(i, a)| !a.starts_with("--") && !valued.contains(&args[i - 1].as_str()))
-        .map(|(_, a)| a)
-        .collect();
-    let path = positional.first().map_or("examples/two_black_holes.json", |s| s.as_str());
-    let width: u64 = positional.get(1).map_or(480, |s| s.parse().expect("width"));
-    let height: u64 = positional.get(2).map_or(270, |s| s.parse().expect("height"));
-    let n: usize = flag("--reference").map_or(8, |s| s.parse().expect("reference samples"));
-    let rounds: usize = flag("--rounds").map_or(3, |s| s.parse().expect("rounds"));
-    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).expect("scene file")).expect("scene JSON");
-    json["camera"]["width"] = width.into();
-    json["camera"]["height"] = height.into();
-    let scene = parse_scene(&json.to_string(), std::path::Path::new(path).parent()).expect("scene");
-    let mut camera = parse_camera(&json["camera"].to_string()).expect("camera");
-    scene.check_camera(&mut camera, "camera").expect("camera in the scene");
+    let args = Args::from_env(&["--reference", "--rounds"]);
+    let (path, scene, camera) = args.scene((480, 270));
+    let (width, height) = (camera.width, camera.height);
+    let n: usize = args.parsed("--reference", 8);
+    let rounds: usize = args.parsed("--rounds", 3);
     let panned = half_pixel_pan(&camera);
 
     let settings = [
@@ -104,7 +90,7 @@ fn main() {
         let shader = ClassicalShader::new(&scene, camera, &[Pass::Combined], TraceSettings::new(Method::Adaptive));
         reference_pixels(&shader, camera, n, px, &Progress::default()).expect("reference")
     };
-    let whole = args.iter().any(|a| a == "--whole");
+    let whole = args.has("--whole");
     let reference = reference_of(&camera, if whole { &all } else { &pixels });
     let annulus_reference: Vec<[f32; 3]> =
         if whole { pixels.iter().map(|&(c, r)| reference[r * camera.width + c]).collect() } else { reference.clone() };

@@ -15,10 +15,10 @@
 use gravlensx_core::camera::Camera;
 use gravlensx_core::render::{ClassicalShader, Images};
 use gravlensx_core::trace::DEFAULT_OUTBOUND_SLACK;
-use gravlensx_core::{
-    parse_camera, parse_scene, render, Image, MapSettings, Method, Pass, Progress, RenderOptions, RenderStats, Sampling, Scene,
-    TraceSettings,
-};
+use gravlensx_core::{render, Image, MapSettings, Method, Pass, Progress, RenderOptions, RenderStats, Sampling, Scene, TraceSettings};
+
+mod common;
+use common::Args;
 
 struct Frame {
     seconds: f64,
@@ -64,20 +64,11 @@ fn status_diffs(a: &Image, b: &Image) -> usize {
 }
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let flag = |name: &str| args.iter().position(|a| a == name).map(|i| args[i + 1].clone());
-    let positional: Vec<&String> =
-        args.iter().enumerate().skip(1).filter(|(i, a)| !a.starts_with("--") && !args[i - 1].starts_with("--")).map(|(_, a)| a).collect();
-    let path = positional.first().map_or("examples/two_black_holes.json", |s| s.as_str());
-    let width: u64 = positional.get(1).map_or(1920, |s| s.parse().expect("width"));
-    let height: u64 = positional.get(2).map_or(1080, |s| s.parse().expect("height"));
-    let rounds: usize = flag("--rounds").map_or(2, |s| s.parse().expect("rounds"));
-    let slack: f64 = flag("--slack").map_or(DEFAULT_OUTBOUND_SLACK, |s| s.parse().expect("slack"));
-    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).expect("scene file")).expect("scene JSON");
-    json["camera"]["width"] = width.into();
-    json["camera"]["height"] = height.into();
-    let scene = parse_scene(&json.to_string(), std::path::Path::new(path).parent()).expect("scene");
-    let camera = parse_camera(&json["camera"].to_string()).expect("camera");
+    let args = Args::from_env(&["--rounds", "--slack"]);
+    let (path, scene, camera) = args.scene((1920, 1080));
+    let (width, height) = (camera.width as u64, camera.height as u64);
+    let rounds: usize = args.parsed("--rounds", 2);
+    let slack: f64 = args.parsed("--slack", DEFAULT_OUTBOUND_SLACK);
     let settings = |s: f64| TraceSettings { outbound_slack: s, ..TraceSettings::new(Method::Adaptive) };
 
     let converged = frame(&scene, &camera, TraceSettings { tolerance: 1e-10, ..settings(1.0) }, false);

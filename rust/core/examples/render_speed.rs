@@ -16,42 +16,24 @@
 //! (`RenderStats::stages`).
 
 use gravlensx_core::render::{ClassicalShader, Images};
-use gravlensx_core::{
-    parse_camera, parse_scene, render, MapSettings, Method, Pass, Progress, RenderOptions, Sampling, Stage, TraceSettings,
-};
+use gravlensx_core::{render, MapSettings, Method, Pass, Progress, RenderOptions, Sampling, Stage, TraceSettings};
+
+mod common;
+use common::Args;
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let flag = |name: &str| args.iter().position(|a| a == name).map(|i| args[i + 1].clone());
-    let valued = ["--tolerance", "--save", "--reference", "--repeat"];
-    let positional: Vec<&String> = args
-        .iter()
-        .enumerate()
-        .skip(1)
-        .filter(|(i, a)| !a.starts_with("--") && !valued.contains(&args[i - 1].as_str()))
-        .map(|(_, a)| a)
-        .collect();
-    let path = positional.first().map_or("examples/two_black_holes.json", |s| s.as_str());
-    let width: u64 = positional.get(1).map_or(320, |s| s.parse().expect("width"));
-    let height: u64 = positional.get(2).map_or(180, |s| s.parse().expect("height"));
-    let method = Method::parse(positional.get(3).map_or("adaptive", |s| s.as_str())).expect("method");
-    let text = std::fs::read_to_string(path).expect("scene file");
-    let mut json: serde_json::Value = serde_json::from_str(&text).expect("scene JSON");
-    json["camera"]["width"] = width.into();
-    json["camera"]["height"] = height.into();
-    let base = std::path::Path::new(path).parent();
-    let scene = parse_scene(&json.to_string(), base).expect("scene");
-    let camera = parse_camera(&json["camera"].to_string()).expect("camera");
+    let args = Args::from_env(&["--tolerance", "--save", "--reference", "--repeat"]);
+    let (path, scene, camera) = args.scene((320, 180));
+    let (width, height) = (camera.width, camera.height);
+    let method = Method::parse(args.positional().get(3).copied().unwrap_or("adaptive")).expect("method");
     let mut trace = TraceSettings::new(method);
-    if let Some(t) = flag("--tolerance") {
-        trace.tolerance = t.parse().expect("tolerance");
-    }
-    trace.lockstep = !args.iter().any(|a| a == "--scalar");
+    trace.tolerance = args.parsed("--tolerance", trace.tolerance);
+    trace.lockstep = !args.has("--scalar");
     let mut opts = RenderOptions::full(Pass::ALL.to_vec(), 1);
-    if args.iter().any(|a| a == "--map") {
+    if args.has("--map") {
         opts.sampling = Sampling::Map(MapSettings::default());
     }
-    let repeat: usize = flag("--repeat").map_or(1, |s| s.parse().expect("repeat"));
+    let repeat: usize = args.parsed("--repeat", 1);
     let mut best = f64::INFINITY;
     let mut out = None;
     for _ in 0..repeat {
@@ -66,11 +48,11 @@ fn main() {
     let combined = &images.iter().find(|(p, _)| *p == Pass::Combined).expect("combined pass").1;
     let checksum: f64 = combined.data.iter().map(|&v| v as f64).sum();
     let rgb: Vec<f32> = combined.data.chunks(combined.channels).flat_map(|px| px[..3].to_vec()).collect();
-    if let Some(file) = flag("--save") {
-        std::fs::write(&file, rgb.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>()).expect("save");
+    if let Some(file) = args.flag("--save") {
+        std::fs::write(file, rgb.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>()).expect("save");
     }
-    let psnr = flag("--reference").map(|file| {
-        let bytes = std::fs::read(&file).expect("reference file");
+    let psnr = args.flag("--reference").map(|file| {
+        let bytes = std::fs::read(file).expect("reference file");
         let reference: Vec<f32> = bytes.chunks(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
         assert_eq!(reference.len(), rgb.len(), "reference size");
         let mse = rgb.iter().zip(&reference).map(|(&a, &b)| ((a.clamp(0.0, 1.0) - b.clamp(0.0, 1.0)) as f64).powi(2)).sum::<f64>()
