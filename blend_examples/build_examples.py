@@ -23,14 +23,29 @@ from mathutils import Matrix, Vector
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
+import addon  # noqa: E402  (the extension's source, registered directly)
+from addon import compat  # noqa: E402
+
 EXAMPLES = ("two_black_holes", "three_black_holes", "single_kerr")
 
 
 def ensure_addon():
     if not hasattr(bpy.types.Object, "gravlensx"):
-        import addon  # the extension's source, registered directly
-
         addon.register()
+
+
+def studio_world(scene, name: str = "night") -> None:
+    """Make the scene's World one of the studio-light HDRIs that ship with
+    Blender (CC0; see the license.txt beside them), which the extension lenses
+    as its sky."""
+    hdri = Path(bpy.utils.system_resource("DATAFILES", path="studiolights/world")) / f"{name}.exr"
+    world = bpy.data.worlds.new(name.title())
+    scene.world = world
+    tree = compat.world_tree(world)
+    env = tree.nodes.new("ShaderNodeTexEnvironment")
+    env.image = bpy.data.images.load(str(hdri))
+    background = next(n for n in tree.nodes if n.type == "BACKGROUND")
+    tree.links.new(env.outputs["Color"], background.inputs["Color"])
 
 
 def new_scene(camera: dict, sky: dict, percentage=50):
