@@ -128,9 +128,9 @@ def render(
     every ray. ``stats["traced"]`` counts the rays integrated, ``stats["rays"]``
     the samples (pixels × samples²). Neural renders use the map too (their
     flagged rays are traced classically before the map compares them).
-    The map filters the sky over each sample's footprint, and shades the
-    samples no filter can stand for (edges of shadows and disks, footprints
-    too large to be linear: near the photon rings) from ``refine`` ×
+    The map filters the sky and the disks over each sample's footprint, and
+    shades the samples no filter can stand for (edges of shadows and disks,
+    footprints too large to be linear: near the photon rings) from ``refine`` ×
     ``refine`` rays inside each (default 4; 1 adds none, for speed).
     ``antialias=False`` does neither: every sample point-sampled from its own
     ray, as ``sampling="full"`` shades, so the two compare ray for ray.
