@@ -1,7 +1,8 @@
 """Live lensed preview in the 3D viewport: while it is on, a timer watches the
 view and the holes; when either changes it traces a low-resolution lensed
-image of the current view on a worker thread (jobs.TraceJob) and the viewport
-draws it. Nothing is drawn or timed in background mode (no gpu there);
+image of the current view on a worker thread (jobs.TraceJob), coarse first
+and then at full preview size once the view holds still, and the viewport
+draws each. Nothing is drawn or timed in background mode (no gpu there);
 tests drive the timer and the draw code with a stand-in view and gpu."""
 
 from __future__ import annotations
@@ -22,6 +23,14 @@ from .errors import SceneError, guarded
 from .state import SESSION
 
 PREVIEW_WIDTH = 480  # pixels across; the height follows the view's aspect (the lensing map keeps it interactive)
+# A changed view is traced this many pixels across first (a sixteenth of the
+# rays: a picture within a frame of the hand), then at PREVIEW_WIDTH once
+# the view holds still for that long.
+PREVIEW_COARSE_WIDTH = 120
+# How often the timer looks while a trace runs or the full frame is still to
+# come, and while the preview is up to date (seconds).
+BUSY_INTERVAL = 0.01
+IDLE_INTERVAL = 0.1
 # A preview's accuracy, looser than a render's for speed: the adaptive
 # integrator's tolerance floor, the map's exit-direction (rad) and disk-hit
 # (M) tolerances.
@@ -71,9 +80,11 @@ def encode_srgb(linear: np.ndarray) -> np.ndarray:
     return _core.linear_to_srgb(np.ascontiguousarray(linear, dtype=np.float32))
 
 
-def view_frame(scene, region, rv3d) -> PreviewFrame:
-    width = PREVIEW_WIDTH
-    height = max(1, round(PREVIEW_WIDTH * region.height / max(region.width, 1)))
+def view_frame(scene, region, rv3d, width: int | None = None) -> PreviewFrame:
+    """The trace of the view `rv3d` of `region`, `width` pixels across
+    (default PREVIEW_WIDTH)."""
+    width = width or PREVIEW_WIDTH
+    height = max(1, round(width * region.height / max(region.width, 1)))
     cam = camera_from_matrices(rv3d.view_matrix, rv3d.window_matrix, width, height, scene.gravlensx.units_per_mass)
     # Looking through the scene camera, the preview sees with its Camera
     # Motion (aberration, Doppler); a free view has no motion of its own.
@@ -110,6 +121,9 @@ def _tick():
 
 
 def _step(state) -> float:
+    """Collect a finished trace; then, with none running, trace a changed
+    view coarsely, or a coarse picture's view at full size. Returns the
+    delay to the next tick."""
     area, region, rv3d = _find_view()
     job = state.job
     if job is not None and job.poll():
@@ -130,17 +144,24 @@ def _step(state) -> float:
             area.tag_redraw()
     if region is not None and state.job is None:
         try:
-            frame = view_frame(bpy.context.scene, region, rv3d)
+            final = view_frame(bpy.context.scene, region, rv3d)
         except ValueError as e:
             state.error = str(e)
             return 0.5
-        if frame.key != state.key:
+        # The view is known by its full-size frame; a new one starts coarse.
+        if final.key != state.key:
+            frame, coarse = view_frame(bpy.context.scene, region, rv3d, PREVIEW_COARSE_WIDTH), True
+        elif state.coarse:
+            frame, coarse = final, False
+        else:
+            frame = None
+        if frame is not None:
             try:
                 state.job = jobs.TraceJob(frame).start()
-                state.key = frame.key
+                state.key, state.coarse = final.key, coarse
             except jobs.JobBusy:
                 pass  # a render's trace is running: try again on the next tick
-    return 0.2
+    return BUSY_INTERVAL if state.job is not None or state.coarse else IDLE_INTERVAL
 
 
 def _draw():
@@ -170,7 +191,7 @@ def begin() -> None:
     state = SESSION.preview
     if state.on:
         return
-    state.on, state.key = True, None
+    state.on, state.key, state.coarse = True, None, False
     state.handle = bpy.types.SpaceView3D.draw_handler_add(_draw, (), "WINDOW", "POST_PIXEL")
     bpy.app.timers.register(_tick, first_interval=0.1)
 

@@ -16,7 +16,8 @@ class PreviewState:
 
     on: bool = False
     job: Any = None  # the jobs.TraceJob tracing the current view
-    key: str | None = None  # what the last started trace was of
+    key: str | None = None  # the view the last started trace was of (its full-size frame's key)
+    coarse: bool = False  # that trace was the view's coarse one: the full-size one is to come
     pixels: Any = None  # (H, W, 4) float32, bottom row first
     texture: Any = None  # gpu texture of `pixels`, made when first drawn
     handle: Any = None  # the SpaceView3D draw handler

@@ -12,8 +12,9 @@ from mathutils import Matrix
 def test_live_preview_traces_the_view_on_a_worker_and_draws_it(scene, monkeypatch):
     """The preview's timer and draw handler, driven with a stand-in 3D view
     (the scene camera's matrices) and the gpu stand-in: the first tick starts a
-    trace, a later one collects it, the draw uploads it as a texture filling the
-    view; an unchanged view starts nothing, a moved hole starts a new trace."""
+    coarse trace, a later one collects it and starts the full-size one, the
+    next collects that; the draw uploads it as a texture filling the view; an
+    unchanged view starts nothing, a moved hole starts a new coarse trace."""
     from types import SimpleNamespace
 
     from bl_ext.user_default.gravlensx import compat, preview
@@ -34,13 +35,18 @@ def test_live_preview_traces_the_view_on_a_worker_and_draws_it(scene, monkeypatc
     area = SimpleNamespace(tag_redraw=lambda: redraws.append(1))
     monkeypatch.setattr(preview, "_find_view", lambda: (area, region, rv3d))
     state = SESSION.preview
-    state.on, state.key = True, None
+    state.on, state.key, state.coarse = True, None, False
     try:
-        assert preview._tick() == 0.2 and state.job is not None
-        job = state.job
-        job._thread.join(timeout=60)  # the worker is done; the tick (not this test) collects the result
-        preview._tick()
-        assert state.job is None and state.error is None and redraws
+        assert preview._tick() == preview.BUSY_INTERVAL and state.job is not None and state.coarse
+        state.job._thread.join(timeout=60)  # the worker is done; the tick (not this test) collects the result
+        assert preview._tick() == preview.BUSY_INTERVAL
+        assert state.error is None and redraws
+        assert state.pixels.shape == (68, preview.PREVIEW_COARSE_WIDTH, 4)  # 384×216's aspect
+        # The same tick started the full-size trace of the unchanged view.
+        assert state.job is not None and not state.coarse
+        state.job._thread.join(timeout=60)
+        assert preview._tick() == preview.IDLE_INTERVAL
+        assert state.job is None and state.error is None
         pixels = state.pixels
         direct = preview.view_frame(scene, region, rv3d).compute()["combined"]
         assert pixels.shape == (270, 480, 4)
@@ -59,12 +65,12 @@ def test_live_preview_traces_the_view_on_a_worker_and_draws_it(scene, monkeypatc
         assert shader == ("IMAGE_SCENE_LINEAR_TO_REC709_SRGB" if linear else "IMAGE") and uniforms["image"] is texture
         assert (position, width, height) == ((0, 0), 384, 216)
 
-        preview._tick()
+        assert preview._tick() == preview.IDLE_INTERVAL
         assert state.job is None  # nothing changed: nothing traced
         hole.location.x = 3.0
         bpy.context.view_layer.update()
         preview._tick()
-        assert state.job is not None
+        assert state.job is not None and state.coarse
     finally:
         preview.stop()
     assert state.job is None and state.pixels is None
