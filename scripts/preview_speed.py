@@ -3,7 +3,8 @@ preview code (its timer step, worker thread and core trace), driven headless
 with a stand-in 3D view of the paper's two-hole scene (480×270 preview) whose
 view moves a little before each round, the timer's delays slept as Blender's
 timer would. For each round it measures, from the change, the time to the
-first picture and to the full-size one.
+first picture and to the full-size one, and how long each timer step held
+the main thread (Blender's UI thread).
 
 Two schedules run alternately in one process: the progressive one (a coarse
 frame first, then the full one; the timer looks every BUSY_INTERVAL while
@@ -37,6 +38,8 @@ PROGRESSIVE = {
     "BUSY_INTERVAL": preview.BUSY_INTERVAL,
     "IDLE_INTERVAL": preview.IDLE_INTERVAL,
 }
+# Seconds each timer step held the main thread (Blender's UI thread).
+TICKS: list[float] = []
 SINGLE = {"PREVIEW_COARSE_WIDTH": preview.PREVIEW_WIDTH, "BUSY_INTERVAL": 0.2, "IDLE_INTERVAL": 0.2}
 
 
@@ -53,7 +56,9 @@ def follow(view: Matrix, projection: Matrix, schedule: dict, timeout: float = 10
     start = time.perf_counter()
     first = None
     while time.perf_counter() - start < timeout:
+        tick = time.perf_counter()
         delay = preview._tick()
+        TICKS.append(time.perf_counter() - tick)
         if state.pixels is not before:
             first = first or time.perf_counter() - start
             if state.pixels.shape[1] == preview.PREVIEW_WIDTH:
@@ -97,6 +102,10 @@ def main() -> int:
             f"| {name} | {1e3 * statistics.median(first):.0f} ms | {1e3 * min(first):.0f} ms "
             f"| {1e3 * statistics.median(full):.0f} ms | {1e3 * min(full):.0f} ms |"
         )
+    print(
+        f"main thread per timer step, both schedules: median {1e3 * statistics.median(TICKS):.2f} ms, "
+        f"longest {1e3 * max(TICKS):.2f} ms ({len(TICKS)} steps)"
+    )
     return 0
 
 
