@@ -92,12 +92,9 @@ pub type PlaneFootprint = [[f64; 2]; 2];
 /// c·σ compositing, which is quadratic in c), and faint spiral streaks so the
 /// disk's rotation and its lensed images read clearly. The g⁴ beaming is
 /// applied by the compositor to emission only.
-pub fn procedural_disk(u: f64, v: f64, inner: f64, redshift: f64) -> [f32; 3] {
-    procedural_disk_filtered(u, v, inner, redshift, [[0.0; 2]; 2])
-}
-
-/// [`procedural_disk`] averaged over the parallelogram spanned by the
-/// in-plane steps `footprint` around (u, v). The streaks are the disk's only
+///
+/// At in-plane point (u, v), averaged over the parallelogram spanned by the
+/// in-plane steps `footprint` around it. The streaks are the disk's only
 /// fine detail (their phase s = 3φ + 4 ln r winds ever faster towards the
 /// hole and in the compressed higher-order images), and with s linear across
 /// the footprint their box average is exact: sin² s = (1 − cos 2s)/2, and
@@ -246,7 +243,7 @@ mod tests {
 
     /// The streaks' analytic box filter against a quadrature of their point
     /// values over the footprint's parallelogram (where s is not linear),
-    /// for footprints from a thousandth of the radius to a third of it.
+    /// for footprints from half a per cent of the radius to a third of it.
     #[test]
     fn streaks_filter_to_their_mean_over_the_footprint() {
         let cases: [((f64, f64), PlaneFootprint); 4] = [
