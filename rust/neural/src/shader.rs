@@ -830,6 +830,35 @@ impl<'a> NeuralShader<'a> {
             })
             .collect()
     }
+
+    /// [`LensShader::lens_records_within`] (`slack` 1: `lens_records_refining`).
+    fn records_refining(&self, dirs: &[DVec3], fallback_around: &[bool], slack: f64) -> Vec<RayRecord> {
+        let own_records = |d: &[DVec3]| self.serve(d, |rec, _| rec, |d| self.fallback_records(d, slack));
+        if !self.opts.fallback || !fallback_around.contains(&true) {
+            return own_records(dirs);
+        }
+        let pick = |want: bool| -> Vec<DVec3> { dirs.iter().zip(fallback_around).filter(|(_, &f)| f == want).map(|(&d, _)| d).collect() };
+        let (direct, own) = (pick(true), pick(false));
+        let t0 = Instant::now();
+        let direct_recs = self.fallback_records(&direct, slack);
+        self.counts.direct.fetch_add(direct.len() as u64, Ordering::Relaxed);
+        self.counts.fallback_ns.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        let own_recs = if own.is_empty() { Vec::new() } else { own_records(&own) };
+        let (mut direct_recs, mut own_recs) = (direct_recs.into_iter(), own_recs.into_iter());
+        let failed = || RayRecord {
+            status: RayStatus::Failed,
+            exit_point: self.classical.origin,
+            direction: DVec3::ZERO,
+            hole: 0,
+            hits: Vec::new(),
+            steps: 0,
+            evaluations: 0,
+            fallback: true,
+            clearance: f64::INFINITY,
+        };
+        // (Each shader answers every ray; `failed` only keeps the count if one did not.)
+        fallback_around.iter().map(|&f| if f { direct_recs.next() } else { own_recs.next() }.unwrap_or_else(failed)).collect()
+    }
 }
 
 impl RayShader for NeuralShader<'_> {
@@ -864,36 +893,5 @@ impl LensShader for NeuralShader<'_> {
     }
     fn shading(&self) -> &Shading<'_> {
         &self.classical.shading
-    }
-}
-
-impl NeuralShader<'_> {
-    /// [`LensShader::lens_records_within`] (`slack` 1: `lens_records_refining`).
-    fn records_refining(&self, dirs: &[DVec3], fallback_around: &[bool], slack: f64) -> Vec<RayRecord> {
-        let own_records = |d: &[DVec3]| self.serve(d, |rec, _| rec, |d| self.fallback_records(d, slack));
-        if !self.opts.fallback || !fallback_around.contains(&true) {
-            return own_records(dirs);
-        }
-        let pick = |want: bool| -> Vec<DVec3> { dirs.iter().zip(fallback_around).filter(|(_, &f)| f == want).map(|(&d, _)| d).collect() };
-        let (direct, own) = (pick(true), pick(false));
-        let t0 = Instant::now();
-        let direct_recs = self.fallback_records(&direct, slack);
-        self.counts.direct.fetch_add(direct.len() as u64, Ordering::Relaxed);
-        self.counts.fallback_ns.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
-        let own_recs = if own.is_empty() { Vec::new() } else { own_records(&own) };
-        let (mut direct_recs, mut own_recs) = (direct_recs.into_iter(), own_recs.into_iter());
-        let failed = || RayRecord {
-            status: RayStatus::Failed,
-            exit_point: self.classical.origin,
-            direction: DVec3::ZERO,
-            hole: 0,
-            hits: Vec::new(),
-            steps: 0,
-            evaluations: 0,
-            fallback: true,
-            clearance: f64::INFINITY,
-        };
-        // (Each shader answers every ray; `failed` only keeps the count if one did not.)
-        fallback_around.iter().map(|&f| if f { direct_recs.next() } else { own_recs.next() }.unwrap_or_else(failed)).collect()
     }
 }
