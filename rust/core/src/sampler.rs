@@ -640,13 +640,15 @@ impl MapBand<'_> {
             let Some(other) = slots[at(ni, nj)].as_ref().filter(|o| same_class(rec, o)) else { continue };
             for (a, b) in rec.hits.iter().zip(&other.hits) {
                 let plane = &disks[a.disk as usize].plane;
-                let radius = a.uv[0].hypot(a.uv[1]).max(plane.inner);
-                if plane.annulus_contains(a.uv) && (a.uv[0] - b.uv[0]).hypot(a.uv[1] - b.uv[1]) > DISK_FOOTPRINT_LIMIT * radius {
+                // Squared lengths: libm's hypot costs several times a sqrt.
+                let radius2 = (a.uv[0] * a.uv[0] + a.uv[1] * a.uv[1]).max(plane.inner * plane.inner);
+                let (du, dv) = (a.uv[0] - b.uv[0], a.uv[1] - b.uv[1]);
+                if plane.annulus_contains(a.uv) && du * du + dv * dv > DISK_FOOTPRINT_LIMIT * DISK_FOOTPRINT_LIMIT * radius2 {
                     return true;
                 }
             }
         }
-        footprints[at(i, j)].is_some_and(|f| f.iter().any(|[a, b]| (*b - *a).length() > SKY_FOOTPRINT_LIMIT))
+        footprints[at(i, j)].is_some_and(|f| f.iter().any(|[a, b]| (*b - *a).length_squared() > SKY_FOOTPRINT_LIMIT * SKY_FOOTPRINT_LIMIT))
     }
 
     /// The colours of the `marked` samples from `refine` × `refine` rays
