@@ -26,6 +26,9 @@ use gravlensx_core::render::{ClassicalShader, Images};
 use gravlensx_core::spacetime::Inverse;
 use gravlensx_core::{parse_camera, parse_scene, render, Method, Pass, Progress, RenderOptions, RenderStats, TraceSettings};
 
+mod common;
+use common::Args;
+
 /// The ring scene of `n` holes as scene-format JSON.
 fn ring(n: usize, width: usize, height: usize) -> serde_json::Value {
     let holes: Vec<serde_json::Value> = (0..n)
@@ -84,22 +87,14 @@ fn psnr(a: &[f32], b: &[f32]) -> f64 {
 }
 
 fn main() {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let flag = |name: &str| args.iter().position(|a| a == name).map(|i| args[i + 1].clone());
-    let valued = ["--holes", "--rounds", "--variants"];
-    let positional: Vec<&String> = args
-        .iter()
-        .enumerate()
-        .filter(|(i, a)| !a.starts_with("--") && (*i == 0 || !valued.contains(&args[i - 1].as_str())))
-        .map(|(_, a)| a)
-        .collect();
-    let width: usize = positional.first().map_or(480, |s| s.parse().expect("width"));
-    let height: usize = positional.get(1).map_or(270, |s| s.parse().expect("height"));
+    let args = Args::from_env(&["--holes", "--rounds", "--variants"]);
+    let (width, height): (usize, usize) = (args.nth(0, 480), args.nth(1, 270));
     let counts: Vec<usize> =
-        flag("--holes").map_or(vec![1, 2, 3, 4, 8], |s| s.split(',').map(|n| n.parse().expect("hole count")).collect());
-    let rounds: usize = flag("--rounds").map_or(2, |s| s.parse().expect("rounds"));
+        args.flag("--holes").map_or(vec![1, 2, 3, 4, 8], |s| s.split(',').map(|n| n.parse().expect("hole count")).collect());
+    let rounds: usize = args.parsed("--rounds", 2);
     let all = [("LU", Inverse::ScalarLu), ("auto", Inverse::Auto), ("Woodbury", Inverse::Woodbury)];
-    let variants: Vec<(&str, Inverse)> = flag("--variants")
+    let variants: Vec<(&str, Inverse)> = args
+        .flag("--variants")
         .map_or(vec!["LU".to_string(), "auto".to_string()], |s| s.split(',').map(String::from).collect())
         .iter()
         .map(|name| *all.iter().find(|v| v.0 == name).expect("variant: LU, auto or Woodbury"))

@@ -10,20 +10,16 @@
 
 use gravlensx_core::render::{ClassicalShader, Images};
 use gravlensx_core::stars::{add_to_passes, passes_for, StarField, SPHERE_SQUARE_DEGREES};
-use gravlensx_core::{parse_scene, render, MapSettings, Method, Pass, Progress, RenderOptions, Sampling, TraceSettings};
+use gravlensx_core::{render, MapSettings, Method, Pass, Progress, RenderOptions, Sampling, TraceSettings};
+
+mod common;
+use common::{scene_at, Args, DEFAULT_SCENE};
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let rounds: usize = args.iter().position(|a| a == "--rounds").map_or(3, |i| args[i + 1].parse().expect("rounds"));
-    let numbers: Vec<usize> =
-        args.iter().enumerate().skip(1).filter(|(i, _)| args[i - 1] != "--rounds").filter_map(|(_, a)| a.parse().ok()).collect();
-    let (width, height) = (numbers.first().copied().unwrap_or(1920), numbers.get(1).copied().unwrap_or(1080));
-    let text = std::fs::read_to_string("examples/two_black_holes.json").expect("run from the repository root");
-    let mut json: serde_json::Value = serde_json::from_str(&text).expect("scene JSON");
-    json["camera"]["width"] = width.into();
-    json["camera"]["height"] = height.into();
-    let scene = parse_scene(&json.to_string(), None).expect("scene");
-    let camera = scene.camera.clone().expect("camera");
+    let args = Args::from_env(&["--rounds"]);
+    let rounds: usize = args.parsed("--rounds", 3);
+    let (width, height): (u64, u64) = (args.nth(0, 1920), args.nth(1, 1080));
+    let (scene, camera) = scene_at(DEFAULT_SCENE, width, height);
     let field = StarField { density: 1e5 / SPHERE_SQUARE_DEGREES, ..Default::default() };
     let passes = passes_for(&[Pass::Combined]);
     let opts = RenderOptions { passes: passes.clone(), samples: 1, sampling: Sampling::Map(MapSettings::default()) };
