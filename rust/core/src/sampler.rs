@@ -725,8 +725,8 @@ impl MapBand<'_> {
                             })
                             .collect()
                     };
-                    let filter = self.settings.filter;
-                    let exits: Vec<Option<DVec3>> = sub.iter().map(|r| if filter { self.sky_exit(r) } else { None }).collect();
+                    let (filter_sky, filter_disks) = (self.settings.filter && shading.need_sky, self.settings.filter && shading.need_disk);
+                    let exits: Vec<Option<DVec3>> = sub.iter().map(|r| if filter_sky { self.sky_exit(r) } else { None }).collect();
                     let mut on_disks = Vec::new();
                     // A ray that failed says nothing of the sample's colour: it
                     // is left out (the sample's own ray never failed: failed
@@ -737,7 +737,7 @@ impl MapBand<'_> {
                         .map(|s| {
                             let at_sub = (s % n, s / n);
                             let footprint = grid_footprint(&|a, b| exits[b * n + a], at_sub, n, (0, n - 1));
-                            if filter {
+                            if filter_disks {
                                 self.disk_footprints(&|a, b| Some(&sub[b * n + a]), at_sub, n, (0, n - 1), &mut on_disks);
                             }
                             shading.shade_record(&sub[s], footprint, &on_disks, shading.doppler(dirs[s]))
@@ -855,18 +855,22 @@ impl MapBand<'_> {
             .pixel_order(rows)
             .map(|(i, j)| {
                 let rec = slots[at(i, j)].as_ref().expect("the map covers every sample of its band");
-                let footprint = footprints.get(at(i, j)).copied().flatten();
+                let colour = if marked.get(next) == Some(&(i, j)) {
+                    next += 1;
+                    refined[next - 1].as_ref()
+                } else {
+                    None
+                };
                 let doppler = if shading.observer.is_some() { shading.doppler(self.grid.direction(i, j)) } else { 1.0 };
+                // A refined colour replaces this one: no filter is worth running for it.
+                let footprint = if colour.is_none() { footprints.get(at(i, j)).copied().flatten() } else { None };
                 on_disks.clear();
-                if filter_disks && !rec.hits.is_empty() {
+                if filter_disks && colour.is_none() && !rec.hits.is_empty() {
                     self.disk_footprints(&|i, j| slots[at(i, j)].as_ref(), (i, j), self.grid.width(), span, &mut on_disks);
                 }
                 let mut sample = shading.shade_record(rec, footprint, &on_disks, doppler);
-                if marked.get(next) == Some(&(i, j)) {
-                    if let Some(colour) = &refined[next] {
-                        sample.take_colour(colour);
-                    }
-                    next += 1;
+                if let Some(colour) = colour {
+                    sample.take_colour(colour);
                 }
                 sample
             })
