@@ -115,18 +115,19 @@ fn refined_samples_keep_the_passes_consistent_and_their_own_geometry() {
 fn disks_are_filtered_over_their_footprints() {
     let (mut scene, camera) = two_holes();
     let passes = [Pass::Combined, Pass::Alpha];
-    let procedural = |scene: &Scene| {
+    // The default render and the unfiltered one of a scene.
+    let renders = |scene: &Scene| {
         let (default, _) = render_map(scene, &camera, MapSettings::default(), &passes);
         let (plain, _) = render_map(scene, &camera, MapSettings { filter: false, ..Default::default() }, &passes);
         (default, plain)
     };
-    let (default_procedural, plain_procedural) = procedural(&scene);
+    let (default_procedural, plain_procedural) = renders(&scene);
     let side = 1024;
     let checker = (0..side * side).map(|k| if ((k % side) / 4 + (k / side) / 4) % 2 == 0 { [0.6f32, 0.45, 0.3] } else { [0.05; 3] });
     for disk in &mut scene.disks {
         disk.look.texture = Some(gravlensx_core::texture::Texture::new(side, side, checker.clone().collect()));
     }
-    let (default, plain) = procedural(&scene);
+    let (default, plain) = renders(&scene);
 
     // The pixels where the disks are more than half opaque.
     let alpha = pass(&default, Pass::Alpha);
