@@ -288,6 +288,12 @@ fn lagrange(xs: &[usize; 3], n: usize, x: usize) -> [f64; 3] {
     w
 }
 
+/// Where sub-ray `s` of `n` × `n` (row by row) lies in its sample's area,
+/// (0, 0) to (1, 1): the centres of an n × n grid.
+fn sub_offset(n: usize, s: usize) -> (f64, f64) {
+    (((s % n) as f64 + 0.5) / n as f64, ((s / n) as f64 + 0.5) / n as f64)
+}
+
 /// Two records can share a cell: same status, same capturing hole when
 /// captured, same object when they met a surface, and the same sequence of
 /// disk planes crossed near their annuli. (So a silhouette splits cells
@@ -673,8 +679,7 @@ impl MapBand<'_> {
         // Traced rays are the costly ones, at the edges of shadows: one
         // fewer per axis there.
         let per_axis = |interpolated: bool| if interpolated { self.settings.refine } else { (self.settings.refine - 1).max(2) };
-        let offset = |n: usize, s: usize| (((s % n) as f64 + 0.5) / n as f64, ((s / n) as f64 + 0.5) / n as f64);
-        let inside = |(i, j): (usize, usize), n: usize| (0..n * n).map(move |s| self.grid.direction_within(i, j, offset(n, s)));
+        let inside = |(i, j): (usize, usize), n: usize| (0..n * n).map(move |s| self.grid.direction_within(i, j, sub_offset(n, s)));
         let get = |i: usize, j: usize| slots[at(i, j)].as_ref();
         let smooth_around = |i: usize, j: usize| {
             let rec = get(i, j).expect("marked samples have records");
@@ -685,25 +690,11 @@ impl MapBand<'_> {
                 && (j - 1..=j + 1).all(|nj| (i - 1..=i + 1).all(|ni| get(ni, nj).is_some_and(|r| same_class(rec, r))))
         };
         let interpolated: Vec<bool> = marked.iter().map(|&(i, j)| smooth_around(i, j)).collect();
-        // With an odd count per axis, the middle ray is the sample's own.
-        let own = |n: usize, s: usize| n % 2 == 1 && s == n * n / 2;
         let n_traced = per_axis(false);
-        // Each ray to trace, and whether it lies inside a fallback record (the
-        // shader's fallback then traces it at once).
-        let (want, fallback): (Vec<DVec3>, Vec<bool>) = marked
-            .iter()
-            .zip(&interpolated)
-            .filter(|(_, &interp)| !interp)
-            .flat_map(|(&(i, j), _)| {
-                let in_fallback = get(i, j).is_some_and(|r| r.fallback);
-                inside((i, j), n_traced).enumerate().filter(|&(s, _)| !own(n_traced, s)).map(move |(_, d)| (d, in_fallback))
-            })
-            .unzip();
-        let slack = self.settings.refine_slack;
-        let mut traced = self.film.timed(Stage::Integration, || self.shader.lens_records_within(&want, &fallback, slack)).into_iter();
-        for r in traced.as_slice() {
-            self.film.count_traced(r.steps as u64, r.evaluations as u64);
-        }
+        let traced_samples: Vec<(usize, usize)> =
+            marked.iter().zip(&interpolated).filter(|(_, &interp)| !interp).map(|(&at, _)| at).collect();
+        let sub_rays = self.trace_sub_rays(&traced_samples, n_traced, slots, at);
+        let mut traced = sub_rays.into_iter();
         let shading = self.shader.shading();
         self.film.timed(Stage::Shading, || {
             marked
@@ -713,17 +704,9 @@ impl MapBand<'_> {
                     let n = per_axis(interp);
                     let dirs: Vec<DVec3> = inside((i, j), n).collect();
                     let sub: Vec<RayRecord> = if interp {
-                        (0..n * n).map(|s| self.interpolate_within(i, j, offset(n, s), dirs[s], slots, at)).collect()
+                        (0..n * n).map(|s| self.interpolate_within(i, j, sub_offset(n, s), dirs[s], slots, at)).collect()
                     } else {
-                        (0..n * n)
-                            .map(|s| {
-                                if own(n, s) {
-                                    get(i, j).expect("marked samples have records").clone()
-                                } else {
-                                    traced.next().expect("a traced ray for every one asked")
-                                }
-                            })
-                            .collect()
+                        traced.next().expect("sub-rays for every traced sample")
                     };
                     let (filter_sky, filter_disks) = (self.settings.filter && shading.need_sky, self.settings.filter && shading.need_disk);
                     let exits: Vec<Option<DVec3>> = sub.iter().map(|r| if filter_sky { self.sky_exit(r) } else { None }).collect();
@@ -749,6 +732,89 @@ impl MapBand<'_> {
         })
     }
 
+    /// The `n` × `n` records inside each of `samples` (row by row at
+    /// [`sub_offset`]; with n odd, the middle one is the sample's own ray).
+    /// With n odd they are traced in two rounds: first the rays at even
+    /// positions on both axes (the four corners, for n = 3), then those of
+    /// the rest whose even neighbours do not all show what the sample's own
+    /// ray shows ([`same_class`] and [`looks_alike`]). The others are
+    /// blended from those neighbours: an edge passes between rays that
+    /// agree only where it cuts a sliver off the sample.
+    fn trace_sub_rays(
+        &self,
+        samples: &[(usize, usize)],
+        n: usize,
+        slots: &[Option<RayRecord>],
+        at: &dyn Fn(usize, usize) -> usize,
+    ) -> Vec<Vec<RayRecord>> {
+        let own = |k: usize| slots[at(samples[k].0, samples[k].1)].as_ref().expect("marked samples have records");
+        let own_index = (n % 2 == 1).then_some(n * n / 2);
+        let even = |s: usize| (s % n).is_multiple_of(2) && (s / n).is_multiple_of(2);
+        // The even positions around position s (s itself where it is even).
+        let around = |s: usize| {
+            let axis = |c: usize| if c % 2 == 1 { vec![c - 1, c + 1] } else { vec![c] };
+            axis(s / n).into_iter().flat_map(|b| axis(s % n).into_iter().map(move |a| b * n + a)).collect::<Vec<usize>>()
+        };
+        let mut subs: Vec<Vec<Option<RayRecord>>> =
+            (0..samples.len()).map(|k| (0..n * n).map(|s| (Some(s) == own_index).then(|| own(k).clone())).collect()).collect();
+        let in_fallback: Vec<bool> = (0..samples.len()).map(|k| own(k).fallback).collect();
+        let round = (samples, n, in_fallback.as_slice());
+        self.trace_into(&mut subs, round, &|_, s| own_index.is_none() || even(s));
+        let disks = &self.shader.shading().scene.disks;
+        let blendable: Vec<Vec<bool>> = subs
+            .iter()
+            .enumerate()
+            .map(|(k, sub)| {
+                let alike = |q: usize| sub[q].as_ref().is_some_and(|r| same_class(r, own(k)) && looks_alike(r, own(k), disks));
+                (0..n * n).map(|s| own_index.is_some() && around(s).into_iter().all(alike)).collect()
+            })
+            .collect();
+        self.trace_into(&mut subs, round, &|k, s| !blendable[k][s]);
+        subs.into_iter()
+            .map(|sub| {
+                (0..n * n)
+                    .map(|s| {
+                        sub[s].clone().unwrap_or_else(|| {
+                            let parts: Vec<&RayRecord> =
+                                around(s).into_iter().map(|q| sub[q].as_ref().expect("the even sub-rays are traced")).collect();
+                            let w = 1.0 / parts.len() as f64;
+                            self.blend(&parts.iter().map(|&r| (r, w)).collect::<Vec<_>>())
+                        })
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// Traces the sub-rays still missing in `subs` (those of `samples[k]`,
+    /// `n` × `n` each, at position s where `wanted(k, s)`) at the
+    /// refinement's tolerance; `in_fallback[k]` says whether samples[k] is
+    /// a fallback record (the shader's fallback then traces its rays at once).
+    fn trace_into(
+        &self,
+        subs: &mut [Vec<Option<RayRecord>>],
+        (samples, n, in_fallback): (&[(usize, usize)], usize, &[bool]),
+        wanted: &dyn Fn(usize, usize) -> bool,
+    ) {
+        let asked: Vec<(usize, usize)> = subs
+            .iter()
+            .enumerate()
+            .flat_map(|(k, sub)| sub.iter().enumerate().filter(move |(s, r)| r.is_none() && wanted(k, *s)).map(move |(s, _)| (k, s)))
+            .collect();
+        if asked.is_empty() {
+            return;
+        }
+        let dirs: Vec<DVec3> =
+            asked.iter().map(|&(k, s)| self.grid.direction_within(samples[k].0, samples[k].1, sub_offset(n, s))).collect();
+        let fallback: Vec<bool> = asked.iter().map(|&(k, _)| in_fallback[k]).collect();
+        let slack = self.settings.refine_slack;
+        let traced = self.film.timed(Stage::Integration, || self.shader.lens_records_within(&dirs, &fallback, slack));
+        for (&(k, s), r) in asked.iter().zip(traced) {
+            self.film.count_traced(r.steps as u64, r.evaluations as u64);
+            subs[k][s] = Some(r);
+        }
+    }
+
     /// The record of the ray along `dir`, through the point `(ox, oy)` of
     /// sample (i, j)'s area: bilinear among the four samples around it
     /// (which share the sample's class), as [`MapBand::fill`] interpolates
@@ -768,32 +834,44 @@ impl MapBand<'_> {
         let (wx, wy) = (tx.abs(), ty.abs());
         let quad = [((i, j), (1.0 - wx) * (1.0 - wy)), ((ni, j), wx * (1.0 - wy)), ((i, nj), (1.0 - wx) * wy), ((ni, nj), wx * wy)];
         let get = |i: usize, j: usize| slots[at(i, j)].as_ref().expect("the neighbours of an interpolated sample have records");
-        let mut rec = get(i, j).clone();
+        let mut rec = self.blend(&quad.map(|((qi, qj), w)| (get(qi, qj), w)));
+        if rec.status == RayStatus::Sky {
+            // On the sky, the departures from the straight lines are what is
+            // smooth across the map's samples.
+            let (mut exit, mut direction) = (DVec3::ZERO, DVec3::ZERO);
+            for &((qi, qj), w) in &quad {
+                let (e, d) = self.residual(get(qi, qj), qi, qj);
+                exit += w * e;
+                direction += w * d;
+            }
+            let sky = &self.shader.shading().scene.sky;
+            let (se, sd) = self.straight_along(dir);
+            rec.exit_point = sky.center + sky.radius * (se + exit).normalize_or_zero();
+            rec.direction = (sd + direction).normalize_or_zero();
+        }
+        rec
+    }
+
+    /// The weighted mean of records of one class ([`same_class`]; weights
+    /// summing to 1): their points on the sky sphere or a surface and their
+    /// directions, each disk crossing's in-plane point and redshift; the
+    /// first record's class and flags, no steps of its own.
+    fn blend(&self, parts: &[(&RayRecord, f64)]) -> RayRecord {
+        let mut rec = parts[0].0.clone();
         rec.steps = 0;
         rec.evaluations = 0;
-        match rec.status {
-            RayStatus::Sky => {
-                let (mut exit, mut direction) = (DVec3::ZERO, DVec3::ZERO);
-                for &((qi, qj), w) in &quad {
-                    let (e, d) = self.residual(get(qi, qj), qi, qj);
-                    exit += w * e;
-                    direction += w * d;
-                }
-                let sky = &self.shader.shading().scene.sky;
-                let (se, sd) = self.straight_along(dir);
-                rec.exit_point = sky.center + sky.radius * (se + exit).normalize_or_zero();
-                rec.direction = (sd + direction).normalize_or_zero();
-            }
-            RayStatus::Hit => {
-                rec.exit_point = quad.iter().map(|&((qi, qj), w)| w * get(qi, qj).exit_point).sum();
-                rec.direction = quad.iter().map(|&((qi, qj), w)| w * get(qi, qj).direction).sum::<DVec3>().normalize_or_zero();
-            }
-            _ => {}
+        if matches!(rec.status, RayStatus::Sky | RayStatus::Hit) {
+            rec.exit_point = parts.iter().map(|&(r, w)| w * r.exit_point).sum();
+            rec.direction = parts.iter().map(|&(r, w)| w * r.direction).sum::<DVec3>().normalize_or_zero();
+        }
+        if rec.status == RayStatus::Sky {
+            let sky = &self.shader.shading().scene.sky;
+            rec.exit_point = sky.center + sky.radius * (rec.exit_point - sky.center).normalize_or_zero();
         }
         for (h, hit) in rec.hits.iter_mut().enumerate() {
             let (mut uv, mut redshift) = ([0.0; 2], 0.0);
-            for &((qi, qj), w) in &quad {
-                let q = &get(qi, qj).hits[h];
+            for &(r, w) in parts {
+                let q = &r.hits[h];
                 uv = [uv[0] + w * q.uv[0], uv[1] + w * q.uv[1]];
                 redshift += w * q.redshift;
             }
