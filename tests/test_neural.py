@@ -114,6 +114,38 @@ def test_neural_renders_through_the_lensing_map(scene, fields):
         assert (mapped.stats["fallback_seconds"] > 0) == fallback
 
 
+def test_neural_renders_draw_point_stars_through_a_moving_camera(scene, fields):
+    # Stars are splatted from a render's own passes, and a moving camera
+    # aberrates its rays before the fields see them. The test preset is a few
+    # pixels off at this size, so its spot checks flag most rays and the
+    # fallback traces them (rust/neural/tests/neural/render.rs checks the
+    # trusted ones ray by ray with the camera's Doppler factor): with
+    # fallback, a fly-by with stars matches the classical one, star flux
+    # included; alone, the fields keep their stated floor (13 dB).
+    starry = dict(scene, sky=dict(scene["sky"], stars={"density": 2.0, "brightness": 20.0, "seed": 7}))
+    still = small(scene, 96, 54)
+    cam = dict(still, motion={"type": "velocity", "velocity": [0.3, 0.0, 0.0]})
+    kw: dict[str, Any] = dict(passes=["combined"], sampling="full")
+    neural = {
+        s: gravlensx.render(sky, cam, method="neural", fields=fields, **kw)
+        for s, sky in (("stars", starry), ("none", scene))
+    }
+    classical = {s: gravlensx.render(sky, cam, **kw) for s, sky in (("stars", starry), ("none", scene))}
+    assert psnr(neural["stars"]["combined"], classical["stars"]["combined"]) > 30.0
+    n, c = neural["stars"].stats["star_images"], classical["stars"].stats["star_images"]
+    assert c > 1000 and abs(n - c) <= 0.01 * c, (n, c)
+    star_flux = {
+        k: float((r["stars"]["combined"] - r["none"]["combined"])[..., :3].sum())
+        for k, r in (("n", neural), ("c", classical))
+    }
+    assert abs(star_flux["n"] / star_flux["c"] - 1) < 0.01, star_flux
+    alone = gravlensx.render(starry, cam, method="neural", fields=fields, fallback=False, **kw)
+    assert psnr(alone["combined"], classical["stars"]["combined"]) >= 13.0
+    # The motion shows: aberration and Doppler change the picture.
+    assert psnr(classical["stars"]["combined"], gravlensx.render(starry, still, **kw)["combined"]) < 20.0
+    assert np.isfinite(neural["stars"]["combined"]).all()
+
+
 def test_every_pass_and_the_panorama_camera_render(scene, fields):
     cam = dict(small(scene, 48, 24), type="equirectangular")
     cam.pop("vfov_deg", None)

@@ -4,6 +4,7 @@
 
 use glam::DVec3;
 use gravlensx_core::camera::Camera;
+use gravlensx_core::observer::Motion;
 use gravlensx_core::render::{ClassicalShader, Pass};
 use gravlensx_core::sampler::{MapSettings, Sampling};
 use gravlensx_core::scene::Scene;
@@ -249,4 +250,40 @@ fn near_rays_still_inside_after_a_window_are_followed_not_called_captured() {
     // Within a half (32 classically; one window's reach gives some 85).
     assert!(captured.abs_diff(truth) * 2 <= truth, "{captured} captured, classically {truth}");
     assert!(captured_short > captured + truth / 2, "{captured_short} vs {captured}");
+}
+
+#[test]
+fn a_moving_camera_aberrates_and_shifts_neural_rays_as_it_does_classical_ones() {
+    // The camera aberrates its pixels' directions and the shading applies
+    // its Doppler factor, so the fields only ever see aberrated directions:
+    // with fallback, each ray's sample is the classical shading, shifted by
+    // the camera's factor, of its neural record or of the classical ray.
+    let scene = two_holes();
+    let still = camera(&scene, 48, 27);
+    let mut cam = still.clone();
+    cam.motion = Motion::Velocity(0.5 * still.rotation.x_axis);
+    cam.shift_light = true;
+    scene.check_camera(&mut cam, "camera").unwrap();
+    let dirs = pixel_dirs(&cam);
+    let turned = dirs.iter().zip(pixel_dirs(&still)).map(|(a, b)| a.angle_between(b)).fold(0.0, f64::max);
+    assert!(turned > 0.3, "aberration turned the pixels by at most {turned} rad");
+    let f = fields();
+    let sh = NeuralShader::new(f, &scene, &cam, &[Pass::Combined], options(true));
+    let tracer = ClassicalShader::new(&scene, &cam, &[Pass::Combined], TraceSettings::new(Method::Adaptive));
+    let (lo, hi) = dirs.iter().map(|&d| tracer.shading.doppler(d)).fold((f64::MAX, 0.0f64), |(lo, hi), g| (lo.min(g), hi.max(g)));
+    assert!(lo < 0.8 && hi > 1.2, "Doppler factors {lo}..{hi} across the frame at 0.5 c");
+    let traced = checked(&sh, &dirs);
+    let flagged = traced.iter().filter(|t| t.1.is_some()).count();
+    eprintln!("moving camera: {flagged} of {} rays flagged, Doppler {lo:.3}..{hi:.3}", dirs.len());
+    assert!(flagged > 0 && flagged < dirs.len(), "{flagged} of {} flagged", dirs.len());
+    let samples = sh.shade_rays(&dirs);
+    for ((t, s), &d) in traced.iter().zip(&samples).zip(&dirs) {
+        let expect = match t.1 {
+            Some(_) => tracer.shade(d),
+            None => tracer.shading.shade_record(&t.0, None, &[], tracer.shading.doppler(d)),
+        };
+        assert_eq!((s.rgb, s.status, s.position), (expect.rgb, expect.status, expect.position), "flag {:?}", t.1);
+    }
+    let p = psnr(&neural(f, &scene, &cam, true).0, &classical(&scene, &cam));
+    assert!(p > 14.0, "moving camera, neural with fallback against classical: {p:.2} dB");
 }
