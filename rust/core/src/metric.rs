@@ -189,94 +189,56 @@ pub fn kerr_schild_raise(f: &[f64], l: &[DVec3], p: [f64; 4], want_gtt: bool) ->
 /// pivot candidate (the same pivot as taking the row maximum first).
 #[inline(always)]
 pub fn woodbury<T: Real, const N: usize>(f: [T; N], l: [V3<T>; N], p: [T; 4]) -> ([T; 4], T, T::Mask) {
-    let one = T::splat(1.0);
-    // Two right-hand sides: F Lᵀ η p and F Lᵀ η e_t.
-    let ps = V3::new(p[1], p[2], p[3]);
-    let mut m = [[one; N]; N];
-    let mut b = [[one; 2]; N];
-    let mut scale = [one; N];
-    for j in 0..N {
-        for k in 0..N {
-            if j != k {
-                m[j][k] = f[j] * (l[j].dot(l[k]) - one);
-                scale[j] = scale[j].max(m[j][k].abs());
-            }
-        }
-        b[j] = [f[j] * (l[j].dot(ps) - p[0]), -f[j]];
-    }
-    let mut ok = T::ge(one, T::splat(0.0));
-    let mut inv_d = [one; N];
-    for c in 0..N {
-        for i in c + 1..N {
-            let swap = m[i][c].abs().gt(m[c][c].abs());
-            for k in 0..N {
-                let (u, w) = (m[c][k], m[i][k]);
-                m[c][k] = T::select(swap, w, u);
-                m[i][k] = T::select(swap, u, w);
-            }
-            for k in 0..2 {
-                let (u, w) = (b[c][k], b[i][k]);
-                b[c][k] = T::select(swap, w, u);
-                b[i][k] = T::select(swap, u, w);
-            }
-            let (u, w) = (scale[c], scale[i]);
-            scale[c] = T::select(swap, w, u);
-            scale[i] = T::select(swap, u, w);
-        }
-        let d = m[c][c];
-        ok = T::and(ok, d.abs().ge(T::splat(WOODBURY_MIN_PIVOT) * scale[c]));
-        inv_d[c] = one / d;
-        for i in c + 1..N {
-            let q = m[i][c] * inv_d[c];
-            for k in c + 1..N {
-                m[i][k] = m[i][k] - q * m[c][k];
-            }
-            b[i][0] = b[i][0] - q * b[c][0];
-            b[i][1] = b[i][1] - q * b[c][1];
-        }
-    }
-    let mut y = [[one; 2]; N];
-    for i in (0..N).rev() {
-        let mut s = b[i];
-        for k in i + 1..N {
-            s[0] = s[0] - m[i][k] * y[k][0];
-            s[1] = s[1] - m[i][k] * y[k][1];
-        }
-        y[i] = [s[0] * inv_d[i], s[1] * inv_d[i]];
-    }
-    let mut v = [-p[0], p[1], p[2], p[3]];
-    let mut gtt = -one;
-    for k in 0..N {
-        v[0] = v[0] + y[k][0];
-        v[1] = v[1] - y[k][0] * l[k].x;
-        v[2] = v[2] - y[k][0] * l[k].y;
-        v[3] = v[3] - y[k][0] * l[k].z;
-        gtt = gtt + y[k][1];
-    }
-    (v, gtt, ok)
+    let mut m = [[T::splat(1.0); N]; N];
+    let mut rows = [WoodburyRow::new(); N];
+    woodbury_in(&f, &l, p, m.as_flattened_mut(), &mut rows)
 }
 
 /// `woodbury` for a hole count known only at run time, on heap buffers: the
-/// same operations in the same order, so it gives `woodbury::<T, N>`'s bits.
+/// same code ([`woodbury_in`]), so it gives `woodbury::<T, N>`'s bits.
 pub fn woodbury_dyn<T: Real>(f: &[T], l: &[V3<T>], p: [T; 4]) -> ([T; 4], T, T::Mask) {
     let n = f.len();
+    woodbury_in(f, l, p, &mut vec![T::splat(1.0); n * n], &mut vec![WoodburyRow::new(); n])
+}
+
+/// What Woodbury's elimination keeps per row of M besides the row itself.
+#[derive(Clone, Copy)]
+struct WoodburyRow<T> {
+    /// The two right-hand sides' entries.
+    rhs: [T; 2],
+    /// The row's largest off-diagonal entry (the diagonal is 1).
+    scale: T,
+    inv_pivot: T,
+    /// The two solutions' entries.
+    y: [T; 2],
+}
+
+impl<T: Real> WoodburyRow<T> {
+    fn new() -> Self {
+        let one = T::splat(1.0);
+        WoodburyRow { rhs: [one; 2], scale: one, inv_pivot: one, y: [one; 2] }
+    }
+}
+
+/// Woodbury's elimination for n = `f.len()` holes in the caller's buffers:
+/// `m` (n × n, row j at `m[j * n..]`) and `rows` (n). Inlined into
+/// `woodbury::<T, N>`, where n is a constant and the loops unroll.
+#[inline(always)]
+fn woodbury_in<T: Real>(f: &[T], l: &[V3<T>], p: [T; 4], m: &mut [T], rows: &mut [WoodburyRow<T>]) -> ([T; 4], T, T::Mask) {
+    let n = f.len();
     let one = T::splat(1.0);
+    // Two right-hand sides: F Lᵀ η p and F Lᵀ η e_t.
     let ps = V3::new(p[1], p[2], p[3]);
-    // Row j of M is m[j * n..(j + 1) * n].
-    let mut m = vec![one; n * n];
-    let mut b = vec![[one; 2]; n];
-    let mut scale = vec![one; n];
     for j in 0..n {
         for k in 0..n {
             if j != k {
                 m[j * n + k] = f[j] * (l[j].dot(l[k]) - one);
-                scale[j] = scale[j].max(m[j * n + k].abs());
+                rows[j].scale = rows[j].scale.max(m[j * n + k].abs());
             }
         }
-        b[j] = [f[j] * (l[j].dot(ps) - p[0]), -f[j]];
+        rows[j].rhs = [f[j] * (l[j].dot(ps) - p[0]), -f[j]];
     }
     let mut ok = T::ge(one, T::splat(0.0));
-    let mut inv_d = vec![one; n];
     for c in 0..n {
         for i in c + 1..n {
             let swap = m[i * n + c].abs().gt(m[c * n + c].abs());
@@ -285,44 +247,40 @@ pub fn woodbury_dyn<T: Real>(f: &[T], l: &[V3<T>], p: [T; 4]) -> ([T; 4], T, T::
                 m[c * n + k] = T::select(swap, w, u);
                 m[i * n + k] = T::select(swap, u, w);
             }
-            for k in 0..2 {
-                let (u, w) = (b[c][k], b[i][k]);
-                b[c][k] = T::select(swap, w, u);
-                b[i][k] = T::select(swap, u, w);
-            }
-            let (u, w) = (scale[c], scale[i]);
-            scale[c] = T::select(swap, w, u);
-            scale[i] = T::select(swap, u, w);
+            let (u, w) = (rows[c], rows[i]);
+            rows[c].rhs = [T::select(swap, w.rhs[0], u.rhs[0]), T::select(swap, w.rhs[1], u.rhs[1])];
+            rows[i].rhs = [T::select(swap, u.rhs[0], w.rhs[0]), T::select(swap, u.rhs[1], w.rhs[1])];
+            rows[c].scale = T::select(swap, w.scale, u.scale);
+            rows[i].scale = T::select(swap, u.scale, w.scale);
         }
         let d = m[c * n + c];
-        ok = T::and(ok, d.abs().ge(T::splat(WOODBURY_MIN_PIVOT) * scale[c]));
-        inv_d[c] = one / d;
+        ok = T::and(ok, d.abs().ge(T::splat(WOODBURY_MIN_PIVOT) * rows[c].scale));
+        rows[c].inv_pivot = one / d;
         for i in c + 1..n {
-            let q = m[i * n + c] * inv_d[c];
+            let q = m[i * n + c] * rows[c].inv_pivot;
             for k in c + 1..n {
                 m[i * n + k] = m[i * n + k] - q * m[c * n + k];
             }
-            b[i][0] = b[i][0] - q * b[c][0];
-            b[i][1] = b[i][1] - q * b[c][1];
+            let rc = rows[c].rhs;
+            rows[i].rhs = [rows[i].rhs[0] - q * rc[0], rows[i].rhs[1] - q * rc[1]];
         }
     }
-    let mut y = vec![[one; 2]; n];
     for i in (0..n).rev() {
-        let mut s = b[i];
+        let mut s = rows[i].rhs;
         for k in i + 1..n {
-            s[0] = s[0] - m[i * n + k] * y[k][0];
-            s[1] = s[1] - m[i * n + k] * y[k][1];
+            s[0] = s[0] - m[i * n + k] * rows[k].y[0];
+            s[1] = s[1] - m[i * n + k] * rows[k].y[1];
         }
-        y[i] = [s[0] * inv_d[i], s[1] * inv_d[i]];
+        rows[i].y = [s[0] * rows[i].inv_pivot, s[1] * rows[i].inv_pivot];
     }
     let mut v = [-p[0], p[1], p[2], p[3]];
     let mut gtt = -one;
-    for k in 0..n {
-        v[0] = v[0] + y[k][0];
-        v[1] = v[1] - y[k][0] * l[k].x;
-        v[2] = v[2] - y[k][0] * l[k].y;
-        v[3] = v[3] - y[k][0] * l[k].z;
-        gtt = gtt + y[k][1];
+    for (row, lk) in rows.iter().zip(l) {
+        v[0] = v[0] + row.y[0];
+        v[1] = v[1] - row.y[0] * lk.x;
+        v[2] = v[2] - row.y[0] * lk.y;
+        v[3] = v[3] - row.y[0] * lk.z;
+        gtt = gtt + row.y[1];
     }
     (v, gtt, ok)
 }
