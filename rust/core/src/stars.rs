@@ -365,8 +365,7 @@ fn quad_images(
     let (Some(e00), Some(e10), Some(e01), Some(e11)) = (at(col, row), at(col + 1, row), at(col, row + 1), at(col + 1, row + 1)) else {
         return;
     };
-    let Some(centre) = (e00 + e10 + e01 + e11).try_normalize() else { return };
-    let cos_spread = centre.dot(e00).min(centre.dot(e10)).min(centre.dot(e01)).min(centre.dot(e11));
+    let Some((centre, cos_spread)) = cap(hits, col..col + 1, row..row + 1) else { return };
     if !(cos_spread > cos_max_spread) {
         return;
     }
