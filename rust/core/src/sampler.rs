@@ -1124,17 +1124,18 @@ impl MapBand<'_> {
                     let wx = lagrange(&xn, nx, i);
                     let mut exit = DVec3::ZERO;
                     let mut dir = DVec3::ZERO;
-                    let mut hits = vec![[0.0f64; 3]; rec.hits.len()];
+                    for h in rec.hits.iter_mut() {
+                        (h.uv, h.redshift) = ([0.0; 2], 0.0);
+                    }
                     for b in 0..ny {
                         for a in 0..nx {
                             let w = wx[a] * wy[b];
                             let (e, d, hs) = &node_vals[b * nx + a];
                             exit += w * *e;
                             dir += w * *d;
-                            for (acc, h) in hits.iter_mut().zip(hs) {
-                                for k in 0..3 {
-                                    acc[k] += w * h[k];
-                                }
+                            for (h, v) in rec.hits.iter_mut().zip(hs) {
+                                h.uv = [h.uv[0] + w * v[0], h.uv[1] + w * v[1]];
+                                h.redshift += w * v[2];
                             }
                         }
                     }
@@ -1145,10 +1146,6 @@ impl MapBand<'_> {
                     } else if rec.status == RayStatus::Hit {
                         rec.exit_point = exit;
                         rec.direction = dir.normalize_or_zero();
-                    }
-                    for (h, v) in rec.hits.iter_mut().zip(hits) {
-                        h.uv = [v[0], v[1]];
-                        h.redshift = v[2];
                     }
                 }
                 slots[at(i, j)] = Some(rec);
