@@ -73,10 +73,11 @@ impl Camera {
     /// The direction the image point (fx, fy) looks along in the camera's
     /// own frame, world axes (`direction` before aberration).
     pub fn frame_direction(&self, fx: f64, fy: f64) -> DVec3 {
+        // The rotation is orthonormal: one normalisation, after it, suffices.
         let local = match self.projection {
             Projection::Pinhole { .. } => {
                 let (x, y) = self.image_plane(fx, fy);
-                DVec3::new(x, y, -1.0).normalize()
+                DVec3::new(x, y, -1.0)
             }
             Projection::Equirectangular => equirect_to_direction(fx, fy),
         };
