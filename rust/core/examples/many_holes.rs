@@ -22,9 +22,10 @@
 //! camera at (0, −90, 30) looking at the centre, 60° field of view; sky
 //! sphere of radius 120 about the centre.
 
+use gravlensx_core::quality::image_psnr;
 use gravlensx_core::render::{ClassicalShader, Images};
 use gravlensx_core::spacetime::Inverse;
-use gravlensx_core::{parse_camera, parse_scene, render, Method, Pass, Progress, RenderOptions, RenderStats, TraceSettings};
+use gravlensx_core::{parse_camera, parse_scene, render, Image, Method, Pass, Progress, RenderOptions, RenderStats, TraceSettings};
 
 mod common;
 use common::Args;
@@ -57,7 +58,7 @@ fn ring(n: usize, width: usize, height: usize) -> serde_json::Value {
 struct Run {
     seconds: f64,
     stats: RenderStats,
-    rgb: Vec<f32>,
+    combined: Image,
     status: Vec<f32>,
 }
 
@@ -72,18 +73,7 @@ fn render_ring(json: &serde_json::Value, inverse: Inverse) -> Run {
     let stats = render(&shader, &camera, &opts, &Progress::default(), &mut |band| images.add(band)).expect("render");
     let seconds = t0.elapsed().as_secs_f64();
     let pass = |p: Pass| &images.passes.iter().find(|(q, _)| *q == p).expect("pass").1;
-    let combined = pass(Pass::Combined);
-    let rgb = combined.data.chunks(combined.channels).flat_map(|px| px[..3].to_vec()).collect();
-    Run { seconds, stats, rgb, status: pass(Pass::Status).data.clone() }
-}
-
-fn psnr(a: &[f32], b: &[f32]) -> f64 {
-    let mse = a.iter().zip(b).map(|(&x, &y)| ((x.clamp(0.0, 1.0) - y.clamp(0.0, 1.0)) as f64).powi(2)).sum::<f64>() / a.len() as f64;
-    if mse == 0.0 {
-        f64::INFINITY
-    } else {
-        -10.0 * mse.log10()
-    }
+    Run { seconds, stats, combined: pass(Pass::Combined).clone(), status: pass(Pass::Status).data.clone() }
 }
 
 fn main() {
@@ -138,7 +128,7 @@ fn main() {
         }
         for r in runs.iter().skip(1) {
             let status_diff = runs[0].status.iter().zip(&r.status).filter(|(a, b)| a != b).count();
-            row += &format!(" | {:.2} | {:.1} | {status_diff}", runs[0].seconds / r.seconds, psnr(&r.rgb, &runs[0].rgb));
+            row += &format!(" | {:.2} | {:.1} | {status_diff}", runs[0].seconds / r.seconds, image_psnr(&r.combined, &runs[0].combined));
         }
         println!("{row} |");
         per_eval.push((n, runs.iter().map(ns).collect::<Vec<f64>>()));

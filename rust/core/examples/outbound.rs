@@ -1,6 +1,7 @@
 //! The outbound leg's looser tolerance (`TraceSettings::outbound_slack`),
-//! measured on one scene in one process: the default lensing-map frame with
-//! the slack off (1) and on (the default), rendered alternately, beside a
+//! measured on one scene in one process: the lensing-map frame (point
+//! sampled) with the slack off (1) and on (the default), rendered
+//! alternately, beside a
 //! full trace of each at the default tolerance (every pixel's status) and a
 //! converged full trace (tolerance 1e-10, slack off) for the PSNR:
 //!
@@ -13,6 +14,7 @@
 //! default tolerance with the slack off. benchmarks/outbound.md has a run.
 
 use gravlensx_core::camera::Camera;
+use gravlensx_core::quality::image_psnr;
 use gravlensx_core::render::{ClassicalShader, Images};
 use gravlensx_core::trace::DEFAULT_OUTBOUND_SLACK;
 use gravlensx_core::{render, Image, MapSettings, Method, Pass, Progress, RenderOptions, RenderStats, Sampling, Scene, TraceSettings};
@@ -31,7 +33,9 @@ fn frame(scene: &Scene, camera: &Camera, trace: TraceSettings, map: bool) -> Fra
     let passes = vec![Pass::Combined, Pass::Status];
     let mut opts = RenderOptions::full(passes.clone(), 1);
     if map {
-        opts.sampling = Sampling::Map(MapSettings::default());
+        // Point sampled, as the traces it is compared with are: the PSNR
+        // then measures the slack, not the map's antialiasing.
+        opts.sampling = Sampling::Map(MapSettings::point_sampled());
     }
     let t0 = std::time::Instant::now();
     let shader = ClassicalShader::new(scene, camera, &opts.passes, trace);
@@ -41,22 +45,6 @@ fn frame(scene: &Scene, camera: &Camera, trace: TraceSettings, map: bool) -> Fra
     let mut take = |p: Pass| images.passes.iter().position(|(q, _)| *q == p).map(|i| images.passes.swap_remove(i).1).expect("pass");
     let (combined, status) = (take(Pass::Combined), take(Pass::Status));
     Frame { seconds, stats, combined, status }
-}
-
-fn psnr(a: &Image, b: &Image) -> f64 {
-    let mut sum = 0.0;
-    let mut n = 0usize;
-    for (pa, pb) in a.data.chunks(a.channels).zip(b.data.chunks(b.channels)) {
-        for c in 0..3 {
-            sum += ((pa[c].clamp(0.0, 1.0) - pb[c].clamp(0.0, 1.0)) as f64).powi(2);
-            n += 1;
-        }
-    }
-    if sum == 0.0 {
-        f64::INFINITY
-    } else {
-        -10.0 * (sum / n as f64).log10()
-    }
 }
 
 fn status_diffs(a: &Image, b: &Image) -> usize {
@@ -93,7 +81,7 @@ fn main() {
             "| {name} | {s} | {:.3} | {:.2} | {:.2} | {} |",
             f.seconds,
             f.stats.evaluations as f64 / pixels,
-            psnr(&f.combined, &converged.combined),
+            image_psnr(&f.combined, &converged.combined),
             status_diffs(&f.status, &full_off.status)
         );
     }

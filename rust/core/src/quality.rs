@@ -74,6 +74,23 @@ pub fn psnr(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
     -10.0 * mean_squared(a, b).log10()
 }
 
+/// PSNR (dB, peak 1) of two images' linear RGB clipped to [0, 1], as
+/// `gravlensx bench` computes it; infinite for identical images.
+pub fn image_psnr(a: &Image, b: &Image) -> f64 {
+    let (mut sum, mut n) = (0.0, 0usize);
+    for (pa, pb) in a.data.chunks(a.channels).zip(b.data.chunks(b.channels)) {
+        for c in 0..3 {
+            sum += ((pa[c].clamp(0.0, 1.0) - pb[c].clamp(0.0, 1.0)) as f64).powi(2);
+            n += 1;
+        }
+    }
+    if sum == 0.0 {
+        f64::INFINITY
+    } else {
+        -10.0 * (sum / n as f64).log10()
+    }
+}
+
 /// RMS sRGB change between two lists of linear RGB (the same pixels of two
 /// frames).
 pub fn rms_change(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {

@@ -95,20 +95,6 @@ pub fn neural(f: &Fields, scene: &Scene, cam: &Camera, fallback: bool) -> (Image
     (img, frac)
 }
 
-/// PSNR over RGB, peak 1 (values clipped to [0, 1] as displayed).
-pub fn psnr(a: &Image, b: &Image) -> f64 {
-    let mut se = 0.0;
-    let mut n = 0.0;
-    for (pa, pb) in a.data.chunks(4).zip(b.data.chunks(4)) {
-        for c in 0..3 {
-            let d = pa[c].clamp(0.0, 1.0) as f64 - pb[c].clamp(0.0, 1.0) as f64;
-            se += d * d;
-            n += 1.0;
-        }
-    }
-    10.0 * (1.0 / (se / n).max(1e-20)).log10()
-}
-
 /// The directions of every pixel centre of the view, row by row.
 pub fn pixel_dirs(cam: &Camera) -> Vec<DVec3> {
     (0..cam.height).flat_map(|r| (0..cam.width).map(move |c| (c, r))).map(|(c, r)| cam.pixel_direction(c, r)).collect()

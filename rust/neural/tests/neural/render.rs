@@ -5,6 +5,7 @@
 use glam::DVec3;
 use gravlensx_core::camera::Camera;
 use gravlensx_core::observer::Motion;
+use gravlensx_core::quality::image_psnr;
 use gravlensx_core::render::{ClassicalShader, Pass};
 use gravlensx_core::sampler::{MapSettings, Sampling};
 use gravlensx_core::scene::Scene;
@@ -15,7 +16,7 @@ use gravlensx_neural::shader::{NeuralShader, NEAR_WINDOWS};
 use gravlensx_neural::train::Monitor;
 use tch::Device;
 
-use crate::common::{camera, checked, classical, combined, fields, neural, options, pixel_dirs, psnr, test_preset_shrunk, two_holes};
+use crate::common::{camera, checked, classical, combined, fields, neural, options, pixel_dirs, test_preset_shrunk, two_holes};
 
 #[test]
 fn test_preset_renders_close_to_the_classical_image_and_fallback_only_helps() {
@@ -26,7 +27,7 @@ fn test_preset_renders_close_to_the_classical_image_and_fallback_only_helps() {
     assert!(f.record.complete);
     let (plain, _) = neural(f, &scene, &cam, false);
     let (fixed, flagged) = neural(f, &scene, &cam, true);
-    let (p_plain, p_fixed) = (psnr(&plain, &reference), psnr(&fixed, &reference));
+    let (p_plain, p_fixed) = (image_psnr(&plain, &reference), image_psnr(&fixed, &reference));
     eprintln!("PSNR neural {p_plain:.2} dB, with fallback {p_fixed:.2} dB, flagged {:.1} %", 100.0 * flagged);
     assert!(p_plain > 14.0, "neural alone: {p_plain:.2} dB");
     assert!(p_fixed >= p_plain, "fallback made it worse: {p_fixed:.2} < {p_plain:.2}");
@@ -98,7 +99,7 @@ fn map_neural_render_matches_the_full_one_with_far_fewer_network_samples() {
         // Point sampled, as the full render is: the map's interpolation alone.
         let b = combined(&map, &cam, Sampling::Map(MapSettings::point_sampled())).0;
         let (na, nb) = (samples(&full), samples(&map));
-        let p = psnr(&a, &b);
+        let p = image_psnr(&a, &b);
         eprintln!("fallback {fallback}: map vs full {p:.2} dB, network samples {nb} vs {na} ({:.3})", nb as f64 / na as f64);
         assert!(p > 25.0, "map against full neural, fallback {fallback}: {p:.2} dB");
         // The fields' small non-smooth errors make the map refine more than on classical rays.
@@ -284,6 +285,6 @@ fn a_moving_camera_aberrates_and_shifts_neural_rays_as_it_does_classical_ones() 
         };
         assert_eq!((s.rgb, s.status, s.position), (expect.rgb, expect.status, expect.position), "flag {:?}", t.1);
     }
-    let p = psnr(&neural(f, &scene, &cam, true).0, &classical(&scene, &cam));
+    let p = image_psnr(&neural(f, &scene, &cam, true).0, &classical(&scene, &cam));
     assert!(p > 14.0, "moving camera, neural with fallback against classical: {p:.2} dB");
 }
