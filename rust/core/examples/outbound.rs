@@ -1,9 +1,9 @@
 //! The outbound leg's looser tolerance (`TraceSettings::outbound_slack`),
 //! measured on one scene in one process: the lensing-map frame (point
 //! sampled) with the slack off (1) and on (the default), rendered
-//! alternately, beside a
-//! full trace of each at the default tolerance (every pixel's status) and a
-//! converged full trace (tolerance 1e-10, slack off) for the PSNR:
+//! alternately, beside a full trace of each at the default tolerance (every
+//! pixel's status) and a converged full trace (tolerance 1e-10, slack off)
+//! for the PSNR:
 //!
 //!   cargo run --release -p gravlensx-core --example outbound -- \
 //!       [SCENE] [W H] [--rounds N] [--slack S]
