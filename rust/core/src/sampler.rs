@@ -11,10 +11,14 @@
 //!      with the bilinear prediction from the cell's corners;
 //!   3. a cell passes when all nine rays share one class (status, capturing
 //!      hole, and the sequence of disk planes crossed near their annuli) and
-//!      every check is within tolerance of its prediction; it is then filled
+//!      every check is within tolerance of its prediction, or the error of
+//!      the fill below, bounded from third differences through the next
+//!      traced nodes beyond the cell, is within tolerance; it is then filled
 //!      by biquadratic interpolation through the nine traced rays (exact at
 //!      all of them). Whether an interpolated disk-plane point lies on the
-//!      annulus is decided per sample, so disk edges need no refinement;
+//!      annulus is decided per sample, so disk edges need no refinement
+//!      (where the third differences passed the cell, the samples within
+//!      their bound of a disk's edge are traced);
 //!   4. a cell that fails is split in four and the children checked the same
 //!      way, down to single samples, which are traced.
 //!
@@ -131,6 +135,11 @@ pub struct MapSettings {
     /// Factor on the tolerance of the rays traced for refined samples
     /// ([`DEFAULT_REFINE_SLACK`]; 1: the tolerance of every other ray).
     pub refine_slack: f64,
+    /// Also pass a cell whose checks miss the bilinear prediction where the
+    /// error of its biquadratic fill, bounded from third differences through
+    /// the next nodes beyond it ([`MapBand::cubic_error`]), is within the
+    /// same tolerances. false: the bilinear check alone.
+    pub cubic_check: bool,
 }
 
 impl Default for MapSettings {
@@ -143,6 +152,7 @@ impl Default for MapSettings {
             filter: true,
             refine: DEFAULT_REFINE,
             refine_slack: DEFAULT_REFINE_SLACK,
+            cubic_check: true,
         }
     }
 }
@@ -374,6 +384,148 @@ pub struct BandEdges {
     records: Vec<RayRecord>,
 }
 
+impl BandEdges {
+    /// The record traced at sample (i, j), where this traced it.
+    fn get(&self, i: usize, j: usize) -> Option<&RayRecord> {
+        let row = self.rows.binary_search(&j).ok()?;
+        let col = self.cols.binary_search(&i).ok()?;
+        self.records.get(row * self.cols.len() + col)
+    }
+}
+
+/// The traced records a band's cell checks may look at: its own, and the
+/// shared edge rows' beyond it.
+struct Traced<'s> {
+    slots: &'s [Option<RayRecord>],
+    traced: &'s [bool],
+    edges: &'s BandEdges,
+    /// The band's sample rows, first and last.
+    span: (usize, usize),
+    width: usize,
+}
+
+impl Traced<'_> {
+    /// The record at sample (i, j) where it was traced (not filled).
+    fn get(&self, i: usize, j: usize) -> Option<&RayRecord> {
+        let (j_lo, j_hi) = self.span;
+        if i >= self.width {
+            None
+        } else if (j_lo..=j_hi).contains(&j) {
+            let k = (j - j_lo) * self.width + i;
+            if self.traced[k] {
+                self.slots[k].as_ref()
+            } else {
+                None
+            }
+        } else {
+            self.edges.get(i, j)
+        }
+    }
+}
+
+/// What the fill interpolates at a node: the exit point's and direction's
+/// departures from the straight line (a surface's point and tangent
+/// themselves), and each disk hit's in-plane point and redshift.
+struct NodeValue {
+    exit: DVec3,
+    dir: DVec3,
+    hits: Vec<[f64; 3]>,
+}
+
+/// How far an interpolated sample is off (or may be), per quantity the
+/// cell checks compare with their tolerances.
+#[derive(Clone, Debug, Default)]
+struct FillError {
+    /// Exit point: radians on the sky, or M for a surface's point.
+    exit: f64,
+    /// Direction (unit vectors' difference).
+    dir: f64,
+    /// Per disk hit: in-plane point, M.
+    uv: Vec<f64>,
+    /// Per disk hit: redshift, absolute.
+    redshift: Vec<f64>,
+}
+
+impl FillError {
+    fn max(mut self, o: &FillError) -> FillError {
+        self.exit = self.exit.max(o.exit);
+        self.dir = self.dir.max(o.dir);
+        for (a, b) in self.uv.iter_mut().zip(&o.uv).chain(self.redshift.iter_mut().zip(&o.redshift)) {
+            *a = a.max(*b);
+        }
+        self
+    }
+    fn scaled(mut self, k: f64) -> FillError {
+        self.exit *= k;
+        self.dir *= k;
+        for a in self.uv.iter_mut().chain(self.redshift.iter_mut()) {
+            *a *= k;
+        }
+        self
+    }
+    fn scaled_sum(mut self, o: &FillError, k: f64) -> FillError {
+        self.exit += k * o.exit;
+        self.dir += k * o.dir;
+        for (a, b) in self.uv.iter_mut().zip(&o.uv).chain(self.redshift.iter_mut().zip(&o.redshift)) {
+            *a += k * b;
+        }
+        self
+    }
+    /// The size of the third difference of four equally spaced nodes'
+    /// values, per quantity.
+    fn third_difference(v: [&NodeValue; 4]) -> FillError {
+        let d3 = |a: DVec3, b: DVec3, c: DVec3, d: DVec3| (a - 3.0 * b + 3.0 * c - d).length();
+        let uv = |n: &NodeValue, k: usize| DVec3::new(n.hits[k][0], n.hits[k][1], 0.0);
+        let z = |n: &NodeValue, k: usize| n.hits[k][2];
+        let hits = 0..v[0].hits.len();
+        FillError {
+            exit: d3(v[0].exit, v[1].exit, v[2].exit, v[3].exit),
+            dir: d3(v[0].dir, v[1].dir, v[2].dir, v[3].dir),
+            uv: hits.clone().map(|k| d3(uv(v[0], k), uv(v[1], k), uv(v[2], k), uv(v[3], k))).collect(),
+            redshift: hits.map(|k| (z(v[0], k) - 3.0 * z(v[1], k) + 3.0 * z(v[2], k) - z(v[3], k)).abs()).collect(),
+        }
+    }
+    fn is_finite(&self) -> bool {
+        self.exit.is_finite() && self.dir.is_finite() && self.uv.iter().chain(&self.redshift).all(|x| x.is_finite())
+    }
+}
+
+/// How far a cell's interpolated samples may be off, per quantity of
+/// [`FillError`].
+struct Allowance {
+    /// Exit point and direction on the sky, radians, where the cell's rays
+    /// reached it.
+    sky: Option<f64>,
+    /// A surface's point and tangent, where the cell's rays met one: its
+    /// distance from the camera and its points' spacing per sample (see
+    /// [`HIT_TOLERANCE`]).
+    surface: Option<(f64, f64)>,
+    /// Per disk hit: its in-plane point, M, and its redshift where it is
+    /// seen (on the annulus).
+    disk: Vec<(f64, Option<f64>)>,
+}
+
+/// The largest error of a sample filled past the bilinear check (by
+/// [`MapSettings::cubic_check`]), in the spacing of its neighbours' points on
+/// the sky or a disk (the cell's corners', per sample, the closest): what a
+/// sharp line there may move by. A tenth of a sample keeps the point-sampled
+/// 960×540 two-hole frame within 0.1 dB of the bilinear check alone against
+/// the converged trace; a quarter loses 0.8 dB (benchmarks/map_check.md).
+pub const CUBIC_FOOTPRINT_TOLERANCE: f64 = 0.1;
+
+/// The Lagrange remainder's bound on the quadratic through three equally
+/// spaced nodes (spacing h), per third difference over h³: the node
+/// polynomial's largest size over the nodes' span, 2h³/(3√3), over 3!.
+const QUADRATIC_REMAINDER: f64 = 0.06415;
+
+/// The factor on that bound for a third derivative measured beside the
+/// cell rather than in it (it may change across the cell by as much).
+const THIRD_DIFFERENCE_MARGIN: f64 = 2.0;
+
+/// The Lebesgue constant of that quadratic (its largest weight sum, 5/4):
+/// how much the second axis's interpolation can grow the first axis's error.
+const QUADRATIC_LEBESGUE: f64 = 1.25;
+
 /// The lensing map of one band of pixel rows.
 pub struct MapBand<'a> {
     pub shader: &'a dyn LensShader,
@@ -418,27 +570,59 @@ impl MapBand<'_> {
         cols
     }
 
-    /// Trace the rays that the bands of `bands` (consecutive row ranges)
-    /// share: their first rows' [`MapBand::edge_columns`] and the last
-    /// band's last row, each once (in parallel), instead of once by each
-    /// band on either side. Hand the result to [`MapBand::run`] of each band.
+    /// Trace the coarse lattice's nodes of the bands of `bands` (consecutive
+    /// row ranges), each once and in parallel: on their first and middle
+    /// rows and the last band's last row, the [`MapBand::edge_columns`]. A
+    /// band's first row is the one before's last, traced once for both, and
+    /// each band's cell checks see the rows of the bands beside it
+    /// ([`MapBand::cubic_error`]). Hand the result to [`MapBand::run`] of
+    /// each band.
     pub fn trace_edges(&self, bands: &[std::ops::Range<usize>], progress: &Progress) -> Result<BandEdges, Cancelled> {
         let cols = self.edge_columns();
         let mut rows: Vec<usize> = bands.iter().map(|r| self.span(r).0).collect();
         rows.extend(bands.last().map(|r| self.span(r).1));
         rows.dedup();
-        let want: Vec<DVec3> = rows.iter().flat_map(|&j| cols.iter().map(move |&i| self.grid.direction(i, j))).collect();
-        let rows_of_dirs: Vec<&[DVec3]> = want.chunks(cols.len().max(1)).collect();
-        let records: Vec<RayRecord> = parallel::try_map(&rows_of_dirs, &progress.cancel, |dirs| {
-            Ok(self.film.timed(Stage::Integration, || self.shader.lens_records(dirs)))
-        })?
-        .into_iter()
-        .flatten()
-        .collect();
-        for r in &records {
-            self.film.count_traced(r.steps as u64, r.evaluations as u64);
-        }
-        Ok(BandEdges { rows, cols, records })
+        let trace = |want: &[(usize, Vec<bool>)]| {
+            parallel::try_map(want, &progress.cancel, |(j, fallback_around)| {
+                let dirs: Vec<DVec3> = cols.iter().map(|&i| self.grid.direction(i, *j)).collect();
+                let recs = self.film.timed(Stage::Integration, || self.shader.lens_records_refining(&dirs, fallback_around));
+                for r in &recs {
+                    self.film.count_traced(r.steps as u64, r.evaluations as u64);
+                }
+                Ok((*j, recs))
+            })
+        };
+        let none = vec![false; cols.len()];
+        let edge_rows: Vec<(usize, Vec<bool>)> = rows.iter().map(|&j| (j, none.clone())).collect();
+        let records = trace(&edge_rows)?.into_iter().flat_map(|(_, recs)| recs).collect();
+        let edges = BandEdges { rows, cols: cols.clone(), records };
+        // The middle rows, each node told whether its cell's corners (of
+        // the first cell that has it, as `run` would ask) were fallbacks.
+        let lattice = self.lattice();
+        let mid_rows: Vec<(usize, Vec<bool>)> = bands
+            .iter()
+            .filter_map(|r| {
+                let (j_lo, j_hi) = self.span(r);
+                let (yn, ny) = nodes_1d(j_lo, j_hi);
+                (ny == 3).then_some((yn[1], j_lo, j_hi))
+            })
+            .map(|(j, j_lo, j_hi)| {
+                let fallback = |i: usize| {
+                    let &(i0, i1) = lattice.iter().find(|&&(i0, i1)| (i0..=i1).contains(&i)).expect("edge columns lie on the lattice");
+                    [(i0, j_lo), (i1, j_lo), (i0, j_hi), (i1, j_hi)].iter().all(|&(i, j)| edges.get(i, j).is_some_and(|r| r.fallback))
+                };
+                (j, cols.iter().map(|&i| fallback(i)).collect())
+            })
+            .collect();
+        let mut traced: Vec<(usize, Vec<RayRecord>)> =
+            edges.rows.iter().copied().zip(edges.records.chunks(cols.len()).map(<[RayRecord]>::to_vec)).collect();
+        traced.extend(trace(&mid_rows)?);
+        traced.sort_by_key(|(j, _)| *j);
+        Ok(BandEdges {
+            rows: traced.iter().map(|(j, _)| *j).collect(),
+            cols,
+            records: traced.into_iter().flat_map(|(_, recs)| recs).collect(),
+        })
     }
 
     /// Trace and interpolate pixel rows `rows` (at most `cell` of them),
@@ -453,8 +637,9 @@ impl MapBand<'_> {
         let mut slots: Vec<Option<RayRecord>> = vec![None; band_rows * gw];
         let at = |i: usize, j: usize| (j - j_lo) * gw + i;
         let mut traced = vec![false; band_rows * gw];
-        for j in [j_lo, j_hi] {
-            let k = edges.rows.iter().position(|&r| r == j).expect("trace_edges covers every band's edge rows");
+        let (yn, ny) = nodes_1d(j_lo, j_hi);
+        for &j in &yn[..ny] {
+            let k = edges.rows.iter().position(|&r| r == j).expect("trace_edges covers every band's lattice rows");
             for (&i, rec) in edges.cols.iter().zip(&edges.records[k * edges.cols.len()..]) {
                 traced[at(i, j)] = true;
                 slots[at(i, j)] = Some(rec.clone());
@@ -463,6 +648,7 @@ impl MapBand<'_> {
         // Cells are many and small: their checks and fills are timed here
         // and added to the film's counters once.
         let (mut checking, mut filling) = (Duration::ZERO, Duration::ZERO);
+        let mut near_edges: Vec<(usize, usize)> = Vec::new();
         while !active.is_empty() {
             parallel::check(&progress.cancel)?;
             // Every node of every active cell that is not traced yet, once.
@@ -497,14 +683,25 @@ impl MapBand<'_> {
                     continue;
                 }
                 let t0 = Instant::now();
-                let smooth = self.smooth(&c, &slots, &at);
+                let known = Traced { slots: &slots, traced: &traced, edges, span: (j_lo, j_hi), width: gw };
+                let verdict = self.smooth(&c, &known);
                 let t1 = Instant::now();
                 checking += t1 - t0;
-                if smooth {
-                    self.fill(&c, &mut slots, &at, gw, j_hi);
+                if let Some(edge_bands) = verdict {
+                    self.fill(&c, &mut slots, &at, (gw, j_hi), &edge_bands, &mut near_edges);
                     filling += t1.elapsed();
                 } else {
                     next.extend(c.split());
+                }
+            }
+            // The filled samples too close to a disk's edge to tell its side.
+            if !near_edges.is_empty() {
+                let dirs: Vec<DVec3> = near_edges.iter().map(|&(i, j)| self.grid.direction(i, j)).collect();
+                let recs = self.film.timed(Stage::Integration, || self.shader.lens_records(&dirs));
+                for ((i, j), rec) in near_edges.drain(..).zip(recs) {
+                    self.film.count_traced(rec.steps as u64, rec.evaluations as u64);
+                    traced[at(i, j)] = true;
+                    slots[at(i, j)] = Some(rec);
                 }
             }
             active = next;
@@ -984,10 +1181,16 @@ impl MapBand<'_> {
         (e - se, d - sd)
     }
 
-    /// Whether the cell's nine traced rays share a class and its checks lie
-    /// within tolerance of the bilinear prediction from its corners.
-    fn smooth(&self, c: &Cell, slots: &[Option<RayRecord>], at: &dyn Fn(usize, usize) -> usize) -> bool {
-        let get = |i, j| slots[at(i, j)].as_ref().expect("nodes are traced before they are judged");
+    /// Whether the cell's nine traced rays share a class and its fill is
+    /// within tolerance: its checks lie within tolerance of the bilinear
+    /// prediction from its corners, or (with
+    /// [`MapSettings::cubic_check`]) the fill's error bound from third
+    /// differences ([`MapBand::cubic_error`]) is. Where it is, the width
+    /// per disk hit of the band about the disk's edges in which the fill
+    /// traces its samples instead (M in the disk's plane; 0 where no edge
+    /// crosses the cell, none for the bilinear check's pass).
+    fn smooth(&self, c: &Cell, known: &Traced) -> Option<Vec<f64>> {
+        let get = |i, j| known.get(i, j).expect("nodes are traced before they are judged");
         let corner_at = c.corners();
         let corners = corner_at.map(|(i, j)| get(i, j));
         let (xn, nx) = c.xnodes();
@@ -995,7 +1198,7 @@ impl MapBand<'_> {
         let first = corners[0];
         let nodes = || yn[..ny].iter().flat_map(|&j| xn[..nx].iter().map(move |&i| get(i, j)));
         if !nodes().all(|r| same_class(first, r)) {
-            return false;
+            return None;
         }
         // An object smaller than the spacing of the nodes may lie between
         // them: a cell passes only where every node's path keeps clear of
@@ -1007,7 +1210,7 @@ impl MapBand<'_> {
             let (a, b) = (self.grid.direction(c.i0, c.j0), self.grid.direction(c.i1, c.j1));
             let diagonal = a.angle_between(b);
             if nodes().any(|r| r.clearance < 0.5 * diagonal) {
-                return false;
+                return None;
             }
         }
         // How far each hit stays off its disk's annulus over the cell's nodes
@@ -1025,69 +1228,201 @@ impl MapBand<'_> {
         // edges (the largest: a lensed image is stretched along one axis),
         // what a renderer's ray from an interpolated point may be off by at
         // most `HIT_TOLERANCE` of.
-        let footprint = if hit {
-            let p = corners.map(|r| r.exit_point);
+        let spacing = |p: [DVec3; 4]| {
             let (di, dj) = ((c.i1 - c.i0).max(1) as f64, (c.j1 - c.j0).max(1) as f64);
             [(p[1] - p[0]).length() / di, (p[3] - p[2]).length() / di, (p[2] - p[0]).length() / dj, (p[3] - p[1]).length() / dj]
                 .into_iter()
-                .fold(0.0, f64::max)
-        } else {
-            0.0
+                .fold((f64::INFINITY, 0.0), |(lo, hi): (f64, f64), d| (lo.min(d), hi.max(d)))
+        };
+        let footprint = if hit { spacing(corners.map(|r| r.exit_point)).1 } else { 0.0 };
+        let tol = self.settings.tolerance;
+        let disk_limit = |k: usize| self.settings.disk_tolerance.max(0.5 * margin[k]);
+        let redshift_limit = |k: usize, z: f64| (margin[k] == 0.0).then(|| self.settings.redshift_tolerance * z.abs());
+        let allowance = |r: &RayRecord| Allowance {
+            sky: escaped.then_some(tol),
+            surface: hit.then(|| ((r.exit_point - eye).length(), footprint)),
+            disk: r.hits.iter().enumerate().map(|(k, h)| (disk_limit(k), redshift_limit(k, h.redshift))).collect(),
         };
         let res: Vec<(DVec3, DVec3)> = (0..4).map(|k| self.residual(corners[k], corner_at[k].0, corner_at[k].1)).collect();
-        for &j in &yn[..ny] {
-            for &i in &xn[..nx] {
-                let is_corner = (i == c.i0 || i == c.i1) && (j == c.j0 || j == c.j1);
-                if is_corner {
-                    continue;
-                }
-                let r = get(i, j);
-                let tx = if c.i1 > c.i0 { (i - c.i0) as f64 / (c.i1 - c.i0) as f64 } else { 0.0 };
-                let ty = if c.j1 > c.j0 { (j - c.j0) as f64 / (c.j1 - c.j0) as f64 } else { 0.0 };
-                let w = [(1.0 - tx) * (1.0 - ty), tx * (1.0 - ty), (1.0 - tx) * ty, tx * ty];
-                let blend = |f: &dyn Fn(&RayRecord) -> DVec3| -> DVec3 { (0..4).map(|k| w[k] * f(corners[k])).sum() };
-                if escaped {
-                    let (straight_exit, straight_dir) = self.straight(i, j);
-                    let exit = (straight_exit + (0..4).map(|k| w[k] * res[k].0).sum::<DVec3>()).normalize_or_zero();
-                    let dir = (straight_dir + (0..4).map(|k| w[k] * res[k].1).sum::<DVec3>()).normalize_or_zero();
-                    let (true_exit, _) = self.unit_exit(r);
-                    if (exit - true_exit).length() > self.settings.tolerance || (dir - r.direction).length() > self.settings.tolerance {
-                        return false;
+        let bilinear_within = || {
+            for &j in &yn[..ny] {
+                for &i in &xn[..nx] {
+                    let is_corner = (i == c.i0 || i == c.i1) && (j == c.j0 || j == c.j1);
+                    if is_corner {
+                        continue;
                     }
-                }
-                // A surface's point, as an angle seen from the camera, and its tangent.
-                if hit {
-                    let point = blend(&|q| q.exit_point);
-                    let dir = blend(&|q| q.direction).normalize_or_zero();
-                    let off = (point - r.exit_point).length();
-                    let seen = off / (r.exit_point - eye).length();
-                    if !(seen <= self.settings.tolerance && off <= HIT_TOLERANCE * footprint)
-                        || (dir - r.direction).length() > self.settings.tolerance
-                    {
-                        return false;
+                    let r = get(i, j);
+                    let tx = if c.i1 > c.i0 { (i - c.i0) as f64 / (c.i1 - c.i0) as f64 } else { 0.0 };
+                    let ty = if c.j1 > c.j0 { (j - c.j0) as f64 / (c.j1 - c.j0) as f64 } else { 0.0 };
+                    let w = [(1.0 - tx) * (1.0 - ty), tx * (1.0 - ty), (1.0 - tx) * ty, tx * ty];
+                    let blend = |f: &dyn Fn(&RayRecord) -> DVec3| -> DVec3 { (0..4).map(|k| w[k] * f(corners[k])).sum() };
+                    let mut err = FillError::default();
+                    if escaped {
+                        let (straight_exit, straight_dir) = self.straight(i, j);
+                        let exit = (straight_exit + (0..4).map(|k| w[k] * res[k].0).sum::<DVec3>()).normalize_or_zero();
+                        let dir = (straight_dir + (0..4).map(|k| w[k] * res[k].1).sum::<DVec3>()).normalize_or_zero();
+                        err.exit = (exit - self.unit_exit(r).0).length();
+                        err.dir = (dir - r.direction).length();
                     }
-                }
-                for (k, hit) in r.hits.iter().enumerate() {
-                    let uv = blend(&|q| DVec3::new(q.hits[k].uv[0], q.hits[k].uv[1], q.hits[k].redshift));
-                    let du = ((uv.x - hit.uv[0]).powi(2) + (uv.y - hit.uv[1]).powi(2)).sqrt();
-                    if du > self.settings.disk_tolerance.max(0.5 * margin[k]) {
-                        return false;
+                    // A surface's point, and its tangent.
+                    if hit {
+                        err.exit = (blend(&|q| q.exit_point) - r.exit_point).length();
+                        err.dir = (blend(&|q| q.direction).normalize_or_zero() - r.direction).length();
                     }
-                    if margin[k] == 0.0 && (uv.z - hit.redshift).abs() > self.settings.redshift_tolerance * hit.redshift.abs() {
+                    for (k, h) in r.hits.iter().enumerate() {
+                        let uv = blend(&|q| DVec3::new(q.hits[k].uv[0], q.hits[k].uv[1], q.hits[k].redshift));
+                        err.uv.push(((uv.x - h.uv[0]).powi(2) + (uv.y - h.uv[1]).powi(2)).sqrt());
+                        err.redshift.push((uv.z - h.redshift).abs());
+                    }
+                    if !self.allows(&allowance(r), &err) {
                         return false;
                     }
                 }
             }
+            true
+        };
+        if bilinear_within() {
+            return Some(Vec::new());
         }
-        true
+        if !self.settings.cubic_check {
+            return None;
+        }
+        // The cubic bound: against the nearest surface point, the smallest
+        // redshifts, and a fraction of the points' spacing on the sky and
+        // the disks.
+        let err = self.cubic_error(c, first, known)?;
+        let near = nodes().map(|r| (r.exit_point - eye).length()).fold(f64::INFINITY, f64::min);
+        let allowance = Allowance {
+            sky: escaped.then(|| tol.min(CUBIC_FOOTPRINT_TOLERANCE * spacing(corners.map(|r| self.unit_exit(r).0)).0)),
+            surface: hit.then_some((near, footprint)),
+            disk: (0..first.hits.len())
+                .map(|k| {
+                    let uv = spacing(corners.map(|r| DVec3::new(r.hits[k].uv[0], r.hits[k].uv[1], 0.0))).0;
+                    let z = nodes().map(|r| r.hits[k].redshift.abs()).fold(f64::INFINITY, f64::min);
+                    let limit = self.settings.disk_tolerance.min(CUBIC_FOOTPRINT_TOLERANCE * uv).max(0.5 * margin[k]);
+                    (limit, redshift_limit(k, z))
+                })
+                .collect(),
+        };
+        if !(err.is_finite() && self.allows(&allowance, &err)) {
+            return None;
+        }
+        // Where a disk's edge crosses the cell, which side of it a filled
+        // sample lies on is decided from its interpolated point: within the
+        // bound of the edge it is traced instead.
+        let edge_bands = (0..first.hits.len())
+            .map(|k| {
+                let on = |r: &RayRecord| disks[r.hits[k].disk as usize].plane.annulus_contains(r.hits[k].uv);
+                if margin[k] == 0.0 && !nodes().all(on) {
+                    err.uv[k]
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        Some(edge_bands)
+    }
+
+    /// Whether an interpolated sample off by `err` is within `a`.
+    fn allows(&self, a: &Allowance, err: &FillError) -> bool {
+        let tol = self.settings.tolerance;
+        if a.sky.is_some_and(|limit| err.exit > limit || err.dir > limit) {
+            return false;
+        }
+        // A surface's point counts as an angle seen from the camera and in
+        // its points' spacing.
+        if let Some((distance, footprint)) = a.surface {
+            if !(err.exit / distance <= tol && err.exit <= HIT_TOLERANCE * footprint) || err.dir > tol {
+                return false;
+            }
+        }
+        a.disk
+            .iter()
+            .zip(err.uv.iter().zip(&err.redshift))
+            .all(|(&(uv_limit, z_limit), (&uv, &z))| uv <= uv_limit && z_limit.is_none_or(|limit| z <= limit))
+    }
+
+    /// A bound on the error of the cell's biquadratic fill, from third
+    /// differences: along each axis where the cell has a midpoint, each
+    /// line of its nodes and the next node beyond the cell on either side
+    /// (at the nodes' spacing, traced, and of the cell's class) give the
+    /// third derivative there, and the quadratic's remainder
+    /// ([`QUADRATIC_REMAINDER`], with [`THIRD_DIFFERENCE_MARGIN`]) the error
+    /// along that line; the larger side's, the largest line's. The two axes' add, the second grown by
+    /// the first axis's interpolation ([`QUADRATIC_LEBESGUE`]). None where
+    /// an axis has no such side (the cell's checks then decide alone).
+    fn cubic_error(&self, c: &Cell, first: &RayRecord, known: &Traced) -> Option<FillError> {
+        let value_at = |i: usize, j: usize| -> Option<NodeValue> {
+            let r = known.get(i, j)?;
+            same_class(first, r).then(|| self.node_value(r, i, j))
+        };
+        let (xn, nx) = c.xnodes();
+        let (yn, ny) = c.ynodes();
+        let mut axes: Vec<FillError> = Vec::with_capacity(2);
+        for along_x in [true, false] {
+            let ((ax, na), (lines, nl)) = if along_x { ((xn, nx), (yn, ny)) } else { ((yn, ny), (xn, nx)) };
+            if na < 3 {
+                continue;
+            }
+            let h = ax[1] - ax[0];
+            if ax[2] - ax[1] != h {
+                return None;
+            }
+            let point = |t: usize, line: usize| if along_x { (t, line) } else { (line, t) };
+            // The largest third difference over the lines, with the nodes
+            // in `order` along the axis; None where one is missing.
+            let side = |order: [usize; 4]| -> Option<FillError> {
+                let mut worst: Option<FillError> = None;
+                for &line in &lines[..nl] {
+                    let v: Vec<NodeValue> = order.iter().map(|&t| point(t, line)).map(|(i, j)| value_at(i, j)).collect::<Option<_>>()?;
+                    let d3 = FillError::third_difference([&v[0], &v[1], &v[2], &v[3]]);
+                    worst = Some(match worst {
+                        Some(w) => w.max(&d3),
+                        None => d3,
+                    });
+                }
+                worst
+            };
+            let before = ax[0].checked_sub(h).and_then(|b| side([b, ax[0], ax[1], ax[2]]));
+            let after = side([ax[0], ax[1], ax[2], ax[2] + h]);
+            axes.push(match (before, after) {
+                (Some(b), Some(a)) => b.max(&a),
+                (Some(e), None) | (None, Some(e)) => e,
+                (None, None) => return None,
+            });
+        }
+        let mut axes = axes.into_iter();
+        let mut total = axes.next()?;
+        if let Some(second) = axes.next() {
+            total = total.scaled_sum(&second, QUADRATIC_LEBESGUE);
+        }
+        Some(total.scaled(THIRD_DIFFERENCE_MARGIN * QUADRATIC_REMAINDER))
+    }
+
+    /// [`NodeValue`] of traced record `r` at sample (i, j).
+    fn node_value(&self, r: &RayRecord, i: usize, j: usize) -> NodeValue {
+        let hits = r.hits.iter().map(|h| [h.uv[0], h.uv[1], h.redshift]).collect();
+        let (exit, dir) = if r.status == RayStatus::Hit { (r.exit_point, r.direction) } else { self.residual(r, i, j) };
+        NodeValue { exit, dir, hits }
     }
 
     /// Fill the samples the cell owns that are not traced, by biquadratic
     /// (Lagrange) interpolation through its traced nodes. A cell owns
-    /// [i0, i1) × [j0, j1), its right edge where it is the grid's last, and
-    /// its bottom edge where it is the band's last row `j_hi` (so the band
-    /// knows that row when it compares neighbours; the next band shades it).
-    fn fill(&self, c: &Cell, slots: &mut [Option<RayRecord>], at: &dyn Fn(usize, usize) -> usize, gw: usize, j_hi: usize) {
+    /// [i0, i1) × [j0, j1), its right edge where it is the grid's last
+    /// column (of `gw`), and its bottom edge where it is the band's last row
+    /// `j_hi` (so the band knows that row when it compares neighbours; the
+    /// next band shades it). Samples whose interpolated point on disk k lies
+    /// within `edge_bands[k]` of the disk's edges go to `near_edges`, to be
+    /// traced.
+    fn fill(
+        &self,
+        c: &Cell,
+        slots: &mut [Option<RayRecord>],
+        at: &dyn Fn(usize, usize) -> usize,
+        (gw, j_hi): (usize, usize),
+        edge_bands: &[f64],
+        near_edges: &mut Vec<(usize, usize)>,
+    ) {
         let (xn, nx) = c.xnodes();
         let (yn, ny) = c.ynodes();
         let i_end = if c.i1 == gw - 1 { c.i1 + 1 } else { c.i1 };
@@ -1098,14 +1433,10 @@ impl MapBand<'_> {
         let shadow = template.status == RayStatus::Captured && template.hits.is_empty();
         // The nodes' values once: departures of the exit point (unit vector)
         // and direction from the straight line, per-hit uv and redshift.
-        let mut node_vals: Vec<(DVec3, DVec3, Vec<[f64; 3]>)> = Vec::with_capacity(nx * ny);
+        let mut node_vals: Vec<NodeValue> = Vec::with_capacity(nx * ny);
         for &j in &yn[..ny] {
             for &i in &xn[..nx] {
-                let r = slots[at(i, j)].as_ref().expect("nodes are traced");
-                let hits = r.hits.iter().map(|h| [h.uv[0], h.uv[1], h.redshift]).collect();
-                // Surfaces: the hit points and tangents themselves.
-                let (de, dd) = if r.status == RayStatus::Hit { (r.exit_point, r.direction) } else { self.residual(r, i, j) };
-                node_vals.push((de, dd, hits));
+                node_vals.push(self.node_value(slots[at(i, j)].as_ref().expect("nodes are traced"), i, j));
             }
         }
         let mut filled = 0u64;
@@ -1130,14 +1461,23 @@ impl MapBand<'_> {
                     for b in 0..ny {
                         for a in 0..nx {
                             let w = wx[a] * wy[b];
-                            let (e, d, hs) = &node_vals[b * nx + a];
-                            exit += w * *e;
-                            dir += w * *d;
-                            for (h, v) in rec.hits.iter_mut().zip(hs) {
+                            let v = &node_vals[b * nx + a];
+                            exit += w * v.exit;
+                            dir += w * v.dir;
+                            for (h, v) in rec.hits.iter_mut().zip(&v.hits) {
                                 h.uv = [h.uv[0] + w * v[0], h.uv[1] + w * v[1]];
                                 h.redshift += w * v[2];
                             }
                         }
+                    }
+                    let disks = &self.shader.shading().scene.disks;
+                    let near_edge = rec.hits.iter().zip(edge_bands).any(|(h, &band)| {
+                        let plane = &disks[h.disk as usize].plane;
+                        let r = (h.uv[0] * h.uv[0] + h.uv[1] * h.uv[1]).sqrt();
+                        (r - plane.inner).abs() < band || (r - plane.outer).abs() < band
+                    });
+                    if near_edge {
+                        near_edges.push((i, j));
                     }
                     if rec.status == RayStatus::Sky {
                         let (se, sd) = self.straight(i, j);
@@ -1154,5 +1494,50 @@ impl MapBand<'_> {
         if shadow {
             self.film.count_shadow_filled(filled);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Node values along one axis at sample x: a cubic and a sine.
+    fn value(x: usize) -> NodeValue {
+        let x = x as f64;
+        NodeValue {
+            exit: DVec3::new(1e-6 * x.powi(3), 0.0, 0.0),
+            dir: DVec3::new((0.2 * x).sin(), 0.0, 0.0),
+            hits: vec![[x.powi(3), 0.0, 0.0]],
+        }
+    }
+
+    /// The largest error of the quadratic through nodes 4, 8, 12 of `f`,
+    /// over the samples between them.
+    fn quadratic_error(f: &dyn Fn(usize) -> f64) -> f64 {
+        let xs = [4, 8, 12];
+        (4..=12)
+            .map(|x| {
+                let w = lagrange(&xs, 3, x);
+                (w[0] * f(4) + w[1] * f(8) + w[2] * f(12) - f(x)).abs()
+            })
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn the_third_difference_bound_holds_on_a_cubic_and_a_sine() {
+        // As `cubic_error` takes it: the larger side's, with the margin.
+        let v = [0, 4, 8, 12, 16].map(value);
+        let sides = [[&v[0], &v[1], &v[2], &v[3]], [&v[1], &v[2], &v[3], &v[4]]].map(FillError::third_difference);
+        let bound = sides[0].clone().max(&sides[1]).scaled(THIRD_DIFFERENCE_MARGIN * QUADRATIC_REMAINDER);
+        // On a cubic the remainder is exact: its largest size (between the
+        // samples, which come within 3 % of it) is the bound without the
+        // margin.
+        let cubic = quadratic_error(&|x| (x as f64).powi(3));
+        let exact = bound.uv[0] / THIRD_DIFFERENCE_MARGIN;
+        assert!(cubic <= exact && cubic >= 0.97 * exact, "{cubic} against {exact}");
+        assert!((bound.exit - 1e-6 * bound.uv[0]).abs() < 1e-12 * bound.uv[0]);
+        // A sine whose third derivative changes sign inside the span.
+        let sine = quadratic_error(&|x| (0.2 * x as f64).sin());
+        assert!(sine <= bound.dir && sine >= 0.1 * bound.dir, "{sine} against {}", bound.dir);
     }
 }

@@ -318,3 +318,34 @@ fn a_one_pixel_checker_sky_does_not_alias() {
     assert!(e_filtered < 0.4 * e_point, "filtered error {e_filtered:.4} against point-sampled {e_point:.4}");
     assert!(flicker_filtered < 0.4 * flicker_point, "flicker {flicker_filtered:.4} filtered, {flicker_point:.4} point-sampled");
 }
+
+#[test]
+fn the_cubic_check_traces_fewer_rays_for_the_same_statuses_and_error() {
+    for name in ["two_black_holes", "three_black_holes"] {
+        let s = paper_scene(name);
+        let cam = resized(&s, 480, 270);
+        let passes = [Pass::Combined, Pass::Direction, Pass::Status];
+        let (full, _) = run(&s, &cam, &passes, Sampling::Full);
+        let sampling = |cubic_check| Sampling::Map(MapSettings { cubic_check, ..MapSettings::point_sampled() });
+        let (bilinear, bilinear_stats) = run(&s, &cam, &passes, sampling(false));
+        let (cubic, cubic_stats) = run(&s, &cam, &passes, sampling(true));
+        let statuses = |m: &[(Pass, Image)]| {
+            let (a, b) = (&pass(&full, Pass::Status).data, &pass(m, Pass::Status).data);
+            a.iter().zip(b).filter(|(x, y)| x != y).count()
+        };
+        let db = |m: &[(Pass, Image)]| psnr(pass(&full, Pass::Combined), pass(m, Pass::Combined));
+        let err = max_direction_error(pass(&full, Pass::Direction), pass(&cubic, Pass::Direction));
+        let share = cubic_stats.traced as f64 / bilinear_stats.traced as f64;
+        eprintln!(
+            "{name}: traced {} -> {} ({share:.3}), {:.2} -> {:.2} dB, direction error {err:.2e}",
+            bilinear_stats.traced,
+            cubic_stats.traced,
+            db(&bilinear),
+            db(&cubic)
+        );
+        assert!(share < 0.96, "{name}: the cubic check traces {share:.3} of the bilinear check's rays");
+        assert_eq!((statuses(&bilinear), statuses(&cubic)), (0, 0), "{name}: statuses differ from the full trace");
+        assert!(db(&cubic) >= db(&bilinear) - 0.5, "{name}: {:.2} dB against {:.2} dB", db(&cubic), db(&bilinear));
+        assert!(err <= gravlensx_core::sampler::DEFAULT_MAP_TOLERANCE, "{name}: exit-direction error {err:e}");
+    }
+}

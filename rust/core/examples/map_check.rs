@@ -1,0 +1,120 @@
+//! The lensing map's cell check, measured on one scene in one process: the
+//! bilinear check alone against bilinear or cubic (`MapSettings::cubic_check`:
+//! a cell also passes where its fill's third-difference error bound is
+//! within tolerance), for the point-sampled map and the default
+//! (antialiased) one, rendered alternately; beside a full trace at the
+//! default tolerance (every pixel's status) and a converged full trace
+//! (tolerance 1e-10, no outbound slack) for the PSNR:
+//!
+//!   cargo run --release -p gravlensx-core --example map_check -- \
+//!       [SCENE] [W H] [--rounds N] [--worst K]
+//!
+//! Prints, per setting, the fastest frame, traced rays, evaluations per
+//! pixel, the PSNR of `combined` against the converged trace (RGB clipped to
+//! [0, 1], peak 1) and against the full trace, and how many pixels' status
+//! differs from the full trace; with `--worst`, the K pixels of the
+//! point-sampled map whose error against the converged trace the cubic
+//! check grows most.
+
+use gravlensx_core::camera::Camera;
+use gravlensx_core::quality::image_psnr;
+use gravlensx_core::render::{ClassicalShader, Images};
+use gravlensx_core::{render, Image, MapSettings, Method, Pass, Progress, RenderOptions, RenderStats, Sampling, Scene, TraceSettings};
+
+mod common;
+use common::Args;
+
+struct Frame {
+    seconds: f64,
+    stats: RenderStats,
+    combined: Image,
+    status: Image,
+}
+
+fn frame(scene: &Scene, camera: &Camera, trace: TraceSettings, sampling: Sampling) -> Frame {
+    let opts = RenderOptions { sampling, ..RenderOptions::full(vec![Pass::Combined, Pass::Status], 1) };
+    let t0 = std::time::Instant::now();
+    let shader = ClassicalShader::new(scene, camera, &opts.passes, opts.trace_settings(camera, trace));
+    let mut images = Images::new(camera.width, camera.height, &opts.passes);
+    let stats = render(&shader, camera, &opts, &Progress::default(), &mut |band| images.add(band)).expect("render");
+    let seconds = t0.elapsed().as_secs_f64();
+    let mut take = |p: Pass| images.passes.iter().position(|(q, _)| *q == p).map(|i| images.passes.swap_remove(i).1).expect("pass");
+    let (combined, status) = (take(Pass::Combined), take(Pass::Status));
+    Frame { seconds, stats, combined, status }
+}
+
+fn status_diffs(a: &Image, b: &Image) -> usize {
+    a.data.iter().zip(&b.data).filter(|(x, y)| x != y).count()
+}
+
+fn main() {
+    let args = Args::from_env(&["--rounds", "--worst"]);
+    let (path, scene, camera) = args.scene((960, 540));
+    let (width, height) = (camera.width as u64, camera.height as u64);
+    let rounds: usize = args.parsed("--rounds", 3);
+    let trace = TraceSettings::new(Method::Adaptive);
+
+    let converged = frame(&scene, &camera, TraceSettings { tolerance: 1e-10, outbound_slack: 1.0, ..trace }, Sampling::Full);
+    let full = frame(&scene, &camera, trace, Sampling::Full);
+    let settings = [
+        ("point sampled", "bilinear", MapSettings { cubic_check: false, ..MapSettings::point_sampled() }),
+        ("point sampled", "bilinear or cubic", MapSettings::point_sampled()),
+        ("default", "bilinear", MapSettings { cubic_check: false, ..Default::default() }),
+        ("default", "bilinear or cubic", MapSettings::default()),
+    ];
+    let mut best: Vec<Option<Frame>> = settings.iter().map(|_| None).collect();
+    for _ in 0..rounds.max(1) {
+        for (k, (_, _, map)) in settings.iter().enumerate() {
+            let f = frame(&scene, &camera, trace, Sampling::Map(*map));
+            if best[k].as_ref().is_none_or(|b| f.seconds < b.seconds) {
+                best[k] = Some(f);
+            }
+        }
+    }
+    let worst: usize = args.parsed("--worst", 0);
+    if worst > 0 {
+        let err = |f: &Frame, k: usize| {
+            let (a, b) = (&f.combined, &converged.combined);
+            (0..3)
+                .map(|q| (a.data[k * a.channels + q].clamp(0.0, 1.0) - b.data[k * b.channels + q].clamp(0.0, 1.0)).abs())
+                .fold(0.0, f32::max)
+        };
+        let (bilinear, cubic) = (best[0].as_ref().expect("one round"), best[1].as_ref().expect("one round"));
+        let mut grown: Vec<(f32, usize)> = (0..(width * height) as usize).map(|k| (err(cubic, k) - err(bilinear, k), k)).collect();
+        grown.sort_by(|x, y| y.0.total_cmp(&x.0));
+        for (e, k) in grown.iter().take(worst) {
+            println!(
+                "pixel ({}, {}): error {:.4} (bilinear {:.4})",
+                k % width as usize,
+                k / width as usize,
+                err(cubic, *k),
+                err(cubic, *k) - e
+            );
+        }
+    }
+    let pixels = (width * height) as f64;
+    println!(
+        "{path} {width}x{height}, fastest of {rounds} alternating rounds; full trace {:.1} s, converged trace {:.1} s",
+        full.seconds, converged.seconds
+    );
+    println!(
+        "| map | check | s | ratio | rays traced | evaluations/pixel | PSNR vs converged, dB | PSNR vs full, dB | status diffs vs full |"
+    );
+    println!("|---|---|---:|---:|---:|---:|---:|---:|---:|");
+    for (pair, chunk) in settings.chunks(2).zip(best.chunks(2)) {
+        let base = chunk[0].as_ref().expect("one round").seconds;
+        for ((map, check, _), f) in pair.iter().zip(chunk) {
+            let f = f.as_ref().expect("one round");
+            println!(
+                "| {map} | {check} | {:.3} | {:.2}x | {} | {:.2} | {:.2} | {:.2} | {} |",
+                f.seconds,
+                base / f.seconds,
+                f.stats.traced,
+                f.stats.evaluations as f64 / pixels,
+                image_psnr(&f.combined, &converged.combined),
+                image_psnr(&f.combined, &full.combined),
+                status_diffs(&f.status, &full.status)
+            );
+        }
+    }
+}
