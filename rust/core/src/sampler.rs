@@ -1224,10 +1224,10 @@ impl MapBand<'_> {
         let escaped = first.status == RayStatus::Sky;
         let hit = first.status == RayStatus::Hit;
         let eye = self.grid.camera.position;
-        // A surface's points: their spacing per sample along the cell's
-        // edges (the largest: a lensed image is stretched along one axis),
-        // what a renderer's ray from an interpolated point may be off by at
-        // most `HIT_TOLERANCE` of.
+        // Points' spacing per sample along the cell's edges, the closest
+        // and the largest. A surface's largest (a lensed image is stretched
+        // along one axis) is what a renderer's ray from an interpolated
+        // point may be off by at most `HIT_TOLERANCE` of.
         let spacing = |p: [DVec3; 4]| {
             let (di, dj) = ((c.i1 - c.i0).max(1) as f64, (c.j1 - c.j0).max(1) as f64);
             [(p[1] - p[0]).length() / di, (p[3] - p[2]).length() / di, (p[2] - p[0]).length() / dj, (p[3] - p[1]).length() / dj]
