@@ -16,36 +16,11 @@
 //! point-sampled map whose error against the converged trace the cubic
 //! check grows most.
 
-use gravlensx_core::camera::Camera;
 use gravlensx_core::quality::image_psnr;
-use gravlensx_core::render::{ClassicalShader, Images};
-use gravlensx_core::{render, Image, MapSettings, Method, Pass, Progress, RenderOptions, RenderStats, Sampling, Scene, TraceSettings};
+use gravlensx_core::{MapSettings, Method, Sampling, TraceSettings};
 
 mod common;
-use common::Args;
-
-struct Frame {
-    seconds: f64,
-    stats: RenderStats,
-    combined: Image,
-    status: Image,
-}
-
-fn frame(scene: &Scene, camera: &Camera, trace: TraceSettings, sampling: Sampling) -> Frame {
-    let opts = RenderOptions { sampling, ..RenderOptions::full(vec![Pass::Combined, Pass::Status], 1) };
-    let t0 = std::time::Instant::now();
-    let shader = ClassicalShader::new(scene, camera, &opts.passes, opts.trace_settings(camera, trace));
-    let mut images = Images::new(camera.width, camera.height, &opts.passes);
-    let stats = render(&shader, camera, &opts, &Progress::default(), &mut |band| images.add(band)).expect("render");
-    let seconds = t0.elapsed().as_secs_f64();
-    let mut take = |p: Pass| images.passes.iter().position(|(q, _)| *q == p).map(|i| images.passes.swap_remove(i).1).expect("pass");
-    let (combined, status) = (take(Pass::Combined), take(Pass::Status));
-    Frame { seconds, stats, combined, status }
-}
-
-fn status_diffs(a: &Image, b: &Image) -> usize {
-    a.data.iter().zip(&b.data).filter(|(x, y)| x != y).count()
-}
+use common::{render_frame, status_diffs, Args, Frame};
 
 fn main() {
     let args = Args::from_env(&["--rounds", "--worst"]);
@@ -54,8 +29,8 @@ fn main() {
     let rounds: usize = args.parsed("--rounds", 3);
     let trace = TraceSettings::new(Method::Adaptive);
 
-    let converged = frame(&scene, &camera, TraceSettings { tolerance: 1e-10, outbound_slack: 1.0, ..trace }, Sampling::Full);
-    let full = frame(&scene, &camera, trace, Sampling::Full);
+    let converged = render_frame(&scene, &camera, TraceSettings { tolerance: 1e-10, outbound_slack: 1.0, ..trace }, Sampling::Full);
+    let full = render_frame(&scene, &camera, trace, Sampling::Full);
     let settings = [
         ("point sampled", "bilinear", MapSettings { cubic_check: false, ..MapSettings::point_sampled() }),
         ("point sampled", "bilinear or cubic", MapSettings::point_sampled()),
@@ -65,7 +40,7 @@ fn main() {
     let mut best: Vec<Option<Frame>> = settings.iter().map(|_| None).collect();
     for _ in 0..rounds.max(1) {
         for (k, (_, _, map)) in settings.iter().enumerate() {
-            let f = frame(&scene, &camera, trace, Sampling::Map(*map));
+            let f = render_frame(&scene, &camera, trace, Sampling::Map(*map));
             if best[k].as_ref().is_none_or(|b| f.seconds < b.seconds) {
                 best[k] = Some(f);
             }

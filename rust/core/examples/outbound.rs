@@ -13,43 +13,12 @@
 //! peak 1), and how many pixels' status differs from the full trace at the
 //! default tolerance with the slack off. benchmarks/outbound.md has a run.
 
-use gravlensx_core::camera::Camera;
 use gravlensx_core::quality::image_psnr;
-use gravlensx_core::render::{ClassicalShader, Images};
 use gravlensx_core::trace::DEFAULT_OUTBOUND_SLACK;
-use gravlensx_core::{render, Image, MapSettings, Method, Pass, Progress, RenderOptions, RenderStats, Sampling, Scene, TraceSettings};
+use gravlensx_core::{MapSettings, Method, Sampling, TraceSettings};
 
 mod common;
-use common::Args;
-
-struct Frame {
-    seconds: f64,
-    stats: RenderStats,
-    combined: Image,
-    status: Image,
-}
-
-fn frame(scene: &Scene, camera: &Camera, trace: TraceSettings, map: bool) -> Frame {
-    let passes = vec![Pass::Combined, Pass::Status];
-    let mut opts = RenderOptions::full(passes.clone(), 1);
-    if map {
-        // Point sampled, as the traces it is compared with are: the PSNR
-        // then measures the slack, not the map's antialiasing.
-        opts.sampling = Sampling::Map(MapSettings::point_sampled());
-    }
-    let t0 = std::time::Instant::now();
-    let shader = ClassicalShader::new(scene, camera, &opts.passes, trace);
-    let mut images = Images::new(camera.width, camera.height, &opts.passes);
-    let stats = render(&shader, camera, &opts, &Progress::default(), &mut |band| images.add(band)).expect("render");
-    let seconds = t0.elapsed().as_secs_f64();
-    let mut take = |p: Pass| images.passes.iter().position(|(q, _)| *q == p).map(|i| images.passes.swap_remove(i).1).expect("pass");
-    let (combined, status) = (take(Pass::Combined), take(Pass::Status));
-    Frame { seconds, stats, combined, status }
-}
-
-fn status_diffs(a: &Image, b: &Image) -> usize {
-    a.data.iter().zip(&b.data).filter(|(x, y)| x != y).count()
-}
+use common::{render_frame, status_diffs, Args, Frame};
 
 fn main() {
     let args = Args::from_env(&["--rounds", "--slack"]);
@@ -58,14 +27,17 @@ fn main() {
     let rounds: usize = args.parsed("--rounds", 2);
     let slack: f64 = args.parsed("--slack", DEFAULT_OUTBOUND_SLACK);
     let settings = |s: f64| TraceSettings { outbound_slack: s, ..TraceSettings::new(Method::Adaptive) };
+    // The map point sampled, as the traces it is compared with are: the
+    // PSNR then measures the slack, not the map's antialiasing.
+    let map = Sampling::Map(MapSettings::point_sampled());
 
-    let converged = frame(&scene, &camera, TraceSettings { tolerance: 1e-10, ..settings(1.0) }, false);
-    let full_off = frame(&scene, &camera, settings(1.0), false);
-    let full_on = frame(&scene, &camera, settings(slack), false);
+    let converged = render_frame(&scene, &camera, TraceSettings { tolerance: 1e-10, ..settings(1.0) }, Sampling::Full);
+    let full_off = render_frame(&scene, &camera, settings(1.0), Sampling::Full);
+    let full_on = render_frame(&scene, &camera, settings(slack), Sampling::Full);
     let mut best: [Option<Frame>; 2] = [None, None];
     for _ in 0..rounds {
         for (k, s) in [1.0, slack].into_iter().enumerate() {
-            let f = frame(&scene, &camera, settings(s), true);
+            let f = render_frame(&scene, &camera, settings(s), map);
             if best[k].as_ref().is_none_or(|b| f.seconds < b.seconds) {
                 best[k] = Some(f);
             }

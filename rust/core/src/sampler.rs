@@ -373,23 +373,25 @@ fn grid_footprint(
     Some([dx, dy])
 }
 
-/// The rays on the edge rows of a group of bands, traced once for both
-/// bands that share each row ([`MapBand::trace_edges`]).
+/// The coarse lattice's rows of a group of bands, each traced once for the
+/// bands that share or see it ([`MapBand::trace_edges`]).
 pub struct BandEdges {
-    /// Sample rows, in order.
-    rows: Vec<usize>,
     /// Sample columns traced on each row.
     cols: Vec<usize>,
-    /// `rows.len() × cols.len()` records, row by row.
-    records: Vec<RayRecord>,
+    /// Sample rows in order, each with its `cols.len()` records.
+    rows: Vec<(usize, Vec<RayRecord>)>,
 }
 
 impl BandEdges {
+    /// The records traced on sample row j, where this traced it.
+    fn row(&self, j: usize) -> Option<&[RayRecord]> {
+        let k = self.rows.binary_search_by_key(&j, |(row, _)| *row).ok()?;
+        Some(&self.rows[k].1)
+    }
     /// The record traced at sample (i, j), where this traced it.
     fn get(&self, i: usize, j: usize) -> Option<&RayRecord> {
-        let row = self.rows.binary_search(&j).ok()?;
         let col = self.cols.binary_search(&i).ok()?;
-        self.records.get(row * self.cols.len() + col)
+        self.row(j)?.get(col)
     }
 }
 
@@ -594,8 +596,7 @@ impl MapBand<'_> {
         };
         let none = vec![false; cols.len()];
         let edge_rows: Vec<(usize, Vec<bool>)> = rows.iter().map(|&j| (j, none.clone())).collect();
-        let records = trace(&edge_rows)?.into_iter().flat_map(|(_, recs)| recs).collect();
-        let edges = BandEdges { rows, cols: cols.clone(), records };
+        let mut edges = BandEdges { cols: cols.clone(), rows: trace(&edge_rows)? };
         // The middle rows, each node told whether its cell's corners (of
         // the first cell that has it, as `run` would ask) were fallbacks.
         let lattice = self.lattice();
@@ -614,15 +615,9 @@ impl MapBand<'_> {
                 (j, cols.iter().map(|&i| fallback(i)).collect())
             })
             .collect();
-        let mut traced: Vec<(usize, Vec<RayRecord>)> =
-            edges.rows.iter().copied().zip(edges.records.chunks(cols.len()).map(<[RayRecord]>::to_vec)).collect();
-        traced.extend(trace(&mid_rows)?);
-        traced.sort_by_key(|(j, _)| *j);
-        Ok(BandEdges {
-            rows: traced.iter().map(|(j, _)| *j).collect(),
-            cols,
-            records: traced.into_iter().flat_map(|(_, recs)| recs).collect(),
-        })
+        edges.rows.extend(trace(&mid_rows)?);
+        edges.rows.sort_by_key(|(j, _)| *j);
+        Ok(edges)
     }
 
     /// Trace and interpolate pixel rows `rows` (at most `cell` of them),
@@ -639,8 +634,8 @@ impl MapBand<'_> {
         let mut traced = vec![false; band_rows * gw];
         let (yn, ny) = nodes_1d(j_lo, j_hi);
         for &j in &yn[..ny] {
-            let k = edges.rows.iter().position(|&r| r == j).expect("trace_edges covers every band's lattice rows");
-            for (&i, rec) in edges.cols.iter().zip(&edges.records[k * edges.cols.len()..]) {
+            let recs = edges.row(j).expect("trace_edges covers every band's lattice rows");
+            for (&i, rec) in edges.cols.iter().zip(recs) {
                 traced[at(i, j)] = true;
                 slots[at(i, j)] = Some(rec.clone());
             }
@@ -1431,6 +1426,7 @@ impl MapBand<'_> {
         let center = self.shader.shading().scene.sky.center;
         let radius = self.shader.shading().scene.sky.radius;
         let shadow = template.status == RayStatus::Captured && template.hits.is_empty();
+        let disks = &self.shader.shading().scene.disks;
         // The nodes' values once: departures of the exit point (unit vector)
         // and direction from the straight line, per-hit uv and redshift.
         let mut node_vals: Vec<NodeValue> = Vec::with_capacity(nx * ny);
@@ -1470,7 +1466,6 @@ impl MapBand<'_> {
                             }
                         }
                     }
-                    let disks = &self.shader.shading().scene.disks;
                     let near_edge = rec.hits.iter().zip(edge_bands).any(|(h, &band)| {
                         let plane = &disks[h.disk as usize].plane;
                         let r = (h.uv[0] * h.uv[0] + h.uv[1] * h.uv[1]).sqrt();

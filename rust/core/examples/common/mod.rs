@@ -1,11 +1,15 @@
 //! What the benchmark examples share: their command line (positional values
-//! and `--name value` flags) and the scene file they render at a given size.
+//! and `--name value` flags), the scene file they render at a given size,
+//! and a timed frame of `combined` and `status` to compare with others.
 
 // Each example compiles its own copy and uses only part of it.
 #![allow(dead_code)]
 
 use gravlensx_core::camera::Camera;
-use gravlensx_core::{parse_camera, parse_scene, Scene};
+use gravlensx_core::render::{ClassicalShader, Images};
+use gravlensx_core::{
+    parse_camera, parse_scene, render, Image, Pass, Progress, RenderOptions, RenderStats, Sampling, Scene, TraceSettings,
+};
 
 /// The scene the examples render unless told otherwise.
 pub const DEFAULT_SCENE: &str = "examples/two_black_holes.json";
@@ -71,4 +75,33 @@ pub fn scene_at(path: &str, width: u64, height: u64) -> (Scene, Camera) {
     let mut camera = parse_camera(&json["camera"].to_string()).expect("camera");
     scene.check_camera(&mut camera, "camera").expect("camera in the scene");
     (scene, camera)
+}
+
+/// A rendered frame's `combined` and `status` passes, its statistics, and
+/// the seconds it took.
+pub struct Frame {
+    pub seconds: f64,
+    pub stats: RenderStats,
+    pub combined: Image,
+    pub status: Image,
+}
+
+/// Render `scene` through `camera` (one sample per pixel, classical, the
+/// integrator's `trace` settings) with `sampling`, timed, as the renderer
+/// draws it.
+pub fn render_frame(scene: &Scene, camera: &Camera, trace: TraceSettings, sampling: Sampling) -> Frame {
+    let opts = RenderOptions { sampling, ..RenderOptions::full(vec![Pass::Combined, Pass::Status], 1) };
+    let t0 = std::time::Instant::now();
+    let shader = ClassicalShader::new(scene, camera, &opts.passes, opts.trace_settings(camera, trace));
+    let mut images = Images::new(camera.width, camera.height, &opts.passes);
+    let stats = render(&shader, camera, &opts, &Progress::default(), &mut |band| images.add(band)).expect("render");
+    let seconds = t0.elapsed().as_secs_f64();
+    let mut take = |p: Pass| images.passes.iter().position(|(q, _)| *q == p).map(|i| images.passes.swap_remove(i).1).expect("pass");
+    let (combined, status) = (take(Pass::Combined), take(Pass::Status));
+    Frame { seconds, stats, combined, status }
+}
+
+/// How many pixels two status passes disagree on.
+pub fn status_diffs(a: &Image, b: &Image) -> usize {
+    a.data.iter().zip(&b.data).filter(|(x, y)| x != y).count()
 }
