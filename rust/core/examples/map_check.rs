@@ -1,29 +1,33 @@
-//! The lensing map's cell check, measured on one scene in one process: the
-//! bilinear check alone against bilinear or cubic (`MapSettings::cubic_check`:
-//! a cell also passes where its fill's third-difference error bound is
-//! within tolerance), for the point-sampled map and the default
-//! (antialiased) one, rendered alternately; beside a full trace at the
-//! default tolerance (every pixel's status) and a converged full trace
-//! (tolerance 1e-10, no outbound slack) for the PSNR:
+//! Two settings of the lensing map, measured on one scene in one process,
+//! for the point-sampled map and the default (antialiased) one, rendered
+//! alternately; beside a full trace at the default tolerance (every pixel's
+//! status) and a converged full trace (tolerance 1e-10, no outbound slack)
+//! for the PSNR. `--compare cubic` (the default): the bilinear check alone
+//! against bilinear or cubic (`MapSettings::cubic_check`: a cell also
+//! passes where its fill's third-difference error bound is within
+//! tolerance). `--compare far`: every node at the tolerance against nodes
+//! amid far corners traced loosely (`MapSettings::far_slack`, or
+//! `--far-slack S`).
 //!
 //!   cargo run --release -p gravlensx-core --example map_check -- \
-//!       [SCENE] [W H] [--rounds N] [--worst K]
+//!       [SCENE] [W H] [--rounds N] [--worst K] [--compare cubic|far] [--far-slack S]
 //!
 //! Prints, per setting, the fastest frame, traced rays, evaluations per
 //! pixel, the PSNR of `combined` against the converged trace (RGB clipped to
 //! [0, 1], peak 1) and against the full trace, and how many pixels' status
 //! differs from the full trace; with `--worst`, the K pixels of the
-//! point-sampled map whose error against the converged trace the cubic
-//! check grows most.
+//! point-sampled map whose error against the converged trace the second
+//! setting grows most.
 
 use gravlensx_core::quality::image_psnr;
+use gravlensx_core::sampler::DEFAULT_FAR_SLACK;
 use gravlensx_core::{MapSettings, Method, Sampling, TraceSettings};
 
 mod common;
 use common::{render_frame, status_diffs, Args, Frame};
 
 fn main() {
-    let args = Args::from_env(&["--rounds", "--worst"]);
+    let args = Args::from_env(&["--rounds", "--worst", "--compare", "--far-slack"]);
     let (path, scene, camera) = args.scene((960, 540));
     let (width, height) = (camera.width as u64, camera.height as u64);
     let rounds: usize = args.parsed("--rounds", 3);
@@ -31,11 +35,19 @@ fn main() {
 
     let converged = render_frame(&scene, &camera, TraceSettings { tolerance: 1e-10, outbound_slack: 1.0, ..trace }, Sampling::Full);
     let full = render_frame(&scene, &camera, trace, Sampling::Full);
+    let compare: String = args.parsed("--compare", "cubic".to_string());
+    let (first, second, off): (&str, &str, fn(MapSettings) -> MapSettings) = match compare.as_str() {
+        "cubic" => ("bilinear", "bilinear or cubic", |m| MapSettings { cubic_check: false, ..m }),
+        "far" => ("every node tight", "far nodes loose", |m| MapSettings { far_slack: 1.0, ..m }),
+        other => panic!("--compare takes cubic or far, not {other}"),
+    };
+    let far_slack: f64 = args.parsed("--far-slack", DEFAULT_FAR_SLACK);
+    let on = |m: MapSettings| MapSettings { far_slack, ..m };
     let settings = [
-        ("point sampled", "bilinear", MapSettings { cubic_check: false, ..MapSettings::point_sampled() }),
-        ("point sampled", "bilinear or cubic", MapSettings::point_sampled()),
-        ("default", "bilinear", MapSettings { cubic_check: false, ..Default::default() }),
-        ("default", "bilinear or cubic", MapSettings::default()),
+        ("point sampled", first, off(MapSettings::point_sampled())),
+        ("point sampled", second, on(MapSettings::point_sampled())),
+        ("default", first, off(MapSettings::default())),
+        ("default", second, on(MapSettings::default())),
     ];
     let mut best: Vec<Option<Frame>> = settings.iter().map(|_| None).collect();
     for _ in 0..rounds.max(1) {
@@ -54,17 +66,11 @@ fn main() {
                 .map(|q| (a.data[k * a.channels + q].clamp(0.0, 1.0) - b.data[k * b.channels + q].clamp(0.0, 1.0)).abs())
                 .fold(0.0, f32::max)
         };
-        let (bilinear, cubic) = (best[0].as_ref().expect("one round"), best[1].as_ref().expect("one round"));
-        let mut grown: Vec<(f32, usize)> = (0..(width * height) as usize).map(|k| (err(cubic, k) - err(bilinear, k), k)).collect();
+        let (one, two) = (best[0].as_ref().expect("one round"), best[1].as_ref().expect("one round"));
+        let mut grown: Vec<(f32, usize)> = (0..(width * height) as usize).map(|k| (err(two, k) - err(one, k), k)).collect();
         grown.sort_by(|x, y| y.0.total_cmp(&x.0));
         for (e, k) in grown.iter().take(worst) {
-            println!(
-                "pixel ({}, {}): error {:.4} (bilinear {:.4})",
-                k % width as usize,
-                k / width as usize,
-                err(cubic, *k),
-                err(cubic, *k) - e
-            );
+            println!("pixel ({}, {}): error {:.4} ({first} {:.4})", k % width as usize, k / width as usize, err(two, *k), err(two, *k) - e);
         }
     }
     let pixels = (width * height) as f64;
@@ -73,7 +79,7 @@ fn main() {
         full.seconds, converged.seconds
     );
     println!(
-        "| map | check | s | ratio | rays traced | evaluations/pixel | PSNR vs converged, dB | PSNR vs full, dB | status diffs vs full |"
+        "| map | setting | s | ratio | rays traced | evaluations/pixel | PSNR vs converged, dB | PSNR vs full, dB | status diffs vs full |"
     );
     println!("|---|---|---:|---:|---:|---:|---:|---:|---:|");
     for (pair, chunk) in settings.chunks(2).zip(best.chunks(2)) {

@@ -95,6 +95,20 @@ pub const DEFAULT_REFINE: usize = 4;
 /// (benchmarks/film_quality.md).
 pub const DEFAULT_REFINE_SLACK: f64 = 1000.0;
 
+/// Closest approach to a hole, in its masses, beyond which a ray may keep
+/// a loose trace ([`MapSettings::far_slack`]): 1.5 times the largest Kerr
+/// photon orbit (4 M, retrograde and extremal). Such a ray winds around no
+/// hole, so errors of the looser tolerance move its exit and crossings but
+/// cannot change what it ends in. 8 M saves 2 % of the evaluations less, at
+/// the same PSNR (benchmarks/far_nodes.md).
+pub const FAR_APPROACH: f64 = 6.0;
+
+/// [`MapSettings::far_slack`]'s default. At 1920×1080 on the two-hole scene,
+/// 10 takes 8 % of the map's evaluations off at the PSNR against a converged
+/// trace of every node tight; 30 and 100 take 11 % and 14 %, for 1.7 and 7 dB
+/// (their outbound legs compound with `TraceSettings::outbound_slack`).
+pub const DEFAULT_FAR_SLACK: f64 = 10.0;
+
 /// Largest step between neighbouring samples' exit directions, radians,
 /// across which the sky is filtered rather than refined: a third of the
 /// procedural sky's 15° cells. Beyond it the map is far from linear across
@@ -140,6 +154,12 @@ pub struct MapSettings {
     /// the next nodes beyond it ([`MapBand::cubic_error`]), is within the
     /// same tolerances. false: the bilinear check alone.
     pub cubic_check: bool,
+    /// Factor on the tolerance of a node whose cell's corners all reached
+    /// the sky without coming within [`FAR_APPROACH`] masses of a hole
+    /// ([`DEFAULT_FAR_SLACK`]; 1: every node at the tolerance). A node
+    /// that does come nearer, or does not reach the sky, is traced again at
+    /// the tolerance, so statuses and critical curves stay the tight trace's.
+    pub far_slack: f64,
 }
 
 impl Default for MapSettings {
@@ -153,6 +173,7 @@ impl Default for MapSettings {
             refine: DEFAULT_REFINE,
             refine_slack: DEFAULT_REFINE_SLACK,
             cubic_check: true,
+            far_slack: DEFAULT_FAR_SLACK,
         }
     }
 }
@@ -229,6 +250,21 @@ pub fn full_rows(shader: &dyn RayShader, grid: &SampleGrid, rows: std::ops::Rang
         film.count_traced(s.steps as u64, s.evaluations as u64);
     }
     shaded
+}
+
+/// What the corners of the cell a node refines were.
+#[derive(Clone, Copy)]
+struct Around {
+    /// All fallback records (`LensShader::lens_records_refining`).
+    fallback: bool,
+    /// All far from every hole ([`far_from_holes`]).
+    far: bool,
+}
+
+/// A record of a ray that reached the sky and never came within
+/// [`FAR_APPROACH`] masses of a hole.
+fn far_from_holes(r: &RayRecord) -> bool {
+    r.status == RayStatus::Sky && r.approach >= FAR_APPROACH
 }
 
 /// A cell of the sample grid between corner samples (i0, j0) and (i1, j1).
@@ -647,26 +683,29 @@ impl MapBand<'_> {
         while !active.is_empty() {
             parallel::check(&progress.cancel)?;
             // Every node of every active cell that is not traced yet, once.
-            // With each, whether its cell's corners were all fallback records.
+            // With each, whether its cell's corners were all fallback records,
+            // and whether they were all far from every hole.
             let mut want: Vec<(usize, usize)> = Vec::new();
-            let mut fallback_around: Vec<bool> = Vec::new();
+            let mut around: Vec<Around> = Vec::new();
             for c in &active {
                 let (xn, nx) = c.xnodes();
                 let (yn, ny) = c.ynodes();
-                let fallback = c.corners().iter().all(|&(i, j)| slots[at(i, j)].as_ref().is_some_and(|r| r.fallback));
+                let corners = c.corners().map(|(i, j)| slots[at(i, j)].as_ref());
+                let fallback = corners.iter().all(|r| r.is_some_and(|r| r.fallback));
+                let far = corners.iter().all(|r| r.is_some_and(far_from_holes));
                 for &j in &yn[..ny] {
                     for &i in &xn[..nx] {
                         if !traced[at(i, j)] {
                             traced[at(i, j)] = true;
                             want.push((i, j));
-                            fallback_around.push(fallback);
+                            around.push(Around { fallback, far });
                         }
                     }
                 }
             }
             if !want.is_empty() {
                 let dirs: Vec<DVec3> = want.iter().map(|&(i, j)| self.grid.direction(i, j)).collect();
-                let recs = self.film.timed(Stage::Integration, || self.shader.lens_records_refining(&dirs, &fallback_around));
+                let recs = self.film.timed(Stage::Integration, || self.trace_nodes(&dirs, &around));
                 for (&(i, j), rec) in want.iter().zip(recs) {
                     self.film.count_traced(rec.steps as u64, rec.evaluations as u64);
                     slots[at(i, j)] = Some(rec);
@@ -722,6 +761,34 @@ impl MapBand<'_> {
         let out = self.film.timed(Stage::Shading, || self.shade(rows.clone(), &slots, &at, span, shown, (&marked, &refined)));
         progress.rows_done.fetch_add(rows.len(), Ordering::Relaxed);
         Ok(out)
+    }
+
+    /// The records of the nodes along `dirs`, refining cells with corners
+    /// `around`: a node amid far corners first at the tolerance loosened by
+    /// `far_slack`, again at the tolerance if it was not far itself. The
+    /// loose rays traced again are counted here.
+    fn trace_nodes(&self, dirs: &[DVec3], around: &[Around]) -> Vec<RayRecord> {
+        let fallback: Vec<bool> = around.iter().map(|a| a.fallback).collect();
+        let slack = self.settings.far_slack;
+        if slack == 1.0 || !around.iter().any(|a| a.far) {
+            return self.shader.lens_records_refining(dirs, &fallback);
+        }
+        let (loose, mut tight): (Vec<usize>, Vec<usize>) = (0..dirs.len()).partition(|&k| around[k].far);
+        let dirs_of = |ks: &[usize]| ks.iter().map(|&k| dirs[k]).collect::<Vec<_>>();
+        let fallback_of = |ks: &[usize]| ks.iter().map(|&k| fallback[k]).collect::<Vec<_>>();
+        let mut out: Vec<Option<RayRecord>> = vec![None; dirs.len()];
+        for (&k, rec) in loose.iter().zip(self.shader.lens_records_within(&dirs_of(&loose), &fallback_of(&loose), slack)) {
+            if far_from_holes(&rec) {
+                out[k] = Some(rec);
+            } else {
+                self.film.count_traced(rec.steps as u64, rec.evaluations as u64);
+                tight.push(k);
+            }
+        }
+        for (&k, rec) in tight.iter().zip(self.shader.lens_records_refining(&dirs_of(&tight), &fallback_of(&tight))) {
+            out[k] = Some(rec);
+        }
+        out.into_iter().map(|r| r.expect("every node traced")).collect()
     }
 
     /// A record's exit point as a unit vector from the sky's centre, where

@@ -72,6 +72,9 @@ pub struct RayRecord {
     /// The path's angular clearance from every object but the one it met
     /// (`trace::RayEnd::clearance`); infinite without geometry.
     pub clearance: f64,
+    /// The path's closest approach to a hole, in its masses
+    /// (`trace::RayEnd::approach`); 0 where not measured.
+    pub approach: f64,
 }
 
 /// A shader that can serve the lensing map.
@@ -176,6 +179,7 @@ impl<'a> ClassicalShader<'a> {
                 evaluations: end.evaluations,
                 fallback: false,
                 clearance: end.clearance,
+                approach: end.approach,
             })
             .collect()
     }

@@ -707,6 +707,19 @@ impl Spacetime {
         self.local_geometry(x).christoffel_acceleration(v)
     }
 
+    /// The smallest distance between the segment from `a` to `b` and any
+    /// hole, in that hole's masses.
+    pub fn chord_approach(&self, a: DVec3, b: DVec3) -> f64 {
+        let ab = b - a;
+        let len2 = ab.length_squared();
+        let mut best = f64::INFINITY;
+        for h in &self.holes {
+            let t = if len2 > 0.0 { ((h.position - a).dot(ab) / len2).clamp(0.0, 1.0) } else { 0.0 };
+            best = best.min((a + t * ab - h.position).length_squared() / (h.mass * h.mass));
+        }
+        best.sqrt()
+    }
+
     /// Smallest Euclidean distance from `x` to a hole centre, and that hole's index.
     #[inline]
     pub fn nearest_hole(&self, x: DVec3) -> (f64, usize) {

@@ -220,6 +220,12 @@ pub struct RayEnd {
     /// but the one it ended on; infinite when none came within
     /// `TraceSettings::clearance_cap`, 0 where not measured (the Euler baseline).
     pub clearance: f64,
+    /// The path's closest approach to any hole, in that hole's masses,
+    /// measured on the chords of its steps (each no longer than half its
+    /// start's distance to the nearest hole, so close to the path, and on
+    /// the side the path bends towards); 0 where not measured (failures,
+    /// the Euler baseline).
+    pub approach: f64,
 }
 
 /// A crossing of a disk's plane (inside its annulus, unless asked for all).
@@ -271,7 +277,18 @@ enum Slots {
 
 impl RayEnd {
     fn new(status: RayStatus, failure: Option<Failure>, position: DVec3, steps: u32, evaluations: u32, path_length: f64) -> Self {
-        RayEnd { status, failure, position, direction: DVec3::ZERO, object: -1, steps, evaluations, path_length, clearance: f64::INFINITY }
+        RayEnd {
+            status,
+            failure,
+            position,
+            direction: DVec3::ZERO,
+            object: -1,
+            steps,
+            evaluations,
+            path_length,
+            clearance: f64::INFINITY,
+            approach: 0.0,
+        }
     }
     /// The ray failed for `why` where it stood.
     pub fn failed(why: Failure, position: DVec3, steps: u32, evaluations: u32, path_length: f64) -> Self {
@@ -397,7 +414,20 @@ impl<'a> Tracer<'a> {
         dopri.seed(k0, e0);
         let mut rk4 = Rk4::new(self.settings.step);
         rk4.seed(k0, e0);
-        RayRun { rhs, e0, y: start.y, dopri, rk4, trial: None, h_max: 0.0, steps: 0, evaluations: 1, tau: 0.0, near: Nearest::default() }
+        RayRun {
+            rhs,
+            e0,
+            y: start.y,
+            dopri,
+            rk4,
+            trial: None,
+            h_max: 0.0,
+            steps: 0,
+            evaluations: 1,
+            tau: 0.0,
+            near: Nearest::default(),
+            approach: f64::INFINITY,
+        }
     }
 
     /// Set up the next step of `run` (its bound, and for the adaptive method
@@ -485,6 +515,8 @@ impl<'a> Tracer<'a> {
         if !finite(&step.y1) || !step.energy1.is_finite() {
             return Some(RayEnd::failed(Failure::NonFinite, at(&run.y), run.steps, run.evaluations, run.tau));
         }
+        run.approach = run.approach.min(self.spacetime.chord_approach(at(&step.y0), at(&step.y1)));
+        let approach = run.approach;
         if let Some(stop) = self.events(step, Slots::Momentum(p_t), which, on_crossing) {
             let ye = step.at(stop.theta);
             let path = run.tau + stop.theta * step.h;
@@ -498,13 +530,13 @@ impl<'a> Tracer<'a> {
                 (RayStatus::Hit, Some((x, object))) => RayEnd::hit(x, tangent(), object, run.steps, run.evaluations + 1, path),
                 _ => RayEnd::captured(at(&ye), run.steps, run.evaluations, path),
             };
-            return Some(RayEnd { clearance: run.near.excluding(end.object), ..end });
+            return Some(RayEnd { clearance: run.near.excluding(end.object), approach, ..end });
         }
         self.note_near(run, step, at(&step.y1), run.tau + step.h);
         run.tau += step.h;
         if step.energy1 > self.settings.energy_limit * run.e0 {
             let end = RayEnd::captured(at(&step.y1), run.steps, run.evaluations, run.tau);
-            return Some(RayEnd { clearance: run.near.excluding(-1), ..end });
+            return Some(RayEnd { clearance: run.near.excluding(-1), approach, ..end });
         }
         run.y = step.y1;
         None
@@ -837,6 +869,8 @@ struct RayRun<'a> {
     tau: f64,
     /// The objects the path has passed nearest (with geometry).
     near: Nearest,
+    /// `RayEnd::approach` so far.
+    approach: f64,
 }
 
 fn step_failure(why: StepFailure) -> Failure {

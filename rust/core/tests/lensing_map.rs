@@ -349,3 +349,36 @@ fn the_cubic_check_traces_fewer_rays_for_the_same_statuses_and_error() {
         assert!(err <= gravlensx_core::sampler::DEFAULT_MAP_TOLERANCE, "{name}: exit-direction error {err:e}");
     }
 }
+
+#[test]
+fn far_nodes_traced_loosely_keep_every_status_and_the_error() {
+    for name in ["two_black_holes", "three_black_holes"] {
+        let s = paper_scene(name);
+        let cam = resized(&s, 480, 270);
+        let passes = [Pass::Combined, Pass::Direction, Pass::Status];
+        let (full, _) = run(&s, &cam, &passes, Sampling::Full);
+        let sampling = |far_slack| Sampling::Map(MapSettings { far_slack, ..MapSettings::point_sampled() });
+        let (tight, tight_stats) = run(&s, &cam, &passes, sampling(1.0));
+        let (loose, loose_stats) = run(&s, &cam, &passes, sampling(gravlensx_core::sampler::DEFAULT_FAR_SLACK));
+        let statuses = |m: &[(Pass, Image)]| {
+            let (a, b) = (&pass(&full, Pass::Status).data, &pass(m, Pass::Status).data);
+            a.iter().zip(b).filter(|(x, y)| x != y).count()
+        };
+        let db = |m: &[(Pass, Image)]| psnr(pass(&full, Pass::Combined), pass(m, Pass::Combined));
+        let err = max_direction_error(pass(&full, Pass::Direction), pass(&loose, Pass::Direction));
+        let share = loose_stats.evaluations as f64 / tight_stats.evaluations as f64;
+        eprintln!(
+            "{name}: evaluations {} -> {} ({share:.3}), rays {} -> {}, {:.2} -> {:.2} dB, direction error {err:.2e}",
+            tight_stats.evaluations,
+            loose_stats.evaluations,
+            tight_stats.traced,
+            loose_stats.traced,
+            db(&tight),
+            db(&loose)
+        );
+        assert!(share < 0.95, "{name}: far nodes loose take {share:.3} of the evaluations");
+        assert_eq!((statuses(&tight), statuses(&loose)), (0, 0), "{name}: statuses differ from the full trace");
+        assert!(db(&loose) >= db(&tight) - 0.5, "{name}: {:.2} dB against {:.2} dB", db(&loose), db(&tight));
+        assert!(err <= gravlensx_core::sampler::DEFAULT_MAP_TOLERANCE, "{name}: exit-direction error {err:e}");
+    }
+}

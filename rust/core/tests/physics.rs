@@ -213,6 +213,42 @@ fn schwarzschild_deflection_equals_exact_orbit_integral() {
     }
 }
 
+/// The periapsis of a Schwarzschild photon of impact parameter b (M = 1):
+/// the largest root of b² = r³/(r − 2), by bisection above the photon orbit.
+fn schwarzschild_periapsis(b: f64) -> f64 {
+    let (mut lo, mut hi) = (3.0, b);
+    for _ in 0..200 {
+        let r = 0.5 * (lo + hi);
+        if r * r * r / (r - 2.0) > b * b {
+            hi = r;
+        } else {
+            lo = r;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
+#[test]
+fn a_rays_closest_approach_is_the_schwarzschild_periapsis_in_masses() {
+    // A hole of mass m: lengths scale with m, the approach is in its masses.
+    for m in [1.0, 2.5] {
+        let st = Spacetime::new(vec![KerrHole::new(DVec3::ZERO, m, DVec3::ZERO, 0.0)]);
+        for b in [5.5, 8.0, 15.0, 40.0] {
+            let (o, d) = ray_with_impact_parameter(&st, b * m, 100.0 * m);
+            let end = tracer(&st, 200.0 * m, adaptive(1e-6)).trace(o, d, &mut |_| {});
+            assert_eq!(end.status, RayStatus::Sky);
+            let exact = schwarzschild_periapsis(b);
+            // The chords cut inside the bending path: never farther than it,
+            // and nearer only by their sag (0.3 % at b = 5.5, near the orbit).
+            let (got, sag) = (end.approach, 5e-3 * exact);
+            assert!(got <= exact + 1e-9 && got > exact - sag, "m = {m}, b = {b}: approach {got} against periapsis {exact}");
+        }
+    }
+    // Not measured where a ray never steps.
+    let st = schwarzschild();
+    assert_eq!(tracer(&st, 50.0, adaptive(1e-6)).trace(DVec3::new(0.0, 10.0, 0.0), DVec3::ZERO, &mut |_| {}).approach, 0.0);
+}
+
 // ---------------------------------------------------------------- Kerr invariants
 
 #[test]

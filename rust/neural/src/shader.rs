@@ -669,6 +669,7 @@ impl<'a> NeuralShader<'a> {
             evaluations: ray.evals,
             fallback: false,
             clearance: f64::INFINITY, // neural renders take no geometry
+            approach: 0.0,            // not measured by the fields
         }
     }
 
@@ -855,6 +856,7 @@ impl<'a> NeuralShader<'a> {
             evaluations: 0,
             fallback: true,
             clearance: f64::INFINITY,
+            approach: 0.0,
         };
         // (Each shader answers every ray; `failed` only keeps the count if one did not.)
         fallback_around.iter().map(|&f| if f { direct_recs.next() } else { own_recs.next() }.unwrap_or_else(failed)).collect()
