@@ -151,15 +151,17 @@ fn box_square_wave(x: f64, w: f64) -> f64 {
 /// Gaussian lines exp(−((x − k)/a)²) at every integer k, averaged over a box
 /// `w` wide centred on x (the point value for w ≪ a).
 fn box_gaussian_comb(x: f64, a: f64, w: f64) -> f64 {
+    // Lines reach 6a: beyond it a line is below 3e-16, and libm's exp would
+    // take its slow underflow path for most of the sky.
+    let reach = 6.0 * a;
     if w < 0.01 * a {
         let d = x - x.round();
-        return (-(d / a).powi(2)).exp();
+        return if d.abs() > reach { 0.0 } else { (-(d / a).powi(2)).exp() };
     }
     // Past many lines the average is the comb's mean, a√π per unit.
     if w > 16.0 {
         return a * PI.sqrt();
     }
-    let reach = 6.0 * a;
     // Most of the sky is farther than that from every line.
     if (x - x.round()).abs() > 0.5 * w + reach {
         return 0.0;
@@ -172,6 +174,11 @@ fn box_gaussian_comb(x: f64, a: f64, w: f64) -> f64 {
 
 /// The error function, to 1.2e-7 (Numerical Recipes' erfc fit).
 fn erf(x: f64) -> f64 {
+    // erfc(6) = 2e-17 is below half an ulp of 1: ±1 exactly, and no
+    // underflowing exp.
+    if x.abs() >= 6.0 {
+        return 1f64.copysign(x);
+    }
     let t = 1.0 / (1.0 + 0.5 * x.abs());
     let poly = -x * x - 1.26551223
         + t * (1.00002368
@@ -218,7 +225,9 @@ mod tests {
 
     #[test]
     fn erf_matches_known_values() {
-        for (x, want) in [(0.0, 0.0), (0.5, 0.5204998778), (1.0, 0.8427007929), (2.0, 0.9953222650), (-1.5, -0.9661051465)] {
+        for (x, want) in
+            [(0.0, 0.0), (0.5, 0.5204998778), (1.0, 0.8427007929), (2.0, 0.9953222650), (-1.5, -0.9661051465), (5.9, 1.0), (-8.0, -1.0)]
+        {
             assert!((erf(x) - want).abs() < 2e-7, "erf({x}) = {}", erf(x));
         }
     }
