@@ -62,9 +62,17 @@ impl<'a> Film<'a> {
         Film { width, passes, samples: samples.max(1) as usize, stats: StatsAcc::default() }
     }
 
-    /// Count a traced ray (samplers call this for every ray they integrate).
+    /// Count a traced ray (samplers call this for every sample whose ray
+    /// they integrate).
     pub fn count_traced(&self, steps: u64, evaluations: u64) {
         self.stats.traced.fetch_add(1, Ordering::Relaxed);
+        self.count_work(steps, evaluations);
+    }
+
+    /// Count the steps and evaluations of an integration whose result was
+    /// dropped for another of the same sample's ray (which `count_traced`
+    /// counts), so `traced` stays a count of samples.
+    pub fn count_work(&self, steps: u64, evaluations: u64) {
         self.stats.steps.fetch_add(steps, Ordering::Relaxed);
         self.stats.evaluations.fetch_add(evaluations, Ordering::Relaxed);
         self.stats.max_steps.fetch_max(steps, Ordering::Relaxed);

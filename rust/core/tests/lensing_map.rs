@@ -380,5 +380,9 @@ fn far_nodes_traced_loosely_keep_every_status_and_the_error() {
         assert_eq!((statuses(&tight), statuses(&loose)), (0, 0), "{name}: statuses differ from the full trace");
         assert!(db(&loose) >= db(&tight) - 0.5, "{name}: {:.2} dB against {:.2} dB", db(&loose), db(&tight));
         assert!(err <= gravlensx_core::sampler::DEFAULT_MAP_TOLERANCE, "{name}: exit-direction error {err:e}");
+        // A loose trace dropped for a tight one is work, not another ray:
+        // at 16×9 every sample is traced, some twice.
+        let (_, tiny) = run(&s, &resized(&s, 16, 9), &passes, sampling(gravlensx_core::sampler::DEFAULT_FAR_SLACK));
+        assert!(tiny.traced <= 16 * 9, "{name}: {} rays traced for 144 samples", tiny.traced);
     }
 }
