@@ -319,33 +319,50 @@ fn a_one_pixel_checker_sky_does_not_alias() {
     assert!(flicker_filtered < 0.4 * flicker_point, "flicker {flicker_filtered:.4} filtered, {flicker_point:.4} point-sampled");
 }
 
+/// Two map settings on a paper scene at 480×270, point sampled, each
+/// against the full trace.
+struct MapPair {
+    stats: [RenderStats; 2],
+    /// Pixels whose status differs from the full trace's.
+    status_diffs: [usize; 2],
+    /// PSNR of `combined` against the full trace, dB.
+    db: [f64; 2],
+    /// The second setting's largest exit-direction error against the full trace.
+    direction_error: f64,
+}
+
+fn map_pair(s: &Scene, settings: [MapSettings; 2]) -> MapPair {
+    let cam = resized(s, 480, 270);
+    let passes = [Pass::Combined, Pass::Direction, Pass::Status];
+    let (full, _) = run(s, &cam, &passes, Sampling::Full);
+    let [(a, a_stats), (b, b_stats)] = settings.map(|m| run(s, &cam, &passes, Sampling::Map(m)));
+    let statuses = |m: &[(Pass, Image)]| {
+        let (x, y) = (&pass(&full, Pass::Status).data, &pass(m, Pass::Status).data);
+        x.iter().zip(y).filter(|(p, q)| p != q).count()
+    };
+    let db = |m: &[(Pass, Image)]| psnr(pass(&full, Pass::Combined), pass(m, Pass::Combined));
+    MapPair {
+        status_diffs: [statuses(&a), statuses(&b)],
+        db: [db(&a), db(&b)],
+        direction_error: max_direction_error(pass(&full, Pass::Direction), pass(&b, Pass::Direction)),
+        stats: [a_stats, b_stats],
+    }
+}
+
 #[test]
 fn the_cubic_check_traces_fewer_rays_for_the_same_statuses_and_error() {
     for name in ["two_black_holes", "three_black_holes"] {
-        let s = paper_scene(name);
-        let cam = resized(&s, 480, 270);
-        let passes = [Pass::Combined, Pass::Direction, Pass::Status];
-        let (full, _) = run(&s, &cam, &passes, Sampling::Full);
-        let sampling = |cubic_check| Sampling::Map(MapSettings { cubic_check, ..MapSettings::point_sampled() });
-        let (bilinear, bilinear_stats) = run(&s, &cam, &passes, sampling(false));
-        let (cubic, cubic_stats) = run(&s, &cam, &passes, sampling(true));
-        let statuses = |m: &[(Pass, Image)]| {
-            let (a, b) = (&pass(&full, Pass::Status).data, &pass(m, Pass::Status).data);
-            a.iter().zip(b).filter(|(x, y)| x != y).count()
-        };
-        let db = |m: &[(Pass, Image)]| psnr(pass(&full, Pass::Combined), pass(m, Pass::Combined));
-        let err = max_direction_error(pass(&full, Pass::Direction), pass(&cubic, Pass::Direction));
-        let share = cubic_stats.traced as f64 / bilinear_stats.traced as f64;
+        let with = |cubic_check| MapSettings { cubic_check, ..MapSettings::point_sampled() };
+        let m = map_pair(&paper_scene(name), [with(false), with(true)]);
+        let (err, [bilinear, cubic]) = (m.direction_error, m.db);
+        let share = m.stats[1].traced as f64 / m.stats[0].traced as f64;
         eprintln!(
-            "{name}: traced {} -> {} ({share:.3}), {:.2} -> {:.2} dB, direction error {err:.2e}",
-            bilinear_stats.traced,
-            cubic_stats.traced,
-            db(&bilinear),
-            db(&cubic)
+            "{name}: traced {} -> {} ({share:.3}), {bilinear:.2} -> {cubic:.2} dB, direction error {err:.2e}",
+            m.stats[0].traced, m.stats[1].traced
         );
         assert!(share < 0.96, "{name}: the cubic check traces {share:.3} of the bilinear check's rays");
-        assert_eq!((statuses(&bilinear), statuses(&cubic)), (0, 0), "{name}: statuses differ from the full trace");
-        assert!(db(&cubic) >= db(&bilinear) - 0.5, "{name}: {:.2} dB against {:.2} dB", db(&cubic), db(&bilinear));
+        assert_eq!(m.status_diffs, [0, 0], "{name}: statuses differ from the full trace");
+        assert!(cubic >= bilinear - 0.5, "{name}: {cubic:.2} dB against {bilinear:.2} dB");
         assert!(err <= gravlensx_core::sampler::DEFAULT_MAP_TOLERANCE, "{name}: exit-direction error {err:e}");
     }
 }
@@ -354,35 +371,22 @@ fn the_cubic_check_traces_fewer_rays_for_the_same_statuses_and_error() {
 fn far_nodes_traced_loosely_keep_every_status_and_the_error() {
     for name in ["two_black_holes", "three_black_holes"] {
         let s = paper_scene(name);
-        let cam = resized(&s, 480, 270);
-        let passes = [Pass::Combined, Pass::Direction, Pass::Status];
-        let (full, _) = run(&s, &cam, &passes, Sampling::Full);
-        let sampling = |far_slack| Sampling::Map(MapSettings { far_slack, ..MapSettings::point_sampled() });
-        let (tight, tight_stats) = run(&s, &cam, &passes, sampling(1.0));
-        let (loose, loose_stats) = run(&s, &cam, &passes, sampling(gravlensx_core::sampler::DEFAULT_FAR_SLACK));
-        let statuses = |m: &[(Pass, Image)]| {
-            let (a, b) = (&pass(&full, Pass::Status).data, &pass(m, Pass::Status).data);
-            a.iter().zip(b).filter(|(x, y)| x != y).count()
-        };
-        let db = |m: &[(Pass, Image)]| psnr(pass(&full, Pass::Combined), pass(m, Pass::Combined));
-        let err = max_direction_error(pass(&full, Pass::Direction), pass(&loose, Pass::Direction));
-        let share = loose_stats.evaluations as f64 / tight_stats.evaluations as f64;
+        let with = |far_slack| MapSettings { far_slack, ..MapSettings::point_sampled() };
+        let m = map_pair(&s, [with(1.0), with(gravlensx_core::sampler::DEFAULT_FAR_SLACK)]);
+        let (err, [tight, loose]) = (m.direction_error, m.db);
+        let share = m.stats[1].evaluations as f64 / m.stats[0].evaluations as f64;
         eprintln!(
-            "{name}: evaluations {} -> {} ({share:.3}), rays {} -> {}, {:.2} -> {:.2} dB, direction error {err:.2e}",
-            tight_stats.evaluations,
-            loose_stats.evaluations,
-            tight_stats.traced,
-            loose_stats.traced,
-            db(&tight),
-            db(&loose)
+            "{name}: evaluations {} -> {} ({share:.3}), rays {} -> {}, {tight:.2} -> {loose:.2} dB, direction error {err:.2e}",
+            m.stats[0].evaluations, m.stats[1].evaluations, m.stats[0].traced, m.stats[1].traced
         );
         assert!(share < 0.95, "{name}: far nodes loose take {share:.3} of the evaluations");
-        assert_eq!((statuses(&tight), statuses(&loose)), (0, 0), "{name}: statuses differ from the full trace");
-        assert!(db(&loose) >= db(&tight) - 0.5, "{name}: {:.2} dB against {:.2} dB", db(&loose), db(&tight));
+        assert_eq!(m.status_diffs, [0, 0], "{name}: statuses differ from the full trace");
+        assert!(loose >= tight - 0.5, "{name}: {loose:.2} dB against {tight:.2} dB");
         assert!(err <= gravlensx_core::sampler::DEFAULT_MAP_TOLERANCE, "{name}: exit-direction error {err:e}");
         // A loose trace dropped for a tight one is work, not another ray:
         // at 16×9 every sample is traced, some twice.
-        let (_, tiny) = run(&s, &resized(&s, 16, 9), &passes, sampling(gravlensx_core::sampler::DEFAULT_FAR_SLACK));
+        let passes = [Pass::Combined, Pass::Direction, Pass::Status];
+        let (_, tiny) = run(&s, &resized(&s, 16, 9), &passes, Sampling::Map(with(gravlensx_core::sampler::DEFAULT_FAR_SLACK)));
         assert!(tiny.traced <= 16 * 9, "{name}: {} rays traced for 144 samples", tiny.traced);
     }
 }
