@@ -7,10 +7,13 @@
 //! passes where its fill's third-difference error bound is within
 //! tolerance). `--compare far`: every node at the tolerance against nodes
 //! amid far corners traced loosely (`MapSettings::far_slack`, or
-//! `--far-slack S`).
+//! `--far-slack S`). `--compare capture`: rays followed to the capture
+//! sphere against rays ended once certainly captured
+//! (`TraceSettings::certain_capture`). Both reference traces follow every
+//! ray to the capture sphere.
 //!
 //!   cargo run --release -p gravlensx-core --example map_check -- \
-//!       [SCENE] [W H] [--rounds N] [--worst K] [--compare cubic|far] [--far-slack S]
+//!       [SCENE] [W H] [--rounds N] [--worst K] [--compare cubic|far|capture] [--far-slack S]
 //!
 //! Prints, per setting, the fastest frame, traced rays, evaluations per
 //! pixel, the PSNR of `combined` against the converged trace (RGB clipped to
@@ -32,27 +35,30 @@ fn main() {
     let (width, height) = (camera.width as u64, camera.height as u64);
     let rounds: usize = args.parsed("--rounds", 3);
     let trace = TraceSettings::new(Method::Adaptive);
+    let to_sphere = TraceSettings { certain_capture: false, ..trace };
 
-    let converged = render_frame(&scene, &camera, TraceSettings { tolerance: 1e-10, outbound_slack: 1.0, ..trace }, Sampling::Full);
-    let full = render_frame(&scene, &camera, trace, Sampling::Full);
+    let converged = render_frame(&scene, &camera, TraceSettings { tolerance: 1e-10, outbound_slack: 1.0, ..to_sphere }, Sampling::Full);
+    let full = render_frame(&scene, &camera, to_sphere, Sampling::Full);
     let compare: String = args.parsed("--compare", "cubic".to_string());
-    let (first, second, off): (&str, &str, fn(MapSettings) -> MapSettings) = match compare.as_str() {
-        "cubic" => ("bilinear", "bilinear or cubic", |m| MapSettings { cubic_check: false, ..m }),
-        "far" => ("every node tight", "far nodes loose", |m| MapSettings { far_slack: 1.0, ..m }),
-        other => panic!("--compare takes cubic or far, not {other}"),
+    type Off = (fn(MapSettings) -> MapSettings, fn(TraceSettings) -> TraceSettings);
+    let (first, second, (off_map, off_trace)): (&str, &str, Off) = match compare.as_str() {
+        "cubic" => ("bilinear", "bilinear or cubic", (|m| MapSettings { cubic_check: false, ..m }, |t| t)),
+        "far" => ("every node tight", "far nodes loose", (|m| MapSettings { far_slack: 1.0, ..m }, |t| t)),
+        "capture" => ("to the capture sphere", "certain capture", (|m| m, |t| TraceSettings { certain_capture: false, ..t })),
+        other => panic!("--compare takes cubic, far or capture, not {other}"),
     };
     let far_slack: f64 = args.parsed("--far-slack", DEFAULT_FAR_SLACK);
     let on = |m: MapSettings| MapSettings { far_slack, ..m };
     let settings = [
-        ("point sampled", first, off(MapSettings::point_sampled())),
-        ("point sampled", second, on(MapSettings::point_sampled())),
-        ("default", first, off(MapSettings::default())),
-        ("default", second, on(MapSettings::default())),
+        ("point sampled", first, off_map(MapSettings::point_sampled()), off_trace(trace)),
+        ("point sampled", second, on(MapSettings::point_sampled()), trace),
+        ("default", first, off_map(MapSettings::default()), off_trace(trace)),
+        ("default", second, on(MapSettings::default()), trace),
     ];
     let mut best: Vec<Option<Frame>> = settings.iter().map(|_| None).collect();
     for _ in 0..rounds.max(1) {
-        for (k, (_, _, map)) in settings.iter().enumerate() {
-            let f = render_frame(&scene, &camera, trace, Sampling::Map(*map));
+        for (k, (_, _, map, trace)) in settings.iter().enumerate() {
+            let f = render_frame(&scene, &camera, *trace, Sampling::Map(*map));
             if best[k].as_ref().is_none_or(|b| f.seconds < b.seconds) {
                 best[k] = Some(f);
             }
@@ -84,7 +90,7 @@ fn main() {
     println!("|---|---|---:|---:|---:|---:|---:|---:|---:|");
     for (pair, chunk) in settings.chunks(2).zip(best.chunks(2)) {
         let base = chunk[0].as_ref().expect("one round").seconds;
-        for ((map, check, _), f) in pair.iter().zip(chunk) {
+        for ((map, check, _, _), f) in pair.iter().zip(chunk) {
             let f = f.as_ref().expect("one round");
             println!(
                 "| {map} | {check} | {:.3} | {:.2}x | {} | {:.2} | {:.2} | {:.2} | {} |",

@@ -199,14 +199,7 @@ fn trace_overhead(quick: bool) {
     let planes: Vec<_> = scene.disks.iter().map(|d| d.plane.clone()).collect();
     // States visited by these rays, to time the RHS where the rays spend their evaluations.
     let st = &scene.spacetime;
-    let tracer = |disks| Tracer {
-        spacetime: st,
-        sky_center: scene.sky.center,
-        sky_radius: scene.sky.radius,
-        disks,
-        geometry: None,
-        settings: TraceSettings::new(Method::Adaptive),
-    };
+    let tracer = |disks| Tracer::to_sphere(st, scene.sky.center, scene.sky.radius, disks, TraceSettings::new(Method::Adaptive));
     let mut visited: Vec<(f64, Y)> = Vec::new();
     for (k, d) in rays.iter().enumerate().step_by(8) {
         let mut n = 0;

@@ -35,6 +35,15 @@ impl DiskPlane {
         let (u, v) = self.plane_coords(x);
         self.annulus_contains([u, v])
     }
+    /// Whether `x` lies within the plane's recording window about the
+    /// annulus: `HIT_INNER`·inner to `HIT_OUTER`·outer from the centre.
+    #[inline]
+    pub fn near_annulus(&self, x: DVec3) -> bool {
+        let (u, v) = self.plane_coords(x);
+        let r2 = u * u + v * v;
+        let (lo, hi) = (HIT_INNER * self.inner, HIT_OUTER * self.outer);
+        r2 >= lo * lo && r2 <= hi * hi
+    }
     /// Whether the in-plane point `uv` (see `plane_coords`) lies on the
     /// annulus, its edges included.
     #[inline]
@@ -43,6 +52,19 @@ impl DiskPlane {
         r2 >= self.inner * self.inner && r2 <= self.outer * self.outer
     }
 }
+
+/// Disk-plane crossings between `HIT_INNER`·inner and `HIT_OUTER`·outer of
+/// a disk's centre are what the lensing map records (`DiskPlane::near_annulus`), inside its annulus or not: the map
+/// interpolates their in-plane points and decides per sample whether the
+/// point lies on the annulus, so a disk's edges are as sharp as traced ones
+/// without refining along them. Crossings farther out or deeper in are not
+/// recorded: where a ray's crossing leaves this window its class differs
+/// from its neighbours', so the map refines there, away from the annulus.
+/// A wider window only moves those boundaries out to where rays that graze
+/// the plane far away, or wind into a hole, cross it a varying number of
+/// times, and the map traces more rays (benchmarks/map_hit_window.md).
+pub const HIT_INNER: f64 = 0.8;
+pub const HIT_OUTER: f64 = 1.5;
 
 /// How a disk looks.
 pub struct DiskLook {

@@ -227,7 +227,7 @@ pub fn kerr_constants(hole: &crate::spacetime::KerrHole, x: DVec3, p: [f64; 4]) 
     let local = hole.to_local(x);
     let pl = hole.frame.transpose() * DVec3::new(p[1], p[2], p[3]);
     let energy = -p[0];
-    let r = crate::spacetime::kerr_term_local(hole.mass, hole.a, local).r;
+    let r = hole.radius_at(x);
     let cos_t = (local.z / r).clamp(-1.0, 1.0);
     let sin2 = (1.0 - cos_t * cos_t).max(1e-300);
     let sin_t = sin2.sqrt();
@@ -237,18 +237,62 @@ pub fn kerr_constants(hole: &crate::spacetime::KerrHole, x: DVec3, p: [f64; 4]) 
     (l_z / energy, q / (energy * energy))
 }
 
+/// The radial potential per unit energy² of a photon with constants (ξ, η)
+/// about a hole of mass m and spin a (Carter 1968):
+/// R(r) = (r² + a² − aξ)² − Δ(η + (ξ − a)²), Δ = r² − 2mr + a², which is
+/// (Σ dr/dλ)²/E² along the geodesic, so the photon turns in r only where R = 0.
+pub fn radial_potential(m: f64, a: f64, xi: f64, eta: f64, r: f64) -> f64 {
+    let delta = r * r - 2.0 * m * r + a * a;
+    let k = r * r + a * a - a * xi;
+    k * k - delta * (eta + (xi - a) * (xi - a))
+}
+
+/// The least of R(r) − `share`·(r² + a²)² on [lo, hi] (`radial_potential`;
+/// `share` < 1): positive when the photon keeps at least that share of its
+/// radial motion all the way, R/(r² + a²)² being 1 for a radial photon and
+/// 0 at a turning point. Expanded, R = r⁴ + (a² − ξ² − η) r² +
+/// 2m(η + (ξ − a)²) r − a²η has no cubic term, nor has the difference, so
+/// its derivative is a depressed cubic, solved exactly for the interior
+/// minima. Returns the least value and the r where it lies.
+pub fn least_radial_potential(m: f64, a: f64, xi: f64, eta: f64, share: f64, lo: f64, hi: f64) -> (f64, f64) {
+    let a2 = a * a;
+    let excess = |r: f64| radial_potential(m, a, xi, eta, r) - share * (r * r + a2) * (r * r + a2);
+    let lead = 2.0 * (1.0 - share);
+    let p = (a2 - xi * xi - eta - 2.0 * share * a2) / lead;
+    let c = m * (eta + (xi - a) * (xi - a)) / lead;
+    let (at_lo, at_hi) = (excess(lo), excess(hi));
+    let mut least = if at_lo < at_hi { (at_lo, lo) } else { (at_hi, hi) };
+    for r in depressed_cubic_roots(p, c).into_iter().flatten() {
+        let v = excess(r);
+        if r > lo && r < hi && v < least.0 {
+            least = (v, r);
+        }
+    }
+    least
+}
+
+/// The real roots of r³ + p r + c = 0 (Cardano; three real ones in the
+/// trigonometric form).
+fn depressed_cubic_roots(p: f64, c: f64) -> [Option<f64>; 3] {
+    let disc = 0.25 * c * c + p * p * p / 27.0;
+    if disc > 0.0 || p >= 0.0 {
+        let s = disc.max(0.0).sqrt();
+        return [Some((-0.5 * c + s).cbrt() + (-0.5 * c - s).cbrt()), None, None];
+    }
+    let amp = 2.0 * (-p / 3.0).sqrt();
+    let phi = (3.0 * c / (p * amp)).clamp(-1.0, 1.0).acos() / 3.0;
+    let third = 2.0 * std::f64::consts::FRAC_PI_3;
+    [Some(amp * phi.cos()), Some(amp * (phi - third).cos()), Some(amp * (phi - 2.0 * third).cos())]
+}
+
 /// How close a photon with constants (ξ, η) about a hole of mass m and spin a
 /// is to the critical curve (the shadow's edge, the rays that wind about the
 /// photon orbits): the minimum over r outside the horizon of the radial
-/// potential R(r)/r⁴, R = (r² + a² − aξ)² − Δ(η + (ξ − a)²). Zero on the
-/// curve, positive for captured rays, negative for rays that turn back.
+/// potential R(r)/r⁴ (`radial_potential`). Zero on the curve, positive for
+/// captured rays, negative for rays that turn back.
 pub fn critical_curve_distance(m: f64, a: f64, xi: f64, eta: f64) -> f64 {
     let r_plus = m + (m * m - a * a).max(0.0).sqrt();
-    let potential = |r: f64| {
-        let delta = r * r - 2.0 * m * r + a * a;
-        let k = r * r + a * a - a * xi;
-        (k * k - delta * (eta + (xi - a) * (xi - a))) / (r * r * r * r)
-    };
+    let potential = |r: f64| radial_potential(m, a, xi, eta, r) / (r * r * r * r);
     // Photon orbits lie in [m, 4m]; the potential's minimum for near-critical
     // rays sits there. Grid, then golden-section refinement around the best.
     let (lo, hi) = (r_plus, 6.0 * m);

@@ -11,6 +11,7 @@
 //!   paper's Euler step, invariants;
 //! - [`integrator`]: generic ODE steppers: RK4, Dormand–Prince 5(4), four in lockstep;
 //! - [`lanes`]: one ray or four in lockstep, for code written once for both;
+//! - [`capture`]: certain capture, from a hole's Kerr constants of motion;
 //! - [`trace`]: one ray from camera to sky, capture or failure, with events;
 //! - [`observer`]: the camera's motion: aberration and Doppler shift;
 //! - [`camera`], [`sky`], [`disk`], [`texture`]: what rays start from and hit;
@@ -31,6 +32,7 @@
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod camera;
+pub mod capture;
 pub mod disk;
 pub mod film;
 pub mod geodesic;

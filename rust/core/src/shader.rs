@@ -26,18 +26,7 @@ pub trait RayShader: Sync {
     }
 }
 
-/// Disk-plane crossings between `HIT_INNER`·inner and `HIT_OUTER`·outer of
-/// a disk's centre are recorded, inside its annulus or not: the map
-/// interpolates their in-plane points and decides per sample whether the
-/// point lies on the annulus, so a disk's edges are as sharp as traced ones
-/// without refining along them. Crossings farther out or deeper in are not
-/// recorded: where a ray's crossing leaves this window its class differs
-/// from its neighbours', so the map refines there, away from the annulus.
-/// A wider window only moves those boundaries out to where rays that graze
-/// the plane far away, or wind into a hole, cross it a varying number of
-/// times, and the map traces more rays (benchmarks/map_hit_window.md).
-pub const HIT_INNER: f64 = 0.8;
-pub const HIT_OUTER: f64 = 1.5;
+pub use crate::disk::{HIT_INNER, HIT_OUTER};
 
 /// One crossing of a disk's plane near its annulus.
 #[derive(Clone, Copy, Debug)]
@@ -153,12 +142,9 @@ impl<'a> ClassicalShader<'a> {
     fn records(&self, dirs: &[DVec3], settings: TraceSettings) -> Vec<RayRecord> {
         let mut hits: Vec<Vec<PlaneHit>> = vec![Vec::new(); dirs.len()];
         let ends = self.tracer(settings).trace_rays_plane_crossings(&self.rays(dirs), &mut |i, c| {
-            let plane = &self.planes[c.disk];
-            let (u, v) = plane.plane_coords(c.position);
-            let r = (u * u + v * v).sqrt();
-            if r >= HIT_INNER * plane.inner && r <= HIT_OUTER * plane.outer {
-                hits[i].push(PlaneHit { disk: c.disk as u32, uv: [u, v], redshift: self.shading.crossing_redshift(c) });
-            }
+            // The tracer reports only crossings in the window the map records.
+            let (u, v) = self.planes[c.disk].plane_coords(c.position);
+            hits[i].push(PlaneHit { disk: c.disk as u32, uv: [u, v], redshift: self.shading.crossing_redshift(c) });
         });
         let st = &self.shading.scene.spacetime;
         ends.iter()

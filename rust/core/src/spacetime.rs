@@ -84,6 +84,11 @@ impl KerrHole {
         m * (3.0 + z2 - ((3.0 - z1) * (3.0 + z1 + 2.0 * z2)).max(0.0).sqrt())
     }
 
+    /// The Kerr–Schild (= Boyer–Lindquist) radius r of the world point `x`.
+    pub fn radius_at(&self, x: DVec3) -> f64 {
+        kerr_schild_r2(self.a * self.a, V3::from_glam(self.to_local(x))).sqrt()
+    }
+
     /// World point → hole-local coordinates.
     #[inline]
     pub fn to_local(&self, x: DVec3) -> DVec3 {

@@ -16,6 +16,7 @@ use std::sync::atomic::{AtomicBool, AtomicUsize};
 
 use glam::DVec3;
 
+use crate::capture::{CaptureZone, FallWatch};
 use crate::disk::DiskPlane;
 use crate::geodesic::{self, euler_step, PathLengthRhs};
 use crate::geometry::{Geometry, Nearest};
@@ -87,6 +88,11 @@ pub struct TraceSettings {
     /// critical curve.
     /// 1 traces every step at `tolerance`.
     pub outbound_slack: f64,
+    /// End a ray as captured once it is certain to fall into a hole
+    /// (`crate::capture`): close to the hole, moving inwards, with no
+    /// radial turning point left above the horizon and nothing else it can
+    /// still meet. The Euler baseline keeps the paper's rules.
+    pub certain_capture: bool,
 }
 
 pub const DEFAULT_TOLERANCE: f64 = 1e-6;
@@ -121,6 +127,7 @@ impl TraceSettings {
             clearance_cap: crate::geometry::CLEARANCE_CAP,
             clearance_floor: 0.0,
             outbound_slack: DEFAULT_OUTBOUND_SLACK,
+            certain_capture: true,
         }
     }
 }
@@ -246,6 +253,9 @@ pub struct Tracer<'a> {
     /// Surfaces that end a ray where it meets them.
     pub geometry: Option<&'a Geometry>,
     pub settings: TraceSettings,
+    /// Per hole, where a ray may end as certainly captured
+    /// (`TraceSettings::certain_capture`; empty: nowhere).
+    pub capture_zones: Vec<CaptureZone>,
 }
 
 /// Where and how a ray ends inside a step.
@@ -262,8 +272,9 @@ struct Stop {
 enum Crossings {
     /// Inside an annulus: what shading needs.
     InAnnulus,
-    /// Anywhere on a disk's plane: what the lensing map classifies by.
-    AllOfPlane,
+    /// On a disk's plane within its recording window about the annulus
+    /// (`DiskPlane::near_annulus`): what the lensing map classifies by.
+    NearAnnulus,
 }
 
 /// What the step's state slots 3..6 hold.
@@ -317,12 +328,15 @@ impl<'a> Tracer<'a> {
     /// A tracer that ends rays on the sphere of `radius` about `center`
     /// (a sky, or a neural field's region boundary).
     pub fn to_sphere(spacetime: &'a Spacetime, center: DVec3, radius: f64, disks: &'a [DiskPlane], settings: TraceSettings) -> Self {
-        Tracer { spacetime, sky_center: center, sky_radius: radius, disks, geometry: None, settings }
+        let capture_zones = if settings.certain_capture { CaptureZone::for_scene(spacetime, disks, center, radius) } else { Vec::new() };
+        Tracer { spacetime, sky_center: center, sky_radius: radius, disks, geometry: None, settings, capture_zones }
     }
 
     /// This tracer, its rays also ending on the surfaces of `geometry`.
+    /// Surfaces may stand anywhere, so no ray is ended early as captured.
     pub fn with_geometry(self, geometry: Option<&'a Geometry>) -> Self {
-        Tracer { geometry, ..self }
+        let capture_zones = if geometry.is_some() { Vec::new() } else { self.capture_zones };
+        Tracer { geometry, capture_zones, ..self }
     }
 
     /// Trace the past-directed null ray leaving `origin` along `dir`.
@@ -331,10 +345,11 @@ impl<'a> Tracer<'a> {
         self.trace_observed(origin, dir, on_crossing, &mut |_, _| {})
     }
 
-    /// As `trace`, but `on_crossing` sees every crossing of a disk's plane,
-    /// inside its annulus or not: the lensing map classifies rays by them.
+    /// As `trace`, but `on_crossing` sees every crossing of a disk's plane
+    /// within its recording window (`DiskPlane::near_annulus`), inside the
+    /// annulus or not: the lensing map classifies rays by them.
     pub fn trace_plane_crossings(&self, origin: DVec3, dir: DVec3, on_crossing: &mut dyn FnMut(&DiskCrossing)) -> RayEnd {
-        self.trace_inner(origin, dir, Crossings::AllOfPlane, on_crossing, &mut |_, _| {})
+        self.trace_inner(origin, dir, Crossings::NearAnnulus, on_crossing, &mut |_, _| {})
     }
 
     /// As `trace`, also showing every accepted step to `on_step` with the ray's
@@ -427,6 +442,7 @@ impl<'a> Tracer<'a> {
             tau: 0.0,
             near: Nearest::default(),
             approach: f64::INFINITY,
+            fall_watch: FallWatch::default(),
         }
     }
 
@@ -534,12 +550,24 @@ impl<'a> Tracer<'a> {
         }
         self.note_near(run, step, at(&step.y1), run.tau + step.h);
         run.tau += step.h;
-        if step.energy1 > self.settings.energy_limit * run.e0 {
+        if step.energy1 > self.settings.energy_limit * run.e0 || self.falls_in(step, p_t, &mut run.fall_watch) {
             let end = RayEnd::captured(at(&step.y1), run.steps, run.evaluations, run.tau);
             return Some(RayEnd { clearance: run.near.excluding(-1), approach, ..end });
         }
         run.y = step.y1;
         None
+    }
+
+    /// Whether the ray, at the end of `step`, is certain to fall into a
+    /// hole (`CaptureZone::falls_in`).
+    fn falls_in(&self, step: &Step, p_t: f64, watch: &mut FallWatch) -> bool {
+        for (i, (zone, hole)) in self.capture_zones.iter().zip(&self.spacetime.holes).enumerate() {
+            if let Some(falls) = zone.falls_in(i, hole, step, p_t, watch) {
+                return falls;
+            }
+        }
+        *watch = FallWatch::default();
+        false
     }
 
     /// Note the objects the step's path (from its start to `end`, path
@@ -566,9 +594,9 @@ impl<'a> Tracer<'a> {
         self.trace_rays_inner(rays, Crossings::InAnnulus, on_crossing)
     }
 
-    /// `trace_rays` with every crossing of a disk's plane (`trace_plane_crossings`).
+    /// `trace_rays` with every crossing of a disk's plane near its annulus (`trace_plane_crossings`).
     pub fn trace_rays_plane_crossings(&self, rays: &[(DVec3, DVec3)], on_crossing: &mut dyn FnMut(usize, &DiskCrossing)) -> Vec<RayEnd> {
-        self.trace_rays_inner(rays, Crossings::AllOfPlane, on_crossing)
+        self.trace_rays_inner(rays, Crossings::NearAnnulus, on_crossing)
     }
 
     fn trace_rays_inner(
@@ -811,8 +839,8 @@ impl<'a> Tracer<'a> {
         None
     }
 
-    /// Every crossing of a disk annulus (or, if asked, of a disk's plane) in
-    /// `step` before `theta_stop`, in order.
+    /// Every crossing of a disk annulus (or, if asked, of a disk's plane
+    /// near it) in `step` before `theta_stop`, in order.
     fn report_crossings(&self, step: &Step, slots: Slots, theta_stop: f64, which: Crossings, on_crossing: &mut dyn FnMut(&DiskCrossing)) {
         if self.disks.is_empty() {
             return;
@@ -830,7 +858,11 @@ impl<'a> Tracer<'a> {
                 if matches!(step.interp, Interp::Linear) { h0 / (h0 - h1) } else { find_root(|t| disk.height(step.position_at(t))) };
             if theta <= theta_stop {
                 let xc = step.position_at(theta);
-                if which == Crossings::AllOfPlane || disk.in_annulus(xc) {
+                let reported = match which {
+                    Crossings::InAnnulus => disk.in_annulus(xc),
+                    Crossings::NearAnnulus => disk.near_annulus(xc),
+                };
+                if reported {
                     found.push((theta, k));
                 }
             }
@@ -871,6 +903,8 @@ struct RayRun<'a> {
     near: Nearest,
     /// `RayEnd::approach` so far.
     approach: f64,
+    /// What the certain-capture test knows from the last step.
+    fall_watch: FallWatch,
 }
 
 fn step_failure(why: StepFailure) -> Failure {

@@ -410,14 +410,18 @@ fn adaptive_error_falls_with_tolerance() {
 #[test]
 fn horizon_pile_up_is_captured_without_a_capture_sphere() {
     // No capture radius: rays aimed at the hole must end as captured by the
-    // energy test, quickly, for a = 0 and an extremal tilted spin.
+    // energy test, quickly, for a = 0 and an extremal tilted spin. Certain
+    // capture (off here, to test the energy test) ends them at once.
     for spin in [DVec3::ZERO, DVec3::new(0.6, 0.0, 0.8)] {
         let hole = KerrHole::new(DVec3::ZERO, 1.0, spin, 0.0);
         let st = Spacetime::new(vec![hole.clone()]);
         for d in [DVec3::new(0.0, -1.0, 0.0), DVec3::new(0.05, -1.0, 0.02), DVec3::new(-0.1, -1.0, 0.0)] {
-            let end = tracer(&st, 100.0, adaptive(1e-8)).trace(DVec3::new(0.0, 30.0, 0.0), d, &mut |_| {});
+            let o = DVec3::new(0.0, 30.0, 0.0);
+            let certain = tracer(&st, 100.0, adaptive(1e-8)).trace(o, d, &mut |_| {});
+            assert!(certain.status == RayStatus::Captured && certain.steps <= 2, "{certain:?}");
+            let end = tracer(&st, 100.0, TraceSettings { certain_capture: false, ..adaptive(1e-8) }).trace(o, d, &mut |_| {});
             assert_eq!(end.status, RayStatus::Captured);
-            assert!(end.steps < 2000, "took {} steps", end.steps);
+            assert!(end.steps < 2000 && end.steps > 20, "took {} steps", end.steps);
             let r = kerr_term_local(1.0, hole.a, hole.to_local(end.position)).r;
             let rp = 1.0 + (1.0 - spin.length_squared()).max(0.0).sqrt();
             // Non-extremal holes blueshift exponentially near r₊; the extremal
