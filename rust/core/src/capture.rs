@@ -22,7 +22,7 @@
 
 use glam::DVec3;
 
-use crate::disk::{DiskPlane, HIT_INNER, HIT_OUTER};
+use crate::disk::DiskPlane;
 use crate::geodesic::{kerr_constants, least_radial_potential};
 use crate::integrator::Step;
 use crate::spacetime::{KerrHole, Spacetime};
@@ -139,11 +139,11 @@ impl Default for FallWatch {
 }
 
 /// Euclidean distance from `x` to `disk`'s recording window: the flat
-/// annulus of radii `HIT_INNER`·inner to `HIT_OUTER`·outer in its plane.
+/// annulus between its `DiskPlane::recording_window` radii.
 fn distance_to_window(disk: &DiskPlane, x: DVec3) -> f64 {
     let (u, v) = disk.plane_coords(x);
     let rho = (u * u + v * v).sqrt();
-    let (lo, hi) = (HIT_INNER * disk.inner, HIT_OUTER * disk.outer);
+    let (lo, hi) = disk.recording_window();
     let off = if rho < lo {
         lo - rho
     } else if rho > hi {

@@ -41,8 +41,14 @@ impl DiskPlane {
     pub fn near_annulus(&self, x: DVec3) -> bool {
         let (u, v) = self.plane_coords(x);
         let r2 = u * u + v * v;
-        let (lo, hi) = (HIT_INNER * self.inner, HIT_OUTER * self.outer);
+        let (lo, hi) = self.recording_window();
         r2 >= lo * lo && r2 <= hi * hi
+    }
+    /// The radii from the centre between which the lensing map records
+    /// crossings of the plane: `HIT_INNER`·inner and `HIT_OUTER`·outer.
+    #[inline]
+    pub fn recording_window(&self) -> (f64, f64) {
+        (HIT_INNER * self.inner, HIT_OUTER * self.outer)
     }
     /// Whether the in-plane point `uv` (see `plane_coords`) lies on the
     /// annulus, its edges included.
@@ -54,7 +60,8 @@ impl DiskPlane {
 }
 
 /// Disk-plane crossings between `HIT_INNER`·inner and `HIT_OUTER`·outer of
-/// a disk's centre are what the lensing map records (`DiskPlane::near_annulus`), inside its annulus or not: the map
+/// a disk's centre are what the lensing map records
+/// (`DiskPlane::near_annulus`), inside its annulus or not: the map
 /// interpolates their in-plane points and decides per sample whether the
 /// point lies on the annulus, so a disk's edges are as sharp as traced ones
 /// without refining along them. Crossings farther out or deeper in are not

@@ -26,8 +26,6 @@ pub trait RayShader: Sync {
     }
 }
 
-pub use crate::disk::{HIT_INNER, HIT_OUTER};
-
 /// One crossing of a disk's plane near its annulus.
 #[derive(Clone, Copy, Debug)]
 pub struct PlaneHit {

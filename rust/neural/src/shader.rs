@@ -39,7 +39,7 @@ use glam::DVec3;
 use gravlensx_core::camera::Camera;
 use gravlensx_core::render::{ClassicalShader, Pass, RaySample, RayShader, Shading};
 use gravlensx_core::scene::Scene;
-use gravlensx_core::shader::{LensShader, PlaneHit, RayRecord, HIT_INNER, HIT_OUTER};
+use gravlensx_core::shader::{LensShader, PlaneHit, RayRecord};
 use gravlensx_core::trace::{DiskCrossing, RayStatus, TraceSettings};
 
 use crate::fields::Fields;
@@ -405,7 +405,7 @@ impl<'a> NeuralShader<'a> {
     }
 
     /// Where fine samples `x` at `t` cross disk `di` within the map's
-    /// recording range about its annulus (`HIT_INNER`..`HIT_OUTER`): (τ, hit).
+    /// recording window about its annulus (`DiskPlane::near_annulus`): (τ, hit).
     fn crossing(&self, di: usize, t: &[f64], x: &[DVec3]) -> Option<(f64, PlaneHit)> {
         let plane = &self.classical.planes[di];
         let i = (1..x.len()).find(|&i| (plane.height(x[i - 1]) < 0.0) != (plane.height(x[i]) < 0.0))?;
@@ -413,11 +413,10 @@ impl<'a> NeuralShader<'a> {
         let w = (h0 / (h0 - h1)).clamp(0.0, 1.0);
         let tc = t[i - 1] + (t[i] - t[i - 1]) * w;
         let xc = x[i - 1].lerp(x[i], w);
-        let (u, v) = plane.plane_coords(xc);
-        let r = (u * u + v * v).sqrt();
-        if !(HIT_INNER * plane.inner..=HIT_OUTER * plane.outer).contains(&r) {
+        if !plane.near_annulus(xc) {
             return None;
         }
+        let (u, v) = plane.plane_coords(xc);
         let dir = (x[i] - x[i - 1]).normalize_or_zero();
         let g = self.scene.spacetime.metric(xc);
         let momentum = gravlensx_core::metric::null_momentum(&g, dir)?;
