@@ -9,11 +9,14 @@
 //! amid far corners traced loosely (`MapSettings::far_slack`, or
 //! `--far-slack S`). `--compare capture`: rays followed to the capture
 //! sphere against rays ended once certainly captured
-//! (`TraceSettings::certain_capture`). Both reference traces follow every
-//! ray to the capture sphere.
+//! (`TraceSettings::certain_capture`). `--compare inbound`: every inbound
+//! step at the tolerance against loose inbound legs
+//! (`TraceSettings::inbound_slack`, or `--inbound-slack S`). Both reference
+//! traces follow every ray to the capture sphere, every inbound step tight.
 //!
 //!   cargo run --release -p gravlensx-core --example map_check -- \
-//!       [SCENE] [W H] [--rounds N] [--worst K] [--compare cubic|far|capture] [--far-slack S]
+//!       [SCENE] [W H] [--rounds N] [--worst K] [--compare cubic|far|capture|inbound]
+//!       [--far-slack S] [--inbound-slack S]
 //!
 //! Prints, per setting, the fastest frame, traced rays, evaluations per
 //! pixel, the PSNR of `combined` against the converged trace (RGB clipped to
@@ -24,18 +27,20 @@
 
 use gravlensx_core::quality::image_psnr;
 use gravlensx_core::sampler::DEFAULT_FAR_SLACK;
+use gravlensx_core::trace::DEFAULT_INBOUND_SLACK;
 use gravlensx_core::{MapSettings, Method, Sampling, TraceSettings};
 
 mod common;
 use common::{render_frame, status_diffs, Args, Frame};
 
 fn main() {
-    let args = Args::from_env(&["--rounds", "--worst", "--compare", "--far-slack"]);
+    let args = Args::from_env(&["--rounds", "--worst", "--compare", "--far-slack", "--inbound-slack"]);
     let (path, scene, camera) = args.scene((960, 540));
     let (width, height) = (camera.width as u64, camera.height as u64);
     let rounds: usize = args.parsed("--rounds", 3);
-    let trace = TraceSettings::new(Method::Adaptive);
-    let to_sphere = TraceSettings { certain_capture: false, ..trace };
+    let inbound_slack: f64 = args.parsed("--inbound-slack", DEFAULT_INBOUND_SLACK);
+    let trace = TraceSettings { inbound_slack, ..TraceSettings::new(Method::Adaptive) };
+    let to_sphere = TraceSettings { certain_capture: false, inbound_slack: 1.0, ..trace };
 
     let converged = render_frame(&scene, &camera, TraceSettings { tolerance: 1e-10, outbound_slack: 1.0, ..to_sphere }, Sampling::Full);
     let full = render_frame(&scene, &camera, to_sphere, Sampling::Full);
@@ -45,6 +50,7 @@ fn main() {
         "cubic" => ("bilinear", "bilinear or cubic", (|m| MapSettings { cubic_check: false, ..m }, |t| t)),
         "far" => ("every node tight", "far nodes loose", (|m| MapSettings { far_slack: 1.0, ..m }, |t| t)),
         "capture" => ("to the capture sphere", "certain capture", (|m| m, |t| TraceSettings { certain_capture: false, ..t })),
+        "inbound" => ("inbound tight", "inbound loose", (|m| m, |t| TraceSettings { inbound_slack: 1.0, ..t })),
         other => panic!("--compare takes cubic, far or capture, not {other}"),
     };
     let far_slack: f64 = args.parsed("--far-slack", DEFAULT_FAR_SLACK);

@@ -58,19 +58,17 @@ impl CaptureZone {
             .map(|(i, hole)| {
                 let c = hole.position;
                 let mut clear = radius - (c - center).length();
-                let mut potential = 0.0;
                 for other in holes.iter().enumerate().filter(|&(j, _)| j != i).map(|(_, h)| h) {
-                    let d = (other.position - c).length();
-                    clear = clear.min(0.5 * d);
-                    potential += 2.0 * other.mass / d;
+                    clear = clear.min(0.5 * (other.position - c).length());
                 }
                 for disk in disks {
                     clear = clear.min(distance_to_window(disk, c));
                 }
-                if !(potential <= MAX_POTENTIAL) || !clear.is_finite() {
+                let margin = margin_at(spacetime, i);
+                if margin.is_none() || !clear.is_finite() {
                     clear = 0.0;
                 }
-                CaptureZone { clear: clear.max(0.0), margin: MARGIN_ALONE + MARGIN_PER_POTENTIAL * potential }
+                CaptureZone { clear: clear.max(0.0), margin: margin.unwrap_or(f64::INFINITY) }
             })
             .collect()
     }
@@ -118,6 +116,44 @@ impl CaptureZone {
         watch.short_at = at;
         false
     }
+}
+
+/// The margin on the share of radial motion that hole `index`'s Kerr
+/// constants must clear to decide a ray's fate: `MARGIN_ALONE` plus
+/// `MARGIN_PER_POTENTIAL` times the other holes' potential Σ 2m_j/d_j at
+/// it; None beyond `MAX_POTENTIAL`, where they decide nothing.
+pub fn margin_at(spacetime: &Spacetime, index: usize) -> Option<f64> {
+    let c = spacetime.holes[index].position;
+    let potential: f64 = spacetime
+        .holes
+        .iter()
+        .enumerate()
+        .filter(|&(j, _)| j != index)
+        .map(|(_, other)| 2.0 * other.mass / (other.position - c).length())
+        .sum();
+    (potential <= MAX_POTENTIAL).then_some(MARGIN_ALONE + MARGIN_PER_POTENTIAL * potential)
+}
+
+/// Whether a ray at `x` with momentum `p` (p_t first), moving inwards,
+/// may lie within `margin` of the edge between being captured by `hole`
+/// and passing it: its share of radial motion R/(E²(r² + a²)²) from the
+/// hole's Kerr constants neither stays above `margin` all the way down into
+/// the capture sphere (or to the horizon, if that is larger) nor falls below
+/// −`margin` somewhere above them (it turns back there). That edge is the
+/// critical curve, or where the ray grazes the capture sphere. A ray near it
+/// can change status under small errors of its path; one that is not, by
+/// about `margin` in its share, cannot.
+pub fn near_status_edge(hole: &KerrHole, x: DVec3, p: [f64; 4], margin: f64) -> bool {
+    let (xi, eta) = kerr_constants(hole, x, p);
+    let r = hole.radius_at(x);
+    let (r_plus, a2, sphere) = (hole.horizon_radius(), hole.a * hole.a, hole.capture_radius);
+    // Below √(ρ² − a²) in r a point is inside the capture sphere of radius ρ
+    // whatever its θ; at or above ρ it is outside.
+    let inside = (sphere * sphere - a2).max(0.0).sqrt().max(r_plus).min(r);
+    let outside = sphere.max(r_plus).min(r);
+    let falls = least_radial_potential(hole.mass, hole.a, xi, eta, margin, inside, r).0 > 0.0;
+    let turns = least_radial_potential(hole.mass, hole.a, xi, eta, -margin, outside, r).0 < 0.0;
+    !(falls || turns)
 }
 
 /// What `CaptureZone::falls_in` remembers of a ray from one step to the

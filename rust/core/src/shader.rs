@@ -205,7 +205,9 @@ impl LensShader for ClassicalShader<'_> {
         self.records(dirs, self.settings)
     }
     fn lens_records_within(&self, dirs: &[DVec3], _fallback_around: &[bool], slack: f64) -> Vec<RayRecord> {
-        self.records(dirs, TraceSettings { tolerance: self.settings.tolerance * slack, ..self.settings })
+        // Inbound legs no looser than every other ray's: the slacks do not compound there.
+        let inbound_slack = (self.settings.inbound_slack / slack).max(1.0);
+        self.records(dirs, TraceSettings { tolerance: self.settings.tolerance * slack, inbound_slack, ..self.settings })
     }
     fn shading(&self) -> &Shading<'_> {
         &self.shading

@@ -16,7 +16,7 @@ use std::sync::atomic::{AtomicBool, AtomicUsize};
 
 use glam::DVec3;
 
-use crate::capture::{CaptureZone, FallWatch};
+use crate::capture::{margin_at, near_status_edge, CaptureZone, FallWatch};
 use crate::disk::DiskPlane;
 use crate::geodesic::{self, euler_step, PathLengthRhs};
 use crate::geometry::{Geometry, Nearest};
@@ -93,9 +93,26 @@ pub struct TraceSettings {
     /// radial turning point left above the horizon and nothing else it can
     /// still meet. The Euler baseline keeps the paper's rules.
     pub certain_capture: bool,
+    /// Factor on `tolerance` for the steps of a ray's inbound leg: from the
+    /// camera until it first comes within `OUTBOUND_RADIUS` masses of a
+    /// hole. Its errors shift the ray's impact parameter at the holes ahead
+    /// a little, which can change its status only near a status edge (a
+    /// critical curve, a capture sphere grazed); so on each entry into a
+    /// hole's radius the hole's Kerr constants are asked whether the ray may
+    /// lie within the certain-capture margin of one
+    /// (`capture::near_status_edge`), and such a ray is traced again from
+    /// the camera with every inbound step at `tolerance`: the same path as
+    /// with this factor 1. Traces that show their steps (`trace_observed`)
+    /// loosen nothing. 1 traces every inbound step at `tolerance`.
+    pub inbound_slack: f64,
 }
 
 pub const DEFAULT_TOLERANCE: f64 = 1e-6;
+
+/// Default `TraceSettings::inbound_slack`: 30 lengthens inbound steps by
+/// about 2× (the fifth root); a disk crossing after such a leg moves by up
+/// to about 10⁻³ M, a fiftieth of a pixel at 1080p (benchmarks/inbound.md).
+pub const DEFAULT_INBOUND_SLACK: f64 = 30.0;
 
 /// Default `TraceSettings::outbound_slack`: Dormand–Prince steps grow only
 /// as the fifth root of the tolerance, so 100 lengthens outbound steps by
@@ -128,6 +145,7 @@ impl TraceSettings {
             clearance_floor: 0.0,
             outbound_slack: DEFAULT_OUTBOUND_SLACK,
             certain_capture: true,
+            inbound_slack: DEFAULT_INBOUND_SLACK,
         }
     }
 }
@@ -256,7 +274,14 @@ pub struct Tracer<'a> {
     /// Per hole, where a ray may end as certainly captured
     /// (`TraceSettings::certain_capture`; empty: nowhere).
     pub capture_zones: Vec<CaptureZone>,
+    /// Per hole, the margin on the share of radial motion within which a
+    /// ray with a loose inbound leg is traced again as it enters the hole's
+    /// reach (`TraceSettings::inbound_slack`; empty: no leg is loosened).
+    pub entry_margins: Vec<f64>,
 }
+
+/// What an observed trace shows each accepted step to (with the ray's p_t).
+type StepObserver<'o> = dyn FnMut(f64, &Step) + 'o;
 
 /// Where and how a ray ends inside a step.
 #[derive(Clone, Copy)]
@@ -329,7 +354,11 @@ impl<'a> Tracer<'a> {
     /// (a sky, or a neural field's region boundary).
     pub fn to_sphere(spacetime: &'a Spacetime, center: DVec3, radius: f64, disks: &'a [DiskPlane], settings: TraceSettings) -> Self {
         let capture_zones = if settings.certain_capture { CaptureZone::for_scene(spacetime, disks, center, radius) } else { Vec::new() };
-        Tracer { spacetime, sky_center: center, sky_radius: radius, disks, geometry: None, settings, capture_zones }
+        // Where any hole's constants decide nothing, no leg is loosened.
+        let loosen = settings.method == Method::Adaptive && settings.inbound_slack != 1.0;
+        let margins: Option<Vec<f64>> = (0..spacetime.holes.len()).map(|i| margin_at(spacetime, i)).collect();
+        let entry_margins = margins.filter(|_| loosen).unwrap_or_default();
+        Tracer { spacetime, sky_center: center, sky_radius: radius, disks, geometry: None, settings, capture_zones, entry_margins }
     }
 
     /// This tracer, its rays also ending on the surfaces of `geometry`.
@@ -342,18 +371,19 @@ impl<'a> Tracer<'a> {
     /// Trace the past-directed null ray leaving `origin` along `dir`.
     /// `on_crossing` sees every disk crossing in order along the ray.
     pub fn trace(&self, origin: DVec3, dir: DVec3, on_crossing: &mut dyn FnMut(&DiskCrossing)) -> RayEnd {
-        self.trace_observed(origin, dir, on_crossing, &mut |_, _| {})
+        self.trace_inner(origin, dir, Crossings::InAnnulus, on_crossing, None)
     }
 
     /// As `trace`, but `on_crossing` sees every crossing of a disk's plane
     /// within its recording window (`DiskPlane::near_annulus`), inside the
     /// annulus or not: the lensing map classifies rays by them.
     pub fn trace_plane_crossings(&self, origin: DVec3, dir: DVec3, on_crossing: &mut dyn FnMut(&DiskCrossing)) -> RayEnd {
-        self.trace_inner(origin, dir, Crossings::NearAnnulus, on_crossing, &mut |_, _| {})
+        self.trace_inner(origin, dir, Crossings::NearAnnulus, on_crossing, None)
     }
 
     /// As `trace`, also showing every accepted step to `on_step` with the ray's
     /// p_t (NaN for Euler, whose state holds directions): invariants, plots.
+    /// Its inbound leg is traced at the tolerance (no step is shown twice).
     pub fn trace_observed(
         &self,
         origin: DVec3,
@@ -361,17 +391,21 @@ impl<'a> Tracer<'a> {
         on_crossing: &mut dyn FnMut(&DiskCrossing),
         on_step: &mut dyn FnMut(f64, &Step),
     ) -> RayEnd {
-        self.trace_inner(origin, dir, Crossings::InAnnulus, on_crossing, on_step)
+        self.trace_inner(origin, dir, Crossings::InAnnulus, on_crossing, Some(on_step))
     }
 
+    /// One ray; with `on_step` (an observed trace) no inbound leg is loosened.
     fn trace_inner(
         &self,
         origin: DVec3,
         dir: DVec3,
         which: Crossings,
         on_crossing: &mut dyn FnMut(&DiskCrossing),
-        on_step: &mut dyn FnMut(f64, &Step),
+        on_step: Option<&mut StepObserver>,
     ) -> RayEnd {
+        let loosen = on_step.is_none();
+        let mut unseen = |_: f64, _: &Step| {};
+        let on_step = on_step.unwrap_or(&mut unseen);
         if !(dir.length_squared() > 0.0) || !origin.is_finite() || !dir.is_finite() {
             return RayEnd::failed(Failure::InvalidRay, origin, 0, 0, 0.0);
         }
@@ -385,7 +419,7 @@ impl<'a> Tracer<'a> {
                 let Some(start) = geodesic::ray_start(self.spacetime, origin, dir) else {
                     return RayEnd::failed(Failure::NoNullDirection, origin, 0, 0, 0.0);
                 };
-                self.trace_hamiltonian(start, which, on_crossing, on_step)
+                self.trace_hamiltonian(start, loosen, which, on_crossing, on_step)
             }
         }
     }
@@ -393,11 +427,12 @@ impl<'a> Tracer<'a> {
     fn trace_hamiltonian(
         &self,
         start: geodesic::RayStart,
+        loosen: bool,
         which: Crossings,
         on_crossing: &mut dyn FnMut(&DiskCrossing),
         on_step: &mut dyn FnMut(f64, &Step),
     ) -> RayEnd {
-        let mut run = self.start_run(start);
+        let mut run = self.start_run(start, loosen);
         if let Some(end) = self.begin_step(&mut run) {
             return end;
         }
@@ -421,7 +456,8 @@ impl<'a> Tracer<'a> {
 
     /// A ray's integration state from its start: the first evaluation gives
     /// the camera energy and is the first stage of the first step (FSAL).
-    fn start_run(&self, start: geodesic::RayStart) -> RayRun<'a> {
+    /// `loosen`: its inbound leg may take `TraceSettings::inbound_slack`.
+    fn start_run(&self, start: geodesic::RayStart, loosen: bool) -> RayRun<'a> {
         let rhs = PathLengthRhs { spacetime: self.spacetime, p_t: start.p_t };
         let (k0, e0) = rhs.eval_with_energy(&start.y);
         let (d0, _) = self.spacetime.nearest_hole(DVec3::new(start.y[0], start.y[1], start.y[2]));
@@ -443,6 +479,11 @@ impl<'a> Tracer<'a> {
             near: Nearest::default(),
             approach: f64::INFINITY,
             fall_watch: FallWatch::default(),
+            start,
+            loose: loosen && !self.entry_margins.is_empty(),
+            loosened: false,
+            inside: None,
+            held: Vec::new(),
         }
     }
 
@@ -469,6 +510,9 @@ impl<'a> Tracer<'a> {
             Ok(mut t) => {
                 if self.outbound(x, DVec3::new(t.k1[0], t.k1[1], t.k1[2])) {
                     t.tol *= self.settings.outbound_slack;
+                } else if run.loose && run.approach >= OUTBOUND_RADIUS && self.beyond_every_hole(x) {
+                    t.tol *= self.settings.inbound_slack;
+                    run.loosened = true;
                 }
                 run.trial = Some(t);
                 None
@@ -490,6 +534,15 @@ impl<'a> Tracer<'a> {
             })
     }
 
+    /// Whether `x` lies farther than `OUTBOUND_RADIUS` masses from every hole.
+    #[inline]
+    fn beyond_every_hole(&self, x: DVec3) -> bool {
+        self.spacetime.holes.iter().all(|hole| {
+            let reach = OUTBOUND_RADIUS * hole.mass;
+            (x - hole.position).length_squared() > reach * reach
+        })
+    }
+
     /// Judge an attempt of `run`'s trial: on acceptance the step's events,
     /// then the next step; on failure the ray's end.
     fn judge_attempt(
@@ -501,7 +554,7 @@ impl<'a> Tracer<'a> {
         on_step: &mut dyn FnMut(f64, &Step),
     ) -> Option<RayEnd> {
         let t = run.trial.as_mut().expect("a trial under way");
-        match run.dopri.judge(t, a) {
+        let end = match run.dopri.judge(t, a) {
             Verdict::Retry => None,
             Verdict::Fail(why, n) => {
                 let x = DVec3::new(run.y[0], run.y[1], run.y[2]);
@@ -512,7 +565,12 @@ impl<'a> Tracer<'a> {
                 run.trial = None;
                 self.finish_step(run, &step, which, on_crossing, on_step).or_else(|| self.begin_step(run))
             }
+        };
+        if end.is_some() {
+            // The ray will not be traced again: what it crossed is final.
+            run.held.drain(..).for_each(|c| on_crossing(&c));
         }
+        end
     }
 
     /// After an accepted step: its events, the energy cut-off, and the state.
@@ -533,7 +591,14 @@ impl<'a> Tracer<'a> {
         }
         run.approach = run.approach.min(self.spacetime.chord_approach(at(&step.y0), at(&step.y1)));
         let approach = run.approach;
-        if let Some(stop) = self.events(step, Slots::Momentum(p_t), which, on_crossing) {
+        // A run that may still be traced again holds its crossings back.
+        let held = &mut run.held;
+        let stop = if run.loose {
+            self.events(step, Slots::Momentum(p_t), which, &mut |c| held.push(*c))
+        } else {
+            self.events(step, Slots::Momentum(p_t), which, on_crossing)
+        };
+        if let Some(stop) = stop {
             let ye = step.at(stop.theta);
             let path = run.tau + stop.theta * step.h;
             self.note_near(run, step, at(&ye), path);
@@ -554,8 +619,34 @@ impl<'a> Tracer<'a> {
             let end = RayEnd::captured(at(&step.y1), run.steps, run.evaluations, run.tau);
             return Some(RayEnd { clearance: run.near.excluding(-1), approach, ..end });
         }
+        if run.loosened && self.enters_near_status_edge(run, step, p_t) {
+            // Again from the camera, every inbound step tight; the work so far counts.
+            let (steps, evaluations) = (run.steps, run.evaluations);
+            *run = self.start_run(run.start, false);
+            run.steps += steps;
+            run.evaluations += evaluations;
+            return None;
+        }
         run.y = step.y1;
         None
+    }
+
+    /// Whether `step` of a ray with a loose inbound leg enters a hole's
+    /// `OUTBOUND_RADIUS` near one of that hole's status edges
+    /// (`TraceSettings::inbound_slack`); `run.inside` follows which hole's
+    /// radius the ray is in.
+    fn enters_near_status_edge(&self, run: &mut RayRun<'a>, step: &Step, p_t: f64) -> bool {
+        let x = DVec3::new(step.y1[0], step.y1[1], step.y1[2]);
+        let inside = self.spacetime.holes.iter().position(|hole| {
+            let reach = OUTBOUND_RADIUS * hole.mass;
+            (x - hole.position).length_squared() < reach * reach
+        });
+        let entered = inside.filter(|&k| run.inside != Some(k));
+        run.inside = inside;
+        entered.is_some_and(|k| {
+            let p = [p_t, step.y1[3], step.y1[4], step.y1[5]];
+            near_status_edge(&self.spacetime.holes[k], x, p, self.entry_margins[k])
+        })
     }
 
     /// Whether the ray, at the end of `step`, is certain to fall into a
@@ -606,8 +697,7 @@ impl<'a> Tracer<'a> {
         on_crossing: &mut dyn FnMut(usize, &DiskCrossing),
     ) -> Vec<RayEnd> {
         if !self.lockstep() {
-            let none = &mut |_: f64, _: &Step| {};
-            return rays.iter().enumerate().map(|(i, &(o, d))| self.trace_inner(o, d, which, &mut |c| on_crossing(i, c), none)).collect();
+            return rays.iter().enumerate().map(|(i, &(o, d))| self.trace_inner(o, d, which, &mut |c| on_crossing(i, c), None)).collect();
         }
         let mut ends: Vec<Option<RayEnd>> = vec![None; rays.len()];
         let mut lanes: [Option<(usize, RayRun<'a>)>; LANES] = Default::default();
@@ -678,7 +768,7 @@ impl<'a> Tracer<'a> {
         let Some(start) = geodesic::ray_start(self.spacetime, origin, dir) else {
             return Err(RayEnd::failed(Failure::NoNullDirection, origin, 0, 0, 0.0));
         };
-        let mut run = self.start_run(start);
+        let mut run = self.start_run(start, true);
         match self.begin_step(&mut run) {
             Some(end) => Err(end),
             None => Ok(run),
@@ -905,6 +995,16 @@ struct RayRun<'a> {
     approach: f64,
     /// What the certain-capture test knows from the last step.
     fall_watch: FallWatch,
+    /// Where the ray started, should it be traced again.
+    start: geodesic::RayStart,
+    /// Its inbound leg may take `TraceSettings::inbound_slack`...
+    loose: bool,
+    /// ...and some step did.
+    loosened: bool,
+    /// The hole within whose `OUTBOUND_RADIUS` the ray last stood.
+    inside: Option<usize>,
+    /// Crossings held back while the ray may still be traced again.
+    held: Vec<DiskCrossing>,
 }
 
 fn step_failure(why: StepFailure) -> Failure {

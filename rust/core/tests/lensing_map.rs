@@ -379,7 +379,10 @@ fn far_nodes_traced_loosely_keep_every_status_and_the_error() {
             "{name}: evaluations {} -> {} ({share:.3}), rays {} -> {}, {tight:.2} -> {loose:.2} dB, direction error {err:.2e}",
             m.stats[0].evaluations, m.stats[1].evaluations, m.stats[0].traced, m.stats[1].traced
         );
-        assert!(share < 0.95, "{name}: far nodes loose take {share:.3} of the evaluations");
+        // Most of a far node's steps are on its inbound leg, which every ray
+        // takes loose (`TraceSettings::inbound_slack`); the far slack adds
+        // its near and outbound steps.
+        assert!(share < 0.985, "{name}: far nodes loose take {share:.3} of the evaluations");
         assert_eq!(m.status_diffs, [0, 0], "{name}: statuses differ from the full trace");
         assert!(loose >= tight - 0.5, "{name}: {loose:.2} dB against {tight:.2} dB");
         assert!(err <= gravlensx_core::sampler::DEFAULT_MAP_TOLERANCE, "{name}: exit-direction error {err:e}");

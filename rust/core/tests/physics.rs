@@ -479,8 +479,8 @@ fn curved_samples_follow_the_ray_and_its_length() {
     let st = schwarzschild();
     let (o, d) = ray_with_impact_parameter(&st, 7.0, 40.0);
     // The chord bounds below hold to the integrator's tolerance: every step
-    // at 1e-10, the outbound leg too.
-    let t = tracer(&st, 60.0, TraceSettings { outbound_slack: 1.0, ..adaptive(1e-10) });
+    // at 1e-10, the inbound and outbound legs too (as `sample_path` traces).
+    let t = tracer(&st, 60.0, TraceSettings { outbound_slack: 1.0, inbound_slack: 1.0, ..adaptive(1e-10) });
     let plain = t.trace(o, d, &mut |_| {});
     let n = 4000;
     let taus: Vec<f64> = (0..=n).map(|k| plain.path_length * k as f64 / n as f64).collect();

@@ -50,8 +50,9 @@ impl RegionTracer {
         };
         settings.tolerance = cfg.tolerance;
         // Training targets are traced once, at the tolerance asked for on
-        // every leg: the networks learn their errors.
+        // every leg, in and out: the networks learn their errors.
         settings.outbound_slack = 1.0;
+        settings.inbound_slack = 1.0;
         // ...and followed to their capture spheres, the far region's at its
         // near balls: the networks learn where rays stop.
         settings.certain_capture = false;
