@@ -104,9 +104,12 @@ pub const DEFAULT_REFINE_SLACK: f64 = 1000.0;
 pub const FAR_APPROACH: f64 = 6.0;
 
 /// [`MapSettings::far_slack`]'s default. At 1920×1080 on the two-hole scene,
-/// 10 takes 8 % of the map's evaluations off at the PSNR against a converged
-/// trace of every node tight; 30 and 100 take 11 % and 14 %, for 1.7 and 7 dB
-/// (their outbound legs compound with `TraceSettings::outbound_slack`).
+/// with every inbound step tight, 10 takes 8 % of the map's evaluations off
+/// at the PSNR against a converged trace of every node tight; 30 and 100
+/// take 11 % and 14 %, for 1.7 and 7 dB (their outbound legs compound with
+/// `TraceSettings::outbound_slack`). Beside `TraceSettings::inbound_slack`,
+/// whose 30× a far node's inbound leg keeps (the two do not compound), 10
+/// takes about 3.5 % off (tests/lensing_map.rs at 480×270).
 pub const DEFAULT_FAR_SLACK: f64 = 10.0;
 
 /// Largest step between neighbouring samples' exit directions, radians,
