@@ -19,6 +19,11 @@
 //! boundary of the traced region. A ray whose Boyer–Lindquist r only
 //! decreases stays inside the ball of Euclidean radius √(r² + a²) about
 //! the hole, so that ball must lie inside the clear one.
+//!
+//! The same constants and margin say when a ray is near a status edge
+//! (`near_status_edge`): the tracer asks as a ray with a loose inbound leg
+//! enters a hole's reach, and traces such a ray again at the tolerance
+//! (`TraceSettings::inbound_slack`).
 
 use glam::DVec3;
 
