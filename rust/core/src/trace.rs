@@ -510,7 +510,7 @@ impl<'a> Tracer<'a> {
             Ok(mut t) => {
                 if self.outbound(x, DVec3::new(t.k1[0], t.k1[1], t.k1[2])) {
                     t.tol *= self.settings.outbound_slack;
-                } else if run.loose && run.approach >= OUTBOUND_RADIUS && self.beyond_every_hole(x) {
+                } else if run.loose && run.approach >= OUTBOUND_RADIUS && self.hole_in_reach(x).is_none() {
                     t.tol *= self.settings.inbound_slack;
                     run.loosened = true;
                 }
@@ -534,12 +534,12 @@ impl<'a> Tracer<'a> {
             })
     }
 
-    /// Whether `x` lies farther than `OUTBOUND_RADIUS` masses from every hole.
+    /// The first hole within `OUTBOUND_RADIUS` of its masses of `x`, if any.
     #[inline]
-    fn beyond_every_hole(&self, x: DVec3) -> bool {
-        self.spacetime.holes.iter().all(|hole| {
+    fn hole_in_reach(&self, x: DVec3) -> Option<usize> {
+        self.spacetime.holes.iter().position(|hole| {
             let reach = OUTBOUND_RADIUS * hole.mass;
-            (x - hole.position).length_squared() > reach * reach
+            (x - hole.position).length_squared() < reach * reach
         })
     }
 
@@ -637,10 +637,7 @@ impl<'a> Tracer<'a> {
     /// radius the ray is in.
     fn enters_near_status_edge(&self, run: &mut RayRun<'a>, step: &Step, p_t: f64) -> bool {
         let x = DVec3::new(step.y1[0], step.y1[1], step.y1[2]);
-        let inside = self.spacetime.holes.iter().position(|hole| {
-            let reach = OUTBOUND_RADIUS * hole.mass;
-            (x - hole.position).length_squared() < reach * reach
-        });
+        let inside = self.hole_in_reach(x);
         let entered = inside.filter(|&k| run.inside != Some(k));
         run.inside = inside;
         entered.is_some_and(|k| {
