@@ -100,7 +100,7 @@ fn time_lockstep(st: &Spacetime, set: &[(f64, Y)], reps: usize) -> (f64, f64) {
         for _ in 0..reps {
             for ((p_t, y), k) in set.iter().zip(&k1) {
                 let rhs = PathLengthRhs { spacetime: st, p_t: *p_t };
-                black_box(attempt(&rhs, black_box(y), k, 0.05, 1e-6, 1e-13).err);
+                black_box(attempt(&rhs, black_box(y), k, 0.05, 1e-6, 1e-13, 0.0).err);
             }
         }
     });
@@ -115,7 +115,7 @@ fn time_lockstep(st: &Spacetime, set: &[(f64, Y)], reps: usize) -> (f64, f64) {
         for _ in 0..reps {
             for (p_t, y, k) in &groups {
                 let rhs = PathLengthRhs { spacetime: st, p_t: *p_t };
-                black_box(attempt4(&rhs, black_box(y), k, F4([0.05; 4]), F4([1e-6; 4]), F4([1e-13; 4])).err);
+                black_box(attempt4(&rhs, black_box(y), k, F4([0.05; 4]), F4([1e-6; 4]), F4([1e-13; 4]), F4([0.0; 4])).err);
             }
         }
     });

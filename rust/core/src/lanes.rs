@@ -33,6 +33,10 @@ pub trait Real:
     fn any(m: Self::Mask) -> bool;
     /// `a` where `m`, else `b` (both evaluated).
     fn select(m: Self::Mask, a: Self, b: Self) -> Self;
+    /// Lane-wise [`ln_pos`] (the same bits as the scalar function).
+    fn ln_pos(self) -> Self;
+    /// Lane-wise [`exp_small`].
+    fn exp_small(self) -> Self;
     /// `a()` where `m`, else `b()`; each is evaluated only if some lane needs it.
     #[inline(always)]
     fn choose(m: Self::Mask, a: impl FnOnce() -> Self, b: impl FnOnce() -> Self) -> Self {
@@ -99,6 +103,14 @@ impl Real for f64 {
         } else {
             b
         }
+    }
+    #[inline(always)]
+    fn ln_pos(self) -> Self {
+        ln_pos(self)
+    }
+    #[inline(always)]
+    fn exp_small(self) -> Self {
+        exp_small(self)
     }
 }
 
@@ -204,6 +216,14 @@ impl Real for F4 {
             if m[3] { a.0[3] } else { b.0[3] },
         ])
     }
+    #[inline(always)]
+    fn ln_pos(self) -> Self {
+        self.map(ln_pos)
+    }
+    #[inline(always)]
+    fn exp_small(self) -> Self {
+        self.map(exp_small)
+    }
 }
 
 /// A 3-vector of reals (glam's `DVec3` for one lane or four).
@@ -294,15 +314,14 @@ impl<T: Real> Sub for V3<T> {
 /// ln x for finite x > 0, to about 3e-8 absolute: x = 2^k m with
 /// m ∈ [√½, √2), ln m = 2 atanh(s), s = (m − 1)/(m + 1), by its odd series
 /// to s⁷ (|s| ≤ 0.1716: the first omitted term, 2s⁹/9, is below 3e-8).
-#[inline]
+#[inline(always)]
 pub fn ln_pos(x: f64) -> f64 {
     let bits = x.to_bits();
-    let mut k = ((bits >> 52) & 0x7ff) as i64 - 1023;
-    let mut m = f64::from_bits((bits & 0x000f_ffff_ffff_ffff) | 0x3ff0_0000_0000_0000);
-    if m > std::f64::consts::SQRT_2 {
-        m *= 0.5;
-        k += 1;
-    }
+    let m = f64::from_bits((bits & 0x000f_ffff_ffff_ffff) | 0x3ff0_0000_0000_0000);
+    // Selects, not a branch, so four lanes' chains can overlap.
+    let high = m > std::f64::consts::SQRT_2;
+    let k = ((bits >> 52) & 0x7ff) as i64 - 1023 + high as i64;
+    let m = if high { m * 0.5 } else { m };
     let s = (m - 1.0) / (m + 1.0);
     let s2 = s * s;
     let series = (1.0 + s2 * (1.0 / 3.0)) + (s2 * s2) * (1.0 / 5.0 + s2 * (1.0 / 7.0));
@@ -312,7 +331,7 @@ pub fn ln_pos(x: f64) -> f64 {
 /// eˣ for |x| < 700, to about 1e-8 relative: 2^k e^r with |r| ≤ ln 2 / 2,
 /// e^r by its Taylor polynomial to r⁷ (Estrin's scheme; the first omitted
 /// term, r⁸/8!, is below 6e-9).
-#[inline]
+#[inline(always)]
 pub fn exp_small(x: f64) -> f64 {
     // k = x/ln2 rounded half away from zero (`as` truncates; no libm call).
     let k = ((x * std::f64::consts::LOG2_E) + 0.5f64.copysign(x)) as i64 as f64;

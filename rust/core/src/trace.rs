@@ -439,7 +439,7 @@ impl<'a> Tracer<'a> {
         loop {
             let end = match (self.settings.method, &run.trial) {
                 (Method::Adaptive, Some(t)) => {
-                    let a = attempt(&run.rhs, &t.y0, &t.k1, t.h, t.tol, t.x_floor);
+                    let a = attempt(&run.rhs, &t.y0, &t.k1, t.h, t.tol, t.x_floor, t.ln_err_prev);
                     self.judge_attempt(&mut run, &a, which, on_crossing, on_step)
                 }
                 _ => {
@@ -725,7 +725,7 @@ impl<'a> Tracer<'a> {
                 let (i, run) = lanes[first].as_mut().expect("active");
                 let i = *i;
                 let t = run.trial.as_ref().expect("a trial under way");
-                let a = attempt(&run.rhs, &t.y0, &t.k1, t.h, t.tol, t.x_floor);
+                let a = attempt(&run.rhs, &t.y0, &t.k1, t.h, t.tol, t.x_floor, t.ln_err_prev);
                 if let Some(end) = self.judge_attempt(run, &a, which, &mut |c| on_crossing(i, c), none) {
                     ends[i] = Some(end);
                     refill(&mut lanes[first], &mut ends);
@@ -734,7 +734,7 @@ impl<'a> Tracer<'a> {
             }
             // Idle lanes repeat an active lane's trial; their results are dropped.
             let (mut y0, mut k1) = ([F4::default(); 6], [F4::default(); 6]);
-            let (mut h, mut x_floor, mut p_t, mut tol) = (F4::default(), F4::default(), F4::default(), F4::default());
+            let [mut h, mut x_floor, mut p_t, mut tol, mut ln_err_prev] = [F4::default(); 5];
             for l in 0..LANES {
                 let run = &lanes[if active[l] { l } else { first }].as_ref().expect("active").1;
                 let t = run.trial.as_ref().expect("a trial under way");
@@ -742,9 +742,9 @@ impl<'a> Tracer<'a> {
                     y0[c].0[l] = t.y0[c];
                     k1[c].0[l] = t.k1[c];
                 }
-                (h.0[l], x_floor.0[l], p_t.0[l], tol.0[l]) = (t.h, t.x_floor, run.rhs.p_t, t.tol);
+                (h.0[l], x_floor.0[l], p_t.0[l], tol.0[l], ln_err_prev.0[l]) = (t.h, t.x_floor, run.rhs.p_t, t.tol, t.ln_err_prev);
             }
-            let a = attempt4(&PathLengthRhs { spacetime: self.spacetime, p_t }, &y0, &k1, h, tol, x_floor);
+            let a = attempt4(&PathLengthRhs { spacetime: self.spacetime, p_t }, &y0, &k1, h, tol, x_floor, ln_err_prev);
             for l in (0..LANES).filter(|&l| active[l]) {
                 let (i, run) = lanes[l].as_mut().expect("active");
                 let i = *i;

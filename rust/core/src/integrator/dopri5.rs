@@ -3,7 +3,7 @@
 //! evaluations per accepted step.
 
 use super::{finite, Interp, LaneRhs, Rhs, Step, Y};
-use crate::lanes::{exp_small, ln_pos, Real, F4};
+use crate::lanes::{Real, F4};
 
 const A21: f64 = 1.0 / 5.0;
 const A31: f64 = 3.0 / 40.0;
@@ -70,21 +70,34 @@ pub struct Trial {
     /// This step's tolerance: the stepper's, unless the caller loosens it
     /// for a stretch whose errors cannot change what the ray becomes.
     pub tol: f64,
+    /// The stepper's memory of the last accepted error, for `attempt`.
+    pub ln_err_prev: f64,
     pnorm0: f64,
     /// Evaluations spent on this step so far.
     pub evaluations: u32,
 }
 
-/// The stages of one attempt of a step, for one state or several in lockstep.
+/// The stages of one attempt of a step, for one state or several in
+/// lockstep, and what judging it needs: computed lane-wise here, so four
+/// lanes' step control overlaps instead of running one lane at a time.
 #[derive(Clone, Copy, Debug)]
 pub struct Attempt<T> {
     pub y1: [T; 6],
-    /// k1 … k7 (k7 = F(y1), the next step's first stage).
-    pub k: [[T; 6]; 7],
+    /// k7 = F(y1), the next step's first stage.
+    pub k7: [T; 6],
     /// The right-hand side's energy at y1.
     pub e7: T,
     /// Weighted RMS error estimate (≤ 1: accept).
     pub err: T,
+    /// ln of the error estimate (floored at 1e-10), the next step's
+    /// `Trial::ln_err_prev` on acceptance.
+    pub ln_err: T,
+    /// The next step size over this one if accepted (PI control, before
+    /// clamping), and this one's factor if rejected.
+    pub grow: T,
+    pub shrink: T,
+    /// The dense output's coefficients r3, r4, r5 (`Interp::Dopri`).
+    pub dense: [[T; 6]; 3],
 }
 
 impl Attempt<F4> {
@@ -98,19 +111,26 @@ impl Attempt<F4> {
             }
             out
         };
-        let mut k = [[0.0; 6]; 7];
-        for s in 0..7 {
-            k[s] = six(&self.k[s]);
+        Attempt {
+            y1: six(&self.y1),
+            k7: six(&self.k7),
+            e7: self.e7.0[i],
+            err: self.err.0[i],
+            ln_err: self.ln_err.0[i],
+            grow: self.grow.0[i],
+            shrink: self.shrink.0[i],
+            dense: [six(&self.dense[0]), six(&self.dense[1]), six(&self.dense[2])],
         }
-        Attempt { y1: six(&self.y1), k, e7: self.e7.0[i], err: self.err.0[i] }
     }
 }
 
 /// One attempted step of size `h` from `y0` with first stage `k1`: six
-/// evaluations and the error estimate. The same operations for one state or
-/// several, so a lane of the batched path reproduces the scalar step.
+/// evaluations, the error estimate and the step-size factors (`ln_err_prev`:
+/// the previous accepted step's `Attempt::ln_err`). The same operations for
+/// one state or several, so a lane of the batched path reproduces the
+/// scalar step.
 #[inline(always)]
-pub fn attempt<T: Real, R: LaneRhs<T>>(rhs: &R, y0: &[T; 6], k1: &[T; 6], h: T, tol: T, x_floor: T) -> Attempt<T> {
+pub fn attempt<T: Real, R: LaneRhs<T>>(rhs: &R, y0: &[T; 6], k1: &[T; 6], h: T, tol: T, x_floor: T, ln_err_prev: T) -> Attempt<T> {
     let c = T::splat;
     // Loops, not `array::from_fn`: its closures are separate functions that
     // a caller compiled for AVX2 would not inline.
@@ -143,7 +163,21 @@ pub fn attempt<T: Real, R: LaneRhs<T>>(rhs: &R, y0: &[T; 6], k1: &[T; 6], h: T, 
         err2 = err2 + w * w;
     }
     let err = (err2 * c(1.0 / 6.0)).sqrt();
-    Attempt { y1, k: [*k1, k2, k3, k4, k5, k6, k7], e7, err }
+    // PI step-size control (Gustafsson), exponents as in DOPRI5: 0.9
+    // err^(−0.7/5) err_prev^(0.4/5) on acceptance, 0.9 err^(−1/5) on
+    // rejection (err > 1, where the floor does not bind), from logarithms.
+    let ln_err = err.max(c(1e-10)).ln_pos();
+    let grow = c(0.9) * (c(-0.14) * ln_err + c(0.08) * ln_err_prev).exp_small();
+    let shrink = c(0.9) * (c(-0.2) * ln_err).exp_small();
+    let mut dense = [[c(0.0); 6]; 3];
+    for i in 0..6 {
+        let r2 = y1[i] - y0[i];
+        let r3 = h * k1[i] - r2;
+        dense[0][i] = r3;
+        dense[1][i] = r2 - h * k7[i] - r3;
+        dense[2][i] = h * (c(D1) * k1[i] + c(D3) * k3[i] + c(D4) * k4[i] + c(D5) * k5[i] + c(D6) * k6[i] + c(D7) * k7[i]);
+    }
+    Attempt { y1, k7, e7, err, ln_err, grow, shrink, dense }
 }
 
 /// What became of an attempt. (Returned by value once per attempt: boxing
@@ -180,7 +214,7 @@ impl Dopri5 {
             }
         };
         let pnorm0 = (y0[3] * y0[3] + y0[4] * y0[4] + y0[5] * y0[5]).sqrt();
-        let t = Trial { y0: *y0, k1, h: self.h.min(h_max), x_floor, tol: self.tol, pnorm0, evaluations };
+        let t = Trial { y0: *y0, k1, h: self.h.min(h_max), x_floor, tol: self.tol, ln_err_prev: self.ln_err_prev, pnorm0, evaluations };
         if t.too_small() {
             return Err((StepFailure::StepTooSmall, evaluations));
         }
@@ -201,27 +235,14 @@ impl Dopri5 {
             return if t.too_small() { Verdict::Fail(StepFailure::StepTooSmall, t.evaluations) } else { Verdict::Retry };
         }
         if err <= 1.0 {
-            // PI step-size control (Gustafsson), exponents as in DOPRI5:
-            // 0.9 err^(−0.7/5) err_prev^(0.4/5), from logarithms (err_prev's is kept).
-            let ln_err = ln_pos(err.max(1e-10));
-            let fac = 0.9 * exp_small(-0.14 * ln_err + 0.08 * self.ln_err_prev);
-            self.ln_err_prev = ln_err.max(ERR_PREV_MIN.ln());
-            self.h = h * fac.clamp(0.2, 5.0);
-            let [k1, _, k3, k4, k5, k6, k7] = &a.k;
-            self.f0 = Some((*k7, a.e7));
-            let mut r3 = [0.0; 6];
-            let mut r4 = [0.0; 6];
-            let mut r5 = [0.0; 6];
-            for i in 0..6 {
-                let r2 = y1[i] - y0[i];
-                r3[i] = h * k1[i] - r2;
-                r4[i] = r2 - h * k7[i] - r3[i];
-                r5[i] = h * (D1 * k1[i] + D3 * k3[i] + D4 * k4[i] + D5 * k5[i] + D6 * k6[i] + D7 * k7[i]);
-            }
+            self.ln_err_prev = a.ln_err.max(ERR_PREV_MIN.ln());
+            self.h = h * a.grow.clamp(0.2, 5.0);
+            self.f0 = Some((a.k7, a.e7));
+            let [r3, r4, r5] = a.dense;
             let step = Step { y0: *y0, y1: *y1, h, energy1: a.e7, interp: Interp::Dopri { r3, r4, r5 } };
             return Verdict::Accept(step, t.evaluations);
         }
-        t.h *= (0.9 * exp_small(-0.2 * ln_pos(err))).clamp(0.1, 0.9);
+        t.h *= a.shrink.clamp(0.1, 0.9);
         if t.too_small() {
             Verdict::Fail(StepFailure::StepTooSmall, t.evaluations)
         } else {
@@ -236,7 +257,7 @@ impl Dopri5 {
     pub fn step<R: Rhs>(&mut self, rhs: &R, y0: &Y, h_max: f64, x_floor: f64) -> Result<(Step, u32), (StepFailure, u32)> {
         let mut t = self.begin(rhs, y0, h_max, x_floor)?;
         loop {
-            let a = attempt(rhs, &t.y0, &t.k1, t.h, t.tol, t.x_floor);
+            let a = attempt(rhs, &t.y0, &t.k1, t.h, t.tol, t.x_floor, t.ln_err_prev);
             match self.judge(&mut t, &a) {
                 Verdict::Accept(step, n) => return Ok((step, n)),
                 Verdict::Retry => {}
