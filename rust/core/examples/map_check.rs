@@ -34,7 +34,7 @@ mod common;
 use common::{render_frame, status_diffs, Args, Frame};
 
 fn main() {
-    let args = Args::from_env(&["--rounds", "--worst", "--compare", "--far-slack", "--inbound-slack"]);
+    let args = Args::from_env(&["--rounds", "--worst", "--compare", "--far-slack", "--inbound-slack", "--cell"]);
     let (path, scene, camera) = args.scene((960, 540));
     let (width, height) = (camera.width as u64, camera.height as u64);
     let rounds: usize = args.parsed("--rounds", 3);
@@ -51,10 +51,12 @@ fn main() {
         "far" => ("every node tight", "far nodes loose", (|m| MapSettings { far_slack: 1.0, ..m }, |t| t)),
         "capture" => ("to the capture sphere", "certain capture", (|m| m, |t| TraceSettings { certain_capture: false, ..t })),
         "inbound" => ("inbound tight", "inbound loose", (|m| m, |t| TraceSettings { inbound_slack: 1.0, ..t })),
+        "cell" => ("cell 16", "cell --cell", (|m| MapSettings { cell: 16, ..m }, |t| t)),
         other => panic!("--compare takes cubic, far or capture, not {other}"),
     };
     let far_slack: f64 = args.parsed("--far-slack", DEFAULT_FAR_SLACK);
-    let on = |m: MapSettings| MapSettings { far_slack, ..m };
+    let cell: usize = args.parsed("--cell", MapSettings::default().cell);
+    let on = |m: MapSettings| MapSettings { far_slack, cell, ..m };
     let settings = [
         ("point sampled", first, off_map(MapSettings::point_sampled()), off_trace(trace)),
         ("point sampled", second, on(MapSettings::point_sampled()), trace),

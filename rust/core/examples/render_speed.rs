@@ -3,10 +3,12 @@
 //!
 //!   cargo run --release -p gravlensx-core --example render_speed -- \
 //!       examples/two_black_holes.json 320 180 [adaptive|euler|rk4] \
-//!       [--tolerance T] [--scalar] [--map] [--save FILE] [--reference FILE] [--repeat N]
+//!       [--tolerance T] [--scalar] [--map [--point-sampled] [--cell C]] [--save FILE]
+//!       [--reference FILE] [--repeat N]
 //!
 //! Prints rays/s and evaluations per ray (`--map`: the default lensing map
-//! instead of every ray), and a checksum of the combined
+//! instead of every ray; `--point-sampled`: its `MapSettings::point_sampled`,
+//! `--cell C`: its coarse lattice's spacing), and a checksum of the combined
 //! image so two builds can be compared. `--scalar` traces one ray at a time
 //! instead of four in lockstep; `--save` writes the combined pass's RGB as raw
 //! little-endian f32, and `--reference` reads such a file (a converged
@@ -22,7 +24,7 @@ mod common;
 use common::Args;
 
 fn main() {
-    let args = Args::from_env(&["--tolerance", "--save", "--reference", "--repeat"]);
+    let args = Args::from_env(&["--tolerance", "--save", "--reference", "--repeat", "--cell"]);
     let (path, scene, camera) = args.scene((320, 180));
     let (width, height) = (camera.width, camera.height);
     let method = Method::parse(args.positional().get(3).copied().unwrap_or("adaptive")).expect("method");
@@ -31,7 +33,8 @@ fn main() {
     trace.lockstep = !args.has("--scalar");
     let mut opts = RenderOptions::full(Pass::ALL.to_vec(), 1);
     if args.has("--map") {
-        opts.sampling = Sampling::Map(MapSettings::default());
+        let map = if args.has("--point-sampled") { MapSettings::point_sampled() } else { MapSettings::default() };
+        opts.sampling = Sampling::Map(MapSettings { cell: args.parsed("--cell", map.cell), ..map });
     }
     let repeat: usize = args.parsed("--repeat", 1);
     let mut best = f64::INFINITY;

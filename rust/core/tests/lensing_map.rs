@@ -155,6 +155,57 @@ fn a_thin_ring_disk_is_never_skipped() {
     assert!(missed <= ring / 100 && extra <= ring / 100, "ring pixels: {ring}, missed {missed}, extra {extra}");
 }
 
+/// The point-sampled map of a hole whose shadow is smaller than the
+/// coarse lattice's node spacing and centred between nodes, against the
+/// full trace: (shadow pixels, status differences, rays traced, rays),
+/// at map `tolerance`.
+fn shadow_between_nodes(tolerance: f64) -> (usize, usize, u64, u64) {
+    let spacing = MapSettings::default().cell / 2;
+    let (w, h) = (8 * spacing, 6 * spacing);
+    let vfov: f64 = 20.0;
+    let camera = |holes: &str| {
+        scene(&format!(
+            r#"{{"black_holes": [{holes}], "sky": {{"radius": 1000}},
+                "camera": {{"position": [0, 0, 0], "look_at": [0, 1, 0], "up": [0, 0, 1], "vfov_deg": {vfov}, "width": {w}, "height": {h}}}}}"#
+        ))
+    };
+    // Between the nodes of columns 3s and 4s and of rows 2s and 3s, the
+    // shadow's radius (3√3 M / distance, far away) 0.3 of the spacing.
+    let cam = camera(r#"{"position": [0, 500, 0], "mass": 1}"#).camera.clone().unwrap();
+    let s = spacing as f64;
+    let toward = cam.direction((3.5 * s + 0.5) / w as f64, (2.5 * s + 0.5) / h as f64);
+    let distance = 100.0;
+    let pixel = vfov.to_radians() / h as f64;
+    let mass = 0.3 * s * pixel * distance / 27f64.sqrt();
+    let p = toward * distance;
+    let sc = camera(&format!(r#"{{"position": [{}, {}, {}], "mass": {mass}}}"#, p.x, p.y, p.z));
+    let (full, _) = run(&sc, &cam, &[Pass::Status], Sampling::Full);
+    let (m, st) = run(&sc, &cam, &[Pass::Status], Sampling::Map(MapSettings { tolerance, ..MapSettings::point_sampled() }));
+    let (a, b) = (&pass(&full, Pass::Status).data, &pass(&m, Pass::Status).data);
+    for row in (0..h).step_by(spacing) {
+        for col in (0..w).step_by(spacing) {
+            assert_eq!(a[row * w + col], 0.0, "node ({col}, {row}) lies in the shadow");
+        }
+    }
+    let shadow = a.iter().filter(|&&v| v == 1.0).count();
+    let differ = a.iter().zip(b).filter(|(x, y)| x != y).count();
+    (shadow, differ, st.traced, st.rays)
+}
+
+#[test]
+fn a_shadow_between_the_lattice_nodes_is_found() {
+    // No node lands in the shadow: the lensing around it must make the
+    // checks split the cells down to it. At a tolerance that lets any
+    // bending through (the mutation check), it is lost.
+    let (shadow, differ, traced, rays) = shadow_between_nodes(MapSettings::default().tolerance);
+    let (_, lost, _, _) = shadow_between_nodes(1.0);
+    eprintln!("shadow {shadow} px, {differ} status differences, traced {traced} of {rays}; blind to bending: {lost} lost");
+    assert!(shadow >= 20, "the shadow is in the picture ({shadow} px)");
+    assert_eq!(differ, 0, "status differs from the full trace on {differ} of the shadow's {shadow} pixels");
+    assert!(traced * 2 < rays, "the map traced {traced} of {rays} rays");
+    assert!(lost >= shadow / 2, "a map blind to bending lost only {lost} of {shadow} shadow pixels");
+}
+
 #[test]
 fn full_sampling_is_the_per_pixel_trace_bit_for_bit() {
     let s = paper_scene("two_black_holes");
