@@ -229,6 +229,10 @@ impl SampleGrid<'_> {
     /// The direction through the point (ox, oy) of sample (i, j)'s own
     /// area, fractions of it from its top-left corner.
     pub fn direction_within(&self, i: usize, j: usize, (ox, oy): (f64, f64)) -> DVec3 {
+        if self.n == 1 {
+            // A sample a pixel: the same numbers without four integer divisions.
+            return self.camera.direction((i as f64 + ox) / self.camera.width as f64, (j as f64 + oy) / self.camera.height as f64);
+        }
         let n = self.n as f64;
         let (col, sx) = (i / self.n, i % self.n);
         let (row, sy) = (j / self.n, j % self.n);
@@ -1506,6 +1510,8 @@ impl MapBand<'_> {
             }
         }
         let mut filled = 0u64;
+        // The weights along x, once per column rather than per sample.
+        let wxs: Vec<[f64; 3]> = (c.i0..i_end).map(|i| lagrange(&xn, nx, i)).collect();
         for j in c.j0..j_end {
             let wy = lagrange(&yn, ny, j);
             for i in c.i0..i_end {
@@ -1518,7 +1524,7 @@ impl MapBand<'_> {
                 rec.steps = 0;
                 rec.evaluations = 0;
                 if !shadow {
-                    let wx = lagrange(&xn, nx, i);
+                    let wx = wxs[i - c.i0];
                     let mut exit = DVec3::ZERO;
                     let mut dir = DVec3::ZERO;
                     for h in rec.hits.iter_mut() {
