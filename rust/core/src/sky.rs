@@ -41,7 +41,7 @@ impl Sky {
         let (u, v) = direction_to_equirect(d);
         let c = match &self.texture {
             Some(t) => t.sample(u, v, Wrap::Repeat),
-            None => procedural_sky(u, v),
+            None => procedural_sky_at(u, v, sky_angles(d), 0.0, 0.0),
         };
         [c[0] * self.brightness, c[1] * self.brightness, c[2] * self.brightness]
     }
@@ -57,7 +57,7 @@ impl Sky {
             Some(t) => t.sample_footprint(u, v, du_dx, du_dy, Wrap::Repeat),
             // The parallelogram's spread along u and along v: a box of that
             // width has the same variance.
-            None => procedural_sky_filtered(u, v, norm(du_dx[0], du_dy[0]), norm(du_dx[1], du_dy[1])),
+            None => procedural_sky_at(u, v, sky_angles(d), norm(du_dx[0], du_dy[0]), norm(du_dx[1], du_dy[1])),
         };
         [c[0] * self.brightness, c[1] * self.brightness, c[2] * self.brightness]
     }
@@ -121,13 +121,27 @@ const LINE_WIDTH: f64 = 0.012;
 /// footprint added in variance; the lines are Gaussians whose box average is
 /// a difference of error functions. The slow hue gradients are not filtered.
 pub fn procedural_sky_filtered(u: f64, v: f64, wu: f64, wv: f64) -> [f32; 3] {
+    procedural_sky_at(u, v, ((u * TAU).sin_cos(), (v * PI).sin()), wu, wv)
+}
+
+/// The hue angle's sine and cosine, sin uτ and cos uτ, and sin vπ at the
+/// unit direction `d` whose (u, v) [`direction_to_equirect`] gives, from
+/// its components (uτ = π − atan2(y, x) modulo τ, vπ = acos z): no libm
+/// call for a sky sample that has its direction.
+fn sky_angles(d: DVec3) -> ((f64, f64), f64) {
+    let rho = (d.x * d.x + d.y * d.y).sqrt();
+    // At a pole atan2(0, 0) = 0: uτ = π.
+    let hue = if rho > 0.0 { (d.y / rho, -d.x / rho) } else { (0.0, -1.0) };
+    (hue, rho)
+}
+
+/// [`procedural_sky_filtered`] with sin uτ, cos uτ and sin vπ given.
+fn procedural_sky_at(u: f64, v: f64, ((sin_h, cos_h), sin_v): ((f64, f64), f64), wu: f64, wv: f64) -> [f32; 3] {
     let soft = |w: f64| norm(w, CHECKER_SOFTNESS);
     let check = 0.5 + 0.5 * box_square_wave(u * 24.0, soft(24.0 * wu)) * box_square_wave(v * 12.0, soft(12.0 * wv));
     // cos(hue + k) from one sine and cosine of the hue (angle addition).
-    let (sin_h, cos_h) = (u * TAU).sin_cos();
     let shifted = |k: f64| cos_h * k.cos() - sin_h * k.sin();
     let warm = [0.20 + 0.10 * cos_h, 0.12 + 0.06 * shifted(2.0), 0.10 + 0.08 * shifted(4.0)];
-    let sin_v = (v * PI).sin();
     let cool = [0.02, 0.03 + 0.02 * sin_v, 0.07 + 0.04 * sin_v];
     // Meridians every 30° and parallels every 30°, where 12u and 6v are integers.
     let (lu, lv) = (box_gaussian_comb(u * 12.0, LINE_WIDTH, 12.0 * wu), box_gaussian_comb(v * 6.0, LINE_WIDTH, 6.0 * wv));
@@ -221,6 +235,32 @@ mod tests {
         let d = DVec3::new(0.01, 0.0, 1.0).normalize();
         let b = DVec3::new(-0.01, 0.0, 1.0).normalize();
         assert_eq!(equirect_step(d, direction_to_equirect(d), d, b), exact(d, b));
+    }
+
+    #[test]
+    fn sky_angles_are_the_trigonometry_of_u_and_v() {
+        // Over the sphere (poles, u's seam and both hemispheres), the
+        // components' sines and cosines are those of uτ and vπ, and the
+        // sky's colours those of the (u, v) form.
+        let mut worst = 0.0f64;
+        for k in 0..2000 {
+            let theta = PI * (k as f64 * 0.618_033_988_75).fract();
+            let phi = TAU * (k as f64 * 0.381_966_011_25).fract() - PI;
+            let d = if k == 0 { DVec3::Z } else { DVec3::new(theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos()) };
+            let (u, v) = direction_to_equirect(d);
+            let ((sin_h, cos_h), sin_v) = sky_angles(d);
+            let (want_sin, want_cos) = (u * TAU).sin_cos();
+            for (got, want) in [(sin_h, want_sin), (cos_h, want_cos), (sin_v, (v * PI).sin())] {
+                worst = worst.max((got - want).abs());
+            }
+            let (a, b) = (procedural_sky_at(u, v, sky_angles(d), 1e-3, 2e-3), procedural_sky_filtered(u, v, 1e-3, 2e-3));
+            assert!((0..3).all(|i| (a[i] - b[i]).abs() <= 1e-6), "{d}: {a:?} vs {b:?}");
+        }
+        assert!(worst < 1e-12, "largest difference {worst:e}");
+        // The −x direction is u = 0 (the seam), +y is u = ¼.
+        assert_eq!(direction_to_equirect(DVec3::NEG_X).0, 0.0);
+        let ((s, c), _) = sky_angles(DVec3::Y);
+        assert!((s - 1.0).abs() < 1e-15 && c.abs() < 1e-15);
     }
 
     #[test]
