@@ -712,17 +712,22 @@ impl Spacetime {
         self.local_geometry(x).christoffel_acceleration(v)
     }
 
-    /// The smallest distance between the segment from `a` to `b` and any
-    /// hole, in that hole's masses.
-    pub fn chord_approach(&self, a: DVec3, b: DVec3) -> f64 {
+    /// The square of the smallest distance between the segment from `a`
+    /// to `b` and any hole, in that hole's masses. (Squared, with one
+    /// division per hole: it runs after every step.)
+    pub fn chord_approach_squared(&self, a: DVec3, b: DVec3) -> f64 {
         let ab = b - a;
         let len2 = ab.length_squared();
-        let mut best = f64::INFINITY;
+        // The nearest so far as a distance² over a mass², compared across.
+        let (mut d2_best, mut m2_best) = (f64::INFINITY, 1.0);
         for h in &self.holes {
             let t = if len2 > 0.0 { ((h.position - a).dot(ab) / len2).clamp(0.0, 1.0) } else { 0.0 };
-            best = best.min((a + t * ab - h.position).length_squared() / (h.mass * h.mass));
+            let (d2, m2) = ((a + t * ab - h.position).length_squared(), h.mass * h.mass);
+            if d2 * m2_best < d2_best * m2 {
+                (d2_best, m2_best) = (d2, m2);
+            }
         }
-        best.sqrt()
+        d2_best / m2_best
     }
 
     /// Smallest Euclidean distance from `x` to a hole centre, and that hole's index.

@@ -477,7 +477,7 @@ impl<'a> Tracer<'a> {
             evaluations: 1,
             tau: 0.0,
             near: Nearest::default(),
-            approach: f64::INFINITY,
+            approach_squared: f64::INFINITY,
             fall_watch: FallWatch::default(),
             start,
             loose: loosen && !self.entry_margins.is_empty(),
@@ -510,7 +510,7 @@ impl<'a> Tracer<'a> {
             Ok(mut t) => {
                 if self.outbound(x, DVec3::new(t.k1[0], t.k1[1], t.k1[2])) {
                     t.tol *= self.settings.outbound_slack;
-                } else if run.loose && run.approach >= OUTBOUND_RADIUS && self.hole_in_reach(x).is_none() {
+                } else if run.loose && run.approach_squared >= OUTBOUND_RADIUS * OUTBOUND_RADIUS && self.hole_in_reach(x).is_none() {
                     t.tol *= self.settings.inbound_slack;
                     run.loosened = true;
                 }
@@ -589,8 +589,7 @@ impl<'a> Tracer<'a> {
         if !finite(&step.y1) || !step.energy1.is_finite() {
             return Some(RayEnd::failed(Failure::NonFinite, at(&run.y), run.steps, run.evaluations, run.tau));
         }
-        run.approach = run.approach.min(self.spacetime.chord_approach(at(&step.y0), at(&step.y1)));
-        let approach = run.approach;
+        run.approach_squared = run.approach_squared.min(self.spacetime.chord_approach_squared(at(&step.y0), at(&step.y1)));
         // A run that may still be traced again holds its crossings back.
         let held = &mut run.held;
         let stop = if run.loose {
@@ -611,13 +610,13 @@ impl<'a> Tracer<'a> {
                 (RayStatus::Hit, Some((x, object))) => RayEnd::hit(x, tangent(), object, run.steps, run.evaluations + 1, path),
                 _ => RayEnd::captured(at(&ye), run.steps, run.evaluations, path),
             };
-            return Some(RayEnd { clearance: run.near.excluding(end.object), approach, ..end });
+            return Some(RayEnd { clearance: run.near.excluding(end.object), approach: run.approach_squared.sqrt(), ..end });
         }
         self.note_near(run, step, at(&step.y1), run.tau + step.h);
         run.tau += step.h;
         if step.energy1 > self.settings.energy_limit * run.e0 || self.falls_in(step, p_t, &mut run.fall_watch) {
             let end = RayEnd::captured(at(&step.y1), run.steps, run.evaluations, run.tau);
-            return Some(RayEnd { clearance: run.near.excluding(-1), approach, ..end });
+            return Some(RayEnd { clearance: run.near.excluding(-1), approach: run.approach_squared.sqrt(), ..end });
         }
         if run.loosened && self.enters_near_status_edge(run, step, p_t) {
             // Again from the camera, every inbound step tight; the work so far counts.
@@ -988,8 +987,8 @@ struct RayRun<'a> {
     tau: f64,
     /// The objects the path has passed nearest (with geometry).
     near: Nearest,
-    /// `RayEnd::approach` so far.
-    approach: f64,
+    /// `RayEnd::approach` so far, squared.
+    approach_squared: f64,
     /// What the certain-capture test knows from the last step.
     fall_watch: FallWatch,
     /// Where the ray started, should it be traced again.
