@@ -468,8 +468,8 @@ fn the_map_finds_small_objects_between_its_nodes() {
     // Six spheres 3 … 5 px across (at the lower resolution) at random places
     // in view, in flat space and before a Schwarzschild hole: the default
     // map's status and object passes equal the full render's exactly at
-    // two resolutions. Each sphere covers fewer pixels than one 16-px map
-    // cell, and at the lower resolution most of them no node of the first
+    // two resolutions. Each sphere covers fewer pixels than one 16-px
+    // square, and at the lower resolution most of them no node of the first
     // level of refinement (so only the nodes' clearance can make the map
     // look between them).
     let flat = parse_scene(r#"{"black_holes": [], "sky": {"radius": 100}}"#, None).unwrap();
@@ -477,6 +477,8 @@ fn the_map_finds_small_objects_between_its_nodes() {
     let mut rng = Rng(0x1234_5678_9abc_def1);
     let mut between = 0;
     let mut spheres = 0;
+    // The first level's nodes: a coarse cell's corners and midpoints.
+    let spacing = MapSettings::default().cell / 2;
     for (name, mut scene) in [("flat space", flat), ("one hole", schwarzschild(100.0))] {
         let low = camera(eye, DVec3::ZERO, vfov, base.0, base.1);
         let pixel = vfov.to_radians() / base.1 as f64;
@@ -498,7 +500,7 @@ fn the_map_finds_small_objects_between_its_nodes() {
             let (differ, object, fs, ms) = map_against_full(&scene, &cam);
             for k in 0..balls.len() {
                 let px: Vec<(usize, usize)> = (0..w * h).filter(|&p| object.data[p] == (10 + k) as f32).map(|p| (p % w, p / w)).collect();
-                let node = |c: usize, r: usize| (c.is_multiple_of(8) || c == w - 1) && (r.is_multiple_of(8) || r == h - 1);
+                let node = |c: usize, r: usize| (c.is_multiple_of(spacing) || c == w - 1) && (r.is_multiple_of(spacing) || r == h - 1);
                 let on_node = px.iter().any(|&(c, r)| node(c, r));
                 println!("{name}, {w}×{h}: sphere {k} covers {} px{}", px.len(), if on_node { "" } else { ", no node" });
                 assert!(!px.is_empty() && px.len() < 16 * 16, "{name}, {w}×{h}: sphere {k} covers {} px", px.len());
