@@ -119,22 +119,32 @@ fn under_the_map_rays_between_flagged_corners_skip_the_network() {
     let mut opts = options(true);
     opts.trust.speed_tolerance = -1.0;
     let passes = [Pass::Combined];
-    let settings = MapSettings::default();
-    let sh = NeuralShader::new(f, &scene, &cam, &passes, opts);
-    let (a, ns) = combined(&sh, &cam, Sampling::Map(settings));
-    let cl = ClassicalShader::new(&scene, &cam, &passes, opts.classical);
-    let (b, cs) = combined(&cl, &cam, Sampling::Map(settings));
-    assert!(a.data == b.data, "map + fallback, all flagged, differs from the classical map");
-    let load = |c: &std::sync::atomic::AtomicU64| c.load(std::sync::atomic::Ordering::Relaxed);
-    let (marched, direct) = (load(&sh.counts.rays), load(&sh.counts.direct));
-    eprintln!("marched {marched}, direct {direct}, classical map {}", cs.traced);
-    assert_eq!(load(&sh.counts.flagged), marched, "every marched ray is flagged");
-    assert_eq!(marched + direct, cs.traced, "the classical map's rays, each traced once");
-    assert_eq!(ns.traced, cs.traced);
-    // The edge rows: every 16 px, their lattice and midpoints (every 8 px).
-    let edge_rays = (54u64.div_ceil(16) + 1) * (96 / 8 + 1);
+    let classical_map = |settings: MapSettings| {
+        let sh = NeuralShader::new(f, &scene, &cam, &passes, opts);
+        let (a, ns) = combined(&sh, &cam, Sampling::Map(settings));
+        let cl = ClassicalShader::new(&scene, &cam, &passes, opts.classical);
+        let (b, cs) = combined(&cl, &cam, Sampling::Map(settings));
+        assert!(a.data == b.data, "map + fallback, all flagged, differs from the classical map ({settings:?})");
+        assert_eq!(ns.traced, cs.traced);
+        let load = |c: &std::sync::atomic::AtomicU64| c.load(std::sync::atomic::Ordering::Relaxed);
+        let (marched, direct) = (load(&sh.counts.rays), load(&sh.counts.direct));
+        assert_eq!(load(&sh.counts.flagged), marched, "every marched ray is flagged");
+        (marched, direct, cs.traced)
+    };
+    // The default map traces a node amid far corners loosely, and again at
+    // the tolerance where it came near a hole (`MapSettings::far_slack`):
+    // such a node is one sample but two direct traces, so the count of
+    // rays, each traced once, is taken with every node at the tolerance.
+    let (_, direct_far, traced_far) = classical_map(MapSettings::default());
+    let settings = MapSettings { far_slack: 1.0, ..MapSettings::default() };
+    let (marched, direct, traced) = classical_map(settings);
+    eprintln!("marched {marched}, direct {direct}, classical map {traced}; with far nodes loose: {direct_far} direct for {traced_far}");
+    assert_eq!(marched + direct, traced, "the classical map's rays, each traced once");
+    // The edge rows: every cell, their lattice and midpoints (every half cell).
+    let cell = settings.cell as u64;
+    let edge_rays = (54u64.div_ceil(cell) + 1) * (96 / (cell / 2) + 1);
     assert!(marched <= edge_rays, "{marched} rays marched by the network, {edge_rays} on the edge rows");
-    assert!(direct as f64 > 0.8 * cs.traced as f64, "{direct} of {} rays traced at once", cs.traced);
+    assert!(direct as f64 > 0.8 * traced as f64, "{direct} of {traced} rays traced at once");
 }
 
 fn same_record(a: &RayRecord, b: &RayRecord) -> bool {
