@@ -11,12 +11,14 @@
 //! sphere against rays ended once certainly captured
 //! (`TraceSettings::certain_capture`). `--compare inbound`: every inbound
 //! step at the tolerance against loose inbound legs
-//! (`TraceSettings::inbound_slack`, or `--inbound-slack S`). Both reference
+//! (`TraceSettings::inbound_slack`, or `--inbound-slack S`). `--compare
+//! cell`: the coarse lattice at 16 pixels against `--cell C`
+//! (`MapSettings::cell`). Both reference
 //! traces follow every ray to the capture sphere, every inbound step tight.
 //!
 //!   cargo run --release -p gravlensx-core --example map_check -- \
-//!       [SCENE] [W H] [--rounds N] [--worst K] [--compare cubic|far|capture|inbound]
-//!       [--far-slack S] [--inbound-slack S]
+//!       [SCENE] [W H] [--rounds N] [--worst K] [--compare cubic|far|capture|inbound|cell]
+//!       [--far-slack S] [--inbound-slack S] [--cell C]
 //!
 //! Prints, per setting, the fastest frame, traced rays, evaluations per
 //! pixel, the PSNR of `combined` against the converged trace (RGB clipped to
@@ -52,7 +54,7 @@ fn main() {
         "capture" => ("to the capture sphere", "certain capture", (|m| m, |t| TraceSettings { certain_capture: false, ..t })),
         "inbound" => ("inbound tight", "inbound loose", (|m| m, |t| TraceSettings { inbound_slack: 1.0, ..t })),
         "cell" => ("cell 16", "cell --cell", (|m| MapSettings { cell: 16, ..m }, |t| t)),
-        other => panic!("--compare takes cubic, far or capture, not {other}"),
+        other => panic!("--compare takes cubic, far, capture, inbound or cell, not {other}"),
     };
     let far_slack: f64 = args.parsed("--far-slack", DEFAULT_FAR_SLACK);
     let cell: usize = args.parsed("--cell", MapSettings::default().cell);
