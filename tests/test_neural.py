@@ -298,8 +298,10 @@ def test_trust_thresholds_trade_flagged_rays_for_quality_and_bad_ones_are_named(
     )
     # Under the map every traced ray is then classical: the classical map render. Only the
     # rays of the map's edge rows are marched; the rest lie between flagged corners.
+    # A far node the map traced loosely and again at the tolerance is one sample, two traces.
     st = everything.stats
-    assert st["flagged"] + st["classical_direct"] == st["traced"] and st["classical_direct"] > 0.8 * st["traced"], st
+    traces = st["traced"] + st["retraced"]
+    assert st["flagged"] + st["classical_direct"] == traces and st["classical_direct"] > 0.8 * st["traced"], st
     classical_map = gravlensx.render(scene, cam, passes=["combined"])
     assert np.array_equal(everything["combined"], classical_map["combined"])
     bad: list[tuple[dict[str, Any], str]] = [

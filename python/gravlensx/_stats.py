@@ -35,6 +35,9 @@ class RenderStats(TypedDict):
     #: Rays actually integrated (fewer than ``rays`` where the lensing map
     #: interpolates; rays shared by two bands of the map count twice).
     traced: int
+    #: Rays integrated a second time for a sample counted in ``traced``: a
+    #: lattice node amid far corners, traced loosely first, that came near a hole.
+    retraced: int
     #: Samples the lensing map filled inside a shadow without tracing them.
     shadow_filled: int
     #: Images of the sky's point stars drawn (``sky.stars``; 0 without them).

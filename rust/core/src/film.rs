@@ -69,10 +69,15 @@ impl<'a> Film<'a> {
         self.count_work(steps, evaluations);
     }
 
-    /// Count the steps and evaluations of an integration whose result was
-    /// dropped for another of the same sample's ray (which `count_traced`
-    /// counts), so `traced` stays a count of samples.
-    pub fn count_work(&self, steps: u64, evaluations: u64) {
+    /// Count an integration whose result was dropped for a second trace of
+    /// the same sample's ray (which `count_traced` counts): `traced` stays a
+    /// count of samples, `retraced` counts these.
+    pub fn count_retraced(&self, steps: u64, evaluations: u64) {
+        self.stats.retraced.fetch_add(1, Ordering::Relaxed);
+        self.count_work(steps, evaluations);
+    }
+
+    fn count_work(&self, steps: u64, evaluations: u64) {
         self.stats.steps.fetch_add(steps, Ordering::Relaxed);
         self.stats.evaluations.fetch_add(evaluations, Ordering::Relaxed);
         self.stats.max_steps.fetch_max(steps, Ordering::Relaxed);
@@ -153,6 +158,7 @@ impl<'a> Film<'a> {
         RenderStats {
             rays: s.rays.load(Ordering::Relaxed),
             traced: s.traced.load(Ordering::Relaxed),
+            retraced: s.retraced.load(Ordering::Relaxed),
             shadow_filled: s.shadow_filled.load(Ordering::Relaxed),
             escaped: s.escaped.load(Ordering::Relaxed),
             captured: s.captured.load(Ordering::Relaxed),
@@ -234,6 +240,7 @@ fn pass_image(pass: Pass, pixels: &[Pixel], w: usize, rows: usize) -> Image {
 struct StatsAcc {
     rays: AtomicU64,
     traced: AtomicU64,
+    retraced: AtomicU64,
     shadow_filled: AtomicU64,
     escaped: AtomicU64,
     captured: AtomicU64,

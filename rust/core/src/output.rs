@@ -134,6 +134,10 @@ pub struct RenderStats {
     pub rays: u64,
     /// Rays actually integrated (the lensing map interpolates the others).
     pub traced: u64,
+    /// Rays integrated a second time for a sample already counted in
+    /// `traced`: a lattice node amid far corners traced loosely first
+    /// ([`crate::sampler::MapSettings::far_slack`]) that came near a hole.
+    pub retraced: u64,
     /// Samples the map filled inside a shadow without tracing them.
     pub shadow_filled: u64,
     pub escaped: u64,

@@ -773,7 +773,7 @@ impl MapBand<'_> {
     /// The records of the nodes along `dirs`, refining cells with corners
     /// `around`: a node amid far corners first at the tolerance loosened by
     /// `far_slack`, again at the tolerance if it was not far itself. The
-    /// work of the loose traces dropped is counted here.
+    /// loose traces dropped are counted here, as retraced.
     fn trace_nodes(&self, dirs: &[DVec3], around: &[Around]) -> Vec<RayRecord> {
         let fallback: Vec<bool> = around.iter().map(|a| a.fallback).collect();
         let slack = self.settings.far_slack;
@@ -788,7 +788,7 @@ impl MapBand<'_> {
             if far_from_holes(&rec) {
                 out[k] = Some(rec);
             } else {
-                self.film.count_work(rec.steps as u64, rec.evaluations as u64);
+                self.film.count_retraced(rec.steps as u64, rec.evaluations as u64);
                 tight.push(k);
             }
         }

@@ -196,6 +196,7 @@ pub fn render_output<'py>(
     let st = PyDict::new(py);
     st.set_item("rays", stats.rays)?;
     st.set_item("traced", stats.traced)?;
+    st.set_item("retraced", stats.retraced)?;
     st.set_item("shadow_filled", stats.shadow_filled)?;
     st.set_item("escaped", stats.escaped)?;
     st.set_item("captured", stats.captured)?;

@@ -125,21 +125,22 @@ fn under_the_map_rays_between_flagged_corners_skip_the_network() {
         let cl = ClassicalShader::new(&scene, &cam, &passes, opts.classical);
         let (b, cs) = combined(&cl, &cam, Sampling::Map(settings));
         assert!(a.data == b.data, "map + fallback, all flagged, differs from the classical map ({settings:?})");
-        assert_eq!(ns.traced, cs.traced);
+        assert_eq!((ns.traced, ns.retraced), (cs.traced, cs.retraced));
         let load = |c: &std::sync::atomic::AtomicU64| c.load(std::sync::atomic::Ordering::Relaxed);
         let (marched, direct) = (load(&sh.counts.rays), load(&sh.counts.direct));
         assert_eq!(load(&sh.counts.flagged), marched, "every marched ray is flagged");
-        (marched, direct, cs.traced)
+        eprintln!("{settings:?}: marched {marched}, direct {direct}, classical map {} traced, {} retraced", cs.traced, cs.retraced);
+        // A node amid far corners traced loosely, then again at the tolerance
+        // where it came near a hole (`MapSettings::far_slack`), is one sample
+        // and two traces: `retraced` counts the second.
+        assert_eq!(marched + direct, cs.traced + cs.retraced, "the classical map's traces, each run once");
+        (marched, direct, cs)
     };
-    // The default map traces a node amid far corners loosely, and again at
-    // the tolerance where it came near a hole (`MapSettings::far_slack`):
-    // such a node is one sample but two direct traces, so the count of
-    // rays, each traced once, is taken with every node at the tolerance.
-    let (_, direct_far, traced_far) = classical_map(MapSettings::default());
+    classical_map(MapSettings::default());
     let settings = MapSettings { far_slack: 1.0, ..MapSettings::default() };
-    let (marched, direct, traced) = classical_map(settings);
-    eprintln!("marched {marched}, direct {direct}, classical map {traced}; with far nodes loose: {direct_far} direct for {traced_far}");
-    assert_eq!(marched + direct, traced, "the classical map's rays, each traced once");
+    let (marched, direct, tight) = classical_map(settings);
+    assert_eq!(tight.retraced, 0, "every node at the tolerance is traced once");
+    let traced = tight.traced;
     // The edge rows: every cell, their lattice and midpoints (every half cell).
     let cell = settings.cell as u64;
     let edge_rays = (54u64.div_ceil(cell) + 1) * (96 / (cell / 2) + 1);
