@@ -171,7 +171,7 @@ impl Default for MapSettings {
             tolerance: DEFAULT_MAP_TOLERANCE,
             disk_tolerance: DEFAULT_DISK_TOLERANCE,
             redshift_tolerance: 1e-3,
-            cell: 16,
+            cell: 32,
             filter: true,
             refine: DEFAULT_REFINE,
             refine_slack: DEFAULT_REFINE_SLACK,
