@@ -713,19 +713,24 @@ impl Spacetime {
     }
 
     /// The square of the smallest distance between the segment from `a`
-    /// to `b` and any hole, in that hole's masses. (Squared, with one
-    /// division per hole: it runs after every step.)
-    pub fn chord_approach_squared(&self, a: DVec3, b: DVec3) -> f64 {
+    /// to `b` and any hole, in that hole's masses, for one segment or four
+    /// lanes' (the same operations, so a lane's bits are the scalar's).
+    /// Squared, with one division per hole: it runs after every step.
+    #[inline(always)]
+    pub fn chord_approach_squared<T: Real>(&self, a: V3<T>, b: V3<T>) -> T {
+        let (zero, one) = (T::splat(0.0), T::splat(1.0));
         let ab = b - a;
-        let len2 = ab.length_squared();
+        let len2 = ab.dot(ab);
+        let has_length = len2.gt(zero);
         // The nearest so far as a distance² over a mass², compared across.
-        let (mut d2_best, mut m2_best) = (f64::INFINITY, 1.0);
+        let (mut d2_best, mut m2_best) = (T::splat(f64::INFINITY), one);
         for h in &self.holes {
-            let t = if len2 > 0.0 { ((h.position - a).dot(ab) / len2).clamp(0.0, 1.0) } else { 0.0 };
-            let (d2, m2) = ((a + t * ab - h.position).length_squared(), h.mass * h.mass);
-            if d2 * m2_best < d2_best * m2 {
-                (d2_best, m2_best) = (d2, m2);
-            }
+            let p = V3::splat3(h.position);
+            let t = T::select(has_length, ((p - a).dot(ab) / len2).max(zero).min(one), zero);
+            let off = a + ab.scale(t) - p;
+            let (d2, m2) = (off.dot(off), T::splat(h.mass * h.mass));
+            let nearer = (d2 * m2_best).lt(d2_best * m2);
+            (d2_best, m2_best) = (T::select(nearer, d2, d2_best), T::select(nearer, m2, m2_best));
         }
         d2_best / m2_best
     }

@@ -24,7 +24,7 @@ use crate::integrator::dopri5::{attempt, Attempt, Dopri5, StepFailure, Trial, Ve
 use crate::integrator::lockstep::attempt4;
 use crate::integrator::rk4::Rk4;
 use crate::integrator::{finite, Interp, Rhs, Step, Y};
-use crate::lanes::{F4, LANES};
+use crate::lanes::{F4, LANES, V3};
 use crate::metric::null_momentum;
 use crate::output::Cancelled;
 use crate::parallel;
@@ -440,12 +440,14 @@ impl<'a> Tracer<'a> {
             let end = match (self.settings.method, &run.trial) {
                 (Method::Adaptive, Some(t)) => {
                     let a = attempt(&run.rhs, &t.y0, &t.k1, t.h, t.tol, t.x_floor, t.ln_err_prev);
-                    self.judge_attempt(&mut run, &a, which, on_crossing, on_step)
+                    let approach = self.spacetime.chord_approach_squared(xyz(&t.y0), xyz(&a.y1));
+                    self.judge_attempt(&mut run, &a, approach, which, on_crossing, on_step)
                 }
                 _ => {
                     let (s, n) = run.rk4.step(&run.rhs, &run.y, run.h_max);
                     run.evaluations += n;
-                    self.finish_step(&mut run, &s, which, on_crossing, on_step).or_else(|| self.begin_step(&mut run))
+                    let approach = self.spacetime.chord_approach_squared(xyz(&s.y0), xyz(&s.y1));
+                    self.finish_step(&mut run, &s, approach, which, on_crossing, on_step).or_else(|| self.begin_step(&mut run))
                 }
             };
             if let Some(end) = end {
@@ -543,12 +545,14 @@ impl<'a> Tracer<'a> {
         })
     }
 
-    /// Judge an attempt of `run`'s trial: on acceptance the step's events,
-    /// then the next step; on failure the ray's end.
+    /// Judge an attempt of `run`'s trial (`approach_squared`: its chord's
+    /// `Spacetime::chord_approach_squared`): on acceptance the step's
+    /// events, then the next step; on failure the ray's end.
     fn judge_attempt(
         &self,
         run: &mut RayRun<'a>,
         a: &Attempt<f64>,
+        approach_squared: f64,
         which: Crossings,
         on_crossing: &mut dyn FnMut(&DiskCrossing),
         on_step: &mut dyn FnMut(f64, &Step),
@@ -563,7 +567,7 @@ impl<'a> Tracer<'a> {
             Verdict::Accept(step, n) => {
                 run.evaluations += n;
                 run.trial = None;
-                self.finish_step(run, &step, which, on_crossing, on_step).or_else(|| self.begin_step(run))
+                self.finish_step(run, &step, approach_squared, which, on_crossing, on_step).or_else(|| self.begin_step(run))
             }
         };
         if end.is_some() {
@@ -573,11 +577,13 @@ impl<'a> Tracer<'a> {
         end
     }
 
-    /// After an accepted step: its events, the energy cut-off, and the state.
+    /// After an accepted step (`approach_squared`: its chord's): its events,
+    /// the energy cut-off, and the state.
     fn finish_step(
         &self,
         run: &mut RayRun<'a>,
         step: &Step,
+        approach_squared: f64,
         which: Crossings,
         on_crossing: &mut dyn FnMut(&DiskCrossing),
         on_step: &mut dyn FnMut(f64, &Step),
@@ -589,7 +595,7 @@ impl<'a> Tracer<'a> {
         if !finite(&step.y1) || !step.energy1.is_finite() {
             return Some(RayEnd::failed(Failure::NonFinite, at(&run.y), run.steps, run.evaluations, run.tau));
         }
-        run.approach_squared = run.approach_squared.min(self.spacetime.chord_approach_squared(at(&step.y0), at(&step.y1)));
+        run.approach_squared = run.approach_squared.min(approach_squared);
         // A run that may still be traced again holds its crossings back.
         let held = &mut run.held;
         let stop = if run.loose {
@@ -725,7 +731,8 @@ impl<'a> Tracer<'a> {
                 let i = *i;
                 let t = run.trial.as_ref().expect("a trial under way");
                 let a = attempt(&run.rhs, &t.y0, &t.k1, t.h, t.tol, t.x_floor, t.ln_err_prev);
-                if let Some(end) = self.judge_attempt(run, &a, which, &mut |c| on_crossing(i, c), none) {
+                let approach = self.spacetime.chord_approach_squared(xyz(&t.y0), xyz(&a.y1));
+                if let Some(end) = self.judge_attempt(run, &a, approach, which, &mut |c| on_crossing(i, c), none) {
                     ends[i] = Some(end);
                     refill(&mut lanes[first], &mut ends);
                 }
@@ -744,10 +751,12 @@ impl<'a> Tracer<'a> {
                 (h.0[l], x_floor.0[l], p_t.0[l], tol.0[l], ln_err_prev.0[l]) = (t.h, t.x_floor, run.rhs.p_t, t.tol, t.ln_err_prev);
             }
             let a = attempt4(&PathLengthRhs { spacetime: self.spacetime, p_t }, &y0, &k1, h, tol, x_floor, ln_err_prev);
+            // Every lane's chord at once, accepted or not.
+            let approach = self.spacetime.chord_approach_squared(xyz(&y0), xyz(&a.y1));
             for l in (0..LANES).filter(|&l| active[l]) {
                 let (i, run) = lanes[l].as_mut().expect("active");
                 let i = *i;
-                if let Some(end) = self.judge_attempt(run, &a.lane(l), which, &mut |c| on_crossing(i, c), none) {
+                if let Some(end) = self.judge_attempt(run, &a.lane(l), approach.0[l], which, &mut |c| on_crossing(i, c), none) {
                     ends[i] = Some(end);
                     refill(&mut lanes[l], &mut ends);
                 }
@@ -1001,6 +1010,12 @@ struct RayRun<'a> {
     inside: Option<usize>,
     /// Crossings held back while the ray may still be traced again.
     held: Vec<DiskCrossing>,
+}
+
+/// The position of a state (or of four lanes' states).
+#[inline(always)]
+fn xyz<T: Copy>(y: &[T; 6]) -> V3<T> {
+    V3 { x: y[0], y: y[1], z: y[2] }
 }
 
 fn step_failure(why: StepFailure) -> Failure {

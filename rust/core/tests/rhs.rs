@@ -244,6 +244,8 @@ fn lockstep_rays_end_as_the_scalar_tracer_ends_them() {
             assert_eq!((end.status, end.failure, end.steps, end.evaluations), (l.status, l.failure, l.steps, l.evaluations), "ray {i}");
             // Bit for bit: the lanes do the scalar path's arithmetic in its order.
             assert_eq!((end.position, end.direction, end.path_length), (l.position, l.direction, l.path_length), "ray {i}: end differs");
+            // The closest approach too: the lanes measure their chords together.
+            assert_eq!(end.approach.to_bits(), l.approach.to_bits(), "ray {i}: approach differs");
             assert_eq!(hits, lock_hits[i], "ray {i}: crossings differ");
             statuses[end.status as usize] += 1;
         }
