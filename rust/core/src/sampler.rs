@@ -416,6 +416,24 @@ fn grid_footprint(
     Some([dx, dy])
 }
 
+/// A band's unit exit vectors on the sky, by slot (None where a ray did not
+/// reach it): each sample's footprint there is taken from them where it is
+/// asked for, so no footprint is stored per sample.
+struct SkyExits<'e> {
+    exits: Vec<Option<DVec3>>,
+    at: &'e dyn Fn(usize, usize) -> usize,
+    width: usize,
+    /// The band's sample rows, first and last.
+    span: (usize, usize),
+}
+
+impl SkyExits<'_> {
+    /// Sample (i, j)'s footprint on the sky ([`grid_footprint`]).
+    fn footprint(&self, i: usize, j: usize) -> Option<Footprint> {
+        grid_footprint(&|i, j| self.exits[(self.at)(i, j)], (i, j), self.width, self.span)
+    }
+}
+
 /// The coarse lattice's rows of a group of bands, each traced once for the
 /// bands that share or see it ([`MapBand::trace_edges`]).
 pub struct BandEdges {
@@ -755,16 +773,13 @@ impl MapBand<'_> {
         let shading = self.shader.shading();
         let refining = self.settings.refine > 1 && (shading.need_sky || shading.need_disk);
         let filtering = self.settings.filter && shading.need_sky;
-        let footprints = self.film.timed(Stage::Shading, || {
-            if refining || filtering {
-                self.footprints(rows.clone(), &slots, &at, span)
-            } else {
-                Vec::new()
-            }
-        });
-        let marked = if refining { self.mark(rows.clone(), &slots, &at, &footprints, span) } else { Vec::new() };
+        let exits = self.film.timed(Stage::Shading, || (refining || filtering).then(|| self.sky_exits(&slots, &at, span)));
+        let marked = match &exits {
+            Some(exits) if refining => self.mark(rows.clone(), &slots, &at, exits, span),
+            _ => Vec::new(),
+        };
         let refined = self.refine(&marked, &slots, &at, span);
-        let shown = if filtering { &footprints[..] } else { &[] };
+        let shown = exits.as_ref().filter(|_| filtering);
         let out = self.film.timed(Stage::Shading, || self.shade(rows.clone(), &slots, &at, span, shown, (&marked, &refined)));
         progress.rows_done.fetch_add(rows.len(), Ordering::Relaxed);
         Ok(out)
@@ -804,22 +819,11 @@ impl MapBand<'_> {
         (r.status == RayStatus::Sky).then(|| self.unit_exit(r).0)
     }
 
-    /// The footprint on the sky of every sample of pixel rows `rows`, by
-    /// slot (None elsewhere, and where a sample did not reach the sky), from
-    /// the exits of its neighbours in the band (rows `j_lo ..= j_hi`).
-    fn footprints(
-        &self,
-        rows: std::ops::Range<usize>,
-        slots: &[Option<RayRecord>],
-        at: &dyn Fn(usize, usize) -> usize,
-        (j_lo, j_hi): (usize, usize),
-    ) -> Vec<Option<Footprint>> {
-        let exits: Vec<Option<DVec3>> = slots.iter().map(|r| r.as_ref().and_then(|r| self.sky_exit(r))).collect();
-        let mut out = vec![None; slots.len()];
-        for (i, j) in self.grid.pixel_order(rows) {
-            out[at(i, j)] = grid_footprint(&|i, j| exits[at(i, j)], (i, j), self.grid.width(), (j_lo, j_hi));
-        }
-        out
+    /// The band's samples' exits on the sky (sample rows `span`), from
+    /// which each sample's footprint there is taken.
+    fn sky_exits<'e>(&self, slots: &[Option<RayRecord>], at: &'e dyn Fn(usize, usize) -> usize, span: (usize, usize)) -> SkyExits<'e> {
+        let exits = slots.iter().map(|r| r.as_ref().and_then(|r| self.sky_exit(r))).collect();
+        SkyExits { exits, at, width: self.grid.width(), span }
     }
 
     /// The samples of pixel rows `rows` that are shaded from rays inside
@@ -842,7 +846,7 @@ impl MapBand<'_> {
         rows: std::ops::Range<usize>,
         slots: &[Option<RayRecord>],
         at: &dyn Fn(usize, usize) -> usize,
-        footprints: &[Option<Footprint>],
+        exits: &SkyExits,
         (j_lo, j_hi): (usize, usize),
     ) -> Vec<(usize, usize)> {
         let t0 = Instant::now();
@@ -855,7 +859,7 @@ impl MapBand<'_> {
         let mut edges: Vec<((usize, usize), (usize, usize))> = Vec::new();
         for (i, j) in self.grid.pixel_order(rows.clone()) {
             let Some(rec) = usable(i, j) else { continue };
-            if self.too_wide(i, j, slots, at, footprints, (j_lo, j_hi)) {
+            if self.too_wide(i, j, slots, at, exits, (j_lo, j_hi)) {
                 marked[at(i, j)] = true;
             }
             for (ni, nj) in [(i + 1 < gw).then(|| (i + 1, j)), (j < j_hi).then(|| (i, j + 1))].into_iter().flatten() {
@@ -900,7 +904,7 @@ impl MapBand<'_> {
         j: usize,
         slots: &[Option<RayRecord>],
         at: &dyn Fn(usize, usize) -> usize,
-        footprints: &[Option<Footprint>],
+        exits: &SkyExits,
         (j_lo, j_hi): (usize, usize),
     ) -> bool {
         let gw = self.grid.width();
@@ -920,7 +924,7 @@ impl MapBand<'_> {
                 }
             }
         }
-        footprints[at(i, j)].is_some_and(|f| f.iter().any(|[a, b]| (*b - *a).length_squared() > SKY_FOOTPRINT_LIMIT * SKY_FOOTPRINT_LIMIT))
+        exits.footprint(i, j).is_some_and(|f| f.iter().any(|[a, b]| (*b - *a).length_squared() > SKY_FOOTPRINT_LIMIT * SKY_FOOTPRINT_LIMIT))
     }
 
     /// The colours of the `marked` samples from `refine` × `refine` rays
@@ -1179,7 +1183,7 @@ impl MapBand<'_> {
 
     /// Shade the band's samples of pixel rows `rows` (sample rows `span` in
     /// `slots`) from their records, in pixel order; the sky filtered over
-    /// their `footprints` (by slot; empty: point sampled) and, when the map
+    /// their footprints from `shown` (None: point sampled) and, when the map
     /// filters, the disks over theirs ([`MapBand::disk_footprints`]). The
     /// `marked` samples take their colours from `refined`
     /// ([`MapBand::refine`]), their geometry from their own records.
@@ -1189,7 +1193,7 @@ impl MapBand<'_> {
         slots: &[Option<RayRecord>],
         at: &dyn Fn(usize, usize) -> usize,
         span: (usize, usize),
-        footprints: &[Option<Footprint>],
+        shown: Option<&SkyExits>,
         (marked, refined): (&[(usize, usize)], &[Option<RaySample>]),
     ) -> Vec<RaySample> {
         let shading = self.shader.shading();
@@ -1207,7 +1211,7 @@ impl MapBand<'_> {
                 };
                 let doppler = if shading.observer.is_some() { shading.doppler(self.grid.direction(i, j)) } else { 1.0 };
                 // A refined colour replaces this one: no filter is worth running for it.
-                let footprint = if colour.is_none() { footprints.get(at(i, j)).copied().flatten() } else { None };
+                let footprint = if colour.is_none() { shown.and_then(|e| e.footprint(i, j)) } else { None };
                 on_disks.clear();
                 if filter_disks && colour.is_none() && !rec.hits.is_empty() {
                     self.disk_footprints(&|i, j| slots[at(i, j)].as_ref(), (i, j), self.grid.width(), span, &mut on_disks);
