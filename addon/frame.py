@@ -221,7 +221,8 @@ def summary(stats: dict) -> str:
     text = f"{stats['rays']} rays in {stats['seconds']:.1f} s"
     if stats.get("method") == "neural" and stats.get("fallback"):
         classical = stats.get("flagged", 0) + stats.get("classical_direct", 0)
-        traced = max(stats.get("traced", 0), 1)
+        # Every trace counts: a far node the map traced twice is two.
+        traced = max(stats.get("traced", 0) + stats.get("retraced", 0), 1)
         text += f", {100 * classical / traced:.0f} % of {traced} traced rays classical (not trusted to the fields)"
     return text
 

@@ -69,8 +69,9 @@ def test_train_fields_then_render_with_them(scene, tmp_path):
     stats = pipeline.trace_frame(scene)
     assert stats["method"] == "neural" and 0 < stats["flagged"]
     # The status line says how much of the frame the classical tracer took.
-    share = 100 * (stats["flagged"] + stats["classical_direct"]) / stats["traced"]
-    assert f", {share:.0f} % of {stats['traced']} traced rays classical" in pipeline.summary(stats)
+    traces = stats["traced"] + stats["retraced"]
+    share = 100 * (stats["flagged"] + stats["classical_direct"]) / traces
+    assert f", {share:.0f} % of {traces} traced rays classical" in pipeline.summary(stats)
     assert "classical" not in pipeline.summary({**stats, "method": "adaptive"})
     neural_px = np.array(bpy.data.images[images.BACKGROUND_IMAGE].pixels[:]).reshape(36, 64, 4)[::-1]
     # Trust: Lean goes into the render plan as the core's preset.
